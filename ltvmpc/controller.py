@@ -1,0 +1,259 @@
+"""LTV-MPC: relinearise along the shifted previous plan, solve one sparse conic QP, apply the first input.
+
+Data flow of :meth:`LTVMPC.step` (one control step)::
+
+    x, D -> trajectory (previous plan shifted one stage; first step: x held, u = 0)
+         -> model.linearize_batch / constraint_jacobians_batch  (A_j, B_j, c_j, g_j, Gx_j, Gu_j)
+         -> HorizonQP.assemble (values into a fixed sparsity pattern)
+         -> backend.solve -> Plan (first input checked against the hard constraints on the true model)
+
+A failed, NaN or hard-constraint-violating solve never reaches the plant: the step is marked failed and a
+safe input is applied instead (the shifted previous plan, else the LQR law), projected onto the hard
+constraints at the measured state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .exceptions import ConfigurationError, ShapeError
+from .problem import HorizonQP
+from .safety import project_input
+from .solvers import Backend, get_backend
+from .terminal import lqr_terminal
+from .validation import as_vector, as_weight, positive, positive_int
+
+HARD_TOL = 1e-6  # accepted violation of a hard row by a solver solution (units of the row)
+
+
+@dataclass
+class Plan:
+    """What one controller step returns.
+
+    Attributes
+    ----------
+    u : array (nu,)
+        Input to apply now (always finite and within the hard bounds).
+    X : array (N+1, nx)
+        Predicted states (for a fallback step: the shifted previous prediction).
+    U : array (N, nu)
+        Predicted inputs.
+    status : str
+        ``"optimal"`` or the failure cause of the solve.
+    fallback : str
+        ``""`` when the QP solution was applied, else which safe input was used and why.
+    slack_max : float
+        Largest slack of the soft constraints (0 when the hard problem was feasible).
+    objective : float
+        QP objective value (NaN on failure).
+    iterations : int
+        Relinearisation iterations performed (1 = real-time iteration).
+    times : dict
+        Wall times in seconds: ``linearize``, ``assemble``, ``solve``, ``total``.
+    """
+
+    u: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    status: str
+    fallback: str = ""
+    slack_max: float = 0.0
+    objective: float = float("nan")
+    iterations: int = 1
+    times: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when the applied input is the QP solution."""
+        return not self.fallback
+
+
+class LTVMPC:
+    """Linear-time-varying MPC on a sparse conic QP with a swappable solver backend.
+
+    Parameters
+    ----------
+    model : Model
+        Prediction model (e.g. :class:`~ltvmpc.models.UAMPipeModel`).
+    horizon : int
+        Prediction horizon ``N`` (stages), >= 1.
+    Q : array (nx, nx) or (nx,)
+        State weight (symmetric positive semidefinite; a vector is a diagonal).
+    R : array (nu, nu) or (nu,)
+        Input weight (symmetric positive definite).
+    sigma : float
+        Terminal cost scale: ``V_N(x) = sigma x' P x``.
+    beta : float or None
+        Terminal ellipse level ``x' P x <= beta`` (soft, exact L1 penalty); ``None`` disables it.
+    P : array (nx, nx), optional
+        Terminal matrix; default the DARE solution of the model linearised at the target.
+    solver : str or Backend
+        Backend name (see ``ltvmpc solvers``) or an instance.
+    slack_weight : float
+        L1 penalty on slacks of soft rows (state bounds, support cone, terminal ellipse); exact when it
+        exceeds the constraints' multipliers.
+    slack_quadratic : float
+        Extra quadratic slack penalty ``s^2 / 2`` (zero slope at 0, so exactness is kept; helps ADMM/ALM solvers).
+    polygon_facets : int
+        Facets of the inscribed polygon used by QP-only backends for the terminal ellipse.
+    iterations : int
+        Relinearisations per step (1 = real-time iteration); more iterate towards the NMPC solution.
+    tol : float
+        Stop iterating when the predicted inputs change by less than ``tol`` (max norm).
+    solver_options : dict, optional
+        Settings passed to the backend's solver.
+    """
+
+    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 0.15, beta: float | None = 1.1,
+                 P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
+                 polygon_facets: int = 16,
+                 iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None):
+        self.model = model
+        nx, nu = model.nx, model.nu
+        self.N = positive_int(horizon, "horizon")
+        self.Q = as_weight(np.eye(nx) if Q is None else Q, "Q", nx, definite=False)
+        self.R = as_weight(np.eye(nu) if R is None else R, "R", nu, definite=True)
+        self.sigma = positive(sigma, "sigma", strict=False)
+        self.beta = None if beta is None else positive(beta, "beta")
+        self.slack_weight = positive(slack_weight, "slack_weight")
+        self.slack_quadratic = positive(slack_quadratic, "slack_quadratic", strict=False)
+        self.iterations = positive_int(iterations, "iterations")
+        self.tol = positive(tol, "tol")
+        P_lqr, K = lqr_terminal(model, self.Q, self.R)
+        self.K = K
+        self.P = P_lqr if P is None else as_weight(P, "P", nx, definite=self.beta is not None)
+        if isinstance(solver, Backend):
+            self.backend = solver
+        elif isinstance(solver, str):
+            self.backend = get_backend(solver, polygon_facets=polygon_facets, **(solver_options or {}))
+        else:
+            raise ConfigurationError(f"solver must be a backend name or a Backend, got {type(solver).__name__}")
+        self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
+                            slack_quadratic=self.slack_quadratic)
+        self._plan: Plan | None = None
+
+    @property
+    def horizon(self) -> int:
+        """Prediction horizon N."""
+        return self.N
+
+    @property
+    def solver_name(self) -> str:
+        """Name of the backend in use."""
+        return self.backend.name
+
+    def reset(self) -> None:
+        """Forget the previous plan (the next step linearises around ``x`` held, ``u = 0``)."""
+        self._plan = None
+        self.backend.reset()
+
+    # ------------------------------------------------------------------------------------------------
+    def disturbance_stack(self, d) -> np.ndarray:
+        """Disturbance over the horizon as ``(N, nd)`` from ``None`` (zeros), ``(nd,)`` (held) or ``(N, nd)``."""
+        nd, N = self.model.nd, self.N
+        if d is None:
+            return np.zeros((N, nd))
+        D = np.asarray(d, float)
+        if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
+            D = np.tile(D.reshape(1, nd), (N, 1))
+        if D.shape != (N, nd):
+            raise ShapeError(f"disturbance must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
+        if not np.isfinite(D).all():
+            raise ConfigurationError(f"disturbance must be finite, got {D.tolist()}")
+        return D
+
+    def _trajectory(self, x: np.ndarray):
+        N, nu = self.N, self.model.nu
+        if self._plan is None:
+            return np.tile(x, (N, 1)), np.zeros((N, nu)), None
+        X, U = self._plan.X, self._plan.U
+        Xbar = np.vstack([x[None], X[2:N + 1]]) if N > 1 else x[None].copy()
+        Ubar = np.vstack([U[1:], U[-1:]])
+        Xw = np.vstack([x[None], X[2:], X[-1:]])
+        return Xbar, Ubar, Xw
+
+    def step(self, x, d=None) -> Plan:
+        """One control step from measured state ``x (nx,)`` with disturbance forecast ``d``.
+
+        ``d`` is ``None`` (zero), ``(nd,)`` (held over the horizon) or ``(N, nd)`` (one value per stage).
+        Returns a :class:`Plan`; ``plan.u`` is safe to apply whatever the solver did.
+        """
+        t_start = time.perf_counter()
+        x = as_vector(x, "state x", self.model.nx)
+        D = self.disturbance_stack(d)
+        Xbar, Ubar, Xwarm = self._trajectory(x)
+        t_lin = t_asm = t_sol = 0.0
+        sol = None
+        it = 0
+        warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
+        for it in range(1, self.iterations + 1):
+            t0 = time.perf_counter()
+            A, B, c = self.model.linearize_batch(Xbar, Ubar, D)
+            g, Gx, Gu = self.model.constraint_jacobians_batch(Xbar, Ubar, D)
+            t1 = time.perf_counter()
+            qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar)
+            t2 = time.perf_counter()
+            sol = self.backend.solve(qp, warm)
+            t3 = time.perf_counter()
+            t_lin += t1 - t0
+            t_asm += t2 - t1
+            t_sol += t3 - t2
+            if not sol.ok:
+                break
+            X, U, S = self.qp.unpack(sol.z)
+            change = float(np.max(np.abs(U - Ubar))) if it > 1 else np.inf
+            Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
+            warm = sol.z
+            if change < self.tol:
+                break
+        times = {"linearize": t_lin, "assemble": t_asm, "solve": t_sol}
+        plan = self._accept(x, D, sol, qp, it) if sol is not None and sol.ok else None
+        if plan is None:
+            plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it)
+        plan.times = times
+        plan.times["total"] = time.perf_counter() - t_start
+        self._plan = plan
+        return plan
+
+    # ------------------------------------------------------------------------------------------------
+    def _hard_rows(self, x, u, d):
+        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
+        m = self.model
+        g, _, Gu = m.constraint_jacobians(x, u, d)
+        hard = ~m.soft_constraints
+        return Gu[hard], (Gu[hard] @ u - g[hard])
+
+    def _accept(self, x, D, sol, qp, it) -> Plan | None:
+        X, U, S = self.qp.unpack(sol.z)
+        m = self.model
+        u0 = U[0]
+        if np.any(u0 < m.u_lb - HARD_TOL) or np.any(u0 > m.u_ub + HARD_TOL):
+            return None
+        Gu, h = self._hard_rows(x, u0, D[0])
+        if Gu.shape[0] and np.any(Gu @ u0 - h > HARD_TOL):
+            return None
+        u0 = project_input(u0, m.u_lb, m.u_ub, Gu, h)
+        return Plan(u=u0, X=X, U=U, status=sol.status, slack_max=float(S.max(initial=0.0)),
+                    objective=qp.objective(sol.z), iterations=it)
+
+    def _fallback(self, x, D, status, it) -> Plan:
+        m, N = self.model, self.N
+        if self._plan is not None:
+            U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
+            cause = "shifted previous plan"
+        else:
+            U = np.tile(-self.K @ x, (N, 1))
+            cause = "LQR law"
+        Gu, h = self._hard_rows(x, U[0], D[0])
+        u0 = project_input(U[0], m.u_lb, m.u_ub, Gu, h)
+        U[0] = u0
+        X = np.empty((N + 1, m.nx))
+        X[0] = x
+        for j in range(N):
+            X[j + 1] = m.step(X[j], U[j], D[j])
+        if not np.isfinite(X).all():
+            X = np.tile(x, (N + 1, 1))
+        return Plan(u=u0, X=X, U=U, status=status, fallback=f"{cause} ({status})", iterations=it)

@@ -1,0 +1,176 @@
+"""The model interface every controller in ltvmpc works with.
+
+A model is a discrete-time system ``x+ = F(x, u, d)`` with
+
+* ``nx`` states, ``nu`` inputs and ``nd`` measured/previewed disturbances,
+* hard input bounds ``u_lb <= u <= u_ub`` and soft state bounds ``x_lb <= x <= x_ub`` (``+-inf`` = none),
+* ``ng`` path constraints ``g(x, u, d) <= 0``; each row is either *hard* (never relaxed) or *soft*
+  (relaxed with an exact L1 penalty by the controller, see :attr:`Model.soft_constraints`).
+
+Subclasses give the continuous dynamics ``f(x, u, d)`` (then ``F`` is the explicit Euler step with sample
+time ``ts``) or override :meth:`Model.step` directly. Analytic Jacobians are optional: anything not
+overridden falls back to central finite differences, so a user model needs only ``f`` (or ``step``).
+
+All arrays are float64. Single-point methods take ``x (nx,)``, ``u (nu,)``, ``d (nd,)``; the ``*_batch``
+methods take stacks ``X (N, nx)``, ``U (N, nu)``, ``D (N, nd)`` and return stacked results.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..exceptions import ConfigurationError, ModelError
+from ..validation import positive
+
+_FD_STEP = 1e-6
+
+
+def _central_jacobian(fun, z: np.ndarray, m: int) -> np.ndarray:
+    """Central-difference Jacobian of ``fun: R^n -> R^m`` at ``z``; returns shape (m, n)."""
+    n = z.size
+    jac = np.empty((m, n))
+    for i in range(n):
+        h = _FD_STEP * max(1.0, abs(z[i]))
+        zp = z.copy()
+        zm = z.copy()
+        zp[i] += h
+        zm[i] -= h
+        jac[:, i] = (np.asarray(fun(zp), dtype=float) - np.asarray(fun(zm), dtype=float)) / (2.0 * h)
+    return jac
+
+
+class Model:
+    """Base class of discrete-time models (see the module docstring for the conventions).
+
+    Parameters
+    ----------
+    nx, nu, nd : int
+        Numbers of states, inputs and disturbances (``nd`` may be 0).
+    ts : float
+        Sample time of the discrete model (s), > 0.
+    u_lb, u_ub : array (nu,)
+        Hard input bounds (finite or +-inf).
+    x_lb, x_ub : array (nx,), optional
+        Soft state bounds; default unbounded.
+    state_names, input_names, constraint_names : sequence of str, optional
+        Labels used in logs, CSV columns and plots.
+    soft_constraints : sequence of bool (ng,), optional
+        Which path-constraint rows are soft. Default: all hard.
+    """
+
+    def __init__(self, nx: int, nu: int, nd: int, ts: float, u_lb, u_ub, x_lb=None, x_ub=None,
+                 state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
+                 constraint_names: Sequence[str] = (), soft_constraints: Sequence[bool] | None = None):
+        self.nx, self.nu, self.nd = int(nx), int(nu), int(nd)
+        self.ts = positive(ts, "ts (sample time, s)")
+        self.u_lb = np.asarray(u_lb, dtype=float).reshape(self.nu)
+        self.u_ub = np.asarray(u_ub, dtype=float).reshape(self.nu)
+        if np.any(self.u_lb > self.u_ub):
+            raise ConfigurationError(f"input bounds must satisfy u_lb <= u_ub, got {self.u_lb} > {self.u_ub}")
+        self.x_lb = np.full(self.nx, -np.inf) if x_lb is None else np.asarray(x_lb, float).reshape(self.nx)
+        self.x_ub = np.full(self.nx, np.inf) if x_ub is None else np.asarray(x_ub, float).reshape(self.nx)
+        if np.any(self.x_lb > self.x_ub):
+            raise ConfigurationError(f"state bounds must satisfy x_lb <= x_ub, got {self.x_lb} > {self.x_ub}")
+        self.state_names = list(state_names) if state_names else [f"x{i}" for i in range(self.nx)]
+        self.input_names = list(input_names) if input_names else [f"u{i}" for i in range(self.nu)]
+        self.constraint_names = list(constraint_names)
+        ng = len(self.constraint_names)
+        self.soft_constraints = (np.zeros(ng, bool) if soft_constraints is None
+                                 else np.asarray(soft_constraints, bool).reshape(ng))
+
+    # ----------------------------------------------------------------------------- sizes
+    @property
+    def ng(self) -> int:
+        """Number of path-constraint rows ``g(x, u, d) <= 0``."""
+        return len(self.constraint_names)
+
+    # ----------------------------------------------------------------------------- dynamics
+    def f(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Continuous dynamics ``dx/dt`` (nx,). Override this or :meth:`step`."""
+        raise NotImplementedError(f"{type(self).__name__} defines neither f() nor step()")
+
+    def step(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Discrete prediction model ``x+ = x + ts * f(x, u, d)`` (explicit Euler), shape (nx,)."""
+        return np.asarray(x, float) + self.ts * np.asarray(self.f(x, u, d), float)
+
+    def linearize(self, x: np.ndarray, u: np.ndarray, d: np.ndarray):
+        """Affine model of :meth:`step` at ``(x, u, d)``: ``x+ ~= A x + B u + c``.
+
+        Returns ``A (nx, nx)``, ``B (nx, nu)``, ``c (nx,)`` with ``c = F(x, u, d) - A x - B u``.
+        Default: central finite differences of :meth:`step`.
+        """
+        x = np.asarray(x, float)
+        u = np.asarray(u, float)
+        d = np.asarray(d, float)
+        z = np.concatenate([x, u])
+        jac = _central_jacobian(lambda zz: self.step(zz[:self.nx], zz[self.nx:], d), z, self.nx)
+        A, B = jac[:, :self.nx], jac[:, self.nx:]
+        c = self.step(x, u, d) - A @ x - B @ u
+        return A, B, c
+
+    def linearize_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray):
+        """Stacked :meth:`linearize`: returns ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``c (N, nx)``."""
+        n = X.shape[0]
+        A = np.empty((n, self.nx, self.nx))
+        B = np.empty((n, self.nx, self.nu))
+        c = np.empty((n, self.nx))
+        for j in range(n):
+            Aj, Bj, cj = self.linearize(X[j], U[j], D[j])
+            A[j], B[j], c[j] = self._checked(Aj, (self.nx, self.nx), "A"), \
+                self._checked(Bj, (self.nx, self.nu), "B"), self._checked(cj, (self.nx,), "c")
+        return A, B, c
+
+    # ----------------------------------------------------------------------------- constraints
+    def constraints(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Path constraints ``g(x, u, d)`` (ng,), feasible where every row is ``<= 0``."""
+        return np.zeros(0)
+
+    def constraint_jacobians(self, x: np.ndarray, u: np.ndarray, d: np.ndarray):
+        """``g (ng,)``, ``dg/dx (ng, nx)`` and ``dg/du (ng, nu)`` at ``(x, u, d)``; default finite differences."""
+        x = np.asarray(x, float)
+        u = np.asarray(u, float)
+        d = np.asarray(d, float)
+        g = np.asarray(self.constraints(x, u, d), float)
+        if self.ng == 0:
+            return g, np.zeros((0, self.nx)), np.zeros((0, self.nu))
+        z = np.concatenate([x, u])
+        jac = _central_jacobian(lambda zz: self.constraints(zz[:self.nx], zz[self.nx:], d), z, self.ng)
+        return g, jac[:, :self.nx], jac[:, self.nx:]
+
+    def constraint_jacobians_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray):
+        """Stacked :meth:`constraint_jacobians`: ``g (N, ng)``, ``Gx (N, ng, nx)``, ``Gu (N, ng, nu)``."""
+        n, ng = X.shape[0], self.ng
+        g = np.empty((n, ng))
+        Gx = np.empty((n, ng, self.nx))
+        Gu = np.empty((n, ng, self.nu))
+        for j in range(n):
+            gj, Gxj, Guj = self.constraint_jacobians(X[j], U[j], D[j])
+            g[j] = self._checked(gj, (ng,), "g")
+            Gx[j] = self._checked(Gxj, (ng, self.nx), "dg/dx")
+            Gu[j] = self._checked(Guj, (ng, self.nu), "dg/du")
+        return g, Gx, Gu
+
+    # ----------------------------------------------------------------------------- helpers
+    def _checked(self, arr, shape, what: str) -> np.ndarray:
+        arr = np.asarray(arr, dtype=float)
+        if arr.shape != tuple(shape):
+            raise ModelError(f"{type(self).__name__} returned {what} of shape {arr.shape}, expected {tuple(shape)}")
+        return arr
+
+    def equilibrium_input(self, x: np.ndarray, d: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
+        """Smallest-``R``-norm input that makes ``x`` a fixed point of the linearised step (nu,).
+
+        Solves ``min u' R u  s.t.  B u = x - F(x, 0, d)`` restricted to the states the inputs act on.
+        Used for steady-state targets; returns zeros when no input acts on the state.
+        """
+        x = np.asarray(x, float)
+        d = np.asarray(d, float)
+        u0 = np.zeros(self.nu)
+        A, B, c = self.linearize(x, u0, d)
+        r = x - self.step(x, u0, d)
+        Rinv = np.linalg.inv(R) if R is not None else np.eye(self.nu)
+        M = B @ Rinv @ B.T
+        lam = np.linalg.lstsq(M, r, rcond=None)[0]
+        return Rinv @ B.T @ lam

@@ -1,0 +1,184 @@
+"""Closed-loop log of a simulation: arrays per step, a JSON summary, CSV export and a PNG plot.
+
+Angles are stored in the model's units (rad, rad/s); the CSV and the plot add degree columns/axes for
+states named ``theta``/``theta_dot``. Times are stored in seconds and reported in milliseconds.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SETTLE_BAND_DEG = 0.3
+TIMING_KEYS = ("linearize", "assemble", "solve", "total")
+
+
+def _stats_ms(seconds: np.ndarray) -> dict:
+    ms = 1e3 * np.asarray(seconds, float)
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+
+
+@dataclass
+class SimulationResult:
+    """Per-step log of one closed-loop run (``K`` steps).
+
+    Arrays: ``t (K,)`` s; ``x (K+1, nx)`` true states (last = final); ``y (K, nx)`` measurements;
+    ``u (K, nu)`` applied inputs; ``d (K, nd)`` true disturbance; ``margins (K, nm)`` on the true plant;
+    ``violation (K,)`` largest margin violation (<= 0 = satisfied); ``slack (K,)`` largest soft slack;
+    ``times[key] (K,)`` s for ``linearize, assemble, solve, total``; ``status``/``fallback`` lists of str.
+    """
+
+    state_names: list
+    input_names: list
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    margins: np.ndarray
+    violation: np.ndarray
+    slack: np.ndarray
+    times: dict
+    status: list
+    fallback: list
+    metadata: dict = field(default_factory=dict)
+
+    @classmethod
+    def allocate(cls, model, steps: int, metadata: dict) -> "SimulationResult":
+        """Empty log for ``steps`` steps of ``model``."""
+        nan = np.nan
+        return cls(state_names=list(model.state_names), input_names=list(model.input_names),
+                   t=np.full(steps, nan), x=np.full((steps + 1, model.nx), nan), y=np.full((steps, model.nx), nan),
+                   u=np.full((steps, model.nu), nan), d=np.full((steps, model.nd), nan),
+                   margins=np.full((steps, 0), nan), violation=np.full(steps, nan), slack=np.zeros(steps),
+                   times={k: np.zeros(steps) for k in TIMING_KEYS}, status=[""] * steps, fallback=[""] * steps,
+                   metadata=dict(metadata))
+
+    def record(self, k: int, t: float, x, y, plan, d, margins) -> None:
+        """Store step ``k``."""
+        self.t[k], self.x[k], self.y[k], self.u[k], self.d[k] = t, x, y, plan.u, d
+        if margins is not None:
+            if self.margins.shape[1] == 0:
+                self.margins = np.full((self.t.size, np.size(margins)), np.nan)
+            self.margins[k] = margins
+        self.slack[k] = plan.slack_max
+        for key in TIMING_KEYS:
+            self.times[key][k] = plan.times.get(key, 0.0)
+        self.status[k] = plan.status
+        self.fallback[k] = plan.fallback
+
+    def finish(self, x_final, margin_violation=None) -> None:
+        """Store the final state and compute the per-step violation."""
+        self.x[-1] = x_final
+        if margin_violation is not None and self.margins.shape[1]:
+            self.violation = np.asarray(margin_violation(self.margins), float)
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def ts(self) -> float:
+        """Sample time (s)."""
+        return float(self.t[1] - self.t[0]) if self.t.size > 1 else float(self.metadata.get("ts", 0.0))
+
+    @property
+    def t_states(self) -> np.ndarray:
+        """Times of ``x`` (K+1,), s."""
+        return np.append(self.t, self.t[-1] + self.ts)
+
+    def final_tilt_deg(self, window: float = 1.0) -> float:
+        """max |x[:, 0]| (deg) over the last ``window`` seconds of true states."""
+        tt = self.t_states
+        sel = tt >= tt[-1] - window - 1e-9
+        return float(np.rad2deg(np.abs(self.x[sel, 0]).max()))
+
+    def settling_time(self, band_deg: float = SETTLE_BAND_DEG) -> float | None:
+        """First time (s) after which |theta| stays below ``band_deg``; None if it never settles."""
+        outside = np.flatnonzero(np.rad2deg(np.abs(self.x[:, 0])) >= band_deg)
+        tt = self.t_states
+        if outside.size == 0:
+            return 0.0
+        last = outside[-1]
+        return None if last == tt.size - 1 else float(tt[last + 1])
+
+    def cost(self, Q, R) -> float:
+        """Closed-loop cost ``sum x_k' Q x_k + u_k' R u_k`` (true states, applied inputs)."""
+        X = self.x[:-1]
+        return float(np.einsum("ki,ij,kj->", X, Q, X) + np.einsum("ki,ij,kj->", self.u, R, self.u))
+
+    def summary(self) -> dict:
+        """The JSON summary (keys documented in the README)."""
+        fails = sum(1 for f in self.fallback if f)
+        out = {k: self.metadata.get(k) for k in ("solver", "case", "horizon", "ts", "theta0_deg", "duration")}
+        out.update({
+            "final_tilt_deg": self.final_tilt_deg(),
+            "settling_time_s": self.settling_time(),
+            "max_margin_violation": float(np.max(self.violation)) if np.isfinite(self.violation).all() else None,
+            "solver_failures": fails,
+            "steps": int(self.t.size),
+            "max_slack": float(self.slack.max()),
+            "step_time_ms": _stats_ms(self.times["total"]),
+            "solve_time_ms": _stats_ms(self.times["solve"]),
+            "linearize_time_ms": _stats_ms(self.times["linearize"]),
+            "assemble_time_ms": _stats_ms(self.times["assemble"]),
+            "failure_causes": sorted({f for f in self.fallback if f}),
+        })
+        out["settings"] = {k: v for k, v in self.metadata.items() if k not in out}
+        return out
+
+    # ------------------------------------------------------------------ output
+    def columns(self) -> dict:
+        """Column name -> array (K,) for the CSV."""
+        cols = {"t": self.t}
+        for i, n in enumerate(self.state_names):
+            cols[n] = self.x[:-1, i]
+            if n.startswith("theta"):
+                cols[n + "_deg"] = np.rad2deg(self.x[:-1, i])
+        for i, n in enumerate(self.state_names):
+            cols[n + "_meas"] = self.y[:, i]
+        for i, n in enumerate(self.input_names):
+            cols[n] = self.u[:, i]
+        for i in range(self.d.shape[1]):
+            cols[f"d{i}"] = self.d[:, i]
+        for i in range(self.margins.shape[1]):
+            cols[f"g{i + 1}"] = self.margins[:, i]
+        cols["violation"] = self.violation
+        cols["slack_max"] = self.slack
+        for key in TIMING_KEYS:
+            cols[f"t_{key}_ms"] = 1e3 * self.times[key]
+        return cols
+
+    def save_csv(self, path) -> Path:
+        """Write one row per step (columns from :meth:`columns`, plus ``status`` and ``fallback``)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cols = self.columns()
+        names = list(cols) + ["status", "fallback"]
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            for k in range(self.t.size):
+                w.writerow([f"{cols[n][k]:.10g}" for n in cols] + [self.status[k], self.fallback[k]])
+        return path
+
+    def save_json(self, path) -> Path:
+        """Write :meth:`summary` as JSON."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
+        return path
+
+    def plot(self, path, title: str | None = None) -> Path:
+        """Draw the paper-style figure (see :func:`ltvmpc.plotting.plot_result`) to ``path``."""
+        from .plotting import plot_result
+        return plot_result(self, path, title=title)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)

@@ -1,0 +1,202 @@
+"""Closed-loop simulation: controller + plant + disturbance forecast + measurement noise, with logging.
+
+:func:`simulate` is generic (any controller with ``step(x, d) -> Plan``, any :class:`~ltvmpc.plant.Plant`).
+:func:`uam_scenario` and :func:`uam_controller` build the paper's two cases:
+
+* case 1: wind only (exact model otherwise);
+* case 2: wind + plant mass ``1.1 x`` nominal + seeded Gaussian measurement noise (std 1e-4 rad, rad/s).
+
+Wind knowledge (how the controller learns the disturbance over its horizon):
+
+* ``preview`` - exact future force from the wind model at the horizon's sample times (the paper's assumption);
+* ``hold`` - the current force, held constant over the horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+from .exceptions import ConfigurationError
+from .plant import Plant
+from .result import SimulationResult
+from .validation import as_vector, positive, positive_int
+
+WIND_KNOWLEDGE = ("preview", "hold")
+
+#: Paper section 4: weights per case.
+CASE_WEIGHTS = {
+    1: {"Q": np.diag([0.5, 0.04]), "R": np.diag([0.1, 0.2, 0.2])},
+    2: {"Q": np.diag([0.4, 0.03]), "R": np.diag([0.08, 0.2, 0.5])},
+}
+#: Plant mass factor and measurement-noise std per case.
+CASE_PLANT = {1: {"mass_factor": 1.0, "noise_std": 0.0}, 2: {"mass_factor": 1.1, "noise_std": 1e-4}}
+
+THETA0_LIMIT_DEG = 30.0
+
+
+def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon: int, ts: float,
+             mode: str) -> np.ndarray:
+    """Disturbance forecast ``(horizon, nd)`` at time ``t`` for wind-knowledge ``mode``."""
+    if mode == "preview":
+        return np.asarray(disturbance(t + ts * np.arange(horizon)), float).reshape(horizon, -1)
+    if mode == "hold":
+        d0 = np.asarray(disturbance(np.array([t])), float).reshape(1, -1)
+        return np.repeat(d0, horizon, axis=0)
+    raise ConfigurationError(f"unknown wind knowledge {mode!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+
+
+def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: str = "preview",
+             noise_std=0.0, seed: int = 0, margins: Callable | None = None,
+             margin_violation: Callable | None = None, metadata: dict | None = None,
+             progress: bool = False) -> SimulationResult:
+    """Run ``controller`` against ``plant`` from ``x0`` for ``duration`` seconds.
+
+    Parameters
+    ----------
+    controller
+        Object with ``model`` (its ``ts`` is the sample time), ``horizon``, ``reset()`` and
+        ``step(x, d) -> Plan`` (:class:`~ltvmpc.LTVMPC` or the NMPC reference).
+    plant : Plant
+        True system, integrated between samples.
+    x0 : array (nx,)
+        True initial state.
+    duration : float
+        Simulated time (s); ``round(duration / ts)`` control steps.
+    wind_knowledge : str
+        ``preview`` or ``hold`` (see module docstring).
+    noise_std : float or array (nx,)
+        Std of the additive Gaussian measurement noise per state (state units).
+    seed : int
+        Seed of the measurement noise generator.
+    margins : callable, optional
+        ``(x, u, d) -> (nm,)`` constraint margins evaluated on the true plant state each step.
+    margin_violation : callable, optional
+        ``margins (K, nm) -> (K,)`` violation (<= 0 when satisfied).
+    metadata : dict, optional
+        Stored in the result and its JSON summary.
+    progress : bool
+        Show a tqdm progress bar.
+    """
+    model = controller.model
+    ts = model.ts
+    nx = model.nx
+    x = as_vector(x0, "x0", nx)
+    duration = positive(duration, "duration (s)")
+    if wind_knowledge not in WIND_KNOWLEDGE:
+        raise ConfigurationError(f"unknown wind knowledge {wind_knowledge!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+    std = np.broadcast_to(np.asarray(noise_std, float), (nx,)).copy()
+    if np.any(~np.isfinite(std)) or np.any(std < 0):
+        raise ConfigurationError(f"noise_std must be finite and >= 0, got {noise_std!r}")
+    steps = max(1, int(round(duration / ts)))
+    rng = np.random.default_rng(seed)
+    res = SimulationResult.allocate(model, steps, metadata or {})
+    controller.reset()
+    iterator = range(steps)
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, desc=f"simulate {res.metadata.get('solver', '')}".strip(), unit="step",
+                        leave=False)
+    for k in iterator:
+        t = k * ts
+        y = x + std * rng.standard_normal(nx)
+        D = forecast(plant.disturbance, t, controller.horizon, ts, wind_knowledge)
+        plan = controller.step(y, D)
+        d_true = plant.d(t)
+        res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)
+        x = plant.advance(x, plan.u, t, ts)
+        if not np.isfinite(x).all():
+            raise ConfigurationError(f"plant state diverged to {x} at t = {t + ts:.3f} s")
+    res.finish(x, margin_violation)
+    return res
+
+
+@dataclass(frozen=True)
+class UAMScenario:
+    """One closed-loop experiment of the paper's system (fully determined by its fields).
+
+    ``case`` 1 or 2; ``theta0_deg`` initial tilt (deg, |.| <= 30); ``duration`` (s); ``seed`` (wind and
+    noise); ``wind_knowledge``; ``mass_factor`` plant mass / nominal; ``noise_std`` measurement noise std
+    (rad and rad/s); ``substeps`` RK4 sub-steps per sample; ``ts`` sample time (s).
+    """
+
+    case: int = 1
+    theta0_deg: float = 25.0
+    duration: float = 10.0
+    seed: int = 0
+    wind_knowledge: str = "preview"
+    mass_factor: float = 1.0
+    noise_std: float = 0.0
+    substeps: int = 10
+    ts: float = 0.02
+    wind: object = None
+    params: object = None
+
+    def as_dict(self) -> dict:
+        """Plain fields for JSON (wind and params summarised by name)."""
+        d = asdict(self)
+        d.pop("wind")
+        d.pop("params")
+        return d
+
+
+def uam_scenario(case: int = 1, theta0_deg: float = 25.0, duration: float = 10.0, seed: int = 0,
+                 wind_knowledge: str = "preview", ts: float = 0.02, mass_factor: float | None = None,
+                 noise_std: float | None = None, substeps: int = 10, wind=None, params=None) -> UAMScenario:
+    """Validated :class:`UAMScenario`; ``mass_factor``/``noise_std`` default to the case's values."""
+    from .models import UAMParams
+    from .wind import WindParams
+    if case not in CASE_PLANT:
+        raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
+    th = float(theta0_deg)
+    if not np.isfinite(th) or abs(th) > THETA0_LIMIT_DEG:
+        raise ConfigurationError(
+            f"theta0 must lie in [-{THETA0_LIMIT_DEG:g}, {THETA0_LIMIT_DEG:g}] deg (the paper's state set X), got {theta0_deg!r}")
+    if wind_knowledge not in WIND_KNOWLEDGE:
+        raise ConfigurationError(f"unknown wind knowledge {wind_knowledge!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+    mf = CASE_PLANT[case]["mass_factor"] if mass_factor is None else positive(mass_factor, "mass_factor")
+    ns = CASE_PLANT[case]["noise_std"] if noise_std is None else positive(noise_std, "noise_std", strict=False)
+    return UAMScenario(case=int(case), theta0_deg=th, duration=positive(duration, "duration (s)"),
+                       seed=int(seed), wind_knowledge=wind_knowledge, mass_factor=mf, noise_std=ns,
+                       substeps=positive_int(substeps, "substeps"), ts=positive(ts, "ts (s)"),
+                       wind=wind if wind is not None else WindParams(),
+                       params=params if params is not None else UAMParams())
+
+
+def uam_controller(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02,
+                   sigma: float = 1.0, beta: float | None = 1.1, Q=None, R=None, params=None,
+                   no_slip_margin: float = 0.01, **kwargs):
+    """:class:`~ltvmpc.LTVMPC` for the UAM with the paper's case weights (nominal model).
+
+    ``sigma`` defaults to 1 (the LQR terminal cost); the paper's 0.15 makes the loop stall at 5-11 deg
+    (README, "Model notes"). Extra keyword arguments go to :class:`~ltvmpc.LTVMPC`.
+    """
+    from .controller import LTVMPC
+    from .models import UAMPipeModel
+    if case not in CASE_WEIGHTS:
+        raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
+    w = CASE_WEIGHTS[case]
+    model = UAMPipeModel(params, ts=ts, no_slip_margin=no_slip_margin)
+    return LTVMPC(model, horizon=horizon, Q=w["Q"] if Q is None else Q, R=w["R"] if R is None else R,
+                  sigma=sigma, beta=beta, solver=solver, **kwargs)
+
+
+def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata: dict | None = None) -> SimulationResult:
+    """Simulate ``controller`` on the UAM ``scenario`` (true plant with the scenario's mass and wind)."""
+    from .models import UAMPipeModel
+    from .wind import Wind
+    p = scenario.params
+    if abs(controller.model.ts - scenario.ts) > 1e-12:
+        raise ConfigurationError(f"controller ts {controller.model.ts} differs from scenario ts {scenario.ts}")
+    wind = Wind(scenario.wind, seed=scenario.seed, sample_time=scenario.ts, C_d=p.C_d, rho=p.rho)
+    plant_model = UAMPipeModel(p.with_mass(scenario.mass_factor), ts=scenario.ts, no_slip_margin=0.0)
+    plant = Plant(plant_model, lambda t: wind.force(t).reshape(-1, 1), substeps=scenario.substeps)
+    meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),
+            "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),
+            "beta": getattr(controller, "beta", None), **scenario.as_dict(), **(metadata or {})}
+    return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], scenario.duration,
+                    wind_knowledge=scenario.wind_knowledge, noise_std=scenario.noise_std,
+                    seed=scenario.seed + 1_000_003, margins=plant_model.margins,
+                    margin_violation=UAMPipeModel.margin_violation, metadata=meta, progress=progress)

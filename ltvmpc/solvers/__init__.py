@@ -1,0 +1,76 @@
+"""Solver backends, selected by name.
+
+Names:
+
+* ``clarabel`` - native Clarabel with exact second-order cones;
+* ``qpsolvers:<solver>`` - every solver qpsolvers finds installed (``qpsolvers.available_solvers``),
+  cones as inscribed polygons;
+* plain aliases ``osqp``, ``piqp``, ``proxsuite``, ``daqp``, ... - the best path installed for that solver.
+
+:func:`get_backend` raises :class:`~ltvmpc.exceptions.SolverNotFoundError` listing the installed names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import qpsolvers
+
+from ..exceptions import SolverNotFoundError
+from .base import Backend, QPSolution
+from .clarabel_backend import ClarabelConicBackend
+from .qpsolvers_backend import QpsolversBackend
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    """What ``ltvmpc solvers`` prints about one backend name."""
+
+    name: str
+    path: str
+    native_cones: bool
+    warm_start: bool
+    persistent: bool
+    description: str
+
+
+def _registry() -> dict[str, tuple[Callable[..., Backend], str | None]]:
+    """name -> (factory, alias target or None). Only installed solvers are listed."""
+    reg: dict[str, tuple[Callable[..., Backend], str | None]] = {}
+    reg["clarabel"] = (ClarabelConicBackend, None)
+    for s in qpsolvers.available_solvers:
+        reg[f"qpsolvers:{s}"] = ((lambda s=s: (lambda **kw: QpsolversBackend(s, **kw)))(), None)
+    aliases = {s: f"qpsolvers:{s}" for s in qpsolvers.available_solvers if s not in reg}
+    if "proxqp" in qpsolvers.available_solvers:
+        aliases["proxsuite"] = "qpsolvers:proxqp"
+    for alias, target in aliases.items():
+        reg[alias] = (reg[target][0], target)
+    return reg
+
+
+def available_backends() -> list[str]:
+    """Sorted names accepted by :func:`get_backend` on this machine."""
+    return sorted(_registry())
+
+
+def get_backend(name: str, **options) -> Backend:
+    """Instantiate the backend called ``name`` with ``options`` (``polygon_facets`` and solver settings)."""
+    reg = _registry()
+    if name not in reg:
+        raise SolverNotFoundError(
+            f"unknown solver {name!r}; installed solvers are: {', '.join(sorted(reg))}")
+    return reg[name][0](**options)
+
+
+def backend_infos() -> list[BackendInfo]:
+    """One :class:`BackendInfo` per name (aliases included, described by their target)."""
+    out = []
+    for name, (factory, target) in sorted(_registry().items()):
+        b = factory()
+        desc = b.description + (f" (alias of {target})" if target else "")
+        out.append(BackendInfo(name, b.path, b.native_cones, b.warm_start, b.persistent, desc))
+    return out
+
+
+__all__ = ["Backend", "BackendInfo", "QPSolution", "available_backends", "backend_infos", "get_backend"]

@@ -1,0 +1,109 @@
+"""Backend interface: a backend turns a :class:`~ltvmpc.qp.ConicQP` into a :class:`QPSolution`.
+
+A backend never raises for a failed solve: it returns a solution whose ``status`` says what went wrong
+("infeasible", "failed", "nan", "error: ..."), so a simulation can fall back to a safe input.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..qp import ConicQP
+
+OK_STATUSES = ("optimal", "optimal_inaccurate")
+
+
+@dataclass
+class QPSolution:
+    """Result of one backend call.
+
+    Attributes
+    ----------
+    z : array (n,) or None
+        Primal solution (None if the solver returned nothing usable).
+    status : str
+        ``"optimal"`` (or ``"optimal_inaccurate"``: reduced tolerances met) on success, otherwise the cause.
+    solve_time : float
+        Wall time of the solver call (s), including the backend's data conversion.
+    iterations : int or None
+        Solver iterations, where the solver reports them.
+    info : dict
+        Backend-specific extras (residuals, polygon approximation error, ...).
+    """
+
+    z: np.ndarray | None
+    status: str
+    solve_time: float
+    iterations: int | None = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when the solve succeeded and ``z`` is finite."""
+        return self.status in OK_STATUSES and self.z is not None and bool(np.isfinite(self.z).all())
+
+
+class Backend:
+    """Base class of the solver backends.
+
+    Class attributes describe the backend for ``ltvmpc solvers``: ``native_cones`` (takes second-order
+    cones itself rather than an inscribed polytope), ``warm_start`` (uses an initial guess),
+    ``persistent`` (keeps its factorisation structure between steps), ``path`` (``"native"`` API or
+    ``"qpsolvers"``).
+
+    Parameters
+    ----------
+    polygon_facets : int
+        Facets of the inscribed polygon replacing each 2-D cone for QP-only backends (>= 3).
+    **settings
+        Solver options passed to the solver unchanged (they override the backend's tight defaults).
+    """
+
+    name: str = ""
+    native_cones: bool = False
+    warm_start: bool = False
+    persistent: bool = False
+    path: str = "qpsolvers"
+    description: str = ""
+
+    #: Largest violation of the QP's rows (equality, inequality, bounds, cones; row units) that a returned
+    #: solution may have before the step is reported ``"infeasible_solution"`` instead of optimal.
+    feasibility_tol: float = 1e-5
+
+    def __init__(self, polygon_facets: int = 16, **settings):
+        from ..validation import positive_int
+        self.polygon_facets = positive_int(polygon_facets, "polygon_facets", minimum=3)
+        self.settings = settings
+
+    def solve(self, qp: ConicQP, initvals: np.ndarray | None = None) -> QPSolution:
+        """Solve ``qp``; never raises for a solver failure (see the module docstring)."""
+        t0 = time.perf_counter()
+        try:
+            sol = self._solve(qp, initvals)
+        except Exception as exc:  # a backend error must not crash a simulation
+            return QPSolution(None, f"error: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
+        sol.solve_time = time.perf_counter() - t0
+        if sol.status in OK_STATUSES and (sol.z is None or not np.isfinite(sol.z).all()):
+            sol.status = "nan"
+        elif sol.status in OK_STATUSES:
+            viol = self.violation(qp, sol.z)
+            sol.info["violation"] = viol
+            if viol > self.feasibility_tol:
+                sol.status = "infeasible_solution"
+        return sol
+
+    def violation(self, qp: ConicQP, z: np.ndarray) -> float:
+        """Constraint violation of ``z`` on the problem this backend actually solved."""
+        if self.native_cones:
+            return qp.violation(z)
+        G, h, _ = qp.linear_part(self.polygon_facets)
+        return max(ConicQP(qp.P, qp.q, qp.A, qp.b, G, h, qp.lb, qp.ub).violation(z), 0.0)
+
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget any state kept between steps (persistent backends override)."""

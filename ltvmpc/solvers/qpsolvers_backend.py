@@ -1,0 +1,83 @@
+"""Generic backend: any QP solver that qpsolvers finds installed, called through ``qpsolvers.solve_problem``.
+
+Second-order cones are replaced by their inscribed polytope (:func:`ltvmpc.qp.inner_polytope_rows`).
+Each solver gets tight default tolerances so that different solvers agree on the same QP; pass keyword
+settings to override them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import qpsolvers
+
+from ..qp import ConicQP
+from .base import Backend, QPSolution
+
+#: Tight defaults per qpsolvers solver name (override with backend settings).
+DEFAULT_SETTINGS: dict[str, dict] = {
+    "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": True, "max_iter": 20000},
+    "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
+    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+    # ProxQP's infeasibility test gives false positives on the slack structure of the soft rows; with
+    # primal_infeasibility_solving it keeps iterating, and Backend.solve checks every returned solution.
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "primal_infeasibility_solving": True},
+    "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
+    "highs": {},
+    "daqp": {},
+    "quadprog": {},
+}
+
+#: Settings tried in turn when a solve does not converge (recorded as ``info["retries"]``). OSQP's ADMM can
+#: stall on the degenerate first steps where the terminal ellipse is just reachable; no single setting
+#: converges on all of them, these two in turn did on every stalled step of the paper's scenarios.
+RETRY_SETTINGS: dict[str, list[dict]] = {
+    "osqp": [{"scaling": 0}, {"rho": 10.0}],
+}
+
+#: Solvers that need dense matrices through qpsolvers.
+_DENSE_ONLY = {"quadprog", "daqp"}
+
+
+class QpsolversBackend(Backend):
+    """Solve through qpsolvers with solver ``solver`` (a name in ``qpsolvers.available_solvers``)."""
+
+    path = "qpsolvers"
+
+    def __init__(self, solver: str, polygon_facets: int = 16, **settings):
+        super().__init__(polygon_facets=polygon_facets, **settings)
+        self.solver = solver
+        self.name = f"qpsolvers:{solver}"
+        self.description = f"{solver} via qpsolvers (cones as inscribed {self.polygon_facets}-gons)"
+        self.warm_start = solver in {"osqp", "proxqp", "piqp", "scs", "highs"}
+        opts = dict(DEFAULT_SETTINGS.get(solver, {}))
+        opts.update(settings)
+        self.options = opts
+
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        problem = qp.to_qpsolvers(self.polygon_facets)
+        if self.solver in _DENSE_ONLY:
+            problem = qpsolvers.Problem(*(m.toarray() if hasattr(m, "toarray") else m for m in (
+                problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub)))
+        sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals, **self.options)
+        retries = 0
+        for extra in (RETRY_SETTINGS.get(self.solver, []) if not sol.found else []):
+            retries += 1
+            sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals,
+                                          **{**self.options, **extra})
+            if sol.found:
+                break
+        status = "optimal" if sol.found else "failed"
+        if not sol.found and self.solver == "proxqp" and sol.x is not None:
+            # With primal_infeasibility_solving, ProxQP labels some feasible QPs "closest primal feasible";
+            # its point is accepted only if Backend.solve's feasibility check passes.
+            if "CLOSEST_PRIMAL_FEASIBLE" in str(getattr(sol.extras.get("info"), "status", "")):
+                status = "optimal_inaccurate"
+        if status == "failed" or sol.x is None:
+            return QPSolution(None, "failed", 0.0, info={"retries": retries})
+        info = {"retries": retries}
+        try:
+            info |= {"primal_residual": float(sol.primal_residual()), "dual_residual": float(sol.dual_residual()),
+                    "duality_gap": float(sol.duality_gap())}
+        except Exception:  # residuals need duals that some solvers do not return
+            pass
+        return QPSolution(np.asarray(sol.x, float), status, 0.0, info=info)

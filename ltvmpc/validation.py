@@ -1,0 +1,83 @@
+"""Small argument checks shared by the public constructors.
+
+Each helper either returns a clean float64 array or raises a :mod:`ltvmpc.exceptions` error that names the
+argument, the value received and what would be valid.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .exceptions import ConfigurationError, NonFiniteError, ShapeError
+
+
+def as_vector(value, name: str, size: int, *, allow_inf: bool = False) -> np.ndarray:
+    """Return ``value`` as a float64 vector of length ``size`` or raise."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0 and size == 1:
+        arr = arr.reshape(1)
+    if arr.shape != (size,):
+        raise ShapeError(f"{name} must have shape ({size},), got shape {arr.shape}")
+    if allow_inf:
+        if np.isnan(arr).any():
+            raise NonFiniteError(f"{name} contains NaN: {arr}")
+    elif not np.isfinite(arr).all():
+        raise NonFiniteError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def as_array(value, name: str, shape: Sequence[int]) -> np.ndarray:
+    """Return ``value`` as a finite float64 array of exactly ``shape`` or raise."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != tuple(shape):
+        raise ShapeError(f"{name} must have shape {tuple(shape)}, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise NonFiniteError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def as_weight(value, name: str, size: int, *, definite: bool = True) -> np.ndarray:
+    """Return a symmetric weight matrix of shape ``(size, size)``.
+
+    A 1-D input of length ``size`` is read as a diagonal. ``definite=True`` requires positive definite,
+    otherwise positive semidefinite.
+    """
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 1:
+        if arr.shape != (size,):
+            raise ShapeError(f"{name} diagonal must have length {size}, got shape {arr.shape}")
+        arr = np.diag(arr)
+    arr = as_array(arr, name, (size, size))
+    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
+        raise ConfigurationError(f"{name} must be symmetric, got {arr.tolist()}")
+    eig_min = float(np.linalg.eigvalsh(arr).min())
+    if definite and eig_min <= 0.0:
+        raise ConfigurationError(
+            f"{name} must be positive definite, its smallest eigenvalue is {eig_min:.3g} (must be > 0)")
+    if not definite and eig_min < -1e-12 * max(1.0, np.abs(arr).max()):
+        raise ConfigurationError(
+            f"{name} must be positive semidefinite, its smallest eigenvalue is {eig_min:.3g} (must be >= 0)")
+    return 0.5 * (arr + arr.T)
+
+
+def positive(value, name: str, *, strict: bool = True) -> float:
+    """Return ``value`` as a finite float that is > 0 (or >= 0 with ``strict=False``)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(v) or (v <= 0.0 if strict else v < 0.0):
+        rng = "> 0" if strict else ">= 0"
+        raise ConfigurationError(f"{name} must be finite and {rng}, got {value!r}")
+    return v
+
+
+def positive_int(value, name: str, minimum: int = 1) -> int:
+    """Return ``value`` as an int >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigurationError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ConfigurationError(f"{name} must be an integer >= {minimum}, got {value}")
+    return int(value)

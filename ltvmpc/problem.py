@@ -2,11 +2,13 @@
 
 Decision vector (``N`` stages, interleaved for a banded KKT system)::
 
-    z = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N,  s_path, s_state, s_term]
+    z = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N,  s_path, s_state, s_term,  w]
 
 * ``s_path (N * n_soft)``: one slack per stage and soft path-constraint row (``g_r <= s``),
 * ``s_state (N * n_bounded)``: one slack per stage 1..N and bounded state (``lb - s <= x <= ub + s``),
-* ``s_term (1)``: slack of the terminal ellipse ``|| L' (x_N - x_ref) || <= sqrt(beta) + s`` (``P = L L'``).
+* ``s_term (1)``: slack of the terminal ellipse ``|| w || <= sqrt(beta) + s``,
+* ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref)`` with ``P = L L'`` (an equality row), so the cone and
+  its inscribed polygon act on ``w`` with unit normals; without it OSQP stalls on most first steps.
 
 Slacks enter the QP scaled, as ``s / slack_scale`` (see :class:`HorizonQP`); :meth:`HorizonQP.unpack`
 returns them in row units.
@@ -95,8 +97,12 @@ class HorizonQP:
         self.i_spath = self.nw + np.arange(n_sp).reshape(N, self.n_soft)
         self.i_sstate = self.nw + n_sp + np.arange(n_ss).reshape(N, bounded.size)
         self.i_sterm = self.nw + n_sp + n_ss if n_st else None
-        self.n = self.nw + n_sp + n_ss + n_st
         self.n_slack = n_sp + n_ss + n_st
+        self.slacks = slice(self.nw, self.nw + self.n_slack)
+        # terminal auxiliary w = L' (x_N - x_ref): the cone acts on w with unit normals (well conditioned)
+        self.i_w = self.nw + self.n_slack + np.arange(nx) if n_st else np.zeros(0, dtype=np.int64)
+        self.n = self.nw + self.n_slack + self.i_w.size
+        self.L_terminal_t = np.linalg.cholesky(P_terminal).T if n_st else None  # P = L L'
 
         self._build_cost()
         self._build_bounds()
@@ -120,7 +126,7 @@ class HorizonQP:
             block(self.iu[j], 2.0 * self.R)
         block(self.ix[N], 2.0 * self.sigma * self.P_terminal)
         if self.slack_quadratic > 0.0:
-            idx = np.arange(self.nw, n)
+            idx = np.arange(self.nw, self.nw + self.n_slack)
             rows.append(idx)
             cols.append(idx)
             vals.append(np.full(idx.size, self.slack_quadratic * self.slack_scale ** 2))
@@ -129,7 +135,7 @@ class HorizonQP:
         self._q_const = np.zeros(n)
         self._q_const[self.ix[:N].ravel()] = np.tile(-2.0 * self.Q @ self.x_ref, N)
         self._q_const[self.ix[N]] = -2.0 * self.sigma * self.P_terminal @ self.x_ref
-        self._q_const[self.nw:] = self.slack_weight * self.slack_scale
+        self._q_const[self.slacks] = self.slack_weight * self.slack_scale
 
     def _build_bounds(self):
         m = self.model
@@ -137,7 +143,7 @@ class HorizonQP:
         self.ub = np.full(self.n, np.inf)
         self.lb[self.iu.ravel()] = np.tile(m.u_lb, self.N)
         self.ub[self.iu.ravel()] = np.tile(m.u_ub, self.N)
-        self.lb[self.nw:] = 0.0
+        self.lb[self.slacks] = 0.0
 
     def _build_equality_pattern(self):
         nx, nu, N = self.nx, self.nu, self.N
@@ -149,14 +155,26 @@ class HorizonQP:
         c_A = np.broadcast_to(self.ix[:N][:, None, :], (N, nx, nx)).ravel()
         r_B = ((j + 1) * nx + a + 0 * np.arange(nu)[None, None, :]).ravel()
         c_B = np.broadcast_to(self.iu[:, None, :], (N, nx, nu)).ravel()
-        rows = np.concatenate([r_id, r_A, r_B])
-        cols = np.concatenate([c_id, c_A, c_B])
-        self.m_eq = (N + 1) * nx
+        r_w = c_w = r_L = c_L = v_L = np.zeros(0, dtype=np.int64)
+        self._b_w = np.zeros(0)
+        if self.i_w.size:  # w - L' x_N = -L' x_ref
+            r_w = (N + 1) * nx + np.arange(nx)
+            c_w = self.i_w
+            r_L = np.repeat(r_w, nx)
+            c_L = np.tile(self.ix[N], nx)
+            v_L = -self.L_terminal_t.ravel()
+            self._b_w = -self.L_terminal_t @ self.x_ref
+        rows = np.concatenate([r_id, r_A, r_B, r_w, r_L])
+        cols = np.concatenate([c_id, c_A, c_B, c_w, c_L])
+        self.m_eq = (N + 1) * nx + self.i_w.size
         self._eq_indices, self._eq_indptr, self._eq_perm = _csc_pattern(rows, cols, (self.m_eq, self.n))
         self._eq_vals = np.empty(rows.size)
         self._eq_vals[:r_id.size] = 1.0
+        nconst = r_id.size + r_A.size + r_B.size
+        self._eq_vals[nconst:nconst + r_w.size] = 1.0
+        self._eq_vals[nconst + r_w.size:] = v_L
         self._eq_slice_A = slice(r_id.size, r_id.size + r_A.size)
-        self._eq_slice_B = slice(r_id.size + r_A.size, rows.size)
+        self._eq_slice_B = slice(r_id.size + r_A.size, nconst)
 
     def _build_inequality_pattern(self):
         nx, nu, N, ng = self.nx, self.nu, self.N, self.ng
@@ -200,14 +218,10 @@ class HorizonQP:
         self.cones = []
         if self.beta is None:
             return
-        Lc = np.linalg.cholesky(self.P_terminal)  # P = L L'
-        Lt = Lc.T
-        rows = np.repeat(np.arange(self.nx), self.nx)
-        cols = np.tile(self.ix[self.N], self.nx)
-        F = sp.csc_matrix((Lt.ravel(), (rows, cols)), shape=(self.nx, self.n))
+        F = sp.csc_matrix((np.ones(self.nx), (np.arange(self.nx), self.i_w)), shape=(self.nx, self.n))
         e = np.zeros(self.n)
         e[self.i_sterm] = self.slack_scale
-        self.cones.append(SecondOrderCone(F=F, f=-Lt @ self.x_ref, e=e, d=float(np.sqrt(self.beta))))
+        self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
 
     # ------------------------------------------------------------------ per-step values
     def assemble(self, x0, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref=None) -> ConicQP:
@@ -221,7 +235,7 @@ class HorizonQP:
         ev[self._eq_slice_A] = -A.reshape(-1)
         ev[self._eq_slice_B] = -B.reshape(-1)
         Aeq = sp.csc_matrix((ev[self._eq_perm], self._eq_indices, self._eq_indptr), shape=(self.m_eq, self.n))
-        beq = np.concatenate([x0, c.reshape(-1)])
+        beq = np.concatenate([x0, c.reshape(-1), self._b_w])
 
         iv = self._in_vals
         iv[self._in_slice_Gx] = Gx.reshape(-1)
@@ -237,7 +251,7 @@ class HorizonQP:
 
     def unpack(self, z: np.ndarray):
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""
-        return z[self.ix], z[self.iu], self.slack_scale * z[self.nw:]
+        return z[self.ix], z[self.iu], self.slack_scale * z[self.slacks]
 
     def pack(self, X: np.ndarray, U: np.ndarray, slacks: np.ndarray | None = None) -> np.ndarray:
         """Inverse of :meth:`unpack` (slacks default 0), e.g. to build a warm start."""
@@ -245,5 +259,7 @@ class HorizonQP:
         z[self.ix] = X
         z[self.iu] = U
         if slacks is not None:
-            z[self.nw:] = np.asarray(slacks, float) / self.slack_scale
+            z[self.slacks] = np.asarray(slacks, float) / self.slack_scale
+        if self.i_w.size:
+            z[self.i_w] = self.L_terminal_t @ (X[-1] - self.x_ref)
         return z

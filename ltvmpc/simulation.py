@@ -194,6 +194,7 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
     plant_model = UAMPipeModel(p.with_mass(scenario.mass_factor), ts=scenario.ts, no_slip_margin=0.0)
     plant = Plant(plant_model, lambda t: wind.force(t).reshape(-1, 1), substeps=scenario.substeps)
     meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),
+            "backend": getattr(controller, "solver_name", type(controller).__name__),
             "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),
             "beta": getattr(controller, "beta", None), **scenario.as_dict(), **(metadata or {})}
     return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], scenario.duration,

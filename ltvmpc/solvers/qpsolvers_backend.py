@@ -27,11 +27,13 @@ DEFAULT_SETTINGS: dict[str, dict] = {
     "quadprog": {},
 }
 
-#: Settings tried in turn when a solve does not converge (recorded as ``info["retries"]``). OSQP's ADMM can
-#: stall on the degenerate first steps where the terminal ellipse is just reachable; no single setting
-#: converges on all of them, these two in turn did on every stalled step of the paper's scenarios.
+#: Settings tried in turn when a solve does not converge (recorded as ``info["retries"]``). On cold first
+#: steps of this QP family OSQP's adaptive rho can drift to ~0.8 and freeze the primal residual (no progress
+#: in 200k iterations); a fixed small rho converges there but fails elsewhere. No single setting converged
+#: on every first-step QP of the paper's scenarios (tests/test_solvers.py); this chain did.
 RETRY_SETTINGS: dict[str, list[dict]] = {
-    "osqp": [{"scaling": 0}, {"rho": 10.0}],
+    "osqp": [{"adaptive_rho": False, "rho": 0.01}, {"adaptive_rho": False, "rho": 0.03}, {"scaling": 0},
+             {"rho": 10.0}],
 }
 
 #: Solvers that need dense matrices through qpsolvers.

@@ -1,0 +1,135 @@
+"""Command-line interface: ``ltvmpc simulate`` and ``ltvmpc solvers``.
+
+Run ``ltvmpc --help`` or ``ltvmpc <command> --help`` for the options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .exceptions import LTVMPCError
+
+
+def _add_simulate(sub):
+    p = sub.add_parser(
+        "simulate", help="closed-loop simulation of the paper's UAM-on-a-pipe case",
+        description="Simulate the UAM balancing on a pipe under wind (case 1) or wind + 10%% mass error + "
+                    "sensor noise (case 2), controlled by LTV-MPC with the chosen solver. Writes a PNG plot, "
+                    "a per-step CSV log and a JSON summary, and prints the summary.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--solver", default="clarabel", help="solver backend name (see `ltvmpc solvers`)")
+    p.add_argument("--case", type=int, choices=(1, 2), default=1,
+                   help="1: wind only; 2: wind + plant mass 1.1x nominal + measurement noise")
+    p.add_argument("--horizon", "-N", type=int, default=7, help="prediction horizon N (stages)")
+    p.add_argument("--ts", type=float, default=0.02, help="sample time Ts (s)")
+    p.add_argument("--theta0", type=float, default=25.0, help="initial tilt (deg), within [-30, 30]")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated time (s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random wind and the measurement noise")
+    p.add_argument("--wind-knowledge", choices=("preview", "hold"), default="preview",
+                   help="preview: exact future wind force over the horizon; hold: current force held")
+    p.add_argument("--sigma", type=float, default=1.0,
+                   help="terminal cost scale (the paper's 0.15 stalls the loop, see README 'Model notes')")
+    p.add_argument("--beta", type=float, default=1.1, help="terminal ellipse level x'Px <= beta")
+    p.add_argument("--mass-factor", type=float, default=None,
+                   help="plant mass / nominal (default: 1.0 in case 1, 1.1 in case 2)")
+    p.add_argument("--noise-std", type=float, default=None,
+                   help="measurement noise std, rad and rad/s (default: 0 in case 1, 1e-4 in case 2)")
+    p.add_argument("--polygon-facets", type=int, default=16,
+                   help="facets of the inscribed polygon replacing the ellipse for QP-only solvers")
+    p.add_argument("--iterations", type=int, default=1,
+                   help="relinearisations per step (1 = real-time iteration)")
+    p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")
+    p.add_argument("--csv", type=Path, help="per-step CSV log path (default: <out>/case<C>_<solver>.csv)")
+    p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/case<C>_<solver>.json)")
+    p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
+                   help="folder for the outputs not given a path explicitly")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def _cmd_simulate(args) -> int:
+    from .simulation import run_uam, uam_controller, uam_scenario
+    scenario = uam_scenario(case=args.case, theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
+                            wind_knowledge=args.wind_knowledge, ts=args.ts, mass_factor=args.mass_factor,
+                            noise_std=args.noise_std)
+    ctrl = uam_controller(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
+                          sigma=args.sigma, beta=args.beta, polygon_facets=args.polygon_facets,
+                          iterations=args.iterations)
+    res = run_uam(ctrl, scenario, progress=not args.no_progress,
+                  metadata={"solver": args.solver, "backend": ctrl.solver_name})
+    stem = f"case{args.case}_{args.solver.replace(':', '-')}"
+    paths = {"plot": args.plot or args.out / f"{stem}.png", "csv": args.csv or args.out / f"{stem}.csv",
+             "json": args.json or args.out / f"{stem}.json"}
+    res.plot(paths["plot"])
+    res.save_csv(paths["csv"])
+    res.save_json(paths["json"])
+    s = res.summary()
+    settle = "never" if s["settling_time_s"] is None else f"{s['settling_time_s']:.2f} s"
+    print(f"ltvmpc simulate: case {s['case']}, solver {s['solver']}, N = {s['horizon']}, Ts = {s['ts']} s, "
+          f"theta0 = {s['theta0_deg']} deg, {s['duration']} s")
+    print(f"  final tilt (max |theta|, last 1 s): {s['final_tilt_deg']:.4g} deg")
+    print(f"  settling time (|theta| < 0.3 deg):  {settle}")
+    print(f"  max margin violation (<= 0 ok):     {s['max_margin_violation']:.4g}")
+    print(f"  solver failures (fallback steps):   {s['solver_failures']} of {s['steps']}")
+    print(f"  step time median / p99 / max:       {s['step_time_ms']['median']:.3f} / "
+          f"{s['step_time_ms']['p99']:.3f} / {s['step_time_ms']['max']:.3f} ms (Ts = {1e3 * s['ts']:g} ms)")
+    print(f"  wrote {paths['plot']}, {paths['csv']}, {paths['json']}")
+    return 0
+
+
+def _add_solvers(sub):
+    p = sub.add_parser("solvers", help="list installed solver backends",
+                       description="List the solver names accepted by --solver on this machine, which API "
+                                   "path each uses, and whether it takes cones natively, warm-starts and "
+                                   "keeps its factorisation between steps.")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(func=_cmd_solvers)
+
+
+def _cmd_solvers(args) -> int:
+    from .solvers import backend_infos
+    infos = backend_infos()
+    if args.json:
+        print(json.dumps([i.__dict__ for i in infos], indent=2))
+        return 0
+    yn = {True: "yes", False: "no"}
+    w = max(len(i.name) for i in infos)
+    print(f"{'name':<{w}}  {'path':<9}  cones  warm  persistent  description")
+    for i in infos:
+        print(f"{i.name:<{w}}  {i.path:<9}  {yn[i.native_cones]:<5}  {yn[i.warm_start]:<4}  "
+              f"{yn[i.persistent]:<10}  {i.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ltvmpc`` argument parser."""
+    from . import __version__
+    parser = argparse.ArgumentParser(
+        prog="ltvmpc", description="Fast LTV-MPC of constrained nonlinear systems with swappable QP solvers. "
+                                   "Flagship case: a wheeled aerial manipulator balancing on a pipe in wind.")
+    parser.add_argument("--version", action="version", version=f"ltvmpc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_simulate(sub)
+    _add_solvers(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``ltvmpc`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except LTVMPCError as exc:
+        print(f"ltvmpc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

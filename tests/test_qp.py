@@ -1,0 +1,156 @@
+"""Sparse fixed-pattern QP assembly against a slow dense reference; inscribed polygon of the ellipse."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from conftest import CASE1_Q, CASE1_R, step_qp
+from ltvmpc import LTVMPC, UAMPipeModel
+from ltvmpc.qp import SecondOrderCone, inner_polytope_rows
+
+
+def dense_reference(ctrl, x0, Xbar, Ubar, D):
+    """Same QP built stage by stage with dense matrices and explicit loops (no shared code with HorizonQP)."""
+    m, L = ctrl.model, ctrl.qp
+    nx, nu, N, ng = m.nx, m.nu, ctrl.N, m.ng
+    n = L.n
+    ix = lambda j: [j * (nx + nu) + i for i in range(nx)]
+    iu = lambda j: [j * (nx + nu) + nx + i for i in range(nu)]
+    alpha = L.slack_scale
+    P = np.zeros((n, n))
+    q = np.zeros(n)
+    for j in range(N):
+        P[np.ix_(ix(j), ix(j))] = 2 * ctrl.Q
+        P[np.ix_(iu(j), iu(j))] = 2 * ctrl.R
+    P[np.ix_(ix(N), ix(N))] = 2 * ctrl.sigma * ctrl.P
+    for k in range(L.nw, n - nx):
+        P[k, k] = L.slack_quadratic * alpha ** 2
+        q[k] = ctrl.slack_weight * alpha
+    Aeq = np.zeros(((N + 2) * nx, n))
+    beq = np.zeros((N + 2) * nx)
+    Aeq[:nx, ix(0)] = np.eye(nx)
+    beq[:nx] = x0
+    # terminal auxiliary w = L' x_N (last nx variables), with P = L L'
+    w = list(range(n - nx, n))
+    Aeq[(N + 1) * nx:, w] = np.eye(nx)
+    Aeq[(N + 1) * nx:, ix(N)] = -np.linalg.cholesky(ctrl.P).T
+    G_rows, h_rows = [], []
+    soft = list(np.flatnonzero(m.soft_constraints))
+    slack = L.nw
+    path_slack = {}
+    for j in range(N):
+        A, B, c = m.linearize(Xbar[j], Ubar[j], D[j])
+        r = slice((j + 1) * nx, (j + 2) * nx)
+        Aeq[r, ix(j + 1)] = np.eye(nx)
+        Aeq[r, ix(j)] = -A
+        Aeq[r, iu(j)] = -B
+        beq[r] = c
+        for rr in soft:
+            path_slack[(j, rr)] = slack
+            slack += 1
+    state_slack = {}
+    for j in range(1, N + 1):
+        for i in range(nx):
+            if np.isfinite(m.x_lb[i]) or np.isfinite(m.x_ub[i]):
+                state_slack[(j, i)] = slack
+                slack += 1
+    for j in range(N):
+        g, Gx, Gu = m.constraint_jacobians(Xbar[j], Ubar[j], D[j])
+        for rr in range(ng):
+            row = np.zeros(n)
+            row[ix(j)] = Gx[rr]
+            row[iu(j)] = Gu[rr]
+            if rr in soft:
+                row[path_slack[(j, rr)]] = -alpha
+            G_rows.append(row)
+            h_rows.append(-g[rr] + Gx[rr] @ Xbar[j] + Gu[rr] @ Ubar[j])
+    for j in range(1, N + 1):
+        for i in range(nx):
+            for sign, bound in ((1, m.x_ub[i]), (-1, -m.x_lb[i])):
+                if (j, i) in state_slack and np.isfinite(bound):
+                    row = np.zeros(n)
+                    row[ix(j)[i]] = sign
+                    row[state_slack[(j, i)]] = -alpha
+                    G_rows.append(row)
+                    h_rows.append(bound)
+    lb = np.full(n, -np.inf)
+    ub = np.full(n, np.inf)
+    for j in range(N):
+        lb[iu(j)] = m.u_lb
+        ub[iu(j)] = m.u_ub
+    lb[L.nw:n - nx] = 0
+    return P, q, Aeq, beq, np.array(G_rows), np.array(h_rows), lb, ub
+
+
+def test_sparse_assembly_matches_dense_reference():
+    ctrl = LTVMPC(UAMPipeModel(), 6, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    rng = np.random.default_rng(0)
+    x0 = np.array([0.3, -0.2])
+    Xbar = np.vstack([x0, rng.uniform(-0.4, 0.4, (5, 2))])
+    Ubar = rng.uniform(-0.8, 0.8, (6, 3))
+    D = rng.uniform(0, 6, (6, 1))
+    m = ctrl.model
+    A, B, c = m.linearize_batch(Xbar, Ubar, D)
+    g, Gx, Gu = m.constraint_jacobians_batch(Xbar, Ubar, D)
+    qp = ctrl.qp.assemble(x0, A, B, c, g, Gx, Gu, Xbar, Ubar)
+    P, q, Aeq, beq, G, h, lb, ub = dense_reference(ctrl, x0, Xbar, Ubar, D)
+    for got, want in ((qp.P, P), (qp.A, Aeq), (qp.G, G)):
+        np.testing.assert_allclose(got.toarray(), want, atol=1e-12)
+    for got, want in ((qp.q, q), (qp.b, beq), (qp.h, h), (qp.lb, lb), (qp.ub, ub)):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    # the terminal cone on a point satisfying w = L' x_N: ||L' x_N|| <= sqrt(beta) + s_term
+    cone = qp.cones[0]
+    z = rng.normal(size=qp.n)
+    xN = z[ctrl.qp.ix[-1]]
+    z[ctrl.qp.i_w] = np.linalg.cholesky(ctrl.P).T @ xN
+    assert np.isclose(np.linalg.norm(cone.F @ z + cone.f), np.sqrt(xN @ ctrl.P @ xN))
+    assert np.isclose(cone.e @ z + cone.d, np.sqrt(ctrl.beta) + ctrl.qp.slack_scale * z[ctrl.qp.i_sterm])
+
+
+def test_pattern_is_fixed_across_steps():
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    D = np.full((7, 1), 2.0)
+    q1 = step_qp(ctrl, [0.4, 0.0], D)
+    q2 = step_qp(ctrl, [0.1, 0.3], D, warm_steps=2)
+    for a, b in ((q1.A, q2.A), (q1.G, q2.G)):
+        np.testing.assert_array_equal(a.indices, b.indices)
+        np.testing.assert_array_equal(a.indptr, b.indptr)
+    assert not np.allclose(q1.G.data, q2.G.data)
+
+
+@pytest.mark.parametrize("facets", [3, 8, 16, 64])
+def test_polygon_is_inside_the_ellipse(facets):
+    """Every point satisfying the polygon rows satisfies the cone (inner approximation), and the polygon's
+    vertices touch the circle, so the reported error is the true radial gap."""
+    rng = np.random.default_rng(facets)
+    Pm = np.array([[21.5, 3.35], [3.35, 0.80]])
+    Lt = np.linalg.cholesky(Pm).T
+    beta = 1.1
+    # variables z = [x (2), s (1)]: || Lt x || <= sqrt(beta) + s
+    cone = SecondOrderCone(F=sp.csc_matrix(np.hstack([Lt, np.zeros((2, 1))])), f=np.zeros(2),
+                           e=np.array([0, 0, 1.0]), d=np.sqrt(beta))
+    G, h, err = inner_polytope_rows(cone, facets)
+    assert np.isclose(err, 1 - np.cos(np.pi / facets))
+    Z = np.column_stack([rng.uniform(-0.5, 0.5, 20000), rng.uniform(-3, 3, 20000), rng.uniform(0, 0.5, 20000)])
+    inside_poly = np.all(Z @ G.T.toarray() <= h + 1e-12, axis=1)
+    assert inside_poly.sum() > 1000
+    cone_res = np.array([cone.residual(z) for z in Z[inside_poly]])
+    assert cone_res.max() <= 1e-12
+    # points on the shrunken circle of radius (1 - err) r are all inside the polygon
+    ang = np.linspace(0, 2 * np.pi, 721)
+    r = (1 - err) * np.sqrt(beta) * (1 - 1e-9)
+    W = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
+    X = np.linalg.solve(Lt, W.T).T
+    Zc = np.column_stack([X, np.zeros(ang.size)])
+    assert np.all(Zc @ G.T.toarray() <= h + 1e-12)
+
+
+def test_hypercube_is_inside_a_higher_dimensional_cone():
+    rng = np.random.default_rng(5)
+    cone = SecondOrderCone(F=sp.csc_matrix(np.hstack([np.eye(4), np.zeros((4, 1))])), f=np.zeros(4),
+                           e=np.array([0, 0, 0, 0, 1.0]), d=1.0)
+    G, h, err = inner_polytope_rows(cone)
+    Z = np.column_stack([rng.uniform(-1, 1, (5000, 4)), np.zeros(5000)])
+    inside = np.all(Z @ G.T.toarray() <= h + 1e-12, axis=1)
+    assert inside.any() and all(cone.residual(z) <= 1e-12 for z in Z[inside])
+    assert np.isclose(err, 0.5)

@@ -1,0 +1,74 @@
+"""Every required solver against the others on the same QP; registry behaviour."""
+
+import numpy as np
+import pytest
+
+from conftest import CASE1_Q, CASE1_R, REQUIRED_SOLVERS, step_qp
+from ltvmpc import LTVMPC, SolverNotFoundError, UAMPipeModel, available_backends, get_backend
+from ltvmpc.solvers import backend_infos
+
+QP_ONLY = ("qpsolvers:osqp", "qpsolvers:clarabel", "qpsolvers:piqp", "qpsolvers:proxqp")
+
+
+def qps():
+    """QPs of the paper's scenario: first step (terminal ellipse unreachable, slack active), a step in the
+    transient, and one near the equilibrium."""
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    D = np.full((7, 1), 2.86)
+    out = [step_qp(ctrl, [np.deg2rad(25), 0.0], D)]
+    ctrl.reset()
+    out.append(step_qp(ctrl, [np.deg2rad(12), -0.5], D, warm_steps=3))
+    ctrl.reset()
+    out.append(step_qp(ctrl, [np.deg2rad(0.5), 0.01], D, warm_steps=3))
+    return ctrl, out
+
+
+@pytest.mark.parametrize("which", [0, 1, 2])
+def test_required_solvers_agree_on_the_same_qp(which):
+    ctrl, problems = qps()
+    qp = problems[which]
+    first = {}
+    for name in QP_ONLY:
+        sol = get_backend(name).solve(qp)
+        assert sol.ok, (name, sol.status)
+        first[name] = sol.z[ctrl.qp.iu[0]]
+    ref = first["qpsolvers:piqp"]
+    for name, u in first.items():
+        np.testing.assert_allclose(u, ref, atol=1e-5, rtol=0, err_msg=name)
+
+
+def test_native_conic_clarabel_matches_polygon_within_approximation():
+    ctrl, problems = qps()
+    for qp in problems:
+        exact = get_backend("clarabel").solve(qp)
+        poly = get_backend("qpsolvers:clarabel", polygon_facets=256).solve(qp)
+        assert exact.ok and poly.ok
+        assert qp.violation(exact.z) < 1e-6
+        # a 256-gon is within 8e-5 of the ellipse: the first inputs are close, not identical
+        np.testing.assert_allclose(exact.z[ctrl.qp.iu[0]], poly.z[ctrl.qp.iu[0]], atol=2e-2)
+
+
+def test_polygon_solution_is_feasible_for_the_true_ellipse():
+    ctrl, problems = qps()
+    for qp in problems:
+        sol = get_backend("qpsolvers:piqp", polygon_facets=8).solve(qp)
+        assert sol.ok and qp.cones[0].residual(sol.z) <= 1e-7  # inner approximation: never overstated
+
+
+def test_required_solvers_are_installed_and_plain_names_resolve():
+    names = available_backends()
+    for s in REQUIRED_SOLVERS:
+        assert s in names
+    assert get_backend("clarabel").native_cones
+    assert get_backend("proxsuite").name == "qpsolvers:proxqp"
+    infos = {i.name: i for i in backend_infos()}
+    assert infos["clarabel"].path == "native" and infos["qpsolvers:osqp"].path == "qpsolvers"
+
+
+def test_unknown_solver_lists_installed_ones():
+    with pytest.raises(SolverNotFoundError) as exc:
+        get_backend("gurobi-but-misspelled")
+    msg = str(exc.value)
+    assert "gurobi-but-misspelled" in msg and "osqp" in msg and "piqp" in msg
+    with pytest.raises(SolverNotFoundError):
+        LTVMPC(UAMPipeModel(), solver="nope")

@@ -7,6 +7,8 @@ settings to override them.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import qpsolvers
 
@@ -60,14 +62,16 @@ class QpsolversBackend(Backend):
         if self.solver in _DENSE_ONLY:
             problem = qpsolvers.Problem(*(m.toarray() if hasattr(m, "toarray") else m for m in (
                 problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub)))
-        sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals, **self.options)
-        retries = 0
-        for extra in (RETRY_SETTINGS.get(self.solver, []) if not sol.found else []):
-            retries += 1
-            sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals,
-                                          **{**self.options, **extra})
-            if sol.found:
-                break
+        with warnings.catch_warnings():  # a non-converged solve is reported through the status instead
+            warnings.simplefilter("ignore")
+            sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals, **self.options)
+            retries = 0
+            for extra in (RETRY_SETTINGS.get(self.solver, []) if not sol.found else []):
+                retries += 1
+                sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals,
+                                              **{**self.options, **extra})
+                if sol.found:
+                    break
         status = "optimal" if sol.found else "failed"
         if not sol.found and self.solver == "proxqp" and sol.x is not None:
             # With primal_infeasibility_solving, ProxQP labels some feasible QPs "closest primal feasible";

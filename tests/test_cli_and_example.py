@@ -1,0 +1,55 @@
+"""The CLI writes what it promises; the interface closes the loop on a second, user-written model."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ltvmpc.cli import main
+
+SUMMARY_KEYS = {"solver", "case", "horizon", "ts", "theta0_deg", "duration", "final_tilt_deg",
+                "settling_time_s", "max_margin_violation", "solver_failures", "step_time_ms", "solve_time_ms"}
+
+
+def test_simulate_writes_plot_csv_and_json(tmp_path, capsys):
+    out = tmp_path / "o"
+    code = main(["simulate", "--solver", "piqp", "--case", "2", "--duration", "1.0", "--no-progress",
+                 "--plot", str(tmp_path / "c2.png"), "--json", str(tmp_path / "c2.json"), "--out", str(out)])
+    assert code == 0
+    s = json.loads((tmp_path / "c2.json").read_text())
+    assert SUMMARY_KEYS <= set(s)
+    assert s["solver"] == "piqp" and s["case"] == 2 and s["horizon"] == 7 and s["theta0_deg"] == 25.0
+    for k in ("step_time_ms", "solve_time_ms"):
+        assert set(s[k]) == {"median", "p99", "max"} and s[k]["median"] > 0
+    png = (tmp_path / "c2.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20000
+    rows = (out / "case2_piqp.csv").read_text().splitlines()
+    assert len(rows) == 51 and rows[0].startswith("t,theta,theta_deg,theta_dot")
+    assert "final tilt" in capsys.readouterr().out
+
+
+def test_solvers_command_lists_required_backends(capsys):
+    assert main(["solvers", "--json"]) == 0
+    names = {row["name"] for row in json.loads(capsys.readouterr().out)}
+    assert {"osqp", "clarabel", "piqp", "proxsuite"} <= names
+
+
+def test_help_reads_like_a_cli(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for flag in ("--solver", "--case", "--horizon", "--ts", "--theta0", "--duration", "--seed",
+                 "--wind-knowledge", "--plot", "--csv", "--json"):
+        assert flag in out
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "piqp"])
+def test_cartpole_example_closes_the_loop(solver):
+    import cartpole
+    res = cartpole.run(solver, phi0=0.3, duration=6.0)
+    assert abs(res.x[-1, 2]) < 2e-3 and abs(res.x[-1, 0]) < 1e-2
+    assert all(not f for f in res.fallback)
+    model = cartpole.CartPole()
+    e = res.u[:, 0] + model.k * res.x[:-1, 1]
+    assert np.all(np.abs(e) <= model.force_max + 1e-6)  # hard motor rows held on the true plant

@@ -1,0 +1,85 @@
+"""Soft constraints are exact; solver faults never reach the plant."""
+
+import numpy as np
+import pytest
+
+from conftest import CASE1_Q, CASE1_R, step_qp
+from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+from ltvmpc.solvers.faults import FaultInjectingBackend
+from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+
+
+def hard_version(qp, ctrl):
+    """Same QP with every slack forced to zero (the hard problem)."""
+    import copy
+    hard = copy.copy(qp)
+    hard.ub = qp.ub.copy()
+    hard.ub[ctrl.qp.slacks] = 0.0
+    return hard
+
+
+def test_slacks_are_zero_and_solution_unchanged_when_hard_problem_is_feasible():
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    qp = step_qp(ctrl, [np.deg2rad(5), 0.0], np.full((7, 1), 2.86))
+    soft = get_backend("clarabel").solve(qp)
+    hard = get_backend("clarabel").solve(hard_version(qp, ctrl))
+    assert soft.ok and hard.ok
+    _, _, S = ctrl.qp.unpack(soft.z)
+    assert S.max() < 1e-7
+    np.testing.assert_allclose(soft.z[:ctrl.qp.nw], hard.z[:ctrl.qp.nw], atol=1e-6)
+
+
+def test_soft_problem_solves_where_hard_terminal_set_is_unreachable():
+    """theta0 = 25 deg: the ellipse cannot be reached in 7 steps (spec); the hard QP is infeasible."""
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    qp = step_qp(ctrl, [np.deg2rad(25), 0.0], np.zeros((7, 1)))
+    hard = get_backend("clarabel").solve(hard_version(qp, ctrl))
+    soft = get_backend("clarabel").solve(qp)
+    assert not hard.ok
+    assert soft.ok
+    _, U, S = ctrl.qp.unpack(soft.z)
+    assert S[-1] > 1e-3  # terminal slack in use
+    xN = soft.z[ctrl.qp.ix[-1]]
+    assert xN @ ctrl.P @ xN > ctrl.beta
+
+
+@pytest.mark.parametrize("mode", ["fail", "nan", "raise", "corrupt"])
+def test_injected_faults_never_apply_unsafe_inputs(mode):
+    ctrl = uam_controller(2, solver="piqp")
+    ctrl.backend = FaultInjectingBackend(get_backend("piqp"), mode=mode, rate=0.2, seed=1)
+    res = run_uam(ctrl, uam_scenario(2))
+    model = UAMPipeModel(no_slip_margin=0.0)
+    assert np.isfinite(res.u).all()
+    assert np.all(res.u >= model.u_lb - 1e-12) and np.all(res.u <= model.u_ub + 1e-12)
+    # wheel torques within the no-slip bound at the state the controller measured
+    b = model.no_slip_bound(res.y, res.d)
+    assert np.all(np.abs(res.u[:, 1:]) <= b[:, None] + 1e-9)
+    n_fb = sum(bool(f) for f in res.fallback)
+    assert n_fb == ctrl.backend.injected > 50
+    assert res.summary()["solver_failures"] == n_fb
+    assert res.final_tilt_deg() < 0.3
+
+
+def test_corrupt_solution_with_lying_status_is_clipped_by_the_controller():
+    """The backend's own feasibility check is bypassed: the controller's hard-row check must still keep
+    every applied input inside the input box and the no-slip cone at the measured state."""
+    ctrl = uam_controller(2, solver="piqp")
+    ctrl.backend = FaultInjectingBackend(get_backend("piqp"), mode="corrupt", rate=0.2, seed=2,
+                                         bypass_checks=True)
+    res = run_uam(ctrl, uam_scenario(2))
+    model = UAMPipeModel(no_slip_margin=0.0)
+    b = model.no_slip_bound(res.y, res.d)
+    assert np.isfinite(res.u).all()
+    assert np.all(np.abs(res.u[:, 0]) <= 10.0)
+    assert np.all(np.abs(res.u[:, 1:]) <= b[:, None] + 1e-9)
+    n_fb = sum(bool(f) for f in res.fallback)
+    assert 0 < n_fb <= ctrl.backend.injected  # caught where the scaled input broke a hard row
+
+
+def test_fallback_before_any_plan_uses_clipped_lqr():
+    ctrl = uam_controller(1, solver="piqp")
+    ctrl.backend = FaultInjectingBackend(get_backend("piqp"), mode="fail", rate=1.0)
+    plan = ctrl.step([np.deg2rad(25), 0.0], np.full(1, 2.0))
+    assert plan.fallback.startswith("LQR law")
+    assert np.all(np.abs(plan.u[1:]) <= UAMPipeModel().no_slip_bound(np.array([np.deg2rad(25), 0]), np.array([2.0])))
+    assert -10 <= plan.u[0] <= 10

@@ -71,7 +71,93 @@ class Plan:
         return not self.fallback
 
 
-class LTVMPC:
+class ControllerBase:
+    """What every controller in ltvmpc shares: weights, terminal ingredients, disturbance handling, the hard
+    check of the applied input and the safe fallback. Subclasses implement :meth:`step`.
+
+    Attributes: ``model``, ``N`` (horizon), ``Q``, ``R``, ``P``, ``K`` (LQR gain), ``sigma``, ``beta``,
+    ``slack_weight``, ``slack_quadratic``.
+    """
+
+    def _setup_common(self, model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic):
+        self.model = model
+        nx, nu = model.nx, model.nu
+        self.N = positive_int(horizon, "horizon")
+        self.Q = as_weight(np.eye(nx) if Q is None else Q, "Q", nx, definite=False)
+        self.R = as_weight(np.eye(nu) if R is None else R, "R", nu, definite=True)
+        self.sigma = positive(sigma, "sigma", strict=False)
+        self.beta = None if beta is None else positive(beta, "beta")
+        self.slack_weight = positive(slack_weight, "slack_weight")
+        self.slack_quadratic = positive(slack_quadratic, "slack_quadratic", strict=False)
+        P_lqr, K = lqr_terminal(model, self.Q, self.R)
+        self.K = K
+        self.P = P_lqr if P is None else as_weight(P, "P", nx, definite=self.beta is not None)
+        self._plan: Plan | None = None
+
+    @property
+    def horizon(self) -> int:
+        """Prediction horizon N."""
+        return self.N
+
+    def reset(self) -> None:
+        """Forget the previous plan (the next step starts from ``x`` held, ``u = 0``)."""
+        self._plan = None
+
+    def step(self, x, d=None) -> Plan:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def disturbance_stack(self, d) -> np.ndarray:
+        """Disturbance over the horizon as ``(N, nd)`` from ``None`` (zeros), ``(nd,)`` (held) or ``(N, nd)``."""
+        nd, N = self.model.nd, self.N
+        if d is None:
+            return np.zeros((N, nd))
+        D = np.asarray(d, float)
+        if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
+            D = np.tile(D.reshape(1, nd), (N, 1))
+        if D.shape != (N, nd):
+            raise ShapeError(f"disturbance must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
+        if not np.isfinite(D).all():
+            raise ConfigurationError(f"disturbance must be finite, got {D.tolist()}")
+        return D
+
+    def _hard_rows(self, x, u, d):
+        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
+        m = self.model
+        g, _, Gu = m.constraint_jacobians(x, u, d)
+        hard = ~m.soft_constraints
+        return Gu[hard], (Gu[hard] @ u - g[hard])
+
+    def _checked_input(self, x, u0, d) -> np.ndarray | None:
+        """``u0`` projected within tolerance onto the hard constraints, or None if it violates them."""
+        m = self.model
+        if not np.isfinite(u0).all() or np.any(u0 < m.u_lb - HARD_TOL) or np.any(u0 > m.u_ub + HARD_TOL):
+            return None
+        Gu, h = self._hard_rows(x, u0, d)
+        if Gu.shape[0] and np.any(Gu @ u0 - h > HARD_TOL):
+            return None
+        return project_input(u0, m.u_lb, m.u_ub, Gu, h)
+
+    def _fallback(self, x, D, status, it) -> Plan:
+        m, N = self.model, self.N
+        if self._plan is not None:
+            U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
+            cause = "shifted previous plan"
+        else:
+            U = np.tile(-self.K @ x, (N, 1))
+            cause = "LQR law"
+        Gu, h = self._hard_rows(x, U[0], D[0])
+        u0 = project_input(U[0], m.u_lb, m.u_ub, Gu, h)
+        U[0] = u0
+        X = np.empty((N + 1, m.nx))
+        X[0] = x
+        for j in range(N):
+            X[j + 1] = m.step(X[j], U[j], D[j])
+        if not np.isfinite(X).all():
+            X = np.tile(x, (N + 1, 1))
+        return Plan(u=u0, X=X, U=U, status=status, fallback=f"{cause} ({status})", iterations=it)
+
+
+class LTVMPC(ControllerBase):
     """Linear-time-varying MPC on a sparse conic QP with a swappable solver backend.
 
     Parameters
@@ -111,20 +197,9 @@ class LTVMPC:
                  P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
                  polygon_facets: int = 16,
                  iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None):
-        self.model = model
-        nx, nu = model.nx, model.nu
-        self.N = positive_int(horizon, "horizon")
-        self.Q = as_weight(np.eye(nx) if Q is None else Q, "Q", nx, definite=False)
-        self.R = as_weight(np.eye(nu) if R is None else R, "R", nu, definite=True)
-        self.sigma = positive(sigma, "sigma", strict=False)
-        self.beta = None if beta is None else positive(beta, "beta")
-        self.slack_weight = positive(slack_weight, "slack_weight")
-        self.slack_quadratic = positive(slack_quadratic, "slack_quadratic", strict=False)
+        self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
         self.iterations = positive_int(iterations, "iterations")
         self.tol = positive(tol, "tol")
-        P_lqr, K = lqr_terminal(model, self.Q, self.R)
-        self.K = K
-        self.P = P_lqr if P is None else as_weight(P, "P", nx, definite=self.beta is not None)
         if isinstance(solver, Backend):
             self.backend = solver
         elif isinstance(solver, str):
@@ -133,12 +208,6 @@ class LTVMPC:
             raise ConfigurationError(f"solver must be a backend name or a Backend, got {type(solver).__name__}")
         self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
                             slack_quadratic=self.slack_quadratic)
-        self._plan: Plan | None = None
-
-    @property
-    def horizon(self) -> int:
-        """Prediction horizon N."""
-        return self.N
 
     @property
     def solver_name(self) -> str:
@@ -149,21 +218,6 @@ class LTVMPC:
         """Forget the previous plan (the next step linearises around ``x`` held, ``u = 0``)."""
         self._plan = None
         self.backend.reset()
-
-    # ------------------------------------------------------------------------------------------------
-    def disturbance_stack(self, d) -> np.ndarray:
-        """Disturbance over the horizon as ``(N, nd)`` from ``None`` (zeros), ``(nd,)`` (held) or ``(N, nd)``."""
-        nd, N = self.model.nd, self.N
-        if d is None:
-            return np.zeros((N, nd))
-        D = np.asarray(d, float)
-        if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
-            D = np.tile(D.reshape(1, nd), (N, 1))
-        if D.shape != (N, nd):
-            raise ShapeError(f"disturbance must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
-        if not np.isfinite(D).all():
-            raise ConfigurationError(f"disturbance must be finite, got {D.tolist()}")
-        return D
 
     def _trajectory(self, x: np.ndarray):
         N, nu = self.N, self.model.nu
@@ -187,6 +241,7 @@ class LTVMPC:
         Xbar, Ubar, Xwarm = self._trajectory(x)
         t_lin = t_asm = t_sol = 0.0
         sol = None
+        good = None  # (solution, qp, iteration) of the last successful iteration
         it = 0
         warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
         for it in range(1, self.iterations + 1):
@@ -203,6 +258,7 @@ class LTVMPC:
             t_sol += t3 - t2
             if not sol.ok:
                 break
+            good = (sol, qp, it)
             X, U, S = self.qp.unpack(sol.z)
             change = float(np.max(np.abs(U - Ubar))) if it > 1 else np.inf
             Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
@@ -210,7 +266,7 @@ class LTVMPC:
             if change < self.tol:
                 break
         times = {"linearize": t_lin, "assemble": t_asm, "solve": t_sol}
-        plan = self._accept(x, D, sol, qp, it) if sol is not None and sol.ok else None
+        plan = self._accept(x, D, *good) if good is not None else None
         if plan is None:
             plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it)
         plan.times = times
@@ -218,42 +274,10 @@ class LTVMPC:
         self._plan = plan
         return plan
 
-    # ------------------------------------------------------------------------------------------------
-    def _hard_rows(self, x, u, d):
-        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
-        m = self.model
-        g, _, Gu = m.constraint_jacobians(x, u, d)
-        hard = ~m.soft_constraints
-        return Gu[hard], (Gu[hard] @ u - g[hard])
-
     def _accept(self, x, D, sol, qp, it) -> Plan | None:
         X, U, S = self.qp.unpack(sol.z)
-        m = self.model
-        u0 = U[0]
-        if np.any(u0 < m.u_lb - HARD_TOL) or np.any(u0 > m.u_ub + HARD_TOL):
+        u0 = self._checked_input(x, U[0], D[0])
+        if u0 is None:
             return None
-        Gu, h = self._hard_rows(x, u0, D[0])
-        if Gu.shape[0] and np.any(Gu @ u0 - h > HARD_TOL):
-            return None
-        u0 = project_input(u0, m.u_lb, m.u_ub, Gu, h)
         return Plan(u=u0, X=X, U=U, status=sol.status, slack_max=float(S.max(initial=0.0)),
                     objective=qp.objective(sol.z), iterations=it)
-
-    def _fallback(self, x, D, status, it) -> Plan:
-        m, N = self.model, self.N
-        if self._plan is not None:
-            U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
-            cause = "shifted previous plan"
-        else:
-            U = np.tile(-self.K @ x, (N, 1))
-            cause = "LQR law"
-        Gu, h = self._hard_rows(x, U[0], D[0])
-        u0 = project_input(U[0], m.u_lb, m.u_ub, Gu, h)
-        U[0] = u0
-        X = np.empty((N + 1, m.nx))
-        X[0] = x
-        for j in range(N):
-            X[j + 1] = m.step(X[j], U[j], D[j])
-        if not np.isfinite(X).all():
-            X = np.tile(x, (N + 1, 1))
-        return Plan(u=u0, X=X, U=U, status=status, fallback=f"{cause} ({status})", iterations=it)

@@ -152,6 +152,21 @@ class Model:
             Gu[j] = self._checked(Guj, (ng, self.nu), "dg/du")
         return g, Gx, Gu
 
+    # ----------------------------------------------------------------------------- symbolic (NMPC)
+    def f_symbolic(self, x, u, d, ops):
+        """Continuous dynamics in a symbolic namespace ``ops`` (casadi), for the NMPC reference.
+
+        ``x, u, d`` are indexable symbols; return a list of ``nx`` expressions. Models that want the NMPC
+        reference override this (and :meth:`constraints_symbolic` if they have path constraints).
+        """
+        raise ModelError(f"{type(self).__name__} has no f_symbolic(); the NMPC reference needs it")
+
+    def constraints_symbolic(self, x, u, d, ops):
+        """Path rows ``g <= 0`` in a symbolic namespace (list of ``ng`` expressions); default none."""
+        if self.ng:
+            raise ModelError(f"{type(self).__name__} has path constraints but no constraints_symbolic()")
+        return []
+
     # ----------------------------------------------------------------------------- helpers
     def _checked(self, arr, shape, what: str) -> np.ndarray:
         arr = np.asarray(arr, dtype=float)

@@ -125,18 +125,36 @@ class UAMPipeModel(Model):
             soft_constraints=[True, True, True, False, False, False, False])
 
     # ---------------------------------------------------------------- physics (vectorised over leading axes)
+    def forces(self, th, F_T, tau_2, tau_3, F_D, ops=np):
+        """``(F_t, F_n0, F_n)`` (N) from scalars or arrays; ``ops`` is the math namespace (numpy or casadi).
+
+        The single definition of the contact physics, used by the numeric model and by the NMPC's
+        symbolic one.
+        """
+        p = self.params
+        ft = (p.m * p.g * ops.sin(th) + F_T + (tau_2 + tau_3) * np.cos(p.theta_s) / p.R_w
+              + F_D * ops.cos(p.theta_1 + th))
+        fn0 = p.m * p.g * ops.cos(th) + F_D * ops.sin(p.theta_1 + th)
+        fn = fn0 + (tau_2 - tau_3) * np.sin(p.theta_s) / p.R_w
+        return ft, fn0, fn
+
+    def path_rows(self, th, F_T, tau_2, tau_3, F_D, ops=np):
+        """The 7 path-constraint rows ``g <= 0`` (see the class docstring) as a list, numpy or casadi."""
+        p = self.params
+        ft, fn0, fn = self.forces(th, F_T, tau_2, tau_3, F_D, ops)
+        tg = np.tan(p.gamma_s)
+        k = (1.0 - self.no_slip_margin) * p.mu * p.R_w / (2.0 * np.cos(p.theta_s))
+        return [-fn, ft - tg * fn, -ft - tg * fn, tau_2 - k * fn0, -tau_2 - k * fn0, tau_3 - k * fn0,
+                -tau_3 - k * fn0]
+
     def tangential_force(self, x, u, d):
         """Net tangential force ``F_t = m L theta_ddot`` (N); broadcasts over leading axes."""
-        p = self.params
-        th = x[..., 0]
-        return (p.m * p.g * np.sin(th) + u[..., 0] + (u[..., 1] + u[..., 2]) * np.cos(p.theta_s) / p.R_w
-                + d[..., 0] * np.cos(p.theta_1 + th))
+        return self.forces(x[..., 0], u[..., 0], u[..., 1], u[..., 2], d[..., 0])[0]
 
     def normal_force0(self, x, d):
         """Total normal pressing force ``F_n0`` (N) from gravity and wind."""
-        p = self.params
-        th = x[..., 0]
-        return p.m * p.g * np.cos(th) + d[..., 0] * np.sin(p.theta_1 + th)
+        z = np.zeros_like(x[..., 0])
+        return self.forces(x[..., 0], z, z, z, d[..., 0])[1]
 
     def no_slip_bound(self, x, d):
         """Per-wheel no-slip torque bound ``b = mu R_w F_n0 / (2 cos theta_s)`` (N m)."""
@@ -151,10 +169,8 @@ class UAMPipeModel(Model):
         """
         x, u, d = (np.asarray(a, float) for a in (x, u, d))
         p = self.params
-        fn0 = self.normal_force0(x, d)
-        fn = fn0 + (u[..., 1] - u[..., 2]) * np.sin(p.theta_s) / p.R_w
-        ft = self.tangential_force(x, u, d)
-        b = self.no_slip_bound(x, d)
+        ft, fn0, fn = self.forces(x[..., 0], u[..., 0], u[..., 1], u[..., 2], d[..., 0])
+        b = p.mu * p.R_w * fn0 / (2.0 * np.cos(p.theta_s))
         return np.stack([fn, np.abs(ft) - np.tan(p.gamma_s) * fn,
                          np.abs(u[..., 1]) - b, np.abs(u[..., 2]) - b], axis=-1)
 
@@ -163,6 +179,15 @@ class UAMPipeModel(Model):
         """Largest violation of the four margins, ``max(-g1, g2, g3, g4)`` over the last axis (<= 0 = satisfied)."""
         m = np.asarray(margins, float)
         return np.max(np.stack([-m[..., 0], m[..., 1], m[..., 2], m[..., 3]], axis=-1), axis=-1)
+
+    def f_symbolic(self, x, u, d, ops):
+        """Continuous dynamics for a symbolic namespace ``ops`` (e.g. casadi); ``x, u, d`` indexable."""
+        ft = self.forces(x[0], u[0], u[1], u[2], d[0], ops)[0]
+        return [x[1], ft / (self.params.m * self.params.L)]
+
+    def constraints_symbolic(self, x, u, d, ops):
+        """Path rows ``g <= 0`` for a symbolic namespace ``ops``."""
+        return self.path_rows(x[0], u[0], u[1], u[2], d[0], ops)
 
     def f(self, x, u, d):
         """Continuous dynamics ``[theta_dot, F_t / (m L)]``; broadcasts over leading axes."""
@@ -211,16 +236,11 @@ class UAMPipeModel(Model):
         s, c = np.sin(p.theta_s), np.cos(p.theta_s)
         tg = np.tan(p.gamma_s)
         k = (1.0 - self.no_slip_margin) * p.mu * p.R_w / (2.0 * c)
-        fn0 = self.normal_force0(X, D)
         dfn0 = -p.m * p.g * np.sin(th) + fd * np.cos(p.theta_1 + th)
-        fn = fn0 + (U[:, 1] - U[:, 2]) * s / p.R_w
-        ft = self.tangential_force(X, U, D)
         dft = p.m * p.g * np.cos(th) - fd * np.sin(p.theta_1 + th)
         dfn_du = np.array([0.0, s / p.R_w, -s / p.R_w])
         dft_du = np.array([1.0, c / p.R_w, c / p.R_w])
-
-        g = np.stack([-fn, ft - tg * fn, -ft - tg * fn,
-                      U[:, 1] - k * fn0, -U[:, 1] - k * fn0, U[:, 2] - k * fn0, -U[:, 2] - k * fn0], axis=1)
+        g = np.stack(self.path_rows(th, U[:, 0], U[:, 1], U[:, 2], fd), axis=1)
         Gx = np.zeros((n, 7, 2))
         Gx[:, 0, 0] = -dfn0
         Gx[:, 1, 0] = dft - tg * dfn0

@@ -1,0 +1,170 @@
+"""Full nonlinear MPC reference: the same optimal control problem as :class:`~ltvmpc.LTVMPC`, solved by
+IPOPT through CasADi with exact derivatives.
+
+Nonlinear Euler prediction model, nonlinear path constraints (no-slip cones hard, support cone soft), soft
+tilt bounds and soft terminal ellipse with the *same* slack penalty as the QP (``slack_weight * s +
+slack_quadratic * s^2 / 2``), the same weights, terminal cost and wind forecast. The NLP solver is built
+once per controller (``casadi.nlpsol``) and warm-started from the shifted previous solution.
+
+An IPOPT run that does not end in ``Solve_Succeeded`` is never applied: the step is reported with IPOPT's
+status and the same safe fallback as the LTV controller is used.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .controller import ControllerBase, Plan
+from .exceptions import ConfigurationError
+from .validation import as_vector, positive, positive_int
+
+
+class NMPC(ControllerBase):
+    """Nonlinear MPC reference with the :class:`~ltvmpc.LTVMPC` interface (``step``, ``reset``, ``horizon``).
+
+    Parameters
+    ----------
+    model : Model
+        Must implement ``f_symbolic`` (and ``constraints_symbolic`` if it has path constraints).
+    horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic
+        As for :class:`~ltvmpc.LTVMPC`.
+    tol : float
+        IPOPT tolerance (default 1e-8).
+    max_iter : int
+        IPOPT iteration limit per step.
+    ipopt_options : dict, optional
+        Extra IPOPT options (``{"max_cpu_time": 0.02}`` ...).
+    """
+
+    solver_name = "nmpc:ipopt"
+
+    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 1.0, beta: float | None = 1.1,
+                 P=None, slack_weight: float = 1e3, slack_quadratic: float = 1.0, tol: float = 1e-8,
+                 max_iter: int = 500, ipopt_options: dict | None = None):
+        try:
+            import casadi as ca
+        except ImportError as exc:  # pragma: no cover - casadi is a dependency
+            raise ConfigurationError("the NMPC reference needs casadi (pip install casadi)") from exc
+        self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
+        self.tol = positive(tol, "tol")
+        self.max_iter = positive_int(max_iter, "max_iter")
+        self._ca = ca
+        self._build(dict(ipopt_options or {}))
+
+    # ---------------------------------------------------------------------------------------------------
+    def _build(self, extra_opts: dict) -> None:
+        ca, m, N = self._ca, self.model, self.N
+        nx, nu, nd = m.nx, m.nu, m.nd
+        soft = np.flatnonzero(m.soft_constraints)
+        hard = np.flatnonzero(~m.soft_constraints)
+        bounded = np.flatnonzero(np.isfinite(m.x_lb) | np.isfinite(m.x_ub))
+        X = ca.SX.sym("X", nx, N + 1)
+        U = ca.SX.sym("U", nu, N)
+        Sp = ca.SX.sym("Sp", soft.size, N)
+        Ss = ca.SX.sym("Ss", bounded.size, N)
+        St = ca.SX.sym("St", 1 if self.beta is not None else 0)
+        x0 = ca.SX.sym("x0", nx)
+        D = ca.SX.sym("D", nd, N)
+        Q, R, Pt = (ca.DM(a) for a in (self.Q, self.R, self.P))
+        cost = 0
+        g, lbg, ubg = [X[:, 0] - x0], [np.zeros(nx)], [np.zeros(nx)]
+        for j in range(N):
+            xj, uj, dj = X[:, j], U[:, j], D[:, j]
+            cost += ca.bilin(Q, xj, xj) + ca.bilin(R, uj, uj)
+            fj = ca.vertcat(*m.f_symbolic(xj, uj, dj, ca))
+            g.append(X[:, j + 1] - (xj + m.ts * fj))
+            lbg.append(np.zeros(nx))
+            ubg.append(np.zeros(nx))
+            if m.ng:
+                rows = m.constraints_symbolic(xj, uj, dj, ca)
+                for k, r in enumerate(soft):
+                    g.append(rows[r] - Sp[k, j])
+                for r in hard:
+                    g.append(rows[r])
+                lbg.append(np.full(m.ng, -np.inf))
+                ubg.append(np.zeros(m.ng))
+            for k, i in enumerate(bounded):
+                for sign, bound in ((1.0, m.x_ub[i]), (-1.0, -m.x_lb[i])):
+                    if np.isfinite(bound):
+                        g.append(sign * X[i, j + 1] - Ss[k, j])
+                        lbg.append(np.array([-np.inf]))
+                        ubg.append(np.array([bound]))
+        xN = X[:, N]
+        cost += self.sigma * ca.bilin(Pt, xN, xN)
+        if self.beta is not None:
+            w = ca.DM(np.linalg.cholesky(self.P).T) @ xN
+            g.append(ca.dot(w, w) - (np.sqrt(self.beta) + St[0]) ** 2)
+            lbg.append(np.array([-np.inf]))
+            ubg.append(np.array([0.0]))
+        S_all = ca.vertcat(ca.vec(Sp), ca.vec(Ss), St)
+        cost += self.slack_weight * ca.sum1(S_all) + 0.5 * self.slack_quadratic * ca.sumsqr(S_all)
+        wvar = ca.vertcat(ca.vec(X), ca.vec(U), S_all)
+        self._nw_x, self._nw_u, self._ns = nx * (N + 1), nu * N, S_all.shape[0]
+        opts = {"ipopt.tol": self.tol, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": self.max_iter}
+        opts.update({k if k.startswith("ipopt.") or k in ("print_time",) else f"ipopt.{k}": v
+                     for k, v in extra_opts.items()})
+        self._solver = ca.nlpsol("ltvmpc_nmpc", "ipopt", {"x": wvar, "p": ca.vertcat(x0, ca.vec(D)),
+                                                           "f": cost, "g": ca.vertcat(*g)}, opts)
+        self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
+        lbx = np.full(wvar.shape[0], -np.inf)
+        ubx = np.full(wvar.shape[0], np.inf)
+        iu = slice(self._nw_x, self._nw_x + self._nw_u)
+        lbx[iu] = np.tile(m.u_lb, N)
+        ubx[iu] = np.tile(m.u_ub, N)
+        lbx[self._nw_x + self._nw_u:] = 0.0
+        self._lbx, self._ubx = lbx, ubx
+        self._last_w = None
+
+    def _unpack(self, wv: np.ndarray):
+        nx, nu, N = self.model.nx, self.model.nu, self.N
+        X = wv[:self._nw_x].reshape(N + 1, nx)
+        U = wv[self._nw_x:self._nw_x + self._nw_u].reshape(N, nu)
+        return X, U, wv[self._nw_x + self._nw_u:]
+
+    def _initial_guess(self, x: np.ndarray) -> np.ndarray:
+        nx, nu, N = self.model.nx, self.model.nu, self.N
+        if self._last_w is None:
+            return np.concatenate([np.tile(x, N + 1), np.zeros(N * nu), np.zeros(self._ns)])
+        X, U, S = self._unpack(self._last_w)
+        Xs = np.vstack([x[None], X[2:], X[-1:]])
+        Us = np.vstack([U[1:], U[-1:]])
+        return np.concatenate([Xs.ravel(), Us.ravel(), S])
+
+    def reset(self) -> None:
+        """Forget the previous plan and warm start."""
+        self._plan = None
+        self._last_w = None
+
+    def step(self, x, d=None) -> Plan:
+        """One NMPC step from measured ``x (nx,)`` with disturbance forecast ``d`` (``(nd,)`` or ``(N, nd)``)."""
+        t0 = time.perf_counter()
+        x = as_vector(x, "state x", self.model.nx)
+        D = self.disturbance_stack(d)
+        p = np.concatenate([x, D.T.ravel()])
+        w0 = self._initial_guess(x)
+        t1 = time.perf_counter()
+        try:
+            res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+            stats = self._solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            wv = np.asarray(res["x"], float).ravel()
+        except Exception as exc:  # IPOPT/CasADi errors must not crash a simulation
+            status, wv, stats = f"error: {exc}", None, {}
+        t2 = time.perf_counter()
+        plan = None
+        if status == "Solve_Succeeded" and wv is not None and np.isfinite(wv).all():
+            X, U, S = self._unpack(wv)
+            u0 = self._checked_input(x, U[0], D[0])
+            if u0 is not None:
+                plan = Plan(u=u0, X=X, U=U, status="optimal", slack_max=float(S.max(initial=0.0)),
+                            objective=float(res["f"]), iterations=int(stats.get("iter_count", 0)))
+                self._last_w = wv
+        if plan is None:
+            plan = self._fallback(x, D, status, int(stats.get("iter_count", 0)) if stats else 0)
+            self._last_w = None
+        plan.times = {"linearize": 0.0, "assemble": t1 - t0, "solve": t2 - t1, "total": time.perf_counter() - t0}
+        self._plan = plan
+        return plan

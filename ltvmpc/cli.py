@@ -80,6 +80,50 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _add_compare(sub):
+    p = sub.add_parser(
+        "compare", help="LTV-MPC against the full NMPC reference (IPOPT) on the identical scenario",
+        description="Run LTV-MPC and the NMPC reference closed loop on the same scenario (same wind, noise "
+                    "and mass draws), and solve the NMPC in shadow on every state the LTV loop visits. "
+                    "Writes a JSON summary (accuracy, cost ratio, step times, speed ratio measured in this "
+                    "run) and a PNG overlaying both trajectories.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--solver", default="clarabel", help="LTV solver backend name (see `ltvmpc solvers`)")
+    p.add_argument("--case", type=int, choices=(1, 2), default=1, help="paper case")
+    p.add_argument("--horizon", "-N", type=int, default=7, help="prediction horizon N (stages)")
+    p.add_argument("--ts", type=float, default=0.02, help="sample time Ts (s)")
+    p.add_argument("--theta0", type=float, default=25.0, help="initial tilt (deg), within [-30, 30]")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated time (s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random wind and the measurement noise")
+    p.add_argument("--wind-knowledge", choices=("preview", "hold"), default="preview", help="wind forecast")
+    p.add_argument("--iterations", type=int, default=1, help="LTV relinearisations per step (1 = RTI)")
+    p.add_argument("--polygon-facets", type=int, default=16, help="ellipse polygon facets for QP-only solvers")
+    p.add_argument("--json", type=Path, default=Path("ltvmpc-out/compare.json"), help="JSON summary path")
+    p.add_argument("--plot", type=Path, default=Path("ltvmpc-out/compare.png"), help="overlay PNG path")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.set_defaults(func=_cmd_compare)
+
+
+def _cmd_compare(args) -> int:
+    from .compare import compare, save_comparison
+    s, ltv, nmpc = compare(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
+                           theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
+                           wind_knowledge=args.wind_knowledge, iterations=args.iterations,
+                           polygon_facets=args.polygon_facets, progress=not args.no_progress)
+    save_comparison(s, ltv, nmpc, args.json, args.plot)
+    print(f"ltvmpc compare: case {s['case']}, LTV solver {s['solver']} ({s['iterations']} iteration(s)) vs NMPC (IPOPT)")
+    print(f"  max |theta_LTV - theta_NMPC|: {s['max_abs_dtheta_deg']:.3g} deg (rms {s['rms_dtheta_deg']:.3g})")
+    print(f"  closed-loop cost ratio LTV/NMPC: {s['cost_ratio']:.8f}")
+    print(f"  first-input rel. error (shadow): median {s['first_input_rel_error']['median']:.3g}, "
+          f"max {s['first_input_rel_error']['max']:.3g}")
+    print(f"  step time median: LTV {s['ltv_step_time_ms']['median']:.3f} ms, NMPC "
+          f"{s['nmpc_step_time_ms']['median']:.3f} ms, speed ratio {s['speed_ratio']:.2f}")
+    print(f"  margins (<= 0 ok): LTV {s['ltv']['max_margin_violation']:.3g}, NMPC {s['nmpc']['max_margin_violation']:.3g}; "
+          f"failures LTV {s['ltv']['solver_failures']}, NMPC {s['nmpc']['solver_failures']}")
+    print(f"  wrote {args.json}, {args.plot}")
+    return 0
+
+
 def _add_solvers(sub):
     p = sub.add_parser("solvers", help="list installed solver backends",
                        description="List the solver names accepted by --solver on this machine, which API "
@@ -113,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"ltvmpc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_simulate(sub)
+    _add_compare(sub)
     _add_solvers(sub)
     return parser
 

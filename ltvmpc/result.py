@@ -46,6 +46,8 @@ class SimulationResult:
     status: list
     fallback: list
     metadata: dict = field(default_factory=dict)
+    u_shadow: np.ndarray | None = None
+    shadow_times: np.ndarray | None = None
 
     @classmethod
     def allocate(cls, model, steps: int, metadata: dict) -> "SimulationResult":

@@ -51,7 +51,7 @@ def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon:
 def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: str = "preview",
              noise_std=0.0, seed: int = 0, margins: Callable | None = None,
              margin_violation: Callable | None = None, metadata: dict | None = None,
-             progress: bool = False) -> SimulationResult:
+             progress: bool = False, shadow=None) -> SimulationResult:
     """Run ``controller`` against ``plant`` from ``x0`` for ``duration`` seconds.
 
     Parameters
@@ -79,6 +79,9 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
         Stored in the result and its JSON summary.
     progress : bool
         Show a tqdm progress bar.
+    shadow : controller, optional
+        Solved on every measurement the loop sees, never applied; its inputs and step times are stored in
+        ``result.u_shadow`` and ``result.shadow_times`` (open-loop comparison on the same states).
     """
     model = controller.model
     ts = model.ts
@@ -94,6 +97,10 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
     rng = np.random.default_rng(seed)
     res = SimulationResult.allocate(model, steps, metadata or {})
     controller.reset()
+    if shadow is not None:
+        shadow.reset()
+        res.u_shadow = np.full_like(res.u, np.nan)
+        res.shadow_times = np.zeros(steps)
     iterator = range(steps)
     if progress:
         from tqdm import tqdm
@@ -104,6 +111,9 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
         y = x + std * rng.standard_normal(nx)
         D = forecast(plant.disturbance, t, controller.horizon, ts, wind_knowledge)
         plan = controller.step(y, D)
+        if shadow is not None:
+            sp = shadow.step(y, D)
+            res.u_shadow[k], res.shadow_times[k] = sp.u, sp.times.get("total", 0.0)
         d_true = plant.d(t)
         res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)
         x = plant.advance(x, plan.u, t, ts)
@@ -165,6 +175,15 @@ def uam_scenario(case: int = 1, theta0_deg: float = 25.0, duration: float = 10.0
                        params=params if params is not None else UAMParams())
 
 
+def _uam_setup(case, ts, Q, R, params, no_slip_margin):
+    from .models import UAMPipeModel
+    if case not in CASE_WEIGHTS:
+        raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
+    w = CASE_WEIGHTS[case]
+    model = UAMPipeModel(params, ts=ts, no_slip_margin=no_slip_margin)
+    return model, (w["Q"] if Q is None else Q), (w["R"] if R is None else R)
+
+
 def uam_controller(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02,
                    sigma: float = 1.0, beta: float | None = 1.1, Q=None, R=None, params=None,
                    no_slip_margin: float = 0.01, **kwargs):
@@ -174,16 +193,20 @@ def uam_controller(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts
     (README, "Model notes"). Extra keyword arguments go to :class:`~ltvmpc.LTVMPC`.
     """
     from .controller import LTVMPC
-    from .models import UAMPipeModel
-    if case not in CASE_WEIGHTS:
-        raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
-    w = CASE_WEIGHTS[case]
-    model = UAMPipeModel(params, ts=ts, no_slip_margin=no_slip_margin)
-    return LTVMPC(model, horizon=horizon, Q=w["Q"] if Q is None else Q, R=w["R"] if R is None else R,
-                  sigma=sigma, beta=beta, solver=solver, **kwargs)
+    model, Q, R = _uam_setup(case, ts, Q, R, params, no_slip_margin)
+    return LTVMPC(model, horizon=horizon, Q=Q, R=R, sigma=sigma, beta=beta, solver=solver, **kwargs)
 
 
-def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata: dict | None = None) -> SimulationResult:
+def uam_nmpc(case: int = 1, horizon: int = 7, ts: float = 0.02, sigma: float = 1.0, beta: float | None = 1.1,
+             Q=None, R=None, params=None, no_slip_margin: float = 0.01, **kwargs):
+    """:class:`~ltvmpc.nmpc.NMPC` reference for the UAM, same problem as :func:`uam_controller`."""
+    from .nmpc import NMPC
+    model, Q, R = _uam_setup(case, ts, Q, R, params, no_slip_margin)
+    return NMPC(model, horizon=horizon, Q=Q, R=R, sigma=sigma, beta=beta, **kwargs)
+
+
+def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata: dict | None = None,
+            shadow=None) -> SimulationResult:
     """Simulate ``controller`` on the UAM ``scenario`` (true plant with the scenario's mass and wind)."""
     from .models import UAMPipeModel
     from .wind import Wind
@@ -200,4 +223,5 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
     return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], scenario.duration,
                     wind_knowledge=scenario.wind_knowledge, noise_std=scenario.noise_std,
                     seed=scenario.seed + 1_000_003, margins=plant_model.margins,
-                    margin_violation=UAMPipeModel.margin_violation, metadata=meta, progress=progress)
+                    margin_violation=UAMPipeModel.margin_violation, metadata=meta, progress=progress,
+                    shadow=shadow)

@@ -1,0 +1,78 @@
+"""LTV-MPC against the full NMPC reference on the identical scenario (same wind, noise and mass draws).
+
+:func:`compare` runs three things:
+
+1. LTV-MPC closed loop, with the NMPC solved in *shadow* on every state the LTV loop visits (never applied),
+   giving the open-loop error of the first input on identical states;
+2. NMPC closed loop on the same scenario;
+3. the metrics below, all measured in this one run.
+
+Metrics: ``max_abs_dtheta_deg`` / ``rms_dtheta_deg`` (closed loop, |theta_LTV - theta_NMPC| over time);
+``cost_ratio`` (closed-loop cost ``sum x'Qx + u'Ru`` of LTV / NMPC); ``first_input_rel_error``
+(``||u_LTV - u_NMPC|| / ||u_NMPC||`` in shadow mode, ``median`` and ``max``; denominator floored at 1e-6);
+``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of each closed loop's controller step);
+``speed_ratio`` (NMPC median / LTV median).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .result import _json_default
+from .simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
+
+
+def _ms(seconds) -> dict:
+    ms = 1e3 * np.asarray(seconds, float)
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+
+
+def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02, theta0_deg: float = 25.0,
+            duration: float = 10.0, seed: int = 0, wind_knowledge: str = "preview", iterations: int = 1,
+            sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False):
+    """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``."""
+    scenario = uam_scenario(case=case, theta0_deg=theta0_deg, duration=duration, seed=seed,
+                            wind_knowledge=wind_knowledge, ts=ts)
+    common = dict(case=case, horizon=horizon, ts=ts, sigma=sigma, beta=beta)
+    ltv = uam_controller(solver=solver, iterations=iterations, polygon_facets=polygon_facets, **common)
+    ltv_res = run_uam(ltv, scenario, progress=progress, shadow=uam_nmpc(**common),
+                      metadata={"solver": solver, "backend": ltv.solver_name})
+    nmpc_res = run_uam(uam_nmpc(**common), scenario, progress=progress, metadata={"solver": "nmpc"})
+    Q, R = CASE_WEIGHTS[case]["Q"], CASE_WEIGHTS[case]["R"]
+    dth = np.rad2deg(np.abs(ltv_res.x[:, 0] - nmpc_res.x[:, 0]))
+    du = np.linalg.norm(ltv_res.u - ltv_res.u_shadow, axis=1)
+    rel = du / np.maximum(np.linalg.norm(ltv_res.u_shadow, axis=1), 1e-6)
+    lt, nt = _ms(ltv_res.times["total"]), _ms(nmpc_res.times["total"])
+    ls, ns = ltv_res.summary(), nmpc_res.summary()
+    summary = {
+        "solver": solver, "backend": ltv.solver_name, "case": case, "horizon": horizon, "ts": ts,
+        "theta0_deg": theta0_deg, "duration": duration, "seed": seed, "wind_knowledge": wind_knowledge,
+        "iterations": iterations,
+        "max_abs_dtheta_deg": float(dth.max()), "rms_dtheta_deg": float(np.sqrt(np.mean(dth ** 2))),
+        "cost_ratio": ltv_res.cost(Q, R) / nmpc_res.cost(Q, R),
+        "first_input_rel_error": {"median": float(np.median(rel)), "max": float(rel.max())},
+        "ltv_step_time_ms": lt, "nmpc_step_time_ms": nt, "speed_ratio": nt["median"] / lt["median"],
+        "ltv": {k: ls[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
+        "nmpc": {k: ns[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
+        "nmpc_shadow_step_time_ms": _ms(ltv_res.shadow_times),
+        "ltv_run_compute_s": float(ltv_res.times["total"].sum()),
+        "nmpc_run_compute_s": float(nmpc_res.times["total"].sum()),
+    }
+    return summary, ltv_res, nmpc_res
+
+
+def save_comparison(summary: dict, ltv_res, nmpc_res, json_path=None, plot_path=None) -> None:
+    """Write the JSON summary and the overlay PNG (LTV and NMPC trajectories on the same axes)."""
+    if json_path:
+        p = Path(json_path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    if plot_path:
+        from .plotting import plot_result
+        plot_result(ltv_res, plot_path, others={"nmpc (IPOPT)": nmpc_res},
+                    title=f"LTV-MPC ({summary['solver']}) vs NMPC reference - case {summary['case']}, "
+                          f"max |dtheta| = {summary['max_abs_dtheta_deg']:.2e} deg, "
+                          f"speed ratio {summary['speed_ratio']:.1f}")

@@ -1,0 +1,62 @@
+"""NMPC reference (IPOPT), the iterated LTV option converging to it, and the LTV-vs-NMPC comparison."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ltvmpc.cli import main
+from ltvmpc.compare import compare
+from ltvmpc.simulation import run_uam, uam_controller, uam_nmpc, uam_scenario
+
+STATE = np.array([np.deg2rad(18.0), -0.6])
+WIND = np.linspace(2.0, 3.5, 7).reshape(7, 1)
+
+
+def rel_err(a, b):
+    return np.linalg.norm(a - b) / np.linalg.norm(b)
+
+
+def test_iterated_ltv_converges_to_the_nmpc_solution():
+    u_nmpc = uam_nmpc(1).step(STATE, WIND).u
+    rti = uam_controller(1, solver="clarabel", iterations=1).step(STATE, WIND)
+    sqp = uam_controller(1, solver="clarabel", iterations=30, tol=1e-11).step(STATE, WIND)
+    assert sqp.ok and sqp.iterations > 1
+    assert rel_err(sqp.u, u_nmpc) <= 1e-5
+    # the cold real-time iteration (linearised at x held, u = 0) is measurably further away
+    assert rel_err(rti.u, u_nmpc) > 10 * rel_err(sqp.u, u_nmpc)
+
+
+def test_nmpc_closed_loop_case1():
+    s = run_uam(uam_nmpc(1), uam_scenario(1)).summary()
+    assert s["final_tilt_deg"] < 0.3 and s["max_margin_violation"] <= 0 and s["solver_failures"] == 0
+
+
+def test_unconverged_ipopt_is_reported_and_never_applied():
+    ctrl = uam_nmpc(1, max_iter=2)
+    res = run_uam(ctrl, uam_scenario(1, duration=1.0))
+    assert res.summary()["solver_failures"] > 0
+    assert any("Maximum_Iterations_Exceeded" in f for f in res.fallback)
+    assert np.isfinite(res.u).all() and np.all(np.abs(res.u[:, 0]) <= 10)
+
+
+def test_compare_meets_the_accuracy_targets_on_case1():
+    s, ltv, nmpc = compare(case=1, solver="clarabel")
+    assert s["max_abs_dtheta_deg"] <= 0.01
+    assert abs(s["cost_ratio"] - 1) <= 0.01
+    assert s["ltv"]["max_margin_violation"] <= 0 and s["nmpc"]["max_margin_violation"] <= 0
+    assert s["first_input_rel_error"]["max"] < 1e-3
+    assert np.isfinite(ltv.u_shadow).all()
+
+
+def test_compare_cli_writes_json_and_overlay(tmp_path):
+    j, p = tmp_path / "c.json", tmp_path / "c.png"
+    assert main(["compare", "--solver", "piqp", "--case", "2", "--duration", "1", "--json", str(j),
+                 "--plot", str(p), "--no-progress"]) == 0
+    s = json.loads(j.read_text())
+    for k in ("solver", "case", "max_abs_dtheta_deg", "rms_dtheta_deg", "cost_ratio", "first_input_rel_error",
+              "ltv_step_time_ms", "nmpc_step_time_ms", "speed_ratio"):
+        assert k in s
+    assert set(s["first_input_rel_error"]) == {"median", "max"}
+    assert set(s["ltv_step_time_ms"]) == {"median", "p99"} and s["speed_ratio"] > 0
+    assert p.read_bytes()[:4] == b"\x89PNG"

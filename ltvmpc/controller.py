@@ -120,19 +120,26 @@ class ControllerBase:
             raise ConfigurationError(f"disturbance must be finite, got {D.tolist()}")
         return D
 
-    def _hard_rows(self, x, u, d):
-        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
-        m = self.model
-        g, _, Gu = m.constraint_jacobians(x, u, d)
-        hard = ~m.soft_constraints
-        return Gu[hard], (Gu[hard] @ u - g[hard])
+    def _hard_rows(self, x, u, d, rows=None):
+        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u).
 
-    def _checked_input(self, x, u0, d) -> np.ndarray | None:
+        ``rows = (g, Gu)`` evaluated at ``(x, ubar)`` may be passed to skip the model call; then
+        ``h = Gu ubar - g`` (exact for rows linear in ``u``).
+        """
+        m = self.model
+        hard = ~m.soft_constraints
+        if rows is None:
+            g, _, Gu = m.constraint_jacobians(x, u, d)
+            return Gu[hard], (Gu[hard] @ u - g[hard])
+        g, Gu, ubar = rows
+        return Gu[hard], (Gu[hard] @ ubar - g[hard])
+
+    def _checked_input(self, x, u0, d, rows=None) -> np.ndarray | None:
         """``u0`` projected within tolerance onto the hard constraints, or None if it violates them."""
         m = self.model
         if not np.isfinite(u0).all() or np.any(u0 < m.u_lb - HARD_TOL) or np.any(u0 > m.u_ub + HARD_TOL):
             return None
-        Gu, h = self._hard_rows(x, u0, d)
+        Gu, h = self._hard_rows(x, u0, d, rows)
         if Gu.shape[0] and np.any(Gu @ u0 - h > HARD_TOL):
             return None
         return project_input(u0, m.u_lb, m.u_ub, Gu, h)
@@ -246,8 +253,7 @@ class LTVMPC(ControllerBase):
         warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
-            A, B, c = self.model.linearize_batch(Xbar, Ubar, D)
-            g, Gx, Gu = self.model.constraint_jacobians_batch(Xbar, Ubar, D)
+            A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
             t1 = time.perf_counter()
             qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar)
             t2 = time.perf_counter()
@@ -258,7 +264,7 @@ class LTVMPC(ControllerBase):
             t_sol += t3 - t2
             if not sol.ok:
                 break
-            good = (sol, qp, it)
+            good = (sol, qp, it, (g[0], Gu[0], Ubar[0]))
             X, U, S = self.qp.unpack(sol.z)
             change = float(np.max(np.abs(U - Ubar))) if it > 1 else np.inf
             Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
@@ -274,10 +280,11 @@ class LTVMPC(ControllerBase):
         self._plan = plan
         return plan
 
-    def _accept(self, x, D, sol, qp, it) -> Plan | None:
+    def _accept(self, x, D, sol, qp, it, rows) -> Plan | None:
         X, U, S = self.qp.unpack(sol.z)
-        u0 = self._checked_input(x, U[0], D[0])
+        u0 = self._checked_input(x, U[0], D[0], rows)
         if u0 is None:
             return None
+        obj = sol.info["objective"] if "objective" in sol.info else qp.objective(sol.z)
         return Plan(u=u0, X=X, U=U, status=sol.status, slack_max=float(S.max(initial=0.0)),
-                    objective=qp.objective(sol.z), iterations=it)
+                    objective=obj, iterations=it)

@@ -234,20 +234,20 @@ class HorizonQP:
         ev = self._eq_vals
         ev[self._eq_slice_A] = -A.reshape(-1)
         ev[self._eq_slice_B] = -B.reshape(-1)
-        Aeq = sp.csc_matrix((ev[self._eq_perm], self._eq_indices, self._eq_indptr), shape=(self.m_eq, self.n))
+        Aeq = (ev[self._eq_perm], self._eq_indices, self._eq_indptr, (self.m_eq, self.n))
         beq = np.concatenate([x0, c.reshape(-1), self._b_w])
 
         iv = self._in_vals
         iv[self._in_slice_Gx] = Gx.reshape(-1)
         iv[self._in_slice_Gu] = Gu.reshape(-1)
-        G = sp.csc_matrix((iv[self._in_perm], self._in_indices, self._in_indptr), shape=(self.m_in, self.n))
+        G = (iv[self._in_perm], self._in_indices, self._in_indptr, (self.m_in, self.n))
         h = self._h.copy()
         h[:self.m_path] = (-g + np.einsum("jri,ji->jr", Gx, Xbar) + np.einsum("jri,ji->jr", Gu, Ubar)).reshape(-1)
 
         q = self._q_const.copy()
         if U_ref is not None:
             q[self.iu.ravel()] = (-2.0 * U_ref @ self.R).reshape(-1)
-        return ConicQP(P=self.P, q=q, A=Aeq, b=beq, G=G, h=h, lb=self.lb, ub=self.ub, cones=self.cones)
+        return ConicQP(self.P, q, Aeq, beq, G, h, self.lb, self.ub, self.cones, structure=self)
 
     def unpack(self, z: np.ndarray):
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""

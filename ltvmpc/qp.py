@@ -41,6 +41,13 @@ class SecondOrderCone:
         """``||F z + f|| - (e' z + d)``: <= 0 inside the cone."""
         return float(np.linalg.norm(self.F @ z + self.f) - (self.e @ z + self.d))
 
+    def polytope(self, facets: int = 16):
+        """Cached :func:`inner_polytope_rows` of this cone (the rows are constant for a constant cone)."""
+        cache = self.__dict__.setdefault("_poly_cache", {})
+        if facets not in cache:
+            cache[facets] = inner_polytope_rows(self, facets)
+        return cache[facets]
+
 
 def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
     """Linear rows ``G z <= h`` of a polytope inscribed in ``cone`` (every point satisfies the cone).
@@ -71,24 +78,75 @@ def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
     return sp.csc_matrix(G), h, error
 
 
-@dataclass
 class ConicQP:
-    """One conic QP in the canonical form of this module (all matrices CSC, ``P`` symmetric full)."""
+    """One conic QP in the canonical form of this module.
 
-    P: sp.csc_matrix
-    q: np.ndarray
-    A: sp.csc_matrix
-    b: np.ndarray
-    G: sp.csc_matrix
-    h: np.ndarray
-    lb: np.ndarray
-    ub: np.ndarray
-    cones: list = field(default_factory=list)
+    ``P`` is a symmetric (full, not triangular) sparse matrix. ``A`` and ``G`` are given either as scipy
+    CSC matrices or as ``(data, indices, indptr, shape)`` CSC parts; parts are materialised as matrices
+    only when :attr:`A` / :attr:`G` is read, so a persistent backend can copy ``A_data``/``G_data`` straight
+    into its solver without any matrix being built. ``structure`` identifies the fixed sparsity pattern
+    (the :class:`~ltvmpc.problem.HorizonQP` that built it; ``None`` if unknown): two QPs with the same
+    non-None structure have identical patterns of ``P``, ``A``, ``G`` and identical cones.
+    """
+
+    def __init__(self, P, q, A, b, G, h, lb, ub, cones=None, structure=None):
+        self.P, self.q, self.b, self.h, self.lb, self.ub = P, q, b, h, lb, ub
+        self.cones = list(cones or [])
+        self.structure = structure
+        self._A, self._A_parts = (A, None) if sp.issparse(A) else (None, A)
+        self._G, self._G_parts = (G, None) if sp.issparse(G) else (None, G)
+
+    @staticmethod
+    def _materialise(parts):
+        data, indices, indptr, shape = parts
+        return sp.csc_matrix((data, indices, indptr), shape=shape)
+
+    @property
+    def A(self) -> sp.csc_matrix:
+        """Equality matrix (CSC)."""
+        if self._A is None:
+            self._A = self._materialise(self._A_parts)
+        return self._A
+
+    @A.setter
+    def A(self, value):
+        self._A, self._A_parts = value, None
+
+    @property
+    def G(self) -> sp.csc_matrix:
+        """Inequality matrix (CSC)."""
+        if self._G is None:
+            self._G = self._materialise(self._G_parts)
+        return self._G
+
+    @G.setter
+    def G(self, value):
+        self._G, self._G_parts = value, None
+
+    @property
+    def A_data(self) -> np.ndarray:
+        """CSC data of ``A`` in its fixed pattern order."""
+        return self._A.data if self._A is not None else self._A_parts[0]
+
+    @property
+    def G_data(self) -> np.ndarray:
+        """CSC data of ``G`` in its fixed pattern order."""
+        return self._G.data if self._G is not None else self._G_parts[0]
 
     @property
     def n(self) -> int:
         """Number of decision variables."""
         return self.q.size
+
+    @property
+    def m_eq(self) -> int:
+        """Number of equality rows."""
+        return self.b.size
+
+    @property
+    def m_in(self) -> int:
+        """Number of linear inequality rows (cones excluded)."""
+        return self.h.size
 
     def objective(self, z: np.ndarray) -> float:
         """``1/2 z' P z + q' z``."""
@@ -100,7 +158,7 @@ class ConicQP:
             return self.G, self.h, 0.0
         Gs, hs, errs = [self.G], [self.h], []
         for cone in self.cones:
-            Gc, hc, err = inner_polytope_rows(cone, facets)
+            Gc, hc, err = cone.polytope(facets)
             Gs.append(Gc)
             hs.append(hc)
             errs.append(err)
@@ -118,3 +176,7 @@ class ConicQP:
              np.max(self.lb - z, initial=0.0), np.max(z - self.ub, initial=0.0)]
         v += [max(c.residual(z), 0.0) for c in self.cones]
         return float(max(v))
+
+    def copy(self) -> "ConicQP":
+        """Shallow copy (arrays shared) that can be modified field by field."""
+        return ConicQP(self.P, self.q, self.A, self.b, self.G, self.h, self.lb, self.ub, self.cones, None)

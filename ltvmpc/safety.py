@@ -14,7 +14,7 @@ def project_input(u: np.ndarray, lb: np.ndarray, ub: np.ndarray, Gu: np.ndarray 
                   h: np.ndarray | None = None, iterations: int = 200, tol: float = 1e-12) -> np.ndarray:
     """Nearest point to ``u`` of ``{lb <= u <= ub, Gu u <= h}`` (Dykstra); shapes ``(nu,)``, ``(m, nu)``, ``(m,)``."""
     u = np.clip(np.nan_to_num(np.asarray(u, float)), lb, ub)
-    if Gu is None or Gu.shape[0] == 0 or np.all(Gu @ u <= h + tol):
+    if Gu is None or Gu.shape[0] == 0 or (Gu @ u - h).max() <= tol:
         return u
     sets = [("box", None)] + [("half", i) for i in range(Gu.shape[0])]
     incr = [np.zeros_like(u) for _ in sets]

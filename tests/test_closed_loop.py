@@ -59,3 +59,16 @@ def test_paper_sigma_stalls_far_from_upright():
     """Documented finding: with the DARE P, the paper's sigma = 0.15 lets the loop stall near 11 deg."""
     s = run_uam(uam_controller(1, solver="piqp", sigma=0.15), uam_scenario(1)).summary()
     assert s["final_tilt_deg"] > 5.0
+
+
+@pytest.mark.parametrize("native,generic", [("osqp", "qpsolvers:osqp"), ("piqp", "qpsolvers:piqp"),
+                                            ("proxsuite", "qpsolvers:proxqp"), ("clarabel", "qpsolvers:clarabel")])
+def test_persistent_and_generic_paths_give_the_same_closed_loop_summary(native, generic):
+    a = run_uam(uam_controller(2, solver=native), uam_scenario(2)).summary()
+    b = run_uam(uam_controller(2, solver=generic), uam_scenario(2)).summary()
+    # clarabel native takes the exact ellipse, qpsolvers:clarabel the 16-gon: same end state, same counts
+    tol = 1e-3 if native == "clarabel" else 1e-6
+    assert abs(a["final_tilt_deg"] - b["final_tilt_deg"]) < tol
+    assert a["solver_failures"] == b["solver_failures"] == 0
+    assert a["settling_time_s"] == pytest.approx(b["settling_time_s"], abs=0.021)
+    assert a["max_margin_violation"] == pytest.approx(b["max_margin_violation"], abs=1e-6)

@@ -102,3 +102,17 @@ def test_finite_difference_fallback_for_user_model():
     A, B, c = m.linearize(np.array([0.3, 0.1]), np.array([0.2]), np.zeros(0))
     np.testing.assert_allclose(A, [[1, 0.01], [0.01 * 9.81 * np.cos(0.3), 1]], atol=1e-8)
     np.testing.assert_allclose(B, [[0], [0.01]], atol=1e-8)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 9), st.integers(0, 2 ** 31 - 1))
+def test_fused_linearisation_equals_the_separate_calls(n, seed):
+    m = UAMPipeModel(no_slip_margin=0.02)
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-0.6, 0.6, (n, 2))
+    U = rng.uniform(-1, 1, (n, 3))
+    D = rng.uniform(0, 8, (n, 1))
+    fused = m.linearize_all(X, U, D)
+    separate = Model.linearize_all(m, X, U, D)
+    for a, b in zip(fused, separate):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

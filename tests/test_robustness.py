@@ -11,8 +11,7 @@ from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
 
 def hard_version(qp, ctrl):
     """Same QP with every slack forced to zero (the hard problem)."""
-    import copy
-    hard = copy.copy(qp)
+    hard = qp.copy()
     hard.ub = qp.ub.copy()
     hard.ub[ctrl.qp.slacks] = 0.0
     return hard

@@ -60,7 +60,10 @@ def test_required_solvers_are_installed_and_plain_names_resolve():
     for s in REQUIRED_SOLVERS:
         assert s in names
     assert get_backend("clarabel").native_cones
-    assert get_backend("proxsuite").name == "qpsolvers:proxqp"
+    for native in ("osqp", "piqp", "proxsuite", "clarabel"):
+        b = get_backend(native)
+        assert b.name == native and b.path == "native" and b.persistent
+    assert get_backend("daqp").name == "qpsolvers:daqp"  # no native backend: the qpsolvers path
     infos = {i.name: i for i in backend_infos()}
     assert infos["clarabel"].path == "native" and infos["qpsolvers:osqp"].path == "qpsolvers"
 
@@ -72,3 +75,40 @@ def test_unknown_solver_lists_installed_ones():
     assert "gurobi-but-misspelled" in msg and "osqp" in msg and "piqp" in msg
     with pytest.raises(SolverNotFoundError):
         LTVMPC(UAMPipeModel(), solver="nope")
+
+
+NATIVE_VS_GENERIC = [("osqp", "qpsolvers:osqp"), ("piqp", "qpsolvers:piqp"), ("proxsuite", "qpsolvers:proxqp")]
+
+
+@pytest.mark.parametrize("native,generic", NATIVE_VS_GENERIC)
+def test_persistent_backend_gives_the_generic_plan_on_the_same_qps(native, generic):
+    """One persistent instance solves the QPs in turn (set up once, then updated in place)."""
+    ctrl, problems = qps()
+    nb = get_backend(native)
+    for qp in problems + problems[::-1]:
+        a, b = nb.solve(qp), get_backend(generic).solve(qp)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], b.z[ctrl.qp.iu[0]], atol=1e-6, rtol=0)
+    assert nb.setups == 1
+
+
+def test_persistent_clarabel_matches_a_fresh_solver():
+    from ltvmpc.solvers.clarabel_backend import ClarabelConicBackend
+    ctrl, problems = qps()
+    persistent = ClarabelConicBackend()
+    for qp in problems:
+        fresh = ClarabelConicBackend().solve(qp)
+        kept = persistent.solve(qp)
+        assert fresh.ok and kept.ok
+        np.testing.assert_allclose(kept.z, fresh.z, atol=1e-7)
+    assert persistent.setups == 1
+
+
+def test_persistent_backend_sets_up_again_for_a_new_structure():
+    ctrl, problems = qps()
+    other = LTVMPC(UAMPipeModel(), 9, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    qp9 = step_qp(other, [0.2, 0.0], np.full((9, 1), 2.0))
+    b = get_backend("piqp")
+    assert b.solve(problems[0]).ok and b.solve(qp9).ok and b.solve(problems[1]).ok
+    assert b.setups == 3
+    np.testing.assert_allclose(b.solve(qp9).z, get_backend("qpsolvers:piqp").solve(qp9).z, atol=1e-6)

@@ -152,6 +152,16 @@ class Model:
             Gu[j] = self._checked(Guj, (ng, self.nu), "dg/du")
         return g, Gx, Gu
 
+    def linearize_all(self, X: np.ndarray, U: np.ndarray, D: np.ndarray):
+        """Everything the LTV controller needs per step in one call:
+        ``(A, B, c, g, Gx, Gu)`` of :meth:`linearize_batch` and :meth:`constraint_jacobians_batch`.
+
+        Models may override it to share work between the two (the UAM model does).
+        """
+        A, B, c = self.linearize_batch(X, U, D)
+        g, Gx, Gu = self.constraint_jacobians_batch(X, U, D)
+        return A, B, c, g, Gx, Gu
+
     # ----------------------------------------------------------------------------- symbolic (NMPC)
     def f_symbolic(self, x, u, d, ops):
         """Continuous dynamics in a symbolic namespace ``ops`` (casadi), for the NMPC reference.

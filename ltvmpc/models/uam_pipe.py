@@ -215,6 +215,57 @@ class UAMPipeModel(Model):
         c = X + self.ts * self.f(X, U, D) - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
         return A, B, c
 
+    def _fused_constants(self):
+        """Constant matrices of :meth:`linearize_all` (computed once)."""
+        if getattr(self, "_fc", None) is None:
+            p = self.params
+            s, c = np.sin(p.theta_s), np.cos(p.theta_s)
+            tg = np.tan(p.gamma_s)
+            k = (1.0 - self.no_slip_margin) * p.mu * p.R_w / (2.0 * c)
+            # rows g = [ft, fn, fn0, tau2, tau3] @ M
+            M = np.zeros((5, 7))
+            M[0, 1], M[0, 2] = 1.0, -1.0
+            M[1, 0], M[1, 1], M[1, 2] = -1.0, -tg, -tg
+            M[2, 3:] = -k
+            M[3, 3], M[3, 4], M[4, 5], M[4, 6] = 1.0, -1.0, 1.0, -1.0
+            dft_du = np.array([1.0, c / p.R_w, c / p.R_w])
+            dfn_du = np.array([0.0, s / p.R_w, -s / p.R_w])
+            Gu = np.stack([dft_du, dfn_du, np.zeros(3), [0, 1.0, 0], [0, 0, 1.0]]).T @ M  # (3, 7)
+            B = np.zeros((2, 3))
+            B[1] = self.ts * dft_du / (p.m * p.L)
+            self._fc = {"M": M, "Mx": M[:3], "Gu": np.ascontiguousarray(Gu.T), "B": B,
+                        "ct1": np.cos(p.theta_1), "st1": np.sin(p.theta_1), "s": s, "c": c}
+        return self._fc
+
+    def linearize_all(self, X, U, D):
+        """Fused :meth:`linearize_batch` + :meth:`constraint_jacobians_batch` (trig evaluated once)."""
+        p, fc = self.params, self._fused_constants()
+        n = X.shape[0]
+        th, fd = X[:, 0], D[:, 0]
+        sn, cs = np.sin(th), np.cos(th)
+        s1 = fc["st1"] * cs + fc["ct1"] * sn          # sin(theta_1 + theta)
+        c1 = fc["ct1"] * cs - fc["st1"] * sn          # cos(theta_1 + theta)
+        mg = p.m * p.g
+        grav = mg * sn + fd * c1                      # F_t without the inputs
+        fn0 = mg * cs + fd * s1
+        dft = mg * cs - fd * s1                       # d F_t / d theta
+        dfn0 = fd * c1 - mg * sn                      # d F_n0 / d theta
+        ft = grav + U[:, 0] + (U[:, 1] + U[:, 2]) * (fc["c"] / p.R_w)
+        fn = fn0 + (U[:, 1] - U[:, 2]) * (fc["s"] / p.R_w)
+        g = np.column_stack([ft, fn, fn0, U[:, 1], U[:, 2]]) @ fc["M"]
+        Gx = np.zeros((n, 7, 2))
+        Gx[:, :, 0] = np.column_stack([dft, dfn0, dfn0]) @ fc["Mx"]
+        A = np.zeros((n, 2, 2))
+        A[:, 0, 0] = A[:, 1, 1] = 1.0
+        A[:, 0, 1] = self.ts
+        k = self.ts / (p.m * p.L)
+        A[:, 1, 0] = k * dft
+        c = np.zeros((n, 2))
+        c[:, 1] = k * (grav - dft * th)
+        B = np.broadcast_to(fc["B"], (n, 2, 3))
+        Gu = np.broadcast_to(fc["Gu"], (n, 7, 3))
+        return A, B, c, g, Gx, Gu
+
     def linearize(self, x, u, d):
         A, B, c = self.linearize_batch(np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(d))
         return A[0], B[0], c[0]

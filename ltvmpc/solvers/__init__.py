@@ -2,10 +2,11 @@
 
 Names:
 
-* ``clarabel`` - native Clarabel with exact second-order cones;
+* ``clarabel``, ``osqp``, ``piqp``, ``proxsuite`` - persistent native backends: set up once per QP
+  structure, then updated in place every step (Clarabel with exact second-order cones);
 * ``qpsolvers:<solver>`` - every solver qpsolvers finds installed (``qpsolvers.available_solvers``),
-  cones as inscribed polygons;
-* plain aliases ``osqp``, ``piqp``, ``proxsuite``, ``daqp``, ... - the best path installed for that solver.
+  called afresh each step through ``qpsolvers.solve_problem``, cones as inscribed polygons;
+* plain aliases ``daqp``, ``quadprog``, ``scs``, ... - the qpsolvers path of solvers without a native backend.
 
 :func:`get_backend` raises :class:`~ltvmpc.exceptions.SolverNotFoundError` listing the installed names.
 """
@@ -20,7 +21,13 @@ import qpsolvers
 from ..exceptions import SolverNotFoundError
 from .base import Backend, QPSolution
 from .clarabel_backend import ClarabelConicBackend
+from .osqp_backend import OSQPBackend
+from .piqp_backend import PIQPBackend
+from .proxsuite_backend import ProxSuiteBackend
 from .qpsolvers_backend import QpsolversBackend
+
+#: Native persistent backends by name (each imports its solver; all four are dependencies).
+NATIVE = {"clarabel": ClarabelConicBackend, "osqp": OSQPBackend, "piqp": PIQPBackend, "proxsuite": ProxSuiteBackend}
 
 
 @dataclass(frozen=True)
@@ -38,12 +45,11 @@ class BackendInfo:
 def _registry() -> dict[str, tuple[Callable[..., Backend], str | None]]:
     """name -> (factory, alias target or None). Only installed solvers are listed."""
     reg: dict[str, tuple[Callable[..., Backend], str | None]] = {}
-    reg["clarabel"] = (ClarabelConicBackend, None)
+    for name, cls in NATIVE.items():
+        reg[name] = (cls, None)
     for s in qpsolvers.available_solvers:
         reg[f"qpsolvers:{s}"] = ((lambda s=s: (lambda **kw: QpsolversBackend(s, **kw)))(), None)
-    aliases = {s: f"qpsolvers:{s}" for s in qpsolvers.available_solvers if s not in reg}
-    if "proxqp" in qpsolvers.available_solvers:
-        aliases["proxsuite"] = "qpsolvers:proxqp"
+    aliases = {s: f"qpsolvers:{s}" for s in qpsolvers.available_solvers if s not in reg and s != "proxqp"}
     for alias, target in aliases.items():
         reg[alias] = (reg[target][0], target)
     return reg

@@ -89,7 +89,8 @@ class Backend:
         if sol.status in OK_STATUSES and (sol.z is None or not np.isfinite(sol.z).all()):
             sol.status = "nan"
         elif sol.status in OK_STATUSES:
-            viol = self.violation(qp, sol.z)
+            # a backend whose solver reports the unscaled primal residual may fill info["violation"]
+            viol = sol.info["violation"] if "violation" in sol.info else self.violation(qp, sol.z)
             sol.info["violation"] = viol
             if viol > self.feasibility_tol:
                 sol.status = "infeasible_solution"
@@ -100,7 +101,7 @@ class Backend:
         if self.native_cones:
             return qp.violation(z)
         G, h, _ = qp.linear_part(self.polygon_facets)
-        return max(ConicQP(qp.P, qp.q, qp.A, qp.b, G, h, qp.lb, qp.ub).violation(z), 0.0)
+        return ConicQP(qp.P, qp.q, qp.A, qp.b, G, h, qp.lb, qp.ub).violation(z)
 
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         raise NotImplementedError

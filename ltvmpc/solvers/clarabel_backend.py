@@ -1,8 +1,10 @@
-"""Native Clarabel backend: second-order cones passed as cones (no polygon approximation).
+"""Native Clarabel backend: second-order cones passed as cones (no polygon approximation), persistent.
 
 The QP is written in Clarabel's form ``A z + s = b, s in K`` with
-``K = Zero(m_eq) x Nonneg(m_in + bounds) x SOC(1 + m_1) x ...``; a cone
-``||F z + f|| <= e'z + d`` becomes the rows ``s = [d; f] - [-e'; -F] z``.
+``K = Zero(m_eq) x Nonneg(m_in + bounds) x SOC(1 + m_1) x ...``; a cone ``||F z + f|| <= e'z + d``
+becomes the rows ``s = [d; f] - [-e'; -F] z``. The solver is built once per QP structure (presolve off, so
+the pattern is fixed) and then updated in place with ``update(q=, A=data, b=)``, which Clarabel >= 0.9
+allows; it keeps its symbolic factorisation. Interior point: no warm start.
 """
 
 from __future__ import annotations
@@ -12,29 +14,28 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..qp import ConicQP
-from .base import Backend, QPSolution
+from .base import QPSolution
+from .persistent import PersistentBackend, StackedMatrix, _pattern
 
-DEFAULT_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "verbose": False}
+DEFAULT_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "verbose": False,
+                    "presolve_enable": False}
 
 #: Clarabel statuses accepted as a solution ("AlmostSolved" met the reduced tolerances; the controller
 #: still checks the hard rows of the applied input on the nonlinear model).
 ACCEPTED = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate"}
 
 
-class ClarabelConicBackend(Backend):
+class ClarabelConicBackend(PersistentBackend):
     """Clarabel interior-point solver on the exact conic problem (terminal ellipse as an SOC)."""
 
     name = "clarabel"
     native_cones = True
     warm_start = False
-    persistent = False
-    path = "native"
-    description = "Clarabel native API, second-order cones exact"
+    description = "Clarabel native API, persistent, second-order cones exact"
 
     def __init__(self, polygon_facets: int = 16, **settings):
         super().__init__(polygon_facets=polygon_facets, **settings)
-        self.options = dict(DEFAULT_SETTINGS)
-        self.options.update(settings)
+        self.options = {**DEFAULT_SETTINGS, **settings}
 
     def _settings(self):
         s = clarabel.DefaultSettings()
@@ -42,28 +43,32 @@ class ClarabelConicBackend(Backend):
             setattr(s, k, v)
         return s
 
-    @staticmethod
-    def conic_data(qp: ConicQP):
-        """``(P_upper, q, A, b, cones)`` of ``qp`` in Clarabel's form."""
-        n = qp.n
-        eye = sp.identity(n, format="csr")
-        lo = np.flatnonzero(np.isfinite(qp.lb))
-        hi = np.flatnonzero(np.isfinite(qp.ub))
-        blocks = [qp.A, qp.G, -eye[lo], eye[hi]]
-        rhs = [qp.b, qp.h, -qp.lb[lo], qp.ub[hi]]
-        cones = [clarabel.ZeroConeT(qp.A.shape[0]),
-                 clarabel.NonnegativeConeT(qp.G.shape[0] + lo.size + hi.size)]
+    def _rhs(self, qp: ConicQP) -> np.ndarray:
+        return np.concatenate([qp.b, qp.h, -qp.lb[self._lo], qp.ub[self._hi], self._cone_rhs])
+
+    def _setup(self, qp: ConicQP) -> None:
+        eye = sp.identity(qp.n, format="csr")
+        self._lo = np.flatnonzero(np.isfinite(qp.lb))
+        self._hi = np.flatnonzero(np.isfinite(qp.ub))
+        blocks = [_pattern(qp.A), _pattern(qp.G), sp.csc_matrix(-eye[self._lo]), sp.csc_matrix(eye[self._hi])]
+        cones = [clarabel.ZeroConeT(qp.m_eq), clarabel.NonnegativeConeT(qp.m_in + self._lo.size + self._hi.size)]
+        rhs = []
         for c in qp.cones:
-            blocks.append(sp.vstack([-sp.csr_matrix(c.e.reshape(1, -1)), -c.F]))
+            blocks.append(sp.csc_matrix(sp.vstack([-sp.csr_matrix(c.e.reshape(1, -1)), -c.F])))
             rhs.append(np.concatenate([[c.d], c.f]))
             cones.append(clarabel.SecondOrderConeT(1 + c.dim))
-        A = sp.csc_matrix(sp.vstack(blocks))
-        return sp.triu(qp.P, format="csc"), qp.q, A, np.concatenate(rhs), cones
+        self._cone_rhs = np.concatenate(rhs) if rhs else np.zeros(0)
+        self._stack = StackedMatrix(blocks)
+        self.solver = clarabel.DefaultSolver(sp.triu(qp.P, format="csc"), qp.q, self._stack.matrix(),
+                                             self._rhs(qp), cones, self._settings())
 
-    def _solve(self, qp: ConicQP, initvals) -> QPSolution:
-        P, q, A, b, cones = self.conic_data(qp)
-        solver = clarabel.DefaultSolver(P, q, A, b, cones, self._settings())
-        sol = solver.solve()
+    def _update(self, qp: ConicQP) -> None:
+        self._stack.set_block(0, qp.A_data)
+        self._stack.set_block(1, qp.G_data)
+        self.solver.update(q=qp.q, A=self._stack.data(), b=self._rhs(qp))
+
+    def _run(self, qp: ConicQP, initvals) -> QPSolution:
+        sol = self.solver.solve()
         status = str(sol.status).split(".")[-1]
         ours = ACCEPTED.get(status)
         z = np.asarray(sol.x, float) if ours else None

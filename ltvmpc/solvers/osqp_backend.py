@@ -1,0 +1,75 @@
+"""Persistent native OSQP backend: ``setup`` once, then ``update(q, l, u, Ax)`` and warm start each step.
+
+OSQP's form ``l <= A z <= u``: ``A = [A_eq; G; polygon; I_finite]``. The cones become the inscribed polygon.
+A solve that does not converge is retried with the settings in
+:data:`ltvmpc.solvers.qpsolvers_backend.RETRY_SETTINGS` on a fresh solver (rare; recorded in
+``info["retries"]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .base import QPSolution
+from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, polytope_blocks
+from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
+
+
+class OSQPBackend(PersistentBackend):
+    """OSQP native API, persistent (factorisation structure kept), primal/dual warm start."""
+
+    name = "osqp"
+    warm_start = True
+    description = "OSQP native API, persistent, warm-started (ellipse as inscribed polygon)"
+
+    def __init__(self, polygon_facets: int = 16, **settings):
+        super().__init__(polygon_facets=polygon_facets, **settings)
+        self.options = {**DEFAULT_SETTINGS["osqp"], "warm_starting": True, "verbose": False, **settings}
+
+    def _bounds(self, qp):
+        ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
+        l = np.concatenate([qp.b, ninf, qp.lb[self._fin]])
+        u = np.concatenate([qp.b, qp.h, self._h_poly, qp.ub[self._fin]])
+        return l, u
+
+    def _setup(self, qp):
+        G_poly, self._h_poly = polytope_blocks(qp, self.polygon_facets)
+        box, self._fin = box_rows(qp)
+        blocks = [_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box]
+        self._stack = StackedMatrix(blocks)
+        self._Pu = sp.triu(qp.P, format="csc")
+        l, u = self._bounds(qp)
+        self._args = (self._Pu, qp.q, None, l, u)
+        self.solver = osqp.OSQP()
+        self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=l, u=u, **self.options)
+
+    def _update(self, qp):
+        self._stack.set_block(0, qp.A_data)
+        self._stack.set_block(1, qp.G_data)
+        l, u = self._bounds(qp)
+        self.solver.update(q=qp.q, l=l, u=u, Ax=self._stack.data())
+        self._args = (self._Pu, qp.q, None, l, u)
+
+    def _run(self, qp, initvals):
+        if initvals is not None:
+            self.solver.warm_start(x=initvals)
+        res = self.solver.solve(raise_error=False)
+        retries = 0
+        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            _, q, _, l, u = self._args
+            for extra in RETRY_SETTINGS["osqp"]:
+                retries += 1
+                tmp = osqp.OSQP()
+                tmp.setup(self._Pu, q=q, A=self._stack.matrix(), l=l, u=u, **{**self.options, **extra})
+                res = tmp.solve(raise_error=False)
+                if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED:
+                    break
+        ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        # OSQP's prim_res is ||A z - proj_[l,u](A z)||_inf on the unscaled problem: the row violation itself
+        info = {"retries": retries, "objective": float(res.info.obj_val)}
+        if ok and retries == 0:
+            info["violation"] = float(res.info.prim_res)
+        return QPSolution(np.array(res.x) if ok else None, "optimal" if ok else f"failed ({res.info.status})",
+                          0.0, iterations=int(res.info.iter), info=info)

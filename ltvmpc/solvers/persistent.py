@@ -1,0 +1,128 @@
+"""Shared machinery of the persistent native backends (OSQP, PIQP, ProxSuite, Clarabel).
+
+A persistent backend is set up once for a QP *structure* (see :attr:`ltvmpc.qp.ConicQP.structure`) and then
+only updated in place: new values of ``q``, ``A``, ``b``, ``G``, ``h`` are written into the solver, which
+keeps its symbolic factorisation. :class:`StackedMatrix` maps the QP's fixed-pattern CSC data arrays into
+the solver's own stacked matrix with one NumPy gather, so no sparse matrix is built per step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..qp import ConicQP
+from .base import Backend, QPSolution
+
+
+def _pattern(parts_or_matrix) -> sp.csc_matrix:
+    m = parts_or_matrix if sp.issparse(parts_or_matrix) else ConicQP._materialise(parts_or_matrix)
+    m = sp.csc_matrix(m)
+    m.sort_indices()
+    return m
+
+
+class StackedMatrix:
+    """Vertical stack of CSC blocks with fixed patterns; :meth:`data` returns the stack's CSC data.
+
+    ``blocks`` are CSC matrices (their values are the initial/constant values; a block's pattern may
+    contain explicit zeros). ``data(i, values)`` semantics: pass the new data arrays of the variable blocks
+    in block order through :meth:`set_block`, then read :meth:`data`.
+    """
+
+    def __init__(self, blocks: list):
+        blocks = [sp.csc_matrix(b) for b in blocks]
+        sizes = [b.nnz for b in blocks]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        coded = []
+        for b, off in zip(blocks, self.offsets[:-1]):
+            c = sp.csc_matrix((np.arange(off + 1, off + b.nnz + 1, dtype=float), b.indices, b.indptr), shape=b.shape)
+            coded.append(c)
+        M = sp.csc_matrix(sp.vstack(coded, format="csc"))
+        M.sort_indices()
+        if M.nnz != self.offsets[-1]:
+            raise AssertionError("stacked pattern lost entries")
+        self.perm = M.data.astype(np.int64) - 1
+        self.indices, self.indptr, self.shape = M.indices.copy(), M.indptr.copy(), M.shape
+        self._vals = np.concatenate([b.data for b in blocks]) if blocks else np.zeros(0)
+
+    def set_block(self, i: int, data: np.ndarray) -> None:
+        """Replace the values of block ``i`` (same pattern, CSC order)."""
+        self._vals[self.offsets[i]:self.offsets[i + 1]] = data
+
+    def data(self) -> np.ndarray:
+        """CSC data of the stacked matrix, in its own pattern order."""
+        return self._vals[self.perm]
+
+    def matrix(self) -> sp.csc_matrix:
+        """The stacked matrix with the current values."""
+        return sp.csc_matrix((self.data(), self.indices, self.indptr), shape=self.shape)
+
+
+def polytope_blocks(qp: ConicQP, facets: int):
+    """``(G_poly csc or None, h_poly)`` of all cones of ``qp`` (cached, constant)."""
+    if not qp.cones:
+        return None, np.zeros(0)
+    parts = [c.polytope(facets) for c in qp.cones]
+    return sp.csc_matrix(sp.vstack([p[0] for p in parts])), np.concatenate([p[1] for p in parts])
+
+
+def box_rows(qp: ConicQP):
+    """Identity rows of the finite bounds: ``(I_fin csc, indices)``."""
+    fin = np.flatnonzero(np.isfinite(qp.lb) | np.isfinite(qp.ub))
+    return sp.csc_matrix(sp.identity(qp.n, format="csr")[fin]), fin
+
+
+class PersistentBackend(Backend):
+    """Backend that sets up its solver once per QP structure and updates values in place afterwards."""
+
+    path = "native"
+    persistent = True
+
+    def __init__(self, polygon_facets: int = 16, **settings):
+        super().__init__(polygon_facets=polygon_facets, **settings)
+        self._structure = None
+        self._P = None
+        self.setups = 0
+
+    def reset(self) -> None:
+        self._structure = None
+
+    def _solve(self, qp: ConicQP, initvals) -> QPSolution:
+        if qp.structure is None or qp.structure is not self._structure or qp.P is not self._P:
+            self._setup(qp)
+            self._setup_checker(qp)
+            self._structure, self._P = qp.structure, qp.P
+            self.setups += 1
+        else:
+            self._update(qp)
+        return self._run(qp, initvals)
+
+    def _setup_checker(self, qp: ConicQP) -> None:
+        """Rows ``[A; G; polygon]`` (polygon only for QP-only backends) for the fast feasibility check."""
+        G_poly, self._chk_h_poly = (None, np.zeros(0)) if self.native_cones else polytope_blocks(qp, self.polygon_facets)
+        self._chk = StackedMatrix([_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
+
+    def violation(self, qp: ConicQP, z: np.ndarray) -> float:
+        """Largest row violation of ``z`` (same value as the generic check, without building the QP's matrices)."""
+        if self._structure is not qp.structure:
+            return super().violation(qp, z)
+        self._chk.set_block(0, qp.A_data)
+        self._chk.set_block(1, qp.G_data)
+        r = sp.csc_matrix((self._chk.data(), self._chk.indices, self._chk.indptr), shape=self._chk.shape) @ z
+        me = qp.m_eq
+        v = max(np.abs(r[:me] - qp.b).max(initial=0.0),
+                np.max(r[me:] - np.concatenate([qp.h, self._chk_h_poly]), initial=0.0),
+                np.max(qp.lb - z, initial=0.0), np.max(z - qp.ub, initial=0.0))
+        if self.native_cones:
+            v = max([v] + [c.residual(z) for c in qp.cones])
+        return float(v)
+
+    def _setup(self, qp: ConicQP) -> None:
+        raise NotImplementedError
+
+    def _update(self, qp: ConicQP) -> None:
+        raise NotImplementedError
+
+    def _run(self, qp: ConicQP, initvals) -> QPSolution:
+        raise NotImplementedError

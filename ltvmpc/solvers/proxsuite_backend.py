@@ -1,0 +1,66 @@
+"""Persistent native ProxSuite (ProxQP, sparse) backend: ``init`` once, ``update`` and warm start each step.
+
+ProxQP's form: ``A z = b``, ``l <= C z <= u`` with ``C = [G; polygon; I_finite]``. As on the qpsolvers path,
+``primal_infeasibility_solving`` is on (ProxQP's infeasibility test gives false positives on the soft
+slacks) and a "closest primal feasible" answer is kept only if :meth:`Backend.solve`'s feasibility check
+passes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import proxsuite
+import scipy.sparse as sp
+
+from .base import QPSolution
+from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, polytope_blocks
+from .qpsolvers_backend import DEFAULT_SETTINGS
+
+_OUT = proxsuite.proxqp.QPSolverOutput
+
+
+class ProxSuiteBackend(PersistentBackend):
+    """ProxSuite ProxQP native sparse API, persistent, warm-started from the shifted plan."""
+
+    name = "proxsuite"
+    warm_start = True
+    description = "ProxSuite ProxQP native sparse API, persistent, warm-started (ellipse as inscribed polygon)"
+
+    def __init__(self, polygon_facets: int = 16, **settings):
+        super().__init__(polygon_facets=polygon_facets, **settings)
+        self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
+
+    def _lu(self, qp):
+        ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
+        return (np.concatenate([ninf, qp.lb[self._fin]]),
+                np.concatenate([qp.h, self._h_poly, qp.ub[self._fin]]))
+
+    def _setup(self, qp):
+        G_poly, self._h_poly = polytope_blocks(qp, self.polygon_facets)
+        box, self._fin = box_rows(qp)
+        self._Aeq = _pattern(qp.A)
+        self._stack = StackedMatrix([_pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box])
+        self.solver = proxsuite.proxqp.sparse.QP(qp.n, qp.m_eq, self._stack.shape[0])
+        self.solver.settings.verbose = False
+        for k, v in self.options.items():
+            setattr(self.solver.settings, k, v)
+        l, u = self._lu(qp)
+        self.solver.init(sp.csc_matrix(qp.P), qp.q, self._Aeq, qp.b, self._stack.matrix(), l, u)
+
+    def _update(self, qp):
+        self._stack.set_block(0, qp.G_data)
+        A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
+        l, u = self._lu(qp)
+        self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
+
+    def _run(self, qp, initvals):
+        if initvals is not None:
+            self.solver.solve(initvals, None, None)
+        else:
+            self.solver.solve()
+        r = self.solver.results
+        st = r.info.status
+        status = ("optimal" if st == _OUT.PROXQP_SOLVED else
+                  "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
+        z = np.array(r.x) if status != f"failed ({st})" else None
+        return QPSolution(z, status, 0.0, iterations=int(r.info.iter))

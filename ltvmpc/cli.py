@@ -28,8 +28,9 @@ def _add_simulate(sub):
     p.add_argument("--theta0", type=float, default=25.0, help="initial tilt (deg), within [-30, 30]")
     p.add_argument("--duration", type=float, default=10.0, help="simulated time (s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random wind and the measurement noise")
-    p.add_argument("--wind-knowledge", choices=("preview", "hold"), default="preview",
-                   help="preview: exact future wind force over the horizon; hold: current force held")
+    p.add_argument("--wind-knowledge", choices=("preview", "hold", "observer"), default="preview",
+                   help="preview: exact future wind force over the horizon; hold: current force held; "
+                        "observer: no wind knowledge, an EKF estimates the disturbance (offset-free MPC)")
     p.add_argument("--sigma", type=float, default=1.0,
                    help="terminal cost scale (the paper's 0.15 stalls the loop, see README 'Model notes')")
     p.add_argument("--beta", type=float, default=1.1, help="terminal ellipse level x'Px <= beta")
@@ -41,6 +42,10 @@ def _add_simulate(sub):
                    help="facets of the inscribed polygon replacing the ellipse for QP-only solvers")
     p.add_argument("--iterations", type=int, default=1,
                    help="relinearisations per step (1 = real-time iteration)")
+    p.add_argument("--no-slip-margin", type=float, default=0.01,
+                   help="relative tightening of the hard no-slip rows (0.11 covers a +-10%% mass error)")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="per-step solver time limit (s); a slower solve counts as failed and falls back")
     p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")
     p.add_argument("--csv", type=Path, help="per-step CSV log path (default: <out>/case<C>_<solver>.csv)")
     p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/case<C>_<solver>.json)")
@@ -57,7 +62,8 @@ def _cmd_simulate(args) -> int:
                             noise_std=args.noise_std)
     ctrl = uam_controller(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                           sigma=args.sigma, beta=args.beta, polygon_facets=args.polygon_facets,
-                          iterations=args.iterations)
+                          iterations=args.iterations, no_slip_margin=args.no_slip_margin,
+                          time_limit=args.time_limit)
     res = run_uam(ctrl, scenario, progress=not args.no_progress,
                   metadata={"solver": args.solver, "backend": ctrl.solver_name})
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"
@@ -124,6 +130,48 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _add_campaign(sub):
+    p = sub.add_parser(
+        "campaign", help="Monte Carlo campaign: random theta0, plant mass, wind and noise",
+        description="Many case-2 runs with theta0 ~ U[-30, 30] deg, plant mass ~ U[0.9, 1.1] x nominal and "
+                    "seeded wind and noise. Reports the stabilised rate, hard violations on the true plant, "
+                    "fallbacks, settling times, and a replay command for every failed run.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--runs", type=int, default=100, help="number of runs")
+    p.add_argument("--seed", type=int, default=0, help="base seed (run i uses seed + i)")
+    p.add_argument("--solver", default="piqp", help="solver backend name")
+    p.add_argument("--wind-knowledge", choices=("preview", "hold", "observer"), default="observer")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated time per run (s)")
+    p.add_argument("--no-slip-margin", type=float, default=0.11,
+                   help="no-slip tightening; 0.11 covers the campaign's +-10%% mass range")
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    p.add_argument("--dask-scheduler", default=None, help="address of an existing Dask distributed scheduler")
+    p.add_argument("--json", type=Path, default=Path("ltvmpc-out/campaign.json"), help="JSON output")
+    p.add_argument("--plot", type=Path, default=Path("ltvmpc-out/campaign.png"), help="histogram PNG")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_campaign)
+
+
+def _cmd_campaign(args) -> int:
+    from .campaign import campaign, save_campaign
+    from .validation import positive_int
+    positive_int(args.runs, "runs")
+    s, recs = campaign(args.runs, seed=args.seed, solver=args.solver, wind_knowledge=args.wind_knowledge,
+                       duration=args.duration, no_slip_margin=args.no_slip_margin, jobs=args.jobs,
+                       dask_scheduler=args.dask_scheduler, progress=not args.no_progress)
+    save_campaign(s, recs, args.json, args.plot)
+    st = s["settling_time_s"]
+    print(f"ltvmpc campaign: {s['runs']} runs, stabilised rate {s['stabilised_rate']:.4f}, "
+          f"hard violations {s['hard_violations']} (in {s['runs_with_hard_violations']} runs), "
+          f"fallbacks {s['fallbacks']}")
+    print(f"  settling time median / p95 / max: {st['median']} / {st['p95']} / {st['max']} s; "
+          f"worst final tilt {s['worst_final_tilt_deg']:.4g} deg")
+    for r in s["failed_runs"][:10]:
+        print(f"  failed: {r['replay']}")
+    print(f"  wrote {args.json}, {args.plot}")
+    return 0
+
+
 def _add_solvers(sub):
     p = sub.add_parser("solvers", help="list installed solver backends",
                        description="List the solver names accepted by --solver on this machine, which API "
@@ -158,6 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_simulate(sub)
     _add_compare(sub)
+    _add_campaign(sub)
     _add_solvers(sub)
     return parser
 

@@ -198,19 +198,28 @@ class LTVMPC(ControllerBase):
         Stop iterating when the predicted inputs change by less than ``tol`` (max norm).
     solver_options : dict, optional
         Settings passed to the backend's solver.
+    time_limit : float, optional
+        Per-step solver time limit (s). A solve that takes longer counts as failed (status
+        ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
+        time limit so they stop early.
     """
 
     def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 0.15, beta: float | None = 1.1,
                  P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
                  polygon_facets: int = 16,
-                 iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None):
+                 iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None,
+                 time_limit: float | None = None):
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
         self.iterations = positive_int(iterations, "iterations")
         self.tol = positive(tol, "tol")
+        self.time_limit = None if time_limit is None else positive(time_limit, "time_limit (s)")
         if isinstance(solver, Backend):
             self.backend = solver
         elif isinstance(solver, str):
-            self.backend = get_backend(solver, polygon_facets=polygon_facets, **(solver_options or {}))
+            opts = dict(solver_options or {})
+            if self.time_limit is not None and solver.split(":")[-1] in ("osqp", "clarabel"):
+                opts.setdefault("time_limit", self.time_limit)
+            self.backend = get_backend(solver, polygon_facets=polygon_facets, **opts)
         else:
             raise ConfigurationError(f"solver must be a backend name or a Backend, got {type(solver).__name__}")
         self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
@@ -236,15 +245,22 @@ class LTVMPC(ControllerBase):
         Xw = np.vstack([x[None], X[2:], X[-1:]])
         return Xbar, Ubar, Xw
 
-    def step(self, x, d=None) -> Plan:
+    def step(self, x, d=None, u_ref=None) -> Plan:
         """One control step from measured state ``x (nx,)`` with disturbance forecast ``d``.
 
         ``d`` is ``None`` (zero), ``(nd,)`` (held over the horizon) or ``(N, nd)`` (one value per stage).
-        Returns a :class:`Plan`; ``plan.u`` is safe to apply whatever the solver did.
+        ``u_ref`` is the input target of the cost ``(u - u_ref)' R (u - u_ref)``: ``None`` (0, the paper's
+        ``u* = 0``), ``(nu,)`` or ``(N, nu)``. Returns a :class:`Plan`; ``plan.u`` is safe to apply whatever
+        the solver did.
         """
         t_start = time.perf_counter()
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
+        U_ref = None
+        if u_ref is not None:
+            U_ref = np.broadcast_to(np.asarray(u_ref, float), (self.N, self.model.nu))
+            if not np.isfinite(U_ref).all():
+                raise ConfigurationError(f"u_ref must be finite, got {u_ref!r}")
         Xbar, Ubar, Xwarm = self._trajectory(x)
         t_lin = t_asm = t_sol = 0.0
         sol = None
@@ -255,10 +271,12 @@ class LTVMPC(ControllerBase):
             t0 = time.perf_counter()
             A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
             t1 = time.perf_counter()
-            qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar)
+            qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
             t2 = time.perf_counter()
             sol = self.backend.solve(qp, warm)
             t3 = time.perf_counter()
+            if self.time_limit is not None and t3 - t2 > self.time_limit:
+                sol.status = "time_limit"
             t_lin += t1 - t0
             t_asm += t2 - t1
             t_sol += t3 - t2

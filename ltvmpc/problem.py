@@ -102,13 +102,22 @@ class HorizonQP:
         # terminal auxiliary w = L' (x_N - x_ref): the cone acts on w with unit normals (well conditioned)
         self.i_w = self.nw + self.n_slack + np.arange(nx) if n_st else np.zeros(0, dtype=np.int64)
         self.n = self.nw + self.n_slack + self.i_w.size
-        self.L_terminal_t = np.linalg.cholesky(P_terminal).T if n_st else None  # P = L L'
+        self.L_terminal_t = self._cholesky_t(P_terminal) if n_st else None  # P = L L'
 
         self._build_cost()
         self._build_bounds()
         self._build_equality_pattern()
         self._build_inequality_pattern()
         self._build_cones()
+
+    @staticmethod
+    def _cholesky_t(P):
+        try:
+            return np.linalg.cholesky(P).T
+        except np.linalg.LinAlgError as exc:
+            from .exceptions import ConfigurationError
+            raise ConfigurationError(f"terminal weight P must be positive definite for the terminal ellipse, "
+                                     f"got eigenvalues {np.linalg.eigvalsh(P)}") from exc
 
     # ------------------------------------------------------------------ constant parts
     def _build_cost(self):

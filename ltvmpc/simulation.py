@@ -9,7 +9,10 @@
 Wind knowledge (how the controller learns the disturbance over its horizon):
 
 * ``preview`` - exact future force from the wind model at the horizon's sample times (the paper's assumption);
-* ``hold`` - the current force, held constant over the horizon.
+* ``hold`` - the current force, held constant over the horizon;
+* ``observer`` - nothing: an extended Kalman filter estimates the lumped disturbance (wind and model
+  error) from the noisy measurements, filters the state, and an offset-free input target is used
+  (:mod:`ltvmpc.observer`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from .plant import Plant
 from .result import SimulationResult
 from .validation import as_vector, positive, positive_int
 
-WIND_KNOWLEDGE = ("preview", "hold")
+WIND_KNOWLEDGE = ("preview", "hold", "observer")
 
 #: Paper section 4: weights per case.
 CASE_WEIGHTS = {
@@ -45,6 +48,8 @@ def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon:
     if mode == "hold":
         d0 = np.asarray(disturbance(np.array([t])), float).reshape(1, -1)
         return np.repeat(d0, horizon, axis=0)
+    if mode == "observer":
+        return None  # the controller estimates the disturbance itself
     raise ConfigurationError(f"unknown wind knowledge {mode!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
 
 
@@ -216,6 +221,10 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
     wind = Wind(scenario.wind, seed=scenario.seed, sample_time=scenario.ts, C_d=p.C_d, rho=p.rho)
     plant_model = UAMPipeModel(p.with_mass(scenario.mass_factor), ts=scenario.ts, no_slip_margin=0.0)
     plant = Plant(plant_model, lambda t: wind.force(t).reshape(-1, 1), substeps=scenario.substeps)
+    if scenario.wind_knowledge == "observer" and not hasattr(controller, "ekf"):
+        from .observer import DisturbanceEKF, OffsetFreeController
+        controller = OffsetFreeController(controller, DisturbanceEKF(controller.model,
+                                                                     meas_std=max(scenario.noise_std, 1e-6)))
     meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),
             "backend": getattr(controller, "solver_name", type(controller).__name__),
             "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),

@@ -10,7 +10,7 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from .exceptions import ConfigurationError
+from .exceptions import ConfigurationError, ModelError
 
 
 def lqr_terminal(model, Q: np.ndarray, R: np.ndarray, x_ref=None, u_ref=None, d_ref=None):
@@ -23,6 +23,10 @@ def lqr_terminal(model, Q: np.ndarray, R: np.ndarray, x_ref=None, u_ref=None, d_
     u = np.zeros(model.nu) if u_ref is None else np.asarray(u_ref, float)
     d = np.zeros(model.nd) if d_ref is None else np.asarray(d_ref, float)
     A, B, _ = model.linearize(x, u, d)
+    nx, nu = model.nx, model.nu
+    if np.shape(A) != (nx, nx) or np.shape(B) != (nx, nu):
+        raise ModelError(f"{type(model).__name__}.linearize returned A of shape {np.shape(A)}, expected ({nx}, {nx}), "
+                         f"and B of shape {np.shape(B)}, expected ({nx}, {nu})")
     try:
         K, P, _ = control.dlqr(A, B, Q, R)
     except Exception as exc:  # python-control raises several types for unsolvable DAREs

@@ -52,10 +52,13 @@ def as_weight(value, name: str, size: int, *, definite: bool = True) -> np.ndarr
     arr = as_array(arr, name, (size, size))
     if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
         raise ConfigurationError(f"{name} must be symmetric, got {arr.tolist()}")
-    eig_min = float(np.linalg.eigvalsh(arr).min())
-    if definite and eig_min <= 0.0:
+    eig = np.linalg.eigvalsh(arr)
+    eig_min = float(eig.min())
+    floor = 1e-12 * max(float(np.abs(eig).max()), 1e-300)
+    if definite and eig_min <= floor:
         raise ConfigurationError(
-            f"{name} must be positive definite, its smallest eigenvalue is {eig_min:.3g} (must be > 0)")
+            f"{name} must be positive definite, its smallest eigenvalue is {eig_min:.3g} "
+            f"(must be > 1e-12 x the largest, {floor:.3g})")
     if not definite and eig_min < -1e-12 * max(1.0, np.abs(arr).max()):
         raise ConfigurationError(
             f"{name} must be positive semidefinite, its smallest eigenvalue is {eig_min:.3g} (must be >= 0)")

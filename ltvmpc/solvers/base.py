@@ -72,6 +72,10 @@ class Backend:
     #: Largest violation of the QP's rows (equality, inequality, bounds, cones; row units) that a returned
     #: solution may have before the step is reported ``"infeasible_solution"`` instead of optimal.
     feasibility_tol: float = 1e-5
+    #: Put ``info["residuals"]``, a callable returning ``(primal_residual, dual_residual, duality_gap)``
+    #: (qpsolvers' definitions), into every successful solution. Only the needed arrays are captured during
+    #: the timed solve; the products run when the callable is called. Off by default (benchmarks use it).
+    compute_residuals: bool = False
 
     def __init__(self, polygon_facets: int = 16, **settings):
         from ..validation import positive_int

@@ -72,5 +72,11 @@ class ClarabelConicBackend(PersistentBackend):
         status = str(sol.status).split(".")[-1]
         ours = ACCEPTED.get(status)
         z = np.asarray(sol.x, float) if ours else None
-        return QPSolution(z, ours or f"failed ({status})", 0.0, iterations=int(sol.iterations),
-                          info={"status": status})
+        info = {"status": status}
+        if z is not None and self.compute_residuals:
+            # conic form A z + s = b, s in K, dual y in K*: P z + q + A'y = 0, gap = z'Pz + q'z + b'y
+            A, y, b = self._stack.matrix(), np.asarray(sol.z, float), self._rhs(qp)
+            primal = self.violation(qp, z)
+            info["residuals"] = lambda: (float(primal), float(np.abs(qp.P @ z + qp.q + A.T @ y).max()),
+                                         float(abs(z @ (qp.P @ z) + qp.q @ z + b @ y)))
+        return QPSolution(z, ours or f"failed ({status})", 0.0, iterations=int(sol.iterations), info=info)

@@ -2,7 +2,8 @@
 
 :class:`FaultInjectingBackend` forwards every solve to a real backend and, on a seeded random subset of
 calls, replaces the answer by a fault: ``fail`` (failed status), ``nan`` (NaN solution marked optimal),
-``raise`` (the backend raises), ``corrupt`` (the real solution scaled 10x, marked optimal). It is not a
+``raise`` (the backend raises), ``corrupt`` (the real solution scaled 10x, marked optimal), ``timeout``
+(the real answer, but only after sleeping ``delay`` seconds, for the controller's time limit). It is not a
 solver: without faults it returns exactly what the real one does. ``bypass_checks=True`` also disables the
 backend's feasibility check of returned solutions, modelling a solver whose status lies; then only the
 controller's own hard-row check of the applied input stands between a corrupt answer and the plant.
@@ -15,14 +16,14 @@ import numpy as np
 from ..exceptions import ConfigurationError
 from .base import Backend, QPSolution
 
-FAULT_MODES = ("fail", "nan", "raise", "corrupt")
+FAULT_MODES = ("fail", "nan", "raise", "corrupt", "timeout")
 
 
 class FaultInjectingBackend(Backend):
     """Wrap ``backend`` and inject ``mode`` faults on a fraction ``rate`` of calls (seeded by ``seed``)."""
 
     def __init__(self, backend: Backend, mode: str = "fail", rate: float = 0.2, seed: int = 0,
-                 bypass_checks: bool = False):
+                 bypass_checks: bool = False, delay: float = 0.05):
         if mode not in FAULT_MODES:
             raise ConfigurationError(f"unknown fault mode {mode!r}; valid modes are {', '.join(FAULT_MODES)}")
         if not 0.0 <= float(rate) <= 1.0:
@@ -34,6 +35,7 @@ class FaultInjectingBackend(Backend):
         self.native_cones, self.path = backend.native_cones, backend.path
         self.polygon_facets = backend.polygon_facets
         self.bypass_checks = bool(bypass_checks)
+        self.delay = float(delay)
         self.injected = 0
 
     def _solve(self, qp, initvals):
@@ -47,6 +49,10 @@ class FaultInjectingBackend(Backend):
             return QPSolution(np.full(qp.n, np.nan), "optimal", 0.0)
         if self.mode == "raise":
             raise RuntimeError("injected solver crash")
+        if self.mode == "timeout":
+            import time
+            time.sleep(self.delay)
+            return sol
         z = np.full(qp.n, 0.0) if sol.z is None else sol.z.copy()
         z *= 10.0
         return QPSolution(z, "optimal", 0.0)

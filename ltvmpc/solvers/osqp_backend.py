@@ -13,7 +13,7 @@ import osqp
 import scipy.sparse as sp
 
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, polytope_blocks
+from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals, polytope_blocks
 from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
 
 
@@ -71,5 +71,9 @@ class OSQPBackend(PersistentBackend):
         info = {"retries": retries, "objective": float(res.info.obj_val)}
         if ok and retries == 0:
             info["violation"] = float(res.info.prim_res)
+        if ok and self.compute_residuals:
+            _, q, _, l, u = self._args
+            M = (self._stack.data(), self._stack.indices, self._stack.indptr, self._stack.shape)
+            info["residuals"] = deferred_lu_residuals(qp.P, q, M, l, u, np.array(res.x), np.array(res.y))
         return QPSolution(np.array(res.x) if ok else None, "optimal" if ok else f"failed ({res.info.status})",
                           0.0, iterations=int(res.info.iter), info=info)

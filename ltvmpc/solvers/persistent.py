@@ -126,3 +126,27 @@ class PersistentBackend(Backend):
 
     def _run(self, qp: ConicQP, initvals) -> QPSolution:
         raise NotImplementedError
+
+
+def lu_residuals(P, q, M, l, u, z, y):
+    """qpsolvers-style residuals of ``min 1/2 z'Pz + q'z  s.t.  l <= M z <= u`` at primal ``z``, dual ``y``.
+
+    ``y > 0`` multiplies the upper bound, ``y < 0`` the lower one. Returns ``(primal, dual, gap)``:
+    ``primal = ||M z - proj_[l,u](M z)||_inf``, ``dual = ||P z + q + M' y||_inf``,
+    ``gap = |z'Pz + q'z + u'y+ + l'y-|`` (infinite bounds carry zero multipliers).
+    """
+    Mz = M @ z
+    primal = float(np.max(np.maximum(Mz - u, l - Mz), initial=0.0))
+    dual = float(np.abs(P @ z + q + M.T @ y).max(initial=0.0))
+    yp, ym = np.maximum(y, 0.0), np.minimum(y, 0.0)
+    sup = np.where(yp > 0, u, 0.0) @ yp + np.where(ym < 0, l, 0.0) @ ym
+    gap = float(abs(z @ (P @ z) + q @ z + sup))
+    return primal, dual, gap
+
+
+def deferred_lu_residuals(P, q, M, l, u, z, y):
+    """A callable computing :func:`lu_residuals` later; ``M`` is a matrix, CSC parts, or a callable."""
+    def evaluate():
+        mat = M() if callable(M) else (ConicQP._materialise(M) if isinstance(M, tuple) else M)
+        return lu_residuals(P, q, mat, l, u, z, y)
+    return evaluate

@@ -11,7 +11,7 @@ import piqp
 import scipy.sparse as sp
 
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, polytope_blocks
+from .persistent import PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals, polytope_blocks
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 
@@ -36,15 +36,28 @@ class PIQPBackend(PersistentBackend):
             setattr(self.solver.settings, k, v)
         self.solver.setup(qp.P, qp.q, self._Aeq, qp.b, self._stack.matrix(), None,
                           np.concatenate([qp.h, self._h_poly]), qp.lb, qp.ub)
+        self._A_last = self._Aeq
 
     def _update(self, qp):
         self._stack.set_block(0, qp.G_data)
         A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
         self.solver.update(c=qp.q, A=A, b=qp.b, G=self._stack.matrix(), h_u=np.concatenate([qp.h, self._h_poly]))
+        self._A_last = A
 
     def _run(self, qp, initvals):
         status = self.solver.solve()
         ok = status == piqp.PIQP_SOLVED
         r = self.solver.result
+        info = {}
+        if ok and self.compute_residuals:
+            hu = np.concatenate([qp.h, self._h_poly])
+            l = np.concatenate([qp.b, np.full(hu.size, -np.inf), qp.lb])
+            u = np.concatenate([qp.b, hu, qp.ub])
+            # PIQP: P x + c + A'y + G'(z_u - z_l) + (z_bu - z_bl) = 0
+            y = np.concatenate([np.array(r.y), np.array(r.z_u) - np.array(r.z_l),
+                                np.array(r.z_bu) - np.array(r.z_bl)])
+            A, G = self._A_last.copy(), self._stack.matrix()
+            M = lambda: sp.vstack([A, G, sp.identity(qp.n)], format="csc")
+            info["residuals"] = deferred_lu_residuals(qp.P, qp.q, M, l, u, np.array(r.x), y)
         return QPSolution(np.array(r.x) if ok else None, "optimal" if ok else f"failed ({status})", 0.0,
-                          iterations=int(r.info.iter))
+                          iterations=int(r.info.iter), info=info)

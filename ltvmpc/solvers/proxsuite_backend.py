@@ -13,7 +13,7 @@ import proxsuite
 import scipy.sparse as sp
 
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, polytope_blocks
+from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals, polytope_blocks
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _OUT = proxsuite.proxqp.QPSolverOutput
@@ -46,12 +46,14 @@ class ProxSuiteBackend(PersistentBackend):
             setattr(self.solver.settings, k, v)
         l, u = self._lu(qp)
         self.solver.init(sp.csc_matrix(qp.P), qp.q, self._Aeq, qp.b, self._stack.matrix(), l, u)
+        self._A_last = self._Aeq
 
     def _update(self, qp):
         self._stack.set_block(0, qp.G_data)
         A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
         l, u = self._lu(qp)
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
+        self._A_last = A
 
     def _run(self, qp, initvals):
         if initvals is not None:
@@ -63,4 +65,11 @@ class ProxSuiteBackend(PersistentBackend):
         status = ("optimal" if st == _OUT.PROXQP_SOLVED else
                   "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
         z = np.array(r.x) if status != f"failed ({st})" else None
-        return QPSolution(z, status, 0.0, iterations=int(r.info.iter))
+        info = {}
+        if z is not None and self.compute_residuals:
+            l, u = self._lu(qp)
+            A, C = self._A_last.copy(), self._stack.matrix()
+            y = np.concatenate([np.array(r.y), np.array(r.z)])
+            info["residuals"] = deferred_lu_residuals(qp.P, qp.q, lambda: sp.vstack([A, C], format="csc"),
+                                                      np.concatenate([qp.b, l]), np.concatenate([qp.b, u]), z, y)
+        return QPSolution(z, status, 0.0, iterations=int(r.info.iter), info=info)

@@ -81,9 +81,11 @@ class QpsolversBackend(Backend):
         if status == "failed" or sol.x is None:
             return QPSolution(None, "failed", 0.0, info={"retries": retries})
         info = {"retries": retries}
-        try:
-            info |= {"primal_residual": float(sol.primal_residual()), "dual_residual": float(sol.dual_residual()),
-                    "duality_gap": float(sol.duality_gap())}
-        except Exception:  # residuals need duals that some solvers do not return
-            pass
+        if self.compute_residuals:
+            def residuals(sol=sol):
+                try:
+                    return float(sol.primal_residual()), float(sol.dual_residual()), float(sol.duality_gap())
+                except Exception:  # residuals need duals that some solvers do not return
+                    return float("nan"), float("nan"), float("nan")
+            info["residuals"] = residuals
         return QPSolution(np.asarray(sol.x, float), status, 0.0, info=info)

@@ -1,0 +1,131 @@
+"""Offset-free MPC: a disturbance-estimating EKF and a steady-state target.
+
+:class:`DisturbanceEKF` estimates the state and a *lumped* disturbance ``d`` (here the equivalent wind
+force, N) from noisy full-state measurements, with the augmented model ``x+ = F(x, u, d)``, ``d+ = d``
+(random walk). Everything the prediction model gets wrong at steady state - unknown wind, a 10 % mass
+error - is absorbed by ``d``.
+
+:class:`OffsetFreeController` wraps an LTV controller: each step it updates the EKF with the measurement
+and the previously applied input, forecasts ``d`` held over the horizon, and sets the input target to
+the smallest-``R``-norm input that holds the state target against ``d`` (the "target calculation" of
+offset-free MPC), so the cost no longer pulls the input towards 0 while the wind needs a holding input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .validation import as_vector
+
+
+class DisturbanceEKF:
+    """Extended Kalman filter on ``[x, d]`` for a :class:`~ltvmpc.models.Model` with ``nd >= 1``.
+
+    Parameters
+    ----------
+    model : Model
+        Prediction model (its ``step`` and ``linearize``).
+    meas_std : float or array (nx,)
+        Measurement noise std (state units); floored at 1e-6.
+    process_std : float or array (nx,)
+        Process noise std of the state per step (model error not explained by ``d``).
+    disturbance_std : float or array (nd,)
+        Random-walk std of ``d`` per step (how fast the estimate may move), disturbance units.
+    d0 : array (nd,), optional
+        Initial disturbance estimate (default 0) with std ``d0_std``.
+    """
+
+    def __init__(self, model, meas_std=1e-4, process_std=(1e-6, 1e-4), disturbance_std=0.05, d0=None,
+                 d0_std: float = 5.0):
+        self.model = model
+        nx, nd = model.nx, model.nd
+        self.Rv = np.diag(np.maximum(np.broadcast_to(np.asarray(meas_std, float), (nx,)), 1e-6) ** 2)
+        self.Qw = np.diag(np.concatenate([np.broadcast_to(np.asarray(process_std, float), (nx,)),
+                                          np.broadcast_to(np.asarray(disturbance_std, float), (nd,))]) ** 2)
+        self.d0 = np.zeros(nd) if d0 is None else as_vector(d0, "d0", nd)
+        self.d0_std = float(d0_std)
+        self.reset()
+
+    def reset(self, x0=None) -> None:
+        """Forget the estimate; the first :meth:`update` initialises the state from its measurement."""
+        nx, nd = self.model.nx, self.model.nd
+        self.z = None if x0 is None else np.concatenate([as_vector(x0, "x0", nx), self.d0])
+        self.Pz = np.diag(np.concatenate([np.diag(self.Rv), np.full(nd, self.d0_std ** 2)]))
+
+    def _jacobian(self, x, u, d):
+        m = self.model
+        A, B, _ = m.linearize(x, u, d)
+        Bd = np.empty((m.nx, m.nd))
+        for i in range(m.nd):
+            h = 1e-4 * max(1.0, abs(d[i]))
+            dp, dm = d.copy(), d.copy()
+            dp[i] += h
+            dm[i] -= h
+            Bd[:, i] = (m.step(x, u, dp) - m.step(x, u, dm)) / (2 * h)
+        nx, nd = m.nx, m.nd
+        F = np.eye(nx + nd)
+        F[:nx, :nx] = A
+        F[:nx, nx:] = Bd
+        return F
+
+    def update(self, y, u_prev=None):
+        """Fuse measurement ``y (nx,)`` after input ``u_prev (nu,)`` was applied; returns ``(x_hat, d_hat)``."""
+        m = self.model
+        nx = m.nx
+        y = as_vector(y, "measurement y", nx)
+        if self.z is None:
+            self.z = np.concatenate([y, self.d0])
+            return self.z[:nx].copy(), self.z[nx:].copy()
+        x, d = self.z[:nx], self.z[nx:]
+        if u_prev is not None:
+            F = self._jacobian(x, u_prev, d)
+            self.z = np.concatenate([m.step(x, u_prev, d), d])
+            self.Pz = F @ self.Pz @ F.T + self.Qw
+        S = self.Pz[:nx, :nx] + self.Rv
+        K = np.linalg.solve(S, self.Pz[:nx, :]).T  # (nx+nd, nx)
+        self.z = self.z + K @ (y - self.z[:nx])
+        self.Pz = self.Pz - K @ self.Pz[:nx, :]
+        self.Pz = 0.5 * (self.Pz + self.Pz.T)
+        return self.z[:nx].copy(), self.z[nx:].copy()
+
+
+class OffsetFreeController:
+    """LTV controller + :class:`DisturbanceEKF` + steady-state input target (see the module docstring).
+
+    ``step(y, d=None)`` ignores any disturbance forecast ``d``: the disturbance is estimated. The plan's
+    ``u`` is the wrapped controller's (safe) input; ``plan.times["observer"]`` holds the EKF time.
+    """
+
+    def __init__(self, controller, ekf: DisturbanceEKF | None = None, x_target=None):
+        self.controller = controller
+        self.model = controller.model
+        self.ekf = ekf if ekf is not None else DisturbanceEKF(controller.model)
+        self.x_target = np.zeros(self.model.nx) if x_target is None else as_vector(x_target, "x_target", self.model.nx)
+        self._u_prev = None
+        self.d_hat = np.zeros(self.model.nd)
+
+    @property
+    def horizon(self) -> int:
+        return self.controller.horizon
+
+    @property
+    def solver_name(self) -> str:
+        return getattr(self.controller, "solver_name", "")
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.ekf.reset()
+        self._u_prev = None
+
+    def step(self, y, d=None):
+        import time
+        t0 = time.perf_counter()
+        x_hat, d_hat = self.ekf.update(y, self._u_prev)
+        self.d_hat = d_hat
+        u_s = self.model.equilibrium_input(self.x_target, d_hat, self.controller.R)
+        t1 = time.perf_counter()
+        plan = self.controller.step(x_hat, d_hat, u_ref=u_s)
+        plan.times["observer"] = t1 - t0
+        plan.times["total"] += t1 - t0
+        self._u_prev = plan.u
+        return plan

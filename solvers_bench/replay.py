@@ -1,0 +1,49 @@
+"""Record the states a closed loop visits, and replay them through any controller (same states, same order)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ltvmpc.simulation import forecast, run_uam, uam_controller, uam_scenario
+from ltvmpc.wind import Wind
+
+
+@dataclass
+class Trace:
+    """Measured states ``y (K, nx)`` at times ``t (K,)`` of one closed loop, and the scenario's wind."""
+
+    y: np.ndarray
+    t: np.ndarray
+    wind: Wind
+    ts: float
+    wind_knowledge: str
+
+    def forecasts(self, horizon: int) -> np.ndarray:
+        """Wind forecast ``(K, horizon, 1)`` at every recorded time."""
+        f = lambda t: self.wind.force(t).reshape(-1, 1)
+        return np.stack([forecast(f, tk, horizon, self.ts, self.wind_knowledge) for tk in self.t])
+
+
+def record(case: int = 2, solver: str = "piqp", seed: int = 0, duration: float = 10.0, theta0_deg: float = 25.0,
+           ts: float = 0.02, horizon: int = 7) -> Trace:
+    """Run one reference closed loop and keep the measurements it fed its controller."""
+    sc = uam_scenario(case, theta0_deg=theta0_deg, duration=duration, seed=seed, ts=ts)
+    res = run_uam(uam_controller(case, solver=solver, horizon=horizon, ts=ts), sc)
+    p = sc.params
+    return Trace(res.y.copy(), res.t.copy(), Wind(sc.wind, seed=seed, sample_time=ts, C_d=p.C_d, rho=p.rho),
+                 ts, sc.wind_knowledge)
+
+
+def replay(controller, trace: Trace, steps: int | None = None):
+    """Step ``controller`` through the recorded states; returns ``(total (K,), solve (K,), failures)`` in s."""
+    K = trace.y.shape[0] if steps is None else min(steps, trace.y.shape[0])
+    D = trace.forecasts(controller.horizon)[:K]
+    controller.reset()
+    total, solve, fails = np.empty(K), np.empty(K), 0
+    for k in range(K):
+        plan = controller.step(trace.y[k], D[k])
+        total[k], solve[k] = plan.times["total"], plan.times["solve"]
+        fails += bool(plan.fallback)
+    return total, solve, fails

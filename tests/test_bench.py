@@ -1,0 +1,116 @@
+"""solvers_bench: rows, resume, report, export, parallel runners (short scenarios; the full --quick is slow)."""
+
+import csv
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+import qpsolvers
+
+from solvers_bench.profiles import settings
+from solvers_bench.report import sgm
+from solvers_bench.scenarios import Scenario, full, quick
+from solvers_bench.suite import main as suite_main
+from solvers_bench.suite import run_suite
+
+SHORT = [Scenario(1, duration=1.0), Scenario(2, duration=1.0)]
+
+
+def rows(path):
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_suite_rows_report_plots_and_resume(tmp_path):
+    run_suite(tmp_path, SHORT, ["clarabel", "piqp"], ["default", "low"], progress=False)
+    r = rows(tmp_path / "results.csv")
+    assert len(r) == 2 * (1 + 2 * 2)  # per scenario: NMPC + 2 solvers x 2 profiles
+    for row in r:
+        assert row["error"] == ""
+        assert float(row["success_rate"]) == 1.0
+        assert float(row["max_margin_violation"]) <= 0
+    default = {x["scenario"] + x["solver"]: x for x in r if x["settings"] == "default"}
+    for x in default.values():
+        if x["solver"] == "clarabel":  # exact ellipse, like the NMPC: same trajectory
+            assert float(x["max_abs_dtheta_deg"]) < 0.01 and abs(float(x["cost_ratio"]) - 1) < 0.01
+        if x["solver"] == "piqp":  # 16-gon: a slightly smaller terminal set, costlier while it is active
+            assert float(x["max_abs_dtheta_deg"]) < 0.1 and abs(float(x["cost_ratio"]) - 1) < 0.1
+        if x["solver"] != "nmpc":
+            assert float(x["primal_residual"]) < 1e-6 and float(x["dual_residual"]) < 1e-4
+    report = (tmp_path / "report.md").read_text()
+    assert "## Settings: default" in report and "Metric definitions" in report and "CPU" in report
+    assert (tmp_path / "step_time_distribution.png").stat().st_size > 5000
+    assert (tmp_path / "accuracy_vs_speed.png").stat().st_size > 5000
+    # resume: nothing new is run, nothing duplicated
+    run_suite(tmp_path, SHORT, ["clarabel", "piqp"], ["default", "low"], progress=False)
+    assert len(rows(tmp_path / "results.csv")) == len(r)
+    # adding a solver runs only its rows (NMPC rows are not redone)
+    run_suite(tmp_path, SHORT, ["clarabel", "piqp", "osqp"], ["default"], progress=False)
+    r2 = rows(tmp_path / "results.csv")
+    assert len(r2) == len(r) + 2 and sum(x["solver"] == "nmpc" for x in r2) == 2
+
+
+def test_local_processes_mark_parallel_rows(tmp_path):
+    run_suite(tmp_path, SHORT, ["piqp"], ["default"], jobs=2, progress=False)
+    r = rows(tmp_path / "results.csv")
+    assert len(r) == 4 and all(x["parallel_load"] == "True" for x in r)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed not installed")
+def test_dask_local_cluster_on_loopback(tmp_path):
+    from dask.distributed import LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        run_suite(tmp_path, SHORT[:1], ["piqp"], ["default"], dask_scheduler=cluster.scheduler_address,
+                  progress=False)
+    r = rows(tmp_path / "results.csv")
+    assert len(r) == 2 and all(x["parallel_load"] == "True" and x["error"] == "" for x in r)
+
+
+def test_export_qps_is_a_loadable_test_set(tmp_path):
+    qdir = tmp_path / "qps"
+    run_suite(tmp_path / "o", SHORT, ["piqp"], ["default"], export_dir=qdir, export_steps=2, progress=False)
+    from solvers_bench.export import write_test_set
+    write_test_set(qdir)
+    files = sorted(qdir.glob("*.npz"))
+    assert len(files) == 4
+    spec = importlib.util.spec_from_file_location("ltvmpc_uam", qdir / "ltvmpc_uam.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    problems = list(mod.problems())
+    assert len(problems) == 4
+    for name, p in problems:
+        sol = qpsolvers.solve_problem(p, solver="piqp")
+        assert sol.found and np.isfinite(sol.x).all()
+
+
+def test_profiles_and_scenarios_are_well_formed():
+    assert settings("osqp", "high") == {"eps_abs": 1e-9, "eps_rel": 0.0}
+    assert settings("qpsolvers:clarabel", "low")["tol_gap_abs"] == 1e-3
+    assert settings("piqp", "default") == {}
+    names = [s.name for s in full()]
+    assert len(names) == len(set(names)) and {s.name for s in quick()} <= set(names)
+    assert abs(sgm([1.0, 1.0]) - 1.0) < 1e-12 and sgm([0.5, 2.0]) < 1.25
+
+
+@pytest.mark.slow
+def test_quick_suite_meets_the_done_criterion(tmp_path):
+    assert suite_main(["--quick", "--out", str(tmp_path), "--no-progress"]) == 0
+    r = rows(tmp_path / "results.csv")
+    for s in ("osqp", "clarabel", "piqp", "proxsuite"):
+        sel = [x for x in r if x["solver"] == s]
+        assert len(sel) == 2 and all(float(x["success_rate"]) == 1.0 for x in sel)
+    assert "median speed vs NMPC" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_speed_benchmark_json(tmp_path):
+    from solvers_bench.speed import run_speed
+    res = run_speed(backends=["piqp", "osqp"], steps=40, scaling_steps=10, horizons=(7, 25, 100), rss=False,
+                    progress=False)
+    for k in ("backends", "nmpc_step_time_median_us", "best_backend", "speed_ratio_vs_nmpc", "overhead_ratio",
+              "horizon_scaling", "scaling_slope"):
+        assert k in res
+    assert set(res["backends"]["piqp"]) >= {"step_time_median_us", "step_time_p99_us", "solve_time_median_us"}
+    json.dumps(res)

@@ -1,9 +1,10 @@
 """Print the README table "paper (fmincon) vs ltvmpc LTV vs ltvmpc NMPC reference" for cases 1 and 2.
 
-    python examples/paper_table.py [--solver osqp]      # runs `ltvmpc compare` twice, about 1 minute
+    python examples/paper_table.py [--solvers clarabel osqp]     # `ltvmpc compare` per case and solver, ~2 min
 
 Every ltvmpc number comes from :func:`ltvmpc.compare.compare` on the paper's default setting (N = 7,
-Ts = 0.02 s, theta0 = 25 deg, 10 s, seed 0, wind preview). The paper's numbers are quoted from its text.
+Ts = 0.02 s, theta0 = 25 deg, 10 s, seed 0, wind preview). The paper's numbers are quoted from its text
+(section 4; compute time 118-436 s per 10 s run over N = 5..8 with MATLAB fmincon).
 """
 
 from __future__ import annotations
@@ -12,28 +13,32 @@ import argparse
 
 from ltvmpc.compare import compare
 
-PAPER = {1: "≈ 1e-5 deg, 7-8 s, feasible, 118-436 s (N = 5..8)",
-         2: "≈ 0.29 deg, ≈ 8 s, feasible, 118-436 s (N = 5..8)"}
+PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
+         2: ("≈ 0.29", "≈ 8", "feasible", "-", "118-436", "200-900")}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--solver", default="osqp")
+    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp"])
     a = ap.parse_args()
     print("| case | controller | final tilt (deg) | settling (s) | max margin violation | failures | "
-          "compute per 10 s run (s) | step median (ms) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "compute per 10 s run (s) | step median (ms) | vs NMPC: max \\|dtheta\\| (deg), cost ratio, speed ratio |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for case in (1, 2):
-        s, _, _ = compare(case=case, solver=a.solver)
-        print(f"| {case} | paper: NMPC, MATLAB fmincon | {PAPER[case]} | | | | | 200-900 |")
-        for key, label, tkey, ckey in (("ltv", f"ltvmpc LTV-MPC ({a.solver})", "ltv_step_time_ms", "ltv_run_compute_s"),
-                                       ("nmpc", "ltvmpc NMPC reference (IPOPT)", "nmpc_step_time_ms", "nmpc_run_compute_s")):
-            r = s[key]
-            print(f"| {case} | {label} | {r['final_tilt_deg']:.4f} | {r['settling_time_s']:.2f} | "
-                  f"{r['max_margin_violation']:.4f} | {r['solver_failures']} | {s[ckey]:.2f} | {s[tkey]['median']:.3f} |")
-        print(f"| {case} | LTV vs NMPC | max \\|dtheta\\| {s['max_abs_dtheta_deg']:.2e} deg, cost ratio "
-              f"{s['cost_ratio']:.6f}, first-input rel. error median {s['first_input_rel_error']['median']:.1e} | | | | "
-              f"speed ratio {s['speed_ratio']:.1f} | |")
+        print(f"| {case} | paper: NMPC, MATLAB fmincon | " + " | ".join(PAPER[case]) + " | |")
+        nmpc_row = None
+        for solver in a.solvers:
+            s, _, _ = compare(case=case, solver=solver)
+            r = s["ltv"]
+            print(f"| {case} | ltvmpc LTV-MPC (`{solver}`) | {r['final_tilt_deg']:.4f} | {r['settling_time_s']:.2f} | "
+                  f"{r['max_margin_violation']:.4f} | {r['solver_failures']} | {s['ltv_run_compute_s']:.2f} | "
+                  f"{s['ltv_step_time_ms']['median']:.3f} | {s['max_abs_dtheta_deg']:.1e}, {s['cost_ratio']:.5f}, "
+                  f"{s['speed_ratio']:.1f} |")
+            n = s["nmpc"]
+            nmpc_row = (f"| {case} | ltvmpc NMPC reference (IPOPT) | {n['final_tilt_deg']:.4f} | {n['settling_time_s']:.2f} | "
+                        f"{n['max_margin_violation']:.4f} | {n['solver_failures']} | {s['nmpc_run_compute_s']:.2f} | "
+                        f"{s['nmpc_step_time_ms']['median']:.3f} | |")
+        print(nmpc_row)
 
 
 if __name__ == "__main__":

@@ -13,13 +13,8 @@ from pathlib import Path
 from .exceptions import LTVMPCError
 
 
-def _add_simulate(sub):
-    p = sub.add_parser(
-        "simulate", help="closed-loop simulation of the paper's UAM-on-a-pipe case",
-        description="Simulate the UAM balancing on a pipe under wind (case 1) or wind + 10%% mass error + "
-                    "sensor noise (case 2), controlled by LTV-MPC with the chosen solver. Writes a PNG plot, "
-                    "a per-step CSV log and a JSON summary, and prints the summary.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def _scenario_args(p, wind_modes=("preview", "hold", "observer")) -> None:
+    """The flags that define one closed-loop scenario of the paper's system (simulate, compare)."""
     p.add_argument("--solver", default="clarabel", help="solver backend name (see `ltvmpc solvers`)")
     p.add_argument("--case", type=int, choices=(1, 2), default=1,
                    help="1: wind only; 2: wind + plant mass 1.1x nominal + measurement noise")
@@ -28,9 +23,20 @@ def _add_simulate(sub):
     p.add_argument("--theta0", type=float, default=25.0, help="initial tilt (deg), within [-30, 30]")
     p.add_argument("--duration", type=float, default=10.0, help="simulated time (s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random wind and the measurement noise")
-    p.add_argument("--wind-knowledge", choices=("preview", "hold", "observer"), default="preview",
-                   help="preview: exact future wind force over the horizon; hold: current force held; "
-                        "observer: no wind knowledge, an EKF estimates the disturbance (offset-free MPC)")
+    p.add_argument("--wind-knowledge", choices=wind_modes, default="preview",
+                   help="preview: exact future wind force over the horizon; hold: current force held"
+                        + ("; observer: no wind knowledge, an EKF estimates the disturbance (offset-free MPC)"
+                           if "observer" in wind_modes else ""))
+
+
+def _add_simulate(sub):
+    p = sub.add_parser(
+        "simulate", help="closed-loop simulation of the paper's UAM-on-a-pipe case",
+        description="Simulate the UAM balancing on a pipe under wind (case 1) or wind + 10%% mass error + "
+                    "sensor noise (case 2), controlled by LTV-MPC with the chosen solver. Writes a PNG plot, "
+                    "a per-step CSV log and a JSON summary, and prints the summary.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _scenario_args(p)
     p.add_argument("--sigma", type=float, default=1.0,
                    help="terminal cost scale (the paper's 0.15 stalls the loop, see README 'Model notes')")
     p.add_argument("--beta", type=float, default=1.1, help="terminal ellipse level x'Px <= beta")
@@ -44,6 +50,8 @@ def _add_simulate(sub):
                    help="relinearisations per step (1 = real-time iteration)")
     p.add_argument("--no-slip-margin", type=float, default=0.01,
                    help="relative tightening of the hard no-slip rows (0.11 covers a +-10%% mass error)")
+    p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
+                   help="sparse: states kept (banded QP); condensed: states eliminated (dense QP, for daqp, quadprog)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="per-step solver time limit (s); a slower solve counts as failed and falls back")
     p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")
@@ -63,7 +71,7 @@ def _cmd_simulate(args) -> int:
     ctrl = uam_controller(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                           sigma=args.sigma, beta=args.beta, polygon_facets=args.polygon_facets,
                           iterations=args.iterations, no_slip_margin=args.no_slip_margin,
-                          time_limit=args.time_limit)
+                          time_limit=args.time_limit, formulation=args.formulation)
     res = run_uam(ctrl, scenario, progress=not args.no_progress,
                   metadata={"solver": args.solver, "backend": ctrl.solver_name})
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"
@@ -94,14 +102,7 @@ def _add_compare(sub):
                     "Writes a JSON summary (accuracy, cost ratio, step times, speed ratio measured in this "
                     "run) and a PNG overlaying both trajectories.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--solver", default="clarabel", help="LTV solver backend name (see `ltvmpc solvers`)")
-    p.add_argument("--case", type=int, choices=(1, 2), default=1, help="paper case")
-    p.add_argument("--horizon", "-N", type=int, default=7, help="prediction horizon N (stages)")
-    p.add_argument("--ts", type=float, default=0.02, help="sample time Ts (s)")
-    p.add_argument("--theta0", type=float, default=25.0, help="initial tilt (deg), within [-30, 30]")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated time (s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random wind and the measurement noise")
-    p.add_argument("--wind-knowledge", choices=("preview", "hold"), default="preview", help="wind forecast")
+    _scenario_args(p, wind_modes=("preview", "hold"))
     p.add_argument("--iterations", type=int, default=1, help="LTV relinearisations per step (1 = RTI)")
     p.add_argument("--polygon-facets", type=int, default=16, help="ellipse polygon facets for QP-only solvers")
     p.add_argument("--json", type=Path, default=Path("ltvmpc-out/compare.json"), help="JSON summary path")

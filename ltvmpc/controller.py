@@ -198,6 +198,10 @@ class LTVMPC(ControllerBase):
         Stop iterating when the predicted inputs change by less than ``tol`` (max norm).
     solver_options : dict, optional
         Settings passed to the backend's solver.
+    formulation : str
+        ``"sparse"`` (states kept as variables, banded QP; linear cost in N) or ``"condensed"`` (states
+        eliminated, dense QP in the inputs and slacks; for short horizons and dense solvers such as
+        ``daqp``, ``quadprog``, ``qpsolvers:proxqp``).
     time_limit : float, optional
         Per-step solver time limit (s). A solve that takes longer counts as failed (status
         ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
@@ -208,7 +212,7 @@ class LTVMPC(ControllerBase):
                  P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
                  polygon_facets: int = 16,
                  iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None,
-                 time_limit: float | None = None):
+                 time_limit: float | None = None, formulation: str = "sparse"):
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
         self.iterations = positive_int(iterations, "iterations")
         self.tol = positive(tol, "tol")
@@ -224,6 +228,13 @@ class LTVMPC(ControllerBase):
             raise ConfigurationError(f"solver must be a backend name or a Backend, got {type(solver).__name__}")
         self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
                             slack_quadratic=self.slack_quadratic)
+        if formulation not in ("sparse", "condensed"):
+            raise ConfigurationError(f"formulation must be 'sparse' or 'condensed', got {formulation!r}")
+        self.formulation = formulation
+        self._condensed = None
+        if formulation == "condensed":
+            from .problem import Condensed
+            self._condensed = Condensed(self.qp)
 
     @property
     def solver_name(self) -> str:
@@ -272,8 +283,15 @@ class LTVMPC(ControllerBase):
             A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
             t1 = time.perf_counter()
             qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
+            if self._condensed is not None:
+                qpc, S, s0 = self._condensed.condense(qp)
             t2 = time.perf_counter()
-            sol = self.backend.solve(qp, warm)
+            if self._condensed is None:
+                sol = self.backend.solve(qp, warm)
+            else:
+                sol = self.backend.solve(qpc, self._condensed.restrict(warm))
+                if sol.z is not None:
+                    sol.z = self._condensed.expand(sol.z, S, s0)
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:
                 sol.status = "time_limit"

@@ -272,3 +272,59 @@ class HorizonQP:
         if self.i_w.size:
             z[self.i_w] = self.L_terminal_t @ (X[-1] - self.x_ref)
         return z
+
+
+class Condensed:
+    """Condensed (state-eliminated) version of a :class:`HorizonQP`'s QPs.
+
+    The equality rows fix the states (and the terminal auxiliary ``w``) given the inputs and slacks:
+    ``z = S y + s0`` with ``y = [u_0, ..., u_{N-1}, slacks]``. :meth:`condense` returns the dense QP in
+    ``y`` (no equality rows; cost, inequalities, bounds and cones mapped through ``S``); :meth:`expand`
+    maps its solution back to ``z``. Dense in ``y``: for short horizons and dense solvers (daqp, quadprog,
+    ProxQP dense); the cost of condensing grows with N^2-N^3, which the speed benchmark measures.
+    """
+
+    def __init__(self, layout: HorizonQP):
+        self.layout = layout
+        n = layout.n
+        dep = np.concatenate([layout.ix.ravel(), layout.i_w])
+        self.dep = np.sort(dep)
+        mask = np.ones(n, bool)
+        mask[self.dep] = False
+        self.ind = np.flatnonzero(mask)
+
+    def condense(self, qp: ConicQP):
+        """``(dense ConicQP in y, S (n, n_y), s0 (n,))`` for one assembled sparse ``qp``."""
+        A = qp.A.toarray()
+        A_dep, A_ind = A[:, self.dep], A[:, self.ind]
+        T = -np.linalg.solve(A_dep, A_ind)
+        t = np.linalg.solve(A_dep, qp.b)
+        n, ny = qp.n, self.ind.size
+        S = np.zeros((n, ny))
+        S[self.dep] = T
+        S[self.ind, np.arange(ny)] = 1.0
+        s0 = np.zeros(n)
+        s0[self.dep] = t
+        P = qp.P @ S
+        Pc = S.T @ P
+        Pc = 0.5 * (Pc + Pc.T)
+        qc = S.T @ (qp.P @ s0 + qp.q)
+        G = qp.G
+        Gc = G @ S
+        hc = qp.h - G @ s0
+        cones = [SecondOrderCone(F=sp.csc_matrix(c.F @ S), f=c.f + c.F @ s0, e=S.T @ c.e, d=float(c.d + c.e @ s0))
+                 for c in qp.cones]
+        empty = sp.csc_matrix((0, ny))
+        out = ConicQP(sp.csc_matrix(Pc), qc, empty, np.zeros(0), sp.csc_matrix(Gc), hc, qp.lb[self.ind],
+                      qp.ub[self.ind], cones, structure=None)
+        out.dense = True
+        return out, S, s0
+
+    def restrict(self, z: np.ndarray | None) -> np.ndarray | None:
+        """The free part ``y`` of a full vector ``z`` (e.g. a warm start)."""
+        return None if z is None else z[self.ind]
+
+    @staticmethod
+    def expand(y: np.ndarray, S: np.ndarray, s0: np.ndarray) -> np.ndarray:
+        """``z = S y + s0``."""
+        return S @ y + s0

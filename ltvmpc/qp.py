@@ -164,10 +164,17 @@ class ConicQP:
             errs.append(err)
         return sp.csc_matrix(sp.vstack(Gs)), np.concatenate(hs), max(errs)
 
+    #: True for condensed QPs: dense content, handed to qpsolvers as NumPy arrays (dense solver backends).
+    dense = False
+
     def to_qpsolvers(self, facets: int = 16) -> qpsolvers.Problem:
-        """A :class:`qpsolvers.Problem` with cones replaced by inscribed polytopes."""
+        """A :class:`qpsolvers.Problem` with cones replaced by inscribed polytopes (no equality rows: None)."""
         G, h, _ = self.linear_part(facets)
-        return qpsolvers.Problem(self.P, self.q, G, h, self.A, self.b, self.lb, self.ub)
+        A, b = (self.A, self.b) if self.m_eq else (None, None)
+        if self.dense:
+            return qpsolvers.Problem(self.P.toarray(), self.q, G.toarray(), h,
+                                     None if A is None else A.toarray(), b, self.lb, self.ub)
+        return qpsolvers.Problem(self.P, self.q, G, h, A, b, self.lb, self.ub)
 
     def violation(self, z: np.ndarray) -> float:
         """Largest violation of any constraint at ``z`` (equality, inequality, bounds, cones); 0 if feasible."""

@@ -47,3 +47,24 @@ def replay(controller, trace: Trace, steps: int | None = None):
         total[k], solve[k] = plan.times["total"], plan.times["solve"]
         fails += bool(plan.fallback)
     return total, solve, fails
+
+
+def replay_interleaved(controllers: dict, trace: Trace, steps: int | None = None) -> dict:
+    """Step every controller through the recorded states *interleaved*: at each state, each controller
+    takes its step in turn (each keeps its own warm-start sequence). Slow periods of a shared machine then
+    hit all controllers alike, so their times are comparable. Returns ``{name: (total, solve, failures)}``."""
+    K = trace.y.shape[0] if steps is None else min(steps, trace.y.shape[0])
+    forecasts = {}
+    for c in controllers.values():
+        forecasts.setdefault(c.horizon, trace.forecasts(c.horizon)[:K])
+    out = {}
+    for name, c in controllers.items():
+        c.reset()
+        out[name] = [np.empty(K), np.empty(K), 0]
+    for k in range(K):
+        for name, c in controllers.items():
+            plan = c.step(trace.y[k], forecasts[c.horizon][k])
+            rec = out[name]
+            rec[0][k], rec[1][k] = plan.times["total"], plan.times["solve"]
+            rec[2] += bool(plan.fallback)
+    return {n: tuple(v) for n, v in out.items()}

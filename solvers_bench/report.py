@@ -91,33 +91,29 @@ def write_report(out: Path) -> Path:
                          f"{v['p99']:.3f} | {v['miss']:.0f} | {_f(v['dth'])} | {_f(v['cost'])} | {_f(v['viol'])} | "
                          f"{v['speed']:.2f} | {_f(v['pres'])} |")
         lines.append("")
-    lines += ["## By metric: median step time (ms) per scenario and solver", ""]
-    scen = sorted({r["scenario"] for r in rows})
-    cols = sorted({(r["solver"], r["settings"]) for r in rows}, key=lambda c: (c[0] != "nmpc", c))
-    lines.append("| scenario | " + " | ".join(f"{s} ({p})" for s, p in cols) + " |")
-    lines.append("|---" * (len(cols) + 1) + "|")
-    for sname in scen:
-        cells = []
-        for s, p in cols:
-            m = [r for r in rows if r["scenario"] == sname and r["solver"] == s and r["settings"] == p]
-            cells.append(f"{m[0]['step_time_median_ms']:.3f}" if m else "-")
-        lines.append(f"| {sname} | " + " | ".join(cells) + " |")
-    lines += ["", "## By metric: success rate per scenario and solver", "",
-              "| scenario | " + " | ".join(f"{s} ({p})" for s, p in cols) + " |", "|---" * (len(cols) + 1) + "|"]
-    for sname in scen:
-        cells = []
-        for s, p in cols:
-            m = [r for r in rows if r["scenario"] == sname and r["solver"] == s and r["settings"] == p]
-            cells.append(f"{m[0]['success_rate']:.4f}" if m else "-")
-        lines.append(f"| {sname} | " + " | ".join(cells) + " |")
+    for key, title, fmt in (("step_time_median_ms", "median step time (ms)", ".3f"),
+                            ("success_rate", "success rate", ".4f"),
+                            ("max_abs_dtheta_deg", "max |dtheta| against NMPC (deg)", ".2e")):
+        lines += [f"## By metric: {title} per scenario and solver", ""] + _metric_table(rows, key, fmt) + [""]
     if errors:
-        lines += ["", "## Rows that raised", ""] + [f"- {r['scenario']} / {r['solver']} / {r['settings']}: {r['error']}"
+        lines += ["## Rows that raised", ""] + [f"- {r['scenario']} / {r['solver']} / {r['settings']}: {r['error']}"
                                                     for r in errors]
     lines += ["", DEFINITIONS]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     _plots(rows, out)
     return path
+
+
+def _metric_table(rows, key: str, fmt: str) -> list[str]:
+    """Markdown table of ``key``: one line per scenario, one column per (solver, settings)."""
+    cols = sorted({(r["solver"], r["settings"]) for r in rows}, key=lambda c: (c[0] != "nmpc", c))
+    cell = {(r["scenario"], r["solver"], r["settings"]): r[key] for r in rows}
+    out = ["| scenario | " + " | ".join(f"{s} ({p})" for s, p in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for sname in sorted({r["scenario"] for r in rows}):
+        vals = [cell.get((sname, s, p)) for s, p in cols]
+        out.append(f"| {sname} | " + " | ".join("-" if v is None else format(v, fmt) for v in vals) + " |")
+    return out
 
 
 def _plots(rows, out: Path) -> None:

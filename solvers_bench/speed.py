@@ -2,19 +2,23 @@
 
 All numbers come from one run on this machine, measured side by side:
 
-* each backend replays the same recorded case-2 states (N = 7) in the same order; the first
-  ``warmup`` steps are excluded (solver set-up);
-* the NMPC reference (IPOPT) replays the same states;
+* every backend and the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same
+  order, *interleaved* (at each state every controller steps in turn, each with its own warm starts), so
+  that slow periods of a shared machine affect all of them alike; the first ``warmup`` steps are excluded;
 * the horizon scaling replays the first ``scaling_steps`` states with N in {7, 25, 100, 400} for every
   persistent sparse backend (a larger N is not run when the previous median step, extrapolated as N^1.5,
   would exceed 50 ms: ``null`` in the JSON); ``scaling_slope`` is the least-squares slope of log(median step time) vs log(N)
   over N = 25..400 for the backend fastest at N = 400;
+* the condensed formulation (states eliminated, dense QP) with daqp, quadprog and ProxQP dense at
+  N in {7, 25, 100} on the same states; ``sparse_overtakes_condensed_at_N`` is the smallest N where the
+  best sparse backend beats the best condensed one;
 * peak RSS of a 10 s case-2 simulation at N = 400, in a child process.
 
 JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
-(best backend), ``horizon_scaling_all``, ``scaling_slope``, ``peak_rss_mb_N400``, ``machine``, ``versions``.
+(best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
+``condensed_best``, ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``machine``, ``versions``.
 """
 
 from __future__ import annotations
@@ -29,10 +33,11 @@ import numpy as np
 from ltvmpc import available_backends
 from ltvmpc.simulation import uam_controller, uam_nmpc
 
-from .replay import record, replay
+from .replay import record, replay, replay_interleaved
 from .system import machine_info, versions
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel")
+CONDENSED = ("qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
 HORIZONS = (7, 25, 100, 400)
 
 
@@ -62,16 +67,17 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     bar = tqdm(total=len(jobs), desc="speed", unit="run", disable=not progress)
     out = {"backends": {}, "states": int(min(steps, trace.y.shape[0])), "warmup": warmup,
            "case": 2, "horizon": 7, "ts": trace.ts}
+    bar.set_postfix_str("all backends + NMPC, interleaved")
+    ctrls = {name: uam_controller(2, solver=name) for name in names}
+    ctrls["nmpc"] = uam_nmpc(2)
+    timed = replay_interleaved(ctrls, trace, steps)
     for name in names:
-        bar.set_postfix_str(name)
-        total, solve, fails = replay(uam_controller(2, solver=name), trace, steps)
+        total, solve, fails = timed[name]
         out["backends"][name] = {**_stats(total, solve, warmup), "failures": fails}
-        bar.update()
-    bar.set_postfix_str("nmpc")
-    total, solve, fails = replay(uam_nmpc(2), trace, steps)
+    total, solve, fails = timed["nmpc"]
     out["nmpc_step_time_median_us"] = float(np.median(1e6 * total[warmup:]))
     out["nmpc_failures"] = fails
-    bar.update()
+    bar.update(len(names) + 1)
     ok = {n: v for n, v in out["backends"].items() if v["failures"] == 0}
     best = min(ok or out["backends"], key=lambda n: out["backends"][n]["step_time_median_us"])
     b = out["backends"][best]
@@ -102,6 +108,26 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         x = np.log(big)
         y = np.log([scaling[sparse_best][str(N)] for N in big])
         out["scaling_slope"] = float(np.polyfit(x, y, 1)[0])
+    # condensed (states eliminated, dense QP) with dense solvers vs the best sparse backend, same states
+    condensed = {}
+    for name in [c for c in CONDENSED if c in available_backends()]:
+        condensed[name] = {}
+        for N in [n for n in horizons if n <= 100]:
+            bar.set_postfix_str(f"condensed {name} N={N}")
+            prev = [(int(k), v) for k, v in condensed[name].items()]
+            if prev and (prev[-1][1] is None or prev[-1][1] * (N / prev[-1][0]) ** 2 > budget_us):
+                condensed[name][str(N)] = None  # predicted (~N^2) over the per-step budget: not run
+                continue
+            total, _, _ = replay(uam_controller(2, solver=name, horizon=N, formulation="condensed"), trace,
+                                 scaling_steps)
+            condensed[name][str(N)] = float(np.median(1e6 * total[warmup:]))
+    out["condensed"] = condensed
+    if condensed and sparse_best:
+        Ns = next(iter(condensed.values()))
+        best_cond = {N: min((v[N] for v in condensed.values() if v[N] is not None), default=None) for N in Ns}
+        out["condensed_best"] = best_cond
+        over = [int(N) for N, t in best_cond.items() if t is None or scaling[sparse_best][N] < t]
+        out["sparse_overtakes_condensed_at_N"] = min(over) if over else None
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     out["machine"] = machine_info()
@@ -125,6 +151,11 @@ def main(args) -> int:
           ", ".join(f"N={k}: {v:.0f} us" for k, v in res["horizon_scaling"].items()))
     for n, v in res["horizon_scaling_all"].items():
         print(f"    {n:<10} " + ", ".join(f"N={k}: " + ("skipped" if t is None else f"{t:.0f} us") for k, t in v.items()))
+    for n, v in res.get("condensed", {}).items():
+        print(f"    condensed {n:<20} " + ", ".join(f"N={k}: " + ("skipped" if t is None else f"{t:.0f} us")
+                                                        for k, t in v.items()))
+    if "sparse_overtakes_condensed_at_N" in res:
+        print(f"  sparse overtakes condensed at N = {res['sparse_overtakes_condensed_at_N']}")
     if "peak_rss_mb_N400" in res:
         print(f"  peak RSS, 10 s case-2 run at N = 400: {res['peak_rss_mb_N400']:.0f} MB")
     print(f"  wrote {path}")

@@ -154,3 +154,16 @@ def test_hypercube_is_inside_a_higher_dimensional_cone():
     inside = np.all(Z @ G.T.toarray() <= h + 1e-12, axis=1)
     assert inside.any() and all(cone.residual(z) <= 1e-12 for z in Z[inside])
     assert np.isclose(err, 0.5)
+
+
+@pytest.mark.parametrize("solver", ["qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp", "clarabel"])
+def test_condensed_formulation_gives_the_sparse_plan(solver):
+    from ltvmpc.simulation import uam_controller
+    x, D = np.array([np.deg2rad(20), -0.3]), np.full((7, 1), 2.5)
+    sparse = uam_controller(1, solver="qpsolvers:piqp" if solver != "clarabel" else "clarabel")
+    cond = uam_controller(1, solver=solver, formulation="condensed")
+    for _ in range(3):
+        a, b = sparse.step(x, D), cond.step(x, D)
+        assert a.ok and b.ok, (a.status, b.status)
+        np.testing.assert_allclose(b.u, a.u, atol=1e-5)
+        np.testing.assert_allclose(b.X, a.X, atol=1e-6)

@@ -86,7 +86,8 @@ def main() -> None:
         print(f"wrote {stem}.png and {stem}.csv:")
         for label, r in runs:
             s = r.summary()
-            print(f"  {label:<14} final tilt {s['final_tilt_deg']:.4f} deg, settling {s['settling_time_s']} s, "
+            settle = "never" if s["settling_time_s"] is None else f"{s['settling_time_s']:.2f} s"
+            print(f"  {label:<14} final tilt {s['final_tilt_deg']:.4f} deg, settling {settle}, "
                   f"margins {s['max_margin_violation']:.4f}, failures {s['solver_failures']}, "
                   f"compute {r.times['total'].sum():.2f} s / run")
 

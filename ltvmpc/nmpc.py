@@ -138,8 +138,15 @@ class NMPC(ControllerBase):
         self._plan = None
         self._last_w = None
 
-    def step(self, x, d=None) -> Plan:
-        """One NMPC step from measured ``x (nx,)`` with disturbance forecast ``d`` (``(nd,)`` or ``(N, nd)``)."""
+    def step(self, x, d=None, u_ref=None) -> Plan:
+        """One NMPC step from measured ``x (nx,)`` with disturbance forecast ``d`` (``(nd,)`` or ``(N, nd)``).
+
+        ``u_ref`` (input targets, as in :meth:`LTVMPC.step`) is not supported by the reference: its cost is
+        the paper's ``u* = 0``; passing one raises :class:`~ltvmpc.exceptions.ConfigurationError`.
+        """
+        if u_ref is not None and np.any(np.asarray(u_ref, float) != 0):
+            raise ConfigurationError("the NMPC reference has the paper's cost with u* = 0 and takes no input "
+                                     "target; observer (offset-free) mode is available for LTVMPC only")
         t0 = time.perf_counter()
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)

@@ -60,3 +60,9 @@ def test_compare_cli_writes_json_and_overlay(tmp_path):
     assert set(s["first_input_rel_error"]) == {"median", "max"}
     assert set(s["ltv_step_time_ms"]) == {"median", "p99"} and s["speed_ratio"] > 0
     assert p.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_observer_mode_with_the_nmpc_reference_is_a_clear_error():
+    from ltvmpc import ConfigurationError
+    with pytest.raises(ConfigurationError, match="u\\* = 0"):
+        run_uam(uam_nmpc(2), uam_scenario(2, wind_knowledge="observer", duration=0.2))

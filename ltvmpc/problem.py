@@ -33,6 +33,9 @@ import scipy.sparse as sp
 
 from .qp import ConicQP, SecondOrderCone
 
+#: Hessian weight on the terminal auxiliary ``w`` (see :class:`HorizonQP`).
+W_REGULARIZATION = 1e-9
+
 
 def _csc_pattern(rows: np.ndarray, cols: np.ndarray, shape):
     """CSC structure of a COO pattern and the permutation taking COO-ordered values to CSC ``data``."""
@@ -134,6 +137,12 @@ class HorizonQP:
             block(self.ix[j], 2.0 * self.Q)
             block(self.iu[j], 2.0 * self.R)
         block(self.ix[N], 2.0 * self.sigma * self.P_terminal)
+        if self.i_w.size:
+            # w is fixed by its equality row; a 1e-9 weight makes the Hessian strictly positive definite for
+            # solvers that require it (quadprog) and changes the terminal cost by 1e-9 x'Px (negligible)
+            rows.append(self.i_w)
+            cols.append(self.i_w)
+            vals.append(np.full(self.i_w.size, W_REGULARIZATION))
         if self.slack_quadratic > 0.0:
             idx = np.arange(self.nw, self.nw + self.n_slack)
             rows.append(idx)

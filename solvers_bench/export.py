@@ -44,8 +44,10 @@ try:
             return True
 
         def __iter__(self):
+            import scipy.sparse as sp
             for name, p in problems():
-                yield _BenchProblem(p.P, p.q, p.G, p.h, p.A, p.b, p.lb, p.ub, name=name)
+                csc = lambda m: None if m is None else sp.csc_matrix(m)
+                yield _BenchProblem(csc(p.P), p.q, csc(p.G), p.h, csc(p.A), p.b, p.lb, p.ub, name=name)
 except ImportError:  # qpbenchmark not installed: problems() still works
     pass
 '''

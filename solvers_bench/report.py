@@ -17,7 +17,9 @@ DEFINITIONS = f"""\
 - **success rate**: steps whose QP answer was applied / steps. A step counts when the backend reported
   success (`optimal`, or `optimal_inaccurate`: Clarabel's reduced tolerances or ProxQP's "closest primal
   feasible"), its solution passed the feasibility check (row violation <= 1e-5) and the applied input passed
-  the hard-row check on the nonlinear model; otherwise a safe fallback input was applied.
+  the hard-row check on the nonlinear model; otherwise a safe fallback input was applied. Under the `low`
+  profile (1e-3) some solvers' answers exceed the controller's 1e-5 feasibility check and count as
+  failures: that is what a user of that setting gets.
 - **step time**: wall time of one controller step (linearise + assemble + solve + checks), median / p99 /
   max over the run, ms. **solve time**: the backend call alone.
 - **deadline misses**: steps whose step time exceeded the sample time Ts.

@@ -83,6 +83,12 @@ def test_export_qps_is_a_loadable_test_set(tmp_path):
     for name, p in problems:
         sol = qpsolvers.solve_problem(p, solver="piqp")
         assert sol.found and np.isfinite(sol.x).all()
+    # qpbenchmark's own TestSet API loads the same problems (sparse)
+    test_set = mod.LtvmpcUam()
+    assert test_set.count_problems() == 4 and test_set.sparse_only
+    bench_problems = list(test_set)
+    assert {p.name for p in bench_problems} == {n for n, _ in problems}
+    assert all(hasattr(p.P, "tocsc") for p in bench_problems)
 
 
 def test_profiles_and_scenarios_are_well_formed():
@@ -94,7 +100,6 @@ def test_profiles_and_scenarios_are_well_formed():
     assert abs(sgm([1.0, 1.0]) - 1.0) < 1e-12 and sgm([0.5, 2.0]) < 1.25
 
 
-@pytest.mark.slow
 def test_quick_suite_meets_the_done_criterion(tmp_path):
     assert suite_main(["--quick", "--out", str(tmp_path), "--no-progress"]) == 0
     r = rows(tmp_path / "results.csv")

@@ -26,6 +26,8 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
     for k in range(L.nw, n - nx):
         P[k, k] = L.slack_quadratic * alpha ** 2
         q[k] = ctrl.slack_weight * alpha
+    for k in range(n - nx, n):
+        P[k, k] = 1e-9  # terminal auxiliary w: tiny weight, strictly convex QP
     Aeq = np.zeros(((N + 2) * nx, n))
     beq = np.zeros((N + 2) * nx)
     Aeq[:nx, ix(0)] = np.eye(nx)
@@ -167,3 +169,14 @@ def test_condensed_formulation_gives_the_sparse_plan(solver):
         assert a.ok and b.ok, (a.status, b.status)
         np.testing.assert_allclose(b.u, a.u, atol=1e-5)
         np.testing.assert_allclose(b.X, a.X, atol=1e-6)
+
+
+def test_sparse_qp_is_strictly_convex_so_quadprog_solves_it():
+    from ltvmpc import get_backend
+    from test_solvers import qps
+    ctrl, problems = qps()
+    assert np.linalg.eigvalsh(problems[0].P.toarray()).min() > 0
+    for qp in problems:
+        a, b = get_backend("quadprog").solve(qp), get_backend("qpsolvers:piqp").solve(qp)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], b.z[ctrl.qp.iu[0]], atol=1e-5)

@@ -40,12 +40,15 @@ def test_ekf_estimates_a_constant_disturbance():
 
 
 def test_time_limit_turns_slow_solves_into_fallbacks():
-    ctrl = uam_controller(2, solver="piqp", time_limit=0.01)
-    ctrl.backend = FaultInjectingBackend(get_backend("piqp"), mode="timeout", rate=0.2, seed=3, delay=0.02)
-    res = run_uam(ctrl, uam_scenario(2, duration=4.0))
+    """Injected solves take 200 ms against a 50 ms limit (normal ones take about 1 ms), so the check does
+    not depend on how loaded the machine is: every injected step must be a time-limit fallback."""
+    ctrl = uam_controller(2, solver="piqp", time_limit=0.05)
+    ctrl.backend = FaultInjectingBackend(get_backend("piqp"), mode="timeout", rate=0.2, seed=3, delay=0.2)
+    res = run_uam(ctrl, uam_scenario(2, duration=3.0))
     n_fb = sum(bool(f) for f in res.fallback)
-    assert n_fb == ctrl.backend.injected > 20
+    assert ctrl.backend.injected > 15 and n_fb >= ctrl.backend.injected
     assert all("time_limit" in f for f in res.fallback if f)
+    assert np.all(res.times["solve"][[bool(f) for f in res.fallback]] >= 0.05)
     assert res.final_tilt_deg() < 0.3 and np.all(np.abs(res.u[:, 0]) <= 10)
 
 

@@ -71,7 +71,9 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
     duration : float
         Simulated time (s); ``round(duration / ts)`` control steps.
     wind_knowledge : str
-        ``preview`` or ``hold`` (see module docstring).
+        ``preview``, ``hold`` or ``observer`` (see module docstring). With ``observer`` the controller gets
+        no forecast (``d = None``), so it should estimate the disturbance itself: pass an
+        :class:`~ltvmpc.observer.OffsetFreeController` (:func:`run_uam` wraps one automatically).
     noise_std : float or array (nx,)
         Std of the additive Gaussian measurement noise per state (state units).
     seed : int

@@ -53,6 +53,13 @@ def _f(v, fmt=".3g"):
     return "-" if v == "" or (isinstance(v, float) and not np.isfinite(v)) else format(v, fmt)
 
 
+def _worst(values) -> float:
+    """Largest finite value, NaN when there is none (e.g. a solver whose every step failed)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(v.max()) if v.size else float("nan")
+
+
 def sgm(values, shift=SGM_SHIFT_MS) -> float:
     v = np.asarray(values, float)
     return float(np.exp(np.mean(np.log(v + shift))) - shift)
@@ -80,7 +87,7 @@ def write_report(out: Path) -> Path:
                         "cost": max(abs(r["cost_ratio"] - 1) for r in rs),
                         "viol": max(r["max_margin_violation"] for r in rs),
                         "speed": float(np.median([r["speed_vs_nmpc"] for r in rs])),
-                        "pres": np.nanmax([r["primal_residual"] for r in rs]) if s != "nmpc" else float("nan"),
+                        "pres": _worst([r["primal_residual"] for r in rs]) if s != "nmpc" else float("nan"),
                         "n": len(rs)}
         best = min(v["sgm"] for k, v in stats.items() if k != "nmpc") if len(stats) > 1 else 1.0
         lines += [f"## Settings: {prof}", "",

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .parallel import run_tasks
 from .simulation import run_uam, uam_controller, uam_scenario
 
 
@@ -47,10 +48,9 @@ def run_one(run: CampaignRun, solver: str = "piqp", wind_knowledge: str = "obser
                   uam_scenario(2, theta0_deg=run.theta0_deg, seed=run.seed, duration=duration,
                                mass_factor=run.mass_factor, wind_knowledge=wind_knowledge))
     s = res.summary()
-    from .models import UAMParams
-    p = UAMParams()
-    u_lb, u_ub = np.array([p.F_min, p.tau_min, p.tau_min]), np.array([p.F_max, p.tau_max, p.tau_max])
-    bad = (res.violation > 0) | np.any(res.u < u_lb - 1e-9, axis=1) | np.any(res.u > u_ub + 1e-9, axis=1)
+    from .models import UAMPipeModel
+    m = UAMPipeModel()
+    bad = (res.violation > 0) | np.any(res.u < m.u_lb - 1e-9, axis=1) | np.any(res.u > m.u_ub + 1e-9, axis=1)
     return {**asdict(run), "final_tilt_deg": s["final_tilt_deg"], "settling_time_s": s["settling_time_s"],
             "stabilised": s["final_tilt_deg"] < 0.3, "hard_violation_steps": int(bad.sum()),
             "max_margin_violation": s["max_margin_violation"], "fallbacks": s["solver_failures"]}
@@ -71,22 +71,9 @@ def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str
     kw = dict(solver=solver, wind_knowledge=wind_knowledge, duration=duration, no_slip_margin=no_slip_margin)
     records = []
     bar = tqdm(total=len(todo), desc="campaign", unit="run", disable=not progress)
-    if dask_scheduler:
-        from dask.distributed import Client, as_completed
-        with Client(dask_scheduler) as client:
-            for fut in as_completed([client.submit(run_one, r, pure=False, **kw) for r in todo]):
-                records.append(fut.result())
-                bar.update()
-    elif jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for fut in as_completed([pool.submit(run_one, r, **kw) for r in todo]):
-                records.append(fut.result())
-                bar.update()
-    else:
-        for r in todo:
-            records.append(run_one(r, **kw))
-            bar.update()
+    for rec in run_tasks(run_one, [(r,) for r in todo], jobs=jobs, dask_scheduler=dask_scheduler, **kw):
+        records.append(rec)
+        bar.update()
     bar.close()
     records.sort(key=lambda r: r["seed"])
     settle = np.array([r["settling_time_s"] if r["settling_time_s"] is not None else np.inf for r in records])

@@ -14,7 +14,7 @@ polyhedral approximation (see :func:`inner_polytope_rows`), so feasibility is ne
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import qpsolvers
@@ -152,28 +152,36 @@ class ConicQP:
         """``1/2 z' P z + q' z``."""
         return float(0.5 * z @ (self.P @ z) + self.q @ z)
 
+    def cone_polytopes(self, facets: int = 16):
+        """``(G_poly, h_poly, error)``: the inner polytope rows of every cone stacked (``G_poly`` None when
+        there are no cones). Constant for a constant set of cones (cached per cone)."""
+        if not self.cones:
+            return None, np.zeros(0), 0.0
+        parts = [c.polytope(facets) for c in self.cones]
+        return (sp.csc_matrix(sp.vstack([p[0] for p in parts])), np.concatenate([p[1] for p in parts]),
+                max(p[2] for p in parts))
+
     def linear_part(self, facets: int = 16):
         """``(G, h, error)`` with every cone replaced by its inner polytope rows appended to ``G``."""
-        if not self.cones:
+        G_poly, h_poly, err = self.cone_polytopes(facets)
+        if G_poly is None:
             return self.G, self.h, 0.0
-        Gs, hs, errs = [self.G], [self.h], []
-        for cone in self.cones:
-            Gc, hc, err = cone.polytope(facets)
-            Gs.append(Gc)
-            hs.append(hc)
-            errs.append(err)
-        return sp.csc_matrix(sp.vstack(Gs)), np.concatenate(hs), max(errs)
+        return sp.csc_matrix(sp.vstack([self.G, G_poly])), np.concatenate([self.h, h_poly]), err
 
     #: True for condensed QPs: dense content, handed to qpsolvers as NumPy arrays (dense solver backends).
     dense = False
 
-    def to_qpsolvers(self, facets: int = 16) -> qpsolvers.Problem:
-        """A :class:`qpsolvers.Problem` with cones replaced by inscribed polytopes (no equality rows: None)."""
+    def to_qpsolvers(self, facets: int = 16, dense: bool | None = None) -> qpsolvers.Problem:
+        """A :class:`qpsolvers.Problem` with cones replaced by inscribed polytopes (no equality rows: None).
+
+        ``dense`` hands qpsolvers NumPy arrays (dense solvers, or dense backends of ProxQP/PIQP); default
+        :attr:`dense`.
+        """
         G, h, _ = self.linear_part(facets)
         A, b = (self.A, self.b) if self.m_eq else (None, None)
-        if self.dense:
-            return qpsolvers.Problem(self.P.toarray(), self.q, G.toarray(), h,
-                                     None if A is None else A.toarray(), b, self.lb, self.ub)
+        if self.dense if dense is None else dense:
+            P, G, A = self.P.toarray(), G.toarray(), None if A is None else A.toarray()
+            return qpsolvers.Problem(P, self.q, G, h, A, b, self.lb, self.ub)
         return qpsolvers.Problem(self.P, self.q, G, h, A, b, self.lb, self.ub)
 
     def violation(self, z: np.ndarray) -> float:

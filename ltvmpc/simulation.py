@@ -40,6 +40,13 @@ CASE_PLANT = {1: {"mass_factor": 1.0, "noise_std": 0.0}, 2: {"mass_factor": 1.1,
 THETA0_LIMIT_DEG = 30.0
 
 
+def check_wind_knowledge(mode: str) -> str:
+    """``mode`` if it is one of :data:`WIND_KNOWLEDGE`, else a :class:`ConfigurationError` listing them."""
+    if mode not in WIND_KNOWLEDGE:
+        raise ConfigurationError(f"unknown wind knowledge {mode!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+    return mode
+
+
 def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon: int, ts: float,
              mode: str) -> np.ndarray:
     """Disturbance forecast ``(horizon, nd)`` at time ``t`` for wind-knowledge ``mode``."""
@@ -48,9 +55,8 @@ def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon:
     if mode == "hold":
         d0 = np.asarray(disturbance(np.array([t])), float).reshape(1, -1)
         return np.repeat(d0, horizon, axis=0)
-    if mode == "observer":
-        return None  # the controller estimates the disturbance itself
-    raise ConfigurationError(f"unknown wind knowledge {mode!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+    check_wind_knowledge(mode)
+    return None  # observer: the controller estimates the disturbance itself
 
 
 def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: str = "preview",
@@ -95,8 +101,7 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
     nx = model.nx
     x = as_vector(x0, "x0", nx)
     duration = positive(duration, "duration (s)")
-    if wind_knowledge not in WIND_KNOWLEDGE:
-        raise ConfigurationError(f"unknown wind knowledge {wind_knowledge!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+    check_wind_knowledge(wind_knowledge)
     std = np.broadcast_to(np.asarray(noise_std, float), (nx,)).copy()
     if np.any(~np.isfinite(std)) or np.any(std < 0):
         raise ConfigurationError(f"noise_std must be finite and >= 0, got {noise_std!r}")
@@ -171,8 +176,7 @@ def uam_scenario(case: int = 1, theta0_deg: float = 25.0, duration: float = 10.0
     if not np.isfinite(th) or abs(th) > THETA0_LIMIT_DEG:
         raise ConfigurationError(
             f"theta0 must lie in [-{THETA0_LIMIT_DEG:g}, {THETA0_LIMIT_DEG:g}] deg (the paper's state set X), got {theta0_deg!r}")
-    if wind_knowledge not in WIND_KNOWLEDGE:
-        raise ConfigurationError(f"unknown wind knowledge {wind_knowledge!r}; valid modes are {', '.join(WIND_KNOWLEDGE)}")
+    check_wind_knowledge(wind_knowledge)
     mf = CASE_PLANT[case]["mass_factor"] if mass_factor is None else positive(mass_factor, "mass_factor")
     ns = CASE_PLANT[case]["noise_std"] if noise_std is None else positive(noise_std, "noise_std", strict=False)
     return UAMScenario(case=int(case), theta0_deg=th, duration=positive(duration, "duration (s)"),

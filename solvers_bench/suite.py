@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ltvmpc import available_backends
+from ltvmpc.parallel import run_tasks
 from ltvmpc.simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
 from ltvmpc.solvers import Backend
 
@@ -153,27 +153,9 @@ def run_suite(out: Path, scenarios, solvers, profiles, jobs: int = 1, dask_sched
     parallel = jobs > 1 or dask_scheduler is not None
     bar = tqdm(total=sum(len(p) for _, p in tasks), desc="solvers_bench", unit="row", disable=not progress)
     args = [(sc, pending, parallel, export_dir, export_steps) for sc, pending in tasks]
-    if dask_scheduler:
-        from dask.distributed import Client, as_completed
-        with Client(dask_scheduler) as client:
-            futures = [client.submit(run_scenario, *a, pure=False) for a in args]
-            for fut in as_completed(futures):
-                rows = fut.result()
-                append_rows(path, rows)
-                bar.update(len(rows))
-    elif jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor, as_completed as done_first
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(run_scenario, *a) for a in args]
-            for fut in done_first(futures):
-                rows = fut.result()
-                append_rows(path, rows)
-                bar.update(len(rows))
-    else:
-        for a in args:
-            rows = run_scenario(*a)
-            append_rows(path, rows)
-            bar.update(len(rows))
+    for rows in run_tasks(run_scenario, args, jobs=jobs, dask_scheduler=dask_scheduler):
+        append_rows(path, rows)
+        bar.update(len(rows))
     bar.close()
     from .report import write_report
     write_report(out)

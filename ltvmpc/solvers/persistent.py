@@ -59,14 +59,6 @@ class StackedMatrix:
         return sp.csc_matrix((self.data(), self.indices, self.indptr), shape=self.shape)
 
 
-def polytope_blocks(qp: ConicQP, facets: int):
-    """``(G_poly csc or None, h_poly)`` of all cones of ``qp`` (cached, constant)."""
-    if not qp.cones:
-        return None, np.zeros(0)
-    parts = [c.polytope(facets) for c in qp.cones]
-    return sp.csc_matrix(sp.vstack([p[0] for p in parts])), np.concatenate([p[1] for p in parts])
-
-
 def box_rows(qp: ConicQP):
     """Identity rows of the finite bounds: ``(I_fin csc, indices)``."""
     fin = np.flatnonzero(np.isfinite(qp.lb) | np.isfinite(qp.ub))
@@ -100,7 +92,7 @@ class PersistentBackend(Backend):
 
     def _setup_checker(self, qp: ConicQP) -> None:
         """Rows ``[A; G; polygon]`` (polygon only for QP-only backends) for the fast feasibility check."""
-        G_poly, self._chk_h_poly = (None, np.zeros(0)) if self.native_cones else polytope_blocks(qp, self.polygon_facets)
+        G_poly, self._chk_h_poly = (None, np.zeros(0)) if self.native_cones else qp.cone_polytopes(self.polygon_facets)[:2]
         self._chk = StackedMatrix([_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
 
     def violation(self, qp: ConicQP, z: np.ndarray) -> float:

@@ -11,7 +11,7 @@ import piqp
 import scipy.sparse as sp
 
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals, polytope_blocks
+from .persistent import PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 
@@ -27,7 +27,7 @@ class PIQPBackend(PersistentBackend):
         self.options = {**DEFAULT_SETTINGS["piqp"], **settings}
 
     def _setup(self, qp):
-        G_poly, self._h_poly = polytope_blocks(qp, self.polygon_facets)
+        G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         self._Aeq = _pattern(qp.A)
         self._stack = StackedMatrix([_pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
         self.solver = piqp.SparseSolver()

@@ -13,7 +13,7 @@ import proxsuite
 import scipy.sparse as sp
 
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals, polytope_blocks
+from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _OUT = proxsuite.proxqp.QPSolverOutput
@@ -36,7 +36,7 @@ class ProxSuiteBackend(PersistentBackend):
                 np.concatenate([qp.h, self._h_poly, qp.ub[self._fin]]))
 
     def _setup(self, qp):
-        G_poly, self._h_poly = polytope_blocks(qp, self.polygon_facets)
+        G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
         self._Aeq = _pattern(qp.A)
         self._stack = StackedMatrix([_pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box])

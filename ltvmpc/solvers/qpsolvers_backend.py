@@ -58,10 +58,7 @@ class QpsolversBackend(Backend):
         self.options = opts
 
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
-        problem = qp.to_qpsolvers(self.polygon_facets)
-        if self.solver in _DENSE_ONLY and not qp.dense:
-            problem = qpsolvers.Problem(*(m.toarray() if hasattr(m, "toarray") else m for m in (
-                problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub)))
+        problem = qp.to_qpsolvers(self.polygon_facets, dense=qp.dense or self.solver in _DENSE_ONLY)
         with warnings.catch_warnings():  # a non-converged solve is reported through the status instead
             warnings.simplefilter("ignore")
             sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals, **self.options)

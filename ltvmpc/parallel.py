@@ -1,0 +1,32 @@
+"""Run independent tasks serially, in local worker processes, or on a Dask distributed cluster.
+
+Shared by :mod:`ltvmpc.campaign` and the benchmark suite: results are yielded as tasks finish (not in
+submission order), so callers can save them as they come.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Iterable, Iterator
+
+
+def run_tasks(fn: Callable, args_list: Iterable[tuple], jobs: int = 1, dask_scheduler: str | None = None,
+              **kwargs) -> Iterator:
+    """Yield ``fn(*args, **kwargs)`` for every ``args`` of ``args_list`` as each finishes.
+
+    ``dask_scheduler`` (an address) uses an existing Dask distributed cluster; else ``jobs > 1`` uses a
+    local process pool; else tasks run one after another in this process.
+    """
+    args_list = list(args_list)
+    if dask_scheduler:
+        from dask.distributed import Client, as_completed
+        with Client(dask_scheduler) as client:
+            for fut in as_completed([client.submit(fn, *a, pure=False, **kwargs) for a in args_list]):
+                yield fut.result()
+    elif jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for fut in as_completed([pool.submit(fn, *a, **kwargs) for a in args_list]):
+                yield fut.result()
+    else:
+        for a in args_list:
+            yield fn(*a, **kwargs)

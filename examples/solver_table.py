@@ -13,8 +13,8 @@ SOLVERS = ("clarabel", "osqp", "piqp", "proxsuite")
 
 
 def main() -> None:
-    print(f"| case | solver | final tilt (deg) | settling (s) | max margin violation | failures | "
-          f"step median / p99 (ms) |")
+    print("| case | solver | final tilt (deg) | settling (s) | max margin violation | failures | "
+          "step median / p99 (ms) |")
     print("|---|---|---|---|---|---|---|")
     for case in (1, 2):
         for s in SOLVERS:

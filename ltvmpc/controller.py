@@ -103,7 +103,7 @@ class ControllerBase:
         """Forget the previous plan (the next step starts from ``x`` held, ``u = 0``)."""
         self._plan = None
 
-    def step(self, x, d=None) -> Plan:  # pragma: no cover - interface
+    def step(self, x, d=None, u_ref=None) -> Plan:  # pragma: no cover - interface
         raise NotImplementedError
 
     def disturbance_stack(self, d) -> np.ndarray:
@@ -123,8 +123,8 @@ class ControllerBase:
     def _hard_rows(self, x, u, d, rows=None):
         """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u).
 
-        ``rows = (g, Gu)`` evaluated at ``(x, ubar)`` may be passed to skip the model call; then
-        ``h = Gu ubar - g`` (exact for rows linear in ``u``).
+        ``rows = (g, Gu, ubar)`` (rows and their input Jacobian evaluated at ``(x, ubar)``) may be passed to
+        skip the model call; then ``h = Gu ubar - g`` (exact for rows linear in ``u``).
         """
         m = self.model
         hard = ~m.soft_constraints
@@ -275,7 +275,7 @@ class LTVMPC(ControllerBase):
         Xbar, Ubar, Xwarm = self._trajectory(x)
         t_lin = t_asm = t_sol = 0.0
         sol = None
-        good = None  # (solution, qp, iteration) of the last successful iteration
+        good = None  # (solution, qp, iteration, stage-0 rows, unpacked X, U, S) of the last successful iteration
         it = 0
         warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
         for it in range(1, self.iterations + 1):
@@ -284,14 +284,14 @@ class LTVMPC(ControllerBase):
             t1 = time.perf_counter()
             qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
             if self._condensed is not None:
-                qpc, S, s0 = self._condensed.condense(qp)
+                qpc, basis, offset = self._condensed.condense(qp)
             t2 = time.perf_counter()
             if self._condensed is None:
                 sol = self.backend.solve(qp, warm)
             else:
                 sol = self.backend.solve(qpc, self._condensed.restrict(warm))
                 if sol.z is not None:
-                    sol.z = self._condensed.expand(sol.z, S, s0)
+                    sol.z = self._condensed.expand(sol.z, basis, offset)
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:
                 sol.status = "time_limit"
@@ -300,8 +300,8 @@ class LTVMPC(ControllerBase):
             t_sol += t3 - t2
             if not sol.ok:
                 break
-            good = (sol, qp, it, (g[0], Gu[0], Ubar[0]))
             X, U, S = self.qp.unpack(sol.z)
+            good = (sol, qp, it, (g[0], Gu[0], Ubar[0]), (X, U, S))
             change = float(np.max(np.abs(U - Ubar))) if it > 1 else np.inf
             Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
             warm = sol.z
@@ -316,8 +316,8 @@ class LTVMPC(ControllerBase):
         self._plan = plan
         return plan
 
-    def _accept(self, x, D, sol, qp, it, rows) -> Plan | None:
-        X, U, S = self.qp.unpack(sol.z)
+    def _accept(self, x, D, sol, qp, it, rows, unpacked) -> Plan | None:
+        X, U, S = unpacked
         u0 = self._checked_input(x, U[0], D[0], rows)
         if u0 is None:
             return None

@@ -125,7 +125,7 @@ class NMPC(ControllerBase):
         return X, U, wv[self._nw_x + self._nw_u:]
 
     def _initial_guess(self, x: np.ndarray) -> np.ndarray:
-        nx, nu, N = self.model.nx, self.model.nu, self.N
+        nu, N = self.model.nu, self.N
         if self._last_w is None:
             return np.concatenate([np.tile(x, N + 1), np.zeros(N * nu), np.zeros(self._ns)])
         X, U, S = self._unpack(self._last_w)

@@ -13,6 +13,8 @@ offset-free MPC), so the cost no longer pulls the input towards 0 while the wind
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from .validation import as_vector
@@ -96,11 +98,11 @@ class OffsetFreeController:
     ``u`` is the wrapped controller's (safe) input; ``plan.times["observer"]`` holds the EKF time.
     """
 
-    def __init__(self, controller, ekf: DisturbanceEKF | None = None, x_target=None):
+    def __init__(self, controller, ekf: DisturbanceEKF | None = None):
         self.controller = controller
         self.model = controller.model
         self.ekf = ekf if ekf is not None else DisturbanceEKF(controller.model)
-        self.x_target = np.zeros(self.model.nx) if x_target is None else as_vector(x_target, "x_target", self.model.nx)
+        self.x_target = np.zeros(self.model.nx)  # the wrapped controller's state target
         self._u_prev = None
         self.d_hat = np.zeros(self.model.nd)
 
@@ -118,7 +120,6 @@ class OffsetFreeController:
         self._u_prev = None
 
     def step(self, y, d=None):
-        import time
         t0 = time.perf_counter()
         x_hat, d_hat = self.ekf.update(y, self._u_prev)
         self.d_hat = d_hat

@@ -13,7 +13,7 @@ import osqp
 import scipy.sparse as sp
 
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals, polytope_blocks
+from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
 
 
@@ -35,22 +35,20 @@ class OSQPBackend(PersistentBackend):
         return l, u
 
     def _setup(self, qp):
-        G_poly, self._h_poly = polytope_blocks(qp, self.polygon_facets)
+        G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
         blocks = [_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box]
         self._stack = StackedMatrix(blocks)
         self._Pu = sp.triu(qp.P, format="csc")
-        l, u = self._bounds(qp)
-        self._args = (self._Pu, qp.q, None, l, u)
+        self._q, (self._l, self._u) = qp.q, self._bounds(qp)
         self.solver = osqp.OSQP()
-        self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=l, u=u, **self.options)
+        self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=self._l, u=self._u, **self.options)
 
     def _update(self, qp):
         self._stack.set_block(0, qp.A_data)
         self._stack.set_block(1, qp.G_data)
-        l, u = self._bounds(qp)
-        self.solver.update(q=qp.q, l=l, u=u, Ax=self._stack.data())
-        self._args = (self._Pu, qp.q, None, l, u)
+        self._q, (self._l, self._u) = qp.q, self._bounds(qp)
+        self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._stack.data())
 
     def _run(self, qp, initvals):
         if initvals is not None:
@@ -58,11 +56,11 @@ class OSQPBackend(PersistentBackend):
         res = self.solver.solve(raise_error=False)
         retries = 0
         if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
-            _, q, _, l, u = self._args
             for extra in RETRY_SETTINGS["osqp"]:
                 retries += 1
                 tmp = osqp.OSQP()
-                tmp.setup(self._Pu, q=q, A=self._stack.matrix(), l=l, u=u, **{**self.options, **extra})
+                tmp.setup(self._Pu, q=self._q, A=self._stack.matrix(), l=self._l, u=self._u,
+                          **{**self.options, **extra})
                 res = tmp.solve(raise_error=False)
                 if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED:
                     break
@@ -72,8 +70,8 @@ class OSQPBackend(PersistentBackend):
         if ok and retries == 0:
             info["violation"] = float(res.info.prim_res)
         if ok and self.compute_residuals:
-            _, q, _, l, u = self._args
             M = (self._stack.data(), self._stack.indices, self._stack.indptr, self._stack.shape)
-            info["residuals"] = deferred_lu_residuals(qp.P, q, M, l, u, np.array(res.x), np.array(res.y))
+            info["residuals"] = deferred_lu_residuals(qp.P, self._q, M, self._l, self._u, np.array(res.x),
+                                                      np.array(res.y))
         return QPSolution(np.array(res.x) if ok else None, "optimal" if ok else f"failed ({res.info.status})",
                           0.0, iterations=int(res.info.iter), info=info)

@@ -93,6 +93,7 @@ class ControllerBase:
         self.K = K
         self.P = P_lqr if P is None else as_weight(P, "P", nx, definite=self.beta is not None)
         self._plan: Plan | None = None
+        self._hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
 
     @property
     def horizon(self) -> int:
@@ -127,7 +128,7 @@ class ControllerBase:
         skip the model call; then ``h = Gu ubar - g`` (exact for rows linear in ``u``).
         """
         m = self.model
-        hard = ~m.soft_constraints
+        hard = self._hard_index
         if rows is None:
             g, _, Gu = m.constraint_jacobians(x, u, d)
             return Gu[hard], (Gu[hard] @ u - g[hard])
@@ -140,8 +141,13 @@ class ControllerBase:
         if not np.isfinite(u0).all() or np.any(u0 < m.u_lb - HARD_TOL) or np.any(u0 > m.u_ub + HARD_TOL):
             return None
         Gu, h = self._hard_rows(x, u0, d, rows)
-        if Gu.shape[0] and np.any(Gu @ u0 - h > HARD_TOL):
+        if not Gu.shape[0]:
+            return np.clip(u0, m.u_lb, m.u_ub)
+        worst = float((Gu @ u0 - h).max())
+        if worst > HARD_TOL:
             return None
+        if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
+            return np.clip(u0, m.u_lb, m.u_ub)
         return project_input(u0, m.u_lb, m.u_ub, Gu, h)
 
     def _fallback(self, x, D, status, it) -> Plan:
@@ -251,10 +257,11 @@ class LTVMPC(ControllerBase):
         if self._plan is None:
             return np.tile(x, (N, 1)), np.zeros((N, nu)), None
         X, U = self._plan.X, self._plan.U
-        Xbar = np.vstack([x[None], X[2:N + 1]]) if N > 1 else x[None].copy()
-        Ubar = np.vstack([U[1:], U[-1:]])
-        Xw = np.vstack([x[None], X[2:], X[-1:]])
-        return Xbar, Ubar, Xw
+        Xw = np.empty_like(X)  # [x, x_2, ..., x_N, x_N]: the previous prediction shifted one stage
+        Xw[0], Xw[1:N], Xw[N] = x, X[2:], X[N]
+        Ubar = np.empty_like(U)
+        Ubar[:-1], Ubar[-1] = U[1:], U[-1]
+        return Xw[:N], Ubar, Xw
 
     def step(self, x, d=None, u_ref=None) -> Plan:
         """One control step from measured state ``x (nx,)`` with disturbance forecast ``d``.
@@ -282,16 +289,17 @@ class LTVMPC(ControllerBase):
             t0 = time.perf_counter()
             A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
             t1 = time.perf_counter()
-            qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
-            if self._condensed is not None:
-                qpc, basis, offset = self._condensed.condense(qp)
-            t2 = time.perf_counter()
             if self._condensed is None:
+                qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
+                t2 = time.perf_counter()
                 sol = self.backend.solve(qp, warm)
             else:
-                sol = self.backend.solve(qpc, self._condensed.restrict(warm))
-                if sol.z is not None:
-                    sol.z = self._condensed.expand(sol.z, basis, offset)
+                qp, basis = self._condensed.build(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
+                t2 = time.perf_counter()
+                sol = self.backend.solve(qp, self._condensed.restrict(warm))
+                if sol.ok:
+                    sol.z = self._condensed.expand(sol.z, basis)
+                    sol.info["objective"] = self.qp.objective(sol.z, U_ref)
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:
                 sol.status = "time_limit"

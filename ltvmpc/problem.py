@@ -4,8 +4,11 @@ Decision vector (``N`` stages, interleaved for a banded KKT system)::
 
     z = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N,  s_path, s_state, s_term,  w]
 
-* ``s_path (N * n_soft)``: one slack per stage and soft path-constraint row (``g_r <= s``),
-* ``s_state (N * n_bounded)``: one slack per stage 1..N and bounded state (``lb - s <= x <= ub + s``),
+* ``s_stage (N)``: one slack per stage ``j``, shared by the soft path rows of stage ``j`` (``g_r <= s_j``) and
+  the bounds of the state it leads to (``lb - s_j <= x_{j+1} <= ub + s_j``); its penalty is on the stage's
+  largest violation (an L-infinity norm, still an exact penalty: its dual is the L1 norm of the stage's
+  multipliers, far below ``slack_weight``). One shared slack instead of one per row cuts the QP from
+  ``N (nx + nu) + N (n_soft + n_bounded) + ...`` to ``N (nx + nu + 1) + ...`` variables (N = 7 UAM: 68 -> 47),
 * ``s_term (1)``: slack of the terminal ellipse ``|| w || <= sqrt(beta) + s``,
 * ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref)`` with ``P = L L'`` (an equality row), so the cone and
   its inscribed polygon act on ``w`` with unit normals; without it OSQP stalls on most first steps.
@@ -95,12 +98,11 @@ class HorizonQP:
         self.n_soft = soft.size
         bounded = np.flatnonzero(np.isfinite(model.x_lb) | np.isfinite(model.x_ub))
         self.bounded = bounded
-        n_sp, n_ss = N * self.n_soft, N * bounded.size
+        n_ss = N if (self.n_soft or bounded.size) else 0
         n_st = 1 if beta is not None else 0
-        self.i_spath = self.nw + np.arange(n_sp).reshape(N, self.n_soft)
-        self.i_sstate = self.nw + n_sp + np.arange(n_ss).reshape(N, bounded.size)
-        self.i_sterm = self.nw + n_sp + n_ss if n_st else None
-        self.n_slack = n_sp + n_ss + n_st
+        self.i_sstage = self.nw + np.arange(n_ss)
+        self.i_sterm = self.nw + n_ss if n_st else None
+        self.n_slack = n_ss + n_st
         self.slacks = slice(self.nw, self.nw + self.n_slack)
         # terminal auxiliary w = L' (x_N - x_ref): the cone acts on w with unit normals (well conditioned)
         self.i_w = self.nw + self.n_slack + np.arange(nx) if n_st else np.zeros(0, dtype=np.int64)
@@ -203,7 +205,7 @@ class HorizonQP:
         r_Gu = (j * ng + r + 0 * np.arange(nu)[None, None, :]).ravel()
         c_Gu = np.broadcast_to(self.iu[:, None, :], (N, ng, nu)).ravel()
         r_s = (np.arange(N)[:, None] * ng + self.soft_rows[None, :]).ravel()
-        c_s = self.i_spath.ravel()
+        c_s = np.repeat(self.i_sstage, self.n_soft)
         rows = [r_Gx, r_Gu, r_s]
         cols = [c_Gx, c_Gu, c_s]
         alpha = self.slack_scale
@@ -212,11 +214,11 @@ class HorizonQP:
         row0 = N * ng
         m = self.model
         for jj in range(1, N + 1):
-            for k, i in enumerate(self.bounded):
+            for i in self.bounded:
                 for sign, bound in ((1.0, m.x_ub[i]), (-1.0, -m.x_lb[i])):
                     if np.isfinite(bound):
                         rows.append(np.array([row0, row0]))
-                        cols.append(np.array([self.ix[jj, i], self.i_sstate[jj - 1, k]]))
+                        cols.append(np.array([self.ix[jj, i], self.i_sstage[jj - 1]]))
                         vals_const.append(np.array([sign, -alpha]))
                         h_state.append(bound)
                         row0 += 1
@@ -262,10 +264,19 @@ class HorizonQP:
         h = self._h.copy()
         h[:self.m_path] = (-g + np.einsum("jri,ji->jr", Gx, Xbar) + np.einsum("jri,ji->jr", Gu, Ubar)).reshape(-1)
 
+        return ConicQP(self.P, self.cost_vector(U_ref), Aeq, beq, G, h, self.lb, self.ub, self.cones,
+                       structure=self)
+
+    def cost_vector(self, U_ref=None) -> np.ndarray:
+        """Linear cost ``q (n,)`` of the QP for input targets ``U_ref (N, nu)`` (default 0)."""
         q = self._q_const.copy()
         if U_ref is not None:
             q[self.iu.ravel()] = (-2.0 * U_ref @ self.R).reshape(-1)
-        return ConicQP(self.P, q, Aeq, beq, G, h, self.lb, self.ub, self.cones, structure=self)
+        return q
+
+    def objective(self, z: np.ndarray, U_ref=None) -> float:
+        """Objective ``1/2 z'Pz + q'z`` of the sparse QP at ``z`` (whichever formulation solved it)."""
+        return float(0.5 * z @ (self.P @ z) + self.cost_vector(U_ref) @ z)
 
     def unpack(self, z: np.ndarray):
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""
@@ -284,26 +295,136 @@ class HorizonQP:
 
 
 class Condensed:
-    """Condensed (state-eliminated) version of a :class:`HorizonQP`'s QPs.
+    """Condensed (state-eliminated) QPs of a :class:`HorizonQP`, built straight from the linearisation.
 
-    The equality rows fix the states (and the terminal auxiliary ``w``) given the inputs and slacks:
-    ``z = S y + s0`` with ``y = [u_0, ..., u_{N-1}, slacks]``. :meth:`condense` returns the dense QP in
-    ``y`` (no equality rows; cost, inequalities, bounds and cones mapped through ``S``); :meth:`expand`
-    maps its solution back to ``z``. Dense in ``y``: for short horizons and dense solvers (daqp, quadprog,
-    ProxQP dense); the cost of condensing grows with N^2-N^3, which the speed benchmark measures.
+    The dynamics fix the states given the inputs: ``x_k = Gamma_k U + omega_k`` (``Gamma (N+1, nx, N nu)``,
+    ``omega (N+1, nx)`` the free response from ``x_0``), computed by forward substitution, one stage at a
+    time. :meth:`build` returns the dense QP in ``y = [u_0, ..., u_{N-1}, slacks]`` (no equality rows; the
+    inequality rows in the sparse QP's order, the terminal cone on ``w = L'(Gamma_N U + omega_N - x_ref)``),
+    without building the sparse QP at all; :meth:`expand` maps its solution back to the sparse ``z``.
+
+    Cost per step grows like ``N^2`` (the dense rows) to ``N^3`` (the Hessian), so this is the formulation
+    for short horizons and dense solvers (daqp, quadprog, ProxQP dense); the speed benchmark shows where
+    the sparse one overtakes it. :meth:`condense` (the same QP by eliminating the states of an assembled
+    sparse QP with a dense solve) is the slow reference the tests check :meth:`build` against.
     """
 
     def __init__(self, layout: HorizonQP):
-        self.layout = layout
-        n = layout.n
-        dep = np.concatenate([layout.ix.ravel(), layout.i_w])
+        L = layout
+        self.layout = L
+        nx, nu, N = L.nx, L.nu, L.N
+        dep = np.concatenate([L.ix.ravel(), L.i_w])
         self.dep = np.sort(dep)
-        mask = np.ones(n, bool)
+        mask = np.ones(L.n, bool)
         mask[self.dep] = False
-        self.ind = np.flatnonzero(mask)
+        self.ind = np.flatnonzero(mask)  # = [u_0 .. u_{N-1}, slacks, ...] in z order
+        self.nU = N * nu
+        self.ny = self.ind.size
+        # state weights per stage: 2Q (k < N), terminal 2 sigma P + the w regularisation (w = L'(x_N - x_ref))
+        W = np.zeros((N + 1, nx, nx))
+        W[:N] = 2.0 * L.Q
+        W[N] = 2.0 * L.sigma * L.P_terminal
+        if L.i_w.size:
+            Lt = L.L_terminal_t
+            W[N] += W_REGULARIZATION * Lt.T @ Lt
+        self._W = sp.block_diag(list(W), format="csr").toarray()
+        Pd = L.P.toarray()
+        self._H_const = Pd[np.ix_(self.ind, self.ind)]  # 2R blocks and the slack curvature
+        # constant slack columns of the inequality rows, and the state-bound rows (stage, state, sign, bound)
+        zeros = lambda *s: np.zeros(s)
+        probe = L.assemble(np.zeros(nx), zeros(N, nx, nx), zeros(N, nx, nu), zeros(N, nx), zeros(N, L.ng),
+                           zeros(N, L.ng, nx), zeros(N, L.ng, nu), zeros(N, nx), zeros(N, nu))
+        self._G_slack = probe.G.toarray()[:, self.ind[self.nU:]]
+        m = L.model
+        rows = [(jj, i, sgn, bnd) for jj in range(1, N + 1) for i in L.bounded
+                for sgn, bnd in ((1.0, m.x_ub[i]), (-1.0, -m.x_lb[i])) if np.isfinite(bnd)]
+        self._sb_stage = np.array([r[0] for r in rows], dtype=np.int64)
+        self._sb_state = np.array([r[1] for r in rows], dtype=np.int64)
+        self._sb_sign = np.array([r[2] for r in rows], float)
+        self._sb_bound = np.array([r[3] for r in rows], float)
+        self._ar = np.arange(N)
+        # where B_k goes in propagate's [Gamma | omega]: stage k + 1, row a, column k nu + b
+        k, a, b = np.meshgrid(np.arange(N), np.arange(nx), np.arange(nu), indexing="ij")
+        self._bi_stage, self._bi_row, self._bi_col = (k + 1).ravel(), a.ravel(), (k * nu + b).ravel()
+        self._lb, self._ub = L.lb[self.ind], L.ub[self.ind]
+        self._e = np.zeros(self.ny)
+        if L.i_sterm is not None:
+            self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale
+        self._q_slack = L._q_const[self.ind[self.nU:]]
+        self._x_ref = np.tile(L.x_ref, N + 1)
+
+    def propagate(self, x0, A, B, c):
+        """``(Gamma (N+1, nx, N nu), omega (N+1, nx))`` with ``x_k = Gamma_k U + omega_k``.
+
+        Forward substitution on ``[Gamma_k | omega_k]`` (one matrix product per stage): stage ``k + 1`` is
+        ``A_k [Gamma_k | omega_k]`` plus ``B_k`` in the columns of ``u_k`` and ``c_k`` in the last column.
+        """
+        L = self.layout
+        N, nx, nU = L.N, L.nx, self.nU
+        M = np.zeros((N + 1, nx, nU + 1))
+        M[self._bi_stage, self._bi_row, self._bi_col] = B.reshape(-1)
+        M[1:, :, nU] = c
+        M[0, :, nU] = x0
+        for k in range(N):
+            M[k + 1] += A[k] @ M[k]
+        return M[:, :, :nU], M[:, :, nU]
+
+    def build(self, x0, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref=None):
+        """The condensed :class:`~ltvmpc.qp.ConicQP` (dense arrays) and the basis ``(Gamma, omega)`` for
+        :meth:`expand`. Arguments as :meth:`HorizonQP.assemble`."""
+        L = self.layout
+        N, nx, nu, ng, nU = L.N, L.nx, L.nu, L.ng, self.nU
+        Gam, om = self.propagate(x0, A, B, c)
+        Gf = Gam.reshape((N + 1) * nx, nU)
+        WG = self._W @ Gf
+        H = self._H_const.copy()
+        H[:nU, :nU] += Gf.T @ WG
+        q = np.empty(self.ny)
+        q[:nU] = (om.reshape(-1) - self._x_ref) @ WG
+        if U_ref is not None:
+            q[:nU] -= 2.0 * (U_ref @ L.R).reshape(-1)
+        q[nU:] = self._q_slack
+        # path rows: Gx_j (Gamma_j U + omega_j - xbar_j) + Gu_j (u_j - ubar_j) + g_j <= alpha s
+        G = np.empty((L.m_in, self.ny))
+        Gp = G[:L.m_path, :nU].reshape(N, ng, nU)  # a view: the path rows' input columns
+        np.einsum("jri,jik->jrk", Gx, Gam[:N], out=Gp)
+        Gp.reshape(N, ng, N, nu)[self._ar, :, self._ar, :] += Gu
+        hp = -g - np.einsum("jri,ji->jr", Gx, om[:N] - Xbar) + np.einsum("jri,ji->jr", Gu, Ubar)
+        # state-bound rows: sign * x_jj[i] - alpha s <= bound
+        st, si, sg = self._sb_stage, self._sb_state, self._sb_sign
+        G[L.m_path:, :nU] = sg[:, None] * Gam[st, si]
+        G[:, nU:] = self._G_slack
+        h = np.concatenate([hp.reshape(-1), self._sb_bound - sg * om[st, si]])
+        cones = []
+        if L.i_w.size:
+            Lt = L.L_terminal_t
+            F = np.zeros((nx, self.ny))
+            F[:, :nU] = Lt @ Gam[N]
+            cones.append(SecondOrderCone(F=F, f=Lt @ (om[N] - L.x_ref), e=self._e, d=float(np.sqrt(L.beta))))
+        qp = ConicQP(H, q, np.zeros((0, self.ny)), np.zeros(0), G, h, self._lb, self._ub, cones)
+        qp.dense = True
+        return qp, (Gam, om)
+
+    def expand(self, y: np.ndarray, basis) -> np.ndarray:
+        """The sparse QP's ``z`` from the condensed solution ``y`` and :meth:`build`'s basis."""
+        L = self.layout
+        Gam, om = basis
+        U = y[:self.nU]
+        X = Gam @ U + om
+        z = np.empty(L.n)
+        z[L.ix] = X
+        z[self.ind] = y
+        if L.i_w.size:
+            z[L.i_w] = L.L_terminal_t @ (X[-1] - L.x_ref)
+        return z
+
+    def restrict(self, z: np.ndarray | None) -> np.ndarray | None:
+        """The free part ``y`` of a full vector ``z`` (e.g. a warm start)."""
+        return None if z is None else z[self.ind]
 
     def condense(self, qp: ConicQP):
-        """``(dense ConicQP in y, S (n, n_y), s0 (n,))`` for one assembled sparse ``qp``."""
+        """Slow reference: ``(dense ConicQP in y, S (n, n_y), s0 (n,))`` of an assembled sparse ``qp``, by a
+        dense solve of its equality rows for the states (``z = S y + s0``)."""
         A = qp.A.toarray()
         A_dep, A_ind = A[:, self.dep], A[:, self.ind]
         T = -np.linalg.solve(A_dep, A_ind)
@@ -314,26 +435,14 @@ class Condensed:
         S[self.ind, np.arange(ny)] = 1.0
         s0 = np.zeros(n)
         s0[self.dep] = t
-        P = qp.P @ S
-        Pc = S.T @ P
+        Pc = S.T @ (qp.P @ S)
         Pc = 0.5 * (Pc + Pc.T)
         qc = S.T @ (qp.P @ s0 + qp.q)
-        G = qp.G
-        Gc = G @ S
-        hc = qp.h - G @ s0
-        cones = [SecondOrderCone(F=sp.csc_matrix(c.F @ S), f=c.f + c.F @ s0, e=S.T @ c.e, d=float(c.d + c.e @ s0))
+        Gc = qp.G @ S
+        hc = qp.h - qp.G @ s0
+        cones = [SecondOrderCone(F=np.asarray(c.F @ S), f=c.f + c.F @ s0, e=S.T @ c.e, d=float(c.d + c.e @ s0))
                  for c in qp.cones]
-        empty = sp.csc_matrix((0, ny))
-        out = ConicQP(sp.csc_matrix(Pc), qc, empty, np.zeros(0), sp.csc_matrix(Gc), hc, qp.lb[self.ind],
-                      qp.ub[self.ind], cones, structure=None)
+        out = ConicQP(Pc, qc, np.zeros((0, ny)), np.zeros(0), np.asarray(Gc), hc, qp.lb[self.ind],
+                      qp.ub[self.ind], cones)
         out.dense = True
         return out, S, s0
-
-    def restrict(self, z: np.ndarray | None) -> np.ndarray | None:
-        """The free part ``y`` of a full vector ``z`` (e.g. a warm start)."""
-        return None if z is None else z[self.ind]
-
-    @staticmethod
-    def expand(y: np.ndarray, S: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        """``z = S y + s0``."""
-        return S @ y + s0

@@ -25,7 +25,7 @@ from .exceptions import ConfigurationError
 
 @dataclass
 class SecondOrderCone:
-    """Cone ``|| F z + f ||_2 <= e' z + d``: ``F`` sparse (m, n), ``f`` (m,), ``e`` (n,), ``d`` scalar."""
+    """Cone ``|| F z + f ||_2 <= e' z + d``: ``F`` (m, n) sparse or dense, ``f`` (m,), ``e`` (n,), ``d`` scalar."""
 
     F: sp.csc_matrix
     f: np.ndarray
@@ -56,11 +56,10 @@ def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
       (facet ``k``: ``n_k' (F z + f) <= cos(pi/facets) (e' z + d)``, ``n_k`` at angle ``2 pi k / facets``);
     * inner dimension m > 2: inscribed hypercube ``|w_i| <= (e'z + d) / sqrt(m)`` (``2 m`` facets).
 
-    Returns ``G (rows, n)`` sparse, ``h (rows,)`` and the relative radial approximation error (the
-    polytope contains the ball of radius ``(1 - error) (e'z + d)``).
+    Returns ``G (rows, n)`` (sparse, or dense when ``cone.F`` is a NumPy array), ``h (rows,)`` and the
+    relative radial approximation error (the polytope contains the ball of radius ``(1 - error) (e'z + d)``).
     """
     m = cone.dim
-    e = sp.csr_matrix(cone.e.reshape(1, -1))
     if m == 2:
         if int(facets) < 3:
             raise ConfigurationError(f"polygon facets must be an integer >= 3, got {facets!r}")
@@ -73,16 +72,25 @@ def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
         N = np.vstack([np.eye(m), -np.eye(m)])
         scale = 1.0 / np.sqrt(m)
         error = 1.0 - scale
-    G = sp.csr_matrix(N) @ cone.F - scale * sp.vstack([e] * N.shape[0])
     h = scale * cone.d - N @ cone.f
+    if isinstance(cone.F, np.ndarray):
+        return N @ cone.F - scale * cone.e[None, :], h, error
+    e = sp.csr_matrix(cone.e.reshape(1, -1))
+    G = sp.csr_matrix(N) @ cone.F - scale * sp.vstack([e] * N.shape[0])
     return sp.csc_matrix(G), h, error
+
+
+def _dense(M) -> np.ndarray:
+    """``M`` as a NumPy array (sparse matrices converted)."""
+    return M.toarray() if sp.issparse(M) else np.asarray(M)
 
 
 class ConicQP:
     """One conic QP in the canonical form of this module.
 
     ``P`` is a symmetric (full, not triangular) sparse matrix. ``A`` and ``G`` are given either as scipy
-    CSC matrices or as ``(data, indices, indptr, shape)`` CSC parts; parts are materialised as matrices
+    CSC matrices or as ``(data, indices, indptr, shape)`` CSC parts (a condensed QP, :attr:`dense`, has
+    NumPy arrays for ``P``, ``A``, ``G`` and its cones' ``F`` instead); parts are materialised as matrices
     only when :attr:`A` / :attr:`G` is read, so a persistent backend can copy ``A_data``/``G_data`` straight
     into its solver without any matrix being built. ``structure`` identifies the fixed sparsity pattern
     (the :class:`~ltvmpc.problem.HorizonQP` that built it; ``None`` if unknown): two QPs with the same
@@ -93,8 +101,9 @@ class ConicQP:
         self.P, self.q, self.b, self.h, self.lb, self.ub = P, q, b, h, lb, ub
         self.cones = list(cones or [])
         self.structure = structure
-        self._A, self._A_parts = (A, None) if sp.issparse(A) else (None, A)
-        self._G, self._G_parts = (G, None) if sp.issparse(G) else (None, G)
+        whole = lambda M: sp.issparse(M) or isinstance(M, np.ndarray)
+        self._A, self._A_parts = (A, None) if whole(A) else (None, A)
+        self._G, self._G_parts = (G, None) if whole(G) else (None, G)
 
     @staticmethod
     def _materialise(parts):
@@ -158,14 +167,24 @@ class ConicQP:
         if not self.cones:
             return None, np.zeros(0), 0.0
         parts = [c.polytope(facets) for c in self.cones]
-        return (sp.csc_matrix(sp.vstack([p[0] for p in parts])), np.concatenate([p[1] for p in parts]),
-                max(p[2] for p in parts))
+        G = (np.vstack([p[0] for p in parts]) if isinstance(parts[0][0], np.ndarray)
+             else sp.csc_matrix(sp.vstack([p[0] for p in parts])))
+        return G, np.concatenate([p[1] for p in parts]), max(p[2] for p in parts)
 
     def linear_part(self, facets: int = 16):
-        """``(G, h, error)`` with every cone replaced by its inner polytope rows appended to ``G``."""
+        """``(G, h, error)`` with every cone replaced by its inner polytope rows appended to ``G`` (computed
+        once per QP and facet count: a QP is not modified after it is built)."""
+        cache = self.__dict__.setdefault("_linear_cache", {})
+        if facets not in cache:
+            cache[facets] = self._linear_part(facets)
+        return cache[facets]
+
+    def _linear_part(self, facets):
         G_poly, h_poly, err = self.cone_polytopes(facets)
         if G_poly is None:
             return self.G, self.h, 0.0
+        if isinstance(self.G, np.ndarray):
+            return np.vstack([self.G, _dense(G_poly)]), np.concatenate([self.h, h_poly]), err
         return sp.csc_matrix(sp.vstack([self.G, G_poly])), np.concatenate([self.h, h_poly]), err
 
     #: True for condensed QPs: dense content, handed to qpsolvers as NumPy arrays (dense solver backends).
@@ -180,9 +199,10 @@ class ConicQP:
         G, h, _ = self.linear_part(facets)
         A, b = (self.A, self.b) if self.m_eq else (None, None)
         if self.dense if dense is None else dense:
-            P, G, A = self.P.toarray(), G.toarray(), None if A is None else A.toarray()
+            P, G, A = _dense(self.P), _dense(G), None if A is None else _dense(A)
             return qpsolvers.Problem(P, self.q, G, h, A, b, self.lb, self.ub)
-        return qpsolvers.Problem(self.P, self.q, G, h, A, b, self.lb, self.ub)
+        to_sparse = lambda M: M if M is None or sp.issparse(M) else sp.csc_matrix(M)
+        return qpsolvers.Problem(to_sparse(self.P), self.q, to_sparse(G), h, to_sparse(A), b, self.lb, self.ub)
 
     def violation(self, z: np.ndarray) -> float:
         """Largest violation of any constraint at ``z`` (equality, inequality, bounds, cones); 0 if feasible."""

@@ -38,8 +38,12 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
     Aeq[(N + 1) * nx:, ix(N)] = -np.linalg.cholesky(ctrl.P).T
     G_rows, h_rows = [], []
     soft = list(np.flatnonzero(m.soft_constraints))
-    slack = L.nw
-    path_slack = {}
+    # one slack per stage j, shared by the soft path rows of stage j and the state bounds of x_{j+1}
+    stage_slack = {j: L.nw + j for j in range(N)}
+    path_slack = {(j, rr): stage_slack[j] for j in range(N) for rr in soft}
+    state_slack = {(j, i): stage_slack[j - 1] for j in range(1, N + 1) for i in range(nx)
+                   if np.isfinite(m.x_lb[i]) or np.isfinite(m.x_ub[i])}
+    assert L.i_sterm == L.nw + N
     for j in range(N):
         A, B, c = m.linearize(Xbar[j], Ubar[j], D[j])
         r = slice((j + 1) * nx, (j + 2) * nx)
@@ -47,15 +51,6 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
         Aeq[r, ix(j)] = -A
         Aeq[r, iu(j)] = -B
         beq[r] = c
-        for rr in soft:
-            path_slack[(j, rr)] = slack
-            slack += 1
-    state_slack = {}
-    for j in range(1, N + 1):
-        for i in range(nx):
-            if np.isfinite(m.x_lb[i]) or np.isfinite(m.x_ub[i]):
-                state_slack[(j, i)] = slack
-                slack += 1
     for j in range(N):
         g, Gx, Gu = m.constraint_jacobians(Xbar[j], Ubar[j], D[j])
         for rr in range(ng):
@@ -156,6 +151,38 @@ def test_hypercube_is_inside_a_higher_dimensional_cone():
     inside = np.all(Z @ G.T.toarray() <= h + 1e-12, axis=1)
     assert inside.any() and all(cone.residual(z) <= 1e-12 for z in Z[inside])
     assert np.isclose(err, 0.5)
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 7, 25])
+def test_fast_condensing_matches_the_dense_elimination_reference(horizon):
+    """Condensed.build (forward substitution, no sparse QP) against Condensed.condense (dense solve of the
+    assembled sparse QP's equality rows): same Hessian, cost, rows, cone and expansion."""
+    from ltvmpc.problem import Condensed
+    ctrl = LTVMPC(UAMPipeModel(), horizon, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    rng = np.random.default_rng(horizon)
+    x0 = np.array([0.3, -0.2])
+    Xbar = np.vstack([x0, rng.uniform(-0.4, 0.4, (horizon - 1, 2))])
+    Ubar = rng.uniform(-0.8, 0.8, (horizon, 3))
+    D = rng.uniform(0, 6, (horizon, 1))
+    U_ref = rng.uniform(-0.5, 0.5, (horizon, 3))
+    args = ctrl.model.linearize_all(Xbar, Ubar, D)
+    sparse = ctrl.qp.assemble(x0, *args, Xbar, Ubar, U_ref)
+    cond = Condensed(ctrl.qp)
+    ref, S, s0 = cond.condense(sparse)
+    fast, basis = cond.build(x0, *args, Xbar, Ubar, U_ref)
+    for got, want in ((fast.P, ref.P), (fast.q, ref.q), (fast.G, ref.G), (fast.h, ref.h), (fast.lb, ref.lb),
+                      (fast.ub, ref.ub), (fast.cones[0].F, ref.cones[0].F), (fast.cones[0].f, ref.cones[0].f),
+                      (fast.cones[0].e, ref.cones[0].e)):
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+    assert np.isclose(fast.cones[0].d, ref.cones[0].d)
+    y = rng.normal(size=cond.ny)
+    z = cond.expand(y, basis)
+    np.testing.assert_allclose(z, S @ y + s0, atol=1e-10)
+    assert np.abs(sparse.A @ z - sparse.b).max() < 1e-9  # the expanded z satisfies the dynamics rows
+    # same objective up to the constant of the eliminated states
+    y2 = rng.normal(size=cond.ny)
+    d_sparse = sparse.objective(cond.expand(y2, basis)) - sparse.objective(z)
+    assert np.isclose(fast.objective(y2) - fast.objective(y), d_sparse, rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("solver", ["qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp", "clarabel"])

@@ -54,7 +54,7 @@ class ClarabelConicBackend(PersistentBackend):
         cones = [clarabel.ZeroConeT(qp.m_eq), clarabel.NonnegativeConeT(qp.m_in + self._lo.size + self._hi.size)]
         rhs = []
         for c in qp.cones:
-            blocks.append(sp.csc_matrix(sp.vstack([-sp.csr_matrix(c.e.reshape(1, -1)), -c.F])))
+            blocks.append(sp.csc_matrix(sp.vstack([-sp.csr_matrix(c.e.reshape(1, -1)), -sp.csr_matrix(c.F)])))
             rhs.append(np.concatenate([[c.d], c.f]))
             cones.append(clarabel.SecondOrderConeT(1 + c.dim))
         self._cone_rhs = np.concatenate(rhs) if rhs else np.zeros(0)

@@ -16,7 +16,8 @@ from .base import Backend, QPSolution
 
 
 def _pattern(parts_or_matrix) -> sp.csc_matrix:
-    m = parts_or_matrix if sp.issparse(parts_or_matrix) else ConicQP._materialise(parts_or_matrix)
+    m = (parts_or_matrix if sp.issparse(parts_or_matrix) or isinstance(parts_or_matrix, np.ndarray)
+         else ConicQP._materialise(parts_or_matrix))
     m = sp.csc_matrix(m)
     m.sort_indices()
     return m
@@ -97,7 +98,7 @@ class PersistentBackend(Backend):
 
     def violation(self, qp: ConicQP, z: np.ndarray) -> float:
         """Largest row violation of ``z`` (same value as the generic check, without building the QP's matrices)."""
-        if self._structure is not qp.structure:
+        if qp.structure is None or self._structure is not qp.structure:
             return super().violation(qp, z)
         self._chk.set_block(0, qp.A_data)
         self._chk.set_block(1, qp.G_data)

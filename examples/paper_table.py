@@ -1,6 +1,9 @@
 """Print the README table "paper (fmincon) vs ltvmpc LTV vs ltvmpc NMPC reference" for cases 1 and 2.
 
-    python examples/paper_table.py [--solvers clarabel osqp]     # `ltvmpc compare` per case and solver, ~2 min
+    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed]   # ~1 min
+
+``<solver>+condensed`` runs that solver on the condensed formulation. Solvers that are not installed are
+skipped with a note.
 
 Every ltvmpc number comes from :func:`ltvmpc.compare.compare` on the paper's default setting (N = 7,
 Ts = 0.02 s, theta0 = 25 deg, 10 s, seed 0, wind preview). The paper's numbers are quoted from its text
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+from ltvmpc import available_backends
 from ltvmpc.compare import compare
 
 PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
@@ -19,18 +23,27 @@ PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp"])
+    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed"])
     a = ap.parse_args()
+    installed = set(available_backends())
+    runs = []
+    for name in a.solvers:
+        solver, _, form = name.partition("+")
+        if solver not in installed:
+            print(f"(skipped {solver}: not installed)")
+            continue
+        runs.append((solver, form or "sparse"))
     print("| case | controller | final tilt (deg) | settling (s) | max margin violation | failures | "
           "compute per 10 s run (s) | step median (ms) | vs NMPC: max \\|dtheta\\| (deg), cost ratio, speed ratio |")
     print("|---|---|---|---|---|---|---|---|---|")
     for case in (1, 2):
         print(f"| {case} | paper: NMPC, MATLAB fmincon | " + " | ".join(PAPER[case]) + " | |")
         nmpc_row = None
-        for solver in a.solvers:
-            s, _, _ = compare(case=case, solver=solver)
+        for solver, form in runs:
+            s, _, _ = compare(case=case, solver=solver, formulation=form)
             r = s["ltv"]
-            print(f"| {case} | ltvmpc LTV-MPC (`{solver}`) | {r['final_tilt_deg']:.4f} | {r['settling_time_s']:.2f} | "
+            label = f"`{solver}`" + (", condensed" if form == "condensed" else "")
+            print(f"| {case} | ltvmpc LTV-MPC ({label}) | {r['final_tilt_deg']:.4f} | {r['settling_time_s']:.2f} | "
                   f"{r['max_margin_violation']:.4f} | {r['solver_failures']} | {s['ltv_run_compute_s']:.2f} | "
                   f"{s['ltv_step_time_ms']['median']:.3f} | {s['max_abs_dtheta_deg']:.1e}, {s['cost_ratio']:.5f}, "
                   f"{s['speed_ratio']:.1f} |")

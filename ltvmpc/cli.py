@@ -105,6 +105,8 @@ def _add_compare(sub):
     _scenario_args(p, wind_modes=("preview", "hold"))
     p.add_argument("--iterations", type=int, default=1, help="LTV relinearisations per step (1 = RTI)")
     p.add_argument("--polygon-facets", type=int, default=16, help="ellipse polygon facets for QP-only solvers")
+    p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
+                   help="LTV QP formulation: sparse (states kept) or condensed (states eliminated, dense QP)")
     p.add_argument("--json", type=Path, default=Path("ltvmpc-out/compare.json"), help="JSON summary path")
     p.add_argument("--plot", type=Path, default=Path("ltvmpc-out/compare.png"), help="overlay PNG path")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
@@ -116,9 +118,11 @@ def _cmd_compare(args) -> int:
     s, ltv, nmpc = compare(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                            theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                            wind_knowledge=args.wind_knowledge, iterations=args.iterations,
-                           polygon_facets=args.polygon_facets, progress=not args.no_progress)
+                           polygon_facets=args.polygon_facets, progress=not args.no_progress,
+                           formulation=args.formulation)
     save_comparison(s, ltv, nmpc, args.json, args.plot)
-    print(f"ltvmpc compare: case {s['case']}, LTV solver {s['solver']} ({s['iterations']} iteration(s)) vs NMPC (IPOPT)")
+    print(f"ltvmpc compare: case {s['case']}, LTV solver {s['solver']} ({s['formulation']}, "
+          f"{s['iterations']} iteration(s)) vs NMPC (IPOPT)")
     print(f"  max |theta_LTV - theta_NMPC|: {s['max_abs_dtheta_deg']:.3g} deg (rms {s['rms_dtheta_deg']:.3g})")
     print(f"  closed-loop cost ratio LTV/NMPC: {s['cost_ratio']:.8f}")
     print(f"  first-input rel. error (shadow): median {s['first_input_rel_error']['median']:.3g}, "

@@ -32,12 +32,15 @@ def _ms(seconds) -> dict:
 
 def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02, theta0_deg: float = 25.0,
             duration: float = 10.0, seed: int = 0, wind_knowledge: str = "preview", iterations: int = 1,
-            sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False):
-    """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``."""
+            sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False,
+            formulation: str = "sparse"):
+    """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``. ``formulation`` is the
+    LTV-MPC's QP formulation (``"sparse"`` or ``"condensed"``, see :class:`~ltvmpc.LTVMPC`)."""
     scenario = uam_scenario(case=case, theta0_deg=theta0_deg, duration=duration, seed=seed,
                             wind_knowledge=wind_knowledge, ts=ts)
     common = dict(case=case, horizon=horizon, ts=ts, sigma=sigma, beta=beta)
-    ltv = uam_controller(solver=solver, iterations=iterations, polygon_facets=polygon_facets, **common)
+    ltv = uam_controller(solver=solver, iterations=iterations, polygon_facets=polygon_facets,
+                         formulation=formulation, **common)
     ltv_res = run_uam(ltv, scenario, progress=progress, shadow=uam_nmpc(**common),
                       metadata={"solver": solver, "backend": ltv.solver_name})
     nmpc_res = run_uam(uam_nmpc(**common), scenario, progress=progress, metadata={"solver": "nmpc"})
@@ -50,7 +53,7 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     summary = {
         "solver": solver, "backend": ltv.solver_name, "case": case, "horizon": horizon, "ts": ts,
         "theta0_deg": theta0_deg, "duration": duration, "seed": seed, "wind_knowledge": wind_knowledge,
-        "iterations": iterations,
+        "iterations": iterations, "formulation": formulation,
         "max_abs_dtheta_deg": float(dth.max()), "rms_dtheta_deg": float(np.sqrt(np.mean(dth ** 2))),
         "cost_ratio": ltv_res.cost(Q, R) / nmpc_res.cost(Q, R),
         "first_input_rel_error": {"median": float(np.median(rel)), "max": float(rel.max())},

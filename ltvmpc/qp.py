@@ -206,11 +206,15 @@ class ConicQP:
 
     def violation(self, z: np.ndarray) -> float:
         """Largest violation of any constraint at ``z`` (equality, inequality, bounds, cones); 0 if feasible."""
-        v = [np.abs(self.A @ z - self.b).max(initial=0.0),
-             np.max(self.G @ z - self.h, initial=0.0),
-             np.max(self.lb - z, initial=0.0), np.max(z - self.ub, initial=0.0)]
-        v += [max(c.residual(z), 0.0) for c in self.cones]
-        return float(max(v))
+        v = self.linear_violation(z, self.G, self.h)
+        return max([v] + [c.residual(z) for c in self.cones])
+
+    def linear_violation(self, z: np.ndarray, G, h) -> float:
+        """Largest violation at ``z`` of the equality rows, the bounds and ``G z <= h`` (cones not included)."""
+        v = max(np.max(G @ z - h, initial=0.0), np.max(self.lb - z, initial=0.0), np.max(z - self.ub, initial=0.0))
+        if self.b.size:
+            v = max(v, np.abs(self.A @ z - self.b).max())
+        return float(v)
 
     def copy(self) -> "ConicQP":
         """Shallow copy (arrays shared) that can be modified field by field."""

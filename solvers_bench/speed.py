@@ -2,8 +2,8 @@
 
 All numbers come from one run on this machine, measured side by side:
 
-* every backend and the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same
-  order, *interleaved* (at each state every controller steps in turn, each with its own warm starts), so
+* every backend (and the dense solvers also on the condensed formulation, keys ``<solver>+condensed``) and
+  the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same order, *interleaved* (at each state every controller steps in turn, each with its own warm starts), so
   that slow periods of a shared machine affect all of them alike; the first ``warmup`` steps are excluded;
 * the horizon scaling replays the first ``scaling_steps`` states with N in {7, 25, 100, 400} for every
   persistent sparse backend (a larger N is not run when the previous median step, extrapolated as N^1.5,
@@ -39,6 +39,8 @@ from .system import machine_info, versions
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel")
 CONDENSED = ("qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
 HORIZONS = (7, 25, 100, 400)
+#: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
+CONDENSED_SUFFIX = "+condensed"
 
 
 def _stats(total, solve, warmup):
@@ -63,21 +65,24 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     names = list(backends) if backends else [b for b in available_backends()
                                              if b in PERSISTENT or b.startswith("qpsolvers:")]
     trace = record(case=2, solver="piqp")
-    jobs = names + ["nmpc"] + [f"{b}@N={N}" for b in PERSISTENT if b in names for N in horizons]
+    jobs = (names + [c + CONDENSED_SUFFIX for c in CONDENSED if c in names] + ["nmpc"]
+            + [f"{b}@N={N}" for b in PERSISTENT if b in names for N in horizons])
     bar = tqdm(total=len(jobs), desc="speed", unit="run", disable=not progress)
     out = {"backends": {}, "states": int(min(steps, trace.y.shape[0])), "warmup": warmup,
            "case": 2, "horizon": 7, "ts": trace.ts}
     bar.set_postfix_str("all backends + NMPC, interleaved")
     ctrls = {name: uam_controller(2, solver=name) for name in names}
+    for name in [c for c in CONDENSED if c in names]:
+        ctrls[name + CONDENSED_SUFFIX] = uam_controller(2, solver=name, formulation="condensed")
     ctrls["nmpc"] = uam_nmpc(2)
     timed = replay_interleaved(ctrls, trace, steps)
-    for name in names:
+    for name in [n for n in ctrls if n != "nmpc"]:
         total, solve, fails = timed[name]
         out["backends"][name] = {**_stats(total, solve, warmup), "failures": fails}
     total, solve, fails = timed["nmpc"]
     out["nmpc_step_time_median_us"] = float(np.median(1e6 * total[warmup:]))
     out["nmpc_failures"] = fails
-    bar.update(len(names) + 1)
+    bar.update(len(ctrls))
     ok = {n: v for n, v in out["backends"].items() if v["failures"] == 0}
     best = min(ok or out["backends"], key=lambda n: out["backends"][n]["step_time_median_us"])
     b = out["backends"][best]

@@ -62,6 +62,15 @@ def test_compare_cli_writes_json_and_overlay(tmp_path):
     assert p.read_bytes()[:4] == b"\x89PNG"
 
 
+def test_compare_cli_takes_the_condensed_formulation(tmp_path):
+    j = tmp_path / "c.json"
+    assert main(["compare", "--solver", "qpsolvers:daqp", "--formulation", "condensed", "--case", "1",
+                 "--duration", "1", "--json", str(j), "--plot", str(tmp_path / "c.png"), "--no-progress"]) == 0
+    s = json.loads(j.read_text())
+    assert s["formulation"] == "condensed" and s["ltv"]["solver_failures"] == 0
+    assert s["max_abs_dtheta_deg"] <= 0.01
+
+
 def test_observer_mode_with_the_nmpc_reference_is_a_clear_error():
     from ltvmpc import ConfigurationError
     with pytest.raises(ConfigurationError, match="u\\* = 0"):

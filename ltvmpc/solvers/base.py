@@ -105,7 +105,7 @@ class Backend:
         if self.native_cones:
             return qp.violation(z)
         G, h, _ = qp.linear_part(self.polygon_facets)
-        return ConicQP(qp.P, qp.q, qp.A, qp.b, G, h, qp.lb, qp.ub).violation(z)
+        return qp.linear_violation(z, G, h)
 
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         raise NotImplementedError

@@ -52,6 +52,8 @@ def _add_simulate(sub):
                    help="relative tightening of the hard no-slip rows (0.11 covers a +-10%% mass error)")
     p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
                    help="sparse: states kept (banded QP); condensed: states eliminated (dense QP, for daqp, quadprog)")
+    p.add_argument("--evaluation", choices=("auto", "compiled", "numpy"), default="auto",
+                   help="per-step linearisation and QP values: one compiled CasADi function, or NumPy")
     p.add_argument("--time-limit", type=float, default=None,
                    help="per-step solver time limit (s); a slower solve counts as failed and falls back")
     p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")
@@ -71,7 +73,7 @@ def _cmd_simulate(args) -> int:
     ctrl = uam_controller(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                           sigma=args.sigma, beta=args.beta, polygon_facets=args.polygon_facets,
                           iterations=args.iterations, no_slip_margin=args.no_slip_margin,
-                          time_limit=args.time_limit, formulation=args.formulation)
+                          time_limit=args.time_limit, formulation=args.formulation, evaluation=args.evaluation)
     res = run_uam(ctrl, scenario, progress=not args.no_progress,
                   metadata={"solver": args.solver, "backend": ctrl.solver_name})
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"

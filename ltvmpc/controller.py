@@ -208,6 +208,11 @@ class LTVMPC(ControllerBase):
         ``"sparse"`` (states kept as variables, banded QP; linear cost in N) or ``"condensed"`` (states
         eliminated, dense QP in the inputs and slacks; for short horizons and dense solvers such as
         ``daqp``, ``quadprog``, ``qpsolvers:proxqp``).
+    evaluation : str
+        How the per-step linearisation and QP values are computed: ``"compiled"`` (one CasADi function
+        with exact derivatives, built once from the model's ``f_symbolic``/``constraints_symbolic``, see
+        :mod:`ltvmpc.compiled`), ``"numpy"`` (the model's ``linearize_all`` and NumPy assembly), or
+        ``"auto"`` (compiled when the model supports it). Both give the same QP (checked at construction).
     time_limit : float, optional
         Per-step solver time limit (s). A solve that takes longer counts as failed (status
         ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
@@ -218,7 +223,7 @@ class LTVMPC(ControllerBase):
                  P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
                  polygon_facets: int = 16,
                  iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None,
-                 time_limit: float | None = None, formulation: str = "sparse"):
+                 time_limit: float | None = None, formulation: str = "sparse", evaluation: str = "auto"):
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
         self.iterations = positive_int(iterations, "iterations")
         self.tol = positive(tol, "tol")
@@ -241,6 +246,19 @@ class LTVMPC(ControllerBase):
         if formulation == "condensed":
             from .problem import Condensed
             self._condensed = Condensed(self.qp)
+        if evaluation not in ("auto", "compiled", "numpy"):
+            raise ConfigurationError(f"evaluation must be 'auto', 'compiled' or 'numpy', got {evaluation!r}")
+        from .compiled import CompiledStep, supports_compilation
+        self._compiled = None
+        if evaluation != "numpy":
+            if supports_compilation(model):
+                self._compiled = CompiledStep(self.qp, self._condensed)
+            elif evaluation == "compiled":
+                raise ConfigurationError(
+                    f"evaluation='compiled' needs a model with f_symbolic (and constraints_symbolic) and the "
+                    f"Euler step; {type(model).__name__} has not; use evaluation='auto' or 'numpy'")
+        self.evaluation = "compiled" if self._compiled is not None else "numpy"
+        self._no_disturbance = np.zeros((self.N, 1))
 
     @property
     def solver_name(self) -> str:
@@ -287,15 +305,11 @@ class LTVMPC(ControllerBase):
         warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
-            A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
-            t1 = time.perf_counter()
-            if self._condensed is None:
-                qp = self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
-                t2 = time.perf_counter()
+            qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, U_ref)
+            t2 = time.perf_counter()
+            if basis is None:
                 sol = self.backend.solve(qp, warm)
             else:
-                qp, basis = self._condensed.build(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
-                t2 = time.perf_counter()
                 sol = self.backend.solve(qp, self._condensed.restrict(warm))
                 if sol.ok:
                     sol.z = self._condensed.expand(sol.z, basis)
@@ -309,7 +323,7 @@ class LTVMPC(ControllerBase):
             if not sol.ok:
                 break
             X, U, S = self.qp.unpack(sol.z)
-            good = (sol, qp, it, (g[0], Gu[0], Ubar[0]), (X, U, S))
+            good = (sol, qp, it, rows, (X, U, S))
             change = float(np.max(np.abs(U - Ubar))) if it > 1 else np.inf
             Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
             warm = sol.z
@@ -323,6 +337,28 @@ class LTVMPC(ControllerBase):
         plan.times["total"] = time.perf_counter() - t_start
         self._plan = plan
         return plan
+
+    def _build_qp(self, x, Xbar, Ubar, D, U_ref):
+        """The QP of one iteration: ``(qp, condensed basis or None, stage-0 rows (g0, Gu0, ubar0), t)`` with
+        ``t`` the time at which the linearisation ended (the rest is assembly)."""
+        comp = self._compiled
+        if comp is not None and (self._condensed is None or comp.condensed_compiled):
+            Dc = D if D.shape[1] else self._no_disturbance
+            if self._condensed is None:
+                A_data, b, G_data, h, g0, Gu0 = comp.sparse(x, Xbar, Ubar, Dc)
+                t1 = time.perf_counter()
+                return self.qp.from_values(A_data, b, G_data, h, U_ref), None, (g0, Gu0, Ubar[0]), t1
+            out = comp.condensed(x, Xbar, Ubar, Dc)
+            t1 = time.perf_counter()
+            qp, basis = self._condensed.from_values(out[:-2], U_ref)
+            return qp, basis, (out[-2], out[-1], Ubar[0]), t1
+        A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
+        t1 = time.perf_counter()
+        rows = (g[0], Gu[0], Ubar[0])
+        if self._condensed is None:
+            return self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref), None, rows, t1
+        qp, basis = self._condensed.build(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
+        return qp, basis, rows, t1
 
     def _accept(self, x, D, sol, qp, it, rows, unpacked) -> Plan | None:
         X, U, S = unpacked

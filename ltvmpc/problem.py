@@ -267,6 +267,15 @@ class HorizonQP:
         return ConicQP(self.P, self.cost_vector(U_ref), Aeq, beq, G, h, self.lb, self.ub, self.cones,
                        structure=self)
 
+    def from_values(self, A_data, b, G_data, h, U_ref=None) -> ConicQP:
+        """The QP from values already in the fixed pattern's order (e.g. from :mod:`ltvmpc.compiled`):
+        ``A_data``, ``G_data`` the CSC data of the equality and inequality matrices, ``b``, ``h`` the right
+        hand sides."""
+        Aeq = (A_data, self._eq_indices, self._eq_indptr, (self.m_eq, self.n))
+        G = (G_data, self._in_indices, self._in_indptr, (self.m_in, self.n))
+        return ConicQP(self.P, self.cost_vector(U_ref), Aeq, b, G, h, self.lb, self.ub, self.cones,
+                       structure=self)
+
     def cost_vector(self, U_ref=None) -> np.ndarray:
         """Linear cost ``q (n,)`` of the QP for input targets ``U_ref (N, nu)`` (default 0)."""
         q = self._q_const.copy()
@@ -352,6 +361,7 @@ class Condensed:
             self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale
         self._q_slack = L._q_const[self.ind[self.nU:]]
         self._x_ref = np.tile(L.x_ref, N + 1)
+        self._no_rows, self._no_rhs = np.zeros((0, self.ny)), np.zeros(0)
 
     def propagate(self, x0, A, B, c):
         """``(Gamma (N+1, nx, N nu), omega (N+1, nx))`` with ``x_k = Gamma_k U + omega_k``.
@@ -404,6 +414,23 @@ class Condensed:
         qp = ConicQP(H, q, np.zeros((0, self.ny)), np.zeros(0), G, h, self._lb, self._ub, cones)
         qp.dense = True
         return qp, (Gam, om)
+
+    def from_values(self, values, U_ref=None):
+        """The condensed QP and its basis from :meth:`ltvmpc.compiled.CompiledStep.condensed`'s arrays
+        ``(H, q, G, h[, F, f], Gamma, omega)`` (``q`` without the input-target term, added here)."""
+        L = self.layout
+        N, nx = L.N, L.nx
+        H, q, G, h = values[:4]
+        if U_ref is not None:
+            q[:self.nU] -= 2.0 * (U_ref @ L.R).reshape(-1)
+        cones = []
+        if L.i_w.size:
+            F, f = values[4:6]
+            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta))))
+        Gam, om = values[-2:]
+        qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
+        qp.dense = True
+        return qp, (Gam.reshape(N + 1, nx, self.nU), om.reshape(N + 1, nx))
 
     def expand(self, y: np.ndarray, basis) -> np.ndarray:
         """The sparse QP's ``z`` from the condensed solution ``y`` and :meth:`build`'s basis."""

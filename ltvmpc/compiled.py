@@ -1,0 +1,239 @@
+"""Per-step QP data evaluated by one compiled CasADi function instead of NumPy.
+
+For a model with symbolic dynamics (:meth:`~ltvmpc.models.Model.f_symbolic`, and
+:meth:`~ltvmpc.models.Model.constraints_symbolic` for its path rows) and the Euler prediction model, the whole
+per-step work of :meth:`LTVMPC.step` before the solve - the linearisation of the dynamics and path rows along
+the trajectory and the QP values (the sparse QP's pattern data, or the whole condensed QP) - is one CasADi
+``SX`` function with exact derivatives, built once per controller. Each step calls it through CasADi's
+zero-copy function buffer, which writes straight into NumPy arrays: about a microsecond of call overhead
+instead of the 60-100 us that the same arithmetic costs as a few dozen small NumPy operations.
+
+The NumPy path (:meth:`Model.linearize_all` + :meth:`HorizonQP.assemble` / :meth:`Condensed.build`) stays the
+reference: the compiled values are checked against it once at construction, at a random point (a model
+whose ``linearize_all`` disagrees with its symbolic dynamics is refused with a :class:`ModelError`), and the
+tests compare both paths over whole trajectories.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .exceptions import ModelError
+from .models.base import Model
+
+#: Largest ``(N nu)^2 (N + 1) nx`` (multiply-adds of the condensed Hessian) for which the condensed QP is
+#: compiled; beyond it the expression graph gets large and :meth:`Condensed.build` in NumPy is used.
+CONDENSED_LIMIT = 60_000
+
+
+def supports_compilation(model) -> bool:
+    """True when ``model`` has symbolic dynamics (and path rows) and predicts with the Euler step."""
+    try:
+        import casadi as ca
+    except ImportError:  # pragma: no cover - casadi is a dependency
+        return False
+    if type(model).step is not Model.step or "step" in vars(model):
+        return False  # a custom discrete step has no symbolic counterpart
+    try:
+        x, u, d = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("d", max(model.nd, 1))
+        model.f_symbolic(x, u, d, ca)
+        model.constraints_symbolic(x, u, d, ca)
+    except (ModelError, NotImplementedError, TypeError, AttributeError):
+        return False
+    return True
+
+
+class _Buffered:
+    """A CasADi function of one input vector and one output vector, called through its buffer.
+
+    The inputs are concatenated into one preallocated vector and the outputs come back as views into one
+    fresh array (a new array per call, so a returned QP is never overwritten by the next step). Sizes are
+    checked at construction and per call: the buffer writes raw memory.
+    """
+
+    def __init__(self, ca, inputs, outputs, out_shapes, name):
+        self.in_sizes = [int(i.numel()) for i in inputs]
+        self.fun = ca.Function(name, [ca.vertcat(*inputs)], [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1)
+                                                                          for o in outputs])])
+        sizes = [int(np.prod(s)) for s in out_shapes]
+        if [int(o.numel()) for o in outputs] != sizes or self.fun.nnz_out(0) != sum(sizes):
+            raise AssertionError("compiled step: output sizes do not match their declared shapes")
+        self.out_shapes = out_shapes
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int).tolist()
+        self.n_out = self.offsets[-1]
+        self.arg = np.zeros(sum(self.in_sizes))
+        self.in_offsets = np.concatenate([[0], np.cumsum(self.in_sizes)]).astype(int).tolist()
+        self.buf, self.eval = self.fun.buffer()
+        self.buf.set_arg(0, memoryview(self.arg))
+
+    def __call__(self, *args):
+        arg, off = self.arg, self.in_offsets
+        for i, a in enumerate(args):
+            if a.size != self.in_sizes[i]:
+                from .exceptions import ShapeError
+                raise ShapeError(f"compiled step input {i} has {a.size} values, expected {self.in_sizes[i]}")
+            arg[off[i]:off[i + 1]] = a.reshape(-1)
+        out = np.empty(self.n_out)
+        self.buf.set_res(0, memoryview(out))
+        self.eval()
+        o = self.offsets
+        return [out[o[i]:o[i + 1]].reshape(s) for i, s in enumerate(self.out_shapes)]
+
+
+class CompiledStep:
+    """Compiled per-step data of a :class:`~ltvmpc.problem.HorizonQP` (and its :class:`Condensed` form).
+
+    :meth:`sparse` returns the values the sparse QP needs, :meth:`condensed` the whole condensed QP; both
+    also return the stage-0 path rows used for the hard check of the applied input. Inputs: ``x0 (nx,)``
+    measured state, ``Xbar (N, nx)``, ``Ubar (N, nu)`` trajectory, ``D (N, nd)`` disturbances (C-contiguous
+    float64).
+    """
+
+    def __init__(self, layout, condensed=None):
+        import casadi as ca
+        self.ca = ca
+        L = layout
+        m = L.model
+        self.layout = L
+        nx, nu, nd, N, ng = L.nx, L.nu, m.nd, L.N, L.ng
+        self.nd = max(nd, 1)  # a model without disturbances gets one unused (zero) input per stage
+        x, u, d = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("d", self.nd)
+        F = x + m.ts * ca.vertcat(*m.f_symbolic(x, u, d, ca))
+        g = ca.vertcat(*m.constraints_symbolic(x, u, d, ca)) if ng else ca.SX(0, 1)
+        Ax, Bu = ca.jacobian(F, x), ca.jacobian(F, u)
+        stage = ca.Function("stage", [x, u, d], [Ax, Bu, F - ca.mtimes(Ax, x) - ca.mtimes(Bu, u), g,
+                                                 ca.jacobian(g, x), ca.jacobian(g, u)])
+        x0 = ca.SX.sym("x0", nx)
+        xs = [ca.SX.sym(f"x_{j}", nx) for j in range(N)]
+        us = [ca.SX.sym(f"u_{j}", nu) for j in range(N)]
+        ds = [ca.SX.sym(f"d_{j}", self.nd) for j in range(N)]
+        self._stages = [stage(xs[j], us[j], ds[j]) for j in range(N)]
+        self._sym = (x0, xs, us, ds)
+        self._sparse = self._build_sparse()
+        self._condensed = None
+        if condensed is not None and (N * nu) ** 2 * (N + 1) * nx <= CONDENSED_LIMIT:
+            self._condensed = self._build_condensed(condensed)
+        self.condensed_compiled = self._condensed is not None
+        self._check(condensed)
+
+    # ------------------------------------------------------------------ graph construction
+    def _inputs(self):
+        ca = self.ca
+        x0, xs, us, ds = self._sym
+        return [x0, ca.vertcat(*xs), ca.vertcat(*us), ca.vertcat(*ds)]
+
+    def _row0(self):
+        _, _, _, g, _, Gu = self._stages[0]
+        return [g, Gu.T]  # Gu (ng, nu) as row-major
+
+    def _build_sparse(self):
+        ca, L = self.ca, self.layout
+        x0, xs, us, _ = self._sym
+        ng = L.ng
+        flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix
+        ev = ca.SX(ca.DM(L._eq_vals))
+        ev[list(range(L._eq_slice_A.start, L._eq_slice_A.stop))] = -ca.vertcat(*[flat(s[0]) for s in self._stages])
+        ev[list(range(L._eq_slice_B.start, L._eq_slice_B.stop))] = -ca.vertcat(*[flat(s[1]) for s in self._stages])
+        A_data = ev[L._eq_perm.tolist()]
+        b = ca.vertcat(x0, *[s[2] for s in self._stages], ca.DM(L._b_w))
+        iv = ca.SX(ca.DM(L._in_vals))
+        if ng:
+            iv[list(range(L._in_slice_Gx.start, L._in_slice_Gx.stop))] = ca.vertcat(*[flat(s[4]) for s in self._stages])
+            iv[list(range(L._in_slice_Gu.start, L._in_slice_Gu.stop))] = ca.vertcat(*[flat(s[5]) for s in self._stages])
+        G_data = iv[L._in_perm.tolist()]
+        h = ca.SX(ca.DM(L._h))
+        if ng:
+            hp = [-s[3] + ca.mtimes(s[4], xs[j]) + ca.mtimes(s[5], us[j]) for j, s in enumerate(self._stages)]
+            h[list(range(L.m_path))] = ca.vertcat(*hp)
+        outs = [A_data, b, G_data, h] + self._row0()
+        shapes = [(L._eq_vals.size,), (L.m_eq,), (L._in_vals.size,), (L.m_in,), (ng,), (ng, L.nu)]
+        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_sparse_step")
+
+    def _build_condensed(self, C):
+        ca, L = self.ca, self.layout
+        x0, xs, us, _ = self._sym
+        N, nx, nu, ng, nU, ny = L.N, L.nx, L.nu, L.ng, C.nU, C.ny
+        # [Gamma_k | omega_k] by forward substitution, as Condensed.propagate
+        Mk = ca.horzcat(ca.SX(nx, nU), x0)
+        Ms = [Mk]
+        for k, s in enumerate(self._stages):
+            add = ca.SX(nx, nU + 1)
+            add[:, k * nu:(k + 1) * nu] = s[1]
+            add[:, nU] = s[2]
+            Mk = ca.mtimes(s[0], Mk) + add
+            Ms.append(Mk)
+        Gam = [M[:, :nU] for M in Ms]
+        om = [M[:, nU] for M in Ms]
+        Gf, omf = ca.vertcat(*Gam), ca.vertcat(*om)
+        W = ca.DM(C._W)
+        WG = ca.mtimes(W, Gf)
+        H = ca.SX(ca.DM(C._H_const))
+        H[:nU, :nU] = H[:nU, :nU] + ca.mtimes(Gf.T, WG)
+        q = ca.vertcat(ca.mtimes(WG.T, omf - ca.DM(C._x_ref)), ca.DM(C._q_slack))
+        G = ca.SX(L.m_in, ny)
+        hp = []
+        for j, s in enumerate(self._stages):
+            Gj = ca.mtimes(s[4], Gam[j])
+            Gj[:, j * nu:(j + 1) * nu] = Gj[:, j * nu:(j + 1) * nu] + s[5]
+            G[j * ng:(j + 1) * ng, :nU] = Gj
+            hp.append(-s[3] - ca.mtimes(s[4], om[j] - xs[j]) + ca.mtimes(s[5], us[j]))
+        hs = []
+        for r, (st, si, sg, bd) in enumerate(zip(C._sb_stage, C._sb_state, C._sb_sign, C._sb_bound)):
+            G[L.m_path + r, :nU] = sg * Gam[st][si, :]
+            hs.append(bd - sg * om[st][si])
+        G[:, nU:] = ca.DM(C._G_slack)
+        h = ca.vertcat(*(hp + hs))
+        outs = [H, q, G.T, h]
+        shapes = [(ny, ny), (ny,), (L.m_in, ny), (L.m_in,)]
+        if L.i_w.size:
+            Lt = ca.DM(L.L_terminal_t)
+            Fc = ca.SX(nx, ny)
+            Fc[:, :nU] = ca.mtimes(Lt, Gam[N])
+            outs += [Fc.T, ca.mtimes(Lt, om[N] - ca.DM(L.x_ref))]
+            shapes += [(nx, ny), (nx,)]
+        outs += [Gf.T, omf] + self._row0()
+        shapes += [((N + 1) * nx, nU), ((N + 1) * nx,), (ng,), (ng, nu)]
+        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_condensed_step")
+
+    # ------------------------------------------------------------------ evaluation
+    def sparse(self, x0, Xbar, Ubar, D):
+        """``(A_data, b, G_data, h, g0 (ng,), Gu0 (ng, nu))``: :meth:`HorizonQP.assemble`'s values."""
+        return self._sparse(x0, Xbar, Ubar, D)
+
+    def condensed(self, x0, Xbar, Ubar, D):
+        """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), g0, Gu0)`` of the condensed QP
+        (``q`` without input targets; ``F, f`` only with a terminal ellipse)."""
+        return self._condensed(x0, Xbar, Ubar, D)
+
+    # ------------------------------------------------------------------ self-check
+    def _check(self, condensed) -> None:
+        """Compare with the NumPy path at one random point; refuse a model whose numeric and symbolic
+        forms disagree (the LTV controller would otherwise silently solve a different problem)."""
+        L = self.layout
+        m = L.model
+        rng = np.random.default_rng(12345)
+        span = lambda lo, hi, n: rng.uniform(np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0),
+                                             (n, lo.size))
+        X = 0.5 * span(m.x_lb, m.x_ub, L.N)
+        U = 0.5 * span(m.u_lb, m.u_ub, L.N)
+        D = rng.uniform(0.0, 1.0, (L.N, self.nd))[:, :m.nd] if m.nd else np.zeros((L.N, 0))
+        Dc = D if m.nd else np.zeros((L.N, 1))
+        lin = m.linearize_all(X, U, D)
+        qp = L.assemble(X[0], *lin, X, U)
+        A_data, b, G_data, h, g0, Gu0 = self.sparse(X[0], X, U, Dc)
+        got = [A_data, b, G_data, h, g0, Gu0]
+        want = [qp.A_data, qp.b, qp.G_data, qp.h, lin[3][0], lin[5][0]]
+        if self._condensed is not None:
+            ref, _ = condensed.build(X[0], *lin, X, U)
+            out = self.condensed(X[0], X, U, Dc)
+            got += out[:4]
+            want += [ref.P, ref.q, ref.G, ref.h]
+        for a, w in zip(got, want):
+            w = np.asarray(w, float)
+            # loose enough for finite-difference Jacobians of a numeric model, far below a modelling error
+            tol = 1e-6 * max(1.0, np.abs(w).max(initial=0.0))
+            if a.shape != w.shape or not np.allclose(a, w, rtol=1e-5, atol=tol):
+                raise ModelError(
+                    f"{type(m).__name__}: the symbolic model (f_symbolic/constraints_symbolic, Euler step) and "
+                    f"linearize_all disagree (largest difference {np.abs(a - w).max():.3g}); fix the model or "
+                    f"use LTVMPC(evaluation='numpy')")

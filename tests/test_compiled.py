@@ -1,0 +1,120 @@
+"""The compiled (CasADi) per-step evaluation against the NumPy path it replaces."""
+
+import numpy as np
+import pytest
+
+from ltvmpc import LTVMPC, ConfigurationError, ModelError, UAMPipeModel
+from ltvmpc.models import Model
+from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+
+
+def _states(ctrl, n=25, seed=0):
+    """Trajectories the controller really linearises along: a short closed loop, shifted plans."""
+    rng = np.random.default_rng(seed)
+    out = []
+    x = np.array([np.deg2rad(25.0), 0.0])
+    D = np.full((ctrl.N, 1), 3.0)
+    for _ in range(n):
+        Xb, Ub, _ = ctrl._trajectory(x)
+        out.append((x.copy(), Xb.copy(), Ub.copy(), D + rng.normal(0, 0.5, D.shape)))
+        plan = ctrl.step(x, D)
+        x = ctrl.model.step(x, plan.u, D[0]) + rng.normal(0, 1e-3, 2)
+    return out
+
+
+@pytest.mark.parametrize("horizon", [1, 7, 40])
+def test_compiled_sparse_values_equal_the_numpy_assembly(horizon):
+    ctrl = uam_controller(2, solver="piqp", horizon=horizon)
+    assert ctrl.evaluation == "compiled"
+    for x, Xb, Ub, D in _states(ctrl, 10):
+        lin = ctrl.model.linearize_all(Xb, Ub, D)
+        ref = ctrl.qp.assemble(x, *lin, Xb, Ub)
+        A_data, b, G_data, h, g0, Gu0 = ctrl._compiled.sparse(x, Xb, Ub, D)
+        for got, want in ((A_data, ref.A_data), (b, ref.b), (G_data, ref.G_data), (h, ref.h), (g0, lin[3][0]),
+                          (Gu0, lin[5][0])):
+            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("horizon", [2, 7])
+def test_compiled_condensed_qp_equals_the_numpy_condensing(horizon):
+    ctrl = uam_controller(2, solver="qpsolvers:daqp", horizon=horizon, formulation="condensed")
+    assert ctrl._compiled.condensed_compiled
+    U_ref = np.full((horizon, 3), 0.2)
+    for x, Xb, Ub, D in _states(ctrl, 10):
+        lin = ctrl.model.linearize_all(Xb, Ub, D)
+        ref, (Gam, om) = ctrl._condensed.build(x, *lin, Xb, Ub, U_ref)
+        got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D)[:-2], U_ref)
+        for a, w in ((got.P, ref.P), (got.q, ref.q), (got.G, ref.G), (got.h, ref.h), (Gam2, Gam), (om2, om),
+                     (got.cones[0].F, ref.cones[0].F), (got.cones[0].f, ref.cones[0].f)):
+            np.testing.assert_allclose(a, w, rtol=1e-10, atol=1e-10)
+
+
+def test_large_condensed_horizons_fall_back_to_numpy_condensing():
+    ctrl = uam_controller(2, solver="qpsolvers:daqp", horizon=40, formulation="condensed")
+    assert ctrl.evaluation == "compiled" and not ctrl._compiled.condensed_compiled
+    assert ctrl.step([0.3, 0.0], np.full((40, 1), 2.0)).ok
+
+
+@pytest.mark.parametrize("solver,formulation", [("osqp", "sparse"), ("qpsolvers:daqp", "condensed")])
+def test_compiled_and_numpy_closed_loops_agree(solver, formulation):
+    sc = uam_scenario(2, duration=3.0)
+    a = run_uam(uam_controller(2, solver=solver, formulation=formulation), sc)
+    b = run_uam(uam_controller(2, solver=solver, formulation=formulation, evaluation="numpy"), sc)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-7)
+    assert a.summary()["solver_failures"] == b.summary()["solver_failures"] == 0
+
+
+class Pendulum(Model):
+    """Torque-driven pendulum without disturbances (nd = 0), numeric and symbolic forms."""
+
+    def __init__(self, wrong_symbolic: bool = False, custom_step: bool = False):
+        super().__init__(nx=2, nu=1, nd=0, ts=0.02, u_lb=[-5.0], u_ub=[5.0], x_lb=[-1.0, -np.inf],
+                         x_ub=[1.0, np.inf], constraint_names=["rate+"], soft_constraints=[False])
+        self.wrong = wrong_symbolic
+        if custom_step:
+            self.step = lambda x, u, d: np.asarray(x) + self.ts * self.f(x, u, d)
+
+    def f(self, x, u, d):
+        return np.array([x[1], 9.81 * np.sin(x[0]) - 0.1 * x[1] + u[0]])
+
+    def f_symbolic(self, x, u, d, ops):
+        return [x[1], (10.5 if self.wrong else 9.81) * ops.sin(x[0]) - 0.1 * x[1] + u[0]]
+
+    def constraints(self, x, u, d):
+        return np.array([x[1] + 0.5 * u[0] - 3.0])
+
+    def constraints_symbolic(self, x, u, d, ops):
+        return [x[1] + 0.5 * u[0] - 3.0]
+
+
+def test_user_model_without_disturbance_is_compiled_and_balances():
+    ctrl = LTVMPC(Pendulum(), 15, Q=np.diag([10.0, 1.0]), R=np.diag([0.1]), sigma=1.0, beta=2.0, solver="piqp")
+    assert ctrl.evaluation == "compiled"
+    ref = LTVMPC(Pendulum(), 15, Q=np.diag([10.0, 1.0]), R=np.diag([0.1]), sigma=1.0, beta=2.0, solver="piqp",
+                 evaluation="numpy")
+    x = np.array([0.3, 0.0])
+    for _ in range(60):
+        p, q = ctrl.step(x), ref.step(x)
+        assert p.ok and q.ok
+        np.testing.assert_allclose(p.u, q.u, atol=1e-6)  # numpy path: finite-difference Jacobians
+        x = ctrl.model.step(x, p.u, np.zeros(0))
+    assert abs(x[0]) < 0.05
+
+
+def test_a_symbolic_model_that_disagrees_with_the_numeric_one_is_refused():
+    with pytest.raises(ModelError, match="disagree"):
+        LTVMPC(Pendulum(wrong_symbolic=True), 5, solver="piqp", beta=None)
+    # the numpy path still works (it uses the numeric model only)
+    assert LTVMPC(Pendulum(wrong_symbolic=True), 5, solver="piqp", beta=None, evaluation="numpy").step([0.1, 0]).ok
+
+
+def test_compiled_evaluation_needs_symbolic_dynamics_and_the_euler_step():
+    import sys
+    sys.path.insert(0, "examples")
+    import cartpole
+    assert LTVMPC(cartpole.CartPole(), 10, solver="piqp", beta=None).evaluation == "numpy"
+    with pytest.raises(ConfigurationError, match="f_symbolic"):
+        LTVMPC(cartpole.CartPole(), 10, solver="piqp", beta=None, evaluation="compiled")
+    assert LTVMPC(Pendulum(custom_step=True), 5, solver="piqp", beta=None).evaluation == "numpy"
+    with pytest.raises(ConfigurationError, match="evaluation"):
+        LTVMPC(UAMPipeModel(), 5, solver="piqp", evaluation="fast")

@@ -324,11 +324,10 @@ class LTVMPC(ControllerBase):
                 break
             X, U, S = self.qp.unpack(sol.z)
             good = (sol, qp, it, rows, (X, U, S))
-            change = float(np.max(np.abs(U - Ubar))) if it > 1 else np.inf
+            if it == self.iterations or (it > 1 and float(np.max(np.abs(U - Ubar))) < self.tol):
+                break
             Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
             warm = sol.z
-            if change < self.tol:
-                break
         times = {"linearize": t_lin, "assemble": t_asm, "solve": t_sol}
         plan = self._accept(x, D, *good) if good is not None else None
         if plan is None:

@@ -109,6 +109,7 @@ class HorizonQP:
         self.n = self.nw + self.n_slack + self.i_w.size
         self.L_terminal_t = self._cholesky_t(P_terminal) if n_st else None  # P = L L'
 
+        self._P_dense = None
         self._build_cost()
         self._build_bounds()
         self._build_equality_pattern()
@@ -285,7 +286,10 @@ class HorizonQP:
 
     def objective(self, z: np.ndarray, U_ref=None) -> float:
         """Objective ``1/2 z'Pz + q'z`` of the sparse QP at ``z`` (whichever formulation solved it)."""
-        return float(0.5 * z @ (self.P @ z) + self.cost_vector(U_ref) @ z)
+        if self._P_dense is None:
+            self._P_dense = self.P.toarray() if self.n <= 200 else self.P  # dense products are faster when small
+        q = self._q_const if U_ref is None else self.cost_vector(U_ref)
+        return float(0.5 * z @ (self._P_dense @ z) + q @ z)
 
     def unpack(self, z: np.ndarray):
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""

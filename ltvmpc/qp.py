@@ -14,6 +14,7 @@ polyhedral approximation (see :func:`inner_polytope_rows`), so feasibility is ne
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,6 +50,22 @@ class SecondOrderCone:
         return cache[facets]
 
 
+@functools.lru_cache(maxsize=32)
+def _polytope_normals(m: int, facets: int):
+    """Unit facet normals ``(rows, m)`` and the radius scale of the inscribed polytope (see below)."""
+    if m == 2:
+        if facets < 3:
+            raise ConfigurationError(f"polygon facets must be an integer >= 3, got {facets!r}")
+        ang = 2.0 * np.pi * np.arange(facets) / facets
+        N = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        scale = float(np.cos(np.pi / facets))
+    else:
+        N = np.vstack([np.eye(m), -np.eye(m)])
+        scale = 1.0 / float(np.sqrt(m))
+    N.setflags(write=False)
+    return N, scale
+
+
 def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
     """Linear rows ``G z <= h`` of a polytope inscribed in ``cone`` (every point satisfies the cone).
 
@@ -59,19 +76,8 @@ def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
     Returns ``G (rows, n)`` (sparse, or dense when ``cone.F`` is a NumPy array), ``h (rows,)`` and the
     relative radial approximation error (the polytope contains the ball of radius ``(1 - error) (e'z + d)``).
     """
-    m = cone.dim
-    if m == 2:
-        if int(facets) < 3:
-            raise ConfigurationError(f"polygon facets must be an integer >= 3, got {facets!r}")
-        k = np.arange(int(facets))
-        ang = 2.0 * np.pi * k / facets
-        N = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        scale = np.cos(np.pi / facets)
-        error = 1.0 - scale
-    else:
-        N = np.vstack([np.eye(m), -np.eye(m)])
-        scale = 1.0 / np.sqrt(m)
-        error = 1.0 - scale
+    N, scale = _polytope_normals(cone.dim, int(facets))
+    error = 1.0 - scale
     h = scale * cone.d - N @ cone.f
     if isinstance(cone.F, np.ndarray):
         return N @ cone.F - scale * cone.e[None, :], h, error

@@ -16,6 +16,8 @@ def main(argv=None) -> int:
         p.add_argument("--json", default="bench-out/speed.json", help="output JSON path")
         p.add_argument("--backends", nargs="*", help="backend names (default: every installed one)")
         p.add_argument("--steps", type=int, default=500, help="recorded states replayed per backend")
+        p.add_argument("--block", type=int, default=25,
+                       help="controllers alternate every BLOCK recorded states (1: at every state)")
         p.add_argument("--no-rss", action="store_true", help="skip the N = 400 peak-memory run")
         p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
         from .speed import main as speed_main

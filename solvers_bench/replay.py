@@ -49,10 +49,13 @@ def replay(controller, trace: Trace, steps: int | None = None):
     return total, solve, fails
 
 
-def replay_interleaved(controllers: dict, trace: Trace, steps: int | None = None) -> dict:
-    """Step every controller through the recorded states *interleaved*: at each state, each controller
-    takes its step in turn (each keeps its own warm-start sequence). Slow periods of a shared machine then
-    hit all controllers alike, so their times are comparable. Returns ``{name: (total, solve, failures)}``."""
+def replay_interleaved(controllers: dict, trace: Trace, steps: int | None = None, block: int = 25) -> dict:
+    """Step every controller through the recorded states *interleaved* in blocks: the states are cut into
+    blocks of ``block`` consecutive states, and for each block every controller steps through it in turn
+    (each keeps its own warm-start sequence over all the states). Slow periods of a shared machine then hit
+    all controllers alike, while each controller still runs with its own data in cache, as it would alone
+    (``block=1`` alternates at every state: every step then starts with cold caches, which made every
+    controller about 1.5x slower). Returns ``{name: (total, solve, failures)}``."""
     K = trace.y.shape[0] if steps is None else min(steps, trace.y.shape[0])
     forecasts = {}
     for c in controllers.values():
@@ -61,10 +64,11 @@ def replay_interleaved(controllers: dict, trace: Trace, steps: int | None = None
     for name, c in controllers.items():
         c.reset()
         out[name] = [np.empty(K), np.empty(K), 0]
-    for k in range(K):
+    for start in range(0, K, max(1, int(block))):
         for name, c in controllers.items():
-            plan = c.step(trace.y[k], forecasts[c.horizon][k])
-            rec = out[name]
-            rec[0][k], rec[1][k] = plan.times["total"], plan.times["solve"]
-            rec[2] += bool(plan.fallback)
+            rec, D = out[name], forecasts[c.horizon]
+            for k in range(start, min(K, start + max(1, int(block)))):
+                plan = c.step(trace.y[k], D[k])
+                rec[0][k], rec[1][k] = plan.times["total"], plan.times["solve"]
+                rec[2] += bool(plan.fallback)
     return {n: tuple(v) for n, v in out.items()}

@@ -3,8 +3,10 @@
 All numbers come from one run on this machine, measured side by side:
 
 * every backend (and the dense solvers also on the condensed formulation, keys ``<solver>+condensed``) and
-  the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same order, *interleaved* (at each state every controller steps in turn, each with its own warm starts), so
-  that slow periods of a shared machine affect all of them alike; the first ``warmup`` steps are excluded;
+  the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same order,
+  *interleaved* in blocks of ``block`` (25) states (for each block every controller steps through it in
+  turn, each with its own warm starts over all the states), so that slow periods of a shared machine affect
+  all of them alike while each runs with its own data in cache; the first ``warmup`` steps are excluded;
 * the horizon scaling replays the first ``scaling_steps`` states with N in {7, 25, 100, 400} for every
   persistent sparse backend (a larger N is not run when the previous median step, extrapolated as N^1.5,
   would exceed 50 ms: ``null`` in the JSON); ``scaling_slope`` is the least-squares slope of log(median step time) vs log(N)
@@ -59,7 +61,8 @@ def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0
 
 
 def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: int = 60,
-              horizons=HORIZONS, rss: bool = True, progress: bool = True, budget_us: float = 50_000.0) -> dict:
+              horizons=HORIZONS, rss: bool = True, progress: bool = True, budget_us: float = 50_000.0,
+              block: int = 25) -> dict:
     """Run the speed benchmark and return the JSON-ready dict (see the module docstring)."""
     from tqdm import tqdm
     names = list(backends) if backends else [b for b in available_backends()
@@ -69,13 +72,13 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
             + [f"{b}@N={N}" for b in PERSISTENT if b in names for N in horizons])
     bar = tqdm(total=len(jobs), desc="speed", unit="run", disable=not progress)
     out = {"backends": {}, "states": int(min(steps, trace.y.shape[0])), "warmup": warmup,
-           "case": 2, "horizon": 7, "ts": trace.ts}
+           "case": 2, "horizon": 7, "ts": trace.ts, "interleave_block": block}
     bar.set_postfix_str("all backends + NMPC, interleaved")
     ctrls = {name: uam_controller(2, solver=name) for name in names}
     for name in [c for c in CONDENSED if c in names]:
         ctrls[name + CONDENSED_SUFFIX] = uam_controller(2, solver=name, formulation="condensed")
     ctrls["nmpc"] = uam_nmpc(2)
-    timed = replay_interleaved(ctrls, trace, steps)
+    timed = replay_interleaved(ctrls, trace, steps, block=block)
     for name in [n for n in ctrls if n != "nmpc"]:
         total, solve, fails = timed[name]
         out["backends"][name] = {**_stats(total, solve, warmup), "failures": fails}
@@ -141,7 +144,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
 
 
 def main(args) -> int:
-    res = run_speed(backends=args.backends, steps=args.steps, rss=not args.no_rss, progress=not args.no_progress)
+    res = run_speed(backends=args.backends, steps=args.steps, rss=not args.no_rss, progress=not args.no_progress,
+                    block=args.block)
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")

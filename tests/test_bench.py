@@ -109,6 +109,20 @@ def test_quick_suite_meets_the_done_criterion(tmp_path):
     assert "median speed vs NMPC" in (tmp_path / "report.md").read_text()
 
 
+def test_block_interleaved_replay_keeps_each_controllers_own_sequence():
+    from solvers_bench.replay import record, replay, replay_interleaved
+    from ltvmpc.simulation import uam_controller
+    trace = record(case=2, solver="piqp", duration=0.8)
+    alone = uam_controller(2, solver="osqp")
+    replay(alone, trace)
+    ctrls = {"a": uam_controller(2, solver="osqp"), "b": uam_controller(2, solver="piqp")}
+    out = replay_interleaved(ctrls, trace, block=7)
+    assert set(out) == {"a", "b"} and out["a"][0].shape == (trace.y.shape[0],)
+    assert np.all(out["a"][0] > 0) and out["a"][2] == 0
+    # interleaving changes nothing but the timing: osqp ends on the same plan as when run alone
+    np.testing.assert_allclose(ctrls["a"]._plan.U, alone._plan.U, atol=1e-9)
+
+
 @pytest.mark.slow
 def test_speed_benchmark_json(tmp_path):
     from solvers_bench.speed import run_speed

@@ -10,8 +10,9 @@
 Metrics: ``max_abs_dtheta_deg`` / ``rms_dtheta_deg`` (closed loop, |theta_LTV - theta_NMPC| over time);
 ``cost_ratio`` (closed-loop cost ``sum x'Qx + u'Ru`` of LTV / NMPC); ``first_input_rel_error``
 (``||u_LTV - u_NMPC|| / ||u_NMPC||`` in shadow mode, ``median`` and ``max``; denominator floored at 1e-6);
-``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of each closed loop's controller step);
-``speed_ratio`` (NMPC median / LTV median).
+``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of each closed loop's controller step; the
+LTV times come from a repeat of its loop without the shadow NMPC, so that each controller is timed running
+alone); ``speed_ratio`` (NMPC median / LTV median).
 """
 
 from __future__ import annotations
@@ -44,11 +45,17 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     ltv_res = run_uam(ltv, scenario, progress=progress, shadow=uam_nmpc(**common),
                       metadata={"solver": solver, "backend": ltv.solver_name})
     nmpc_res = run_uam(uam_nmpc(**common), scenario, progress=progress, metadata={"solver": "nmpc"})
+    # LTV step times from a second, identical run without the shadow NMPC: the shadow solve between two LTV
+    # steps evicts the LTV controller's data from cache, which the NMPC loop (run alone) does not suffer
+    ltv.reset()
+    timing_res = run_uam(ltv, scenario, progress=False)
+    if not np.array_equal(timing_res.u, ltv_res.u):  # pragma: no cover - the loops are deterministic
+        raise RuntimeError("the LTV closed loop is not reproducible; step times would not be comparable")
     Q, R = CASE_WEIGHTS[case]["Q"], CASE_WEIGHTS[case]["R"]
     dth = np.rad2deg(np.abs(ltv_res.x[:, 0] - nmpc_res.x[:, 0]))
     du = np.linalg.norm(ltv_res.u - ltv_res.u_shadow, axis=1)
     rel = du / np.maximum(np.linalg.norm(ltv_res.u_shadow, axis=1), 1e-6)
-    lt, nt = _ms(ltv_res.times["total"]), _ms(nmpc_res.times["total"])
+    lt, nt = _ms(timing_res.times["total"]), _ms(nmpc_res.times["total"])
     ls, ns = ltv_res.summary(), nmpc_res.summary()
     summary = {
         "solver": solver, "backend": ltv.solver_name, "case": case, "horizon": horizon, "ts": ts,
@@ -61,7 +68,7 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
         "ltv": {k: ls[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
         "nmpc": {k: ns[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
         "nmpc_shadow_step_time_ms": _ms(ltv_res.shadow_times),
-        "ltv_run_compute_s": float(ltv_res.times["total"].sum()),
+        "ltv_run_compute_s": float(timing_res.times["total"].sum()),
         "nmpc_run_compute_s": float(nmpc_res.times["total"].sum()),
     }
     return summary, ltv_res, nmpc_res

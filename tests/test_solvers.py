@@ -63,7 +63,8 @@ def test_required_solvers_are_installed_and_plain_names_resolve():
     for native in ("osqp", "piqp", "proxsuite", "clarabel"):
         b = get_backend(native)
         assert b.name == native and b.path == "native" and b.persistent
-    assert get_backend("daqp").name == "qpsolvers:daqp"  # no native backend: the qpsolvers path
+    assert get_backend("quadprog").name == "qpsolvers:quadprog"  # no native backend: the qpsolvers path
+    assert get_backend("daqp").path == "native"
     infos = {i.name: i for i in backend_infos()}
     assert infos["clarabel"].path == "native" and infos["qpsolvers:osqp"].path == "qpsolvers"
 
@@ -90,6 +91,39 @@ def test_persistent_backend_gives_the_generic_plan_on_the_same_qps(native, gener
         assert a.ok and b.ok
         np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], b.z[ctrl.qp.iu[0]], atol=1e-6, rtol=0)
     assert nb.setups == 1
+
+
+def test_native_daqp_matches_the_generic_path_on_sparse_and_condensed_qps():
+    """Native DAQP (workspace kept, warm active set) against qpsolvers on the same QPs, in both formulations;
+    one workspace serves the sequence."""
+    from ltvmpc.problem import Condensed
+    ctrl, problems = qps()
+    nb = get_backend("daqp")
+    cond = Condensed(ctrl.qp)
+    for qp in problems + problems[::-1]:
+        a, b = nb.solve(qp), get_backend("qpsolvers:piqp").solve(qp)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], b.z[ctrl.qp.iu[0]], atol=1e-6, rtol=0)
+    dense = get_backend("daqp")
+    for qp in problems + problems[::-1]:
+        qc, S, s0 = cond.condense(qp)
+        a, b = dense.solve(qc), get_backend("qpsolvers:quadprog").solve(qc)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.z[:3], b.z[:3], atol=1e-6, rtol=0)
+    assert dense._model is not None
+
+
+def test_daqp_failure_resets_its_workspace():
+    from ltvmpc.solvers.daqp_backend import DAQPBackend
+    ctrl, problems = qps()
+    from ltvmpc.problem import Condensed
+    qc = Condensed(ctrl.qp).condense(problems[0])[0]
+    b = DAQPBackend()
+    assert b.solve(qc).ok and b._model is not None
+    b._model.settings = {**b._model.settings, "iter_limit": 0}
+    sol = b.solve(Condensed(ctrl.qp).condense(problems[1])[0])
+    assert not sol.ok and b._model is None  # a fresh workspace next time
+    assert b.solve(qc).ok
 
 
 def test_persistent_clarabel_matches_a_fresh_solver():

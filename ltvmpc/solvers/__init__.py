@@ -4,6 +4,8 @@ Names:
 
 * ``clarabel``, ``osqp``, ``piqp``, ``proxsuite`` - persistent native backends: set up once per QP
   structure, then updated in place every step (Clarabel with exact second-order cones);
+* ``daqp`` (when DAQP is installed) - native dense active-set backend with its workspace kept between
+  steps, for the condensed formulation;
 * ``qpsolvers:<solver>`` - every solver qpsolvers finds installed (``qpsolvers.available_solvers``),
   called afresh each step through ``qpsolvers.solve_problem``, cones as inscribed polygons;
 * plain aliases ``daqp``, ``quadprog``, ``scs``, ... - the qpsolvers path of solvers without a native backend.
@@ -30,6 +32,16 @@ from .qpsolvers_backend import QpsolversBackend
 NATIVE = {"clarabel": ClarabelConicBackend, "osqp": OSQPBackend, "piqp": PIQPBackend, "proxsuite": ProxSuiteBackend}
 
 
+def _optional_native() -> dict:
+    """Native backends of optional solvers that are installed (``daqp``)."""
+    import importlib.util
+    out = {}
+    if importlib.util.find_spec("daqp") is not None:
+        from .daqp_backend import DAQPBackend
+        out["daqp"] = DAQPBackend
+    return out
+
+
 @dataclass(frozen=True)
 class BackendInfo:
     """What ``ltvmpc solvers`` prints about one backend name."""
@@ -45,7 +57,7 @@ class BackendInfo:
 def _registry() -> dict[str, tuple[Callable[..., Backend], str | None]]:
     """name -> (factory, alias target or None). Only installed solvers are listed."""
     reg: dict[str, tuple[Callable[..., Backend], str | None]] = {}
-    for name, cls in NATIVE.items():
+    for name, cls in {**NATIVE, **_optional_native()}.items():
         reg[name] = (cls, None)
     for s in qpsolvers.available_solvers:
         reg[f"qpsolvers:{s}"] = ((lambda s=s: (lambda **kw: QpsolversBackend(s, **kw)))(), None)

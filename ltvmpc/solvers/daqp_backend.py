@@ -1,0 +1,105 @@
+"""Native DAQP backend (dual active-set, dense): one ``daqp.Model`` workspace kept between steps.
+
+DAQP (optional dependency: ``pip install daqp``, in the ``solvers`` and ``test`` extras) solves dense QPs,
+so it suits the condensed formulation (``LTVMPC(formulation="condensed")``); a sparse QP is densified,
+with its equality rows as DAQP equality constraints. Form: ``blower <= [I; G; polygon; A] z <= bupper``
+(the leading identity rows are DAQP's simple bounds). For QPs without equality rows (condensed) the
+workspace is kept while the dimensions stay the same and updated in place (``Model.update``), which keeps
+DAQP's working set from the previous step as its starting point (warm start of the active set); a failed
+solve resets it. QPs with equality rows (sparse) go to ``daqp.solve`` afresh each step with the primal warm
+start: daqp 0.11's ``Model`` returned exitflag -2 on them where ``daqp.solve`` succeeds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Backend, QPSolution
+from .qpsolvers_backend import DEFAULT_SETTINGS
+
+_INF = 1e30  # DAQP's infinity
+
+
+class DAQPBackend(Backend):
+    """DAQP native API (``daqp.Model``), workspace reused across steps, active-set warm start."""
+
+    name = "daqp"
+    path = "native"
+    persistent = True
+    warm_start = True
+    description = "DAQP native API (dense active set), workspace kept, warm active set (ellipse as polygon)"
+
+    def __init__(self, polygon_facets: int = 16, **settings):
+        import daqp
+        super().__init__(polygon_facets=polygon_facets, **settings)
+        self._daqp = daqp
+        self.options = {**DEFAULT_SETTINGS.get("daqp", {}), **settings}
+        self.reset()
+
+    def reset(self) -> None:
+        self._model = None
+        self._shape = None
+        self._bound_key = None
+
+    def _bounds(self, qp, h):
+        """``(bupper, blower)``: simple bounds (clipped to DAQP's infinity), rows ``G``, equality rows."""
+        n, m_in, m_eq = qp.n, h.size, qp.m_eq
+        key = (qp.lb, qp.ub, n, m_in, m_eq)  # the arrays themselves are kept, so identity is meaningful
+        old = self._bound_key
+        if old is None or old[0] is not qp.lb or old[1] is not qp.ub or old[2:] != key[2:]:
+            # the bound vectors of a QP family are shared arrays: the clipped copy is built once
+            bu, bl = np.empty(n + m_in + m_eq), np.empty(n + m_in + m_eq)
+            np.minimum(qp.ub, _INF, out=bu[:n])
+            np.maximum(qp.lb, -_INF, out=bl[:n])
+            bl[n:n + m_in] = -_INF
+            self._bound_key, self._bu, self._bl = key, bu, bl
+        bu, bl = self._bu.copy(), self._bl.copy()
+        bu[n:n + m_in] = h
+        if m_eq:
+            bu[n + m_in:] = bl[n + m_in:] = qp.b
+        return bu, bl
+
+    def _solve(self, qp, initvals):
+        G, h, _ = qp.linear_part(self.polygon_facets)
+        dense = lambda M: M.toarray() if hasattr(M, "toarray") else np.asarray(M)
+        n, m_in, m_eq = qp.n, h.size, qp.m_eq
+        A = np.ascontiguousarray(dense(G)) if not m_eq else np.vstack([dense(G), dense(qp.A)])
+        bu, bl = self._bounds(qp, h)
+        H = dense(qp.P)
+        shape = (n, m_in, m_eq)
+        if m_eq:
+            # daqp 0.11's Model returns exitflag -2 on the sparse QP with equality rows where daqp.solve
+            # succeeds, so QPs with equality rows are solved afresh (primal warm start only)
+            sense = np.zeros(n + m_in + m_eq, dtype=np.int32)
+            sense[n + m_in:] = 5
+            x, fval, flag, info = self._daqp.solve(H, qp.q, A, bu, bl, sense, primal_start=initvals,
+                                                   **self.options)
+        elif self._model is None or shape != self._shape:
+            self._model = self._daqp.Model()
+            self._model.setup(H, qp.q, A, bu, bl, np.zeros(n + m_in, dtype=np.int32), primal_start=initvals)
+            if self.options:  # the settings property returns a copy: assign the whole dict
+                self._model.settings = {**self._model.settings, **self.options}
+            self._shape = shape
+            x, fval, flag, info = self._model.solve()
+        else:
+            self._model.update(H=H, f=qp.q, A=A, bupper=bu, blower=bl)
+            x, fval, flag, info = self._model.solve()
+        if flag < 1:
+            self.reset()
+            return QPSolution(None, f"failed (exitflag {flag})", 0.0, iterations=int(info.get("iterations", 0)))
+        x = np.array(x, float)
+        sol = QPSolution(x, "optimal", 0.0, iterations=int(info.get("iterations", 0)),
+                         info={"objective": float(fval)})
+        if self.compute_residuals:
+            lam = np.array(info["lam"], float)
+            P, q = H, qp.q
+            def residuals():
+                M = np.vstack([np.eye(n), A])
+                Mz = M @ x
+                primal = float(np.max(np.maximum(Mz - bu, bl - Mz), initial=0.0))
+                dual = float(np.abs(P @ x + q + M.T @ lam).max(initial=0.0))
+                lp, lm = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
+                gap = float(abs(x @ (P @ x) + q @ x + bu @ lp + bl @ lm))
+                return primal, dual, gap
+            sol.info["residuals"] = residuals
+        return sol

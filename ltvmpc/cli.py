@@ -52,8 +52,9 @@ def _add_simulate(sub):
                    help="relative tightening of the hard no-slip rows (0.11 covers a +-10%% mass error)")
     p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
                    help="sparse: states kept (banded QP); condensed: states eliminated (dense QP, for daqp, quadprog)")
-    p.add_argument("--evaluation", choices=("auto", "compiled", "numpy"), default="auto",
-                   help="per-step linearisation and QP values: one compiled CasADi function, or NumPy")
+    p.add_argument("--evaluation", choices=("auto", "compiled", "jit", "numpy"), default="auto",
+                   help="per-step linearisation and QP values: one CasADi function (jit: also compiled to C "
+                        "with the system compiler, cached), or NumPy")
     p.add_argument("--time-limit", type=float, default=None,
                    help="per-step solver time limit (s); a slower solve counts as failed and falls back")
     p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")

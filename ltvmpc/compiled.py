@@ -8,6 +8,10 @@ the trajectory and the QP values (the sparse QP's pattern data, or the whole con
 zero-copy function buffer, which writes straight into NumPy arrays: about a microsecond of call overhead
 instead of the 60-100 us that the same arithmetic costs as a few dozen small NumPy operations.
 
+With ``jit=True`` (``LTVMPC(evaluation="jit")``) the function is also generated as C code and compiled to a
+shared library with the system's C compiler (cached on disk by the hash of the code, see :func:`jit_compile`),
+which evaluates it about 15x faster than CasADi's virtual machine.
+
 The NumPy path (:meth:`Model.linearize_all` + :meth:`HorizonQP.assemble` / :meth:`Condensed.build`) stays the
 reference: the compiled values are checked against it once at construction, at a random point (a model
 whose ``linearize_all`` disagrees with its symbolic dynamics is refused with a :class:`ModelError`), and the
@@ -15,6 +19,13 @@ tests compare both paths over whole trajectories.
 """
 
 from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -43,6 +54,44 @@ def supports_compilation(model) -> bool:
     return True
 
 
+def _cache_dir() -> Path:
+    """Where JIT-compiled step functions are kept: ``$LTVMPC_CACHE`` or ``~/.cache/ltvmpc/jit``."""
+    return Path(os.environ.get("LTVMPC_CACHE", Path.home() / ".cache" / "ltvmpc" / "jit"))
+
+
+def jit_compile(fun):
+    """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back.
+
+    Needs a C compiler (``$CC``, else ``gcc`` or ``cc``); raises :class:`ConfigurationError` without one.
+    The first build of a given function takes a few seconds; later controllers with the same function
+    (same model, horizon, weights and bounds) load the cached library.
+    """
+    import casadi as ca
+    from .exceptions import ConfigurationError
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise ConfigurationError("evaluation='jit' needs a C compiler (set CC, or install gcc); "
+                                 "use evaluation='compiled' instead")
+    cache = _cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
+        gen.add(fun)
+        gen.generate(tmp + os.sep)
+        c_file = Path(tmp) / f"{fun.name()}.c"
+        code = c_file.read_bytes()
+        so = cache / f"{fun.name()}_{hashlib.sha256(code).hexdigest()[:20]}.so"
+        if not so.exists():
+            part = so.with_suffix(f".{os.getpid()}.part")
+            res = subprocess.run([cc, "-O1", "-fPIC", "-shared", str(c_file), "-o", str(part), "-lm"],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                raise ConfigurationError(f"evaluation='jit': {cc} failed to compile the step function:\n"
+                                         f"{res.stderr[-2000:]}")
+            os.replace(part, so)
+    return ca.external(fun.name(), str(so))
+
+
 class _Buffered:
     """A CasADi function of one input vector and one output vector, called through its buffer.
 
@@ -51,10 +100,12 @@ class _Buffered:
     checked at construction and per call: the buffer writes raw memory.
     """
 
-    def __init__(self, ca, inputs, outputs, out_shapes, name):
+    def __init__(self, ca, inputs, outputs, out_shapes, name, jit=False):
         self.in_sizes = [int(i.numel()) for i in inputs]
         self.fun = ca.Function(name, [ca.vertcat(*inputs)], [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1)
                                                                           for o in outputs])])
+        if jit:
+            self.fun = jit_compile(self.fun)
         sizes = [int(np.prod(s)) for s in out_shapes]
         if [int(o.numel()) for o in outputs] != sizes or self.fun.nnz_out(0) != sum(sizes):
             raise AssertionError("compiled step: output sizes do not match their declared shapes")
@@ -75,6 +126,7 @@ class _Buffered:
             arg[off[i]:off[i + 1]] = a.reshape(-1)
         out = np.empty(self.n_out)
         self.buf.set_res(0, memoryview(out))
+        self._out = out  # the buffer keeps a pointer to it: keep the array alive until the next call
         self.eval()
         o = self.offsets
         return [out[o[i]:o[i + 1]].reshape(s) for i, s in enumerate(self.out_shapes)]
@@ -89,9 +141,10 @@ class CompiledStep:
     float64).
     """
 
-    def __init__(self, layout, condensed=None):
+    def __init__(self, layout, condensed=None, jit: bool = False):
         import casadi as ca
         self.ca = ca
+        self.jit = bool(jit)
         L = layout
         m = L.model
         self.layout = L
@@ -147,7 +200,7 @@ class CompiledStep:
             h[list(range(L.m_path))] = ca.vertcat(*hp)
         outs = [A_data, b, G_data, h] + self._row0()
         shapes = [(L._eq_vals.size,), (L.m_eq,), (L._in_vals.size,), (L.m_in,), (ng,), (ng, L.nu)]
-        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_sparse_step")
+        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_sparse_step", self.jit)
 
     def _build_condensed(self, C):
         ca, L = self.ca, self.layout
@@ -193,7 +246,7 @@ class CompiledStep:
             shapes += [(nx, ny), (nx,)]
         outs += [Gf.T, omf] + self._row0()
         shapes += [((N + 1) * nx, nU), ((N + 1) * nx,), (ng,), (ng, nu)]
-        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_condensed_step")
+        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_condensed_step", self.jit)
 
     # ------------------------------------------------------------------ evaluation
     def sparse(self, x0, Xbar, Ubar, D):

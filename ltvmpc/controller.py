@@ -212,7 +212,9 @@ class LTVMPC(ControllerBase):
         How the per-step linearisation and QP values are computed: ``"compiled"`` (one CasADi function
         with exact derivatives, built once from the model's ``f_symbolic``/``constraints_symbolic``, see
         :mod:`ltvmpc.compiled`), ``"numpy"`` (the model's ``linearize_all`` and NumPy assembly), or
-        ``"auto"`` (compiled when the model supports it). Both give the same QP (checked at construction).
+        ``"auto"`` (compiled when the model supports it), or ``"jit"`` (compiled, then generated as C and
+        built with the system's C compiler, cached on disk; the first build takes a few seconds). All give
+        the same QP (checked at construction).
     time_limit : float, optional
         Per-step solver time limit (s). A solve that takes longer counts as failed (status
         ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
@@ -246,18 +248,18 @@ class LTVMPC(ControllerBase):
         if formulation == "condensed":
             from .problem import Condensed
             self._condensed = Condensed(self.qp)
-        if evaluation not in ("auto", "compiled", "numpy"):
-            raise ConfigurationError(f"evaluation must be 'auto', 'compiled' or 'numpy', got {evaluation!r}")
+        if evaluation not in ("auto", "compiled", "jit", "numpy"):
+            raise ConfigurationError(f"evaluation must be 'auto', 'compiled', 'jit' or 'numpy', got {evaluation!r}")
         from .compiled import CompiledStep, supports_compilation
         self._compiled = None
         if evaluation != "numpy":
             if supports_compilation(model):
-                self._compiled = CompiledStep(self.qp, self._condensed)
-            elif evaluation == "compiled":
+                self._compiled = CompiledStep(self.qp, self._condensed, jit=evaluation == "jit")
+            elif evaluation in ("compiled", "jit"):
                 raise ConfigurationError(
-                    f"evaluation='compiled' needs a model with f_symbolic (and constraints_symbolic) and the "
-                    f"Euler step; {type(model).__name__} has not; use evaluation='auto' or 'numpy'")
-        self.evaluation = "compiled" if self._compiled is not None else "numpy"
+                    f"evaluation={evaluation!r} needs a model with f_symbolic (and constraints_symbolic) and "
+                    f"the Euler step; {type(model).__name__} has not; use evaluation='auto' or 'numpy'")
+        self.evaluation = ("numpy" if self._compiled is None else "jit" if self._compiled.jit else "compiled")
         self._no_disturbance = np.zeros((self.N, 1))
 
     @property

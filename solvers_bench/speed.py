@@ -2,7 +2,8 @@
 
 All numbers come from one run on this machine, measured side by side:
 
-* every backend (and the dense solvers also on the condensed formulation, keys ``<solver>+condensed``) and
+* every backend (the dense solvers also on the condensed formulation, keys ``<solver>+condensed``; osqp and
+  condensed daqp also with the C-compiled per-step evaluation when a C compiler exists, keys ``...+jit``) and
   the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same order,
   *interleaved* in blocks of ``block`` (25) states (for each block every controller steps through it in
   turn, each with its own warm starts over all the states), so that slow periods of a shared machine affect
@@ -39,10 +40,20 @@ from .replay import record, replay, replay_interleaved
 from .system import machine_info, versions
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel")
-CONDENSED = ("qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
+CONDENSED = ("daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
+#: (backend, formulation) pairs also run with ``evaluation="jit"`` when a C compiler is available
+JIT = (("osqp", "sparse"), ("daqp", "condensed"))
+JIT_SUFFIX = "+jit"
 HORIZONS = (7, 25, 100, 400)
 #: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
 CONDENSED_SUFFIX = "+condensed"
+
+
+def jit_available() -> bool:
+    """True when a C compiler for ``evaluation="jit"`` is on this machine."""
+    import os
+    import shutil
+    return bool(os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc"))
 
 
 def _stats(total, solve, warmup):
@@ -66,10 +77,12 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     """Run the speed benchmark and return the JSON-ready dict (see the module docstring)."""
     from tqdm import tqdm
     names = list(backends) if backends else [b for b in available_backends()
-                                             if b in PERSISTENT or b.startswith("qpsolvers:")]
+                                             if b in PERSISTENT or b == "daqp" or b.startswith("qpsolvers:")]
     trace = record(case=2, solver="piqp")
-    jobs = (names + [c + CONDENSED_SUFFIX for c in CONDENSED if c in names] + ["nmpc"]
-            + [f"{b}@N={N}" for b in PERSISTENT if b in names for N in horizons])
+    jit = [(b, f) for b, f in JIT if b in names] if jit_available() else []
+    jit_key = lambda b, f: b + (CONDENSED_SUFFIX if f == "condensed" else "") + JIT_SUFFIX
+    jobs = (names + [c + CONDENSED_SUFFIX for c in CONDENSED if c in names] + [jit_key(*j) for j in jit]
+            + ["nmpc"] + [f"{b}@N={N}" for b in PERSISTENT if b in names for N in horizons])
     bar = tqdm(total=len(jobs), desc="speed", unit="run", disable=not progress)
     out = {"backends": {}, "states": int(min(steps, trace.y.shape[0])), "warmup": warmup,
            "case": 2, "horizon": 7, "ts": trace.ts, "interleave_block": block}
@@ -77,6 +90,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     ctrls = {name: uam_controller(2, solver=name) for name in names}
     for name in [c for c in CONDENSED if c in names]:
         ctrls[name + CONDENSED_SUFFIX] = uam_controller(2, solver=name, formulation="condensed")
+    for name, form in jit:
+        ctrls[jit_key(name, form)] = uam_controller(2, solver=name, formulation=form, evaluation="jit")
     ctrls["nmpc"] = uam_nmpc(2)
     timed = replay_interleaved(ctrls, trace, steps, block=block)
     for name in [n for n in ctrls if n != "nmpc"]:

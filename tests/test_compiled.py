@@ -118,3 +118,33 @@ def test_compiled_evaluation_needs_symbolic_dynamics_and_the_euler_step():
     assert LTVMPC(Pendulum(custom_step=True), 5, solver="piqp", beta=None).evaluation == "numpy"
     with pytest.raises(ConfigurationError, match="evaluation"):
         LTVMPC(UAMPipeModel(), 5, solver="piqp", evaluation="fast")
+
+
+def _have_compiler():
+    import os
+    import shutil
+    return bool(os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc"))
+
+
+@pytest.mark.skipif(not _have_compiler(), reason="evaluation='jit' needs a C compiler")
+def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("LTVMPC_CACHE", str(tmp_path))
+    a = uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")
+    assert a.evaluation == "jit" and len(list(tmp_path.glob("*.so"))) == 2  # sparse and condensed functions
+    b = uam_controller(2, solver="daqp", formulation="condensed")
+    x, Xb, Ub, D = _states(b, 5)[-1]
+    for got, want in zip(a._compiled.condensed(x, Xb, Ub, D), b._compiled.condensed(x, Xb, Ub, D)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    for got, want in zip(a._compiled.sparse(x, Xb, Ub, D), b._compiled.sparse(x, Xb, Ub, D)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    mtime = {p: p.stat().st_mtime for p in tmp_path.glob("*.so")}
+    uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")  # loads the cached libraries
+    assert {p: p.stat().st_mtime for p in tmp_path.glob("*.so")} == mtime
+
+
+def test_jit_without_a_compiler_is_a_clear_error(monkeypatch):
+    import shutil
+    monkeypatch.setenv("CC", "")
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(ConfigurationError, match="C compiler"):
+        uam_controller(2, solver="osqp", evaluation="jit")

@@ -186,12 +186,30 @@ class ConicQP:
         return cache[facets]
 
     def _linear_part(self, facets):
+        if self.cones and isinstance(self.G, np.ndarray) and all(isinstance(c.F, np.ndarray) for c in self.cones):
+            return self._dense_linear_part(facets)
         G_poly, h_poly, err = self.cone_polytopes(facets)
         if G_poly is None:
             return self.G, self.h, 0.0
         if isinstance(self.G, np.ndarray):
             return np.vstack([self.G, _dense(G_poly)]), np.concatenate([self.h, h_poly]), err
         return sp.csc_matrix(sp.vstack([self.G, G_poly])), np.concatenate([self.h, h_poly]), err
+
+    def _dense_linear_part(self, facets):
+        """:meth:`linear_part` of a dense QP, written straight into one array (same rows as the general path)."""
+        m, n = self.G.shape
+        blocks = [_polytope_normals(c.dim, int(facets)) for c in self.cones]
+        rows = m + sum(N.shape[0] for N, _ in blocks)
+        G, h = np.empty((rows, n)), np.empty(rows)
+        G[:m], h[:m] = self.G, self.h
+        r, err = m, 0.0
+        for c, (N, scale) in zip(self.cones, blocks):
+            k = N.shape[0]
+            np.matmul(N, c.F, out=G[r:r + k])
+            G[r:r + k] -= scale * c.e
+            h[r:r + k] = scale * c.d - N @ c.f
+            r, err = r + k, max(err, 1.0 - scale)
+        return G, h, err
 
     #: True for condensed QPs: dense content, handed to qpsolvers as NumPy arrays (dense solver backends).
     dense = False

@@ -17,7 +17,8 @@ All numbers come from one run on this machine, measured side by side:
   best sparse backend beats the best condensed one;
 * peak RSS of a 10 s case-2 simulation at N = 400, in a child process.
 
-JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures}}``,
+JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures,
+linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
@@ -93,10 +94,13 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     for name, form in jit:
         ctrls[jit_key(name, form)] = uam_controller(2, solver=name, formulation=form, evaluation="jit")
     ctrls["nmpc"] = uam_nmpc(2)
-    timed = replay_interleaved(ctrls, trace, steps, block=block)
+    parts: dict = {}
+    timed = replay_interleaved(ctrls, trace, steps, block=block, breakdown=parts)
     for name in [n for n in ctrls if n != "nmpc"]:
         total, solve, fails = timed[name]
-        out["backends"][name] = {**_stats(total, solve, warmup), "failures": fails}
+        out["backends"][name] = {**_stats(total, solve, warmup), "failures": fails,
+                                 "linearize_median_us": float(np.median(1e6 * parts[name]["linearize"][warmup:])),
+                                 "assemble_median_us": float(np.median(1e6 * parts[name]["assemble"][warmup:]))}
     total, solve, fails = timed["nmpc"]
     out["nmpc_step_time_median_us"] = float(np.median(1e6 * total[warmup:]))
     out["nmpc_failures"] = fails

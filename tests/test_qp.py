@@ -207,3 +207,18 @@ def test_sparse_qp_is_strictly_convex_so_quadprog_solves_it():
         a, b = get_backend("quadprog").solve(qp), get_backend("qpsolvers:piqp").solve(qp)
         assert a.ok and b.ok
         np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], b.z[ctrl.qp.iu[0]], atol=1e-5)
+
+
+@pytest.mark.parametrize("facets", [3, 16])
+def test_dense_linear_part_equals_the_general_polytope_rows(facets):
+    from ltvmpc.problem import Condensed
+    from ltvmpc.qp import ConicQP
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    qp = Condensed(ctrl.qp).condense(step_qp(ctrl, [0.3, 0.1], np.full((7, 1), 2.0)))[0]
+    G, h, err = qp.linear_part(facets)
+    general = ConicQP(qp.P, qp.q, qp.A, qp.b, sp.csc_matrix(qp.G), qp.h, qp.lb, qp.ub,
+                      [SecondOrderCone(F=sp.csc_matrix(c.F), f=c.f, e=c.e, d=c.d) for c in qp.cones])
+    G2, h2, err2 = general.linear_part(facets)
+    np.testing.assert_allclose(G, G2.toarray(), atol=1e-14)
+    np.testing.assert_allclose(h, h2, atol=1e-14)
+    assert err == err2

@@ -146,3 +146,14 @@ def test_persistent_backend_sets_up_again_for_a_new_structure():
     assert b.solve(problems[0]).ok and b.solve(qp9).ok and b.solve(problems[1]).ok
     assert b.setups == 3
     np.testing.assert_allclose(b.solve(qp9).z, get_backend("qpsolvers:piqp").solve(qp9).z, atol=1e-6)
+
+
+def test_daqp_reports_the_same_violation_as_the_generic_check():
+    from ltvmpc.problem import Condensed
+    from ltvmpc.solvers.base import Backend
+    ctrl, problems = qps()
+    b = get_backend("daqp")
+    for qp in problems + [Condensed(ctrl.qp).condense(q)[0] for q in problems]:
+        sol = b.solve(qp)
+        assert sol.ok
+        assert abs(sol.info["violation"] - Backend.violation(b, qp, sol.z)) <= 1e-12

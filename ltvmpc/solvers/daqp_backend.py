@@ -88,8 +88,12 @@ class DAQPBackend(Backend):
             self.reset()
             return QPSolution(None, f"failed (exitflag {flag})", 0.0, iterations=int(info.get("iterations", 0)))
         x = np.array(x, float)
+        # the feasibility check of Backend.solve, on the rows DAQP was given (same value as the generic check)
+        r = A @ x - bu[n:]
+        viol = max(float(r[:m_in].max(initial=0.0)), float(np.abs(r[m_in:]).max(initial=0.0)),
+                   float((x - qp.ub).max(initial=0.0)), float((qp.lb - x).max(initial=0.0)))
         sol = QPSolution(x, "optimal", 0.0, iterations=int(info.get("iterations", 0)),
-                         info={"objective": float(fval)})
+                         info={"objective": float(fval), "violation": viol})
         if self.compute_residuals:
             lam = np.array(info["lam"], float)
             P, q = H, qp.q

@@ -1,6 +1,6 @@
 """Print the README table "paper (fmincon) vs ltvmpc LTV vs ltvmpc NMPC reference" for cases 1 and 2.
 
-    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed]   # ~1 min
+    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed daqp+condensed]   # ~1 min
 
 ``<solver>+condensed`` runs that solver on the condensed formulation. Solvers that are not installed are
 skipped with a note.
@@ -23,7 +23,7 @@ PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed"])
+    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed", "daqp+condensed"])
     a = ap.parse_args()
     installed = set(available_backends())
     runs = []

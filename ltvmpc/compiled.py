@@ -80,7 +80,7 @@ def jit_compile(fun):
         gen.generate(tmp + os.sep)
         c_file = Path(tmp) / f"{fun.name()}.c"
         code = c_file.read_bytes()
-        so = cache / f"{fun.name()}_{hashlib.sha256(code).hexdigest()[:20]}.so"
+        so = cache / f"{fun.name()}_{hashlib.sha256(code).hexdigest()[:12]}.so"
         if not so.exists():
             part = so.with_suffix(f".{os.getpid()}.part")
             res = subprocess.run([cc, "-O1", "-fPIC", "-shared", str(c_file), "-o", str(part), "-lm"],
@@ -102,10 +102,12 @@ class _Buffered:
 
     def __init__(self, ca, inputs, outputs, out_shapes, name, jit=False):
         self.in_sizes = [int(i.numel()) for i in inputs]
-        self.fun = ca.Function(name, [ca.vertcat(*inputs)], [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1)
-                                                                          for o in outputs])])
-        if jit:
-            self.fun = jit_compile(self.fun)
+        sx_in = [ca.vertcat(*inputs)]
+        sx_out = [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1) for o in outputs])]
+        self.fun = ca.Function(name, sx_in, sx_out)
+        if jit:  # a name unique to this function, so that libraries of different controllers never clash
+            digest = hashlib.sha256(self.fun.serialize().encode()).hexdigest()[:16]
+            self.fun = jit_compile(ca.Function(f"{name}_{digest}", sx_in, sx_out))
         sizes = [int(np.prod(s)) for s in out_shapes]
         if [int(o.numel()) for o in outputs] != sizes or self.fun.nnz_out(0) != sum(sizes):
             raise AssertionError("compiled step: output sizes do not match their declared shapes")

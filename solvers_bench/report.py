@@ -154,7 +154,10 @@ def _plots(rows, out: Path) -> None:
     ax.set_ylabel("max |theta - theta_NMPC| (deg)")
     ax.set_title("Accuracy against NMPC vs speed (every scenario and profile)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:  # no LTV row finished (e.g. all over their budget): no legend
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no finished LTV-MPC rows", transform=ax.transAxes, ha="center")
     fig.tight_layout()
     fig.savefig(out / "accuracy_vs_speed.png", dpi=110)
     plt.close(fig)

@@ -3,7 +3,8 @@
 All numbers come from one run on this machine, measured side by side:
 
 * every backend (the dense solvers also on the condensed formulation, keys ``<solver>+condensed``; osqp and
-  condensed daqp also with the C-compiled per-step evaluation when a C compiler exists, keys ``...+jit``) and
+  condensed daqp also with the C-compiled per-step evaluation when a C compiler exists, keys ``...+jit``, and
+  with the NumPy evaluation, keys ``...+numpy``) and
   the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same order,
   *interleaved* in blocks of ``block`` (25) states (for each block every controller steps through it in
   turn, each with its own warm starts over all the states), so that slow periods of a shared machine affect
@@ -42,9 +43,11 @@ from .system import machine_info, versions
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel")
 CONDENSED = ("daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
-#: (backend, formulation) pairs also run with ``evaluation="jit"`` when a C compiler is available
+#: (backend, formulation) pairs also run with ``evaluation="jit"`` when a C compiler is available, and with
+#: ``evaluation="numpy"`` (the per-step QP built by NumPy instead of the compiled function) for comparison
 JIT = (("osqp", "sparse"), ("daqp", "condensed"))
 JIT_SUFFIX = "+jit"
+NUMPY_SUFFIX = "+numpy"
 HORIZONS = (7, 25, 100, 400)
 #: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
 CONDENSED_SUFFIX = "+condensed"
@@ -80,9 +83,11 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     names = list(backends) if backends else [b for b in available_backends()
                                              if b in PERSISTENT or b == "daqp" or b.startswith("qpsolvers:")]
     trace = record(case=2, solver="piqp")
-    jit = [(b, f) for b, f in JIT if b in names] if jit_available() else []
-    jit_key = lambda b, f: b + (CONDENSED_SUFFIX if f == "condensed" else "") + JIT_SUFFIX
-    jobs = (names + [c + CONDENSED_SUFFIX for c in CONDENSED if c in names] + [jit_key(*j) for j in jit]
+    pairs = [(b, f) for b, f in JIT if b in names]
+    jit = pairs if jit_available() else []
+    key = lambda b, f, suffix: b + (CONDENSED_SUFFIX if f == "condensed" else "") + suffix
+    jobs = (names + [c + CONDENSED_SUFFIX for c in CONDENSED if c in names] + [key(*j, JIT_SUFFIX) for j in jit]
+            + [key(*j, NUMPY_SUFFIX) for j in pairs]
             + ["nmpc"] + [f"{b}@N={N}" for b in PERSISTENT if b in names for N in horizons])
     bar = tqdm(total=len(jobs), desc="speed", unit="run", disable=not progress)
     out = {"backends": {}, "states": int(min(steps, trace.y.shape[0])), "warmup": warmup,
@@ -92,7 +97,9 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     for name in [c for c in CONDENSED if c in names]:
         ctrls[name + CONDENSED_SUFFIX] = uam_controller(2, solver=name, formulation="condensed")
     for name, form in jit:
-        ctrls[jit_key(name, form)] = uam_controller(2, solver=name, formulation=form, evaluation="jit")
+        ctrls[key(name, form, JIT_SUFFIX)] = uam_controller(2, solver=name, formulation=form, evaluation="jit")
+    for name, form in pairs:
+        ctrls[key(name, form, NUMPY_SUFFIX)] = uam_controller(2, solver=name, formulation=form, evaluation="numpy")
     ctrls["nmpc"] = uam_nmpc(2)
     parts: dict = {}
     timed = replay_interleaved(ctrls, trace, steps, block=block, breakdown=parts)
@@ -162,12 +169,40 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     return out
 
 
+def speed_markdown(res: dict) -> str:
+    """The speed result as Markdown tables (what the README's *Speed* section shows)."""
+    b = res["backends"]
+    lines = ["| backend | step median | step p99 | solve median | linearise + assemble | failures |",
+             "|---|---|---|---|---|---|"]
+    for n, v in sorted(b.items(), key=lambda kv: kv[1]["step_time_median_us"]):
+        la = v.get("linearize_median_us", float("nan")) + v.get("assemble_median_us", float("nan"))
+        lines.append(f"| `{n}` | {v['step_time_median_us']:.0f} | {v['step_time_p99_us']:.0f} | "
+                     f"{v['solve_time_median_us']:.0f} | {la:.0f} | {v['failures']} |")
+    lines.append(f"| NMPC reference (IPOPT, exact Hessian, tol 1e-8) | {res['nmpc_step_time_median_us']:.0f} | | | | "
+                 f"{res.get('nmpc_failures', 0)} |")
+    lines += ["", f"Best backend `{res['best_backend']}`: speed ratio vs NMPC **{res['speed_ratio_vs_nmpc']:.1f}**, "
+              f"overhead ratio (step / solve) {res['overhead_ratio']:.2f}.", ""]
+    Ns = [str(N) for N in HORIZONS]
+    lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]
+    cell = lambda t: "-" if t is None else f"{t / 1000:.2f}"
+    for n, v in res.get("horizon_scaling_all", {}).items():
+        lines.append(f"| `{n}` | " + " | ".join(cell(v.get(N)) for N in Ns) + " |")
+    for n, v in res.get("condensed", {}).items():
+        lines.append(f"| `{n}` (condensed) | " + " | ".join(cell(v.get(N)) if N in v else "" for N in Ns) + " |")
+    lines += ["", f"Scaling slope (N = 25..400, `{res.get('horizon_scaling_backend')}`): "
+              f"{res.get('scaling_slope', float('nan')):.2f}; sparse overtakes condensed at N = "
+              f"{res.get('sparse_overtakes_condensed_at_N')}"
+              + (f"; peak RSS at N = 400: {res['peak_rss_mb_N400']:.0f} MB." if "peak_rss_mb_N400" in res else ".")]
+    return "\n".join(lines) + "\n"
+
+
 def main(args) -> int:
     res = run_speed(backends=args.backends, steps=args.steps, rss=not args.no_rss, progress=not args.no_progress,
                     block=args.block)
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")
+    path.with_suffix(".md").write_text(speed_markdown(res))
     print(f"best backend {res['best_backend']}: step median "
           f"{res['backends'][res['best_backend']]['step_time_median_us']:.0f} us, NMPC "
           f"{res['nmpc_step_time_median_us']:.0f} us, speed ratio {res['speed_ratio_vs_nmpc']:.1f}, "
@@ -186,5 +221,5 @@ def main(args) -> int:
         print(f"  sparse overtakes condensed at N = {res['sparse_overtakes_condensed_at_N']}")
     if "peak_rss_mb_N400" in res:
         print(f"  peak RSS, 10 s case-2 run at N = 400: {res['peak_rss_mb_N400']:.0f} MB")
-    print(f"  wrote {path}")
+    print(f"  wrote {path} and {path.with_suffix('.md')}")
     return 0

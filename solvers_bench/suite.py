@@ -38,19 +38,32 @@ COLUMNS = ["scenario", "case", "horizon", "ts", "theta0_deg", "seed", "duration"
            "error"]
 
 
+class RowBudgetExceeded(RuntimeError):
+    """A row's solver spent more than its time budget; the row is recorded with this as its error."""
+
+
 class Recording(Backend):
     """Transparent proxy around a real backend: keeps each step's residual callable, status, and (optionally)
-    the QPs for export. Adds one function call to the timed path, nothing else."""
+    the QPs for export. Adds one function call to the timed path, nothing else.
 
-    def __init__(self, inner: Backend, keep_qps: int = 0):
+    ``budget_s``: total solver wall time allowed for the row; once spent, the next call raises
+    :class:`RowBudgetExceeded` (a solver without its own time limit, such as ProxSuite, can otherwise take
+    minutes per row on the long horizons under loose tolerances)."""
+
+    def __init__(self, inner: Backend, keep_qps: int = 0, budget_s: float | None = None):
         self.inner = inner
         self.name, self.path, self.native_cones = inner.name, inner.path, inner.native_cones
         self.polygon_facets = inner.polygon_facets
         inner.compute_residuals = True
         self.records, self.qps, self.keep_qps = [], [], keep_qps
+        self.budget_s, self.spent = budget_s, 0.0
 
     def solve(self, qp, initvals=None):
+        if self.budget_s is not None and self.spent > self.budget_s:
+            raise RowBudgetExceeded(f"row budget of {self.budget_s:g} s of solver time spent after "
+                                    f"{len(self.records)} steps ({self.spent:.1f} s)")
         sol = self.inner.solve(qp, initvals)
+        self.spent += sol.solve_time
         self.records.append((sol.status, sol.info.get("residuals")))
         if len(self.qps) < self.keep_qps:
             self.qps.append(qp)
@@ -90,8 +103,10 @@ def _row(sc, solver, profile, res, rec, nmpc_res, parallel):
             "error": ""}
 
 
-def run_scenario(sc, pending, parallel=False, export_dir=None, export_steps=0) -> list[dict]:
-    """Run the NMPC reference and the pending ``(solver, profile)`` rows of one scenario."""
+def run_scenario(sc, pending, parallel=False, export_dir=None, export_steps=0,
+                 row_budget_s: float | None = None) -> list[dict]:
+    """Run the NMPC reference and the pending ``(solver, profile)`` rows of one scenario (each row's solver
+    limited to ``row_budget_s`` seconds in total, see :class:`Recording`)."""
     scenario = uam_scenario(sc.case, theta0_deg=sc.theta0_deg, duration=sc.duration, seed=sc.seed, ts=sc.ts)
     nmpc_res = run_uam(uam_nmpc(sc.case, horizon=sc.horizon, ts=sc.ts), scenario)
     rows = []
@@ -103,7 +118,7 @@ def run_scenario(sc, pending, parallel=False, export_dir=None, export_steps=0) -
             ctrl = uam_controller(sc.case, solver=solver, horizon=sc.horizon, ts=sc.ts,
                                   solver_options=settings(solver, profile))
             keep = export_steps if export_dir else 0
-            rec = Recording(ctrl.backend, keep_qps=keep)
+            rec = Recording(ctrl.backend, keep_qps=keep, budget_s=row_budget_s)
             ctrl.backend = rec
             res = run_uam(ctrl, scenario)
             rows.append(_row(sc, solver, profile, res, rec, nmpc_res, parallel))
@@ -144,7 +159,8 @@ def plan_tasks(scenarios, solvers, profiles, done):
 
 
 def run_suite(out: Path, scenarios, solvers, profiles, jobs: int = 1, dask_scheduler: str | None = None,
-              export_dir=None, export_steps: int = 3, progress: bool = True) -> Path:
+              export_dir=None, export_steps: int = 3, progress: bool = True,
+              row_budget_s: float | None = 120.0) -> Path:
     """Run every pending row, appending to ``out/results.csv``; then write the report and plots."""
     from tqdm import tqdm
     out.mkdir(parents=True, exist_ok=True)
@@ -152,7 +168,7 @@ def run_suite(out: Path, scenarios, solvers, profiles, jobs: int = 1, dask_sched
     tasks = plan_tasks(scenarios, solvers, profiles, read_done(path))
     parallel = jobs > 1 or dask_scheduler is not None
     bar = tqdm(total=sum(len(p) for _, p in tasks), desc="solvers_bench", unit="row", disable=not progress)
-    args = [(sc, pending, parallel, export_dir, export_steps) for sc, pending in tasks]
+    args = [(sc, pending, parallel, export_dir, export_steps, row_budget_s) for sc, pending in tasks]
     for rows in run_tasks(run_scenario, args, jobs=jobs, dask_scheduler=dask_scheduler):
         append_rows(path, rows)
         bar.update(len(rows))
@@ -185,6 +201,8 @@ def main(argv=None) -> int:
     p.add_argument("--export-qps", type=Path, default=None,
                    help="folder to save solved QPs as a qpbenchmark-loadable test set")
     p.add_argument("--export-steps", type=int, default=3, help="QPs saved per row with --export-qps")
+    p.add_argument("--row-budget", type=float, default=120.0,
+                   help="solver seconds allowed per row; a row over it is recorded with an error (0: no budget)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     if a.quick:
@@ -198,7 +216,8 @@ def main(argv=None) -> int:
         p.error(f"unknown solver(s) {', '.join(unknown)}; installed: {', '.join(available_backends())}")
     t0 = time.perf_counter()
     path = run_suite(a.out, scen, solvers, profiles, jobs=a.jobs, dask_scheduler=a.dask_scheduler,
-                     export_dir=a.export_qps, export_steps=a.export_steps, progress=not a.no_progress)
+                     export_dir=a.export_qps, export_steps=a.export_steps, progress=not a.no_progress,
+                     row_budget_s=a.row_budget if a.row_budget > 0 else None)
     if a.export_qps:
         from .export import write_test_set
         write_test_set(a.export_qps)

@@ -51,6 +51,15 @@ def test_suite_rows_report_plots_and_resume(tmp_path):
     assert len(r2) == len(r) + 2 and sum(x["solver"] == "nmpc" for x in r2) == 2
 
 
+def test_a_row_over_its_solver_budget_is_recorded_with_the_reason(tmp_path):
+    run_suite(tmp_path, SHORT[:1], ["piqp"], ["default"], progress=False, row_budget_s=1e-9)
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    piqp = [r for r in rows if r["solver"] == "piqp"][0]
+    assert "row budget of 1e-09 s" in piqp["error"] and float(piqp["success_rate"]) == 0.0
+    assert [r for r in rows if r["solver"] == "nmpc"][0]["error"] == ""
+    assert "row budget" in (tmp_path / "report.md").read_text()
+
+
 def test_local_processes_mark_parallel_rows(tmp_path):
     run_suite(tmp_path, SHORT, ["piqp"], ["default"], jobs=2, progress=False)
     r = rows(tmp_path / "results.csv")
@@ -131,5 +140,26 @@ def test_speed_benchmark_json(tmp_path):
     for k in ("backends", "nmpc_step_time_median_us", "best_backend", "speed_ratio_vs_nmpc", "overhead_ratio",
               "horizon_scaling", "scaling_slope"):
         assert k in res
-    assert set(res["backends"]["piqp"]) >= {"step_time_median_us", "step_time_p99_us", "solve_time_median_us"}
+    assert set(res["backends"]["piqp"]) >= {"step_time_median_us", "step_time_p99_us", "solve_time_median_us",
+                                             "linearize_median_us", "assemble_median_us"}
     json.dumps(res)
+    from solvers_bench.speed import speed_markdown
+    md = speed_markdown(res)
+    assert "`piqp`" in md and "speed ratio vs NMPC" in md and "N = 100" in md
+
+
+def test_speed_markdown_lists_every_backend_and_the_horizon_table():
+    from solvers_bench.speed import speed_markdown
+    row = {"step_time_median_us": 200.0, "step_time_p99_us": 400.0, "solve_time_median_us": 120.0, "failures": 0,
+           "linearize_median_us": 20.0, "assemble_median_us": 5.0}
+    res = {"backends": {"osqp": row, "daqp+condensed": {**row, "step_time_median_us": 150.0}},
+           "nmpc_step_time_median_us": 3000.0, "best_backend": "daqp+condensed", "speed_ratio_vs_nmpc": 20.0,
+           "overhead_ratio": 1.25, "horizon_scaling_all": {"osqp": {"7": 200.0, "25": 900.0, "100": None,
+                                                                      "400": None}},
+           "condensed": {"daqp": {"7": 150.0, "25": 1200.0, "100": 50000.0}}, "horizon_scaling_backend": "osqp",
+           "scaling_slope": 1.0, "sparse_overtakes_condensed_at_N": 25}
+    md = speed_markdown(res)
+    lines = md.splitlines()
+    assert lines[2].startswith("| `daqp+condensed` | 150 ")  # sorted by step time
+    assert "| `osqp` | 0.20 | 0.90 | - | - |" in md and "| `daqp` (condensed) | 0.15 | 1.20 | 50.00 |  |" in md
+    assert "**20.0**" in md

@@ -131,6 +131,7 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
     monkeypatch.setenv("LTVMPC_CACHE", str(tmp_path))
     a = uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")
     assert a.evaluation == "jit" and len(list(tmp_path.glob("*.so"))) == 2  # sparse and condensed functions
+    assert len({p.name.split("_step_")[1] for p in tmp_path.glob("*.so")}) == 2
     b = uam_controller(2, solver="daqp", formulation="condensed")
     x, Xb, Ub, D = _states(b, 5)[-1]
     for got, want in zip(a._compiled.condensed(x, Xb, Ub, D), b._compiled.condensed(x, Xb, Ub, D)):
@@ -140,6 +141,13 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
     mtime = {p: p.stat().st_mtime for p in tmp_path.glob("*.so")}
     uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")  # loads the cached libraries
     assert {p: p.stat().st_mtime for p in tmp_path.glob("*.so")} == mtime
+    # a second configuration in the same process gets its own library and its own values
+    c1 = uam_controller(1, solver="osqp", evaluation="jit")
+    n1 = uam_controller(1, solver="osqp")
+    for got, want in zip(c1._compiled.sparse(x, Xb, Ub, D), n1._compiled.sparse(x, Xb, Ub, D)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    for got, want in zip(a._compiled.sparse(x, Xb, Ub, D), b._compiled.sparse(x, Xb, Ub, D)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
 def test_jit_without_a_compiler_is_a_clear_error(monkeypatch):

@@ -172,7 +172,8 @@ def _cmd_campaign(args) -> int:
     print(f"ltvmpc campaign: {s['runs']} runs, stabilised rate {s['stabilised_rate']:.4f}, "
           f"hard violations {s['hard_violations']} (in {s['runs_with_hard_violations']} runs), "
           f"fallbacks {s['fallbacks']}")
-    print(f"  settling time median / p95 / max: {st['median']} / {st['p95']} / {st['max']} s; "
+    fmt = lambda v: "never" if v is None else f"{v:.2f}"
+    print(f"  settling time median / p95 / max: {fmt(st['median'])} / {fmt(st['p95'])} / {fmt(st['max'])} s; "
           f"worst final tilt {s['worst_final_tilt_deg']:.4g} deg")
     for r in s["failed_runs"][:10]:
         print(f"  failed: {r['replay']}")

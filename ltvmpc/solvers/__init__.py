@@ -4,7 +4,7 @@ Names:
 
 * ``clarabel``, ``osqp``, ``piqp``, ``proxsuite`` - persistent native backends: set up once per QP
   structure, then updated in place every step (Clarabel with exact second-order cones);
-* ``daqp`` (when DAQP is installed) - native dense active-set backend with its workspace kept between
+* ``daqp`` - native dense active-set backend with its workspace kept between
   steps, for the condensed formulation;
 * ``qpsolvers:<solver>`` - every solver qpsolvers finds installed (``qpsolvers.available_solvers``),
   called afresh each step through ``qpsolvers.solve_problem``, cones as inscribed polygons;
@@ -23,23 +23,15 @@ import qpsolvers
 from ..exceptions import SolverNotFoundError
 from .base import Backend, QPSolution
 from .clarabel_backend import ClarabelConicBackend
+from .daqp_backend import DAQPBackend
 from .osqp_backend import OSQPBackend
 from .piqp_backend import PIQPBackend
 from .proxsuite_backend import ProxSuiteBackend
 from .qpsolvers_backend import QpsolversBackend
 
-#: Native persistent backends by name (each imports its solver; all four are dependencies).
-NATIVE = {"clarabel": ClarabelConicBackend, "osqp": OSQPBackend, "piqp": PIQPBackend, "proxsuite": ProxSuiteBackend}
-
-
-def _optional_native() -> dict:
-    """Native backends of optional solvers that are installed (``daqp``)."""
-    import importlib.util
-    out = {}
-    if importlib.util.find_spec("daqp") is not None:
-        from .daqp_backend import DAQPBackend
-        out["daqp"] = DAQPBackend
-    return out
+#: Native persistent backends by name (each imports its solver; all are dependencies of ltvmpc).
+NATIVE = {"clarabel": ClarabelConicBackend, "osqp": OSQPBackend, "piqp": PIQPBackend, "proxsuite": ProxSuiteBackend,
+          "daqp": DAQPBackend}
 
 
 @dataclass(frozen=True)
@@ -57,7 +49,7 @@ class BackendInfo:
 def _registry() -> dict[str, tuple[Callable[..., Backend], str | None]]:
     """name -> (factory, alias target or None). Only installed solvers are listed."""
     reg: dict[str, tuple[Callable[..., Backend], str | None]] = {}
-    for name, cls in {**NATIVE, **_optional_native()}.items():
+    for name, cls in NATIVE.items():
         reg[name] = (cls, None)
     for s in qpsolvers.available_solvers:
         reg[f"qpsolvers:{s}"] = ((lambda s=s: (lambda **kw: QpsolversBackend(s, **kw)))(), None)

@@ -1,6 +1,6 @@
 """Native DAQP backend (dual active-set, dense): one ``daqp.Model`` workspace kept between steps.
 
-DAQP (optional dependency: ``pip install daqp``, in the ``solvers`` and ``test`` extras) solves dense QPs,
+DAQP (a dependency of ltvmpc) solves dense QPs,
 so it suits the condensed formulation (``LTVMPC(formulation="condensed")``); a sparse QP is densified,
 with its equality rows as DAQP equality constraints. Form: ``blower <= [I; G; polygon; A] z <= bupper``
 (the leading identity rows are DAQP's simple bounds). For QPs without equality rows (condensed) the
@@ -67,7 +67,7 @@ class DAQPBackend(Backend):
         bu, bl = self._bounds(qp, h)
         H = dense(qp.P)
         shape = (n, m_in, m_eq)
-        if m_eq:
+        if m_eq or not hasattr(self._daqp, "Model"):  # (older daqp releases have no Model either)
             # daqp 0.11's Model returns exitflag -2 on the sparse QP with equality rows where daqp.solve
             # succeeds, so QPs with equality rows are solved afresh (primal warm start only)
             sense = np.zeros(n + m_in + m_eq, dtype=np.int32)

@@ -5,14 +5,17 @@
 1. LTV-MPC closed loop, with the NMPC solved in *shadow* on every state the LTV loop visits (never applied),
    giving the open-loop error of the first input on identical states;
 2. NMPC closed loop on the same scenario;
-3. the metrics below, all measured in this one run.
+3. a timing replay: both controllers, reset, step through the LTV loop's calls side by side;
+4. the metrics below, all measured in this one run.
 
 Metrics: ``max_abs_dtheta_deg`` / ``rms_dtheta_deg`` (closed loop, |theta_LTV - theta_NMPC| over time);
 ``cost_ratio`` (closed-loop cost ``sum x'Qx + u'Ru`` of LTV / NMPC); ``first_input_rel_error``
 (``||u_LTV - u_NMPC|| / ||u_NMPC||`` in shadow mode, ``median`` and ``max``; denominator floored at 1e-6);
-``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of each closed loop's controller step; the
-LTV times come from a repeat of its loop without the shadow NMPC, so that each controller is timed running
-alone); ``speed_ratio`` (NMPC median / LTV median).
+``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of the controller step, both timed side by
+side: the two controllers replay the calls of the LTV loop - same states, same forecasts - interleaved in
+blocks of ``timing_block`` steps, see :mod:`ltvmpc.timing`); ``speed_ratio`` (NMPC median / LTV median);
+``ltv_run_compute_s`` / ``nmpc_run_compute_s`` (sum of those step times over the run);
+``nmpc_closed_loop_step_time_ms`` (the NMPC's own closed loop, timed alone).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .result import _json_default
+from .timing import CallRecorder, replay_interleaved
 from .simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
 
 
@@ -34,28 +38,29 @@ def _ms(seconds) -> dict:
 def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02, theta0_deg: float = 25.0,
             duration: float = 10.0, seed: int = 0, wind_knowledge: str = "preview", iterations: int = 1,
             sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False,
-            formulation: str = "sparse"):
+            formulation: str = "sparse", timing_block: int = 25):
     """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``. ``formulation`` is the
-    LTV-MPC's QP formulation (``"sparse"`` or ``"condensed"``, see :class:`~ltvmpc.LTVMPC`)."""
+    LTV-MPC's QP formulation (``"sparse"`` or ``"condensed"``, see :class:`~ltvmpc.LTVMPC`);
+    ``timing_block`` the number of consecutive steps each controller runs in turn in the timing replay."""
     scenario = uam_scenario(case=case, theta0_deg=theta0_deg, duration=duration, seed=seed,
                             wind_knowledge=wind_knowledge, ts=ts)
     common = dict(case=case, horizon=horizon, ts=ts, sigma=sigma, beta=beta)
     ltv = uam_controller(solver=solver, iterations=iterations, polygon_facets=polygon_facets,
                          formulation=formulation, **common)
-    ltv_res = run_uam(ltv, scenario, progress=progress, shadow=uam_nmpc(**common),
+    recorder = CallRecorder(ltv)
+    ltv_res = run_uam(recorder, scenario, progress=progress, shadow=uam_nmpc(**common),
                       metadata={"solver": solver, "backend": ltv.solver_name})
     nmpc_res = run_uam(uam_nmpc(**common), scenario, progress=progress, metadata={"solver": "nmpc"})
-    # LTV step times from a second, identical run without the shadow NMPC: the shadow solve between two LTV
-    # steps evicts the LTV controller's data from cache, which the NMPC loop (run alone) does not suffer
-    ltv.reset()
-    timing_res = run_uam(ltv, scenario, progress=False)
-    if not np.array_equal(timing_res.u, ltv_res.u):  # pragma: no cover - the loops are deterministic
-        raise RuntimeError("the LTV closed loop is not reproducible; step times would not be comparable")
+    # step times: both controllers replay the LTV loop's calls (same states, same forecasts) side by side,
+    # interleaved in blocks, so that a slow period of a shared machine hits both alike; neither has the
+    # other (or the shadow solve) between two of its own steps within a block
+    timed = replay_interleaved({"ltv": ltv, "nmpc": uam_nmpc(**common)}, recorder.calls, block=timing_block)
+    ltv_times, nmpc_times = timed["ltv"][0], timed["nmpc"][0]
     Q, R = CASE_WEIGHTS[case]["Q"], CASE_WEIGHTS[case]["R"]
     dth = np.rad2deg(np.abs(ltv_res.x[:, 0] - nmpc_res.x[:, 0]))
     du = np.linalg.norm(ltv_res.u - ltv_res.u_shadow, axis=1)
     rel = du / np.maximum(np.linalg.norm(ltv_res.u_shadow, axis=1), 1e-6)
-    lt, nt = _ms(timing_res.times["total"]), _ms(nmpc_res.times["total"])
+    lt, nt = _ms(ltv_times), _ms(nmpc_times)
     ls, ns = ltv_res.summary(), nmpc_res.summary()
     summary = {
         "solver": solver, "backend": ltv.solver_name, "case": case, "horizon": horizon, "ts": ts,
@@ -68,8 +73,9 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
         "ltv": {k: ls[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
         "nmpc": {k: ns[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
         "nmpc_shadow_step_time_ms": _ms(ltv_res.shadow_times),
-        "ltv_run_compute_s": float(timing_res.times["total"].sum()),
-        "nmpc_run_compute_s": float(nmpc_res.times["total"].sum()),
+        "nmpc_closed_loop_step_time_ms": _ms(nmpc_res.times["total"]),
+        "ltv_run_compute_s": float(ltv_times.sum()), "nmpc_run_compute_s": float(nmpc_times.sum()),
+        "timing_block": timing_block, "timing_failures": {"ltv": timed["ltv"][2], "nmpc": timed["nmpc"][2]},
     }
     return summary, ltv_res, nmpc_res
 

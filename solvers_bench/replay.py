@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ltvmpc.timing import replay_interleaved as interleaved
 from ltvmpc.simulation import forecast, run_uam, uam_controller, uam_scenario
 from ltvmpc.wind import Wind
 
@@ -51,31 +52,18 @@ def replay(controller, trace: Trace, steps: int | None = None):
 
 def replay_interleaved(controllers: dict, trace: Trace, steps: int | None = None, block: int = 25,
                        breakdown: dict | None = None) -> dict:
-    """Step every controller through the recorded states *interleaved* in blocks: the states are cut into
-    blocks of ``block`` consecutive states, and for each block every controller steps through it in turn
-    (each keeps its own warm-start sequence over all the states). Slow periods of a shared machine then hit
-    all controllers alike, while each controller still runs with its own data in cache, as it would alone
-    (``block=1`` alternates at every state: every step then starts with cold caches, which made every
-    controller about 1.5x slower). Returns ``{name: (total, solve, failures)}`` (seconds per state); a dict
-    passed as ``breakdown`` receives ``{name: {"linearize": (K,), "assemble": (K,)}}``."""
+    """Step every controller through the recorded states *interleaved* in blocks of ``block`` states
+    (:func:`ltvmpc.timing.replay_interleaved`); every controller sees the forecast for its own horizon.
+    Returns ``{name: (total, solve, failures)}`` (seconds per state); a dict passed as ``breakdown``
+    receives ``{name: {"linearize": (K,), "assemble": (K,)}}``."""
     K = trace.y.shape[0] if steps is None else min(steps, trace.y.shape[0])
-    forecasts = {}
+    by_horizon = {}
     for c in controllers.values():
-        forecasts.setdefault(c.horizon, trace.forecasts(c.horizon)[:K])
-    out, parts = {}, {}
-    for name, c in controllers.items():
-        c.reset()
-        out[name] = [np.empty(K), np.empty(K), 0]
-        parts[name] = {"linearize": np.zeros(K), "assemble": np.zeros(K)}
-    for start in range(0, K, max(1, int(block))):
-        for name, c in controllers.items():
-            rec, D, part = out[name], forecasts[c.horizon], parts[name]
-            for k in range(start, min(K, start + max(1, int(block)))):
-                plan = c.step(trace.y[k], D[k])
-                rec[0][k], rec[1][k] = plan.times["total"], plan.times["solve"]
-                for key in part:
-                    part[key][k] = plan.times.get(key, 0.0)
-                rec[2] += bool(plan.fallback)
-    if breakdown is not None:
-        breakdown.update(parts)
-    return {n: tuple(v) for n, v in out.items()}
+        if c.horizon not in by_horizon:
+            D = trace.forecasts(c.horizon)[:K]
+            by_horizon[c.horizon] = [(trace.y[k], D[k]) for k in range(K)]
+    out = {}
+    for N, calls in by_horizon.items():
+        group = {n: c for n, c in controllers.items() if c.horizon == N}
+        out.update(interleaved(group, calls, block=block, breakdown=breakdown))
+    return {n: out[n] for n in controllers}

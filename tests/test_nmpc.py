@@ -59,7 +59,26 @@ def test_compare_cli_writes_json_and_overlay(tmp_path):
         assert k in s
     assert set(s["first_input_rel_error"]) == {"median", "max"}
     assert set(s["ltv_step_time_ms"]) == {"median", "p99"} and s["speed_ratio"] > 0
+    # both controllers timed side by side on the LTV loop's 50 calls; the ratio is of those medians
+    assert s["timing_block"] == 25 and s["timing_failures"] == {"ltv": 0, "nmpc": 0}
+    assert s["speed_ratio"] == pytest.approx(s["nmpc_step_time_ms"]["median"] / s["ltv_step_time_ms"]["median"])
+    assert s["ltv_run_compute_s"] > 0 and s["nmpc_run_compute_s"] > 0
+    assert set(s["nmpc_closed_loop_step_time_ms"]) == {"median", "p99"}
     assert p.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_call_recorder_forwards_and_the_timing_replay_reproduces_the_loop():
+    from ltvmpc.timing import CallRecorder, replay_interleaved
+    rec = CallRecorder(uam_controller(1, solver="osqp"))
+    res = run_uam(rec, uam_scenario(1, duration=0.4))
+    assert len(rec.calls) == 20 and rec.solver_name == "osqp" and rec.horizon == 7
+    np.testing.assert_array_equal(rec.calls[0][0], res.y[0])
+    assert rec.calls[0][1].shape == (7, 1)
+    # replaying the recorded calls (reset first) gives the loop's own inputs, whatever the interleaving
+    other = uam_controller(1, solver="piqp")
+    out = replay_interleaved({"osqp": rec.controller, "piqp": other}, rec.calls, block=3)
+    assert out["osqp"][0].shape == (20,) and out["osqp"][2] == 0 and np.all(out["piqp"][0] > 0)
+    np.testing.assert_allclose(rec.controller._plan.u, res.u[-1], atol=1e-12)
 
 
 def test_compare_cli_takes_the_condensed_formulation(tmp_path):

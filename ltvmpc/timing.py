@@ -1,0 +1,66 @@
+"""Side-by-side step timing: several controllers stepped through the same recorded calls, interleaved.
+
+A shared machine has slow periods; timing controller A in one run and controller B in a later run lets such
+a period land on one of them only. :func:`replay_interleaved` cuts the recorded calls into blocks of
+consecutive steps and, for each block, lets every controller step through it in turn (each keeping its own
+warm starts over the whole sequence), so slow periods hit all controllers alike while each still runs with
+its own data in cache, as it would alone. :class:`CallRecorder` records the calls a closed loop makes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class CallRecorder:
+    """Wraps a controller and keeps the arguments ``(x (nx,), d (N, nd) or None)`` of every ``step`` call.
+
+    Everything else (``model``, ``horizon``, ``solver_name``, ...) is the wrapped controller's.
+    """
+
+    def __init__(self, controller):
+        self.controller = controller
+        self.calls: list[tuple[np.ndarray, np.ndarray | None]] = []
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)
+
+    def reset(self) -> None:
+        """Reset the controller and forget the recorded calls."""
+        self.calls = []
+        self.controller.reset()
+
+    def step(self, x, d=None, u_ref=None):
+        """Record ``(x, d)`` and forward the call."""
+        self.calls.append((np.array(x, float), None if d is None else np.array(d, float)))
+        return self.controller.step(x, d) if u_ref is None else self.controller.step(x, d, u_ref=u_ref)
+
+
+def replay_interleaved(controllers: dict, calls, block: int = 25, breakdown: dict | None = None) -> dict:
+    """Step every controller through ``calls`` (a sequence of ``(x, d)``) interleaved in blocks of ``block``
+    calls (``block=1`` alternates at every call: every step then starts with cold caches).
+
+    Every controller is reset first. Returns ``{name: (total (K,), solve (K,), failures)}``: seconds per
+    call, and the number of calls that ended in a fallback. A dict passed as ``breakdown`` receives
+    ``{name: {"linearize": (K,), "assemble": (K,)}}`` (seconds; zeros for controllers that do not report them).
+    """
+    calls = list(calls)
+    K, block = len(calls), max(1, int(block))
+    out, parts = {}, {}
+    for name, c in controllers.items():
+        c.reset()
+        out[name] = [np.empty(K), np.empty(K), 0]
+        parts[name] = {"linearize": np.zeros(K), "assemble": np.zeros(K)}
+    for start in range(0, K, block):
+        for name, c in controllers.items():
+            rec, part = out[name], parts[name]
+            for k in range(start, min(K, start + block)):
+                x, d = calls[k]
+                plan = c.step(x, d)
+                rec[0][k], rec[1][k] = plan.times["total"], plan.times.get("solve", plan.times["total"])
+                for key in part:
+                    part[key][k] = plan.times.get(key, 0.0)
+                rec[2] += bool(plan.fallback)
+    if breakdown is not None:
+        breakdown.update(parts)
+    return {n: tuple(v) for n, v in out.items()}

@@ -110,6 +110,10 @@ def _add_compare(sub):
     p.add_argument("--polygon-facets", type=int, default=16, help="ellipse polygon facets for QP-only solvers")
     p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
                    help="LTV QP formulation: sparse (states kept) or condensed (states eliminated, dense QP)")
+    p.add_argument("--timing-repeats", type=int, default=3,
+                   help="times both controllers replay the LTV loop side by side for the step times (pooled)")
+    p.add_argument("--timing-block", type=int, default=25,
+                   help="consecutive steps each controller runs in turn during that replay")
     p.add_argument("--json", type=Path, default=Path("ltvmpc-out/compare.json"), help="JSON summary path")
     p.add_argument("--plot", type=Path, default=Path("ltvmpc-out/compare.png"), help="overlay PNG path")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
@@ -122,7 +126,8 @@ def _cmd_compare(args) -> int:
                            theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                            wind_knowledge=args.wind_knowledge, iterations=args.iterations,
                            polygon_facets=args.polygon_facets, progress=not args.no_progress,
-                           formulation=args.formulation)
+                           formulation=args.formulation, timing_block=args.timing_block,
+                           timing_repeats=args.timing_repeats)
     save_comparison(s, ltv, nmpc, args.json, args.plot)
     print(f"ltvmpc compare: case {s['case']}, LTV solver {s['solver']} ({s['formulation']}, "
           f"{s['iterations']} iteration(s)) vs NMPC (IPOPT)")

@@ -1,6 +1,6 @@
 """LTV-MPC against the full NMPC reference on the identical scenario (same wind, noise and mass draws).
 
-:func:`compare` runs three things:
+:func:`compare` runs these things:
 
 1. LTV-MPC closed loop, with the NMPC solved in *shadow* on every state the LTV loop visits (never applied),
    giving the open-loop error of the first input on identical states;
@@ -13,8 +13,9 @@ Metrics: ``max_abs_dtheta_deg`` / ``rms_dtheta_deg`` (closed loop, |theta_LTV - 
 (``||u_LTV - u_NMPC|| / ||u_NMPC||`` in shadow mode, ``median`` and ``max``; denominator floored at 1e-6);
 ``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of the controller step, both timed side by
 side: the two controllers replay the calls of the LTV loop - same states, same forecasts - interleaved in
-blocks of ``timing_block`` steps, see :mod:`ltvmpc.timing`); ``speed_ratio`` (NMPC median / LTV median);
-``ltv_run_compute_s`` / ``nmpc_run_compute_s`` (sum of those step times over the run);
+blocks of ``timing_block`` steps, see :mod:`ltvmpc.timing`, ``timing_repeats`` times, all step times
+pooled); ``speed_ratio`` (NMPC median / LTV median); ``ltv_run_compute_s`` / ``nmpc_run_compute_s`` (sum of
+those step times over one run, averaged over the repeats);
 ``nmpc_closed_loop_step_time_ms`` (the NMPC's own closed loop, timed alone).
 """
 
@@ -25,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .exceptions import ConfigurationError
 from .result import _json_default
 from .timing import CallRecorder, replay_interleaved
 from .simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
@@ -38,10 +40,14 @@ def _ms(seconds) -> dict:
 def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02, theta0_deg: float = 25.0,
             duration: float = 10.0, seed: int = 0, wind_knowledge: str = "preview", iterations: int = 1,
             sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False,
-            formulation: str = "sparse", timing_block: int = 25):
+            formulation: str = "sparse", timing_block: int = 25, timing_repeats: int = 3):
     """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``. ``formulation`` is the
     LTV-MPC's QP formulation (``"sparse"`` or ``"condensed"``, see :class:`~ltvmpc.LTVMPC`);
-    ``timing_block`` the number of consecutive steps each controller runs in turn in the timing replay."""
+    ``timing_block`` the number of consecutive steps each controller runs in turn in the timing replay, and
+    ``timing_repeats`` how often that replay runs (the step times of all repeats are pooled)."""
+    for value, label in ((timing_block, "timing_block"), (timing_repeats, "timing_repeats")):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ConfigurationError(f"{label} must be an integer >= 1, got {value!r}")
     scenario = uam_scenario(case=case, theta0_deg=theta0_deg, duration=duration, seed=seed,
                             wind_knowledge=wind_knowledge, ts=ts)
     common = dict(case=case, horizon=horizon, ts=ts, sigma=sigma, beta=beta)
@@ -54,8 +60,15 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     # step times: both controllers replay the LTV loop's calls (same states, same forecasts) side by side,
     # interleaved in blocks, so that a slow period of a shared machine hits both alike; neither has the
     # other (or the shadow solve) between two of its own steps within a block
-    timed = replay_interleaved({"ltv": ltv, "nmpc": uam_nmpc(**common)}, recorder.calls, block=timing_block)
-    ltv_times, nmpc_times = timed["ltv"][0], timed["nmpc"][0]
+    # (repeated, the samples pooled: a slow period shorter than the whole measurement moves the medians less)
+    nmpc_timer, pooled = uam_nmpc(**common), {"ltv": [], "nmpc": []}
+    timing_failures = {"ltv": 0, "nmpc": 0}
+    for _ in range(timing_repeats):
+        timed = replay_interleaved({"ltv": ltv, "nmpc": nmpc_timer}, recorder.calls, block=timing_block)
+        for name in pooled:
+            pooled[name].append(timed[name][0])
+            timing_failures[name] += timed[name][2]
+    ltv_times, nmpc_times = (np.concatenate(pooled[n]) for n in ("ltv", "nmpc"))
     Q, R = CASE_WEIGHTS[case]["Q"], CASE_WEIGHTS[case]["R"]
     dth = np.rad2deg(np.abs(ltv_res.x[:, 0] - nmpc_res.x[:, 0]))
     du = np.linalg.norm(ltv_res.u - ltv_res.u_shadow, axis=1)
@@ -74,8 +87,9 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
         "nmpc": {k: ns[k] for k in ("final_tilt_deg", "settling_time_s", "max_margin_violation", "solver_failures")},
         "nmpc_shadow_step_time_ms": _ms(ltv_res.shadow_times),
         "nmpc_closed_loop_step_time_ms": _ms(nmpc_res.times["total"]),
-        "ltv_run_compute_s": float(ltv_times.sum()), "nmpc_run_compute_s": float(nmpc_times.sum()),
-        "timing_block": timing_block, "timing_failures": {"ltv": timed["ltv"][2], "nmpc": timed["nmpc"][2]},
+        "ltv_run_compute_s": float(ltv_times.sum()) / timing_repeats,
+        "nmpc_run_compute_s": float(nmpc_times.sum()) / timing_repeats,
+        "timing_block": timing_block, "timing_repeats": timing_repeats, "timing_failures": timing_failures,
     }
     return summary, ltv_res, nmpc_res
 

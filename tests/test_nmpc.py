@@ -60,11 +60,18 @@ def test_compare_cli_writes_json_and_overlay(tmp_path):
     assert set(s["first_input_rel_error"]) == {"median", "max"}
     assert set(s["ltv_step_time_ms"]) == {"median", "p99"} and s["speed_ratio"] > 0
     # both controllers timed side by side on the LTV loop's 50 calls; the ratio is of those medians
-    assert s["timing_block"] == 25 and s["timing_failures"] == {"ltv": 0, "nmpc": 0}
+    assert s["timing_block"] == 25 and s["timing_repeats"] == 3 and s["timing_failures"] == {"ltv": 0, "nmpc": 0}
     assert s["speed_ratio"] == pytest.approx(s["nmpc_step_time_ms"]["median"] / s["ltv_step_time_ms"]["median"])
     assert s["ltv_run_compute_s"] > 0 and s["nmpc_run_compute_s"] > 0
     assert set(s["nmpc_closed_loop_step_time_ms"]) == {"median", "p99"}
     assert p.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_compare_rejects_a_bad_timing_setting_by_name():
+    from ltvmpc import ConfigurationError
+    with pytest.raises(ConfigurationError, match="timing_repeats must be an integer >= 1, got 0"):
+        compare(case=1, solver="osqp", duration=0.1, timing_repeats=0)
+    assert main(["compare", "--timing-block", "0", "--duration", "0.1", "--no-progress"]) == 2
 
 
 def test_call_recorder_forwards_and_the_timing_replay_reproduces_the_loop():

@@ -143,7 +143,7 @@ class CompiledStep:
     float64).
     """
 
-    def __init__(self, layout, condensed=None, jit: bool = False):
+    def __init__(self, layout, condensed=None, jit: bool = False, polygon_facets: int | None = None):
         import casadi as ca
         self.ca = ca
         self.jit = bool(jit)
@@ -166,6 +166,13 @@ class CompiledStep:
         self._sym = (x0, xs, us, ds)
         self._sparse = self._build_sparse()
         self._condensed = None
+        # the terminal ellipse's inscribed polygon rows, appended to G by the condensed function (for QP-only
+        # backends; a condensed QP's linear_part(polygon_facets) is then these rows, not recomputed per step)
+        self.polygon = None
+        if polygon_facets is not None and L.i_w.size:
+            from .qp import _polytope_normals
+            normals, scale = _polytope_normals(nx, int(polygon_facets))
+            self.polygon = (int(polygon_facets), np.asarray(normals), scale)
         if condensed is not None and (N * nu) ** 2 * (N + 1) * nx <= CONDENSED_LIMIT:
             self._condensed = self._build_condensed(condensed)
         self.condensed_compiled = self._condensed is not None
@@ -244,7 +251,16 @@ class CompiledStep:
             Lt = ca.DM(L.L_terminal_t)
             Fc = ca.SX(nx, ny)
             Fc[:, :nU] = ca.mtimes(Lt, Gam[N])
-            outs += [Fc.T, ca.mtimes(Lt, om[N] - ca.DM(L.x_ref))]
+            fc = ca.mtimes(Lt, om[N] - ca.DM(L.x_ref))
+            if self.polygon is not None:  # rows n_k'(F y + f) <= scale (e'y + d), as inner_polytope_rows
+                _, normals, scale = self.polygon
+                Nm, k = ca.DM(normals), normals.shape[0]
+                e = ca.DM(C._e).T
+                G_poly = ca.mtimes(Nm, Fc) - scale * ca.repmat(e, k, 1)
+                h_poly = scale * float(np.sqrt(L.beta)) - ca.mtimes(Nm, fc)
+                outs[2:4] = [ca.vertcat(G, G_poly).T, ca.vertcat(h, h_poly)]
+                shapes[2:4] = [(L.m_in + k, ny), (L.m_in + k,)]
+            outs += [Fc.T, fc]
             shapes += [(nx, ny), (nx,)]
         outs += [Gf.T, omf] + self._row0()
         shapes += [((N + 1) * nx, nU), ((N + 1) * nx,), (ng,), (ng, nu)]
@@ -257,7 +273,8 @@ class CompiledStep:
 
     def condensed(self, x0, Xbar, Ubar, D):
         """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), g0, Gu0)`` of the condensed QP
-        (``q`` without input targets; ``F, f`` only with a terminal ellipse)."""
+        (``q`` without input targets; ``F, f`` only with a terminal ellipse; with :attr:`polygon` the rows of
+        ``G, h`` are followed by the ellipse's inscribed polygon rows)."""
         return self._condensed(x0, Xbar, Ubar, D)
 
     # ------------------------------------------------------------------ self-check
@@ -282,7 +299,11 @@ class CompiledStep:
             ref, _ = condensed.build(X[0], *lin, X, U)
             out = self.condensed(X[0], X, U, Dc)
             got += out[:4]
-            want += [ref.P, ref.q, ref.G, ref.h]
+            if self.polygon is not None:
+                G_ref, h_ref, _ = ref.linear_part(self.polygon[0])
+                want += [ref.P, ref.q, G_ref, h_ref]
+            else:
+                want += [ref.P, ref.q, ref.G, ref.h]
         for a, w in zip(got, want):
             w = np.asarray(w, float)
             # loose enough for finite-difference Jacobians of a numeric model, far below a modelling error

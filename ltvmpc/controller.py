@@ -138,16 +138,24 @@ class ControllerBase:
     def _checked_input(self, x, u0, d, rows=None) -> np.ndarray | None:
         """``u0`` projected within tolerance onto the hard constraints, or None if it violates them."""
         m = self.model
-        if not np.isfinite(u0).all() or np.any(u0 < m.u_lb - HARD_TOL) or np.any(u0 > m.u_ub + HARD_TOL):
+        # the box within HARD_TOL; a NaN fails the comparison
+        if not min((u0 - m.u_lb).min(), (m.u_ub - u0).min()) >= -HARD_TOL:
             return None
-        Gu, h = self._hard_rows(x, u0, d, rows)
-        if not Gu.shape[0]:
-            return np.clip(u0, m.u_lb, m.u_ub)
-        worst = float((Gu @ u0 - h).max())
-        if worst > HARD_TOL:
+        hard = self._hard_index
+        if not hard.size:
+            return np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+        if rows is None:
+            Gu, h = self._hard_rows(x, u0, d)
+            r = Gu @ u0 - h
+        else:  # rows linear in u: g(u0) = g(ubar) + Gu (u0 - ubar)
+            g, Gu, ubar = rows
+            r = (Gu @ (u0 - ubar) + g)[hard]
+        worst = float(r.max())
+        if not worst <= HARD_TOL:
             return None
         if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
-            return np.clip(u0, m.u_lb, m.u_ub)
+            return np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+        Gu, h = self._hard_rows(x, u0, d, rows)
         return project_input(u0, m.u_lb, m.u_ub, Gu, h)
 
     def _fallback(self, x, D, status, it) -> Plan:
@@ -254,7 +262,9 @@ class LTVMPC(ControllerBase):
         self._compiled = None
         if evaluation != "numpy":
             if supports_compilation(model):
-                self._compiled = CompiledStep(self.qp, self._condensed, jit=evaluation == "jit")
+                facets = None if getattr(self.backend, "native_cones", True) else self.backend.polygon_facets
+                self._compiled = CompiledStep(self.qp, self._condensed, jit=evaluation == "jit",
+                                              polygon_facets=facets)
             elif evaluation in ("compiled", "jit"):
                 raise ConfigurationError(
                     f"evaluation={evaluation!r} needs a model with f_symbolic (and constraints_symbolic) and "
@@ -351,7 +361,8 @@ class LTVMPC(ControllerBase):
                 return self.qp.from_values(A_data, b, G_data, h, U_ref), None, (g0, Gu0, Ubar[0]), t1
             out = comp.condensed(x, Xbar, Ubar, Dc)
             t1 = time.perf_counter()
-            qp, basis = self._condensed.from_values(out[:-2], U_ref)
+            poly = comp.polygon
+            qp, basis = self._condensed.from_values(out[:-2], U_ref, None if poly is None else (poly[0], poly[2]))
             return qp, basis, (out[-2], out[-1], Ubar[0]), t1
         A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
         t1 = time.perf_counter()

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .qp import ConicQP, SecondOrderCone
+from .exceptions import ShapeError
 
 #: Hessian weight on the terminal auxiliary ``w`` (see :class:`HorizonQP`).
 W_REGULARIZATION = 1e-9
@@ -419,12 +420,22 @@ class Condensed:
         qp.dense = True
         return qp, (Gam, om)
 
-    def from_values(self, values, U_ref=None):
+    def from_values(self, values, U_ref=None, polygon=None):
         """The condensed QP and its basis from :meth:`ltvmpc.compiled.CompiledStep.condensed`'s arrays
-        ``(H, q, G, h[, F, f], Gamma, omega)`` (``q`` without the input-target term, added here)."""
+        ``(H, q, G, h[, F, f], Gamma, omega)`` (``q`` without the input-target term, added here).
+
+        ``polygon = (facets, scale)`` says that ``G, h`` end with the terminal ellipse's inscribed polygon
+        rows for ``facets``; they become the QP's :meth:`~ltvmpc.qp.ConicQP.linear_part` for that count."""
         L = self.layout
         N, nx = L.N, L.nx
         H, q, G, h = values[:4]
+        G_lin = h_lin = None
+        if polygon is None and G.shape[0] != L.m_in:
+            raise ShapeError(f"condensed values have {G.shape[0]} rows in G, expected {L.m_in} (rows followed by "
+                             f"polygon rows need polygon=(facets, scale))")
+        if polygon is not None:
+            G_lin, h_lin = G, h
+            G, h = G[:L.m_in], h[:L.m_in]
         if U_ref is not None:
             q[:self.nU] -= 2.0 * (U_ref @ L.R).reshape(-1)
         cones = []
@@ -434,6 +445,8 @@ class Condensed:
         Gam, om = values[-2:]
         qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
         qp.dense = True
+        if polygon is not None:
+            qp._linear_cache = {int(polygon[0]): (G_lin, h_lin, 1.0 - float(polygon[1]))}
         return qp, (Gam.reshape(N + 1, nx, self.nU), om.reshape(N + 1, nx))
 
     def expand(self, y: np.ndarray, basis) -> np.ndarray:

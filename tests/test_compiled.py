@@ -43,10 +43,20 @@ def test_compiled_condensed_qp_equals_the_numpy_condensing(horizon):
     for x, Xb, Ub, D in _states(ctrl, 10):
         lin = ctrl.model.linearize_all(Xb, Ub, D)
         ref, (Gam, om) = ctrl._condensed.build(x, *lin, Xb, Ub, U_ref)
-        got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D)[:-2], U_ref)
+        facets, _, scale = ctrl._compiled.polygon  # a QP-only backend: the polygon rows come compiled too
+        got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D)[:-2], U_ref,
+                                                       (facets, scale))
+        (Gl, hl, err), (Gl_ref, hl_ref, err_ref) = got.linear_part(facets), ref.linear_part(facets)
+        assert Gl.shape == Gl_ref.shape == (ref.G.shape[0] + facets, ref.n) and err == pytest.approx(err_ref)
         for a, w in ((got.P, ref.P), (got.q, ref.q), (got.G, ref.G), (got.h, ref.h), (Gam2, Gam), (om2, om),
-                     (got.cones[0].F, ref.cones[0].F), (got.cones[0].f, ref.cones[0].f)):
+                     (got.cones[0].F, ref.cones[0].F), (got.cones[0].f, ref.cones[0].f), (Gl, Gl_ref), (hl, hl_ref)):
             np.testing.assert_allclose(a, w, rtol=1e-10, atol=1e-10)
+
+
+def test_native_cone_backends_get_no_compiled_polygon_rows():
+    ctrl = uam_controller(2, solver="clarabel", formulation="condensed")
+    assert ctrl._compiled.condensed_compiled and ctrl._compiled.polygon is None
+    assert ctrl.step([0.3, 0.0], np.full((7, 1), 2.0)).ok
 
 
 def test_large_condensed_horizons_fall_back_to_numpy_condensing():

@@ -90,8 +90,10 @@ class DAQPBackend(Backend):
         x = np.array(x, float)
         # the feasibility check of Backend.solve, on the rows DAQP was given (same value as the generic check)
         r = A @ x - bu[n:]
-        viol = max(float(r[:m_in].max(initial=0.0)), float(np.abs(r[m_in:]).max(initial=0.0)),
-                   float((x - qp.ub).max(initial=0.0)), float((qp.lb - x).max(initial=0.0)))
+        viol = max(float(r[:m_in].max(initial=0.0)), float((x - qp.ub).max(initial=0.0)),
+                   float((qp.lb - x).max(initial=0.0)))
+        if m_eq:
+            viol = max(viol, float(np.abs(r[m_in:]).max()))
         sol = QPSolution(x, "optimal", 0.0, iterations=int(info.get("iterations", 0)),
                          info={"objective": float(fval), "violation": viol})
         if self.compute_residuals:

@@ -23,16 +23,20 @@ SWEEPS = {
 }
 
 
-def run_sweep(case: int, sweep: str, solver: str = "clarabel", seed: int = 0):
-    """Runs of one sweep: list of ``(label, SimulationResult)``."""
+def run_sweep(case: int, sweep: str, solver: str = "clarabel", seed: int = 0, duration: float = 10.0,
+              bar=None):
+    """Runs of one sweep (each ``duration`` s): list of ``(label, SimulationResult)``; ``bar`` (tqdm) is
+    advanced once per run."""
     out = []
     for v in SWEEPS[case][sweep]:
         N = v if sweep == "N" else 7
         ts = v if sweep == "ts" else 0.02
         th = v if sweep == "theta0" else 25.0
         res = run_uam(uam_controller(case, solver=solver, horizon=N, ts=ts),
-                      uam_scenario(case, theta0_deg=th, ts=ts, seed=seed))
+                      uam_scenario(case, theta0_deg=th, ts=ts, seed=seed, duration=duration))
         out.append((f"{sweep} = {v:g}", res))
+        if bar is not None:
+            bar.update(1)
     return out
 
 
@@ -64,15 +68,21 @@ def plot_sweep(runs, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--case", type=int, choices=(1, 2), default=1)
     ap.add_argument("--solver", default="clarabel")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=Path("paper-out"))
-    a = ap.parse_args()
+    ap.add_argument("--out", type=Path, default=Path("paper-out"), help="output directory")
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated time per run (s)")
+    ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    a = ap.parse_args(argv)
+    from tqdm import tqdm
+    bar = tqdm(total=sum(len(v) for v in SWEEPS[a.case].values()), desc=f"case {a.case} sweeps", unit="run",
+               disable=a.no_progress, leave=False)
     for sweep in ("N", "ts", "theta0"):
-        runs = run_sweep(a.case, sweep, a.solver, a.seed)
+        runs = run_sweep(a.case, sweep, a.solver, a.seed, a.duration, bar)
         stem = a.out / f"case{a.case}_{sweep}"
         plot_sweep(runs, stem.with_suffix(".png"), f"Case {a.case}, {sweep} sweep, LTV-MPC ({a.solver})")
         with stem.with_suffix(".csv").open("w", newline="") as fh:
@@ -90,6 +100,7 @@ def main() -> None:
             print(f"  {label:<14} final tilt {s['final_tilt_deg']:.4f} deg, settling {settle}, "
                   f"margins {s['max_margin_violation']:.4f}, failures {s['solver_failures']}, "
                   f"compute {r.times['total'].sum():.2f} s / run")
+    bar.close()
 
 
 if __name__ == "__main__":

@@ -21,10 +21,18 @@ PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
          2: ("≈ 0.29", "≈ 8", "feasible", "-", "118-436", "200-900")}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed", "daqp+condensed"])
-    a = ap.parse_args()
+def _settle(loop: dict) -> str:
+    """Settling time (s) of a loop summary, ``never`` if it did not settle."""
+    return "never" if loop["settling_time_s"] is None else f"{loop['settling_time_s']:.2f}"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed", "daqp+condensed"],
+                    help="LTV solvers, each optionally +condensed")
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated time per run (s)")
+    a = ap.parse_args(argv)
     installed = set(available_backends())
     runs = []
     for name in a.solvers:
@@ -40,15 +48,15 @@ def main() -> None:
         print(f"| {case} | paper: NMPC, MATLAB fmincon | " + " | ".join(PAPER[case]) + " | |")
         nmpc_row = None
         for solver, form in runs:
-            s, _, _ = compare(case=case, solver=solver, formulation=form)
+            s, _, _ = compare(case=case, solver=solver, formulation=form, duration=a.duration)
             r = s["ltv"]
             label = f"`{solver}`" + (", condensed" if form == "condensed" else "")
-            print(f"| {case} | ltvmpc LTV-MPC ({label}) | {r['final_tilt_deg']:.4f} | {r['settling_time_s']:.2f} | "
+            print(f"| {case} | ltvmpc LTV-MPC ({label}) | {r['final_tilt_deg']:.4f} | {_settle(r)} | "
                   f"{r['max_margin_violation']:.4f} | {r['solver_failures']} | {s['ltv_run_compute_s']:.2f} | "
                   f"{s['ltv_step_time_ms']['median']:.3f} | {s['max_abs_dtheta_deg']:.1e}, {s['cost_ratio']:.5f}, "
                   f"{s['speed_ratio']:.1f} |")
             n = s["nmpc"]
-            nmpc_row = (f"| {case} | ltvmpc NMPC reference (IPOPT) | {n['final_tilt_deg']:.4f} | {n['settling_time_s']:.2f} | "
+            nmpc_row = (f"| {case} | ltvmpc NMPC reference (IPOPT) | {n['final_tilt_deg']:.4f} | {_settle(n)} | "
                         f"{n['max_margin_violation']:.4f} | {n['solver_failures']} | {s['nmpc_run_compute_s']:.2f} | "
                         f"{s['nmpc_step_time_ms']['median']:.3f} | |")
         print(nmpc_row)

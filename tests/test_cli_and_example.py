@@ -53,3 +53,28 @@ def test_cartpole_example_closes_the_loop(solver):
     model = cartpole.CartPole()
     e = res.u[:, 0] + model.k * res.x[:-1, 1]
     assert np.all(np.abs(e) <= model.force_max + 1e-6)  # hard motor rows held on the true plant
+
+
+def test_paper_experiments_script_writes_a_png_and_a_csv_per_sweep(tmp_path, capsys):
+    import paper_experiments  # examples/ is on sys.path (conftest)
+    paper_experiments.main(["--case", "2", "--solver", "osqp", "--duration", "0.2", "--out", str(tmp_path),
+                            "--no-progress"])
+    for sweep, values in paper_experiments.SWEEPS[2].items():
+        stem = tmp_path / f"case2_{sweep}"
+        assert stem.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+        rows = stem.with_suffix(".csv").read_text().splitlines()
+        assert rows[0].startswith("run,final_tilt_deg,settling_time_s,max_margin_violation")
+        assert [r.split(",")[0] for r in rows[1:]] == [f"{sweep} = {v:g}" for v in values]
+        assert all(r.split(",")[4] == "0" for r in rows[1:])  # no solver failures
+    assert "case2_ts.png" in capsys.readouterr().out
+
+
+def test_paper_table_script_prints_the_readme_table(capsys):
+    import paper_table
+    paper_table.main(["--solvers", "osqp", "nosuchsolver", "--duration", "0.2"])
+    out = capsys.readouterr().out
+    assert "(skipped nosuchsolver: not installed)" in out
+    rows = [r for r in out.splitlines() if r.startswith("| ")]
+    assert rows[0].startswith("| case | controller |") and len(rows) == 1 + 2 * 3
+    assert sum("ltvmpc LTV-MPC (`osqp`)" in r for r in rows) == 2
+    assert sum("ltvmpc NMPC reference (IPOPT)" in r for r in rows) == 2

@@ -166,15 +166,11 @@ class CompiledStep:
         self._sym = (x0, xs, us, ds)
         self._sparse = self._build_sparse()
         self._condensed = None
-        # the terminal ellipse's inscribed polygon rows, appended to G by the condensed function (for QP-only
-        # backends; a condensed QP's linear_part(polygon_facets) is then these rows, not recomputed per step)
+        #: ``(facets, scale)`` when the condensed function also writes the terminal ellipse's inscribed
+        #: polygon rows after ``G, h`` (QP-only backends: the QP's linear part is then not rebuilt per step)
         self.polygon = None
-        if polygon_facets is not None and L.i_w.size:
-            from .qp import _polytope_normals
-            normals, scale = _polytope_normals(nx, int(polygon_facets))
-            self.polygon = (int(polygon_facets), np.asarray(normals), scale)
         if condensed is not None and (N * nu) ** 2 * (N + 1) * nx <= CONDENSED_LIMIT:
-            self._condensed = self._build_condensed(condensed)
+            self._condensed = self._build_condensed(condensed, polygon_facets)
         self.condensed_compiled = self._condensed is not None
         self._check(condensed)
 
@@ -211,7 +207,7 @@ class CompiledStep:
         shapes = [(L._eq_vals.size,), (L.m_eq,), (L._in_vals.size,), (L.m_in,), (ng,), (ng, L.nu)]
         return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_sparse_step", self.jit)
 
-    def _build_condensed(self, C):
+    def _build_condensed(self, C, polygon_facets=None):
         ca, L = self.ca, self.layout
         x0, xs, us, _ = self._sym
         N, nx, nu, ng, nU, ny = L.N, L.nx, L.nu, L.ng, C.nU, C.ny
@@ -252,9 +248,11 @@ class CompiledStep:
             Fc = ca.SX(nx, ny)
             Fc[:, :nU] = ca.mtimes(Lt, Gam[N])
             fc = ca.mtimes(Lt, om[N] - ca.DM(L.x_ref))
-            if self.polygon is not None:  # rows n_k'(F y + f) <= scale (e'y + d), as inner_polytope_rows
-                _, normals, scale = self.polygon
-                Nm, k = ca.DM(normals), normals.shape[0]
+            if polygon_facets is not None:  # rows n_k'(F y + f) <= scale (e'y + d), as inner_polytope_rows
+                from .qp import _polytope_normals
+                normals, scale = _polytope_normals(nx, int(polygon_facets))
+                self.polygon = (int(polygon_facets), scale)
+                Nm, k = ca.DM(np.asarray(normals)), normals.shape[0]
                 e = ca.DM(C._e).T
                 G_poly = ca.mtimes(Nm, Fc) - scale * ca.repmat(e, k, 1)
                 h_poly = scale * float(np.sqrt(L.beta)) - ca.mtimes(Nm, fc)

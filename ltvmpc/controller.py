@@ -144,8 +144,9 @@ class ControllerBase:
         hard = self._hard_index
         if not hard.size:
             return np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+        hard_rows = None
         if rows is None:
-            Gu, h = self._hard_rows(x, u0, d)
+            hard_rows = Gu, h = self._hard_rows(x, u0, d)
             r = Gu @ u0 - h
         else:  # rows linear in u: g(u0) = g(ubar) + Gu (u0 - ubar)
             g, Gu, ubar = rows
@@ -155,7 +156,7 @@ class ControllerBase:
             return None
         if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
             return np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
-        Gu, h = self._hard_rows(x, u0, d, rows)
+        Gu, h = hard_rows if hard_rows is not None else self._hard_rows(x, u0, d, rows)
         return project_input(u0, m.u_lb, m.u_ub, Gu, h)
 
     def _fallback(self, x, D, status, it) -> Plan:
@@ -361,8 +362,7 @@ class LTVMPC(ControllerBase):
                 return self.qp.from_values(A_data, b, G_data, h, U_ref), None, (g0, Gu0, Ubar[0]), t1
             out = comp.condensed(x, Xbar, Ubar, Dc)
             t1 = time.perf_counter()
-            poly = comp.polygon
-            qp, basis = self._condensed.from_values(out[:-2], U_ref, None if poly is None else (poly[0], poly[2]))
+            qp, basis = self._condensed.from_values(out[:-2], U_ref, comp.polygon)
             return qp, basis, (out[-2], out[-1], Ubar[0]), t1
         A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
         t1 = time.perf_counter()

@@ -446,7 +446,7 @@ class Condensed:
         qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
         qp.dense = True
         if polygon is not None:
-            qp._linear_cache = {int(polygon[0]): (G_lin, h_lin, 1.0 - float(polygon[1]))}
+            qp.set_linear_part(polygon[0], G_lin, h_lin, 1.0 - polygon[1])
         return qp, (Gam.reshape(N + 1, nx, self.nU), om.reshape(N + 1, nx))
 
     def expand(self, y: np.ndarray, basis) -> np.ndarray:

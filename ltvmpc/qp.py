@@ -185,6 +185,12 @@ class ConicQP:
             cache[facets] = self._linear_part(facets)
         return cache[facets]
 
+    def set_linear_part(self, facets: int, G: np.ndarray, h: np.ndarray, error: float) -> None:
+        """Supply :meth:`linear_part` for ``facets`` when the polytope rows were computed elsewhere (the
+        compiled condensed step writes them with the rest of the QP); ``G (m + rows, n)``, ``h (m + rows,)``
+        must start with this QP's own ``G, h``."""
+        self.__dict__.setdefault("_linear_cache", {})[int(facets)] = (G, h, float(error))
+
     def _linear_part(self, facets):
         if self.cones and isinstance(self.G, np.ndarray) and all(isinstance(c.F, np.ndarray) for c in self.cones):
             return self._dense_linear_part(facets)

@@ -37,15 +37,21 @@ class CallRecorder:
 
 
 def replay_interleaved(controllers: dict, calls, block: int = 25, breakdown: dict | None = None) -> dict:
-    """Step every controller through ``calls`` (a sequence of ``(x, d)``) interleaved in blocks of ``block``
-    calls (``block=1`` alternates at every call: every step then starts with cold caches).
+    """Step every controller through ``calls`` (a sequence of ``(x, d)``, or ``{name: sequence}`` of equal
+    lengths when the controllers need different calls, e.g. forecasts for different horizons) interleaved in
+    blocks of ``block`` calls (``block=1`` alternates at every call: every step then starts with cold caches).
 
     Every controller is reset first. Returns ``{name: (total (K,), solve (K,), failures)}``: seconds per
     call, and the number of calls that ended in a fallback. A dict passed as ``breakdown`` receives
     ``{name: {"linearize": (K,), "assemble": (K,)}}`` (seconds; zeros for controllers that do not report them).
     """
-    calls = list(calls)
-    K, block = len(calls), max(1, int(block))
+    own = ({n: list(calls[n]) for n in controllers} if isinstance(calls, dict)
+           else dict.fromkeys(controllers, list(calls)))
+    lengths = {len(v) for v in own.values()}
+    if len(lengths) > 1:
+        from .exceptions import ShapeError
+        raise ShapeError(f"every controller needs the same number of calls, got {sorted(lengths)}")
+    K, block = lengths.pop() if lengths else 0, max(1, int(block))
     out, parts = {}, {}
     for name, c in controllers.items():
         c.reset()
@@ -53,9 +59,9 @@ def replay_interleaved(controllers: dict, calls, block: int = 25, breakdown: dic
         parts[name] = {"linearize": np.zeros(K), "assemble": np.zeros(K)}
     for start in range(0, K, block):
         for name, c in controllers.items():
-            rec, part = out[name], parts[name]
+            rec, part, seq = out[name], parts[name], own[name]
             for k in range(start, min(K, start + block)):
-                x, d = calls[k]
+                x, d = seq[k]
                 plan = c.step(x, d)
                 rec[0][k], rec[1][k] = plan.times["total"], plan.times.get("solve", plan.times["total"])
                 for key in part:

@@ -62,8 +62,5 @@ def replay_interleaved(controllers: dict, trace: Trace, steps: int | None = None
         if c.horizon not in by_horizon:
             D = trace.forecasts(c.horizon)[:K]
             by_horizon[c.horizon] = [(trace.y[k], D[k]) for k in range(K)]
-    out = {}
-    for N, calls in by_horizon.items():
-        group = {n: c for n, c in controllers.items() if c.horizon == N}
-        out.update(interleaved(group, calls, block=block, breakdown=breakdown))
-    return {n: out[n] for n in controllers}
+    calls = {n: by_horizon[c.horizon] for n, c in controllers.items()}
+    return interleaved(controllers, calls, block=block, breakdown=breakdown)

@@ -43,7 +43,7 @@ def test_compiled_condensed_qp_equals_the_numpy_condensing(horizon):
     for x, Xb, Ub, D in _states(ctrl, 10):
         lin = ctrl.model.linearize_all(Xb, Ub, D)
         ref, (Gam, om) = ctrl._condensed.build(x, *lin, Xb, Ub, U_ref)
-        facets, _, scale = ctrl._compiled.polygon  # a QP-only backend: the polygon rows come compiled too
+        facets, scale = ctrl._compiled.polygon  # a QP-only backend: the polygon rows come compiled too
         got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D)[:-2], U_ref,
                                                        (facets, scale))
         (Gl, hl, err), (Gl_ref, hl_ref, err_ref) = got.linear_part(facets), ref.linear_part(facets)

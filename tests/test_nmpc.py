@@ -101,3 +101,15 @@ def test_observer_mode_with_the_nmpc_reference_is_a_clear_error():
     from ltvmpc import ConfigurationError
     with pytest.raises(ConfigurationError, match="u\\* = 0"):
         run_uam(uam_nmpc(2), uam_scenario(2, wind_knowledge="observer", duration=0.2))
+
+
+def test_timing_replay_takes_each_controllers_own_calls_of_one_length():
+    from ltvmpc import ShapeError
+    from ltvmpc.timing import replay_interleaved
+    a, b = uam_controller(1, solver="osqp"), uam_controller(1, solver="osqp", horizon=5)
+    calls_a = [(np.array([0.2, 0.0]), np.full((7, 1), 2.0))] * 4
+    calls_b = [(np.array([0.2, 0.0]), np.full((5, 1), 2.0))] * 4
+    out = replay_interleaved({"a": a, "b": b}, {"a": calls_a, "b": calls_b}, block=2)
+    assert out["a"][0].shape == out["b"][0].shape == (4,) and out["a"][2] == out["b"][2] == 0
+    with pytest.raises(ShapeError, match="same number of calls, got \\[3, 4\\]"):
+        replay_interleaved({"a": a, "b": b}, {"a": calls_a, "b": calls_b[:3]})

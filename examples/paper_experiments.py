@@ -3,7 +3,7 @@
 Each sweep writes ``<out>/case<C>_<sweep>.png`` (theta, theta_dot, the four margins and the inputs of every
 run overlaid, like the paper's figures) and ``<out>/case<C>_<sweep>.csv`` (one summary row per run).
 
-    python examples/paper_experiments.py --case 1 --out paper-out     # about 1 minute per case
+    python examples/paper_experiments.py --case 1 --out paper-out     # about 15 s per case
     python examples/paper_experiments.py --case 2 --solver osqp
 """
 

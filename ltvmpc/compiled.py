@@ -59,6 +59,36 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("LTVMPC_CACHE", Path.home() / ".cache" / "ltvmpc" / "jit"))
 
 
+def c_compiler() -> str | None:
+    """The C compiler used for compiled code: ``$CC``, else ``gcc`` or ``cc`` on the path (None if none)."""
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compile_shared(c_file: Path, stem: str, flags=("-O1",), what: str = "evaluation='jit'") -> Path:
+    """Compile the C source ``c_file`` to ``<cache>/<stem>_<hash>.so`` (cached by the hash of the code and
+    ``flags``) and return the library's path.
+
+    Raises :class:`ConfigurationError` (naming ``what`` needs it) without a C compiler or when it fails.
+    """
+    from .exceptions import ConfigurationError
+    cc = c_compiler()
+    if not cc:
+        raise ConfigurationError(f"{what} needs a C compiler (set CC, or install gcc)")
+    cache = _cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    code = Path(c_file).read_bytes()
+    digest = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:12]
+    so = cache / f"{stem}_{digest}.so"
+    if not so.exists():
+        part = so.with_suffix(f".{os.getpid()}.part")
+        res = subprocess.run([cc, *flags, "-fPIC", "-shared", str(c_file), "-o", str(part), "-lm"],
+                             capture_output=True, text=True)
+        if res.returncode != 0:
+            raise ConfigurationError(f"{what}: {cc} failed to compile {Path(c_file).name}:\n{res.stderr[-2000:]}")
+        os.replace(part, so)
+    return so
+
+
 def jit_compile(fun):
     """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back.
 
@@ -68,27 +98,14 @@ def jit_compile(fun):
     """
     import casadi as ca
     from .exceptions import ConfigurationError
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-    if not cc:
+    if not c_compiler():
         raise ConfigurationError("evaluation='jit' needs a C compiler (set CC, or install gcc); "
                                  "use evaluation='compiled' instead")
-    cache = _cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         gen.add(fun)
         gen.generate(tmp + os.sep)
-        c_file = Path(tmp) / f"{fun.name()}.c"
-        code = c_file.read_bytes()
-        so = cache / f"{fun.name()}_{hashlib.sha256(code).hexdigest()[:12]}.so"
-        if not so.exists():
-            part = so.with_suffix(f".{os.getpid()}.part")
-            res = subprocess.run([cc, "-O1", "-fPIC", "-shared", str(c_file), "-o", str(part), "-lm"],
-                                 capture_output=True, text=True)
-            if res.returncode != 0:
-                raise ConfigurationError(f"evaluation='jit': {cc} failed to compile the step function:\n"
-                                         f"{res.stderr[-2000:]}")
-            os.replace(part, so)
+        so = compile_shared(Path(tmp) / f"{fun.name()}.c", fun.name())
     return ca.external(fun.name(), str(so))
 
 

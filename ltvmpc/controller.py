@@ -252,6 +252,10 @@ class LTVMPC(ControllerBase):
                             slack_quadratic=self.slack_quadratic)
         if formulation not in ("sparse", "condensed"):
             raise ConfigurationError(f"formulation must be 'sparse' or 'condensed', got {formulation!r}")
+        if formulation not in getattr(self.backend, "formulations", ("sparse", "condensed")):
+            raise ConfigurationError(
+                f"solver {self.backend.name!r} takes formulation {' or '.join(map(repr, self.backend.formulations))}, "
+                f"got formulation={formulation!r}")
         self.formulation = formulation
         self._condensed = None
         if formulation == "condensed":

@@ -6,6 +6,8 @@ Names:
   structure, then updated in place every step (Clarabel with exact second-order cones);
 * ``daqp`` - native dense active-set backend with its workspace kept between
   steps, for the condensed formulation;
+* ``riccati`` - ltvmpc's own Riccati-structured interior-point solver for the sparse formulation (C source
+  compiled on first use; needs a C compiler), linear in the horizon;
 * ``qpsolvers:<solver>`` - every solver qpsolvers finds installed (``qpsolvers.available_solvers``),
   called afresh each step through ``qpsolvers.solve_problem``, cones as inscribed polygons;
 * plain aliases ``daqp``, ``quadprog``, ``scs``, ... - the qpsolvers path of solvers without a native backend.
@@ -20,7 +22,7 @@ from typing import Callable
 
 import qpsolvers
 
-from ..exceptions import SolverNotFoundError
+from ..exceptions import ConfigurationError, SolverNotFoundError
 from .base import Backend, QPSolution
 from .clarabel_backend import ClarabelConicBackend
 from .daqp_backend import DAQPBackend
@@ -28,10 +30,11 @@ from .osqp_backend import OSQPBackend
 from .piqp_backend import PIQPBackend
 from .proxsuite_backend import ProxSuiteBackend
 from .qpsolvers_backend import QpsolversBackend
+from .riccati import RiccatiBackend
 
 #: Native persistent backends by name (each imports its solver; all are dependencies of ltvmpc).
 NATIVE = {"clarabel": ClarabelConicBackend, "osqp": OSQPBackend, "piqp": PIQPBackend, "proxsuite": ProxSuiteBackend,
-          "daqp": DAQPBackend}
+          "daqp": DAQPBackend, "riccati": RiccatiBackend}
 
 
 @dataclass(frozen=True)
@@ -77,8 +80,12 @@ def backend_infos() -> list[BackendInfo]:
     """One :class:`BackendInfo` per name (aliases included, described by their target)."""
     out = []
     for name, (factory, target) in sorted(_registry().items()):
-        b = factory()
-        desc = b.description + (f" (alias of {target})" if target else "")
+        try:
+            b = factory()
+            note = ""
+        except ConfigurationError as exc:  # e.g. riccati without a C compiler: listed, with the reason
+            b, note = NATIVE[name], f" [unavailable here: {exc}]"
+        desc = b.description + (f" (alias of {target})" if target else "") + note
         out.append(BackendInfo(name, b.path, b.native_cones, b.warm_start, b.persistent, desc))
     return out
 

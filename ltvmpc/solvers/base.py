@@ -68,6 +68,8 @@ class Backend:
     persistent: bool = False
     path: str = "qpsolvers"
     description: str = ""
+    #: The QP formulations (``LTVMPC(formulation=...)``) this backend takes.
+    formulations: tuple = ("sparse", "condensed")
 
     #: Largest violation of the QP's rows (equality, inequality, bounds, cones; row units) that a returned
     #: solution may have before the step is reported ``"infeasible_solution"`` instead of optimal.

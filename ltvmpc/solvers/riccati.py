@@ -1,0 +1,439 @@
+"""``riccati``: ltvmpc's own Riccati-structured interior-point QP solver for the sparse horizon QP.
+
+The sparse QP of :class:`~ltvmpc.problem.HorizonQP` is an optimal-control problem in disguise: stage ``k``
+holds ``z_k = [x_k; u_k; s_k]`` (state, inputs, stage slack), the dynamics link only neighbouring stages,
+and every row touches one stage (or one stage and the next state, which the dynamics substitute). General
+sparse solvers (OSQP, PIQP, Clarabel) factorise the whole KKT matrix with a sparse LDL' and cannot exploit
+that. This backend rewrites the QP stage-wise (:class:`StageMap`) and solves it with a Mehrotra
+predictor-corrector interior-point method whose Newton systems are solved by one backward Riccati
+recursion and one forward pass (``riccati_ipm.c``; the method of HPIPM, in plain C for the small blocks of
+this problem). The cost per iteration is linear in the horizon ``N`` with small dense blocks, so it is the
+fastest backend for long horizons.
+
+* Needs a C compiler (``$CC``, else ``gcc``/``cc``): the C source shipped with ltvmpc is compiled on first
+  use and cached (``$LTVMPC_CACHE``, default ``~/.cache/ltvmpc/jit``); without one the backend raises
+  :class:`~ltvmpc.exceptions.ConfigurationError` when it is created.
+* Takes the sparse formulation only (``formulation="sparse"``), the terminal ellipse as its inscribed
+  polygon (``polygon_facets``), like the other QP-only backends. Its stage map and buffers are built once
+  per QP structure; every solve starts from ``z = 0`` (a primal warm start made it slower, see ``_solve``).
+* Settings: ``tol`` (1e-9, absolute on the primal and dual residuals), ``tol_gap`` (1e-9, on the
+  complementarity gap ``t'lam``, which bounds the objective's distance from the optimum), ``max_iter`` (50 per
+  start), ``reg`` (1e-12, added to each reduced input Hessian),
+  ``mu0`` (100) and ``t_min`` (0.1) for the starting point ``t = max(d - D z, t_min)``, ``lam = mu0 / t``; a
+  start that does not converge is retried from :data:`RETRY_STARTS` (counted in ``info["retries"]``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..exceptions import ConfigurationError
+from .base import Backend, QPSolution
+
+_SOURCE = Path(__file__).with_name("riccati_ipm.c")
+_LIBS: dict = {}
+_DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 100.0, "t_min": 0.1}
+#: Starting points ``(mu0, t_min)`` tried in turn when a solve does not converge (plain Mehrotra steps can
+#: stall from an unlucky start: with ``lam = 1`` and ``t_min = 1`` 9 of 800 recorded QPs did not converge in
+#: 60 iterations). On 250 QPs recorded from cases 1 and 2 at N = 7, 25 and 100 the default start converged
+#: every time (6.7 iterations on average, at most 7), and so did each of these alone (9.6 and 7.6 on average).
+RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
+_STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2: "out of memory",
+           -3: "non-finite iterate",
+           -4: "library compiled for other sizes"}
+
+
+def _library(nx: int, nu: int):
+    """The solver compiled for stage sizes ``nx``, ``nu`` (compile-time constants, so that its small loops
+    unroll; compiled once per size and code version, cached on disk)."""
+    key = (int(nx), int(nu))
+    if key not in _LIBS:
+        from ..compiled import compile_shared
+        so = compile_shared(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
+                            flags=("-O3", f"-DNX={key[0]}", f"-DNU={key[1]}"), what="solver 'riccati'")
+        lib = ctypes.CDLL(str(so))
+        fn = lib.ltvmpc_riccati_ipm
+        fn.restype = ctypes.c_int
+        fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 5)
+        _LIBS[key] = fn
+    return _LIBS[key]
+
+
+def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
+    """Solve a stage-wise QP (see ``riccati_ipm.c``) directly.
+
+    Shapes (``N`` stages, ``nz = nx + nu``; the terminal stage ``N`` has ``nz`` variables too, the first
+    ``nx`` being ``x_N``): ``x0 (nx,)``, ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``b (N, nx)``, ``H (N + 1, nz,
+    nz)``, ``g (N + 1, nz)``, ``D (M, nz)`` and ``d (M,)`` the rows ``D_k z_k <= d_k`` stacked by stage,
+    ``m (N + 1,)`` the row count per stage. Returns ``(Z (N + 1, nz), status, info (6,))``; ``status`` 0 is
+    converged (``info = iterations, mu, primal residual, dual residual, status, largest violation``).
+    """
+    N, nx, nu = A.shape[0], A.shape[1], B.shape[2]
+    fn = _library(nx, nu)
+    nz = nx + nu
+    c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
+    x0, A, B, b, H, g, D, d = map(c, (x0, A, B, b, H, g, D, d))
+    m = np.ascontiguousarray(m, dtype=np.int32)
+    o = {**_DEFAULTS, **(opts or {})}
+    opt = np.array([o["tol"], o["tol_gap"] / max(D.shape[0], 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"]],
+                   float)
+    Z = np.zeros((N + 1, nz)) if z0 is None else np.array(z0, float).reshape(N + 1, nz)
+    info = np.zeros(6)
+    p = lambda a: a.ctypes.data
+    D, d = D.copy(), d.copy()  # (the solver may modify them in place)
+    st = fn(N, nx, nu, nu, p(m), p(x0), p(A), p(B), p(b), p(H[:N]), p(g[:N]), p(H[N]), p(g[N]), p(D), p(d), p(opt),
+            0, None, None, None, p(Z), p(info))
+    return Z, int(st), info
+
+
+class StageMap:
+    """Stage-wise form of the sparse QPs of one :class:`~ltvmpc.problem.HorizonQP` (built once per structure).
+
+    Stage ``k < N`` variables ``[x_k, u_k, s_k]`` (``s_k`` the stage slack when there is one); terminal
+    stage ``[x_N, s_term, 0...]`` padded to the same width with unit-Hessian dummies. The terminal auxiliary
+    ``w = L'(x_N - x_ref)`` and ``x_0`` are eliminated with their equality rows; every inequality row and
+    finite bound is put on the stage of its variables, a row on stage ``k``'s variables and ``x_{k+1}`` on
+    stage ``k`` after substituting the dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``. The maps from the
+    QP's CSC data are checked against the QP's pattern when built: a pattern they do not fit (a custom
+    layout) raises :class:`ConfigurationError`.
+    """
+
+    def __init__(self, qp, facets: int):
+        L = qp.structure
+        N, nx, nu0 = L.N, L.nx, L.nu
+        ns = 1 if L.i_sstage.size else 0
+        nu = nu0 + ns
+        nz = nx + nu
+        if L.i_sterm is not None and nu < 1:
+            raise ConfigurationError("solver 'riccati' needs at least one input")
+        self.N, self.nx, self.nu, self.nz, self.n = N, nx, nu, nz, qp.n
+        idx = np.full((N + 1, nz), -1, dtype=np.int64)  # z index of each stage variable (-1: dummy)
+        idx[:, :nx] = L.ix
+        idx[:N, nx:nx + nu0] = L.iu
+        if ns:
+            idx[:N, nx + nu0] = L.i_sstage
+        if L.i_sterm is not None:
+            idx[N, nx] = L.i_sterm
+        self.idx = idx
+        real = idx >= 0
+        self._real = real
+        self._gather = np.where(real, idx, 0)
+        stage_of = np.full(qp.n, -1, dtype=np.int64)
+        pos_of = np.full(qp.n, -1, dtype=np.int64)
+        kk, jj = np.nonzero(real)
+        stage_of[idx[kk, jj]], pos_of[idx[kk, jj]] = kk, jj
+        Lt = L.L_terminal_t if L.i_w.size else np.zeros((0, nx))
+        self._Lt = Lt
+        self._iw = L.i_w
+        is_w = np.zeros(qp.n, bool)
+        is_w[L.i_w] = True
+
+        # ---- cost: constant Hessian blocks (P must be block diagonal in the stages, plus the w block)
+        P = sp.csr_matrix(qp.P)
+        Pd = P.toarray() if qp.n <= 3000 else None
+        H = np.zeros((N + 1, nz, nz))
+        for k in range(N + 1):
+            ii = idx[k][real[k]]
+            blk = P[ii][:, ii].toarray()
+            H[k][np.ix_(real[k], real[k])] = blk
+        H[N][~real[N], ~real[N]] = 1.0  # dummies: unit curvature, no rows, solve to 0
+        Pww = P[L.i_w][:, L.i_w].toarray() if L.i_w.size else np.zeros((0, 0))
+        H[N][:nx, :nx] += Lt.T @ Pww @ Lt
+        # every nonzero of P must lie in a stage block or the w block
+        Pc = P.tocoo()
+        ok = (stage_of[Pc.row] == stage_of[Pc.col]) & (stage_of[Pc.row] >= 0) | (is_w[Pc.row] & is_w[Pc.col])
+        if not np.all(ok | (Pc.data == 0)):
+            raise ConfigurationError("solver 'riccati': the QP's Hessian couples stages (unsupported layout)")
+        del Pd
+        self.H = H
+        self._Pww = Pww
+
+        # ---- dynamics from the equality rows: x_{j+1} - A_j x_j - B_j u_j = c_j (rows (j+1) nx + a)
+        Ae = sp.csc_matrix(qp.A)
+        Ae_c = Ae.tocoo()
+        pos = self._csc_positions(Ae)  # CSC data position of each COO entry of Ae_c
+        r, col = Ae_c.row, Ae_c.col
+        dyn = (r >= nx) & (r < (N + 1) * nx)
+        j, a = r // nx - 1, r % nx
+        sel_next = dyn & (stage_of[col] == j + 1) & (pos_of[col] == a)
+        sel_x = dyn & (stage_of[col] == j) & (pos_of[col] < nx)
+        sel_u = dyn & (stage_of[col] == j) & (pos_of[col] >= nx) & (pos_of[col] < nx + nu0)
+        known = sel_next | sel_x | sel_u | (r < nx) | (r >= (N + 1) * nx)
+        if not known.all() or not np.allclose(Ae_c.data[sel_next], 1.0) or sel_next.sum() != N * nx:
+            raise ConfigurationError("solver 'riccati': the QP's equality rows are not the horizon dynamics")
+        self._A_src, self._A_dst = pos[sel_x], (j * nx * nx + a * nx + pos_of[col])[sel_x]
+        self._B_src, self._B_dst = pos[sel_u], (j * nx * nu0 + a * nu0 + (pos_of[col] - nx))[sel_u]
+        self._A_size, self._B_size = N * nx * nx, N * nx * nu0
+        self._nx_rows = nx
+
+        # ---- inequality rows: G (per-step values), polygon rows and bounds (constant)
+        G = sp.csc_matrix(qp.G)
+        Gc = G.tocoo()
+        gpos = self._csc_positions(G)
+        G_poly, h_poly, _ = qp.cone_polytopes(facets)
+        rows_home, n_rows = self._row_homes(Gc.row, Gc.col, G.shape[0], stage_of, is_w, N)
+        # bounds: finite lb/ub of stage variables (x_0 is fixed: none there)
+        b_rows = []  # (stage, position, sign, bound)
+        for k in range(N + 1):
+            for jp in range(nz):
+                i = idx[k, jp]
+                if i < 0 or (k == 0 and jp < nx):
+                    continue
+                if np.isfinite(qp.ub[i]):
+                    b_rows.append((k, jp, 1.0, qp.ub[i]))
+                if np.isfinite(qp.lb[i]):
+                    b_rows.append((k, jp, -1.0, -qp.lb[i]))
+        poly_home = np.zeros(0, dtype=np.int64)
+        if G_poly is not None:
+            Pc_ = sp.coo_matrix(G_poly)
+            poly_home, _ = self._row_homes(Pc_.row, Pc_.col, G_poly.shape[0], stage_of, is_w, N)
+        # order all rows by stage: G rows, then polygon rows, then bounds
+        homes = np.concatenate([rows_home, poly_home, np.array([b[0] for b in b_rows], dtype=np.int64)])
+        order = np.argsort(homes, kind="stable")
+        where = np.empty_like(order)
+        where[order] = np.arange(order.size)  # final row of each (G, polygon, bound) row
+        M = order.size
+        self.M = M
+        self.m = np.bincount(homes, minlength=N + 1).astype(np.int32)
+        mG, mP = G.shape[0], 0 if G_poly is None else G_poly.shape[0]
+        self._rowG = where[:mG]
+        D_const = np.zeros((M, nz))
+        d_const = np.zeros(M)
+        # polygon rows (constant): w -> L' x_N + b_w is applied per step through the rhs (b_w is in qp.b)
+        if mP:
+            Pp = sp.csr_matrix(G_poly)
+            rowsP = where[mG:mG + mP]
+            Pdense = Pp.toarray()
+            for rr in range(mP):
+                cols = np.flatnonzero(Pdense[rr])
+                for cc in cols:
+                    v = Pdense[rr, cc]
+                    if is_w[cc]:
+                        D_const[rowsP[rr], :nx] += v * Lt[np.flatnonzero(L.i_w == cc)[0]]
+                    else:
+                        D_const[rowsP[rr], pos_of[cc]] += v
+            self._poly_rows, self._h_poly = rowsP, h_poly
+            self._poly_w = Pdense[:, L.i_w]  # rhs correction -G_w b_w per step
+        else:
+            self._poly_rows, self._h_poly, self._poly_w = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, nx))
+        for t, (k, jp, sgn, bnd) in enumerate(b_rows):
+            rr = where[mG + mP + t]
+            D_const[rr, jp] = sgn
+            d_const[rr] = bnd
+        # G entries: on the home stage (direct) or on x_{home+1} (substituted through the dynamics)
+        home_e = rows_home[Gc.row]
+        st_e = stage_of[Gc.col]
+        direct = st_e == home_e
+        sub = (st_e == home_e + 1) & (pos_of[Gc.col] < nx)
+        if not np.all(direct | sub):
+            raise ConfigurationError("solver 'riccati': an inequality row spans more than two stages")
+        self._Gd_src = gpos[direct]
+        self._Gd_dst = self._rowG[Gc.row[direct]] * nz + pos_of[Gc.col[direct]]
+        # substituted rows: unique rows, their stage, and their x_{k+1} coefficients
+        sub_rows = np.unique(Gc.row[sub])
+        self._sub_rows = self._rowG[sub_rows]
+        self._sub_stage = rows_home[sub_rows]
+        loc = np.searchsorted(sub_rows, Gc.row[sub])
+        self._Gs_src = gpos[sub]
+        self._Gs_dst = loc * nx + pos_of[Gc.col[sub]]
+        self._n_sub = sub_rows.size
+        if (self._sub_stage >= N).any():
+            raise ConfigurationError("solver 'riccati': a row on x_{N+1}")
+        self._D_const = D_const
+        self._d_const = d_const
+        self._nu0 = nu0
+        self._stage_dummy = ~real
+
+    @staticmethod
+    def _csc_positions(M: sp.csc_matrix) -> np.ndarray:
+        """For ``M.tocoo()``'s entry order, the position of each entry in ``M.data``."""
+        marked = sp.csc_matrix((np.arange(M.nnz, dtype=float), M.indices, M.indptr), shape=M.shape)
+        return marked.tocoo().data.astype(np.int64)
+
+    @staticmethod
+    def _row_homes(rows, cols, m, stage_of, is_w, N):
+        """Home stage of each row: the lowest stage of its variables (``w`` counts as stage ``N``)."""
+        st = np.where(is_w[cols], N, stage_of[cols])
+        if (st < 0).any():
+            raise ConfigurationError("solver 'riccati': a row on a variable outside the stages")
+        home = np.full(m, N + 1, dtype=np.int64)
+        np.minimum.at(home, rows, st)
+        home[home == N + 1] = N  # an empty row: anywhere (the terminal stage)
+        return home, m
+
+    def _buffers(self):
+        """Per-step arrays, allocated once (the solver reads them during the call only)."""
+        N, nx, nu, nz = self.N, self.nx, self.nu, self.nz
+        self._A = np.empty((N, nx, nx))
+        self._B = np.zeros((N, nx, nu))  # the slack columns stay 0
+        self._B0 = np.empty((N, nx, self._nu0))
+        self._g = np.empty((N + 1, nz))
+        self._D = np.empty((self.M, nz))
+        self._d = np.empty(self.M)
+        self._x0 = np.empty(nx)
+        self._c = np.empty((N, nx))
+        self._Z = np.zeros((N + 1, nz))
+        self._info = np.zeros(6)
+        self._opt = np.zeros(6)
+        self.H = np.ascontiguousarray(self.H)
+        self._C = np.zeros((self._n_sub, nx))
+        self._sub_row32 = self._sub_rows.astype(np.int32)
+        self._sub_stage32 = self._sub_stage.astype(np.int32)
+        p = lambda a: a.ctypes.data  # the buffers never move: their addresses are taken once
+        self._ptrs = tuple(p(a) for a in (self.m, self._x0, self._A, self._B, self._c)) + (
+            p(self.H), p(self._g), p(self.H[N]), p(self._g[N]), p(self._D), p(self._d), p(self._opt), self._n_sub,
+            p(self._sub_row32), p(self._sub_stage32), p(self._C), p(self._Z), p(self._info))
+        # A and B come from one gather each when the pattern holds every entry (the horizon QP's does)
+        self._A_take = self._permutation(self._A_src, self._A_dst, self._A_size)
+        self._B_take = self._permutation(self._B_src, self._B_dst, self._B_size)
+
+    @staticmethod
+    def _permutation(src, dst, size):
+        if dst.size != size or np.unique(dst).size != size:
+            return None
+        take = np.empty(size, dtype=np.int64)
+        take[dst] = src
+        return take
+
+    def stage_problem(self, qp):
+        """Write this step's stage problem into the buffers and return ``(x0, A, B, b, H, g, D, d, m)`` (views
+        of buffers reused at the next call). The rows listed in ``_sub_rows`` still hold only their stage-k
+        part: their ``x_{k+1}`` coefficients are in ``_C``, substituted by the solver (see
+        :meth:`substituted`)."""
+        if not hasattr(self, "_A"):
+            self._buffers()
+        N, nx, nu0 = self.N, self.nx, self._nu0
+        Ad, bq = qp.A_data, qp.b
+        A, B0 = self._A, self._B0
+        for out, take, src, dst in ((A, self._A_take, self._A_src, self._A_dst),
+                                    (B0, self._B_take, self._B_src, self._B_dst)):
+            flat = out.reshape(-1)
+            if take is not None:
+                np.take(Ad, take, out=flat)
+                np.negative(flat, out=flat)
+            else:
+                flat[:] = 0.0
+                flat[dst] = -Ad[src]
+        B = self._B
+        B[:, :, :nu0] = B0
+        x0, c = self._x0, self._c
+        x0[:] = bq[:nx]
+        c.reshape(-1)[:] = bq[nx:(N + 1) * nx]
+        b_w = bq[(N + 1) * nx:]
+        g = self._g
+        np.take(qp.q, self._gather, out=g)
+        g[self._stage_dummy] = 0.0
+        if self._iw.size:
+            g[N, :nx] += self._Lt.T @ (self._Pww @ b_w + qp.q[self._iw])
+        Gd = qp.G_data
+        D, d = self._D, self._d
+        np.copyto(D, self._D_const)
+        D.reshape(-1)[self._Gd_dst] = Gd[self._Gd_src]
+        np.copyto(d, self._d_const)
+        d[self._rowG] = qp.h
+        if self._poly_rows.size:
+            d[self._poly_rows] = self._h_poly - self._poly_w @ b_w
+        if self._n_sub:  # coefficients on x_{k+1}: the C solver substitutes the dynamics into these rows
+            C = self._C.reshape(-1)
+            C[self._Gs_dst] = Gd[self._Gs_src]
+        return x0, A, B, c, self.H, g, D, d, self.m
+
+    def substituted(self, qp):
+        """:meth:`stage_problem` with the dynamics substituted into the rows (the QP the C code solves), in
+        NumPy: the reference that tests check the solver's input against."""
+        x0, A, B, c, H, g, D, d, m = self.stage_problem(qp)
+        D, d = D.copy(), d.copy()
+        k, r, C = self._sub_stage, self._sub_rows, self._C
+        D[r, :self.nx] += np.einsum("ra,rab->rb", C, A[k])
+        D[r, self.nx:] += np.einsum("ra,rab->rb", C, B[k])
+        d[r] -= np.einsum("ra,ra->r", C, c[k])
+        return x0, A.copy(), B.copy(), c.copy(), H, g.copy(), D, d, m
+
+    def solve(self, qp, options: dict, z0: np.ndarray | None = None):
+        """Build this step's stage problem and solve it: ``(Z (N + 1, nz) copy, status, info (6,) copy)``."""
+        self.stage_problem(qp)
+        fn = _library(self.nx, self.nu)
+        o = self._opt
+        o[:] = (options["tol"], options["tol_gap"] / max(self.M, 1), options["max_iter"], options["reg"],
+                options["mu0"], options["t_min"])
+        if z0 is None:
+            self._Z.fill(0.0)
+        else:
+            self._Z[:] = z0
+        st = fn(self.N, self.nx, self.nu, self.nu, *self._ptrs)
+        return self._Z.copy(), int(st), self._info.copy()
+
+    def full(self, Z: np.ndarray, qp) -> np.ndarray:
+        """The sparse QP's ``z (n,)`` from the stage solution ``Z (N + 1, nz)``."""
+        z = np.empty(self.n)
+        z[self.idx[self._real]] = Z[self._real]
+        if self._iw.size:
+            N, nx = self.N, self.nx
+            z[self._iw] = self._Lt @ Z[N, :nx] + qp.b[(N + 1) * nx:]
+        return z
+
+    def stages(self, z: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`full` (a warm start ``z`` as ``(N + 1, nz)`` stage vectors)."""
+        Z = z[self._gather]
+        Z[self._stage_dummy] = 0.0
+        return Z
+
+
+class RiccatiBackend(Backend):
+    """ltvmpc's Riccati-structured interior-point solver (C, compiled on first use) for the sparse QP."""
+
+    name = "riccati"
+    path = "native"
+    persistent = True
+    warm_start = False
+    formulations = ("sparse",)
+    description = ("ltvmpc's own Riccati-structured interior point (C, compiled on first use; sparse formulation, "
+                   "ellipse as polygon)")
+
+    def __init__(self, polygon_facets: int = 16, **settings):
+        super().__init__(polygon_facets=polygon_facets, **settings)
+        unknown = sorted(set(settings) - set(_DEFAULTS))
+        if unknown:
+            raise ConfigurationError(f"unknown setting(s) {unknown} for solver 'riccati'; valid: {sorted(_DEFAULTS)}")
+        self.options = {**_DEFAULTS, **settings}
+        from ..compiled import c_compiler
+        if not c_compiler():  # a missing compiler is a configuration error, not a failed step
+            raise ConfigurationError("solver 'riccati' needs a C compiler (set CC, or install gcc); "
+                                     "choose another solver, e.g. piqp")
+        self.reset()
+
+    def reset(self) -> None:
+        self._map = None
+        self._structure = None
+
+    def _solve(self, qp, initvals):
+        if qp.structure is None or getattr(qp, "dense", False):
+            raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
+        if self._map is None or qp.structure is not self._structure:
+            self._map = StageMap(qp, self.polygon_facets)
+            self._structure = qp.structure
+            _library(self._map.nx, self._map.nu)  # compile now: a compiler error is raised, not a failed step
+        sm = self._map
+        # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
+        # took 6.3-6.8 iterations on average (up to 12) against 6 every time from z = 0
+        z0 = None
+        Z, st, info = sm.solve(qp, self.options, z0)
+        it, retries = int(info[0]), 0
+        for mu0, t_min in RETRY_STARTS:
+            if st == 0:
+                break
+            Z, st, info = sm.solve(qp, {**self.options, "mu0": mu0, "t_min": t_min}, z0)
+            it, retries = it + int(info[0]), retries + 1
+        if st != 0:
+            return QPSolution(None, f"failed ({_STATUS.get(st, st)}; primal residual {info[2]:.1e}, "
+                                    f"dual residual {info[3]:.1e}, mu {info[1]:.1e})", 0.0, iterations=it,
+                              info={"retries": retries})
+        # info[5]: the largest violation of the stage-wise rows and dynamics, an exact rewriting of the QP's
+        # rows (x_0 and w are substituted exactly), so Backend.solve takes it instead of re-checking
+        return QPSolution(sm.full(Z, qp), "optimal", 0.0, iterations=it,
+                          info={"mu": float(info[1]), "primal_residual": float(info[2]),
+                                "dual_residual": float(info[3]), "violation": float(info[5]), "retries": retries})

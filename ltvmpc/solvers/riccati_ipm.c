@@ -1,0 +1,510 @@
+/* Riccati-structured primal-dual interior-point solver for the stage-wise QP of an MPC horizon.
+ *
+ * Part of ltvmpc (ltvmpc/solvers/riccati.py compiles it with the system C compiler and calls it through
+ * ctypes). Problem, with z_k = [x_k; u_k] (nz = nx + nu) for k < N and z_N = [x_N; u_N] (nzN = nx + nt):
+ *
+ *     minimise    sum_k  1/2 z_k' H_k z_k + g_k' z_k
+ *     subject to  x_0 = x0 (fixed),  x_{k+1} = A_k x_k + B_k u_k + b_k   (k < N),
+ *                 D_k z_k <= d_k     (m_k rows per stage, k = 0..N)
+ *
+ * Rows may also be given with coefficients on x_{k+1}; the dynamics are substituted into them first.
+ *
+ * Mehrotra predictor-corrector on the KKT system; every Newton system is solved by one backward Riccati
+ * recursion (factorisation shared by predictor and corrector) and one forward pass, so the cost of an
+ * iteration is linear in N. All matrices are dense row-major; sizes are those of one stage.
+ *
+ * Returns 0 (converged), 1 (iteration limit, see info), -1 (a reduced Hessian block not positive
+ * definite), -2 (out of memory), -3 (non-finite iterate), -4 (sizes differ from the compiled NX, NU), -5 (a
+ * substituted row on a stage without dynamics).
+ * info[0..5] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, and the largest
+ * violation of the returned point (rows and dynamics, in row units).
+ * opts[0..5] = tol (residuals), tol_mu (average complementarity), max_iter, reg (added to each reduced input
+ * Hessian), mu0 and t_min (start: t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1).
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The stage sizes are compile-time constants (-DNX=.. -DNU=..; riccati.py compiles one library per size),
+ * so that the small loops over them are unrolled. The terminal stage has NU variables after x_N too. */
+#ifndef NX
+#error "compile with -DNX=<states> -DNU=<inputs per stage>"
+#endif
+#define NZ (NX + NU)
+
+/* y = M x (M r x c), or y += when acc */
+static void mv(int r, int c, const double *M, const double *x, double *y, int acc) {
+    for (int i = 0; i < r; ++i) {
+        double s = acc ? y[i] : 0.0;
+        const double *row = M + (size_t)i * c;
+        for (int j = 0; j < c; ++j) s += row[j] * x[j];
+        y[i] = s;
+    }
+}
+
+/* y (+)= M' x (M r x c, y of size c) */
+static void mtv(int r, int c, const double *M, const double *x, double *y, int acc) {
+    if (!acc) memset(y, 0, sizeof(double) * (size_t)c);
+    for (int i = 0; i < r; ++i) {
+        const double xi = x[i];
+        if (xi == 0.0) continue;
+        const double *row = M + (size_t)i * c;
+        for (int j = 0; j < c; ++j) y[j] += row[j] * xi;
+    }
+}
+
+/* in-place Cholesky of the leading n x n block (leading dimension ld) into its lower triangle; the diagonal
+ * holds the reciprocals of the factor's diagonal (the solves multiply instead of dividing) */
+static int chol(int n, double *L, int ld) {
+    for (int j = 0; j < n; ++j) {
+        double s = L[j * ld + j];
+        for (int k = 0; k < j; ++k) s -= L[j * ld + k] * L[j * ld + k];
+        if (!(s > 0.0)) return -1;
+        const double inv = 1.0 / sqrt(s);
+        L[j * ld + j] = inv;
+        for (int i = j + 1; i < n; ++i) {
+            double v = L[i * ld + j];
+            for (int k = 0; k < j; ++k) v -= L[i * ld + k] * L[j * ld + k];
+            L[i * ld + j] = v * inv;
+        }
+    }
+    return 0;
+}
+
+/* solve L L' y = v in place (L from chol) */
+static void chol_solve(int n, const double *L, int ld, double *v) {
+    for (int i = 0; i < n; ++i) {
+        double s = v[i];
+        for (int k = 0; k < i; ++k) s -= L[i * ld + k] * v[k];
+        v[i] = s * L[i * ld + i];
+    }
+    for (int i = n - 1; i >= 0; --i) {
+        double s = v[i];
+        for (int k = i + 1; k < n; ++k) s -= L[k * ld + i] * v[k];
+        v[i] = s * L[i * ld + i];
+    }
+}
+
+typedef struct {
+    int N, M, nvar;
+    const int *m;
+    int *roff;    /* row offset of stage k in the row arrays (N + 2 entries) */
+    int *doff;    /* offset of D_k in D (N + 1 entries) */
+    const double *x0, *A, *B, *b, *H, *g, *HN, *gN, *D, *d;
+    /* the rows of D: rcnt[r] = 1 a bound (column rcol[r], value rval[r NZ]), 0 dense (rval[r NZ ..]) */
+    int *rcnt, *rcol;
+    double *rval;
+    double reg;
+    /* Riccati storage */
+    double *P, *p, *K, *kf, *Lu;
+    /* scratch */
+    double *Ht, *gt, *Mw, *F, *w1, *w2;
+} Prob;
+
+static int nzk(const Prob *pr, int k) { return k < pr->N ? NZ : NZ; }
+static const double *Hk(const Prob *pr, int k) { return k < pr->N ? pr->H + (size_t)k * NZ * NZ : pr->HN; }
+static const double *gk(const Prob *pr, int k) { return k < pr->N ? pr->g + (size_t)k * NZ : pr->gN; }
+
+/* Rows are kept in one of two forms (chosen per row from D): a row with one nonzero is a bound
+ * (rcnt = 1: column rcol, value rval), any other row is dense (rcnt = 0: NZ values in rval). The dense loops
+ * have the compile-time length NZ, so they unroll and vectorise. */
+
+/* y[r] = D_r z_k for the rows of stage k (y indexed from the stage's first row) */
+static void rows_mv(const Prob *pr, int k, const double *restrict zk, double *restrict y) {
+    const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
+    for (int r = r0; r < r1; ++r) {
+        const double *val = pr->rval + (size_t)r * NZ;
+        if (pr->rcnt[r]) { y[r - r0] = val[0] * zk[pr->rcol[r]]; continue; }
+        double s = 0.0;
+        for (int j = 0; j < NZ; ++j) s += val[j] * zk[j];
+        y[r - r0] = s;
+    }
+}
+
+/* y += D_k' w for the rows of stage k (w indexed from the stage's first row) */
+static void rows_mtv(const Prob *pr, int k, const double *restrict w, double *restrict y) {
+    const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
+    for (int r = r0; r < r1; ++r) {
+        const double *val = pr->rval + (size_t)r * NZ;
+        const double wr = w[r - r0];
+        if (pr->rcnt[r]) { y[pr->rcol[r]] += val[0] * wr; continue; }
+        for (int j = 0; j < NZ; ++j) y[j] += val[j] * wr;
+    }
+}
+
+/* upper triangle of Ht += D_k' diag(w) D_k (Ht NZ x NZ) */
+static void rows_dwd(const Prob *pr, int k, const double *restrict w, double *restrict Ht) {
+    const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
+    for (int r = r0; r < r1; ++r) {
+        const double *restrict val = pr->rval + (size_t)r * NZ;
+        const double wr = w[r - r0];
+        if (pr->rcnt[r]) { const int c = pr->rcol[r]; Ht[c * NZ + c] += wr * val[0] * val[0]; continue; }
+        for (int i = 0; i < NZ; ++i) {  /* upper triangle; the caller mirrors it */
+            const double a = wr * val[i];
+            for (int j = i; j < NZ; ++j) Ht[i * NZ + j] += a * val[j];
+        }
+    }
+}
+
+/* residuals: rd (stationarity, per stage vector), re (dynamics), ri (rows); returns inf norms */
+static void residuals(const Prob *pr, const double *z, const double *pi, const double *lam, const double *t,
+                      double *rd, double *re, double *ri, double *nrm_p, double *nrm_d) {
+    const int N = pr->N, nx = NX, nu = NU;
+    double np_ = 0.0, nd = 0.0;
+    for (int k = 0; k <= N; ++k) {
+        const int n = nzk(pr, k), mk = pr->m[k];
+        const double *zk = z + (size_t)k * NZ;
+        double *r = rd + (size_t)k * NZ;
+        mv(n, n, Hk(pr, k), zk, r, 0);
+        const double *gg = gk(pr, k);
+        for (int i = 0; i < n; ++i) r[i] += gg[i];
+        rows_mtv(pr, k, lam + pr->roff[k], r);
+        if (k < N) {
+            const double *pk1 = pi + (size_t)k * nx; /* pi_{k+1} */
+            mtv(nx, nx, pr->A + (size_t)k * nx * nx, pk1, r, 1);
+            mtv(nx, nu, pr->B + (size_t)k * nx * nu, pk1, r + nx, 1);
+        }
+        if (k >= 1) for (int i = 0; i < nx; ++i) r[i] -= pi[(size_t)(k - 1) * nx + i];
+        if (k == 0) for (int i = 0; i < nx; ++i) r[i] = 0.0; /* x_0 is fixed */
+        for (int i = 0; i < n; ++i) nd = fmax(nd, fabs(r[i]));
+        /* rows */
+        double *rr = ri + pr->roff[k];
+        rows_mv(pr, k, zk, rr);
+        const double *dd = pr->d + pr->roff[k];
+        const double *tt = t + pr->roff[k];
+        for (int i = 0; i < mk; ++i) { rr[i] += tt[i] - dd[i]; np_ = fmax(np_, fabs(rr[i])); }
+        if (k < N) {
+            double *e = re + (size_t)k * nx;
+            mv(nx, nx, pr->A + (size_t)k * nx * nx, zk, e, 0);
+            mv(nx, nu, pr->B + (size_t)k * nx * nu, zk + nx, e, 1);
+            const double *zn = z + (size_t)(k + 1) * NZ;
+            for (int i = 0; i < nx; ++i) { e[i] += pr->b[(size_t)k * nx + i] - zn[i]; np_ = fmax(np_, fabs(e[i])); }
+        }
+    }
+    *nrm_p = np_;
+    *nrm_d = nd;
+}
+
+/* matrix pass: reduced Hessians Ht_k = H_k + D_k' W_k D_k and the Riccati factors (P, K, Lu) */
+static int factor(Prob *pr, const double *W) {
+    const int N = pr->N, nx = NX, nu = NU, nt = NU, nz = NZ, nzN = NZ;
+    for (int k = 0; k <= N; ++k) {
+        const int n = nzk(pr, k), mk = pr->m[k];
+        double *Ht = pr->Ht + (size_t)k * nz * nz;
+        memcpy(Ht, Hk(pr, k), sizeof(double) * (size_t)n * n);
+        rows_dwd(pr, k, W + pr->roff[k], Ht);
+        for (int i = 0; i < NZ; ++i) for (int j = 0; j < i; ++j) Ht[i * NZ + j] = Ht[j * NZ + i];
+        (void)mk;
+    }
+    /* terminal stage */
+    {
+        const double *Ht = pr->Ht + (size_t)N * nz * nz;
+        double *P = pr->P + (size_t)N * nx * nx;
+        for (int i = 0; i < nx; ++i) for (int j = 0; j < nx; ++j) P[i * nx + j] = Ht[i * nzN + j];
+        if (nt > 0) {
+            double *Lu = pr->Lu + (size_t)N * nu * nu;  /* nt <= nu (checked by the caller) */
+            double *K = pr->K + (size_t)N * nu * nx;
+            for (int i = 0; i < nt; ++i) for (int j = 0; j < nt; ++j) Lu[i * nt + j] = Ht[(nx + i) * nzN + nx + j];
+            for (int i = 0; i < nt; ++i) Lu[i * nt + i] += pr->reg;
+            if (chol(nt, Lu, nt)) return -1;
+            for (int c = 0; c < nx; ++c) {
+                double *col = pr->w1;
+                for (int i = 0; i < nt; ++i) col[i] = -Ht[(nx + i) * nzN + c];
+                chol_solve(nt, Lu, nt, col);
+                for (int i = 0; i < nt; ++i) K[i * nx + c] = col[i];
+            }
+            for (int i = 0; i < nx; ++i)
+                for (int j = 0; j < nx; ++j) {
+                    double s = 0.0;
+                    for (int l = 0; l < nt; ++l) s += Ht[i * nzN + nx + l] * K[l * nx + j];
+                    P[i * nx + j] += s;
+                }
+        }
+    }
+    for (int k = N - 1; k >= 0; --k) {
+        const double *A = pr->A + (size_t)k * nx * nx, *B = pr->B + (size_t)k * nx * nu;
+        const double *P1 = pr->P + (size_t)(k + 1) * nx * nx;
+        double *Mw = pr->Mw, *F = pr->F;
+        /* F = P1 [A B]  (nx x nz) */
+        for (int i = 0; i < nx; ++i) {
+            for (int j = 0; j < nz; ++j) {
+                double s = 0.0;
+                if (j < nx) for (int l = 0; l < nx; ++l) s += P1[i * nx + l] * A[l * nx + j];
+                else for (int l = 0; l < nx; ++l) s += P1[i * nx + l] * B[l * nu + (j - nx)];
+                F[i * nz + j] = s;
+            }
+        }
+        /* M = Ht + [A B]' F */
+        memcpy(Mw, pr->Ht + (size_t)k * nz * nz, sizeof(double) * (size_t)nz * nz);
+        for (int i = 0; i < nz; ++i)
+            for (int j = 0; j < nz; ++j) {
+                double s = 0.0;
+                for (int l = 0; l < nx; ++l) {
+                    const double ab = i < nx ? A[l * nx + i] : B[l * nu + (i - nx)];
+                    s += ab * F[l * nz + j];
+                }
+                Mw[i * nz + j] += s;
+            }
+        double *Lu = pr->Lu + (size_t)k * nu * nu;
+        double *K = pr->K + (size_t)k * nu * nx;
+        for (int i = 0; i < nu; ++i) for (int j = 0; j < nu; ++j) Lu[i * nu + j] = 0.5 * (Mw[(nx + i) * nz + nx + j] + Mw[(nx + j) * nz + nx + i]);
+        for (int i = 0; i < nu; ++i) Lu[i * nu + i] += pr->reg;
+        if (chol(nu, Lu, nu)) return -1;
+        for (int c = 0; c < nx; ++c) {
+            double *col = pr->w1;
+            for (int i = 0; i < nu; ++i) col[i] = -Mw[(nx + i) * nz + c];
+            chol_solve(nu, Lu, nu, col);
+            for (int i = 0; i < nu; ++i) K[i * nx + c] = col[i];
+        }
+        if (k >= 1) {
+            double *P = pr->P + (size_t)k * nx * nx;
+            for (int i = 0; i < nx; ++i)
+                for (int j = 0; j < nx; ++j) {
+                    double s = Mw[i * nz + j];
+                    for (int l = 0; l < nu; ++l) s += Mw[i * nz + nx + l] * K[l * nx + j];
+                    P[i * nx + j] = s;
+                }
+            for (int i = 0; i < nx; ++i)
+                for (int j = 0; j < i; ++j) {
+                    const double s = 0.5 * (P[i * nx + j] + P[j * nx + i]);
+                    P[i * nx + j] = P[j * nx + i] = s;
+                }
+        }
+    }
+    return 0;
+}
+
+/* vector pass: the Newton direction for complementarity right-hand side rc (T dlam + Lam dt = -rc) */
+static void direction(Prob *pr, const double *lam, const double *tinv, const double *rd, const double *re,
+                      const double *ri, const double *rc, double *dz, double *dpi, double *dlam, double *dt) {
+    const int N = pr->N, nx = NX, nu = NU, nt = NU, nz = NZ, nzN = NZ;
+    double *gt = pr->gt, *w2 = pr->w2;
+    for (int k = 0; k <= N; ++k) {
+        const int n = nzk(pr, k), mk = pr->m[k], o = pr->roff[k];
+        double *gg = gt + (size_t)k * nz;
+        memcpy(gg, rd + (size_t)k * nz, sizeof(double) * (size_t)n);
+        for (int i = 0; i < mk; ++i) w2[i] = (lam[o + i] * ri[o + i] - rc[o + i]) * tinv[o + i];
+        rows_mtv(pr, k, w2, gg);
+    }
+    /* backward: p_k and feed-forward kf_k */
+    {
+        double *pN = pr->p + (size_t)N * nx;
+        const double *gg = gt + (size_t)N * nz;
+        memcpy(pN, gg, sizeof(double) * nx);
+        if (nt > 0) {
+            double *kf = pr->kf + (size_t)N * nu;
+            for (int i = 0; i < nt; ++i) kf[i] = -gg[nx + i];
+            chol_solve(nt, pr->Lu + (size_t)N * nu * nu, nt, kf);
+            mtv(nt, nx, pr->K + (size_t)N * nu * nx, gg + nx, pN, 1);
+        }
+    }
+    for (int k = N - 1; k >= 0; --k) {
+        const double *A = pr->A + (size_t)k * nx * nx, *B = pr->B + (size_t)k * nx * nu;
+        const double *P1 = pr->P + (size_t)(k + 1) * nx * nx, *p1 = pr->p + (size_t)(k + 1) * nx;
+        double *Pb = pr->w1, *mm = pr->w2;
+        mv(nx, nx, P1, re + (size_t)k * nx, Pb, 0);
+        for (int i = 0; i < nx; ++i) Pb[i] += p1[i];
+        const double *gg = gt + (size_t)k * nz;
+        memcpy(mm, gg, sizeof(double) * nz);
+        mtv(nx, nx, A, Pb, mm, 1);
+        mtv(nx, nu, B, Pb, mm + nx, 1);
+        double *kf = pr->kf + (size_t)k * nu;
+        for (int i = 0; i < nu; ++i) kf[i] = -mm[nx + i];
+        chol_solve(nu, pr->Lu + (size_t)k * nu * nu, nu, kf);
+        if (k >= 1) {
+            double *pk = pr->p + (size_t)k * nx;
+            memcpy(pk, mm, sizeof(double) * nx);
+            mtv(nu, nx, pr->K + (size_t)k * nu * nx, mm + nx, pk, 1);
+        }
+    }
+    /* forward */
+    memset(dz, 0, sizeof(double) * nx);
+    for (int k = 0; k < N; ++k) {
+        double *zk = dz + (size_t)k * nz, *zn = dz + (size_t)(k + 1) * nz;
+        mv(nu, nx, pr->K + (size_t)k * nu * nx, zk, zk + nx, 0);
+        for (int i = 0; i < nu; ++i) zk[nx + i] += pr->kf[(size_t)k * nu + i];
+        mv(nx, nx, pr->A + (size_t)k * nx * nx, zk, zn, 0);
+        mv(nx, nu, pr->B + (size_t)k * nx * nu, zk + nx, zn, 1);
+        for (int i = 0; i < nx; ++i) zn[i] += re[(size_t)k * nx + i];
+        double *dp = dpi + (size_t)k * nx;
+        mv(nx, nx, pr->P + (size_t)(k + 1) * nx * nx, zn, dp, 0);
+        for (int i = 0; i < nx; ++i) dp[i] += pr->p[(size_t)(k + 1) * nx + i];
+    }
+    if (nt > 0) {
+        double *zN = dz + (size_t)N * nz;
+        mv(nt, nx, pr->K + (size_t)N * nu * nx, zN, zN + nx, 0);
+        for (int i = 0; i < nt; ++i) zN[nx + i] += pr->kf[(size_t)N * nu + i];
+    }
+    (void)nzN;
+    /* rows: dt = -ri - D dz; dlam = -(lam dt + rc) / t */
+    for (int k = 0; k <= N; ++k) {
+        const int mk = pr->m[k], o = pr->roff[k];
+        rows_mv(pr, k, dz + (size_t)k * nz, dt + o);
+        for (int i = 0; i < mk; ++i) {
+            dt[o + i] = -ri[o + i] - dt[o + i];
+            dlam[o + i] = -(lam[o + i] * dt[o + i] + rc[o + i]) * tinv[o + i];
+        }
+    }
+}
+
+static double max_step(int M, const double *v, const double *dv) {
+    double a = 1.0;
+    for (int i = 0; i < M; ++i)
+        if (dv[i] < 0.0) { const double s = -v[i] / dv[i]; if (s < a) a = s; }
+    return a;
+}
+
+int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
+                       const double *x0, const double *A, const double *B, const double *b,
+                       const double *H, const double *g, const double *HN, const double *gN,
+                       double *D, double *d, const double *opts, int n_sub, const int *sub_row,
+                       const int *sub_stage, const double *sub_coef, double *z_out, double *info) {
+    const double tol = opts[0], tol_mu = opts[1], reg = opts[3], mu0 = opts[4], t_min = opts[5];
+    const int max_iter = (int)opts[2];
+    Prob pr;
+    if (nx != NX || nu != NU || nt != NU) return -4;
+    /* rows given on stage k's variables and x_{k+1} (coefficients sub_coef, NX per row): substitute the
+     * dynamics x_{k+1} = A_k x_k + B_k u_k + b_k into them (D and d are modified in place) */
+    for (int i = 0; i < n_sub; ++i) {
+        const int r = sub_row[i], k = sub_stage[i];
+        if (k < 0 || k >= N) return -5;
+        const double *cf = sub_coef + (size_t)i * NX;
+        double *row = D + (size_t)r * NZ;
+        mtv(NX, NX, A + (size_t)k * NX * NX, cf, row, 1);
+        mtv(NX, NU, B + (size_t)k * NX * NU, cf, row + NX, 1);
+        for (int a = 0; a < NX; ++a) d[r] -= cf[a] * b[(size_t)k * NX + a];
+    }
+    memset(&pr, 0, sizeof pr);
+    pr.N = N; pr.m = m;
+    pr.x0 = x0; pr.A = A; pr.B = B; pr.b = b; pr.H = H; pr.g = g; pr.HN = HN; pr.gN = gN; pr.D = D; pr.d = d;
+    pr.reg = reg;
+    const int nz = NZ;
+    pr.nvar = (N + 1) * nz; /* the terminal stage uses the first nzN <= nz entries of its block */
+    pr.roff = (int *)malloc(sizeof(int) * (size_t)(N + 2));
+    pr.doff = (int *)malloc(sizeof(int) * (size_t)(N + 1));
+    if (!pr.roff || !pr.doff) { free(pr.roff); free(pr.doff); return -2; }
+    int M = 0, DO = 0;
+    for (int k = 0; k <= N; ++k) { pr.roff[k] = M; pr.doff[k] = DO; M += m[k]; DO += m[k] * nzk(&pr, k); }
+    pr.roff[N + 1] = M;
+    pr.M = M;
+    int mmax = 1;
+    for (int k = 0; k <= N; ++k) if (m[k] > mmax) mmax = m[k];
+    const size_t nv = (size_t)pr.nvar, npi = (size_t)N * nx, Ms = (size_t)(M > 0 ? M : 1);
+    size_t total = 0;
+    total += 4 * nv + 2 * npi + 8 * Ms;                       /* z rd dz dz_aff | pi dpi | lam t ri rc dlam dt W tmp */
+    total += 2 * npi;                                         /* re, dpi_aff */
+    total += 2 * Ms;                                          /* dlam_aff dt_aff */
+    total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
+    total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
+    total += (size_t)(N + 1) * nu * nu;                       /* Lu */
+    total += (size_t)(N + 1) * nz * nz + nv;                  /* Ht gt */
+    total += (size_t)nz * nz + (size_t)nx * nz + 2 * (size_t)(nz + mmax + nx); /* Mw F w1 w2 */
+    total += Ms * NZ;                                         /* rval */
+    double *mem = (double *)malloc(total * sizeof(double));  /* every array is written before it is read */
+    if (!mem) { free(pr.roff); free(pr.doff); return -2; }
+    double *q = mem;
+#define TAKE(ptr, cnt) do { ptr = q; q += (cnt); } while (0)
+    double *z, *rd, *dz, *dza, *pi, *dpi, *lam, *t, *ri, *rc, *dlam, *dt, *W, *tmp, *re, *dpia, *dlama, *dta;
+    TAKE(z, nv); TAKE(rd, nv); TAKE(dz, nv); TAKE(dza, nv);
+    TAKE(pi, npi); TAKE(dpi, npi);
+    TAKE(lam, Ms); TAKE(t, Ms); TAKE(ri, Ms); TAKE(rc, Ms); TAKE(dlam, Ms); TAKE(dt, Ms); TAKE(W, Ms); TAKE(tmp, Ms);
+    TAKE(re, npi); TAKE(dpia, npi); TAKE(dlama, Ms); TAKE(dta, Ms);
+    TAKE(pr.P, (size_t)(N + 1) * nx * nx); TAKE(pr.p, (size_t)(N + 1) * nx);
+    TAKE(pr.K, (size_t)(N + 1) * nu * nx); TAKE(pr.kf, (size_t)(N + 1) * nu);
+    TAKE(pr.Lu, (size_t)(N + 1) * nu * nu);
+    TAKE(pr.Ht, (size_t)(N + 1) * nz * nz); TAKE(pr.gt, nv);
+    TAKE(pr.Mw, (size_t)nz * nz); TAKE(pr.F, (size_t)nx * nz);
+    TAKE(pr.w1, (size_t)(nz + mmax + nx)); TAKE(pr.w2, (size_t)(nz + mmax + nx));
+    TAKE(pr.rval, Ms * NZ);
+#undef TAKE
+    pr.rcnt = (int *)malloc(sizeof(int) * Ms * 2);
+    if (!pr.rcnt) { free(mem); free(pr.roff); free(pr.doff); return -2; }
+    pr.rcol = pr.rcnt + Ms;
+    for (int r = 0; r < M; ++r) {  /* a row with one nonzero is a bound, any other row is kept dense */
+        const double *row = D + (size_t)r * NZ;
+        int c = 0, col = 0;
+        for (int j = 0; j < NZ; ++j) if (row[j] != 0.0) { ++c; col = j; }
+        double *val = pr.rval + (size_t)r * NZ;
+        if (c == 1) { pr.rcnt[r] = 1; pr.rcol[r] = col; val[0] = row[col]; }
+        else { pr.rcnt[r] = 0; pr.rcol[r] = 0; memcpy(val, row, sizeof(double) * NZ); }
+    }
+    /* start: the given z_out (a primal guess, x_0 replaced by x0), t = max(d - D z, t_min), lam = mu0 / t */
+    memcpy(z, z_out, sizeof(double) * nv);
+    memcpy(z, x0, sizeof(double) * nx);
+    memset(pi, 0, sizeof(double) * npi);
+    for (int k = 0; k <= N; ++k) {
+        const int mk = m[k], o = pr.roff[k];
+        rows_mv(&pr, k, z + (size_t)k * nz, tmp + o);
+        for (int i = 0; i < mk; ++i) {
+            const double s = d[o + i] - tmp[o + i];
+            t[o + i] = s > t_min ? s : t_min;
+            lam[o + i] = mu0 > 0.0 ? mu0 / t[o + i] : 1.0;
+        }
+    }
+    int status = 1, it = 0;
+    double mu = 0.0, rp = 0.0, rdn = 0.0;
+    /* The residuals of the linear KKT rows (stationarity, dynamics, rows) shrink by exactly (1 - a) along a
+     * Newton step of length a, so they are computed afresh only at the start, every RECOMPUTE iterations
+     * against rounding drift, and to confirm convergence; in between they are scaled. */
+    enum { RECOMPUTE = 4 };
+    int fresh_at = -1;
+    for (it = 0; it <= max_iter; ++it) {
+        if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
+            residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
+            fresh_at = it;
+        }
+        mu = 0.0;
+        for (int i = 0; i < M; ++i) mu += t[i] * lam[i];
+        mu = M > 0 ? mu / M : 0.0;
+        if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
+        if (rp <= tol && rdn <= tol && mu <= tol_mu) {
+            if (fresh_at != it) {  /* confirm on the true residuals */
+                residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
+                fresh_at = it;
+            }
+            if (rp <= tol && rdn <= tol) { status = 0; break; }
+        }
+        if (it == max_iter) break;
+        for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; }
+        if (factor(&pr, W)) { status = -1; break; }
+        /* predictor (affine scaling) */
+        for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i];
+        direction(&pr, lam, tmp, rd, re, ri, rc, dza, dpia, dlama, dta);
+        double a_aff = fmin(max_step(M, t, dta), max_step(M, lam, dlama));
+        double mu_aff = 0.0;
+        for (int i = 0; i < M; ++i) mu_aff += (t[i] + a_aff * dta[i]) * (lam[i] + a_aff * dlama[i]);
+        mu_aff = M > 0 ? mu_aff / M : 0.0;
+        const double ratio = mu > 0.0 ? mu_aff / mu : 0.0;
+        const double sigma = ratio * ratio * ratio;
+        /* corrector */
+        for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i] + dta[i] * dlama[i] - sigma * mu;
+        direction(&pr, lam, tmp, rd, re, ri, rc, dz, dpi, dlam, dt);
+        double a = fmin(max_step(M, t, dt), max_step(M, lam, dlam));
+        a = fmin(1.0, 0.995 * a);
+        for (size_t i = 0; i < nv; ++i) z[i] += a * dz[i];
+        for (size_t i = 0; i < npi; ++i) pi[i] += a * dpi[i];
+        for (int i = 0; i < M; ++i) { t[i] += a * dt[i]; lam[i] += a * dlam[i]; }
+        const double shrink = 1.0 - a;
+        for (size_t i = 0; i < nv; ++i) rd[i] *= shrink;
+        for (size_t i = 0; i < npi; ++i) re[i] *= shrink;
+        for (int i = 0; i < M; ++i) ri[i] *= shrink;
+        rp *= shrink;
+        rdn *= shrink;
+    }
+    /* largest violation of the returned z: rows D z <= d and the dynamics */
+    double viol = 0.0;
+    for (int k = 0; k <= N; ++k) {
+        const int o = pr.roff[k];
+        rows_mv(&pr, k, z + (size_t)k * nz, tmp + o);
+        for (int i = 0; i < m[k]; ++i) viol = fmax(viol, tmp[o + i] - d[o + i]);
+        if (k < N) {
+            mv(NX, NX, A + (size_t)k * NX * NX, z + (size_t)k * nz, pr.w1, 0);
+            mv(NX, NU, B + (size_t)k * NX * NU, z + (size_t)k * nz + NX, pr.w1, 1);
+            for (int i = 0; i < NX; ++i) viol = fmax(viol, fabs(pr.w1[i] + b[(size_t)k * NX + i] - z[(size_t)(k + 1) * nz + i]));
+        }
+    }
+    memcpy(z_out, z, sizeof(double) * nv);
+    info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol;
+    free(mem); free(pr.roff); free(pr.doff); free(pr.rcnt);
+    return status;
+}

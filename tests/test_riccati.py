@@ -1,0 +1,143 @@
+"""The ``riccati`` backend (ltvmpc's Riccati-structured interior point, C): its stage-wise rewriting of the
+horizon QP checked row by row against the QP, its solutions against PIQP and Clarabel on the same QPs, and
+its behaviour on bad input and failed solves."""
+
+import numpy as np
+import pytest
+
+from conftest import CASE1_Q, CASE1_R, step_qp
+from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+from ltvmpc.exceptions import ConfigurationError
+from ltvmpc.solvers.riccati import RiccatiBackend, StageMap, riccati_solve
+
+pytestmark = pytest.mark.skipif(__import__("ltvmpc.compiled", fromlist=["c_compiler"]).c_compiler() is None,
+                                reason="the riccati backend needs a C compiler")
+
+
+def qps(horizon=7):
+    """First step (ellipse unreachable, slacks active), a transient step, and one near the equilibrium."""
+    ctrl = LTVMPC(UAMPipeModel(), horizon, Q=CASE1_Q, R=CASE1_R, solver="piqp")
+    D = np.full((horizon, 1), 2.86)
+    out = []
+    for x, warm in (([np.deg2rad(25), 0.0], 0), ([np.deg2rad(12), -0.5], 3), ([np.deg2rad(0.5), 0.01], 3)):
+        ctrl.reset()
+        out.append(step_qp(ctrl, x, D, warm_steps=warm))
+    return ctrl, out
+
+
+def dynamics_consistent_point(ctrl, qp, rng):
+    """A random ``z`` that satisfies the QP's equality rows (x_0, dynamics, w) but not its inequalities."""
+    L = ctrl.qp
+    z = rng.normal(size=qp.n) * 2.0
+    A = qp.A.toarray()
+    dep = np.concatenate([L.ix.ravel(), L.i_w])
+    ind = np.setdiff1d(np.arange(qp.n), dep)
+    z[dep] = np.linalg.solve(A[:, dep], qp.b - A[:, ind] @ z[ind])
+    return z
+
+
+@pytest.mark.parametrize("horizon", [7, 25])
+def test_stage_rows_are_the_qp_rows(horizon):
+    """At points on the dynamics, the stage-wise rows take exactly the values of the QP's rows (inequality
+    rows with the 16-gon, finite bounds except on the fixed x_0): the rewriting loses and adds nothing."""
+    ctrl, problems = qps(horizon)
+    rng = np.random.default_rng(3)
+    for qp in problems:
+        sm = StageMap(qp, 16)
+        x0, A, B, c, H, g, D, d, m = sm.substituted(qp)
+        G, h, _ = qp.linear_part(16)
+        for _ in range(3):
+            z = dynamics_consistent_point(ctrl, qp, rng)
+            Z = sm.stages(z)
+            stage_vals = np.sort(np.einsum("ri,ri->r", D, np.repeat(Z, m, axis=0)) - d)
+            fixed = ctrl.qp.ix[0]
+            free = np.setdiff1d(np.arange(qp.n), fixed)
+            ub, lb = qp.ub[free], qp.lb[free]
+            qp_vals = np.concatenate([G @ z - h, (z[free] - ub)[np.isfinite(ub)], (lb - z[free])[np.isfinite(lb)]])
+            np.testing.assert_allclose(stage_vals, np.sort(qp_vals), atol=1e-9, rtol=1e-12)
+            np.testing.assert_array_equal(sm.full(Z, qp)[ctrl.qp.ix[1:]], z[ctrl.qp.ix[1:]])
+
+
+def test_stage_cost_matches_the_qp_objective_up_to_a_constant():
+    """The stage-wise cost differs from the QP's objective by a constant on the dynamics (x_0 and w fixed)."""
+    ctrl, problems = qps()
+    rng = np.random.default_rng(4)
+    for qp in problems:
+        sm = StageMap(qp, 16)
+        _, _, _, _, H, g, _, _, _ = sm.substituted(qp)
+        diffs = []
+        for _ in range(4):
+            z = dynamics_consistent_point(ctrl, qp, rng)
+            Z = sm.stages(z)
+            stage = sum(0.5 * Z[k] @ H[k] @ Z[k] + g[k] @ Z[k] for k in range(Z.shape[0]))
+            diffs.append(qp.objective(z) - stage)
+        # x_0 terms and constants only: the same difference at every point
+        assert np.ptp(diffs) <= 1e-8 * max(1.0, np.abs(diffs).max())
+
+
+@pytest.mark.parametrize("horizon", [7, 25, 100])
+def test_riccati_matches_proxqp_and_clarabel_on_the_same_qps(horizon):
+    """(PIQP is not the reference here: on the first-step QP its last input is 1e-5 off the others, which
+    agree to 1e-7, with a higher objective.)"""
+    ctrl, problems = qps(horizon)
+    rb = get_backend("riccati")
+    for qp in problems + problems[::-1]:  # one backend instance across the sequence
+        a = rb.solve(qp)
+        b = get_backend("qpsolvers:proxqp").solve(qp)
+        c = get_backend("qpsolvers:clarabel").solve(qp)
+        assert a.ok and b.ok and c.ok, (a.status, b.status, c.status)
+        np.testing.assert_allclose(a.z, b.z, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], c.z[ctrl.qp.iu[0]], atol=1e-6, rtol=0)
+        assert abs(qp.objective(a.z) - qp.objective(b.z)) <= 1e-7 * max(1.0, abs(qp.objective(b.z)))
+
+
+def test_reported_violation_is_the_generic_check():
+    from ltvmpc.solvers.base import Backend
+    ctrl, problems = qps()
+    rb = get_backend("riccati")
+    for qp in problems:
+        sol = rb.solve(qp)
+        assert sol.ok
+        assert abs(sol.info["violation"] - Backend.violation(rb, qp, sol.z)) <= 1e-9
+
+
+def test_c_solver_takes_the_numpy_substituted_problem():
+    """The buffers with the substitution left to C, and the NumPy-substituted problem, give one answer."""
+    ctrl, problems = qps(25)
+    rb = get_backend("riccati")
+    for qp in problems:
+        sol = rb.solve(qp)
+        Z, st, info = riccati_solve(*rb._map.substituted(qp))
+        assert st == 0
+        np.testing.assert_allclose(rb._map.full(Z, qp), sol.z, atol=1e-12, rtol=0)
+
+
+def test_closed_loop_matches_piqp():
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    sc = uam_scenario(2, duration=1.0)
+    a = run_uam(uam_controller(2, solver="riccati"), sc)
+    b = run_uam(uam_controller(2, solver="piqp"), sc)
+    assert a.summary()["solver_failures"] == 0
+    np.testing.assert_allclose(a.u, b.u, atol=1e-5)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-7)
+
+
+def test_failed_solve_is_reported_not_raised_and_retried():
+    ctrl, problems = qps()
+    sol = RiccatiBackend(max_iter=2).solve(problems[0])
+    assert not sol.ok and "iteration limit" in sol.status
+    assert sol.info["retries"] == 2  # both retry starts were tried
+
+
+def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
+    with pytest.raises(ConfigurationError, match="unknown setting.*valid"):
+        RiccatiBackend(tolerance=1e-3)
+    with pytest.raises(ConfigurationError, match="riccati.*'sparse'.*condensed"):
+        LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="riccati", formulation="condensed")
+    import ltvmpc.compiled
+    monkeypatch.setattr(ltvmpc.compiled, "c_compiler", lambda: None)
+    with pytest.raises(ConfigurationError, match="C compiler"):
+        RiccatiBackend()
+    from ltvmpc.solvers import backend_infos
+    info = {b.name: b for b in backend_infos()}["riccati"]
+    assert "unavailable here" in info.description  # still listed by `ltvmpc solvers`, with the reason

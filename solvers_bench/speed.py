@@ -2,9 +2,9 @@
 
 All numbers come from one run on this machine, measured side by side:
 
-* every backend (the dense solvers also on the condensed formulation, keys ``<solver>+condensed``; osqp and
-  condensed daqp also with the C-compiled per-step evaluation when a C compiler exists, keys ``...+jit``, and
-  with the NumPy evaluation, keys ``...+numpy``) and
+* every backend (the dense solvers also on the condensed formulation, keys ``<solver>+condensed``; osqp,
+  riccati and condensed daqp also with the C-compiled per-step evaluation when a C compiler exists, keys
+  ``...+jit``, and with the NumPy evaluation, keys ``...+numpy``; riccati only with a C compiler) and
   the NMPC reference (IPOPT) replay the same recorded case-2 states (N = 7) in the same order,
   *interleaved* in blocks of ``block`` (25) states (for each block every controller steps through it in
   turn, each with its own warm starts over all the states), so that slow periods of a shared machine affect
@@ -41,11 +41,11 @@ from ltvmpc.simulation import uam_controller, uam_nmpc
 from .replay import record, replay, replay_interleaved
 from .system import machine_info, versions
 
-PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel")
+PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel", "riccati")
 CONDENSED = ("daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
 #: (backend, formulation) pairs also run with ``evaluation="jit"`` when a C compiler is available, and with
 #: ``evaluation="numpy"`` (the per-step QP built by NumPy instead of the compiled function) for comparison
-JIT = (("osqp", "sparse"), ("daqp", "condensed"))
+JIT = (("osqp", "sparse"), ("daqp", "condensed"), ("riccati", "sparse"))
 JIT_SUFFIX = "+jit"
 NUMPY_SUFFIX = "+numpy"
 HORIZONS = (7, 25, 100, 400)
@@ -82,6 +82,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     from tqdm import tqdm
     names = list(backends) if backends else [b for b in available_backends()
                                              if b in PERSISTENT or b == "daqp" or b.startswith("qpsolvers:")]
+    if not jit_available():  # the riccati backend is C compiled on first use
+        names = [b for b in names if b != "riccati"]
     trace = record(case=2, solver="piqp")
     pairs = [(b, f) for b, f in JIT if b in names]
     jit = pairs if jit_available() else []

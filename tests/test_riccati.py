@@ -129,6 +129,17 @@ def test_failed_solve_is_reported_not_raised_and_retried():
     assert sol.info["retries"] == 2  # both retry starts were tried
 
 
+def test_solve_stopped_short_is_returned_as_inaccurate_when_close():
+    """With a primal tolerance below rounding the solver cannot stop converged; its point, within the reduced
+    tolerances, comes back as optimal_inaccurate (still checked against the rows) and matches ProxQP."""
+    ctrl, problems = qps()
+    for qp in problems:
+        sol = RiccatiBackend(tol=1e-16, max_iter=30).solve(qp)
+        assert sol.status == "optimal_inaccurate" and sol.ok
+        assert sol.info["retries"] == 0  # close enough: no other start tried
+        np.testing.assert_allclose(sol.z, get_backend("qpsolvers:proxqp").solve(qp).z, atol=1e-6, rtol=0)
+
+
 def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
     with pytest.raises(ConfigurationError, match="unknown setting.*valid"):
         RiccatiBackend(tolerance=1e-3)

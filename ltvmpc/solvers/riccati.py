@@ -42,6 +42,9 @@ _DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 
 #: 60 iterations). On 250 QPs recorded from cases 1 and 2 at N = 7, 25 and 100 the default start converged
 #: every time (6.7 iterations on average, at most 7), and so did each of these alone (9.6 and 7.6 on average).
 RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
+#: Reduced tolerances (primal residual, dual residual relative to the gradient scale, complementarity gap)
+#: under which a solve that stopped short is returned as ``"optimal_inaccurate"``.
+INACCURATE_TOL = 1e-6
 _STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2: "out of memory",
            -3: "non-finite iterate",
            -4: "library compiled for other sizes"}
@@ -69,8 +72,9 @@ def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
     Shapes (``N`` stages, ``nz = nx + nu``; the terminal stage ``N`` has ``nz`` variables too, the first
     ``nx`` being ``x_N``): ``x0 (nx,)``, ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``b (N, nx)``, ``H (N + 1, nz,
     nz)``, ``g (N + 1, nz)``, ``D (M, nz)`` and ``d (M,)`` the rows ``D_k z_k <= d_k`` stacked by stage,
-    ``m (N + 1,)`` the row count per stage. Returns ``(Z (N + 1, nz), status, info (6,))``; ``status`` 0 is
-    converged (``info = iterations, mu, primal residual, dual residual, status, largest violation``).
+    ``m (N + 1,)`` the row count per stage. Returns ``(Z (N + 1, nz), status, info (8,))``; ``status`` 0 is
+    converged (``info = iterations, mu, primal residual, dual residual, status, largest violation, gradient
+    scale, 0``).
     """
     N, nx, nu = A.shape[0], A.shape[1], B.shape[2]
     fn = _library(nx, nu)
@@ -82,7 +86,7 @@ def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
     opt = np.array([o["tol"], o["tol_gap"] / max(D.shape[0], 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"]],
                    float)
     Z = np.zeros((N + 1, nz)) if z0 is None else np.array(z0, float).reshape(N + 1, nz)
-    info = np.zeros(6)
+    info = np.zeros(8)
     p = lambda a: a.ctypes.data
     D, d = D.copy(), d.copy()  # (the solver may modify them in place)
     st = fn(N, nx, nu, nu, p(m), p(x0), p(A), p(B), p(b), p(H[:N]), p(g[:N]), p(H[N]), p(g[N]), p(D), p(d), p(opt),
@@ -277,7 +281,7 @@ class StageMap:
         self._x0 = np.empty(nx)
         self._c = np.empty((N, nx))
         self._Z = np.zeros((N + 1, nz))
-        self._info = np.zeros(6)
+        self._info = np.zeros(8)
         self._opt = np.zeros(6)
         self.H = np.ascontiguousarray(self.H)
         self._C = np.zeros((self._n_sub, nx))
@@ -354,7 +358,7 @@ class StageMap:
         return x0, A.copy(), B.copy(), c.copy(), H, g.copy(), D, d, m
 
     def solve(self, qp, options: dict, z0: np.ndarray | None = None):
-        """Build this step's stage problem and solve it: ``(Z (N + 1, nz) copy, status, info (6,) copy)``."""
+        """Build this step's stage problem and solve it: ``(Z (N + 1, nz) copy, status, info (8,) copy)``."""
         self.stage_problem(qp)
         fn = _library(self.nx, self.nu)
         o = self._opt
@@ -423,17 +427,24 @@ class RiccatiBackend(Backend):
         z0 = None
         Z, st, info = sm.solve(qp, self.options, z0)
         it, retries = int(info[0]), 0
+        # a solve that stopped short (e.g. the barrier weights grew too large for the factorisation just before
+        # the last digits of the dual residual) is returned as "optimal_inaccurate" when it meets reduced
+        # tolerances, like other solvers' inaccurate answers (Backend.solve still checks its rows); otherwise
+        # the other starting points are tried
+        close = lambda info: (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL
+                              and info[3] <= INACCURATE_TOL * info[6] and info[1] * sm.M <= INACCURATE_TOL)
         for mu0, t_min in RETRY_STARTS:
-            if st == 0:
+            if st == 0 or close(info):
                 break
             Z, st, info = sm.solve(qp, {**self.options, "mu0": mu0, "t_min": t_min}, z0)
             it, retries = it + int(info[0]), retries + 1
-        if st != 0:
+        status = "optimal" if st == 0 else "optimal_inaccurate"
+        if st != 0 and not close(info):
             return QPSolution(None, f"failed ({_STATUS.get(st, st)}; primal residual {info[2]:.1e}, "
                                     f"dual residual {info[3]:.1e}, mu {info[1]:.1e})", 0.0, iterations=it,
                               info={"retries": retries})
         # info[5]: the largest violation of the stage-wise rows and dynamics, an exact rewriting of the QP's
         # rows (x_0 and w are substituted exactly), so Backend.solve takes it instead of re-checking
-        return QPSolution(sm.full(Z, qp), "optimal", 0.0, iterations=it,
+        return QPSolution(sm.full(Z, qp), status, 0.0, iterations=it,
                           info={"mu": float(info[1]), "primal_residual": float(info[2]),
                                 "dual_residual": float(info[3]), "violation": float(info[5]), "retries": retries})

@@ -16,9 +16,9 @@
  * Returns 0 (converged), 1 (iteration limit, see info), -1 (a reduced Hessian block not positive
  * definite), -2 (out of memory), -3 (non-finite iterate), -4 (sizes differ from the compiled NX, NU), -5 (a
  * substituted row on a stage without dynamics).
- * info[0..5] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, and the largest
- * violation of the returned point (rows and dynamics, in row units).
- * opts[0..5] = tol (residuals), tol_mu (average complementarity), max_iter, reg (added to each reduced input
+ * info[0..6] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
+ * violation of the returned point (rows and dynamics, in row units), and the gradient scale max(1, |g|).
+ * opts[0..5] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average complementarity), max_iter, reg (added to each reduced input
  * Hessian), mu0 and t_min (start: t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1).
  */
 #include <math.h>
@@ -441,6 +441,11 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             lam[o + i] = mu0 > 0.0 ? mu0 / t[o + i] : 1.0;
         }
     }
+    /* the dual residual is measured against the size of the cost gradient (absolute tol for |g| <= 1) */
+    double gmax = 1.0;
+    for (size_t i = 0; i < (size_t)N * NZ; ++i) gmax = fmax(gmax, fabs(g[i]));
+    for (int i = 0; i < NZ; ++i) gmax = fmax(gmax, fabs(gN[i]));
+    const double tol_d = tol * gmax;
     int status = 1, it = 0;
     double mu = 0.0, rp = 0.0, rdn = 0.0;
     /* The residuals of the linear KKT rows (stationarity, dynamics, rows) shrink by exactly (1 - a) along a
@@ -457,12 +462,12 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         for (int i = 0; i < M; ++i) mu += t[i] * lam[i];
         mu = M > 0 ? mu / M : 0.0;
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
-        if (rp <= tol && rdn <= tol && mu <= tol_mu) {
+        if (rp <= tol && rdn <= tol_d && mu <= tol_mu) {
             if (fresh_at != it) {  /* confirm on the true residuals */
                 residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
                 fresh_at = it;
             }
-            if (rp <= tol && rdn <= tol) { status = 0; break; }
+            if (rp <= tol && rdn <= tol_d) { status = 0; break; }
         }
         if (it == max_iter) break;
         for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; }
@@ -491,6 +496,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         rp *= shrink;
         rdn *= shrink;
     }
+    if (status != 0 && status != -3 && fresh_at != it)  /* report the true residuals of the returned point */
+        residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
     /* largest violation of the returned z: rows D z <= d and the dynamics */
     double viol = 0.0;
     for (int k = 0; k <= N; ++k) {
@@ -504,7 +511,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         }
     }
     memcpy(z_out, z, sizeof(double) * nv);
-    info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol;
+    info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol; info[6] = gmax;
     free(mem); free(pr.roff); free(pr.doff); free(pr.rcnt);
     return status;
 }

@@ -381,6 +381,11 @@ class LTVMPC(ControllerBase):
         u0 = self._checked_input(x, U[0], D[0], rows)
         if u0 is None:
             return None
-        obj = sol.info["objective"] if "objective" in sol.info else qp.objective(sol.z)
+        if "objective" in sol.info:
+            obj = sol.info["objective"]
+        elif qp.structure is self.qp:  # the horizon QP's own P (dense when small): the same value, faster
+            obj = self.qp.objective(sol.z, q=qp.q)
+        else:
+            obj = qp.objective(sol.z)
         return Plan(u=u0, X=X, U=U, status=sol.status, slack_max=float(S.max(initial=0.0)),
                     objective=obj, iterations=it)

@@ -285,11 +285,13 @@ class HorizonQP:
             q[self.iu.ravel()] = (-2.0 * U_ref @ self.R).reshape(-1)
         return q
 
-    def objective(self, z: np.ndarray, U_ref=None) -> float:
-        """Objective ``1/2 z'Pz + q'z`` of the sparse QP at ``z`` (whichever formulation solved it)."""
+    def objective(self, z: np.ndarray, U_ref=None, q=None) -> float:
+        """Objective ``1/2 z'Pz + q'z`` of the sparse QP at ``z`` (whichever formulation solved it); ``q (n,)``
+        the QP's linear cost if already built, else it is built for ``U_ref``."""
         if self._P_dense is None:
             self._P_dense = self.P.toarray() if self.n <= 200 else self.P  # dense products are faster when small
-        q = self._q_const if U_ref is None else self.cost_vector(U_ref)
+        if q is None:
+            q = self._q_const if U_ref is None else self.cost_vector(U_ref)
         return float(0.5 * z @ (self._P_dense @ z) + q @ z)
 
     def unpack(self, z: np.ndarray):

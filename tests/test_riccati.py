@@ -152,3 +152,18 @@ def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
     from ltvmpc.solvers import backend_infos
     info = {b.name: b for b in backend_infos()}["riccati"]
     assert "unavailable here" in info.description  # still listed by `ltvmpc solvers`, with the reason
+
+
+@pytest.mark.parametrize("solver", ["riccati", "piqp"])
+def test_plan_objective_is_the_qp_objective(solver):
+    """The plan's objective (computed with the horizon QP's own dense P) equals the solved QP's objective."""
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver=solver)
+    D = np.full((7, 1), 2.86)
+    x = np.array([np.deg2rad(12), -0.5])
+    u_ref = np.tile([0.5, 0.0, 0.0], (7, 1))
+    qp = step_qp(ctrl, x, D)  # the QP of the first step from x (nothing solved yet)
+    qp.q = ctrl.qp.cost_vector(u_ref)
+    plan = ctrl.step(x, D, u_ref=u_ref)
+    sol = get_backend(solver).solve(qp)
+    assert np.isclose(plan.objective, qp.objective(sol.z), rtol=1e-8, atol=1e-10)
+    assert np.isclose(ctrl.qp.objective(sol.z, q=qp.q), qp.objective(sol.z), rtol=1e-12, atol=1e-14)

@@ -10,8 +10,9 @@ All numbers come from one run on this machine, measured side by side:
   turn, each with its own warm starts over all the states), so that slow periods of a shared machine affect
   all of them alike while each runs with its own data in cache; the first ``warmup`` steps are excluded;
 * the horizon scaling replays the first ``scaling_steps`` states with N in {7, 25, 100, 400} for every
-  persistent sparse backend (a larger N is not run when the previous median step, extrapolated as N^1.5,
-  would exceed 50 ms: ``null`` in the JSON); ``scaling_slope`` is the least-squares slope of log(median step time) vs log(N)
+  persistent sparse backend, at each N all of them interleaved in blocks of ``min(block, scaling_steps / 4)``
+  states (a larger N is not run for a backend when its previous median step, extrapolated as N^1.5, would
+  exceed 50 ms: ``null`` in the JSON); ``scaling_slope`` is the least-squares slope of log(median step time) vs log(N)
   over N = 25..400 for the backend fastest at N = 400;
 * the condensed formulation (states eliminated, dense QP) with daqp, quadprog and ProxQP dense at
   N in {7, 25, 100} on the same states; ``sparse_overtakes_condensed_at_N`` is the smallest N where the
@@ -23,7 +24,8 @@ linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
-``condensed_best``, ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``machine``, ``versions``.
+``condensed_best``, ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``targets`` (the speed
+issue's targets: ``{key: {description, value, target, met}}``), ``machine``, ``versions``.
 """
 
 from __future__ import annotations
@@ -120,20 +122,23 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     out["best_backend"] = best
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
-    scaling = {}
-    for name in [p for p in PERSISTENT if p in names]:
-        scaling[name] = {}
-        for N in horizons:
-            bar.set_postfix_str(f"{name} N={N}")
-            prev = [(int(k), v) for k, v in scaling[name].items()]
+    scaling = {name: {} for name in PERSISTENT if name in names}
+    for N in horizons:  # at each N, every backend still within budget replays the same states, interleaved
+        bar.set_postfix_str(f"sparse backends N={N}")
+        run = []
+        for name, done in scaling.items():
+            prev = [(int(k), v) for k, v in done.items()]
             predicted = None if not prev or prev[-1][1] is None else prev[-1][1] * (N / prev[-1][0]) ** 1.5
             if prev and (prev[-1][1] is None or predicted > budget_us):
-                scaling[name][str(N)] = None  # predicted over the per-step budget: not run
+                done[str(N)] = None  # predicted over the per-step budget: not run
             else:
-                total, _, fails = replay(uam_controller(2, solver=name, horizon=N), trace, scaling_steps)
-                scaling[name][str(N)] = float(np.median(1e6 * total[warmup:]))
-            bar.update()
-    bar.close()
+                run.append(name)
+        if run:
+            timed = replay_interleaved({name: uam_controller(2, solver=name, horizon=N) for name in run}, trace,
+                                       scaling_steps, block=max(1, min(block, scaling_steps // 4)))
+            for name in run:
+                scaling[name][str(N)] = float(np.median(1e6 * timed[name][0][warmup:]))
+        bar.update(len(scaling))
     complete = {n: v for n, v in scaling.items() if all(t is not None for t in v.values())}
     sparse_best = min(complete, key=lambda n: complete[n][str(horizons[-1])]) if complete else None
     out["horizon_scaling_backend"] = sparse_best
@@ -166,8 +171,39 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         out["sparse_overtakes_condensed_at_N"] = min(over) if over else None
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
+    out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
+    return out
+
+
+#: The speed issue's targets: (key, description, value from the result, comparison, bound).
+TARGETS = (
+    ("step_median_us", "N = 7 best step median (us)", lambda r: r["backends"][r["best_backend"]]["step_time_median_us"],
+     "<=", 100.0),
+    ("speed_ratio_vs_nmpc", "speed ratio vs NMPC", lambda r: r["speed_ratio_vs_nmpc"], ">=", 20.0),
+    ("overhead_ratio", "overhead ratio (step / solve)", lambda r: r["overhead_ratio"], "<=", 2.0),
+    ("scaling_slope", "scaling slope, N = 25..400", lambda r: r.get("scaling_slope"), "<=", 1.1),
+    ("N100_step_ms", "N = 100 step (ms), horizon-scaling backend",
+     lambda r: None if r.get("horizon_scaling", {}).get("100") is None else r["horizon_scaling"]["100"] / 1000.0,
+     "<=", 1.5),
+    ("peak_rss_mb_N400", "peak RSS, 10 s case-2 run at N = 400 (MB)", lambda r: r.get("peak_rss_mb_N400"), "<", 300.0),
+)
+
+
+def targets(res: dict) -> dict:
+    """``{key: {description, value, target, met}}`` for the speed issue's targets (``met`` None when the value
+    was not measured in this run)."""
+    out = {}
+    ops = {"<=": lambda a, b: a <= b, ">=": lambda a, b: a >= b, "<": lambda a, b: a < b}
+    for key, desc, get, op, bound in TARGETS:
+        try:
+            v = get(res)
+        except KeyError:
+            v = None
+        v = None if v is None or not np.isfinite(v) else float(v)
+        out[key] = {"description": desc, "value": v, "target": f"{op} {bound:g}",
+                    "met": None if v is None else bool(ops[op](v, bound))}
     return out
 
 
@@ -195,6 +231,12 @@ def speed_markdown(res: dict) -> str:
               f"{res.get('scaling_slope', float('nan')):.2f}; sparse overtakes condensed at N = "
               f"{res.get('sparse_overtakes_condensed_at_N')}"
               + (f"; peak RSS at N = 400: {res['peak_rss_mb_N400']:.0f} MB." if "peak_rss_mb_N400" in res else ".")]
+    if "targets" in res:
+        lines += ["", "| target | this run | bound | met |", "|---|---|---|---|"]
+        for t in res["targets"].values():
+            v = "-" if t["value"] is None else f"{t['value']:.3g}"
+            met = "not measured" if t["met"] is None else ("yes" if t["met"] else "**no**")
+            lines.append(f"| {t['description']} | {v} | {t['target']} | {met} |")
     return "\n".join(lines) + "\n"
 
 

@@ -163,3 +163,21 @@ def test_speed_markdown_lists_every_backend_and_the_horizon_table():
     assert lines[2].startswith("| `daqp+condensed` | 150 ")  # sorted by step time
     assert "| `osqp` | 0.20 | 0.90 | - | - |" in md and "| `daqp` (condensed) | 0.15 | 1.20 | 50.00 |  |" in md
     assert "**20.0**" in md
+
+
+def test_speed_targets_are_judged_from_the_result():
+    from solvers_bench.speed import speed_markdown, targets
+    row = {"step_time_median_us": 150.0, "step_time_p99_us": 400.0, "solve_time_median_us": 100.0, "failures": 0}
+    res = {"backends": {"riccati": row}, "best_backend": "riccati", "speed_ratio_vs_nmpc": 25.0,
+           "overhead_ratio": 1.5, "scaling_slope": 0.9, "horizon_scaling": {"100": 1200.0, "400": None},
+           "nmpc_step_time_median_us": 3750.0}
+    t = targets(res)
+    assert t["step_median_us"] == {"description": "N = 7 best step median (us)", "value": 150.0,
+                                   "target": "<= 100", "met": False}
+    assert t["speed_ratio_vs_nmpc"]["met"] and t["overhead_ratio"]["met"] and t["scaling_slope"]["met"]
+    assert t["N100_step_ms"]["value"] == 1.2 and t["N100_step_ms"]["met"]
+    assert t["peak_rss_mb_N400"]["met"] is None  # not measured in this run
+    res["targets"] = t
+    md = speed_markdown({**res, "horizon_scaling_all": {}, "condensed": {}})
+    assert "| N = 7 best step median (us) | 150 | <= 100 | **no** |" in md
+    assert "not measured" in md

@@ -98,7 +98,7 @@ typedef struct {
     /* Riccati storage */
     double *P, *p, *K, *kf, *Lu;
     /* scratch */
-    double *Ht, *gt, *Mw, *F, *w1, *w2;
+    double *Mw, *F, *w1, *w2;
 } Prob;
 
 static int nzk(const Prob *pr, int k) { return k < pr->N ? NZ : NZ; }
@@ -113,7 +113,7 @@ static const double *gk(const Prob *pr, int k) { return k < pr->N ? pr->g + (siz
 static void rows_mv(const Prob *pr, int k, const double *restrict zk, double *restrict y) {
     const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
     for (int r = r0; r < r1; ++r) {
-        const double *val = pr->rval + (size_t)r * NZ;
+        const double *restrict val = pr->rval + (size_t)r * NZ;
         if (pr->rcnt[r]) { y[r - r0] = val[0] * zk[pr->rcol[r]]; continue; }
         double s = 0.0;
         for (int j = 0; j < NZ; ++j) s += val[j] * zk[j];
@@ -125,7 +125,7 @@ static void rows_mv(const Prob *pr, int k, const double *restrict zk, double *re
 static void rows_mtv(const Prob *pr, int k, const double *restrict w, double *restrict y) {
     const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
     for (int r = r0; r < r1; ++r) {
-        const double *val = pr->rval + (size_t)r * NZ;
+        const double *restrict val = pr->rval + (size_t)r * NZ;
         const double wr = w[r - r0];
         if (pr->rcnt[r]) { y[pr->rcol[r]] += val[0] * wr; continue; }
         for (int j = 0; j < NZ; ++j) y[j] += val[j] * wr;
@@ -185,173 +185,133 @@ static void residuals(const Prob *pr, const double *z, const double *pi, const d
     *nrm_d = nd;
 }
 
-/* matrix pass: reduced Hessians Ht_k = H_k + D_k' W_k D_k and the Riccati factors (P, K, Lu) */
-static int factor(Prob *pr, const double *W) {
-    const int N = pr->N, nx = NX, nu = NU, nt = NU, nz = NZ, nzN = NZ;
-    for (int k = 0; k <= N; ++k) {
-        const int n = nzk(pr, k), mk = pr->m[k];
-        double *Ht = pr->Ht + (size_t)k * nz * nz;
-        memcpy(Ht, Hk(pr, k), sizeof(double) * (size_t)n * n);
-        rows_dwd(pr, k, W + pr->roff[k], Ht);
-        for (int i = 0; i < NZ; ++i) for (int j = 0; j < i; ++j) Ht[i * NZ + j] = Ht[j * NZ + i];
-        (void)mk;
+/* Ht = H_k + D_k' diag(W_k) D_k, full symmetric NZ x NZ */
+static void reduced_hessian(const Prob *pr, int k, const double *W, double *restrict Ht) {
+    memcpy(Ht, Hk(pr, k), sizeof(double) * NZ * NZ);
+    rows_dwd(pr, k, W + pr->roff[k], Ht);
+    for (int i = 0; i < NZ; ++i) for (int j = 0; j < i; ++j) Ht[i * NZ + j] = Ht[j * NZ + i];
+}
+
+/* eliminate the inputs of a stage with Hessian Mw (NZ x NZ): Lu = chol(M_uu + reg I), K = -M_uu^{-1} M_ux,
+ * and (when P is given) P = M_xx + M_xu K */
+static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *restrict Lu, double *restrict K,
+                            double *restrict P) {
+    for (int i = 0; i < NU; ++i)
+        for (int j = 0; j < NU; ++j) Lu[i * NU + j] = 0.5 * (Mw[(NX + i) * NZ + NX + j] + Mw[(NX + j) * NZ + NX + i]);
+    for (int i = 0; i < NU; ++i) Lu[i * NU + i] += pr->reg;
+    if (chol(NU, Lu, NU)) return -1;
+    for (int c = 0; c < NX; ++c) {
+        double col[NU];
+        for (int i = 0; i < NU; ++i) col[i] = -Mw[(NX + i) * NZ + c];
+        chol_solve(NU, Lu, NU, col);
+        for (int i = 0; i < NU; ++i) K[i * NX + c] = col[i];
     }
-    /* terminal stage */
-    {
-        const double *Ht = pr->Ht + (size_t)N * nz * nz;
-        double *P = pr->P + (size_t)N * nx * nx;
-        for (int i = 0; i < nx; ++i) for (int j = 0; j < nx; ++j) P[i * nx + j] = Ht[i * nzN + j];
-        if (nt > 0) {
-            double *Lu = pr->Lu + (size_t)N * nu * nu;  /* nt <= nu (checked by the caller) */
-            double *K = pr->K + (size_t)N * nu * nx;
-            for (int i = 0; i < nt; ++i) for (int j = 0; j < nt; ++j) Lu[i * nt + j] = Ht[(nx + i) * nzN + nx + j];
-            for (int i = 0; i < nt; ++i) Lu[i * nt + i] += pr->reg;
-            if (chol(nt, Lu, nt)) return -1;
-            for (int c = 0; c < nx; ++c) {
-                double *col = pr->w1;
-                for (int i = 0; i < nt; ++i) col[i] = -Ht[(nx + i) * nzN + c];
-                chol_solve(nt, Lu, nt, col);
-                for (int i = 0; i < nt; ++i) K[i * nx + c] = col[i];
+    if (P) {
+        for (int i = 0; i < NX; ++i)
+            for (int j = 0; j <= i; ++j) {
+                double s = Mw[i * NZ + j];
+                for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
+                P[i * NX + j] = s;
             }
-            for (int i = 0; i < nx; ++i)
-                for (int j = 0; j < nx; ++j) {
-                    double s = 0.0;
-                    for (int l = 0; l < nt; ++l) s += Ht[i * nzN + nx + l] * K[l * nx + j];
-                    P[i * nx + j] += s;
-                }
-        }
-    }
-    for (int k = N - 1; k >= 0; --k) {
-        const double *A = pr->A + (size_t)k * nx * nx, *B = pr->B + (size_t)k * nx * nu;
-        const double *P1 = pr->P + (size_t)(k + 1) * nx * nx;
-        double *Mw = pr->Mw, *F = pr->F;
-        /* F = P1 [A B]  (nx x nz) */
-        for (int i = 0; i < nx; ++i) {
-            for (int j = 0; j < nz; ++j) {
-                double s = 0.0;
-                if (j < nx) for (int l = 0; l < nx; ++l) s += P1[i * nx + l] * A[l * nx + j];
-                else for (int l = 0; l < nx; ++l) s += P1[i * nx + l] * B[l * nu + (j - nx)];
-                F[i * nz + j] = s;
-            }
-        }
-        /* M = Ht + [A B]' F */
-        memcpy(Mw, pr->Ht + (size_t)k * nz * nz, sizeof(double) * (size_t)nz * nz);
-        for (int i = 0; i < nz; ++i)
-            for (int j = 0; j < nz; ++j) {
-                double s = 0.0;
-                for (int l = 0; l < nx; ++l) {
-                    const double ab = i < nx ? A[l * nx + i] : B[l * nu + (i - nx)];
-                    s += ab * F[l * nz + j];
-                }
-                Mw[i * nz + j] += s;
-            }
-        double *Lu = pr->Lu + (size_t)k * nu * nu;
-        double *K = pr->K + (size_t)k * nu * nx;
-        for (int i = 0; i < nu; ++i) for (int j = 0; j < nu; ++j) Lu[i * nu + j] = 0.5 * (Mw[(nx + i) * nz + nx + j] + Mw[(nx + j) * nz + nx + i]);
-        for (int i = 0; i < nu; ++i) Lu[i * nu + i] += pr->reg;
-        if (chol(nu, Lu, nu)) return -1;
-        for (int c = 0; c < nx; ++c) {
-            double *col = pr->w1;
-            for (int i = 0; i < nu; ++i) col[i] = -Mw[(nx + i) * nz + c];
-            chol_solve(nu, Lu, nu, col);
-            for (int i = 0; i < nu; ++i) K[i * nx + c] = col[i];
-        }
-        if (k >= 1) {
-            double *P = pr->P + (size_t)k * nx * nx;
-            for (int i = 0; i < nx; ++i)
-                for (int j = 0; j < nx; ++j) {
-                    double s = Mw[i * nz + j];
-                    for (int l = 0; l < nu; ++l) s += Mw[i * nz + nx + l] * K[l * nx + j];
-                    P[i * nx + j] = s;
-                }
-            for (int i = 0; i < nx; ++i)
-                for (int j = 0; j < i; ++j) {
-                    const double s = 0.5 * (P[i * nx + j] + P[j * nx + i]);
-                    P[i * nx + j] = P[j * nx + i] = s;
-                }
-        }
+        for (int i = 0; i < NX; ++i) for (int j = i + 1; j < NX; ++j) P[i * NX + j] = P[j * NX + i];
     }
     return 0;
 }
 
-/* vector pass: the Newton direction for complementarity right-hand side rc (T dlam + Lam dt = -rc) */
-static void direction(Prob *pr, const double *lam, const double *tinv, const double *rd, const double *re,
-                      const double *ri, const double *rc, double *dz, double *dpi, double *dlam, double *dt) {
-    const int N = pr->N, nx = NX, nu = NU, nt = NU, nz = NZ, nzN = NZ;
-    double *gt = pr->gt, *w2 = pr->w2;
-    for (int k = 0; k <= N; ++k) {
-        const int n = nzk(pr, k), mk = pr->m[k], o = pr->roff[k];
-        double *gg = gt + (size_t)k * nz;
-        memcpy(gg, rd + (size_t)k * nz, sizeof(double) * (size_t)n);
-        for (int i = 0; i < mk; ++i) w2[i] = (lam[o + i] * ri[o + i] - rc[o + i]) * tinv[o + i];
-        rows_mtv(pr, k, w2, gg);
-    }
-    /* backward: p_k and feed-forward kf_k */
-    {
-        double *pN = pr->p + (size_t)N * nx;
-        const double *gg = gt + (size_t)N * nz;
-        memcpy(pN, gg, sizeof(double) * nx);
-        if (nt > 0) {
-            double *kf = pr->kf + (size_t)N * nu;
-            for (int i = 0; i < nt; ++i) kf[i] = -gg[nx + i];
-            chol_solve(nt, pr->Lu + (size_t)N * nu * nu, nt, kf);
-            mtv(nt, nx, pr->K + (size_t)N * nu * nx, gg + nx, pN, 1);
-        }
-    }
+/* matrix pass, one backward sweep: each stage's reduced Hessian plus the cost-to-go of the next stage,
+ * then its inputs eliminated (Riccati factors P, K, Lu; the terminal stage's u_N too) */
+static int factor(Prob *pr, const double *W) {
+    const int N = pr->N;
+    double *Mw = pr->Mw, *F = pr->F;
+    reduced_hessian(pr, N, W, Mw);
+    if (eliminate_inputs(pr, Mw, pr->Lu + (size_t)N * NU * NU, pr->K + (size_t)N * NU * NX,
+                         pr->P + (size_t)N * NX * NX)) return -1;
     for (int k = N - 1; k >= 0; --k) {
-        const double *A = pr->A + (size_t)k * nx * nx, *B = pr->B + (size_t)k * nx * nu;
-        const double *P1 = pr->P + (size_t)(k + 1) * nx * nx, *p1 = pr->p + (size_t)(k + 1) * nx;
-        double *Pb = pr->w1, *mm = pr->w2;
-        mv(nx, nx, P1, re + (size_t)k * nx, Pb, 0);
-        for (int i = 0; i < nx; ++i) Pb[i] += p1[i];
-        const double *gg = gt + (size_t)k * nz;
-        memcpy(mm, gg, sizeof(double) * nz);
-        mtv(nx, nx, A, Pb, mm, 1);
-        mtv(nx, nu, B, Pb, mm + nx, 1);
-        double *kf = pr->kf + (size_t)k * nu;
-        for (int i = 0; i < nu; ++i) kf[i] = -mm[nx + i];
-        chol_solve(nu, pr->Lu + (size_t)k * nu * nu, nu, kf);
-        if (k >= 1) {
-            double *pk = pr->p + (size_t)k * nx;
-            memcpy(pk, mm, sizeof(double) * nx);
-            mtv(nu, nx, pr->K + (size_t)k * nu * nx, mm + nx, pk, 1);
-        }
+        const double *A = pr->A + (size_t)k * NX * NX, *B = pr->B + (size_t)k * NX * NU;
+        const double *P1 = pr->P + (size_t)(k + 1) * NX * NX;
+        reduced_hessian(pr, k, W, Mw);
+        /* F = P1 [A B]  (NX x NZ); Mw += [A B]' F */
+        for (int i = 0; i < NX; ++i)
+            for (int j = 0; j < NZ; ++j) {
+                double s = 0.0;
+                if (j < NX) for (int l = 0; l < NX; ++l) s += P1[i * NX + l] * A[l * NX + j];
+                else for (int l = 0; l < NX; ++l) s += P1[i * NX + l] * B[l * NU + (j - NX)];
+                F[i * NZ + j] = s;
+            }
+        for (int i = 0; i < NZ; ++i)
+            for (int j = 0; j < NZ; ++j) {
+                double s = 0.0;
+                for (int l = 0; l < NX; ++l) s += (i < NX ? A[l * NX + i] : B[l * NU + (i - NX)]) * F[l * NZ + j];
+                Mw[i * NZ + j] += s;
+            }
+        if (eliminate_inputs(pr, Mw, pr->Lu + (size_t)k * NU * NU, pr->K + (size_t)k * NU * NX,
+                             k >= 1 ? pr->P + (size_t)k * NX * NX : NULL)) return -1;
     }
-    /* forward */
-    memset(dz, 0, sizeof(double) * nx);
-    for (int k = 0; k < N; ++k) {
-        double *zk = dz + (size_t)k * nz, *zn = dz + (size_t)(k + 1) * nz;
-        mv(nu, nx, pr->K + (size_t)k * nu * nx, zk, zk + nx, 0);
-        for (int i = 0; i < nu; ++i) zk[nx + i] += pr->kf[(size_t)k * nu + i];
-        mv(nx, nx, pr->A + (size_t)k * nx * nx, zk, zn, 0);
-        mv(nx, nu, pr->B + (size_t)k * nx * nu, zk + nx, zn, 1);
-        for (int i = 0; i < nx; ++i) zn[i] += re[(size_t)k * nx + i];
-        double *dp = dpi + (size_t)k * nx;
-        mv(nx, nx, pr->P + (size_t)(k + 1) * nx * nx, zn, dp, 0);
-        for (int i = 0; i < nx; ++i) dp[i] += pr->p[(size_t)(k + 1) * nx + i];
-    }
-    if (nt > 0) {
-        double *zN = dz + (size_t)N * nz;
-        mv(nt, nx, pr->K + (size_t)N * nu * nx, zN, zN + nx, 0);
-        for (int i = 0; i < nt; ++i) zN[nx + i] += pr->kf[(size_t)N * nu + i];
-    }
-    (void)nzN;
-    /* rows: dt = -ri - D dz; dlam = -(lam dt + rc) / t */
-    for (int k = 0; k <= N; ++k) {
-        const int mk = pr->m[k], o = pr->roff[k];
-        rows_mv(pr, k, dz + (size_t)k * nz, dt + o);
-        for (int i = 0; i < mk; ++i) {
-            dt[o + i] = -ri[o + i] - dt[o + i];
-            dlam[o + i] = -(lam[o + i] * dt[o + i] + rc[o + i]) * tinv[o + i];
-        }
-    }
+    return 0;
 }
 
-static double max_step(int M, const double *v, const double *dv) {
-    double a = 1.0;
-    for (int i = 0; i < M; ++i)
-        if (dv[i] < 0.0) { const double s = -v[i] / dv[i]; if (s < a) a = s; }
-    return a;
+/* vector pass: the Newton direction for the complementarity right-hand side rc (T dlam + Lam dt = -rc),
+ * one backward sweep (reduced gradient of each stage, cost-to-go p_k, feed-forward kf_k) and one forward
+ * sweep (dz, dpi, then each stage's dt, dlam and the largest steps keeping t and lam positive) */
+static void direction(Prob *pr, const double *lam, const double *t, const double *tinv, const double *rd,
+                      const double *re, const double *ri, const double *rc, double *dz, double *dpi, double *dlam,
+                      double *dt, double *amax_t, double *amax_l) {
+    const int N = pr->N;
+    double *w2 = pr->w2;
+    for (int k = N; k >= 0; --k) {
+        const int mk = pr->m[k], o = pr->roff[k];
+        double mm[NZ];
+        memcpy(mm, rd + (size_t)k * NZ, sizeof(double) * NZ);
+        for (int i = 0; i < mk; ++i) w2[i] = (lam[o + i] * ri[o + i] - rc[o + i]) * tinv[o + i];
+        rows_mtv(pr, k, w2, mm);
+        if (k < N) {
+            const double *A = pr->A + (size_t)k * NX * NX, *B = pr->B + (size_t)k * NX * NU;
+            const double *P1 = pr->P + (size_t)(k + 1) * NX * NX, *p1 = pr->p + (size_t)(k + 1) * NX;
+            double Pb[NX];
+            mv(NX, NX, P1, re + (size_t)k * NX, Pb, 0);
+            for (int i = 0; i < NX; ++i) Pb[i] += p1[i];
+            mtv(NX, NX, A, Pb, mm, 1);
+            mtv(NX, NU, B, Pb, mm + NX, 1);
+        }
+        double *kf = pr->kf + (size_t)k * NU;
+        for (int i = 0; i < NU; ++i) kf[i] = -mm[NX + i];
+        chol_solve(NU, pr->Lu + (size_t)k * NU * NU, NU, kf);
+        if (k >= 1) {
+            double *pk = pr->p + (size_t)k * NX;
+            memcpy(pk, mm, sizeof(double) * NX);
+            mtv(NU, NX, pr->K + (size_t)k * NU * NX, mm + NX, pk, 1);
+        }
+    }
+    double at = 1.0, al = 1.0;
+    memset(dz, 0, sizeof(double) * NX);
+    for (int k = 0; k <= N; ++k) {
+        double *zk = dz + (size_t)k * NZ;
+        mv(NU, NX, pr->K + (size_t)k * NU * NX, zk, zk + NX, 0);
+        for (int i = 0; i < NU; ++i) zk[NX + i] += pr->kf[(size_t)k * NU + i];
+        if (k < N) {
+            double *zn = dz + (size_t)(k + 1) * NZ;
+            mv(NX, NX, pr->A + (size_t)k * NX * NX, zk, zn, 0);
+            mv(NX, NU, pr->B + (size_t)k * NX * NU, zk + NX, zn, 1);
+            for (int i = 0; i < NX; ++i) zn[i] += re[(size_t)k * NX + i];
+            double *dp = dpi + (size_t)k * NX;
+            mv(NX, NX, pr->P + (size_t)(k + 1) * NX * NX, zn, dp, 0);
+            for (int i = 0; i < NX; ++i) dp[i] += pr->p[(size_t)(k + 1) * NX + i];
+        }
+        /* rows: dt = -ri - D dz; dlam = -(lam dt + rc) / t */
+        const int mk = pr->m[k], o = pr->roff[k];
+        rows_mv(pr, k, zk, dt + o);
+        for (int i = 0; i < mk; ++i) {
+            const int r = o + i;
+            const double d_t = -ri[r] - dt[r];
+            const double d_l = -(lam[r] * d_t + rc[r]) * tinv[r];
+            dt[r] = d_t;
+            dlam[r] = d_l;
+            if (d_t < 0.0 && -t[r] > at * d_t) at = -t[r] / d_t;  /* -t / d_t < at */
+            if (d_l < 0.0 && -lam[r] > al * d_l) al = -lam[r] / d_l;
+        }
+    }
+    *amax_t = at;
+    *amax_l = al;
 }
 
 int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
@@ -397,7 +357,6 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
     total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
     total += (size_t)(N + 1) * nu * nu;                       /* Lu */
-    total += (size_t)(N + 1) * nz * nz + nv;                  /* Ht gt */
     total += (size_t)nz * nz + (size_t)nx * nz + 2 * (size_t)(nz + mmax + nx); /* Mw F w1 w2 */
     total += Ms * NZ;                                         /* rval */
     double *mem = (double *)malloc(total * sizeof(double));  /* every array is written before it is read */
@@ -412,7 +371,6 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(pr.P, (size_t)(N + 1) * nx * nx); TAKE(pr.p, (size_t)(N + 1) * nx);
     TAKE(pr.K, (size_t)(N + 1) * nu * nx); TAKE(pr.kf, (size_t)(N + 1) * nu);
     TAKE(pr.Lu, (size_t)(N + 1) * nu * nu);
-    TAKE(pr.Ht, (size_t)(N + 1) * nz * nz); TAKE(pr.gt, nv);
     TAKE(pr.Mw, (size_t)nz * nz); TAKE(pr.F, (size_t)nx * nz);
     TAKE(pr.w1, (size_t)(nz + mmax + nx)); TAKE(pr.w2, (size_t)(nz + mmax + nx));
     TAKE(pr.rval, Ms * NZ);
@@ -474,8 +432,9 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */
         for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i];
-        direction(&pr, lam, tmp, rd, re, ri, rc, dza, dpia, dlama, dta);
-        double a_aff = fmin(max_step(M, t, dta), max_step(M, lam, dlama));
+        double a_t, a_l;
+        direction(&pr, lam, t, tmp, rd, re, ri, rc, dza, dpia, dlama, dta, &a_t, &a_l);
+        double a_aff = fmin(a_t, a_l);
         double mu_aff = 0.0;
         for (int i = 0; i < M; ++i) mu_aff += (t[i] + a_aff * dta[i]) * (lam[i] + a_aff * dlama[i]);
         mu_aff = M > 0 ? mu_aff / M : 0.0;
@@ -483,8 +442,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         const double sigma = ratio * ratio * ratio;
         /* corrector */
         for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i] + dta[i] * dlama[i] - sigma * mu;
-        direction(&pr, lam, tmp, rd, re, ri, rc, dz, dpi, dlam, dt);
-        double a = fmin(max_step(M, t, dt), max_step(M, lam, dlam));
+        direction(&pr, lam, t, tmp, rd, re, ri, rc, dz, dpi, dlam, dt, &a_t, &a_l);
+        double a = fmin(a_t, a_l);
         a = fmin(1.0, 0.995 * a);
         for (size_t i = 0; i < nv; ++i) z[i] += a * dz[i];
         for (size_t i = 0; i < npi; ++i) pi[i] += a * dpi[i];

@@ -89,12 +89,21 @@ def compile_shared(c_file: Path, stem: str, flags=("-O1",), what: str = "evaluat
     return so
 
 
+#: Largest function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's optimiser is
+#: superlinear on the one long function body CasADi generates: for the UAM's sparse step at N = 100 (19.6k
+#: instructions) ``-O1`` took 27 s and ``-O0`` 2.5 s, and at N = 400 (78k) ``-O1`` was stopped after 12 minutes
+#: and 11 GB of memory while ``-O0`` took 11 s; the ``-O0`` code ran at N = 100 in 101 us against 85 us
+#: (``-O1``) and 128 us (CasADi's virtual machine).
+JIT_O1_LIMIT = 6000
+
+
 def jit_compile(fun):
     """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back.
 
     Needs a C compiler (``$CC``, else ``gcc`` or ``cc``); raises :class:`ConfigurationError` without one.
-    The first build of a given function takes a few seconds; later controllers with the same function
-    (same model, horizon, weights and bounds) load the cached library.
+    Functions up to :data:`JIT_O1_LIMIT` instructions are compiled with ``-O1`` (about a second at N = 7),
+    larger ones with ``-O0`` (a few seconds at N = 100, about 10 s at N = 400). Later controllers with the same
+    function (same model, horizon, weights and bounds) load the cached library.
     """
     import casadi as ca
     from .exceptions import ConfigurationError
@@ -105,7 +114,8 @@ def jit_compile(fun):
         gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         gen.add(fun)
         gen.generate(tmp + os.sep)
-        so = compile_shared(Path(tmp) / f"{fun.name()}.c", fun.name())
+        flags = ("-O1",) if fun.n_instructions() <= JIT_O1_LIMIT else ("-O0",)
+        so = compile_shared(Path(tmp) / f"{fun.name()}.c", fun.name(), flags=flags)
     return ca.external(fun.name(), str(so))
 
 

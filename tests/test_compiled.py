@@ -160,6 +160,28 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.skipif(not _have_compiler(), reason="evaluation='jit' needs a C compiler")
+def test_jit_builds_large_functions_without_optimisation(tmp_path, monkeypatch):
+    """Above JIT_O1_LIMIT instructions the function is compiled with -O0 (gcc -O1 is superlinear on it), and
+    gives the same values."""
+    import ltvmpc.compiled as comp
+    monkeypatch.setenv("LTVMPC_CACHE", str(tmp_path))
+    seen = []
+    real = comp.compile_shared
+    monkeypatch.setattr(comp, "compile_shared", lambda c, stem, flags=("-O1",), **kw: (seen.append(flags),
+                                                                                         real(c, stem, flags, **kw))[1])
+    small = uam_controller(2, solver="osqp", evaluation="jit")
+    monkeypatch.setattr(comp, "JIT_O1_LIMIT", 100)
+    large = uam_controller(2, solver="piqp", evaluation="jit")
+    assert seen == [("-O1",), ("-O0",)]
+    ref = uam_controller(2, solver="piqp")
+    x, Xb, Ub, D = _states(ref, 5)[-1]
+    for a, b, want in zip(small._compiled.sparse(x, Xb, Ub, D), large._compiled.sparse(x, Xb, Ub, D),
+                          ref._compiled.sparse(x, Xb, Ub, D)):
+        np.testing.assert_allclose(b, want, rtol=1e-12, atol=1e-12)
+        assert a.shape == want.shape
+
+
 def test_jit_without_a_compiler_is_a_clear_error(monkeypatch):
     import shutil
     monkeypatch.setenv("CC", "")

@@ -167,3 +167,19 @@ def test_plan_objective_is_the_qp_objective(solver):
     sol = get_backend(solver).solve(qp)
     assert np.isclose(plan.objective, qp.objective(sol.z), rtol=1e-8, atol=1e-10)
     assert np.isclose(ctrl.qp.objective(sol.z, q=qp.q), qp.objective(sol.z), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("horizon", [7, 25])
+def test_c_gather_equals_the_numpy_stage_problem(horizon):
+    """ltvmpc_stage_fill (C, used every step) writes exactly what StageMap.stage_problem (NumPy) writes."""
+    ctrl, problems = qps(horizon)
+    for qp in problems:
+        sm = StageMap(qp, 16)
+        ref = [np.array(a, copy=True) for a in sm.stage_problem(qp)] + [sm._C.copy()]
+        for buf in (sm._A, sm._B[:, :, :sm._nu0], sm._c, sm._g, sm._D, sm._d, sm._x0):
+            buf[...] = np.nan  # anything the C gather leaves unwritten shows up
+        sm._C.reshape(-1)[sm._Gs_dst] = np.nan  # (its other entries are structural zeros, never written)
+        assert sm._fill_c(qp)
+        got = [sm._x0, sm._A, sm._B, sm._c, sm.H, sm._g, sm._D, sm._d, sm.m, sm._C]
+        for name, a, b in zip(("x0", "A", "B", "c", "H", "g", "D", "d", "m", "C"), got, ref):
+            np.testing.assert_array_equal(a, b, err_msg=name)

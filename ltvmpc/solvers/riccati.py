@@ -62,6 +62,10 @@ def _library(nx: int, nu: int):
         fn = lib.ltvmpc_riccati_ipm
         fn.restype = ctypes.c_int
         fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 5)
+        fill = lib.ltvmpc_stage_fill
+        fill.restype = None
+        fill.argtypes = [ctypes.c_void_p] * 7
+        fn.fill = fill  # the stage-data gather of the same library (see StageMap._fill_c)
         _LIBS[key] = fn
     return _LIBS[key]
 
@@ -294,6 +298,33 @@ class StageMap:
         # A and B come from one gather each when the pattern holds every entry (the horizon QP's does)
         self._A_take = self._permutation(self._A_src, self._A_dst, self._A_size)
         self._B_take = self._permutation(self._B_src, self._B_dst, self._B_size)
+        # the same gathers in C (ltvmpc_stage_fill), with the index maps' addresses taken once
+        self._fill = None
+        if self._A_take is not None and self._B_take is not None and self._iw.size <= 64:
+            i64 = lambda a: np.ascontiguousarray(a, dtype=np.int64)
+            f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)
+            keep = [i64(self._A_take), i64(self._B_take), i64(np.where(self._real, self.idx, -1)), i64(self._iw),
+                    i64(self._Gd_src), i64(self._Gd_dst), i64(self._rowG), i64(self._poly_rows), i64(self._Gs_src),
+                    i64(self._Gs_dst), f64(self._D_const), f64(self._d_const), f64(self._h_poly),
+                    f64(self._poly_w), f64(self._Lt), f64(self._Pww), self._x0, self._A, self._B, self._c,
+                    self._g, self._D, self._d, self._C]
+            self._fill_keep = keep  # (the C code holds their addresses)
+            self._fill_ptrs = np.array([a.ctypes.data for a in keep], dtype=np.uint64)
+            self._fill_dims = np.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
+                                        self._Gd_src.size, self._Gs_src.size], dtype=np.int64)
+            self._fill = (_library(nx, nu).fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
+
+    def _fill_c(self, qp) -> bool:
+        """:meth:`stage_problem`'s gathers in C; False (nothing done) when this structure has no C map."""
+        if not hasattr(self, "_A"):
+            self._buffers()
+        if self._fill is None:
+            return False
+        fn, dims, ptrs = self._fill
+        f = lambda a: a if a.dtype == np.float64 and a.flags.c_contiguous else np.ascontiguousarray(a, float)
+        fn(dims, ptrs, f(qp.A_data).ctypes.data, f(qp.b).ctypes.data, f(qp.q).ctypes.data,
+           f(qp.G_data).ctypes.data, f(qp.h).ctypes.data)
+        return True
 
     @staticmethod
     def _permutation(src, dst, size):
@@ -359,7 +390,8 @@ class StageMap:
 
     def solve(self, qp, options: dict, z0: np.ndarray | None = None):
         """Build this step's stage problem and solve it: ``(Z (N + 1, nz) copy, status, info (8,) copy)``."""
-        self.stage_problem(qp)
+        if not self._fill_c(qp):
+            self.stage_problem(qp)
         fn = _library(self.nx, self.nu)
         o = self._opt
         o[:] = (options["tol"], options["tol_gap"] / max(self.M, 1), options["max_iter"], options["reg"],

@@ -23,6 +23,7 @@
  */
 #include <math.h>
 #include <stdlib.h>
+#include <stdint.h>
 #include <string.h>
 
 /* The stage sizes are compile-time constants (-DNX=.. -DNU=..; riccati.py compiles one library per size),
@@ -473,4 +474,60 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol; info[6] = gmax;
     free(mem); free(pr.roff); free(pr.doff); free(pr.rcnt);
     return status;
+}
+
+/* Gathers one step's stage problem from the horizon QP's arrays, with the index maps StageMap (riccati.py)
+ * builds once per structure; the NumPy StageMap.stage_problem is the reference the tests compare it with.
+ * dims = N, nw (size of w, 0 without terminal set), nu0 (model inputs), M, mG (rows of G), mP (polygon
+ * rows), nGd (entries of G on their home stage), nGs (entries on x_{k+1}). p = addresses of, in order:
+ *   A_take (N NX NX), B_take (N NX nu0), gather ((N+1) NZ; -1: a dummy, 0), iw (nw),
+ *   Gd_src, Gd_dst (nGd), rowG (mG), poly_rows (mP), Gs_src, Gs_dst (nGs)   [int64]
+ *   D_const (M NZ), d_const (M), h_poly (mP), poly_w (mP nw), Lt (nw NX), Pww (nw nw)   [double]
+ *   x0 (NX), A, B (N NX NU; columns past nu0 are left as they are), c (N NX), g, D, d, C (sub coefficients)
+ * The inputs are the QP's equality CSC data Adata, its rhs bq, the linear cost q, G's CSC data and h. */
+void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const double *Adata,
+                       const double *bq, const double *q, const double *Gdata, const double *h) {
+    const int N = (int)dims[0], nw = (int)dims[1], nu0 = (int)dims[2], M = (int)dims[3], mG = (int)dims[4];
+    const int mP = (int)dims[5], nGd = (int)dims[6], nGs = (int)dims[7];
+#define IP(i) ((const long long *)(uintptr_t)p[i])
+#define DP(i) ((double *)(uintptr_t)p[i])
+    const long long *A_take = IP(0), *B_take = IP(1), *gather = IP(2), *iw = IP(3), *Gd_src = IP(4);
+    const long long *Gd_dst = IP(5), *rowG = IP(6), *poly_rows = IP(7), *Gs_src = IP(8), *Gs_dst = IP(9);
+    const double *D_const = DP(10), *d_const = DP(11), *h_poly = DP(12), *poly_w = DP(13), *Lt = DP(14);
+    const double *Pww = DP(15);
+    double *x0 = DP(16), *A = DP(17), *B = DP(18), *c = DP(19), *g = DP(20), *D = DP(21), *d = DP(22);
+    double *C = DP(23);
+#undef IP
+#undef DP
+    for (int i = 0; i < N * NX * NX; ++i) A[i] = -Adata[A_take[i]];
+    for (int k = 0; k < N; ++k)
+        for (int a = 0; a < NX; ++a)
+            for (int j = 0; j < nu0; ++j) B[(k * NX + a) * NU + j] = -Adata[B_take[(k * NX + a) * nu0 + j]];
+    for (int i = 0; i < NX; ++i) x0[i] = bq[i];
+    for (int i = 0; i < N * NX; ++i) c[i] = bq[NX + i];
+    const double *b_w = bq + (size_t)(N + 1) * NX;
+    for (int i = 0; i < (N + 1) * NZ; ++i) g[i] = gather[i] >= 0 ? q[gather[i]] : 0.0;
+    if (nw) {  /* w = Lt x_N + b_w: its cost 1/2 w' Pww w + q_w' w adds Lt' (Pww b_w + q_w) to x_N's gradient */
+        double v[64];
+        for (int i = 0; i < nw && i < 64; ++i) {
+            double s = q[iw[i]];
+            for (int j = 0; j < nw; ++j) s += Pww[i * nw + j] * b_w[j];
+            v[i] = s;
+        }
+        for (int a = 0; a < NX; ++a) {
+            double s = 0.0;
+            for (int i = 0; i < nw; ++i) s += Lt[i * NX + a] * v[i];
+            g[N * NZ + a] += s;
+        }
+    }
+    memcpy(D, D_const, sizeof(double) * (size_t)M * NZ);
+    for (int j = 0; j < nGd; ++j) D[Gd_dst[j]] = Gdata[Gd_src[j]];
+    memcpy(d, d_const, sizeof(double) * (size_t)M);
+    for (int i = 0; i < mG; ++i) d[rowG[i]] = h[i];
+    for (int i = 0; i < mP; ++i) {
+        double s = h_poly[i];
+        for (int j = 0; j < nw; ++j) s -= poly_w[i * nw + j] * b_w[j];
+        d[poly_rows[i]] = s;
+    }
+    for (int j = 0; j < nGs; ++j) C[Gs_dst[j]] = Gdata[Gs_src[j]];
 }

@@ -33,6 +33,7 @@ class FaultInjectingBackend(Backend):
         self.rng = np.random.default_rng(seed)
         self.name = f"faulty({backend.name})"
         self.native_cones, self.path = backend.native_cones, backend.path
+        self.warm_start, self.formulations = backend.warm_start, backend.formulations
         self.polygon_facets = backend.polygon_facets
         self.bypass_checks = bool(bypass_checks)
         self.delay = float(delay)

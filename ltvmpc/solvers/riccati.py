@@ -389,24 +389,30 @@ class StageMap:
         return x0, A.copy(), B.copy(), c.copy(), H, g.copy(), D, d, m
 
     def solve(self, qp, options: dict, z0: np.ndarray | None = None):
-        """Build this step's stage problem and solve it: ``(Z (N + 1, nz) copy, status, info (8,) copy)``."""
+        """Build this step's stage problem and solve it: ``(Z (N + 1, nz), status, info (8,))``, views of
+        buffers that the next call overwrites."""
         if not self._fill_c(qp):
             self.stage_problem(qp)
         fn = _library(self.nx, self.nu)
-        o = self._opt
-        o[:] = (options["tol"], options["tol_gap"] / max(self.M, 1), options["max_iter"], options["reg"],
-                options["mu0"], options["t_min"])
+        opt = (options["tol"], options["tol_gap"] / max(self.M, 1), options["max_iter"], options["reg"],
+               options["mu0"], options["t_min"])
+        if opt != getattr(self, "_opt_set", None):
+            self._opt[:] = opt
+            self._opt_set = opt
         if z0 is None:
             self._Z.fill(0.0)
         else:
             self._Z[:] = z0
         st = fn(self.N, self.nx, self.nu, self.nu, *self._ptrs)
-        return self._Z.copy(), int(st), self._info.copy()
+        return self._Z, int(st), self._info
 
     def full(self, Z: np.ndarray, qp) -> np.ndarray:
-        """The sparse QP's ``z (n,)`` from the stage solution ``Z (N + 1, nz)``."""
+        """The sparse QP's ``z (n,)`` (a new array) from the stage solution ``Z (N + 1, nz)``."""
+        if not hasattr(self, "_full_src"):
+            self._full_src = np.flatnonzero(self._real.ravel())
+            self._full_dst = self.idx[self._real]
         z = np.empty(self.n)
-        z[self.idx[self._real]] = Z[self._real]
+        z[self._full_dst] = Z.reshape(-1)[self._full_src]
         if self._iw.size:
             N, nx = self.N, self.nx
             z[self._iw] = self._Lt @ Z[N, :nx] + qp.b[(N + 1) * nx:]

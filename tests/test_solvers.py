@@ -157,3 +157,16 @@ def test_daqp_reports_the_same_violation_as_the_generic_check():
         sol = b.solve(qp)
         assert sol.ok
         assert abs(sol.info["violation"] - Backend.violation(b, qp, sol.z)) <= 1e-12
+
+
+def test_generic_violation_check_equals_the_stacked_rows_check():
+    """Backend.violation takes the QP's rows and the polygon rows apart; the value is that of the stacked
+    rows of linear_part, at solutions and at random points."""
+    ctrl, problems = qps()
+    rng = np.random.default_rng(5)
+    b = get_backend("piqp")
+    for qp in problems:
+        G, h, _ = qp.linear_part(b.polygon_facets)
+        for z in [b.solve(qp).z] + [rng.normal(size=qp.n) for _ in range(3)]:
+            fresh = ctrl.qp.from_values(qp.A_data, qp.b, qp.G_data, qp.h)  # nothing cached yet
+            assert b.violation(fresh, z) == qp.linear_violation(z, G, h)

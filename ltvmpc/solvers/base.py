@@ -106,8 +106,14 @@ class Backend:
         """Constraint violation of ``z`` on the problem this backend actually solved."""
         if self.native_cones:
             return qp.violation(z)
-        G, h, _ = qp.linear_part(self.polygon_facets)
-        return qp.linear_violation(z, G, h)
+        cached = qp.__dict__.get("_linear_cache", {}).get(self.polygon_facets)
+        if cached is not None or not qp.cones:
+            G, h = (cached[0], cached[1]) if cached is not None else (qp.G, qp.h)
+            return qp.linear_violation(z, G, h)
+        # the QP's rows and the (constant, cached per cone) polytope rows apart: stacking them costs more
+        # than the check itself on long horizons
+        G_poly, h_poly, _ = qp.cone_polytopes(self.polygon_facets)
+        return max(qp.linear_violation(z, qp.G, qp.h), float(np.max(G_poly @ z - h_poly, initial=0.0)))
 
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         raise NotImplementedError

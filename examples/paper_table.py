@@ -1,6 +1,6 @@
 """Print the README table "paper (fmincon) vs ltvmpc LTV vs ltvmpc NMPC reference" for cases 1 and 2.
 
-    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed daqp+condensed]   # ~1 min
+    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed daqp+condensed riccati]   # ~1 min
 
 ``<solver>+condensed`` runs that solver on the condensed formulation. Solvers that are not installed are
 skipped with a note.
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from ltvmpc import available_backends
+from ltvmpc import ConfigurationError, available_backends, get_backend
 from ltvmpc.compare import compare
 
 PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
@@ -29,7 +29,8 @@ def _settle(loop: dict) -> str:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed", "daqp+condensed"],
+    ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed", "daqp+condensed",
+                                                     "riccati"],
                     help="LTV solvers, each optionally +condensed")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated time per run (s)")
     a = ap.parse_args(argv)
@@ -39,6 +40,11 @@ def main(argv=None) -> None:
         solver, _, form = name.partition("+")
         if solver not in installed:
             print(f"(skipped {solver}: not installed)")
+            continue
+        try:  # e.g. riccati without a C compiler
+            get_backend(solver)
+        except ConfigurationError as exc:
+            print(f"(skipped {solver}: {exc})")
             continue
         runs.append((solver, form or "sparse"))
     print("| case | controller | final tilt (deg) | settling (s) | max margin violation | failures | "

@@ -319,8 +319,9 @@ class LTVMPC(ControllerBase):
         sol = None
         good = None  # (solution, qp, iteration, stage-0 rows, unpacked X, U, S) of the last successful iteration
         it = 0
-        # the shifted previous plan as the solver's starting point (built only for backends that use one)
-        warm = None if Xwarm is None or not getattr(self.backend, "warm_start", True) else self.qp.pack(Xwarm, Ubar)
+        # the shifted previous plan as the solver's starting point (always passed: a wrapping backend may not
+        # declare whether what it wraps uses one)
+        warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
             qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, U_ref)

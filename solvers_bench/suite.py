@@ -53,6 +53,7 @@ class Recording(Backend):
     def __init__(self, inner: Backend, keep_qps: int = 0, budget_s: float | None = None):
         self.inner = inner
         self.name, self.path, self.native_cones = inner.name, inner.path, inner.native_cones
+        self.warm_start, self.formulations = inner.warm_start, inner.formulations
         self.polygon_facets = inner.polygon_facets
         inner.compute_residuals = True
         self.records, self.qps, self.keep_qps = [], [], keep_qps

@@ -181,3 +181,14 @@ def test_speed_targets_are_judged_from_the_result():
     md = speed_markdown({**res, "horizon_scaling_all": {}, "condensed": {}})
     assert "| N = 7 best step median (us) | 150 | <= 100 | **no** |" in md
     assert "not measured" in md
+
+
+def test_recording_proxy_reports_what_it_wraps():
+    """The suite's proxy (and the fault wrapper) pass on warm start and formulations of the real backend."""
+    from ltvmpc import get_backend
+    from ltvmpc.solvers.faults import FaultInjectingBackend
+    from solvers_bench.suite import Recording
+    for name in ("osqp", "piqp", "daqp"):
+        inner = get_backend(name)
+        for wrapper in (Recording(inner), FaultInjectingBackend(inner)):
+            assert (wrapper.warm_start, wrapper.formulations) == (inner.warm_start, inner.formulations)

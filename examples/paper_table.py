@@ -1,6 +1,6 @@
 """Print the README table "paper (fmincon) vs ltvmpc LTV vs ltvmpc NMPC reference" for cases 1 and 2.
 
-    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed daqp+condensed riccati]   # ~1 min
+    python examples/paper_table.py [--solvers clarabel osqp qpsolvers:daqp+condensed daqp+condensed riccati]   # ~2-3 min
 
 ``<solver>+condensed`` runs that solver on the condensed formulation. Solvers that are not installed are
 skipped with a note.

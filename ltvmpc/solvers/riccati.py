@@ -386,7 +386,7 @@ class StageMap:
         D[r, :self.nx] += np.einsum("ra,rab->rb", C, A[k])
         D[r, self.nx:] += np.einsum("ra,rab->rb", C, B[k])
         d[r] -= np.einsum("ra,ra->r", C, c[k])
-        return x0, A.copy(), B.copy(), c.copy(), H, g.copy(), D, d, m
+        return x0.copy(), A.copy(), B.copy(), c.copy(), H.copy(), g.copy(), D, d, m.copy()
 
     def solve(self, qp, options: dict, z0: np.ndarray | None = None):
         """Build this step's stage problem and solve it: ``(Z (N + 1, nz), status, info (8,))``, views of

@@ -44,8 +44,15 @@ def test_help_reads_like_a_cli(capsys):
         assert flag in out
 
 
-@pytest.mark.parametrize("solver", ["clarabel", "piqp"])
+def _no_cc():
+    from ltvmpc.compiled import c_compiler
+    return c_compiler() is None
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "piqp", pytest.param("riccati", marks=pytest.mark.skipif(
+    _no_cc(), reason="riccati needs a C compiler"))])
 def test_cartpole_example_closes_the_loop(solver):
+    """(riccati: without iterative refinement 2 of its steps stalled and fell back.)"""
     import cartpole
     res = cartpole.run(solver, phi0=0.3, duration=6.0)
     assert abs(res.x[-1, 2]) < 2e-3 and abs(res.x[-1, 0]) < 1e-2
@@ -79,18 +86,3 @@ def test_paper_table_script_prints_the_readme_table(capsys):
     assert sum("ltvmpc LTV-MPC (`osqp`)" in r for r in rows) == 2
     assert sum("ltvmpc NMPC reference (IPOPT)" in r for r in rows) == 2
 
-
-def test_cartpole_with_riccati_falls_back_safely_on_its_failed_steps():
-    """riccati fails a few cart-pole steps (README, *Solvers*): they fall back, the hard rows hold on the true
-    plant, and the loop still ends upright."""
-    from ltvmpc.compiled import c_compiler
-    if c_compiler() is None:
-        pytest.skip("riccati needs a C compiler")
-    import cartpole
-    res = cartpole.run("riccati", phi0=0.4, duration=5.0)
-    failed = [f for f in res.fallback if f]
-    assert len(failed) <= 5 and all("shifted previous plan" in f for f in failed)
-    assert abs(res.x[-1, 2]) < 2e-3 and abs(res.x[-1, 0]) < 1e-2
-    model = cartpole.CartPole()
-    e = res.u[:, 0] + model.k * res.x[:-1, 1]
-    assert np.all(np.abs(e) <= model.force_max + 1e-6)

@@ -315,6 +315,30 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
     *amax_l = al;
 }
 
+/* out = H dz + D' dlam + E' dpi + rd per stage (x_0 part 0): what the direction leaves of the stationarity
+ * rows, nonzero only through rounding in the factorisation; returns its inf-norm */
+static double stationarity_defect(const Prob *pr, const double *dz, const double *dpi, const double *dlam,
+                                  const double *rd, double *out) {
+    const int N = pr->N;
+    double nrm = 0.0;
+    for (int k = 0; k <= N; ++k) {
+        double *r = out + (size_t)k * NZ;
+        const double *zk = dz + (size_t)k * NZ;
+        mv(NZ, NZ, Hk(pr, k), zk, r, 0);
+        rows_mtv(pr, k, dlam + pr->roff[k], r);
+        if (k < N) {
+            const double *p1 = dpi + (size_t)k * NX;
+            mtv(NX, NX, pr->A + (size_t)k * NX * NX, p1, r, 1);
+            mtv(NX, NU, pr->B + (size_t)k * NX * NU, p1, r + NX, 1);
+        }
+        if (k >= 1) for (int i = 0; i < NX; ++i) r[i] -= dpi[(size_t)(k - 1) * NX + i];
+        for (int i = 0; i < NZ; ++i) r[i] += rd[(size_t)k * NZ + i];
+        if (k == 0) for (int i = 0; i < NX; ++i) r[i] = 0.0;
+        for (int i = 0; i < NZ; ++i) nrm = fmax(nrm, fabs(r[i]));
+    }
+    return nrm;
+}
+
 int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
                        const double *x0, const double *A, const double *B, const double *b,
                        const double *H, const double *g, const double *HN, const double *gN,
@@ -355,6 +379,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     total += 4 * nv + 2 * npi + 8 * Ms;                       /* z rd dz dz_aff | pi dpi | lam t ri rc dlam dt W tmp */
     total += 2 * npi;                                         /* re, dpi_aff */
     total += 2 * Ms;                                          /* dlam_aff dt_aff */
+    total += 2 * npi + 3 * Ms + nv;                           /* refinement: zeros and the correction */
     total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
     total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
     total += (size_t)(N + 1) * nu * nu;                       /* Lu */
@@ -369,6 +394,10 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(pi, npi); TAKE(dpi, npi);
     TAKE(lam, Ms); TAKE(t, Ms); TAKE(ri, Ms); TAKE(rc, Ms); TAKE(dlam, Ms); TAKE(dt, Ms); TAKE(W, Ms); TAKE(tmp, Ms);
     TAKE(re, npi); TAKE(dpia, npi); TAKE(dlama, Ms); TAKE(dta, Ms);
+    double *re_zero, *ri_zero, *rcorr_z, *rcorr_pi, *rcorr_l, *rcorr_t;
+    TAKE(re_zero, npi); TAKE(ri_zero, Ms); TAKE(rcorr_z, nv); TAKE(rcorr_pi, npi); TAKE(rcorr_l, Ms); TAKE(rcorr_t, Ms);
+    memset(re_zero, 0, sizeof(double) * npi);
+    memset(ri_zero, 0, sizeof(double) * Ms);
     TAKE(pr.P, (size_t)(N + 1) * nx * nx); TAKE(pr.p, (size_t)(N + 1) * nx);
     TAKE(pr.K, (size_t)(N + 1) * nu * nx); TAKE(pr.kf, (size_t)(N + 1) * nu);
     TAKE(pr.Lu, (size_t)(N + 1) * nu * nu);
@@ -410,7 +439,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     /* The residuals of the linear KKT rows (stationarity, dynamics, rows) shrink by exactly (1 - a) along a
      * Newton step of length a, so they are computed afresh only at the start, every RECOMPUTE iterations
      * against rounding drift, and to confirm convergence; in between they are scaled. */
-    enum { RECOMPUTE = 4 };
+    enum { RECOMPUTE = 4, REFINE = 3 };
+    const double REFINE_W = 1e8;
     int fresh_at = -1;
     for (it = 0; it <= max_iter; ++it) {
         if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
@@ -429,7 +459,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             if (rp <= tol && rdn <= tol_d) { status = 0; break; }
         }
         if (it == max_iter) break;
-        for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; }
+        double wmax = 0.0;
+        for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; wmax = fmax(wmax, W[i]); }
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */
         for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i];
@@ -444,6 +475,22 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         /* corrector */
         for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i] + dta[i] * dlama[i] - sigma * mu;
         direction(&pr, lam, t, tmp, rd, re, ri, rc, dz, dpi, dlam, dt, &a_t, &a_l);
+        /* iterative refinement (up to REFINE corrections with the same factors) when rounding in the
+         * factorisation left a visible defect in the stationarity rows; only checked once barrier weights
+         * have grown large (REFINE_W), where that rounding happens: without it, 2 of 250 steps of the
+         * cart-pole example stalled with the dual residual at 1e-4 */
+        for (int ref = 0; ref < REFINE && wmax > REFINE_W && stationarity_defect(&pr, dz, dpi, dlam, rd, dza) > 0.1 * tol_d; ++ref) {
+            double *zero_e = re_zero, *zero_m = ri_zero;
+            direction(&pr, lam, t, tmp, dza, zero_e, zero_m, zero_m, rcorr_z, rcorr_pi, rcorr_l, rcorr_t, &a_t, &a_l);
+            for (size_t i = 0; i < nv; ++i) dz[i] += rcorr_z[i];
+            for (size_t i = 0; i < npi; ++i) dpi[i] += rcorr_pi[i];
+            for (int i = 0; i < M; ++i) { dlam[i] += rcorr_l[i]; dt[i] += rcorr_t[i]; }
+            a_t = a_l = 1.0;
+            for (int i = 0; i < M; ++i) {
+                if (dt[i] < 0.0 && -t[i] > a_t * dt[i]) a_t = -t[i] / dt[i];
+                if (dlam[i] < 0.0 && -lam[i] > a_l * dlam[i]) a_l = -lam[i] / dlam[i];
+            }
+        }
         double a = fmin(a_t, a_l);
         a = fmin(1.0, 0.995 * a);
         for (size_t i = 0; i < nv; ++i) z[i] += a * dz[i];

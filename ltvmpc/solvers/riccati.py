@@ -21,6 +21,9 @@ fastest backend for long horizons.
   start), ``reg`` (1e-12, added to each reduced input Hessian),
   ``mu0`` (100) and ``t_min`` (0.1) for the starting point ``t = max(d - D z, t_min)``, ``lam = mu0 / t``; a
   start that does not converge is retried from :data:`RETRY_STARTS` (counted in ``info["retries"]``).
+* Once barrier weights exceed 1e8, each Newton direction gets up to three steps of iterative refinement with
+  the same factors (``riccati_ipm.c``): without them, rounding kept the dual residual at 1e-4 on two
+  cart-pole steps until the factorisation failed.
 """
 
 from __future__ import annotations

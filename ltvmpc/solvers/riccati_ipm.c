@@ -1,7 +1,8 @@
 /* Riccati-structured primal-dual interior-point solver for the stage-wise QP of an MPC horizon.
  *
  * Part of ltvmpc (ltvmpc/solvers/riccati.py compiles it with the system C compiler and calls it through
- * ctypes). Problem, with z_k = [x_k; u_k] (nz = nx + nu) for k < N and z_N = [x_N; u_N] (nzN = nx + nt):
+ * ctypes). Problem, with z_k = [x_k; u_k] (NZ = NX + NU entries at every stage, k = 0..N; the terminal
+ * stage's u_N holds its extra variables, padded by the caller):
  *
  *     minimise    sum_k  1/2 z_k' H_k z_k + g_k' z_k
  *     subject to  x_0 = x0 (fixed),  x_{k+1} = A_k x_k + B_k u_k + b_k   (k < N),
@@ -18,8 +19,9 @@
  * substituted row on a stage without dynamics).
  * info[0..6] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
  * violation of the returned point (rows and dynamics, in row units), and the gradient scale max(1, |g|).
- * opts[0..5] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average complementarity), max_iter, reg (added to each reduced input
- * Hessian), mu0 and t_min (start: t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1).
+ * opts[0..5] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average
+ * complementarity), max_iter, reg (added to each reduced input Hessian), mu0 and t_min (start:
+ * t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -87,10 +89,9 @@ static void chol_solve(int n, const double *L, int ld, double *v) {
 }
 
 typedef struct {
-    int N, M, nvar;
+    int N, M;
     const int *m;
     int *roff;    /* row offset of stage k in the row arrays (N + 2 entries) */
-    int *doff;    /* offset of D_k in D (N + 1 entries) */
     const double *x0, *A, *B, *b, *H, *g, *HN, *gN, *D, *d;
     /* the rows of D: rcnt[r] = 1 a bound (column rcol[r], value rval[r NZ]), 0 dense (rval[r NZ ..]) */
     int *rcnt, *rcol;
@@ -102,7 +103,6 @@ typedef struct {
     double *Mw, *F, *w1, *w2;
 } Prob;
 
-static int nzk(const Prob *pr, int k) { return k < pr->N ? NZ : NZ; }
 static const double *Hk(const Prob *pr, int k) { return k < pr->N ? pr->H + (size_t)k * NZ * NZ : pr->HN; }
 static const double *gk(const Prob *pr, int k) { return k < pr->N ? pr->g + (size_t)k * NZ : pr->gN; }
 
@@ -147,27 +147,37 @@ static void rows_dwd(const Prob *pr, int k, const double *restrict w, double *re
     }
 }
 
+/* r = H_k z_k + c_k + D_k' lam_k + [A_k' pi_{k+1} - pi_k; B_k' pi_{k+1}] for stage k (the stationarity
+ * rows; pi_k is the multiplier of the dynamics into x_k), zero on x_0 (fixed); returns its inf-norm. With
+ * c = g and the iterate it is the dual residual; with c = rd and a direction, what the direction leaves of
+ * the Newton system's stationarity rows. */
+static double stationarity(const Prob *pr, int k, const double *z, const double *pi, const double *lam,
+                           const double *c, double *r) {
+    const double *zk = z + (size_t)k * NZ;
+    mv(NZ, NZ, Hk(pr, k), zk, r, 0);
+    for (int i = 0; i < NZ; ++i) r[i] += c[i];
+    rows_mtv(pr, k, lam + pr->roff[k], r);
+    if (k < pr->N) {
+        const double *pk1 = pi + (size_t)k * NX;
+        mtv(NX, NX, pr->A + (size_t)k * NX * NX, pk1, r, 1);
+        mtv(NX, NU, pr->B + (size_t)k * NX * NU, pk1, r + NX, 1);
+    }
+    if (k >= 1) for (int i = 0; i < NX; ++i) r[i] -= pi[(size_t)(k - 1) * NX + i];
+    if (k == 0) for (int i = 0; i < NX; ++i) r[i] = 0.0; /* x_0 is fixed */
+    double nrm = 0.0;
+    for (int i = 0; i < NZ; ++i) nrm = fmax(nrm, fabs(r[i]));
+    return nrm;
+}
+
 /* residuals: rd (stationarity, per stage vector), re (dynamics), ri (rows); returns inf norms */
 static void residuals(const Prob *pr, const double *z, const double *pi, const double *lam, const double *t,
                       double *rd, double *re, double *ri, double *nrm_p, double *nrm_d) {
-    const int N = pr->N, nx = NX, nu = NU;
+    const int N = pr->N;
     double np_ = 0.0, nd = 0.0;
     for (int k = 0; k <= N; ++k) {
-        const int n = nzk(pr, k), mk = pr->m[k];
+        const int mk = pr->m[k];
         const double *zk = z + (size_t)k * NZ;
-        double *r = rd + (size_t)k * NZ;
-        mv(n, n, Hk(pr, k), zk, r, 0);
-        const double *gg = gk(pr, k);
-        for (int i = 0; i < n; ++i) r[i] += gg[i];
-        rows_mtv(pr, k, lam + pr->roff[k], r);
-        if (k < N) {
-            const double *pk1 = pi + (size_t)k * nx; /* pi_{k+1} */
-            mtv(nx, nx, pr->A + (size_t)k * nx * nx, pk1, r, 1);
-            mtv(nx, nu, pr->B + (size_t)k * nx * nu, pk1, r + nx, 1);
-        }
-        if (k >= 1) for (int i = 0; i < nx; ++i) r[i] -= pi[(size_t)(k - 1) * nx + i];
-        if (k == 0) for (int i = 0; i < nx; ++i) r[i] = 0.0; /* x_0 is fixed */
-        for (int i = 0; i < n; ++i) nd = fmax(nd, fabs(r[i]));
+        nd = fmax(nd, stationarity(pr, k, z, pi, lam, gk(pr, k), rd + (size_t)k * NZ));
         /* rows */
         double *rr = ri + pr->roff[k];
         rows_mv(pr, k, zk, rr);
@@ -175,11 +185,11 @@ static void residuals(const Prob *pr, const double *z, const double *pi, const d
         const double *tt = t + pr->roff[k];
         for (int i = 0; i < mk; ++i) { rr[i] += tt[i] - dd[i]; np_ = fmax(np_, fabs(rr[i])); }
         if (k < N) {
-            double *e = re + (size_t)k * nx;
-            mv(nx, nx, pr->A + (size_t)k * nx * nx, zk, e, 0);
-            mv(nx, nu, pr->B + (size_t)k * nx * nu, zk + nx, e, 1);
+            double *e = re + (size_t)k * NX;
+            mv(NX, NX, pr->A + (size_t)k * NX * NX, zk, e, 0);
+            mv(NX, NU, pr->B + (size_t)k * NX * NU, zk + NX, e, 1);
             const double *zn = z + (size_t)(k + 1) * NZ;
-            for (int i = 0; i < nx; ++i) { e[i] += pr->b[(size_t)k * nx + i] - zn[i]; np_ = fmax(np_, fabs(e[i])); }
+            for (int i = 0; i < NX; ++i) { e[i] += pr->b[(size_t)k * NX + i] - zn[i]; np_ = fmax(np_, fabs(e[i])); }
         }
     }
     *nrm_p = np_;
@@ -315,27 +325,13 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
     *amax_l = al;
 }
 
-/* out = H dz + D' dlam + E' dpi + rd per stage (x_0 part 0): what the direction leaves of the stationarity
- * rows, nonzero only through rounding in the factorisation; returns its inf-norm */
+/* what the direction (dz, dpi, dlam) leaves of the Newton system's stationarity rows (nonzero only through
+ * rounding in the factorisation), per stage into out; returns its inf-norm */
 static double stationarity_defect(const Prob *pr, const double *dz, const double *dpi, const double *dlam,
                                   const double *rd, double *out) {
-    const int N = pr->N;
     double nrm = 0.0;
-    for (int k = 0; k <= N; ++k) {
-        double *r = out + (size_t)k * NZ;
-        const double *zk = dz + (size_t)k * NZ;
-        mv(NZ, NZ, Hk(pr, k), zk, r, 0);
-        rows_mtv(pr, k, dlam + pr->roff[k], r);
-        if (k < N) {
-            const double *p1 = dpi + (size_t)k * NX;
-            mtv(NX, NX, pr->A + (size_t)k * NX * NX, p1, r, 1);
-            mtv(NX, NU, pr->B + (size_t)k * NX * NU, p1, r + NX, 1);
-        }
-        if (k >= 1) for (int i = 0; i < NX; ++i) r[i] -= dpi[(size_t)(k - 1) * NX + i];
-        for (int i = 0; i < NZ; ++i) r[i] += rd[(size_t)k * NZ + i];
-        if (k == 0) for (int i = 0; i < NX; ++i) r[i] = 0.0;
-        for (int i = 0; i < NZ; ++i) nrm = fmax(nrm, fabs(r[i]));
-    }
+    for (int k = 0; k <= pr->N; ++k)
+        nrm = fmax(nrm, stationarity(pr, k, dz, dpi, dlam, rd + (size_t)k * NZ, out + (size_t)k * NZ));
     return nrm;
 }
 
@@ -364,17 +360,15 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     pr.x0 = x0; pr.A = A; pr.B = B; pr.b = b; pr.H = H; pr.g = g; pr.HN = HN; pr.gN = gN; pr.D = D; pr.d = d;
     pr.reg = reg;
     const int nz = NZ;
-    pr.nvar = (N + 1) * nz; /* the terminal stage uses the first nzN <= nz entries of its block */
     pr.roff = (int *)malloc(sizeof(int) * (size_t)(N + 2));
-    pr.doff = (int *)malloc(sizeof(int) * (size_t)(N + 1));
-    if (!pr.roff || !pr.doff) { free(pr.roff); free(pr.doff); return -2; }
-    int M = 0, DO = 0;
-    for (int k = 0; k <= N; ++k) { pr.roff[k] = M; pr.doff[k] = DO; M += m[k]; DO += m[k] * nzk(&pr, k); }
+    if (!pr.roff) return -2;
+    int M = 0;
+    for (int k = 0; k <= N; ++k) { pr.roff[k] = M; M += m[k]; }
     pr.roff[N + 1] = M;
     pr.M = M;
     int mmax = 1;
     for (int k = 0; k <= N; ++k) if (m[k] > mmax) mmax = m[k];
-    const size_t nv = (size_t)pr.nvar, npi = (size_t)N * nx, Ms = (size_t)(M > 0 ? M : 1);
+    const size_t nv = (size_t)(N + 1) * NZ, npi = (size_t)N * nx, Ms = (size_t)(M > 0 ? M : 1);
     size_t total = 0;
     total += 4 * nv + 2 * npi + 8 * Ms;                       /* z rd dz dz_aff | pi dpi | lam t ri rc dlam dt W tmp */
     total += 2 * npi;                                         /* re, dpi_aff */
@@ -386,7 +380,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     total += (size_t)nz * nz + (size_t)nx * nz + 2 * (size_t)(nz + mmax + nx); /* Mw F w1 w2 */
     total += Ms * NZ;                                         /* rval */
     double *mem = (double *)malloc(total * sizeof(double));  /* every array is written before it is read */
-    if (!mem) { free(pr.roff); free(pr.doff); return -2; }
+    if (!mem) { free(pr.roff); return -2; }
     double *q = mem;
 #define TAKE(ptr, cnt) do { ptr = q; q += (cnt); } while (0)
     double *z, *rd, *dz, *dza, *pi, *dpi, *lam, *t, *ri, *rc, *dlam, *dt, *W, *tmp, *re, *dpia, *dlama, *dta;
@@ -406,7 +400,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(pr.rval, Ms * NZ);
 #undef TAKE
     pr.rcnt = (int *)malloc(sizeof(int) * Ms * 2);
-    if (!pr.rcnt) { free(mem); free(pr.roff); free(pr.doff); return -2; }
+    if (!pr.rcnt) { free(mem); free(pr.roff); return -2; }
     pr.rcol = pr.rcnt + Ms;
     for (int r = 0; r < M; ++r) {  /* a row with one nonzero is a bound, any other row is kept dense */
         const double *row = D + (size_t)r * NZ;
@@ -519,7 +513,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     }
     memcpy(z_out, z, sizeof(double) * nv);
     info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol; info[6] = gmax;
-    free(mem); free(pr.roff); free(pr.doff); free(pr.rcnt);
+    free(mem); free(pr.roff); free(pr.rcnt);
     return status;
 }
 

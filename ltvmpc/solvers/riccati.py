@@ -73,6 +73,12 @@ def _library(nx: int, nu: int):
     return _LIBS[key]
 
 
+def _opt_values(options: dict, M: int) -> tuple:
+    """The solver's ``opts`` array (see ``riccati_ipm.c``) for ``options`` and ``M`` rows."""
+    o = options
+    return (o["tol"], o["tol_gap"] / max(M, 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"])
+
+
 def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
     """Solve a stage-wise QP (see ``riccati_ipm.c``) directly.
 
@@ -89,9 +95,7 @@ def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
     c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
     x0, A, B, b, H, g, D, d = map(c, (x0, A, B, b, H, g, D, d))
     m = np.ascontiguousarray(m, dtype=np.int32)
-    o = {**_DEFAULTS, **(opts or {})}
-    opt = np.array([o["tol"], o["tol_gap"] / max(D.shape[0], 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"]],
-                   float)
+    opt = np.array(_opt_values({**_DEFAULTS, **(opts or {})}, D.shape[0]), float)
     Z = np.zeros((N + 1, nz)) if z0 is None else np.array(z0, float).reshape(N + 1, nz)
     info = np.zeros(8)
     p = lambda a: a.ctypes.data
@@ -145,7 +149,6 @@ class StageMap:
 
         # ---- cost: constant Hessian blocks (P must be block diagonal in the stages, plus the w block)
         P = sp.csr_matrix(qp.P)
-        Pd = P.toarray() if qp.n <= 3000 else None
         H = np.zeros((N + 1, nz, nz))
         for k in range(N + 1):
             ii = idx[k][real[k]]
@@ -159,7 +162,6 @@ class StageMap:
         ok = (stage_of[Pc.row] == stage_of[Pc.col]) & (stage_of[Pc.row] >= 0) | (is_w[Pc.row] & is_w[Pc.col])
         if not np.all(ok | (Pc.data == 0)):
             raise ConfigurationError("solver 'riccati': the QP's Hessian couples stages (unsupported layout)")
-        del Pd
         self.H = H
         self._Pww = Pww
 
@@ -179,14 +181,13 @@ class StageMap:
         self._A_src, self._A_dst = pos[sel_x], (j * nx * nx + a * nx + pos_of[col])[sel_x]
         self._B_src, self._B_dst = pos[sel_u], (j * nx * nu0 + a * nu0 + (pos_of[col] - nx))[sel_u]
         self._A_size, self._B_size = N * nx * nx, N * nx * nu0
-        self._nx_rows = nx
 
         # ---- inequality rows: G (per-step values), polygon rows and bounds (constant)
         G = sp.csc_matrix(qp.G)
         Gc = G.tocoo()
         gpos = self._csc_positions(G)
         G_poly, h_poly, _ = qp.cone_polytopes(facets)
-        rows_home, n_rows = self._row_homes(Gc.row, Gc.col, G.shape[0], stage_of, is_w, N)
+        rows_home = self._row_homes(Gc.row, Gc.col, G.shape[0], stage_of, is_w, N)
         # bounds: finite lb/ub of stage variables (x_0 is fixed: none there)
         b_rows = []  # (stage, position, sign, bound)
         for k in range(N + 1):
@@ -201,7 +202,7 @@ class StageMap:
         poly_home = np.zeros(0, dtype=np.int64)
         if G_poly is not None:
             Pc_ = sp.coo_matrix(G_poly)
-            poly_home, _ = self._row_homes(Pc_.row, Pc_.col, G_poly.shape[0], stage_of, is_w, N)
+            poly_home = self._row_homes(Pc_.row, Pc_.col, G_poly.shape[0], stage_of, is_w, N)
         # order all rows by stage: G rows, then polygon rows, then bounds
         homes = np.concatenate([rows_home, poly_home, np.array([b[0] for b in b_rows], dtype=np.int64)])
         order = np.argsort(homes, kind="stable")
@@ -274,7 +275,7 @@ class StageMap:
         home = np.full(m, N + 1, dtype=np.int64)
         np.minimum.at(home, rows, st)
         home[home == N + 1] = N  # an empty row: anywhere (the terminal stage)
-        return home, m
+        return home
 
     def _buffers(self):
         """Per-step arrays, allocated once (the solver reads them during the call only)."""
@@ -397,8 +398,7 @@ class StageMap:
         if not self._fill_c(qp):
             self.stage_problem(qp)
         fn = _library(self.nx, self.nu)
-        opt = (options["tol"], options["tol_gap"] / max(self.M, 1), options["max_iter"], options["reg"],
-               options["mu0"], options["t_min"])
+        opt = _opt_values(options, self.M)
         if opt != getattr(self, "_opt_set", None):
             self._opt[:] = opt
             self._opt_set = opt
@@ -461,12 +461,10 @@ class RiccatiBackend(Backend):
         if self._map is None or qp.structure is not self._structure:
             self._map = StageMap(qp, self.polygon_facets)
             self._structure = qp.structure
-            _library(self._map.nx, self._map.nu)  # compile now: a compiler error is raised, not a failed step
         sm = self._map
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
         # took 6.3-6.8 iterations on average (up to 12) against 6 every time from z = 0
-        z0 = None
-        Z, st, info = sm.solve(qp, self.options, z0)
+        Z, st, info = sm.solve(qp, self.options)
         it, retries = int(info[0]), 0
         # a solve that stopped short (e.g. the barrier weights grew too large for the factorisation just before
         # the last digits of the dual residual) is returned as "optimal_inaccurate" when it meets reduced
@@ -477,7 +475,7 @@ class RiccatiBackend(Backend):
         for mu0, t_min in RETRY_STARTS:
             if st == 0 or close(info):
                 break
-            Z, st, info = sm.solve(qp, {**self.options, "mu0": mu0, "t_min": t_min}, z0)
+            Z, st, info = sm.solve(qp, {**self.options, "mu0": mu0, "t_min": t_min})
             it, retries = it + int(info[0]), retries + 1
         status = "optimal" if st == 0 else "optimal_inaccurate"
         if st != 0 and not close(info):

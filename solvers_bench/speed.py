@@ -162,6 +162,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
             total, _, _ = replay(uam_controller(2, solver=name, horizon=N, formulation="condensed"), trace,
                                  scaling_steps)
             condensed[name][str(N)] = float(np.median(1e6 * total[warmup:]))
+    bar.close()
     out["condensed"] = condensed
     if condensed and sparse_best:
         Ns = next(iter(condensed.values()))

@@ -86,3 +86,16 @@ def test_paper_table_script_prints_the_readme_table(capsys):
     assert sum("ltvmpc LTV-MPC (`osqp`)" in r for r in rows) == 2
     assert sum("ltvmpc NMPC reference (IPOPT)" in r for r in rows) == 2
 
+
+
+def test_riccati_checks_script_runs(capsys):
+    """examples/riccati_checks.py (the README's riccati numbers): its cart-pole part shows the failed steps
+    without refinement and none with it."""
+    from ltvmpc.compiled import c_compiler
+    if c_compiler() is None:
+        pytest.skip("riccati needs a C compiler")
+    import riccati_checks
+    riccati_checks.cartpole()
+    out = capsys.readouterr().out
+    assert "refine=3: failed steps 0 of 250" in out
+    assert "refine=0: failed steps 0 of" not in out

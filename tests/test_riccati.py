@@ -183,3 +183,13 @@ def test_c_gather_equals_the_numpy_stage_problem(horizon):
         got = [sm._x0, sm._A, sm._B, sm._c, sm.H, sm._g, sm._D, sm._d, sm.m, sm._C]
         for name, a, b in zip(("x0", "A", "B", "c", "H", "g", "D", "d", "m", "C"), got, ref):
             np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_refinement_setting_is_passed_to_the_solver():
+    """refine=0 turns the refinement off (the cart-pole steps it cures then fail; README), refine=3 is the
+    default; both give the same answer on a well-conditioned QP."""
+    ctrl, problems = qps()
+    qp = problems[1]
+    a, b = RiccatiBackend(refine=0).solve(qp), RiccatiBackend().solve(qp)
+    assert a.ok and b.ok and RiccatiBackend().options["refine"] == 3
+    np.testing.assert_allclose(a.z, b.z, atol=1e-8, rtol=0)

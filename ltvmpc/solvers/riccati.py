@@ -15,15 +15,15 @@ fastest backend for long horizons.
   :class:`~ltvmpc.exceptions.ConfigurationError` when it is created.
 * Takes the sparse formulation only (``formulation="sparse"``), the terminal ellipse as its inscribed
   polygon (``polygon_facets``), like the other QP-only backends. Its stage map and buffers are built once
-  per QP structure; every solve starts from ``z = 0`` (a primal warm start made it slower, see ``_solve``).
+  per QP structure; every solve starts from ``z = 0`` (a primal warm start changed little, see ``_solve``).
 * Settings: ``tol`` (1e-9, absolute on the primal and dual residuals), ``tol_gap`` (1e-9, on the
   complementarity gap ``t'lam``, which bounds the objective's distance from the optimum), ``max_iter`` (50 per
   start), ``reg`` (1e-12, added to each reduced input Hessian),
   ``mu0`` (100) and ``t_min`` (0.1) for the starting point ``t = max(d - D z, t_min)``, ``lam = mu0 / t``; a
   start that does not converge is retried from :data:`RETRY_STARTS` (counted in ``info["retries"]``).
-* Once barrier weights exceed 1e8, each Newton direction gets up to three steps of iterative refinement with
-  the same factors (``riccati_ipm.c``): without them, rounding kept the dual residual at 1e-4 on two
-  cart-pole steps until the factorisation failed.
+* Once barrier weights exceed 1e8, each Newton direction gets up to ``refine`` (3) steps of iterative
+  refinement with the same factors (``riccati_ipm.c``): with ``refine=0``, rounding keeps the dual residual
+  at 1e-4 on two cart-pole steps until the factorisation fails (``examples/riccati_checks.py``).
 """
 
 from __future__ import annotations
@@ -39,11 +39,12 @@ from .base import Backend, QPSolution
 
 _SOURCE = Path(__file__).with_name("riccati_ipm.c")
 _LIBS: dict = {}
-_DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 100.0, "t_min": 0.1}
+_DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 100.0, "t_min": 0.1, "refine": 3}
 #: Starting points ``(mu0, t_min)`` tried in turn when a solve does not converge (plain Mehrotra steps can
-#: stall from an unlucky start: with ``lam = 1`` and ``t_min = 1`` 9 of 800 recorded QPs did not converge in
-#: 60 iterations). On 250 QPs recorded from cases 1 and 2 at N = 7, 25 and 100 the default start converged
-#: every time (6.7 iterations on average, at most 7), and so did each of these alone (9.6 and 7.6 on average).
+#: stall from an unlucky start: from ``lam = 1``, ``t_min = 1``, 8 of 250 recorded QPs did not converge in 50
+#: iterations). On those 250 QPs, recorded from cases 1 and 2 at N = 7, 25 and 100, the default start
+#: converged every time (7.2 iterations on average, at most 13), and so did each of these alone (9.8 and 8.1
+#: on average); ``python examples/riccati_checks.py`` reproduces these counts.
 RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
 #: Reduced tolerances (primal residual, dual residual relative to the gradient scale, complementarity gap)
 #: under which a solve that stopped short is returned as ``"optimal_inaccurate"``.
@@ -76,7 +77,7 @@ def _library(nx: int, nu: int):
 def _opt_values(options: dict, M: int) -> tuple:
     """The solver's ``opts`` array (see ``riccati_ipm.c``) for ``options`` and ``M`` rows."""
     o = options
-    return (o["tol"], o["tol_gap"] / max(M, 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"])
+    return (o["tol"], o["tol_gap"] / max(M, 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"], o["refine"])
 
 
 def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
@@ -290,7 +291,7 @@ class StageMap:
         self._c = np.empty((N, nx))
         self._Z = np.zeros((N + 1, nz))
         self._info = np.zeros(8)
-        self._opt = np.zeros(6)
+        self._opt = np.zeros(7)
         self.H = np.ascontiguousarray(self.H)
         self._C = np.zeros((self._n_sub, nx))
         self._sub_row32 = self._sub_rows.astype(np.int32)
@@ -463,7 +464,8 @@ class RiccatiBackend(Backend):
             self._structure = qp.structure
         sm = self._map
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
-        # took 6.3-6.8 iterations on average (up to 12) against 6 every time from z = 0
+        # took 6.8 iterations on average (at most 12) against 7.2 (at most 13) from z = 0
+        # (examples/riccati_checks.py)
         Z, st, info = sm.solve(qp, self.options)
         it, retries = int(info[0]), 0
         # a solve that stopped short (e.g. the barrier weights grew too large for the factorisation just before

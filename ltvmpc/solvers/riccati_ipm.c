@@ -19,9 +19,10 @@
  * substituted row on a stage without dynamics).
  * info[0..6] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
  * violation of the returned point (rows and dynamics, in row units), and the gradient scale max(1, |g|).
- * opts[0..5] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average
+ * opts[0..6] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average
  * complementarity), max_iter, reg (added to each reduced input Hessian), mu0 and t_min (start:
- * t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1).
+ * t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1), refine (iterative-refinement steps
+ * allowed per Newton direction).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -341,7 +342,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
                        double *D, double *d, const double *opts, int n_sub, const int *sub_row,
                        const int *sub_stage, const double *sub_coef, double *z_out, double *info) {
     const double tol = opts[0], tol_mu = opts[1], reg = opts[3], mu0 = opts[4], t_min = opts[5];
-    const int max_iter = (int)opts[2];
+    const int max_iter = (int)opts[2], refine = (int)opts[6];
     Prob pr;
     if (nx != NX || nu != NU || nt != NU) return -4;
     /* rows given on stage k's variables and x_{k+1} (coefficients sub_coef, NX per row): substitute the
@@ -433,7 +434,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     /* The residuals of the linear KKT rows (stationarity, dynamics, rows) shrink by exactly (1 - a) along a
      * Newton step of length a, so they are computed afresh only at the start, every RECOMPUTE iterations
      * against rounding drift, and to confirm convergence; in between they are scaled. */
-    enum { RECOMPUTE = 4, REFINE = 3 };
+    enum { RECOMPUTE = 4 };
     const double REFINE_W = 1e8;
     int fresh_at = -1;
     for (it = 0; it <= max_iter; ++it) {
@@ -469,11 +470,11 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         /* corrector */
         for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i] + dta[i] * dlama[i] - sigma * mu;
         direction(&pr, lam, t, tmp, rd, re, ri, rc, dz, dpi, dlam, dt, &a_t, &a_l);
-        /* iterative refinement (up to REFINE corrections with the same factors) when rounding in the
+        /* iterative refinement (up to `refine` corrections with the same factors) when rounding in the
          * factorisation left a visible defect in the stationarity rows; only checked once barrier weights
          * have grown large (REFINE_W), where that rounding happens: without it, 2 of 250 steps of the
          * cart-pole example stalled with the dual residual at 1e-4 */
-        for (int ref = 0; ref < REFINE && wmax > REFINE_W && stationarity_defect(&pr, dz, dpi, dlam, rd, dza) > 0.1 * tol_d; ++ref) {
+        for (int ref = 0; ref < refine && wmax > REFINE_W && stationarity_defect(&pr, dz, dpi, dlam, rd, dza) > 0.1 * tol_d; ++ref) {
             double *zero_e = re_zero, *zero_m = ri_zero;
             direction(&pr, lam, t, tmp, dza, zero_e, zero_m, zero_m, rcorr_z, rcorr_pi, rcorr_l, rcorr_t, &a_t, &a_l);
             for (size_t i = 0; i < nv; ++i) dz[i] += rcorr_z[i];

@@ -1,0 +1,176 @@
+"""Reproduce the README's measurements of the ``riccati`` backend (section *Solvers*).
+
+    python examples/riccati_checks.py            # ~1 min
+    python examples/riccati_checks.py --jit      # also the jit build times at N = 100 and 400 (~1 min more)
+
+Prints:
+
+* iterations on the QPs of closed loops of cases 1 and 2 at N = 7, 25 and 100 (every third step of 3 s
+  runs, 1.5 s at N = 100), from the default start, from each retry start alone, from ``lam = 1, t >= 1``,
+  and with the shifted previous solution as primal start;
+* the cart-pole example (``examples/cartpole.py``) with ``refine=0`` and with the default refinement:
+  failed steps, and the dual residual on the steps that failed without refinement;
+* the time of one call of the compiled solver at N = 7 and 100 (median over repeats, including the
+  ctypes call) with and without refinement;
+* the generic feasibility check (``Backend.violation``) against stacking the polygon rows under the QP's
+  rows on every step, on fresh QPs at N = 7 and 100;
+* with ``--jit``: the build time of the jit step function at N = 100 with ``-O1`` and ``-O0`` and at N = 400
+  with ``-O0``, and the call time of each against CasADi's virtual machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from ltvmpc import get_backend  # noqa: E402
+from ltvmpc.plant import Plant  # noqa: E402
+from ltvmpc.simulation import run_uam, simulate, uam_controller, uam_scenario  # noqa: E402
+from ltvmpc.solvers.riccati import RETRY_STARTS, riccati_solve  # noqa: E402
+
+
+def _recorded(case, N):
+    """The substituted stage problems (and warm starts as stage vectors) of one riccati closed loop."""
+    c = uam_controller(case, solver="riccati", horizon=N)
+    be, out, orig = c.backend, [], c.backend._solve
+
+    def spy(qp, iv):
+        sol = orig(qp, iv)
+        out.append((be._map.substituted(qp), None if iv is None else be._map.stages(iv)))
+        return sol
+    be._solve = spy
+    run_uam(c, uam_scenario(case, duration=3.0 if N < 100 else 1.5))
+    return out[::3]
+
+
+def iterations():
+    print("iterations on recorded QPs (mean / max, failures)")
+    data = {(case, N): _recorded(case, N) for case in (1, 2) for N in (7, 25, 100)}
+    runs = ([("default start", {}, False)]
+            + [(f"start mu0={m:g}, t_min={t:g}", {"mu0": m, "t_min": t}, False) for m, t in RETRY_STARTS]
+            + [("start lam=1, t_min=1", {"mu0": 0.0, "t_min": 1.0}, False), ("default start, warm primal", {}, True)])
+    n = sum(len(v) for v in data.values())
+    for label, opts, warm in runs:
+        its, fails = [], 0
+        for lst in data.values():
+            for args, z0 in lst:
+                _, st, info = riccati_solve(*args, opts, z0 if warm else None)
+                its.append(info[0])
+                fails += st != 0
+        print(f"  {label:<32} {np.mean(its):5.2f} / {max(its):3.0f}   failures {fails} of {n}")
+    return data
+
+
+def cartpole():
+    import cartpole as cp
+    print("cart-pole example (N = 20, 4-D terminal box)")
+    hard = []
+    for refine in (0, 3):
+        ctrl = cp.make_controller("riccati")
+        ctrl.backend.options["refine"] = refine
+        be, orig, bad = ctrl.backend, ctrl.backend.solve, []
+
+        def spy(qp, iv=None, be=be, orig=orig, bad=bad):
+            sol = orig(qp, iv)
+            if not sol.ok:
+                bad.append(qp)
+            return sol
+        be.solve = spy
+        res = simulate(ctrl, Plant(cp.CartPole(), substeps=10), [0.0, 0.0, 0.4, 0.0], 5.0)
+        fails = sum(bool(f) for f in res.fallback)
+        print(f"  refine={refine}: failed steps {fails} of {len(res.fallback)}, final |phi| {abs(res.x[-1, 2]):.2e} rad")
+        if refine == 0:
+            hard = bad
+    for qp in hard:
+        line = []
+        for refine in (0, 3):
+            b = get_backend("riccati", refine=refine)
+            sol = b.solve(qp)
+            line.append(f"refine={refine}: {sol.status.split(';')[0]}"
+                        + (f", dual residual {sol.info['dual_residual']:.1e}" if sol.ok else ""))
+        others = ", ".join(f"{n}: {get_backend(n).solve(qp).status}" for n in ("qpsolvers:proxqp", "qpsolvers:clarabel"))
+        print("  a step that failed without refinement -", "; ".join(line), "|", others)
+
+
+def solve_times(data):
+    print("one call of the compiled solver (median, us)")
+    for N in (7, 100):
+        args = data[(2, N)][len(data[(2, N)]) // 2][0]
+        row = []
+        for refine in (0, 3):
+            t = timeit.repeat(lambda: riccati_solve(*args, {"refine": refine}), number=20, repeat=15)
+            row.append(f"refine={refine}: {1e6 * np.median(t) / 20:7.1f}")
+        print(f"  N = {N:3d}  " + "   ".join(row))
+
+
+def violation_check():
+    print("feasibility check of a returned solution (median, us per QP, fresh QPs)")
+    for N in (7, 100):
+        c = uam_controller(2, solver="piqp", horizon=N)
+        be, qps, orig = c.backend, [], c.backend._solve
+        be._solve = lambda qp, iv: (qps.append(qp), orig(qp, iv))[1]
+        run_uam(c, uam_scenario(2, duration=0.3))
+        q0 = qps[-1]
+        z = get_backend("piqp").solve(q0).z
+        fresh = lambda: c.qp.from_values(q0.A_data, q0.b, q0.G_data, q0.h)
+
+        def stacked(q):
+            G, h, _ = q.linear_part(be.polygon_facets)
+            return q.linear_violation(z, G, h)
+        row = []
+        for label, f in (("stacked rows", stacked), ("Backend.violation", lambda q: be.violation(q, z))):
+            ts = []
+            for _ in range(200):
+                q = fresh()
+                t0 = time.perf_counter()
+                f(q)
+                ts.append(time.perf_counter() - t0)
+            row.append(f"{label}: {1e6 * np.median(ts):6.1f}")
+        print(f"  N = {N:3d}  " + "   ".join(row))
+
+
+def jit_builds():
+    import os
+    import tempfile
+    import ltvmpc.compiled as comp
+    print("jit step function: build time (s) and call time (us, median)")
+    for N, flags in ((100, "-O1"), (100, "-O0"), (400, "-O0")):
+        with tempfile.TemporaryDirectory() as cache:
+            os.environ["LTVMPC_CACHE"] = cache
+            limit = comp.JIT_O1_LIMIT
+            comp.JIT_O1_LIMIT = 10 ** 9 if flags == "-O1" else 0
+            try:
+                t0 = time.perf_counter()
+                c = uam_controller(2, solver="piqp", horizon=N, evaluation="jit")
+                build = time.perf_counter() - t0
+            finally:
+                comp.JIT_O1_LIMIT = limit
+            vm = uam_controller(2, solver="piqp", horizon=N, evaluation="compiled")
+            f_jit, f_vm = c._compiled._sparse.fun, vm._compiled._sparse.fun
+            x = np.random.default_rng(0).normal(size=f_vm.size1_in(0)) * 0.1
+            call = lambda f: 1e6 * np.median(timeit.repeat(lambda: f(x), number=50, repeat=9)) / 50
+            print(f"  N = {N:3d} {flags}: build {build:5.1f} s, call {call(f_jit):6.1f} us "
+                  f"(CasADi VM {call(f_vm):6.1f} us)")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jit", action="store_true", help="also time the jit builds at N = 100 and 400")
+    a = ap.parse_args(argv)
+    data = iterations()
+    cartpole()
+    solve_times(data)
+    violation_check()
+    if a.jit:
+        jit_builds()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,6 +1,6 @@
 """Reproduce the README's measurements of the ``riccati`` backend (section *Solvers*).
 
-    python examples/riccati_checks.py            # ~1 min
+    python examples/riccati_checks.py            # ~10 s
     python examples/riccati_checks.py --jit      # also the jit build times at N = 100 and 400 (~1 min more)
 
 Prints:
@@ -14,6 +14,8 @@ Prints:
   ctypes call) with and without refinement;
 * the generic feasibility check (``Backend.violation``) against stacking the polygon rows under the QP's
   rows on every step, on fresh QPs at N = 7 and 100;
+* the time to compile the solver into an empty cache, and the case-1 first-step QP solved by ProxQP,
+  Clarabel, PIQP and riccati;
 * with ``--jit``: the build time of the jit step function at N = 100 with ``-O1`` and ``-O0`` and at N = 400
   with ``-O0``, and the call time of each against CasADi's virtual machine.
 """
@@ -141,6 +143,7 @@ def jit_builds():
     import tempfile
     import ltvmpc.compiled as comp
     print("jit step function: build time (s) and call time (us, median)")
+    old_cache = os.environ.get("LTVMPC_CACHE")
     for N, flags in ((100, "-O1"), (100, "-O0"), (400, "-O0")):
         with tempfile.TemporaryDirectory() as cache:
             os.environ["LTVMPC_CACHE"] = cache
@@ -156,14 +159,59 @@ def jit_builds():
             f_jit, f_vm = c._compiled._sparse.fun, vm._compiled._sparse.fun
             x = np.random.default_rng(0).normal(size=f_vm.size1_in(0)) * 0.1
             call = lambda f: 1e6 * np.median(timeit.repeat(lambda: f(x), number=50, repeat=9)) / 50
+            _restore_cache(old_cache)
             print(f"  N = {N:3d} {flags}: build {build:5.1f} s, call {call(f_jit):6.1f} us "
                   f"(CasADi VM {call(f_vm):6.1f} us)")
+
+
+def first_step_qp():
+    """The case-1 first-step QP of the tests (ellipse out of reach, slacks active): each solver against ProxQP."""
+    from ltvmpc import LTVMPC, UAMPipeModel
+    print("case-1 first-step QP, N = 7: max |z - z_ProxQP|, objective")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=np.diag([0.5, 0.04]), R=np.diag([0.1, 0.2, 0.2]), solver="piqp")
+    x, D = np.array([np.deg2rad(25), 0.0]), np.full((7, 1), 2.86)
+    Xb, Ub, _ = ctrl._trajectory(x)
+    m = ctrl.model
+    A, B, c = m.linearize_batch(Xb, Ub, D)
+    g, Gx, Gu = m.constraint_jacobians_batch(Xb, Ub, D)
+    qp = ctrl.qp.assemble(x, A, B, c, g, Gx, Gu, Xb, Ub)
+    ref = get_backend("qpsolvers:proxqp").solve(qp).z
+    for name in ("qpsolvers:proxqp", "qpsolvers:clarabel", "qpsolvers:piqp", "riccati"):
+        z = get_backend(name).solve(qp).z
+        print(f"  {name:<20} {np.abs(z - ref).max():.1e}   {qp.objective(z):.10f}")
+
+
+def _restore_cache(value):
+    import os
+    if value is None:
+        os.environ.pop("LTVMPC_CACHE", None)
+    else:
+        os.environ["LTVMPC_CACHE"] = value
+
+
+def compile_time():
+    import os
+    import tempfile
+    from ltvmpc.solvers import riccati
+    old_cache = os.environ.get("LTVMPC_CACHE")
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["LTVMPC_CACHE"] = cache
+        saved, riccati._LIBS = riccati._LIBS, {}
+        try:
+            t0 = time.perf_counter()
+            riccati._library(2, 4)
+            print(f"compiling the solver into an empty cache: {time.perf_counter() - t0:.1f} s")
+        finally:
+            riccati._LIBS = saved
+            _restore_cache(old_cache)
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jit", action="store_true", help="also time the jit builds at N = 100 and 400")
     a = ap.parse_args(argv)
+    compile_time()
+    first_step_qp()
     data = iterations()
     cartpole()
     solve_times(data)

@@ -70,6 +70,11 @@ def _library(nx: int, nu: int):
         fill.restype = None
         fill.argtypes = [ctypes.c_void_p] * 7
         fn.fill = fill  # the stage-data gather of the same library (see StageMap._fill_c)
+        qp = lib.ltvmpc_riccati_qp
+        qp.restype = ctypes.c_int
+        dbl = ctypes.POINTER(ctypes.c_double)
+        qp.argtypes = [ctypes.c_void_p] * 2 + [dbl] * 5 + [ctypes.c_void_p, dbl, ctypes.c_void_p]
+        fn.qp = qp  # gather, solve and scatter in one call (see StageMap.solve_into)
         _LIBS[key] = fn
     return _LIBS[key]
 
@@ -78,6 +83,22 @@ def _opt_values(options: dict, M: int) -> tuple:
     """The solver's ``opts`` array (see ``riccati_ipm.c``) for ``options`` and ``M`` rows."""
     o = options
     return (o["tol"], o["tol_gap"] / max(M, 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"], o["refine"])
+
+
+_F64 = np.dtype(np.float64)
+_DOUBLE = ctypes.c_double
+
+
+def _buffer(a: np.ndarray, size: int, out: bool = False):
+    """``a``'s memory as a ``ctypes.c_double`` (passed by reference), checked to be ``size`` float64 values;
+    a read-only or non-contiguous input is copied first (an output must be neither)."""
+    if a.size != size:
+        raise ConfigurationError(f"solver 'riccati': an array of {a.size} values where {size} were expected")
+    if a.dtype == _F64 and a.flags.c_contiguous and a.flags.writeable:
+        return _DOUBLE.from_buffer(a)
+    if out:
+        raise ConfigurationError("solver 'riccati': the output must be a writable contiguous float64 array")
+    return _DOUBLE.from_buffer(np.array(a, dtype=np.float64))
 
 
 def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
@@ -169,6 +190,7 @@ class StageMap:
         # ---- dynamics from the equality rows: x_{j+1} - A_j x_j - B_j u_j = c_j (rows (j+1) nx + a)
         Ae = sp.csc_matrix(qp.A)
         Ae_c = Ae.tocoo()
+        self._sizes = (Ae.nnz, Ae.shape[0], qp.n, sp.csc_matrix(qp.G).nnz, qp.G.shape[0])  # A_data, b, q, G_data, h
         pos = self._csc_positions(Ae)  # CSC data position of each COO entry of Ae_c
         r, col = Ae_c.row, Ae_c.col
         dyn = (r >= nx) & (r < (N + 1) * nx)
@@ -318,6 +340,38 @@ class StageMap:
             self._fill_dims = np.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
                                         self._Gd_src.size, self._Gs_src.size], dtype=np.int64)
             self._fill = (_library(nx, nu).fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
+            # the whole solve in one call (ltvmpc_riccati_qp): the gather's maps and buffers, then the solver's
+            extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z]
+            self._qp_keep = keep + extra
+            self._qp_ptrs = np.array([a.ctypes.data for a in self._qp_keep], dtype=np.uint64)
+            self._qp_dims = np.concatenate([self._fill_dims, [self._n_sub, self.n]]).astype(np.int64)
+            vp = ctypes.c_void_p
+            self._qp_call = (_library(nx, nu).qp, vp(self._qp_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
+                             vp(self._info.ctypes.data))
+
+    def solve_into(self, qp, z: np.ndarray, opts) -> int | None:
+        """Gather this step's stage problem, solve it and write the QP's solution into ``z (n,)`` (float64,
+        C-contiguous), all in one C call (``ltvmpc_riccati_qp``); ``opts`` is the address of a solver opts array
+        (:meth:`opts_address`). Returns the solver's status (``info (8,)`` in ``self._info``, the QP's objective
+        in ``info[7]``), or None (nothing done) when this structure has no C map."""
+        if not hasattr(self, "_A"):
+            self._buffers()
+        if self._fill is None:
+            return None
+        fn, dims, ptrs, info = self._qp_call
+        sA, sb, sq, sG, sh = self._sizes
+        return fn(dims, ptrs, _buffer(qp.A_data, sA), _buffer(qp.b, sb), _buffer(qp.q, sq), _buffer(qp.G_data, sG),
+                  _buffer(qp.h, sh), opts, _buffer(z, self.n, out=True), info)
+
+    def opts_address(self, options: dict):
+        """A ``ctypes.c_void_p`` to the solver's opts array for ``options`` (arrays kept per distinct
+        settings; a backend uses a handful)."""
+        key = _opt_values(options, self.M)
+        cache = self.__dict__.setdefault("_opt_arrays", {})
+        if key not in cache:
+            arr = np.array(key, dtype=np.float64)
+            cache[key] = (arr, ctypes.c_void_p(arr.ctypes.data))
+        return cache[key][1]
 
     def _fill_c(self, qp) -> bool:
         """:meth:`stage_problem`'s gathers in C; False (nothing done) when this structure has no C map."""
@@ -457,35 +511,45 @@ class RiccatiBackend(Backend):
         self._structure = None
 
     def _solve(self, qp, initvals):
-        if qp.structure is None or getattr(qp, "dense", False):
-            raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
         if self._map is None or qp.structure is not self._structure:
+            if qp.structure is None or getattr(qp, "dense", False):
+                raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
             self._map = StageMap(qp, self.polygon_facets)
             self._structure = qp.structure
+            # the default start, then the retry starts (the settings are fixed at construction)
+            self._starts = [{**self.options, "mu0": mu0, "t_min": t_min}
+                            for mu0, t_min in ((self.options["mu0"], self.options["t_min"]),) + RETRY_STARTS]
+            self._start_ptrs = [self._map.opts_address(o) for o in self._starts]
         sm = self._map
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
         # took 6.8 iterations on average (at most 12) against 7.2 (at most 13) from z = 0
         # (examples/riccati_checks.py)
-        Z, st, info = sm.solve(qp, self.options)
-        it, retries = int(info[0]), 0
+        z = np.empty(sm.n)
         # a solve that stopped short (e.g. the barrier weights grew too large for the factorisation just before
         # the last digits of the dual residual) is returned as "optimal_inaccurate" when it meets reduced
         # tolerances, like other solvers' inaccurate answers (Backend.solve still checks its rows); otherwise
         # the other starting points are tried
         close = lambda info: (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL
                               and info[3] <= INACCURATE_TOL * info[6] and info[1] * sm.M <= INACCURATE_TOL)
-        for mu0, t_min in RETRY_STARTS:
+        it = retries = 0
+        for start, ptr in zip(self._starts, self._start_ptrs):
+            st = sm.solve_into(qp, z, ptr)
+            if st is None:  # no C map for this structure: gather in NumPy, then the solver alone
+                Z, st, info = sm.solve(qp, start)
+                z = sm.full(Z, qp)
+            info = sm._info
+            it += int(info[0])
             if st == 0 or close(info):
                 break
-            Z, st, info = sm.solve(qp, {**self.options, "mu0": mu0, "t_min": t_min})
-            it, retries = it + int(info[0]), retries + 1
-        status = "optimal" if st == 0 else "optimal_inaccurate"
-        if st != 0 and not close(info):
+            retries += 1
+        else:
             return QPSolution(None, f"failed ({_STATUS.get(st, st)}; primal residual {info[2]:.1e}, "
                                     f"dual residual {info[3]:.1e}, mu {info[1]:.1e})", 0.0, iterations=it,
-                              info={"retries": retries})
+                              info={"retries": retries - 1})
         # info[5]: the largest violation of the stage-wise rows and dynamics, an exact rewriting of the QP's
         # rows (x_0 and w are substituted exactly), so Backend.solve takes it instead of re-checking
-        return QPSolution(sm.full(Z, qp), status, 0.0, iterations=it,
-                          info={"mu": float(info[1]), "primal_residual": float(info[2]),
-                                "dual_residual": float(info[3]), "violation": float(info[5]), "retries": retries})
+        out = {"mu": float(info[1]), "primal_residual": float(info[2]), "dual_residual": float(info[3]),
+               "violation": float(info[5]), "retries": retries}
+        if self._map._fill is not None:  # ltvmpc_riccati_qp also returned the QP's objective
+            out["objective"] = float(info[7])
+        return QPSolution(z, "optimal" if st == 0 else "optimal_inaccurate", 0.0, iterations=it, info=out)

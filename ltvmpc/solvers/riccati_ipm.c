@@ -573,3 +573,56 @@ void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const
     }
     for (int j = 0; j < nGs; ++j) C[Gs_dst[j]] = Gdata[Gs_src[j]];
 }
+
+/* One solve of a horizon QP as StageMap (riccati.py) sets it up, in a single call from Python: the gather
+ * (ltvmpc_stage_fill with dims[0..7], p[0..23]), the solve (ltvmpc_riccati_ipm on the buffers at p[16..23]
+ * and p[24..28] = m (int32, N+1), H ((N+1) NZ NZ), sub_row, sub_stage (int32, dims[8] = number of rows with
+ * coefficients on x_{k+1}), Z ((N+1) NZ)), then the solution scattered back into the QP's variables,
+ * z (dims[9] entries: z[gather] = Z, w = Lt x_N + b_w), and the QP's objective 1/2 z'Pz + q'z into info[7]
+ * (the stage objective over the real variables plus the constant w terms 1/2 b_w'Pww b_w + q_w'b_w).
+ * The solve starts cold, from z = 0. Returns the solver's status (z and info[7] are written whatever it is). */
+int ltvmpc_riccati_qp(const long long *dims, const unsigned long long *p, const double *Adata,
+                      const double *bq, const double *q, const double *Gdata, const double *h,
+                      const double *opts, double *z, double *info) {
+    const int N = (int)dims[0], nw = (int)dims[1], n_sub = (int)dims[8], n = (int)dims[9];
+#define IP(i) ((const long long *)(uintptr_t)p[i])
+#define DP(i) ((double *)(uintptr_t)p[i])
+#define NP(i) ((const int *)(uintptr_t)p[i])
+    ltvmpc_stage_fill(dims, p, Adata, bq, q, Gdata, h);
+    const long long *gather = IP(2), *iw = IP(3);
+    const double *Lt = DP(14), *Pww = DP(15), *H = DP(25);
+    double *g = DP(20), *Z = DP(28);
+    const int nv = (N + 1) * NZ;
+    for (int i = 0; i < nv; ++i) Z[i] = 0.0;  /* a cold start: z = 0 (x_0 is set by the solver) */
+    const int st = ltvmpc_riccati_ipm(N, NX, NU, NU, NP(24), DP(16), DP(17), DP(18), DP(19), H, g,
+                                      H + (size_t)N * NZ * NZ, g + (size_t)N * NZ, DP(21), DP(22), opts, n_sub,
+                                      NP(26), NP(27), DP(23), Z, info);
+    for (int i = 0; i < n; ++i) z[i] = 0.0;
+    double obj = 0.0;
+    for (int k = 0; k <= N; ++k) {
+        const double *Hk_ = H + (size_t)k * NZ * NZ, *zk = Z + (size_t)k * NZ, *gk_ = g + (size_t)k * NZ;
+        const long long *gk_idx = gather + (size_t)k * NZ;
+        for (int i = 0; i < NZ; ++i) {
+            if (gk_idx[i] < 0) continue;  /* a padding dummy of the terminal stage */
+            double s = 0.0;
+            for (int j = 0; j < NZ; ++j) if (gk_idx[j] >= 0) s += Hk_[i * NZ + j] * zk[j];
+            obj += zk[i] * (0.5 * s + gk_[i]);
+        }
+    }
+    for (int i = 0; i < nv; ++i) if (gather[i] >= 0) z[gather[i]] = Z[i];
+    if (nw) {
+        const double *b_w = bq + (size_t)(N + 1) * NX, *xN = Z + (size_t)N * NZ;
+        for (int i = 0; i < nw; ++i) {
+            double s = b_w[i], c = q[iw[i]];
+            for (int a = 0; a < NX; ++a) s += Lt[i * NX + a] * xN[a];
+            z[iw[i]] = s;
+            for (int j = 0; j < nw; ++j) c += 0.5 * Pww[i * nw + j] * b_w[j];
+            obj += c * b_w[i];
+        }
+    }
+    info[7] = obj;
+#undef IP
+#undef DP
+#undef NP
+    return st;
+}

@@ -143,23 +143,23 @@ class _Buffered:
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int).tolist()
         self.n_out = self.offsets[-1]
         self.arg = np.zeros(sum(self.in_sizes))
-        self.in_offsets = np.concatenate([[0], np.cumsum(self.in_sizes)]).astype(int).tolist()
         self.buf, self.eval = self.fun.buffer()
         self.buf.set_arg(0, memoryview(self.arg))
 
     def __call__(self, *args):
-        arg, off = self.arg, self.in_offsets
+        sizes = self.in_sizes
         for i, a in enumerate(args):
-            if a.size != self.in_sizes[i]:
+            if a.size != sizes[i]:
                 from .exceptions import ShapeError
-                raise ShapeError(f"compiled step input {i} has {a.size} values, expected {self.in_sizes[i]}")
-            arg[off[i]:off[i + 1]] = a.reshape(-1)
+                raise ShapeError(f"compiled step input {i} has {a.size} values, expected {sizes[i]}")
+        np.concatenate([a.reshape(-1) for a in args], out=self.arg)
         out = np.empty(self.n_out)
         self.buf.set_res(0, memoryview(out))
         self._out = out  # the buffer keeps a pointer to it: keep the array alive until the next call
         self.eval()
         o = self.offsets
-        return [out[o[i]:o[i + 1]].reshape(s) for i, s in enumerate(self.out_shapes)]
+        return [out[o[i]:o[i + 1]] if len(s) == 1 else out[o[i]:o[i + 1]].reshape(s)
+                for i, s in enumerate(self.out_shapes)]
 
 
 class CompiledStep:

@@ -138,24 +138,28 @@ class ControllerBase:
     def _checked_input(self, x, u0, d, rows=None) -> np.ndarray | None:
         """``u0`` projected within tolerance onto the hard constraints, or None if it violates them."""
         m = self.model
-        # the box within HARD_TOL; a NaN fails the comparison
-        if not min((u0 - m.u_lb).min(), (m.u_ub - u0).min()) >= -HARD_TOL:
+        # the box within HARD_TOL (a NaN fails the comparison); clipped onto it, the input to return if the
+        # hard rows hold
+        clipped = np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+        if not float(np.abs(clipped - u0).max(initial=0.0)) <= HARD_TOL:
             return None
         hard = self._hard_index
         if not hard.size:
-            return np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+            return clipped
         hard_rows = None
         if rows is None:
             hard_rows = Gu, h = self._hard_rows(x, u0, d)
             r = Gu @ u0 - h
         else:  # rows linear in u: g(u0) = g(ubar) + Gu (u0 - ubar)
             g, Gu, ubar = rows
-            r = (Gu @ (u0 - ubar) + g)[hard]
+            r = Gu @ (u0 - ubar) + g
+            if hard.size < r.size:
+                r = r[hard]
         worst = float(r.max())
         if not worst <= HARD_TOL:
             return None
         if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
-            return np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+            return clipped
         Gu, h = hard_rows if hard_rows is not None else self._hard_rows(x, u0, d, rows)
         return project_input(u0, m.u_lb, m.u_ub, Gu, h)
 

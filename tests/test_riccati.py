@@ -193,3 +193,30 @@ def test_refinement_setting_is_passed_to_the_solver():
     a, b = RiccatiBackend(refine=0).solve(qp), RiccatiBackend().solve(qp)
     assert a.ok and b.ok and RiccatiBackend().options["refine"] == 3
     np.testing.assert_allclose(a.z, b.z, atol=1e-8, rtol=0)
+
+
+def test_one_call_path_equals_numpy_gather_and_takes_any_input_layout():
+    """ltvmpc_riccati_qp (gather, solve, scatter and objective in one C call) gives what the NumPy gather, the
+    solver alone and StageMap.full give; read-only or strided inputs are copied, a wrong size is refused."""
+    ctrl, problems = qps(25)
+    rb = get_backend("riccati")
+    for qp in problems:
+        sol = rb.solve(qp)
+        sm = rb._map
+        Z, st, info = riccati_solve(*sm.substituted(qp))
+        assert st == 0 and sol.status == "optimal"
+        np.testing.assert_allclose(sol.z, sm.full(Z, qp), rtol=0, atol=1e-15)  # (w summed in another order)
+        assert np.isclose(sol.info["objective"], qp.objective(sol.z), rtol=1e-12, atol=1e-12)
+        # the same QP with its arrays read-only and strided: copied before the call, the same answer
+        ro = step_qp(ctrl, [0.0, 0.0], np.zeros((25, 1)))
+        ro.q = np.repeat(qp.q, 2)[::2]
+        ro.b = qp.b.copy()
+        ro.b.flags.writeable = False
+        ro._A_parts = (qp.A_data, *ro._A_parts[1:])
+        ro._G_parts = (qp.G_data, *ro._G_parts[1:])
+        ro.h = qp.h
+        np.testing.assert_array_equal(rb.solve(ro).z, sol.z)
+    bad = step_qp(ctrl, [0.0, 0.0], np.zeros((25, 1)))
+    bad.h = bad.h[:-1]
+    out = rb.solve(bad)
+    assert not out.ok and "ConfigurationError" in out.status and f"{bad.h.size} values" in out.status

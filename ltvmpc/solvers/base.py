@@ -39,11 +39,15 @@ class QPSolution:
     solve_time: float
     iterations: int | None = None
     info: dict = field(default_factory=dict)
+    #: The ``z`` that :meth:`Backend.solve` found finite (so that :attr:`ok` need not check it again).
+    _finite_z: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
         """True when the solve succeeded and ``z`` is finite."""
-        return self.status in OK_STATUSES and self.z is not None and bool(np.isfinite(self.z).all())
+        if self.status not in OK_STATUSES or self.z is None:
+            return False
+        return self.z is self._finite_z or bool(np.isfinite(self.z).all())
 
 
 class Backend:
@@ -95,6 +99,7 @@ class Backend:
         if sol.status in OK_STATUSES and (sol.z is None or not np.isfinite(sol.z).all()):
             sol.status = "nan"
         elif sol.status in OK_STATUSES:
+            sol._finite_z = sol.z
             # a backend whose solver reports the unscaled primal residual may fill info["violation"]
             viol = sol.info["violation"] if "violation" in sol.info else self.violation(qp, sol.z)
             sol.info["violation"] = viol

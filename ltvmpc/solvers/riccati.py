@@ -94,8 +94,11 @@ def _buffer(a: np.ndarray, size: int, out: bool = False):
     a read-only or non-contiguous input is copied first (an output must be neither)."""
     if a.size != size:
         raise ConfigurationError(f"solver 'riccati': an array of {a.size} values where {size} were expected")
-    if a.dtype == _F64 and a.flags.c_contiguous and a.flags.writeable:
-        return _DOUBLE.from_buffer(a)
+    if a.dtype == _F64:
+        try:  # (a read-only or non-contiguous array refuses a writable contiguous buffer)
+            return _DOUBLE.from_buffer(a)
+        except (TypeError, ValueError, BufferError):
+            pass
     if out:
         raise ConfigurationError("solver 'riccati': the output must be a writable contiguous float64 array")
     return _DOUBLE.from_buffer(np.array(a, dtype=np.float64))

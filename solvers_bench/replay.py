@@ -37,8 +37,19 @@ def record(case: int = 2, solver: str = "piqp", seed: int = 0, duration: float =
                  ts, sc.wind_knowledge)
 
 
-def replay(controller, trace: Trace, steps: int | None = None):
-    """Step ``controller`` through the recorded states; returns ``(total (K,), solve (K,), failures)`` in s."""
+class StepTooSlow(RuntimeError):
+    """A replayed step took longer than the replay's ``max_step_s``: the replay stopped there."""
+
+    def __init__(self, step: int, seconds: float, limit: float):
+        super().__init__(f"step {step} took {seconds:.2f} s (limit {limit:g} s)")
+        self.step, self.seconds, self.limit = step, seconds, limit
+
+
+def replay(controller, trace: Trace, steps: int | None = None, max_step_s: float | None = None):
+    """Step ``controller`` through the recorded states; returns ``(total (K,), solve (K,), failures)`` in s.
+
+    With ``max_step_s``, a step that takes longer raises :class:`StepTooSlow` and the replay stops (a solver
+    that needs seconds per step would otherwise hold a benchmark for an hour)."""
     K = trace.y.shape[0] if steps is None else min(steps, trace.y.shape[0])
     D = trace.forecasts(controller.horizon)[:K]
     controller.reset()
@@ -47,6 +58,8 @@ def replay(controller, trace: Trace, steps: int | None = None):
         plan = controller.step(trace.y[k], D[k])
         total[k], solve[k] = plan.times["total"], plan.times["solve"]
         fails += bool(plan.fallback)
+        if max_step_s is not None and total[k] > max_step_s:
+            raise StepTooSlow(k, float(total[k]), max_step_s)
     return total, solve, fails
 
 

@@ -24,7 +24,8 @@ linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
-``condensed_best``, ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``targets`` (the speed
+``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
+``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``targets`` (the speed
 issue's targets: ``{key: {description, value, target, met}}``), ``machine``, ``versions``.
 """
 
@@ -40,7 +41,7 @@ import numpy as np
 from ltvmpc import available_backends
 from ltvmpc.simulation import uam_controller, uam_nmpc
 
-from .replay import record, replay, replay_interleaved
+from .replay import StepTooSlow, record, replay, replay_interleaved
 from .system import machine_info, versions
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel", "riccati")
@@ -51,6 +52,9 @@ JIT = (("osqp", "sparse"), ("daqp", "condensed"), ("riccati", "sparse"))
 JIT_SUFFIX = "+jit"
 NUMPY_SUFFIX = "+numpy"
 HORIZONS = (7, 25, 100, 400)
+#: A condensed replay stops at the first step longer than this many times the per-step budget (``null`` in
+#: the JSON's ``condensed``, the reason in ``condensed_stopped``).
+STOP_FACTOR = 20
 #: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
 CONDENSED_SUFFIX = "+condensed"
 
@@ -149,8 +153,10 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         x = np.log(big)
         y = np.log([scaling[sparse_best][str(N)] for N in big])
         out["scaling_slope"] = float(np.polyfit(x, y, 1)[0])
-    # condensed (states eliminated, dense QP) with dense solvers vs the best sparse backend, same states
-    condensed = {}
+    # condensed (states eliminated, dense QP) with dense solvers vs the best sparse backend, same states; a
+    # replay is stopped at the first step over STOP_FACTOR times the budget (e.g. ProxQP on the condensed
+    # N = 100 QP runs to its iteration limit, about 15-60 s per step here)
+    condensed, stopped = {}, {}
     for name in [c for c in CONDENSED if c in available_backends()]:
         condensed[name] = {}
         for N in [n for n in horizons if n <= 100]:
@@ -159,11 +165,17 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
             if prev and (prev[-1][1] is None or prev[-1][1] * (N / prev[-1][0]) ** 2 > budget_us):
                 condensed[name][str(N)] = None  # predicted (~N^2) over the per-step budget: not run
                 continue
-            total, _, _ = replay(uam_controller(2, solver=name, horizon=N, formulation="condensed"), trace,
-                                 scaling_steps)
+            try:
+                total, _, _ = replay(uam_controller(2, solver=name, horizon=N, formulation="condensed"), trace,
+                                     scaling_steps, max_step_s=STOP_FACTOR * budget_us * 1e-6)
+            except StepTooSlow as exc:
+                condensed[name][str(N)] = None
+                stopped.setdefault(name, {})[str(N)] = str(exc)
+                continue
             condensed[name][str(N)] = float(np.median(1e6 * total[warmup:]))
     bar.close()
     out["condensed"] = condensed
+    out["condensed_stopped"] = stopped
     if condensed and sparse_best:
         Ns = next(iter(condensed.values()))
         best_cond = {N: min((v[N] for v in condensed.values() if v[N] is not None), default=None) for N in Ns}
@@ -232,6 +244,8 @@ def speed_markdown(res: dict) -> str:
               f"{res.get('scaling_slope', float('nan')):.2f}; sparse overtakes condensed at N = "
               f"{res.get('sparse_overtakes_condensed_at_N')}"
               + (f"; peak RSS at N = 400: {res['peak_rss_mb_N400']:.0f} MB." if "peak_rss_mb_N400" in res else ".")]
+    for n, v in res.get("condensed_stopped", {}).items():
+        lines += [f"Stopped (`-` above): `{n}` (condensed) at N = {N}: {why}." for N, why in v.items()]
     if "targets" in res:
         lines += ["", "| target | this run | bound | met |", "|---|---|---|---|"]
         for t in res["targets"].values():
@@ -260,8 +274,10 @@ def main(args) -> int:
     for n, v in res["horizon_scaling_all"].items():
         print(f"    {n:<10} " + ", ".join(f"N={k}: " + ("skipped" if t is None else f"{t:.0f} us") for k, t in v.items()))
     for n, v in res.get("condensed", {}).items():
-        print(f"    condensed {n:<20} " + ", ".join(f"N={k}: " + ("skipped" if t is None else f"{t:.0f} us")
-                                                        for k, t in v.items()))
+        stop = res.get("condensed_stopped", {}).get(n, {})
+        print(f"    condensed {n:<20} " + ", ".join(
+            f"N={k}: " + (f"stopped, {stop[k]}" if k in stop else "skipped" if t is None else f"{t:.0f} us")
+            for k, t in v.items()))
     if "sparse_overtakes_condensed_at_N" in res:
         print(f"  sparse overtakes condensed at N = {res['sparse_overtakes_condensed_at_N']}")
     if "peak_rss_mb_N400" in res:

@@ -157,9 +157,11 @@ def test_speed_markdown_lists_every_backend_and_the_horizon_table():
            "overhead_ratio": 1.25, "horizon_scaling_all": {"osqp": {"7": 200.0, "25": 900.0, "100": None,
                                                                       "400": None}},
            "condensed": {"daqp": {"7": 150.0, "25": 1200.0, "100": 50000.0}}, "horizon_scaling_backend": "osqp",
-           "scaling_slope": 1.0, "sparse_overtakes_condensed_at_N": 25}
+           "scaling_slope": 1.0, "sparse_overtakes_condensed_at_N": 25,
+           "condensed_stopped": {"qpsolvers:proxqp": {"100": "step 0 took 15.20 s (limit 1 s)"}}}
     md = speed_markdown(res)
     lines = md.splitlines()
+    assert "Stopped (`-` above): `qpsolvers:proxqp` (condensed) at N = 100: step 0 took 15.20 s (limit 1 s)." in md
     assert lines[2].startswith("| `daqp+condensed` | 150 ")  # sorted by step time
     assert "| `osqp` | 0.20 | 0.90 | - | - |" in md and "| `daqp` (condensed) | 0.15 | 1.20 | 50.00 |  |" in md
     assert "**20.0**" in md
@@ -192,3 +194,19 @@ def test_recording_proxy_reports_what_it_wraps():
         inner = get_backend(name)
         for wrapper in (Recording(inner), FaultInjectingBackend(inner)):
             assert (wrapper.warm_start, wrapper.formulations) == (inner.warm_start, inner.formulations)
+
+
+def test_replay_stops_at_a_step_over_its_limit():
+    """A replay with max_step_s stops at the first slower step (the speed benchmark's guard against a solver
+    that runs for seconds per step) and says which step and how long."""
+    from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+    from ltvmpc.solvers.faults import FaultInjectingBackend
+    from solvers_bench.replay import StepTooSlow, record, replay
+    trace = record(case=2, solver="piqp", duration=0.2)
+    slow = FaultInjectingBackend(get_backend("piqp"), mode="timeout", rate=1.0, delay=0.05)
+    ctrl = LTVMPC(UAMPipeModel(), 7, solver=slow)
+    with pytest.raises(StepTooSlow) as err:
+        replay(ctrl, trace, max_step_s=0.02)
+    assert err.value.step == 0 and err.value.seconds >= 0.05 and "step 0 took" in str(err.value)
+    total, _, fails = replay(ctrl, trace, max_step_s=10.0)  # within the limit: the whole replay
+    assert total.shape == (trace.y.shape[0],) and fails == 0

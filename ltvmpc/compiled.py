@@ -123,9 +123,10 @@ def jit_compile(fun):
 class _Buffered:
     """A CasADi function of one input vector and one output vector, called through its buffer.
 
-    The inputs are concatenated into one preallocated vector and the outputs come back as views into one
-    fresh array (a new array per call, so a returned QP is never overwritten by the next step). Sizes are
-    checked at construction and per call: the buffer writes raw memory.
+    The inputs are concatenated into one preallocated vector; the function writes into one preallocated
+    result vector, and the outputs come back as views into a fresh copy of it (a new array per call, so a
+    returned QP is never overwritten by the next step). Sizes are checked at construction and per call: the
+    buffer writes raw memory.
     """
 
     def __init__(self, ca, inputs, outputs, out_shapes, name, jit=False):
@@ -143,8 +144,10 @@ class _Buffered:
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int).tolist()
         self.n_out = self.offsets[-1]
         self.arg = np.zeros(sum(self.in_sizes))
+        self.res = np.zeros(self.n_out)
         self.buf, self.eval = self.fun.buffer()
         self.buf.set_arg(0, memoryview(self.arg))
+        self.buf.set_res(0, memoryview(self.res))
 
     def __call__(self, *args):
         sizes = self.in_sizes
@@ -153,10 +156,8 @@ class _Buffered:
                 from .exceptions import ShapeError
                 raise ShapeError(f"compiled step input {i} has {a.size} values, expected {sizes[i]}")
         np.concatenate([a.reshape(-1) for a in args], out=self.arg)
-        out = np.empty(self.n_out)
-        self.buf.set_res(0, memoryview(out))
-        self._out = out  # the buffer keeps a pointer to it: keep the array alive until the next call
         self.eval()
+        out = self.res.copy()
         o = self.offsets
         return [out[o[i]:o[i + 1]] if len(s) == 1 else out[o[i]:o[i + 1]].reshape(s)
                 for i, s in enumerate(self.out_shapes)]

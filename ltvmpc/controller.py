@@ -24,7 +24,7 @@ from .problem import HorizonQP
 from .safety import project_input
 from .solvers import Backend, get_backend
 from .terminal import lqr_terminal
-from .validation import as_vector, as_weight, positive, positive_int
+from .validation import all_finite, as_vector, as_weight, positive, positive_int
 
 HARD_TOL = 1e-6  # accepted violation of a hard row by a solver solution (units of the row)
 
@@ -117,7 +117,7 @@ class ControllerBase:
             D = np.tile(D.reshape(1, nd), (N, 1))
         if D.shape != (N, nd):
             raise ShapeError(f"disturbance must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
-        if not np.isfinite(D).all():
+        if not all_finite(D):
             raise ConfigurationError(f"disturbance must be finite, got {D.tolist()}")
         return D
 
@@ -323,9 +323,9 @@ class LTVMPC(ControllerBase):
         sol = None
         good = None  # (solution, qp, iteration, stage-0 rows, unpacked X, U, S) of the last successful iteration
         it = 0
-        # the shifted previous plan as the solver's starting point (always passed: a wrapping backend may not
-        # declare whether what it wraps uses one)
-        warm = None if Xwarm is None else self.qp.pack(Xwarm, Ubar)
+        # the shifted previous plan as the solver's starting point, for backends that use one (a wrapping
+        # backend declares what it wraps: FaultInjectingBackend, the benchmark suite's proxy)
+        warm = None if Xwarm is None or not self.backend.warm_start else self.qp.pack(Xwarm, Ubar)
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
             qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, U_ref)

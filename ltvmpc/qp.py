@@ -95,7 +95,7 @@ class ConicQP:
     """One conic QP in the canonical form of this module.
 
     ``P`` is a symmetric (full, not triangular) sparse matrix. ``A`` and ``G`` are given either as scipy
-    CSC matrices or as ``(data, indices, indptr, shape)`` CSC parts (a condensed QP, :attr:`dense`, has
+    CSC matrices or as ``(data, indices, indptr, shape)`` CSC parts (a tuple) (a condensed QP, :attr:`dense`, has
     NumPy arrays for ``P``, ``A``, ``G`` and its cones' ``F`` instead); parts are materialised as matrices
     only when :attr:`A` / :attr:`G` is read, so a persistent backend can copy ``A_data``/``G_data`` straight
     into its solver without any matrix being built. ``structure`` identifies the fixed sparsity pattern
@@ -107,9 +107,9 @@ class ConicQP:
         self.P, self.q, self.b, self.h, self.lb, self.ub = P, q, b, h, lb, ub
         self.cones = list(cones or [])
         self.structure = structure
-        whole = lambda M: sp.issparse(M) or isinstance(M, np.ndarray)
-        self._A, self._A_parts = (A, None) if whole(A) else (None, A)
-        self._G, self._G_parts = (G, None) if whole(G) else (None, G)
+        # (data, indices, indptr, shape) parts come as a tuple; anything else is a whole matrix
+        self._A, self._A_parts = (None, A) if type(A) is tuple else (A, None)
+        self._G, self._G_parts = (None, G) if type(G) is tuple else (G, None)
 
     @staticmethod
     def _materialise(parts):

@@ -6,11 +6,23 @@ argument, the value received and what would be valid.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
 
 from .exceptions import ConfigurationError, NonFiniteError, ShapeError
+
+
+#: Arrays up to this size are checked value by value in Python (one NumPy call costs more than the loop).
+SMALL = 64
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """True when every entry of the float array ``a`` is finite (no NaN, no infinity)."""
+    if a.size <= SMALL:
+        return all(map(math.isfinite, a.ravel().tolist()))
+    return bool(np.isfinite(a).all())
 
 
 def as_vector(value, name: str, size: int, *, allow_inf: bool = False) -> np.ndarray:
@@ -23,7 +35,7 @@ def as_vector(value, name: str, size: int, *, allow_inf: bool = False) -> np.nda
     if allow_inf:
         if np.isnan(arr).any():
             raise NonFiniteError(f"{name} contains NaN: {arr}")
-    elif not np.isfinite(arr).all():
+    elif not all_finite(arr):
         raise NonFiniteError(f"{name} must be finite, got {arr}")
     return arr
 

@@ -82,3 +82,15 @@ def test_cli_reports_bad_input_cleanly(argv, msg, capsys, tmp_path):
     code = main(argv + ["--out", str(tmp_path), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2 and msg in err and "Traceback" not in err
+
+
+def test_all_finite_small_and_large_arrays():
+    """all_finite (the step's input checks) finds a NaN or an infinity anywhere, below and above SMALL."""
+    from ltvmpc.validation import SMALL, all_finite
+    for n in (1, 7, SMALL, SMALL + 1, 500):
+        a = np.linspace(-1e300, 1e300, n)
+        assert all_finite(a) and all_finite(a.reshape(-1, 1))
+        for bad in (np.nan, np.inf, -np.inf):
+            b = a.copy()
+            b[n // 2] = bad
+            assert not all_finite(b)

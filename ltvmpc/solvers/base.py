@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..qp import ConicQP
+from ..validation import all_finite
 
 OK_STATUSES = ("optimal", "optimal_inaccurate")
 
@@ -47,14 +48,15 @@ class QPSolution:
         """True when the solve succeeded and ``z`` is finite."""
         if self.status not in OK_STATUSES or self.z is None:
             return False
-        return self.z is self._finite_z or bool(np.isfinite(self.z).all())
+        return self.z is self._finite_z or all_finite(self.z)
 
 
 class Backend:
     """Base class of the solver backends.
 
     Class attributes describe the backend for ``ltvmpc solvers``: ``native_cones`` (takes second-order
-    cones itself rather than an inscribed polytope), ``warm_start`` (uses an initial guess),
+    cones itself rather than an inscribed polytope), ``warm_start`` (uses an initial guess: the controller
+    passes the shifted previous plan only when it is True; a wrapper must declare what it wraps),
     ``persistent`` (keeps its factorisation structure between steps), ``path`` (``"native"`` API or
     ``"qpsolvers"``).
 
@@ -96,7 +98,7 @@ class Backend:
         except Exception as exc:  # a backend error must not crash a simulation
             return QPSolution(None, f"error: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
         sol.solve_time = time.perf_counter() - t0
-        if sol.status in OK_STATUSES and (sol.z is None or not np.isfinite(sol.z).all()):
+        if sol.status in OK_STATUSES and (sol.z is None or not all_finite(sol.z)):
             sol.status = "nan"
         elif sol.status in OK_STATUSES:
             sol._finite_z = sol.z

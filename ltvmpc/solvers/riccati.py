@@ -532,17 +532,16 @@ class RiccatiBackend(Backend):
         # the last digits of the dual residual) is returned as "optimal_inaccurate" when it meets reduced
         # tolerances, like other solvers' inaccurate answers (Backend.solve still checks its rows); otherwise
         # the other starting points are tried
-        close = lambda info: (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL
-                              and info[3] <= INACCURATE_TOL * info[6] and info[1] * sm.M <= INACCURATE_TOL)
         it = retries = 0
         for start, ptr in zip(self._starts, self._start_ptrs):
             st = sm.solve_into(qp, z, ptr)
             if st is None:  # no C map for this structure: gather in NumPy, then the solver alone
-                Z, st, info = sm.solve(qp, start)
+                Z, st, _ = sm.solve(qp, start)
                 z = sm.full(Z, qp)
-            info = sm._info
+            info = sm._info.tolist()
             it += int(info[0])
-            if st == 0 or close(info):
+            if st == 0 or (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL
+                           and info[3] <= INACCURATE_TOL * info[6] and info[1] * sm.M <= INACCURATE_TOL):
                 break
             retries += 1
         else:
@@ -551,8 +550,8 @@ class RiccatiBackend(Backend):
                               info={"retries": retries - 1})
         # info[5]: the largest violation of the stage-wise rows and dynamics, an exact rewriting of the QP's
         # rows (x_0 and w are substituted exactly), so Backend.solve takes it instead of re-checking
-        out = {"mu": float(info[1]), "primal_residual": float(info[2]), "dual_residual": float(info[3]),
-               "violation": float(info[5]), "retries": retries}
-        if self._map._fill is not None:  # ltvmpc_riccati_qp also returned the QP's objective
-            out["objective"] = float(info[7])
+        out = {"mu": info[1], "primal_residual": info[2], "dual_residual": info[3], "violation": info[5],
+               "retries": retries}
+        if sm._fill is not None:  # ltvmpc_riccati_qp also returned the QP's objective
+            out["objective"] = info[7]
         return QPSolution(z, "optimal" if st == 0 else "optimal_inaccurate", 0.0, iterations=it, info=out)

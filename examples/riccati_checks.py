@@ -42,6 +42,7 @@ def _recorded(case, N):
     """The substituted stage problems (and warm starts as stage vectors) of one riccati closed loop."""
     c = uam_controller(case, solver="riccati", horizon=N)
     be, out, orig = c.backend, [], c.backend._solve
+    be.warm_start = True  # so that the controller passes the shifted plan it would give a warm-starting solver
 
     def spy(qp, iv):
         sol = orig(qp, iv)

@@ -101,7 +101,7 @@ typedef struct {
     /* Riccati storage */
     double *P, *p, *K, *kf, *Lu;
     /* scratch */
-    double *Mw, *F, *w1, *w2;
+    double *Mw, *F, *w1;
 } Prob;
 
 static const double *Hk(const Prob *pr, int k) { return k < pr->N ? pr->H + (size_t)k * NZ * NZ : pr->HN; }
@@ -269,13 +269,16 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
                       const double *re, const double *ri, const double *rc, double *dz, double *dpi, double *dlam,
                       double *dt, double *amax_t, double *amax_l) {
     const int N = pr->N;
-    double *w2 = pr->w2;
     for (int k = N; k >= 0; --k) {
         const int mk = pr->m[k], o = pr->roff[k];
         double mm[NZ];
         memcpy(mm, rd + (size_t)k * NZ, sizeof(double) * NZ);
-        for (int i = 0; i < mk; ++i) w2[i] = (lam[o + i] * ri[o + i] - rc[o + i]) * tinv[o + i];
-        rows_mtv(pr, k, w2, mm);
+        for (int r = o; r < o + mk; ++r) {  /* mm += D_k' w, w = (lam ri - rc) / t (rows_mtv, fused) */
+            const double wr = (lam[r] * ri[r] - rc[r]) * tinv[r];
+            const double *restrict val = pr->rval + (size_t)r * NZ;
+            if (pr->rcnt[r]) { mm[pr->rcol[r]] += val[0] * wr; continue; }
+            for (int j = 0; j < NZ; ++j) mm[j] += val[j] * wr;
+        }
         if (k < N) {
             const double *A = pr->A + (size_t)k * NX * NX, *B = pr->B + (size_t)k * NX * NU;
             const double *P1 = pr->P + (size_t)(k + 1) * NX * NX, *p1 = pr->p + (size_t)(k + 1) * NX;
@@ -311,10 +314,12 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
         }
         /* rows: dt = -ri - D dz; dlam = -(lam dt + rc) / t */
         const int mk = pr->m[k], o = pr->roff[k];
-        rows_mv(pr, k, zk, dt + o);
-        for (int i = 0; i < mk; ++i) {
-            const int r = o + i;
-            const double d_t = -ri[r] - dt[r];
+        for (int r = o; r < o + mk; ++r) {  /* dt = -ri - D dz (rows_mv, fused) */
+            const double *restrict val = pr->rval + (size_t)r * NZ;
+            double dd;
+            if (pr->rcnt[r]) dd = val[0] * zk[pr->rcol[r]];
+            else { dd = 0.0; for (int j = 0; j < NZ; ++j) dd += val[j] * zk[j]; }
+            const double d_t = -ri[r] - dd;
             const double d_l = -(lam[r] * d_t + rc[r]) * tinv[r];
             dt[r] = d_t;
             dlam[r] = d_l;
@@ -378,7 +383,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
     total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
     total += (size_t)(N + 1) * nu * nu;                       /* Lu */
-    total += (size_t)nz * nz + (size_t)nx * nz + 2 * (size_t)(nz + mmax + nx); /* Mw F w1 w2 */
+    total += (size_t)nz * nz + (size_t)nx * nz + (size_t)(nz + mmax + nx); /* Mw F w1 */
     total += Ms * NZ;                                         /* rval */
     double *mem = (double *)malloc(total * sizeof(double));  /* every array is written before it is read */
     if (!mem) { free(pr.roff); return -2; }
@@ -397,7 +402,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(pr.K, (size_t)(N + 1) * nu * nx); TAKE(pr.kf, (size_t)(N + 1) * nu);
     TAKE(pr.Lu, (size_t)(N + 1) * nu * nu);
     TAKE(pr.Mw, (size_t)nz * nz); TAKE(pr.F, (size_t)nx * nz);
-    TAKE(pr.w1, (size_t)(nz + mmax + nx)); TAKE(pr.w2, (size_t)(nz + mmax + nx));
+    TAKE(pr.w1, (size_t)(nz + mmax + nx));
     TAKE(pr.rval, Ms * NZ);
 #undef TAKE
     pr.rcnt = (int *)malloc(sizeof(int) * Ms * 2);
@@ -442,8 +447,18 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
             fresh_at = it;
         }
+        /* mu, and for the Newton system (unused once converged) 1/t, the barrier weights lam/t and the
+         * predictor's complementarity t lam */
         mu = 0.0;
-        for (int i = 0; i < M; ++i) mu += t[i] * lam[i];
+        double wmax = 0.0;
+        for (int i = 0; i < M; ++i) {
+            const double c = t[i] * lam[i], ti = 1.0 / t[i];
+            mu += c;
+            rc[i] = c;
+            tmp[i] = ti;
+            W[i] = lam[i] * ti;
+            wmax = fmax(wmax, W[i]);
+        }
         mu = M > 0 ? mu / M : 0.0;
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
         if (rp <= tol && rdn <= tol_d && mu <= tol_mu) {
@@ -454,11 +469,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             if (rp <= tol && rdn <= tol_d) { status = 0; break; }
         }
         if (it == max_iter) break;
-        double wmax = 0.0;
-        for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; wmax = fmax(wmax, W[i]); }
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */
-        for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i];
         double a_t, a_l;
         direction(&pr, lam, t, tmp, rd, re, ri, rc, dza, dpia, dlama, dta, &a_t, &a_l);
         double a_aff = fmin(a_t, a_l);
@@ -488,13 +500,10 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         }
         double a = fmin(a_t, a_l);
         a = fmin(1.0, 0.995 * a);
-        for (size_t i = 0; i < nv; ++i) z[i] += a * dz[i];
-        for (size_t i = 0; i < npi; ++i) pi[i] += a * dpi[i];
-        for (int i = 0; i < M; ++i) { t[i] += a * dt[i]; lam[i] += a * dlam[i]; }
         const double shrink = 1.0 - a;
-        for (size_t i = 0; i < nv; ++i) rd[i] *= shrink;
-        for (size_t i = 0; i < npi; ++i) re[i] *= shrink;
-        for (int i = 0; i < M; ++i) ri[i] *= shrink;
+        for (size_t i = 0; i < nv; ++i) { z[i] += a * dz[i]; rd[i] *= shrink; }
+        for (size_t i = 0; i < npi; ++i) { pi[i] += a * dpi[i]; re[i] *= shrink; }
+        for (int i = 0; i < M; ++i) { t[i] += a * dt[i]; lam[i] += a * dlam[i]; ri[i] *= shrink; }
         rp *= shrink;
         rdn *= shrink;
     }

@@ -91,10 +91,10 @@ def compile_shared(c_file: Path, stem: str, flags=("-O1",), what: str = "evaluat
 
 #: Largest function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's optimiser is
 #: superlinear on the one long function body CasADi generates: for the UAM's sparse step at N = 100 (19.6k
-#: instructions) ``-O1`` took 24-27 s and ``-O0`` 2.5 s, and at N = 400 (78k) ``-O1`` was stopped after 12
-#: minutes and 11 GB of memory (a one-off run) while ``-O0`` takes 11-12 s. The ``-O0`` code is still faster than
-#: CasADi's virtual machine at N = 100 (161 us against 190 us; ``-O1``: 114 us) but not at N = 400 (450 against
-#: 426 us); ``python examples/riccati_checks.py --jit`` measures these.
+#: instructions) ``-O1`` took 24-27 s and ``-O0`` 1.5-2.5 s, and at N = 400 (78k) ``-O1`` was stopped after 12
+#: minutes and 11 GB of memory (a one-off run) while ``-O0`` takes 10-12 s. The ``-O0`` code is still faster
+#: than CasADi's virtual machine at N = 100 (71 us against 89 us; ``-O1``: 69 us) but not at N = 400 (630
+#: against 357 us); ``python examples/riccati_checks.py --jit`` measures these.
 JIT_O1_LIMIT = 6000
 
 

@@ -170,3 +170,34 @@ def test_generic_violation_check_equals_the_stacked_rows_check():
         for z in [b.solve(qp).z] + [rng.normal(size=qp.n) for _ in range(3)]:
             fresh = ctrl.qp.from_values(qp.A_data, qp.b, qp.G_data, qp.h)  # nothing cached yet
             assert b.violation(fresh, z) == qp.linear_violation(z, G, h)
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_custom_backend_gets_the_shifted_plan_only_when_it_declares_a_warm_start(warm):
+    """README (a solver of your own): a Backend subclass is handed the shifted previous plan as initvals
+    when its warm_start is True, None otherwise; its answers are applied like any backend's."""
+    from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+    from ltvmpc.solvers import Backend
+
+    class Mine(Backend):
+        name = "mine"
+        warm_start = warm
+
+        def __init__(self):
+            super().__init__()
+            self.inner, self.seen = get_backend("piqp"), []
+
+        def _solve(self, qp, initvals):
+            self.seen.append(None if initvals is None else initvals.copy())
+            return self.inner._solve(qp, None)
+
+    be = Mine()
+    ctrl = LTVMPC(UAMPipeModel(), 7, solver=be)
+    D = np.full((7, 1), 2.0)
+    plans = [ctrl.step([0.2, 0.0], D), ctrl.step([0.19, -0.1], D)]
+    assert all(p.ok for p in plans) and be.seen[0] is None
+    if warm:
+        X, U, _ = ctrl.qp.unpack(be.seen[1])
+        np.testing.assert_allclose(U[:-1], plans[0].U[1:])
+    else:
+        assert be.seen[1] is None

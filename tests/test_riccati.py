@@ -1,5 +1,5 @@
 """The ``riccati`` backend (ltvmpc's Riccati-structured interior point, C): its stage-wise rewriting of the
-horizon QP checked row by row against the QP, its solutions against PIQP and Clarabel on the same QPs, and
+horizon QP checked row by row against the QP, its solutions against ProxQP, Clarabel and PIQP on the same QPs, and
 its behaviour on bad input and failed solves."""
 
 import numpy as np
@@ -76,18 +76,21 @@ def test_stage_cost_matches_the_qp_objective_up_to_a_constant():
 
 
 @pytest.mark.parametrize("horizon", [7, 25, 100])
-def test_riccati_matches_proxqp_and_clarabel_on_the_same_qps(horizon):
-    """(PIQP is not the reference here: on the first-step QP its last input is 1e-5 off the others, which
-    agree to 1e-7, with a higher objective.)"""
+def test_riccati_matches_proxqp_clarabel_and_piqp_on_the_same_qps(horizon):
+    """Riccati, ProxQP, Clarabel and PIQP on the same QPs. (PIQP agrees on the first-step QP only since its
+    duality-gap tolerance is tightened to 1e-10 with the others: with its default, 1e-8, its inputs there
+    were 1e-5 off the others, which agree to 1e-7.)"""
     ctrl, problems = qps(horizon)
     rb = get_backend("riccati")
     for qp in problems + problems[::-1]:  # one backend instance across the sequence
         a = rb.solve(qp)
         b = get_backend("qpsolvers:proxqp").solve(qp)
         c = get_backend("qpsolvers:clarabel").solve(qp)
-        assert a.ok and b.ok and c.ok, (a.status, b.status, c.status)
+        d = get_backend("piqp").solve(qp)
+        assert a.ok and b.ok and c.ok and d.ok, (a.status, b.status, c.status, d.status)
         np.testing.assert_allclose(a.z, b.z, atol=1e-6, rtol=0)
         np.testing.assert_allclose(a.z[ctrl.qp.iu[0]], c.z[ctrl.qp.iu[0]], atol=1e-6, rtol=0)
+        np.testing.assert_allclose(d.z, b.z, atol=1e-6, rtol=0)
         assert abs(qp.objective(a.z) - qp.objective(b.z)) <= 1e-7 * max(1.0, abs(qp.objective(b.z)))
 
 

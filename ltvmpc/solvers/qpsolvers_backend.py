@@ -19,7 +19,9 @@ from .base import Backend, QPSolution
 DEFAULT_SETTINGS: dict[str, dict] = {
     "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": True, "max_iter": 20000},
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
-    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+    # PIQP also stops on its duality gap (default 1e-8 absolute): on the case-1 first-step QP that left its
+    # inputs 1e-5 from ProxQP, Clarabel and riccati; with the gap at 1e-10 too they agree to 1e-7
+    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-10},
     # ProxQP's infeasibility test gives false positives on the slack structure of the soft rows; with
     # primal_infeasibility_solving it keeps iterating, and Backend.solve checks every returned solution.
     "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "primal_infeasibility_solving": True},

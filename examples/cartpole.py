@@ -53,8 +53,9 @@ class CartPole(Model):
         return np.array([e - self.force_max, -e - self.force_max])
 
 
-def make_controller(solver: str = "clarabel", horizon: int = 20) -> LTVMPC:
-    """LTV-MPC for :class:`CartPole` (weights on cart position and pole angle)."""
+def make_controller(solver="clarabel", horizon: int = 20) -> LTVMPC:
+    """LTV-MPC for :class:`CartPole` (weights on cart position and pole angle); ``solver`` a backend name or
+    instance."""
     model = CartPole()
     return LTVMPC(model, horizon=horizon, Q=np.diag([1.0, 0.1, 10.0, 0.1]), R=np.diag([0.01]),
                   sigma=1.0, beta=5.0, solver=solver)

@@ -76,8 +76,7 @@ def cartpole():
     print("cart-pole example (N = 20, 4-D terminal box)")
     hard = []
     for refine in (0, 3):
-        ctrl = cp.make_controller("riccati")
-        ctrl.backend.options["refine"] = refine
+        ctrl = cp.make_controller(get_backend("riccati", refine=refine))
         be, orig, bad = ctrl.backend, ctrl.backend.solve, []
 
         def spy(qp, iv=None, be=be, orig=orig, bad=bad):

@@ -95,7 +95,7 @@ class ConicQP:
     """One conic QP in the canonical form of this module.
 
     ``P`` is a symmetric (full, not triangular) sparse matrix. ``A`` and ``G`` are given either as scipy
-    CSC matrices or as ``(data, indices, indptr, shape)`` CSC parts (a tuple) (a condensed QP, :attr:`dense`, has
+    CSC matrices or as a tuple of CSC parts ``(data, indices, indptr, shape)`` (a condensed QP, :attr:`dense`, has
     NumPy arrays for ``P``, ``A``, ``G`` and its cones' ``F`` instead); parts are materialised as matrices
     only when :attr:`A` / :attr:`G` is read, so a persistent backend can copy ``A_data``/``G_data`` straight
     into its solver without any matrix being built. ``structure`` identifies the fixed sparsity pattern

@@ -195,6 +195,8 @@ def test_refinement_setting_is_passed_to_the_solver():
     qp = problems[1]
     a, b = RiccatiBackend(refine=0).solve(qp), RiccatiBackend().solve(qp)
     assert a.ok and b.ok and RiccatiBackend().options["refine"] == 3
+    with pytest.raises(TypeError):  # read-only: the opts arrays are built from them once per structure
+        RiccatiBackend().options["refine"] = 0
     np.testing.assert_allclose(a.z, b.z, atol=1e-8, rtol=0)
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import scipy.sparse as sp
@@ -193,7 +194,6 @@ class StageMap:
         # ---- dynamics from the equality rows: x_{j+1} - A_j x_j - B_j u_j = c_j (rows (j+1) nx + a)
         Ae = sp.csc_matrix(qp.A)
         Ae_c = Ae.tocoo()
-        self._sizes = (Ae.nnz, Ae.shape[0], qp.n, sp.csc_matrix(qp.G).nnz, qp.G.shape[0])  # A_data, b, q, G_data, h
         pos = self._csc_positions(Ae)  # CSC data position of each COO entry of Ae_c
         r, col = Ae_c.row, Ae_c.col
         dyn = (r >= nx) & (r < (N + 1) * nx)
@@ -210,6 +210,7 @@ class StageMap:
 
         # ---- inequality rows: G (per-step values), polygon rows and bounds (constant)
         G = sp.csc_matrix(qp.G)
+        self._sizes = (Ae.nnz, Ae.shape[0], qp.n, G.nnz, G.shape[0])  # of A_data, b, q, G_data, h
         Gc = G.tocoo()
         gpos = self._csc_positions(G)
         G_poly, h_poly, _ = qp.cone_polytopes(facets)
@@ -502,7 +503,8 @@ class RiccatiBackend(Backend):
         unknown = sorted(set(settings) - set(_DEFAULTS))
         if unknown:
             raise ConfigurationError(f"unknown setting(s) {unknown} for solver 'riccati'; valid: {sorted(_DEFAULTS)}")
-        self.options = {**_DEFAULTS, **settings}
+        # read-only: the solver's opts arrays are built from them once per QP structure (see _solve)
+        self.options = MappingProxyType({**_DEFAULTS, **settings})
         from ..compiled import c_compiler
         if not c_compiler():  # a missing compiler is a configuration error, not a failed step
             raise ConfigurationError("solver 'riccati' needs a C compiler (set CC, or install gcc); "
@@ -519,7 +521,7 @@ class RiccatiBackend(Backend):
                 raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
             self._map = StageMap(qp, self.polygon_facets)
             self._structure = qp.structure
-            # the default start, then the retry starts (the settings are fixed at construction)
+            # the default start, then the retry starts (self.options is read-only)
             self._starts = [{**self.options, "mu0": mu0, "t_min": t_min}
                             for mu0, t_min in ((self.options["mu0"], self.options["t_min"]),) + RETRY_STARTS]
             self._start_ptrs = [self._map.opts_address(o) for o in self._starts]

@@ -65,7 +65,7 @@ def run(solver: str = "clarabel", phi0: float = 0.4, duration: float = 5.0):
     """Closed loop from pole angle ``phi0`` (rad) on an RK4 plant; returns the SimulationResult."""
     ctrl = make_controller(solver)
     plant = Plant(CartPole(), substeps=10)
-    return simulate(ctrl, plant, [0.0, 0.0, phi0, 0.0], duration, metadata={"solver": solver})
+    return simulate(ctrl, plant, [0.0, 0.0, phi0, 0.0], int(round(duration / ctrl.model.ts)), metadata={"solver": solver})
 
 
 if __name__ == "__main__":

@@ -85,7 +85,7 @@ def cartpole():
                 bad.append(qp)
             return sol
         be.solve = spy
-        res = simulate(ctrl, Plant(cp.CartPole(), substeps=10), [0.0, 0.0, 0.4, 0.0], 5.0)
+        res = simulate(ctrl, Plant(cp.CartPole(), substeps=10), [0.0, 0.0, 0.4, 0.0], 250)
         fails = sum(bool(f) for f in res.fallback)
         print(f"  refine={refine}: failed steps {fails} of {len(res.fallback)}, final |phi| {abs(res.x[-1, 2]):.2e} rad")
         if refine == 0:
@@ -167,14 +167,13 @@ def jit_builds():
 def first_step_qp():
     """The case-1 first-step QP of the tests (ellipse out of reach, slacks active): each solver against ProxQP."""
     from ltvmpc import LTVMPC, UAMPipeModel
+    from ltvmpc.stages import linearize_stages
     print("case-1 first-step QP, N = 7: max |z - z_ProxQP|, objective")
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=np.diag([0.5, 0.04]), R=np.diag([0.1, 0.2, 0.2]), solver="piqp")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=np.diag([0.5, 0.04]), R=np.diag([0.1, 0.2, 0.2]), sigma=0.15, beta=1.1, solver="piqp")
     x, D = np.array([np.deg2rad(25), 0.0]), np.full((7, 1), 2.86)
-    Xb, Ub, _ = ctrl._trajectory(x)
-    m = ctrl.model
-    A, B, c = m.linearize_batch(Xb, Ub, D)
-    g, Gx, Gu = m.constraint_jacobians_batch(Xb, Ub, D)
-    qp = ctrl.qp.assemble(x, A, B, c, g, Gx, Gu, Xb, Ub)
+    refs = ctrl.references()
+    Xb, Ub, _ = ctrl._trajectory(x, refs)
+    qp = ctrl.qp.assemble(linearize_stages(ctrl.model, x, Xb, Ub, D), refs)
     ref = get_backend("qpsolvers:proxqp").solve(qp).z
     for name in ("qpsolvers:proxqp", "qpsolvers:clarabel", "qpsolvers:piqp", "riccati"):
         z = get_backend(name).solve(qp).z

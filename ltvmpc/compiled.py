@@ -3,8 +3,8 @@
 For a model with symbolic dynamics (:meth:`~ltvmpc.models.Model.f_symbolic`, and
 :meth:`~ltvmpc.models.Model.constraints_symbolic` for its path rows) and the Euler prediction model, the whole
 per-step work of :meth:`LTVMPC.step` before the solve - the linearisation of the dynamics and path rows along
-the trajectory and the QP values (the sparse QP's pattern data, or the whole condensed QP) - is one CasADi
-``SX`` function with exact derivatives, built once per controller. Each step calls it through CasADi's
+the trajectory, as :class:`~ltvmpc.stages.StageData` (or the whole condensed QP) - is one CasADi ``SX``
+function with exact derivatives, built once per controller. Each step calls it through CasADi's
 zero-copy function buffer, which writes straight into NumPy arrays: about a microsecond of call overhead
 instead of the 60-100 us that the same arithmetic costs as a few dozen small NumPy operations.
 
@@ -12,7 +12,7 @@ With ``jit=True`` (``LTVMPC(evaluation="jit")``) the function is also generated 
 shared library with the system's C compiler (cached on disk by the hash of the code, see :func:`jit_compile`),
 which evaluates it about 15x faster than CasADi's virtual machine.
 
-The NumPy path (:meth:`Model.linearize_all` + :meth:`HorizonQP.assemble` / :meth:`Condensed.build`) stays the
+The NumPy path (:func:`~ltvmpc.stages.linearize_stages` + :meth:`Condensed.build`) stays the
 reference: the compiled values are checked against it once at construction, at a random point (a model
 whose ``linearize_all`` disagrees with its symbolic dynamics is refused with a :class:`ModelError`), and the
 tests compare both paths over whole trajectories.
@@ -31,6 +31,7 @@ import numpy as np
 
 from .exceptions import ModelError
 from .models.base import Model
+from .stages import StageData
 
 #: Largest ``(N nu)^2 (N + 1) nx`` (multiply-adds of the condensed Hessian) for which the condensed QP is
 #: compiled; beyond it the expression graph gets large and :meth:`Condensed.build` in NumPy is used.
@@ -166,10 +167,11 @@ class _Buffered:
 class CompiledStep:
     """Compiled per-step data of a :class:`~ltvmpc.problem.HorizonQP` (and its :class:`Condensed` form).
 
-    :meth:`sparse` returns the values the sparse QP needs, :meth:`condensed` the whole condensed QP; both
-    also return the stage-0 path rows used for the hard check of the applied input. Inputs: ``x0 (nx,)``
-    measured state, ``Xbar (N, nx)``, ``Ubar (N, nu)`` trajectory, ``D (N, nd)`` disturbances (C-contiguous
-    float64).
+    :meth:`stages` returns the step's :class:`~ltvmpc.stages.StageData` (what :func:`~ltvmpc.stages.linearize_stages`
+    computes in NumPy); :meth:`condensed` returns the whole condensed QP, with the stage-0 path rows used for
+    the hard check of the applied input. Inputs: ``x0 (nx,)`` measured state, ``Xbar (N+1, nx)``, ``Ubar (N,
+    nu)`` trajectory, ``D (N, nd)`` disturbances (float64), and for :meth:`condensed` the state references
+    ``Xref (N+1, nx)``.
     """
 
     def __init__(self, layout, condensed=None, jit: bool = False, polygon_facets: int | None = None):
@@ -185,15 +187,23 @@ class CompiledStep:
         F = x + m.ts * ca.vertcat(*m.f_symbolic(x, u, d, ca))
         g = ca.vertcat(*m.constraints_symbolic(x, u, d, ca)) if ng else ca.SX(0, 1)
         Ax, Bu = ca.jacobian(F, x), ca.jacobian(F, u)
-        stage = ca.Function("stage", [x, u, d], [Ax, Bu, F - ca.mtimes(Ax, x) - ca.mtimes(Bu, u), g,
-                                                 ca.jacobian(g, x), ca.jacobian(g, u)])
+        Gx, Gu = ca.jacobian(g, x), ca.jacobian(g, u)
+        # per stage: A, B, c, C, D, d with d = C xbar + D ubar - g (the rows C x + D u <= d)
+        stage = ca.Function("stage", [x, u, d], [Ax, Bu, F - ca.mtimes(Ax, x) - ca.mtimes(Bu, u), Gx, Gu,
+                                                 ca.mtimes(Gx, x) + ca.mtimes(Gu, u) - g])
+        rows = ca.Function("rows", [x, u, d], [Gx, Gu, ca.mtimes(Gx, x) + ca.mtimes(Gu, u) - g])
         x0 = ca.SX.sym("x0", nx)
-        xs = [ca.SX.sym(f"x_{j}", nx) for j in range(N)]
+        xs = [ca.SX.sym(f"x_{j}", nx) for j in range(N + 1)]
         us = [ca.SX.sym(f"u_{j}", nu) for j in range(N)]
         ds = [ca.SX.sym(f"d_{j}", self.nd) for j in range(N)]
         self._stages = [stage(xs[j], us[j], ds[j]) for j in range(N)]
+        # path-row blocks (C, D, d): one per stage, and the terminal block on x_N with u_{N-1} held
+        self._blocks = [s[3:] for s in self._stages]
+        if L.terminal_rows:
+            self._blocks.append(rows(xs[N], us[N - 1], ds[N - 1]))
         self._sym = (x0, xs, us, ds)
-        self._sparse = self._build_sparse()
+        self._xref = ca.SX.sym("xref", (N + 1) * nx)
+        self._stage_fn = self._build_stages()
         self._condensed = None
         #: ``(facets, scale)`` when the condensed function also writes the terminal ellipse's inscribed
         #: polygon rows after ``G, h`` (QP-only backends: the QP's linear part is then not rebuilt per step)
@@ -204,37 +214,29 @@ class CompiledStep:
         self._check(condensed)
 
     # ------------------------------------------------------------------ graph construction
-    def _inputs(self):
+    def _inputs(self, with_refs: bool = False):
         ca = self.ca
         x0, xs, us, ds = self._sym
-        return [x0, ca.vertcat(*xs), ca.vertcat(*us), ca.vertcat(*ds)]
+        ins = [x0, ca.vertcat(*xs), ca.vertcat(*us), ca.vertcat(*ds)]
+        return ins + [self._xref] if with_refs else ins
 
     def _row0(self):
-        _, _, _, g, _, Gu = self._stages[0]
-        return [g, Gu.T]  # Gu (ng, nu) as row-major
+        """Stage 0's rows as ``Gu0 u <= h0`` at the measured state (``h0 = d_0 - C_0 x0``)."""
+        C, D, d = self._blocks[0]
+        return [D.T, d - self.ca.mtimes(C, self._sym[0])]  # D (ng, nu) as row-major
 
-    def _build_sparse(self):
+    def _build_stages(self):
         ca, L = self.ca, self.layout
-        x0, xs, us, _ = self._sym
-        ng = L.ng
         flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix
-        ev = ca.SX(ca.DM(L._eq_vals))
-        ev[list(range(L._eq_slice_A.start, L._eq_slice_A.stop))] = -ca.vertcat(*[flat(s[0]) for s in self._stages])
-        ev[list(range(L._eq_slice_B.start, L._eq_slice_B.stop))] = -ca.vertcat(*[flat(s[1]) for s in self._stages])
-        A_data = ev[L._eq_perm.tolist()]
-        b = ca.vertcat(x0, *[s[2] for s in self._stages], ca.DM(L._b_w))
-        iv = ca.SX(ca.DM(L._in_vals))
+        N, nx, nu, ng, nb = L.N, L.nx, L.nu, L.ng, L.n_blocks
+        outs = [ca.vertcat(*[flat(s[i]) for s in self._stages]) for i in range(3)]
+        shapes = [(N, nx, nx), (N, nx, nu), (N, nx)]
         if ng:
-            iv[list(range(L._in_slice_Gx.start, L._in_slice_Gx.stop))] = ca.vertcat(*[flat(s[4]) for s in self._stages])
-            iv[list(range(L._in_slice_Gu.start, L._in_slice_Gu.stop))] = ca.vertcat(*[flat(s[5]) for s in self._stages])
-        G_data = iv[L._in_perm.tolist()]
-        h = ca.SX(ca.DM(L._h))
-        if ng:
-            hp = [-s[3] + ca.mtimes(s[4], xs[j]) + ca.mtimes(s[5], us[j]) for j, s in enumerate(self._stages)]
-            h[list(range(L.m_path))] = ca.vertcat(*hp)
-        outs = [A_data, b, G_data, h] + self._row0()
-        shapes = [(L._eq_vals.size,), (L.m_eq,), (L._in_vals.size,), (L.m_in,), (ng,), (ng, L.nu)]
-        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_sparse_step", self.jit)
+            outs += [ca.vertcat(*[flat(b[i]) for b in self._blocks]) for i in range(3)]
+        else:
+            outs += [ca.SX(0, 1)] * 3
+        shapes += [(nb, ng, nx), (nb, ng, nu), (nb, ng)]
+        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step", self.jit)
 
     def _build_condensed(self, C, polygon_facets=None):
         ca, L = self.ca, self.layout
@@ -256,27 +258,30 @@ class CompiledStep:
         WG = ca.mtimes(W, Gf)
         H = ca.SX(ca.DM(C._H_const))
         H[:nU, :nU] = H[:nU, :nU] + ca.mtimes(Gf.T, WG)
-        q = ca.vertcat(ca.mtimes(WG.T, omf - ca.DM(C._x_ref)), ca.DM(C._q_slack))
+        q = ca.vertcat(ca.mtimes(WG.T, omf - self._xref), ca.DM(C._q_slack))
         G = ca.SX(L.m_in, ny)
         hp = []
-        for j, s in enumerate(self._stages):
-            Gj = ca.mtimes(s[4], Gam[j])
-            Gj[:, j * nu:(j + 1) * nu] = Gj[:, j * nu:(j + 1) * nu] + s[5]
+        for j, (Cj, Dj, dj) in enumerate(self._blocks):  # as Condensed.build
+            Gj = ca.mtimes(Cj, Gam[j])
+            k = min(j, N - 1)
+            Gj[:, k * nu:(k + 1) * nu] = Gj[:, k * nu:(k + 1) * nu] + Dj
             G[j * ng:(j + 1) * ng, :nU] = Gj
-            hp.append(-s[3] - ca.mtimes(s[4], om[j] - xs[j]) + ca.mtimes(s[5], us[j]))
+            hp.append(dj - ca.mtimes(Cj, om[j]))
         hs = []
         for r, (st, si, sg, bd) in enumerate(zip(C._sb_stage, C._sb_state, C._sb_sign, C._sb_bound)):
             G[L.m_path + r, :nU] = sg * Gam[st][si, :]
             hs.append(bd - sg * om[st][si])
+        if C._G_rate.size:
+            G[C._rate.start:C._rate.stop, :nU] = ca.DM(C._G_rate)
         G[:, nU:] = ca.DM(C._G_slack)
-        h = ca.vertcat(*(hp + hs))
+        h = ca.vertcat(*(hp + hs), ca.DM(C._h_rate))
         outs = [H, q, G.T, h]
         shapes = [(ny, ny), (ny,), (L.m_in, ny), (L.m_in,)]
         if L.i_w.size:
             Lt = ca.DM(L.L_terminal_t)
             Fc = ca.SX(nx, ny)
             Fc[:, :nU] = ca.mtimes(Lt, Gam[N])
-            fc = ca.mtimes(Lt, om[N] - ca.DM(L.x_ref))
+            fc = ca.mtimes(Lt, om[N] - self._xref[N * nx:])
             if polygon_facets is not None:  # rows n_k'(F y + f) <= scale (e'y + d), as inner_polytope_rows
                 from .qp import _polytope_normals
                 normals, scale = _polytope_normals(nx, int(polygon_facets))
@@ -290,53 +295,54 @@ class CompiledStep:
             outs += [Fc.T, fc]
             shapes += [(nx, ny), (nx,)]
         outs += [Gf.T, omf] + self._row0()
-        shapes += [((N + 1) * nx, nU), ((N + 1) * nx,), (ng,), (ng, nu)]
-        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_condensed_step", self.jit)
+        shapes += [((N + 1) * nx, nU), ((N + 1) * nx,), (ng, nu), (ng,)]
+        return _Buffered(ca, self._inputs(with_refs=True), outs, shapes, "ltvmpc_condensed_step", self.jit)
 
     # ------------------------------------------------------------------ evaluation
-    def sparse(self, x0, Xbar, Ubar, D):
-        """``(A_data, b, G_data, h, g0 (ng,), Gu0 (ng, nu))``: :meth:`HorizonQP.assemble`'s values."""
-        return self._sparse(x0, Xbar, Ubar, D)
+    def stages(self, x0, Xbar, Ubar, D) -> StageData:
+        """The step's :class:`~ltvmpc.stages.StageData` along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``."""
+        return StageData(x0, *self._stage_fn(x0, Xbar, Ubar, D))
 
-    def condensed(self, x0, Xbar, Ubar, D):
-        """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), g0, Gu0)`` of the condensed QP
-        (``q`` without input targets; ``F, f`` only with a terminal ellipse; with :attr:`polygon` the rows of
-        ``G, h`` are followed by the ellipse's inscribed polygon rows)."""
-        return self._condensed(x0, Xbar, Ubar, D)
+    def condensed(self, x0, Xbar, Ubar, D, Xref):
+        """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), Gu0 (ng, nu), h0 (ng,))`` of the
+        condensed QP for state references ``Xref (N+1, nx)`` (``q`` without the inputs' linear cost; ``F, f``
+        only with a terminal ellipse; with :attr:`polygon` the rows of ``G, h`` are followed by the
+        ellipse's inscribed polygon rows)."""
+        return self._condensed(x0, Xbar, Ubar, D, Xref)
 
     # ------------------------------------------------------------------ self-check
     def _check(self, condensed) -> None:
         """Compare with the NumPy path at one random point; refuse a model whose numeric and symbolic
         forms disagree (the LTV controller would otherwise silently solve a different problem)."""
+        from .stages import References, linearize_stages
         L = self.layout
         m = L.model
         rng = np.random.default_rng(12345)
         span = lambda lo, hi, n: rng.uniform(np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0),
                                              (n, lo.size))
-        X = 0.5 * span(m.x_lb, m.x_ub, L.N)
+        X = 0.5 * span(m.x_lb, m.x_ub, L.N + 1)
         U = 0.5 * span(m.u_lb, m.u_ub, L.N)
         D = rng.uniform(0.0, 1.0, (L.N, self.nd))[:, :m.nd] if m.nd else np.zeros((L.N, 0))
         Dc = D if m.nd else np.zeros((L.N, 1))
-        lin = m.linearize_all(X, U, D)
-        qp = L.assemble(X[0], *lin, X, U)
-        A_data, b, G_data, h, g0, Gu0 = self.sparse(X[0], X, U, Dc)
-        got = [A_data, b, G_data, h, g0, Gu0]
-        want = [qp.A_data, qp.b, qp.G_data, qp.h, lin[3][0], lin[5][0]]
+        ref = linearize_stages(m, X[0], X, U, D, L.terminal_rows)
+        got = self.stages(X[0], X, U, Dc)
+        pairs = [(getattr(got, k), getattr(ref, k)) for k in ("A", "B", "c", "C", "D", "d")]
         if self._condensed is not None:
-            ref, _ = condensed.build(X[0], *lin, X, U)
-            out = self.condensed(X[0], X, U, Dc)
-            got += out[:4]
+            Xr = 0.1 * rng.standard_normal((L.N + 1, L.nx))
+            refs = References(Xr, np.zeros((L.N, L.nu)), np.zeros(L.nu))
+            want, _ = condensed.build(ref, refs)
+            out = self.condensed(X[0], X, U, Dc, Xr)
             if self.polygon is not None:
-                G_ref, h_ref, _ = ref.linear_part(self.polygon[0])
-                want += [ref.P, ref.q, G_ref, h_ref]
+                G_ref, h_ref, _ = want.linear_part(self.polygon[0])
+                pairs += list(zip(out[:4], [want.P, want.q, G_ref, h_ref]))
             else:
-                want += [ref.P, ref.q, ref.G, ref.h]
-        for a, w in zip(got, want):
+                pairs += list(zip(out[:4], [want.P, want.q, want.G, want.h]))
+        for a, w in pairs:
             w = np.asarray(w, float)
             # loose enough for finite-difference Jacobians of a numeric model, far below a modelling error
             tol = 1e-6 * max(1.0, np.abs(w).max(initial=0.0))
             if a.shape != w.shape or not np.allclose(a, w, rtol=1e-5, atol=tol):
                 raise ModelError(
                     f"{type(m).__name__}: the symbolic model (f_symbolic/constraints_symbolic, Euler step) and "
-                    f"linearize_all disagree (largest difference {np.abs(a - w).max():.3g}); fix the model or "
-                    f"use LTVMPC(evaluation='numpy')")
+                    f"linearize_all disagree (largest difference {np.abs(a - w).max(initial=0.0):.3g}); fix the "
+                    f"model or use LTVMPC(evaluation='numpy')")

@@ -2,9 +2,10 @@
 
 Data flow of :meth:`LTVMPC.step` (one control step)::
 
-    x, D -> trajectory (previous plan shifted one stage; first step: x held, u = 0)
-         -> model.linearize_batch / constraint_jacobians_batch  (A_j, B_j, c_j, g_j, Gx_j, Gu_j)
-         -> HorizonQP.assemble (values into a fixed sparsity pattern)
+    x, D, references -> trajectory (previous plan shifted one stage; first step: x held, u = u_ref)
+         -> StageData (A_k, B_k, c_k and the path rows C_k x + D_k u <= d_k, by NumPy or one compiled call)
+         -> HorizonQP.assemble / Condensed.build (values into a fixed sparsity pattern; references change
+            only vectors)
          -> backend.solve -> Plan (first input checked against the hard constraints on the true model)
 
 A failed, NaN or hard-constraint-violating solve never reaches the plant: the step is marked failed and a
@@ -19,11 +20,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .exceptions import ConfigurationError, ShapeError
+from .exceptions import ConfigurationError, NonFiniteError, ShapeError
+from .models.base import state_bound_flags
 from .problem import HorizonQP
 from .safety import project_input
 from .solvers import Backend, get_backend
-from .terminal import lqr_terminal
+from .stages import References, StageData, linearize_stages
+from .terminal import lqr_gain, lqr_terminal, operating_point_of
 from .validation import all_finite, as_vector, as_weight, positive, positive_int
 
 HARD_TOL = 1e-6  # accepted violation of a hard row by a solver solution (units of the row)
@@ -72,14 +75,17 @@ class Plan:
 
 
 class ControllerBase:
-    """What every controller in ltvmpc shares: weights, terminal ingredients, disturbance handling, the hard
-    check of the applied input and the safe fallback. Subclasses implement :meth:`step`.
+    """What every controller in ltvmpc shares: weights, terminal ingredients, references, disturbance handling,
+    the hard check of the applied input and the safe fallback. Subclasses implement :meth:`step`.
 
-    Attributes: ``model``, ``N`` (horizon), ``Q``, ``R``, ``P``, ``K`` (LQR gain), ``sigma``, ``beta``,
-    ``slack_weight``, ``slack_quadratic``.
+    Attributes: ``model``, ``N`` (horizon), ``Q``, ``R``, ``P``, ``K`` (LQR gain at the operating point),
+    ``sigma``, ``beta``, ``slack_weight``, ``slack_quadratic``, ``operating_point`` ``(x, u, d)``, ``R_delta``,
+    ``du_max``, ``soft_state_bounds`` (nx,), ``terminal_constraints``.
     """
 
-    def _setup_common(self, model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic):
+    def _setup_common(self, model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic,
+                      operating_point=None, R_delta=None, du_max=None, soft_state_bounds=None,
+                      terminal_constraints=False):
         self.model = model
         nx, nu = model.nx, model.nu
         self.N = positive_int(horizon, "horizon")
@@ -89,10 +95,26 @@ class ControllerBase:
         self.beta = None if beta is None else positive(beta, "beta")
         self.slack_weight = positive(slack_weight, "slack_weight")
         self.slack_quadratic = positive(slack_quadratic, "slack_quadratic", strict=False)
-        P_lqr, K = lqr_terminal(model, self.Q, self.R)
-        self.K = K
-        self.P = P_lqr if P is None else as_weight(P, "P", nx, definite=self.beta is not None)
+        self.operating_point = operating_point_of(model, operating_point)
+        if P is None:
+            self.P, self.K = lqr_terminal(model, self.Q, self.R, *self.operating_point)
+        else:  # given: no DARE; the fallback's gain from one Riccati step with this P
+            self.P = as_weight(P, "P", nx, definite=self.beta is not None)
+            self.K = lqr_gain(model, self.P, self.R, *self.operating_point)
+        self.R_delta = None if R_delta is None else as_weight(R_delta, "R_delta", nu, definite=False)
+        self.du_max = None
+        if du_max is not None:
+            du = as_vector(np.broadcast_to(np.asarray(du_max, float), (nu,)) if np.ndim(du_max) == 0 else du_max,
+                           "du_max", nu, allow_inf=True)
+            if np.any(du <= 0):
+                raise ConfigurationError(f"du_max (largest input change per step) must be > 0 (inf: no bound), "
+                                         f"got {du.tolist()}")
+            self.du_max = du
+        self.soft_state_bounds = (np.asarray(model.soft_state_bounds, bool) if soft_state_bounds is None
+                                  else state_bound_flags(soft_state_bounds, nx))
+        self.terminal_constraints = bool(terminal_constraints)
         self._plan: Plan | None = None
+        self._u_applied: np.ndarray | None = None
         self._hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
 
     @property
@@ -101,10 +123,11 @@ class ControllerBase:
         return self.N
 
     def reset(self) -> None:
-        """Forget the previous plan (the next step starts from ``x`` held, ``u = 0``)."""
+        """Forget the previous plan and the previously applied input."""
         self._plan = None
+        self._u_applied = None
 
-    def step(self, x, d=None, u_ref=None) -> Plan:  # pragma: no cover - interface
+    def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:  # pragma: no cover - interface
         raise NotImplementedError
 
     def disturbance_stack(self, d) -> np.ndarray:
@@ -116,63 +139,71 @@ class ControllerBase:
         if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
             D = np.tile(D.reshape(1, nd), (N, 1))
         if D.shape != (N, nd):
-            raise ShapeError(f"disturbance must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
+            raise ShapeError(f"disturbance d must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
         if not all_finite(D):
-            raise ConfigurationError(f"disturbance must be finite, got {D.tolist()}")
+            raise NonFiniteError(f"disturbance d must be finite, got {D.tolist()}")
         return D
 
-    def _hard_rows(self, x, u, d, rows=None):
-        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u).
-
-        ``rows = (g, Gu, ubar)`` (rows and their input Jacobian evaluated at ``(x, ubar)``) may be passed to
-        skip the model call; then ``h = Gu ubar - g`` (exact for rows linear in ``u``).
-        """
+    def _previous_input(self, u_prev, U_ref) -> np.ndarray:
+        """``u_{-1}`` of the rate terms: ``u_prev`` if given, else the input applied at the previous step, else
+        (first step) ``u_ref[0]`` or the operating point's input, clipped to the input box."""
         m = self.model
+        if u_prev is not None:
+            return as_vector(u_prev, "u_prev", m.nu)
+        if self._u_applied is not None:
+            return self._u_applied
+        u = U_ref[0] if U_ref is not None else self.operating_point[1]
+        return np.clip(u, m.u_lb, m.u_ub)
+
+    def _input_box(self, u_prev):
+        """The hard box of the applied input: the input bounds, within ``du_max`` of ``u_prev``."""
+        m = self.model
+        if self.du_max is None:
+            return m.u_lb, m.u_ub
+        return np.maximum(m.u_lb, u_prev - self.du_max), np.minimum(m.u_ub, u_prev + self.du_max)
+
+    def _hard_rows(self, x, u, d):
+        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
         hard = self._hard_index
-        if rows is None:
-            g, _, Gu = m.constraint_jacobians(x, u, d)
-            return Gu[hard], (Gu[hard] @ u - g[hard])
-        g, Gu, ubar = rows
-        return Gu[hard], (Gu[hard] @ ubar - g[hard])
+        g, _, Gu = self.model.constraint_jacobians(x, u, d)
+        return Gu[hard], (Gu[hard] @ u - g[hard])
 
-    def _checked_input(self, x, u0, d, rows=None) -> np.ndarray | None:
-        """``u0`` projected within tolerance onto the hard constraints, or None if it violates them."""
-        m = self.model
+    def _checked_input(self, x, u0, d, box, rows=None) -> np.ndarray | None:
+        """``u0`` projected within tolerance onto the hard constraints, or None if it violates them.
+
+        ``box = (lo, hi)`` the input's hard box; ``rows = (Gu (ng, nu), h (ng,))`` all path rows at stage 0 as
+        ``Gu u <= h`` (from the stage data), else they are evaluated with the model at ``(x, u0, d)``."""
+        lo, hi = box
         # the box within HARD_TOL (a NaN fails the comparison); clipped onto it, the input to return if the
         # hard rows hold
-        clipped = np.minimum(np.maximum(u0, m.u_lb), m.u_ub)
+        clipped = np.minimum(np.maximum(u0, lo), hi)
         if not float(np.abs(clipped - u0).max(initial=0.0)) <= HARD_TOL:
             return None
         hard = self._hard_index
         if not hard.size:
             return clipped
-        hard_rows = None
         if rows is None:
-            hard_rows = Gu, h = self._hard_rows(x, u0, d)
-            r = Gu @ u0 - h
-        else:  # rows linear in u: g(u0) = g(ubar) + Gu (u0 - ubar)
-            g, Gu, ubar = rows
-            r = Gu @ (u0 - ubar) + g
-            if hard.size < r.size:
-                r = r[hard]
+            Gu, h = self._hard_rows(x, u0, d)
+        else:
+            Gu, h = rows[0][hard], rows[1][hard]
+        r = Gu @ u0 - h
         worst = float(r.max())
         if not worst <= HARD_TOL:
             return None
         if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
             return clipped
-        Gu, h = hard_rows if hard_rows is not None else self._hard_rows(x, u0, d, rows)
-        return project_input(u0, m.u_lb, m.u_ub, Gu, h)
+        return project_input(u0, lo, hi, Gu, h)
 
-    def _fallback(self, x, D, status, it) -> Plan:
+    def _fallback(self, x, D, status, it, refs: References) -> Plan:
         m, N = self.model, self.N
         if self._plan is not None:
             U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
             cause = "shifted previous plan"
         else:
-            U = np.tile(-self.K @ x, (N, 1))
+            U = np.tile(refs.u[0] - self.K @ (x - refs.x[0]), (N, 1))
             cause = "LQR law"
         Gu, h = self._hard_rows(x, U[0], D[0])
-        u0 = project_input(U[0], m.u_lb, m.u_ub, Gu, h)
+        u0 = project_input(U[0], *self._input_box(refs.u_prev), Gu, h)
         U[0] = u0
         X = np.empty((N + 1, m.nx))
         X[0] = x
@@ -186,26 +217,39 @@ class ControllerBase:
 class LTVMPC(ControllerBase):
     """Linear-time-varying MPC on a sparse conic QP with a swappable solver backend.
 
+    At every :meth:`step` the model is linearised along the previous plan shifted one stage, and one QP
+    (or, with ``iterations > 1``, a few) is solved for
+
+    ``sum_k (x_k - x_ref_k)' Q (x_k - x_ref_k) + (u_k - u_ref_k)' R (u_k - u_ref_k) + du_k' R_delta du_k
+    + sigma (x_N - x_ref_N)' P (x_N - x_ref_N) + slack penalties``, with ``du_k = u_k - u_{k-1}``,
+
+    subject to the linearised dynamics, the input bounds (hard), the state bounds (soft or hard), the path
+    rows ``g(x, u, d) <= 0`` (soft or hard), optional rate bounds ``|du_k| <= du_max`` and an optional soft
+    terminal ellipse ``(x_N - x_ref_N)' P (x_N - x_ref_N) <= beta``.
+
     Parameters
     ----------
     model : Model
-        Prediction model (e.g. :class:`~ltvmpc.models.UAMPipeModel`).
+        Prediction model (your own :class:`~ltvmpc.models.Model` subclass, or e.g.
+        :class:`~ltvmpc.models.UAMPipeModel`).
     horizon : int
         Prediction horizon ``N`` (stages), >= 1.
     Q : array (nx, nx) or (nx,)
-        State weight (symmetric positive semidefinite; a vector is a diagonal).
+        State weight (symmetric positive semidefinite; a vector is a diagonal). Default identity.
     R : array (nu, nu) or (nu,)
-        Input weight (symmetric positive definite).
+        Input weight (symmetric positive definite). Default identity.
     sigma : float
-        Terminal cost scale: ``V_N(x) = sigma x' P x``.
+        Terminal cost scale (default 1: the LQR cost-to-go).
     beta : float or None
-        Terminal ellipse level ``x' P x <= beta`` (soft, exact L1 penalty); ``None`` disables it.
+        Terminal ellipse level ``x' P x <= beta`` around ``x_ref_N`` (soft, exact L1 penalty); default
+        ``None``: no terminal set.
     P : array (nx, nx), optional
-        Terminal matrix; default the DARE solution of the model linearised at the target.
+        Terminal weight; when given no DARE is solved. Default the DARE solution of the model linearised at
+        ``operating_point``.
     solver : str or Backend
         Backend name (see ``ltvmpc solvers``) or an instance.
     slack_weight : float
-        L1 penalty on slacks of soft rows (state bounds, support cone, terminal ellipse); exact when it
+        L1 penalty on slacks of soft rows (state bounds, soft path rows, terminal ellipse); exact when it
         exceeds the constraints' multipliers.
     slack_quadratic : float
         Extra quadratic slack penalty ``s^2 / 2`` (zero slope at 0, so exactness is kept; helps ADMM/ALM solvers).
@@ -217,29 +261,43 @@ class LTVMPC(ControllerBase):
         Stop iterating when the predicted inputs change by less than ``tol`` (max norm).
     solver_options : dict, optional
         Settings passed to the backend's solver.
+    time_limit : float, optional
+        Per-step solver time limit (s). A solve that takes longer counts as failed (status
+        ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
+        time limit so they stop early.
     formulation : str
         ``"sparse"`` (states kept as variables, banded QP; linear cost in N) or ``"condensed"`` (states
         eliminated, dense QP in the inputs and slacks; for short horizons and dense solvers such as
         ``daqp``, ``quadprog``, ``qpsolvers:proxqp``).
     evaluation : str
-        How the per-step linearisation and QP values are computed: ``"compiled"`` (one CasADi function
-        with exact derivatives, built once from the model's ``f_symbolic``/``constraints_symbolic``, see
-        :mod:`ltvmpc.compiled`), ``"numpy"`` (the model's ``linearize_all`` and NumPy assembly), or
-        ``"auto"`` (compiled when the model supports it), or ``"jit"`` (compiled, then generated as C and
-        built with the system's C compiler, cached on disk; the first build takes a few seconds). All give
-        the same QP (checked at construction).
-    time_limit : float, optional
-        Per-step solver time limit (s). A solve that takes longer counts as failed (status
-        ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
-        time limit so they stop early.
+        How the per-step stage data are computed: ``"compiled"`` (one CasADi function with exact
+        derivatives, built once from the model's ``f_symbolic``/``constraints_symbolic``, see
+        :mod:`ltvmpc.compiled`), ``"numpy"`` (the model's ``linearize_all``), ``"auto"`` (compiled when the
+        model supports it), or ``"jit"`` (compiled, then generated as C and built with the system's C
+        compiler, cached on disk; the first build takes a few seconds). All give the same QP (checked at
+        construction).
+    operating_point : tuple, optional
+        ``(x, u)`` or ``(x, u, d)`` where the DARE for ``P`` is solved (an equilibrium, e.g. a hover
+        thrust). Default the model's ``operating_point``, else the origin.
+    R_delta : array (nu, nu) or (nu,), optional
+        Input-rate weight on ``u_k - u_{k-1}`` (``u_{-1}``: the input applied at the previous step).
+    du_max : float or array (nu,), optional
+        Hard bound on ``|u_k - u_{k-1}|`` per input and step (``inf``: none for that input).
+    soft_state_bounds : bool or array of bool (nx,), optional
+        Which state bounds are soft; default the model's ``soft_state_bounds`` (all soft unless it says).
+    terminal_constraints : bool
+        Also impose the path rows at the terminal state ``x_N`` (with ``u_{N-1}`` held).
     """
 
-    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 0.15, beta: float | None = 1.1,
+    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 1.0, beta: float | None = None,
                  P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
                  polygon_facets: int = 16,
                  iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None,
-                 time_limit: float | None = None, formulation: str = "sparse", evaluation: str = "auto"):
-        self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
+                 time_limit: float | None = None, formulation: str = "sparse", evaluation: str = "auto",
+                 operating_point=None, R_delta=None, du_max=None, soft_state_bounds=None,
+                 terminal_constraints: bool = False):
+        self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
+                           R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
         self.tol = positive(tol, "tol")
         self.time_limit = None if time_limit is None else positive(time_limit, "time_limit (s)")
@@ -252,8 +310,14 @@ class LTVMPC(ControllerBase):
             self.backend = get_backend(solver, polygon_facets=polygon_facets, **opts)
         else:
             raise ConfigurationError(f"solver must be a backend name or a Backend, got {type(solver).__name__}")
+        if (self.R_delta is not None or self.du_max is not None) and not getattr(self.backend, "stage_coupling",
+                                                                                   True):
+            raise ConfigurationError(
+                f"solver {self.backend.name!r} takes no terms that couple neighbouring stages' inputs; R_delta "
+                f"and du_max need another solver (e.g. piqp, clarabel, osqp)")
         self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
-                            slack_quadratic=self.slack_quadratic)
+                            slack_quadratic=self.slack_quadratic, R_delta=self.R_delta, du_max=self.du_max,
+                            soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints)
         if formulation not in ("sparse", "condensed"):
             raise ConfigurationError(f"formulation must be 'sparse' or 'condensed', got {formulation!r}")
         if formulation not in getattr(self.backend, "formulations", ("sparse", "condensed")):
@@ -287,56 +351,76 @@ class LTVMPC(ControllerBase):
         return self.backend.name
 
     def reset(self) -> None:
-        """Forget the previous plan (the next step linearises around ``x`` held, ``u = 0``)."""
-        self._plan = None
+        """Forget the previous plan and applied input (the next step linearises around ``x`` held, ``u =
+        u_ref``)."""
+        super().reset()
         self.backend.reset()
 
-    def _trajectory(self, x: np.ndarray):
-        N, nu = self.N, self.model.nu
+    def _trajectory(self, x: np.ndarray, refs: References):
+        """``(Xbar (N+1, nx), Ubar (N, nu), warm)``: the previous plan shifted one stage (first step: ``x`` held,
+        ``u = u_ref``); ``warm`` is False on the first step."""
+        N = self.N
         if self._plan is None:
-            return np.tile(x, (N, 1)), np.zeros((N, nu)), None
+            return np.tile(x, (N + 1, 1)), refs.u.copy(), False
         X, U = self._plan.X, self._plan.U
         Xw = np.empty_like(X)  # [x, x_2, ..., x_N, x_N]: the previous prediction shifted one stage
         Xw[0], Xw[1:N], Xw[N] = x, X[2:], X[N]
         Ubar = np.empty_like(U)
         Ubar[:-1], Ubar[-1] = U[1:], U[-1]
-        return Xw[:N], Ubar, Xw
+        return Xw, Ubar, True
 
-    def step(self, x, d=None, u_ref=None) -> Plan:
-        """One control step from measured state ``x (nx,)`` with disturbance forecast ``d``.
+    def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
+        """The validated references of one step (see :meth:`step`); ``u_prev`` defaults as described there."""
+        refs = self.qp.references(x_ref, u_ref)
+        refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
+        return refs
 
-        ``d`` is ``None`` (zero), ``(nd,)`` (held over the horizon) or ``(N, nd)`` (one value per stage).
-        ``u_ref`` is the input target of the cost ``(u - u_ref)' R (u - u_ref)``: ``None`` (0, the paper's
-        ``u* = 0``), ``(nu,)`` or ``(N, nu)``. Returns a :class:`Plan`; ``plan.u`` is safe to apply whatever
-        the solver did.
+    def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:
+        """One control step from measured state ``x (nx,)``.
+
+        Parameters
+        ----------
+        x : array (nx,)
+            Measured state.
+        d : array (nd,) or (N, nd), optional
+            Disturbance forecast: held over the horizon, or one value per stage; default zero.
+        x_ref : array (nx,) or (N+1, nx), optional
+            State reference (held, or one per stage ``k = 0..N``); default zero. May change every step.
+        u_ref : array (nu,) or (N, nu), optional
+            Input reference (held, or one per stage); default zero.
+        u_prev : array (nu,), optional
+            Input applied before this step, for ``R_delta`` and ``du_max``; default the input this controller
+            applied at its previous step (first step: ``u_ref[0]``, else the operating point's input).
+
+        Returns a :class:`Plan`; ``plan.u`` is safe to apply whatever the solver did. Raises
+        :class:`~ltvmpc.exceptions.ShapeError` / :class:`~ltvmpc.exceptions.NonFiniteError` naming a bad
+        argument.
         """
         t_start = time.perf_counter()
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
-        U_ref = None
-        if u_ref is not None:
-            U_ref = np.broadcast_to(np.asarray(u_ref, float), (self.N, self.model.nu))
-            if not np.isfinite(U_ref).all():
-                raise ConfigurationError(f"u_ref must be finite, got {u_ref!r}")
-        Xbar, Ubar, Xwarm = self._trajectory(x)
+        refs = self.references(x_ref, u_ref, u_prev)
+        box = self._input_box(refs.u_prev)
+        Xbar, Ubar, shifted = self._trajectory(x, refs)
         t_lin = t_asm = t_sol = 0.0
         sol = None
         good = None  # (solution, qp, iteration, stage-0 rows, unpacked X, U, S) of the last successful iteration
         it = 0
         # the shifted previous plan as the solver's starting point, for backends that use one (a wrapping
         # backend declares what it wraps: FaultInjectingBackend, the benchmark suite's proxy)
-        warm = None if Xwarm is None or not self.backend.warm_start else self.qp.pack(Xwarm, Ubar)
+        warm = (self.qp.pack(Xbar, Ubar, x_ref_N=None if refs.zero else refs.x[self.N])
+                if shifted and self.backend.warm_start else None)
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
-            qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, U_ref)
+            qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, refs)
             t2 = time.perf_counter()
             if basis is None:
                 sol = self.backend.solve(qp, warm)
             else:
                 sol = self.backend.solve(qp, self._condensed.restrict(warm))
                 if sol.ok:
-                    sol.z = self._condensed.expand(sol.z, basis)
-                    sol.info["objective"] = self.qp.objective(sol.z, U_ref)
+                    sol.z = self._condensed.expand(sol.z, basis, refs)
+                    sol.info["objective"] = self.qp.objective(sol.z, refs)
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:
                 sol.status = "time_limit"
@@ -349,42 +433,47 @@ class LTVMPC(ControllerBase):
             good = (sol, qp, it, rows, (X, U, S))
             if it == self.iterations or (it > 1 and float(np.max(np.abs(U - Ubar))) < self.tol):
                 break
-            Xbar, Ubar = np.vstack([x[None], X[1:self.N]]), U
+            Xbar, Ubar = np.vstack([x[None], X[1:]]), U
             warm = sol.z
         times = {"linearize": t_lin, "assemble": t_asm, "solve": t_sol}
-        plan = self._accept(x, D, *good) if good is not None else None
+        plan = self._accept(x, D, box, *good) if good is not None else None
         if plan is None:
-            plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it)
+            plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it, refs)
         plan.times = times
         plan.times["total"] = time.perf_counter() - t_start
         self._plan = plan
+        self._u_applied = plan.u
         return plan
 
-    def _build_qp(self, x, Xbar, Ubar, D, U_ref):
-        """The QP of one iteration: ``(qp, condensed basis or None, stage-0 rows (g0, Gu0, ubar0), t)`` with
-        ``t`` the time at which the linearisation ended (the rest is assembly)."""
+    def stage_data(self, x, Xbar, Ubar, D) -> StageData:
+        """The :class:`~ltvmpc.stages.StageData` of one iteration along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``
+        with disturbances ``D (N, nd)`` from ``x (nx,)``, by the controller's evaluation."""
         comp = self._compiled
-        if comp is not None and (self._condensed is None or comp.condensed_compiled):
-            Dc = D if D.shape[1] else self._no_disturbance
-            if self._condensed is None:
-                A_data, b, G_data, h, g0, Gu0 = comp.sparse(x, Xbar, Ubar, Dc)
-                t1 = time.perf_counter()
-                return self.qp.from_values(A_data, b, G_data, h, U_ref), None, (g0, Gu0, Ubar[0]), t1
-            out = comp.condensed(x, Xbar, Ubar, Dc)
+        if comp is not None:
+            return comp.stages(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance)
+        return linearize_stages(self.model, x, Xbar, Ubar, D, self.qp.terminal_rows)
+
+    def _build_qp(self, x, Xbar, Ubar, D, refs):
+        """The QP of one iteration: ``(qp, condensed basis or None, stage-0 rows (Gu0, h0), t)`` with ``t``
+        the time at which the linearisation ended (the rest is assembly); the stage-0 rows are
+        ``Gu0 u <= h0`` at the measured state."""
+        comp = self._compiled
+        if comp is not None and self._condensed is not None and comp.condensed_compiled:
+            out = comp.condensed(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance, refs.x)
             t1 = time.perf_counter()
-            qp, basis = self._condensed.from_values(out[:-2], U_ref, comp.polygon)
-            return qp, basis, (out[-2], out[-1], Ubar[0]), t1
-        A, B, c, g, Gx, Gu = self.model.linearize_all(Xbar, Ubar, D)
+            qp, basis = self._condensed.from_values(out[:-2], refs, comp.polygon)
+            return qp, basis, (out[-2], out[-1]), t1
+        data = self.stage_data(x, Xbar, Ubar, D)
         t1 = time.perf_counter()
-        rows = (g[0], Gu[0], Ubar[0])
+        rows = (data.D[0], data.d[0] - data.C[0] @ x) if self.model.ng else None
         if self._condensed is None:
-            return self.qp.assemble(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref), None, rows, t1
-        qp, basis = self._condensed.build(x, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref)
+            return self.qp.assemble(data, refs), None, rows, t1
+        qp, basis = self._condensed.build(data, refs)
         return qp, basis, rows, t1
 
-    def _accept(self, x, D, sol, qp, it, rows, unpacked) -> Plan | None:
+    def _accept(self, x, D, box, sol, qp, it, rows, unpacked) -> Plan | None:
         X, U, S = unpacked
-        u0 = self._checked_input(x, U[0], D[0], rows)
+        u0 = self._checked_input(x, U[0], D[0], box, rows)
         if u0 is None:
             return None
         if "objective" in sol.info:

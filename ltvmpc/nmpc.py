@@ -1,9 +1,9 @@
 """Full nonlinear MPC reference: the same optimal control problem as :class:`~ltvmpc.LTVMPC`, solved by
 IPOPT through CasADi with exact derivatives.
 
-Nonlinear Euler prediction model, nonlinear path constraints (no-slip cones hard, support cone soft), soft
-tilt bounds and soft terminal ellipse with the *same* slack penalty as the QP (``slack_weight * s +
-slack_quadratic * s^2 / 2``), the same weights, terminal cost and wind forecast. The NLP solver is built
+Nonlinear Euler prediction model, nonlinear path constraints, the same soft/hard choices and the *same*
+slacks and slack penalty as the QP (``slack_weight * s + slack_quadratic * s^2 / 2``), the same weights,
+references, terminal cost and disturbance forecast. The NLP solver is built
 once per controller (``casadi.nlpsol``) and warm-started from the shifted previous solution.
 
 An IPOPT run that does not end in ``Solve_Succeeded`` is never applied: the step is reported with IPOPT's
@@ -24,12 +24,18 @@ from .validation import as_vector, positive, positive_int
 class NMPC(ControllerBase):
     """Nonlinear MPC reference with the :class:`~ltvmpc.LTVMPC` interface (``step``, ``reset``, ``horizon``).
 
+    It solves the optimal control problem that :class:`~ltvmpc.LTVMPC` linearises: the same cost with the
+    same references, rate terms and terminal ingredients, the same softening (one slack per stage shared
+    by the stage's soft path rows, the soft bounds of the state it leads to and, for the last stage, the
+    soft terminal rows; one slack for the terminal ellipse; each costing ``slack_weight * s +
+    slack_quadratic * s^2 / 2``), with the nonlinear Euler model and nonlinear path rows.
+
     Parameters
     ----------
     model : Model
         Must implement ``f_symbolic`` (and ``constraints_symbolic`` if it has path constraints).
-    horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic
-        As for :class:`~ltvmpc.LTVMPC`.
+    horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point, R_delta, du_max, soft_state_bounds, terminal_constraints
+        As for :class:`~ltvmpc.LTVMPC` (the same defaults).
     tol : float
         IPOPT tolerance (default 1e-8).
     max_iter : int
@@ -40,17 +46,23 @@ class NMPC(ControllerBase):
 
     solver_name = "nmpc:ipopt"
 
-    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 1.0, beta: float | None = 1.1,
+    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 1.0, beta: float | None = None,
                  P=None, slack_weight: float = 1e3, slack_quadratic: float = 1.0, tol: float = 1e-8,
-                 max_iter: int = 500, ipopt_options: dict | None = None):
+                 max_iter: int = 500, ipopt_options: dict | None = None, operating_point=None, R_delta=None,
+                 du_max=None, soft_state_bounds=None, terminal_constraints: bool = False):
         try:
             import casadi as ca
         except ImportError as exc:  # pragma: no cover - casadi is a dependency
             raise ConfigurationError("the NMPC reference needs casadi (pip install casadi)") from exc
-        self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic)
+        self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
+                           R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.tol = positive(tol, "tol")
         self.max_iter = positive_int(max_iter, "max_iter")
         self._ca = ca
+        # the references' validation and defaults are the LTV controller's (one definition of the problem)
+        from .problem import HorizonQP
+        self._layout = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, None, self.slack_weight,
+                                 soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints)
         self._build(dict(ipopt_options or {}))
 
     # ---------------------------------------------------------------------------------------------------
@@ -59,46 +71,62 @@ class NMPC(ControllerBase):
         nx, nu, nd = m.nx, m.nu, m.nd
         soft = np.flatnonzero(m.soft_constraints)
         hard = np.flatnonzero(~m.soft_constraints)
-        bounded = np.flatnonzero(np.isfinite(m.x_lb) | np.isfinite(m.x_ub))
+        L = self._layout
+        n_ss = L.i_sstage.size
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
-        Sp = ca.SX.sym("Sp", soft.size, N)
-        Ss = ca.SX.sym("Ss", bounded.size, N)
+        Ss = ca.SX.sym("Ss", n_ss)
         St = ca.SX.sym("St", 1 if self.beta is not None else 0)
         x0 = ca.SX.sym("x0", nx)
-        D = ca.SX.sym("D", nd, N)
+        D = ca.SX.sym("D", nd, N)  # column j = d_j: ca.vec(D) is stage-major, as D (N, nd).ravel()
+        Xr = ca.SX.sym("Xr", nx, N + 1)
+        Ur = ca.SX.sym("Ur", nu, N)
+        up = ca.SX.sym("up", nu)
         Q, R, Pt = (ca.DM(a) for a in (self.Q, self.R, self.P))
         cost = 0
         g, lbg, ubg = [X[:, 0] - x0], [np.zeros(nx)], [np.zeros(nx)]
+
+        def rows_at(xj, uj, dj, j):
+            rows = m.constraints_symbolic(xj, uj, dj, ca)
+            for r in soft:
+                g.append(rows[r] - (Ss[j] if n_ss else 0))
+            for r in hard:
+                g.append(rows[r])
+            lbg.append(np.full(m.ng, -np.inf))
+            ubg.append(np.zeros(m.ng))
+
         for j in range(N):
             xj, uj, dj = X[:, j], U[:, j], D[:, j]
-            cost += ca.bilin(Q, xj, xj) + ca.bilin(R, uj, uj)
+            ex, eu = xj - Xr[:, j], uj - Ur[:, j]
+            cost += ca.bilin(Q, ex, ex) + ca.bilin(R, eu, eu)
+            if self.R_delta is not None:
+                du = uj - (up if j == 0 else U[:, j - 1])
+                cost += ca.bilin(ca.DM(self.R_delta), du, du)
+            if self.du_max is not None:
+                for i in np.flatnonzero(np.isfinite(self.du_max)):
+                    g.append(uj[i] - (up[i] if j == 0 else U[i, j - 1]))
+                    lbg.append(np.array([-self.du_max[i]]))
+                    ubg.append(np.array([self.du_max[i]]))
             fj = ca.vertcat(*m.f_symbolic(xj, uj, dj, ca))
             g.append(X[:, j + 1] - (xj + m.ts * fj))
             lbg.append(np.zeros(nx))
             ubg.append(np.zeros(nx))
             if m.ng:
-                rows = m.constraints_symbolic(xj, uj, dj, ca)
-                for k, r in enumerate(soft):
-                    g.append(rows[r] - Sp[k, j])
-                for r in hard:
-                    g.append(rows[r])
-                lbg.append(np.full(m.ng, -np.inf))
-                ubg.append(np.zeros(m.ng))
-            for k, i in enumerate(bounded):
-                for sign, bound in ((1.0, m.x_ub[i]), (-1.0, -m.x_lb[i])):
-                    if np.isfinite(bound):
-                        g.append(sign * X[i, j + 1] - Ss[k, j])
-                        lbg.append(np.array([-np.inf]))
-                        ubg.append(np.array([bound]))
-        xN = X[:, N]
-        cost += self.sigma * ca.bilin(Pt, xN, xN)
+                rows_at(xj, uj, dj, j)
+        for jj, i, sign, bound, is_soft in L.state_rows:
+            g.append(sign * X[i, jj] - (Ss[jj - 1] if is_soft else 0))
+            lbg.append(np.array([-np.inf]))
+            ubg.append(np.array([bound]))
+        if L.terminal_rows:
+            rows_at(X[:, N], U[:, N - 1], D[:, N - 1], N - 1)
+        eN = X[:, N] - Xr[:, N]
+        cost += self.sigma * ca.bilin(Pt, eN, eN)
         if self.beta is not None:
-            w = ca.DM(np.linalg.cholesky(self.P).T) @ xN
+            w = ca.DM(np.linalg.cholesky(self.P).T) @ eN
             g.append(ca.dot(w, w) - (np.sqrt(self.beta) + St[0]) ** 2)
             lbg.append(np.array([-np.inf]))
             ubg.append(np.array([0.0]))
-        S_all = ca.vertcat(ca.vec(Sp), ca.vec(Ss), St)
+        S_all = ca.vertcat(Ss, St)
         cost += self.slack_weight * ca.sum1(S_all) + 0.5 * self.slack_quadratic * ca.sumsqr(S_all)
         wvar = ca.vertcat(ca.vec(X), ca.vec(U), S_all)
         self._nw_x, self._nw_u, self._ns = nx * (N + 1), nu * N, S_all.shape[0]
@@ -106,8 +134,9 @@ class NMPC(ControllerBase):
                 "ipopt.max_iter": self.max_iter}
         opts.update({k if k.startswith("ipopt.") or k in ("print_time",) else f"ipopt.{k}": v
                      for k, v in extra_opts.items()})
-        self._solver = ca.nlpsol("ltvmpc_nmpc", "ipopt", {"x": wvar, "p": ca.vertcat(x0, ca.vec(D)),
-                                                           "f": cost, "g": ca.vertcat(*g)}, opts)
+        params = ca.vertcat(x0, ca.vec(D), ca.vec(Xr), ca.vec(Ur), up)
+        self._solver = ca.nlpsol("ltvmpc_nmpc", "ipopt", {"x": wvar, "p": params, "f": cost,
+                                                           "g": ca.vertcat(*g)}, opts)
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         lbx = np.full(wvar.shape[0], -np.inf)
         ubx = np.full(wvar.shape[0], np.inf)
@@ -124,34 +153,35 @@ class NMPC(ControllerBase):
         U = wv[self._nw_x:self._nw_x + self._nw_u].reshape(N, nu)
         return X, U, wv[self._nw_x + self._nw_u:]
 
-    def _initial_guess(self, x: np.ndarray) -> np.ndarray:
-        nu, N = self.model.nu, self.N
+    def _initial_guess(self, x: np.ndarray, refs) -> np.ndarray:
+        N = self.N
         if self._last_w is None:
-            return np.concatenate([np.tile(x, N + 1), np.zeros(N * nu), np.zeros(self._ns)])
+            return np.concatenate([np.tile(x, N + 1), refs.u.ravel(), np.zeros(self._ns)])
         X, U, S = self._unpack(self._last_w)
         Xs = np.vstack([x[None], X[2:], X[-1:]])
         Us = np.vstack([U[1:], U[-1:]])
         return np.concatenate([Xs.ravel(), Us.ravel(), S])
 
     def reset(self) -> None:
-        """Forget the previous plan and warm start."""
-        self._plan = None
+        """Forget the previous plan, applied input and warm start."""
+        super().reset()
         self._last_w = None
 
-    def step(self, x, d=None, u_ref=None) -> Plan:
-        """One NMPC step from measured ``x (nx,)`` with disturbance forecast ``d`` (``(nd,)`` or ``(N, nd)``).
+    def references(self, x_ref=None, u_ref=None, u_prev=None):
+        """The validated references of one step, as :meth:`LTVMPC.references`."""
+        refs = self._layout.references(x_ref, u_ref)
+        refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
+        return refs
 
-        ``u_ref`` (input targets, as in :meth:`LTVMPC.step`) is not supported by the reference: its cost is
-        the paper's ``u* = 0``; passing one raises :class:`~ltvmpc.exceptions.ConfigurationError`.
-        """
-        if u_ref is not None and np.any(np.asarray(u_ref, float) != 0):
-            raise ConfigurationError("the NMPC reference has the paper's cost with u* = 0 and takes no input "
-                                     "target; observer (offset-free) mode is available for LTVMPC only")
+    def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:
+        """One NMPC step; the arguments and the returned :class:`~ltvmpc.Plan` are those of
+        :meth:`LTVMPC.step`."""
         t0 = time.perf_counter()
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
-        p = np.concatenate([x, D.T.ravel()])
-        w0 = self._initial_guess(x)
+        refs = self.references(x_ref, u_ref, u_prev)
+        p = np.concatenate([x, D.reshape(-1), refs.x.reshape(-1), refs.u.reshape(-1), refs.u_prev])
+        w0 = self._initial_guess(x, refs)
         t1 = time.perf_counter()
         try:
             res = self._solver(x0=w0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
@@ -164,14 +194,15 @@ class NMPC(ControllerBase):
         plan = None
         if status == "Solve_Succeeded" and wv is not None and np.isfinite(wv).all():
             X, U, S = self._unpack(wv)
-            u0 = self._checked_input(x, U[0], D[0])
+            u0 = self._checked_input(x, U[0], D[0], self._input_box(refs.u_prev))
             if u0 is not None:
                 plan = Plan(u=u0, X=X, U=U, status="optimal", slack_max=float(S.max(initial=0.0)),
                             objective=float(res["f"]), iterations=int(stats.get("iter_count", 0)))
                 self._last_w = wv
         if plan is None:
-            plan = self._fallback(x, D, status, int(stats.get("iter_count", 0)) if stats else 0)
+            plan = self._fallback(x, D, status, int(stats.get("iter_count", 0)) if stats else 0, refs)
             self._last_w = None
         plan.times = {"linearize": 0.0, "assemble": t1 - t0, "solve": t2 - t1, "total": time.perf_counter() - t0}
         self._plan = plan
+        self._u_applied = plan.u
         return plan

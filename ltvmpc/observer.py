@@ -119,13 +119,16 @@ class OffsetFreeController:
         self.ekf.reset()
         self._u_prev = None
 
-    def step(self, y, d=None):
+    def step(self, y, d=None, *, x_ref=None, u_ref=None, u_prev=None):
+        """One step from measurement ``y``; ``x_ref`` (the wrapped controller's state reference) also moves
+        the steady-state input target, which is used unless ``u_ref`` is given."""
         t0 = time.perf_counter()
         x_hat, d_hat = self.ekf.update(y, self._u_prev)
         self.d_hat = d_hat
-        u_s = self.model.equilibrium_input(self.x_target, d_hat, self.controller.R)
+        target = self.x_target if x_ref is None else np.asarray(x_ref, float).reshape(-1, self.model.nx)[0]
+        u_s = self.model.equilibrium_input(target, d_hat, self.controller.R) if u_ref is None else u_ref
         t1 = time.perf_counter()
-        plan = self.controller.step(x_hat, d_hat, u_ref=u_s)
+        plan = self.controller.step(x_hat, d_hat, x_ref=x_ref, u_ref=u_s, u_prev=u_prev)
         plan.times["observer"] = t1 - t0
         plan.times["total"] += t1 - t0
         self._u_prev = plan.u

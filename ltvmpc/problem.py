@@ -1,17 +1,18 @@
-"""Sparse horizon QP of the LTV-MPC with a fixed sparsity pattern.
+"""Sparse horizon QP of the LTV-MPC with a fixed sparsity pattern, built from stage-wise data.
 
 Decision vector (``N`` stages, interleaved for a banded KKT system)::
 
-    z = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N,  s_path, s_state, s_term,  w]
+    z = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N,  s_stage, s_term,  w]
 
-* ``s_stage (N)``: one slack per stage ``j``, shared by the soft path rows of stage ``j`` (``g_r <= s_j``) and
-  the bounds of the state it leads to (``lb - s_j <= x_{j+1} <= ub + s_j``); its penalty is on the stage's
-  largest violation (an L-infinity norm, still an exact penalty: its dual is the L1 norm of the stage's
-  multipliers, far below ``slack_weight``). One shared slack instead of one per row cuts the QP from
-  ``N (nx + nu) + N (n_soft + n_bounded) + ...`` to ``N (nx + nu + 1) + ...`` variables (N = 7 UAM: 68 -> 47),
+* ``s_stage (N)``: one slack per stage ``j``, shared by the soft path rows of stage ``j`` (``g_r <= s_j``), the
+  soft bounds of the state it leads to (``lb - s_j <= x_{j+1} <= ub + s_j``) and, for ``j = N-1``, the soft
+  terminal rows; its penalty is on the stage's largest violation (an L-infinity norm, still an exact
+  penalty: its dual is the L1 norm of the stage's multipliers, far below ``slack_weight``). One shared slack
+  instead of one per row cuts the QP from ``N (nx + nu) + N (n_soft + n_bounded) + ...`` to
+  ``N (nx + nu + 1) + ...`` variables (N = 7 UAM: 68 -> 47),
 * ``s_term (1)``: slack of the terminal ellipse ``|| w || <= sqrt(beta) + s``,
-* ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref)`` with ``P = L L'`` (an equality row), so the cone and
-  its inscribed polygon act on ``w`` with unit normals; without it OSQP stalls on most first steps.
+* ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref_N)`` with ``P = L L'`` (an equality row), so the cone
+  and its inscribed polygon act on ``w`` with unit normals; without it OSQP stalls on most first steps.
 
 Slacks enter the QP scaled, as ``s / slack_scale`` (see :class:`HorizonQP`); :meth:`HorizonQP.unpack`
 returns them in row units.
@@ -19,14 +20,16 @@ returns them in row units.
 Every slack is >= 0 and costs ``slack_weight * s + slack_quadratic * s^2 / 2``. The L1 part is an exact
 penalty (slacks are zero whenever the hard problem is feasible and the weight exceeds the constraint's
 multiplier); the small quadratic part has zero slope at ``s = 0``, so it keeps that exactness while giving
-the slack block curvature (ProxQP and OSQP converge much better with it). Input bounds and hard path rows
-are never relaxed.
+the slack block curvature (ProxQP and OSQP converge much better with it). Input bounds, hard state bounds,
+hard path rows and input-rate bounds are never relaxed.
 
-Rows: equality ``x_0 = x_meas``, ``x_{j+1} - A_j x_j - B_j u_j = c_j``; inequality, the path rows
-linearised along the trajectory ``(Xbar, Ubar)``: ``g + Gx (x - xbar) + Gu (u - ubar) <= s``.
+Rows: equality ``x_0 = x_meas``, ``x_{j+1} - A_j x_j - B_j u_j = c_j``, ``w - L' x_N = -L' x_ref_N``;
+inequality, the path rows of the :class:`~ltvmpc.stages.StageData` ``C_k x_k + D_k u_k <= d_k (+ s)``, the
+state bounds, the input-rate rows ``+-(u_k - u_{k-1}) <= du_max``.
 
-The pattern (CSC ``indices``/``indptr``) is computed once in the constructor; :meth:`HorizonQP.assemble`
-only writes the values of ``A_j, B_j, Gx_j, Gu_j`` into preallocated ``data`` arrays.
+References (:class:`~ltvmpc.stages.References`) change only vectors: ``q``, the ``w`` row's right-hand side
+and the rate rows' right-hand side at stage 0. The pattern (CSC ``indices``/``indptr``) is computed once in
+the constructor; :meth:`HorizonQP.assemble` only writes the stage data's values into preallocated arrays.
 """
 
 from __future__ import annotations
@@ -34,8 +37,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .qp import ConicQP, SecondOrderCone
 from .exceptions import ShapeError
+from .qp import ConicQP, SecondOrderCone
+from .stages import References, StageData
 
 #: Hessian weight on the terminal auxiliary ``w`` (see :class:`HorizonQP`).
 W_REGULARIZATION = 1e-9
@@ -52,7 +56,8 @@ def _csc_pattern(rows: np.ndarray, cols: np.ndarray, shape):
 
 
 class HorizonQP:
-    """Fixed-pattern QP builder for an ``N``-stage horizon of a :class:`~ltvmpc.models.Model`.
+    """Fixed-pattern sparse QP of an ``N``-stage horizon of a :class:`~ltvmpc.models.Model`, built from
+    :class:`~ltvmpc.stages.StageData` and :class:`~ltvmpc.stages.References`.
 
     Parameters
     ----------
@@ -61,13 +66,13 @@ class HorizonQP:
     horizon : int
         Number of stages ``N``.
     Q (nx, nx), R (nu, nu) : arrays
-        Stage weights on ``x - x_ref`` and ``u - u_ref``.
+        Stage weights on ``x_k - x_ref_k`` and ``u_k - u_ref_k``.
     P_terminal (nx, nx) : array
-        Terminal weight matrix ``P``; the terminal cost is ``sigma (x_N - x_ref)' P (x_N - x_ref)``.
+        Terminal weight matrix ``P``; the terminal cost is ``sigma (x_N - x_ref_N)' P (x_N - x_ref_N)``.
     sigma : float
         Terminal cost scale.
     beta : float or None
-        Terminal ellipse level ``(x_N - x_ref)' P (x_N - x_ref) <= beta``; ``None`` for no terminal set.
+        Terminal ellipse level ``(x_N - x_ref_N)' P (x_N - x_ref_N) <= beta`` (soft); ``None`` for none.
     slack_weight : float
         L1 penalty on every slack.
     slack_quadratic : float
@@ -75,12 +80,21 @@ class HorizonQP:
     slack_scale : float
         The QP variable of each slack is ``s / slack_scale`` (a change of variables that leaves the optimum
         unchanged; 0.1 keeps the slack duals near the size of the other duals, which OSQP needs to converge).
-    x_ref (nx,) : array
-        State target (default 0).
+    R_delta (nu, nu) : array, optional
+        Input-rate weight: adds ``(u_k - u_{k-1})' R_delta (u_k - u_{k-1})`` per stage, ``u_{-1}`` the
+        references' ``u_prev``.
+    du_max (nu,) : array, optional
+        Hard input-rate bound ``|u_k - u_{k-1}| <= du_max`` (``inf`` = none for that input).
+    soft_state (nx,) : array of bool, optional
+        Which state bounds are soft (exact L1 penalty); hard ones are never relaxed. Default: the model's
+        :attr:`~ltvmpc.models.Model.soft_state_bounds`.
+    terminal_rows : bool
+        Also impose the path rows at the terminal state ``x_N`` (with the last input ``u_{N-1}`` held).
     """
 
     def __init__(self, model, horizon: int, Q, R, P_terminal, sigma: float, beta, slack_weight: float,
-                 x_ref=None, slack_quadratic: float = 1.0, slack_scale: float = 0.1):
+                 slack_quadratic: float = 1.0, slack_scale: float = 0.1, R_delta=None, du_max=None,
+                 soft_state=None, terminal_rows: bool = False):
         self.model = model
         nx, nu, N, ng = model.nx, model.nu, int(horizon), model.ng
         self.nx, self.nu, self.N, self.ng = nx, nu, N, ng
@@ -88,7 +102,13 @@ class HorizonQP:
         self.sigma, self.beta, self.slack_weight = float(sigma), beta, float(slack_weight)
         self.slack_quadratic = float(slack_quadratic)
         self.slack_scale = float(slack_scale)
-        self.x_ref = np.zeros(nx) if x_ref is None else np.asarray(x_ref, float)
+        self.R_delta = None if R_delta is None else np.asarray(R_delta, float)
+        self.du_max = None if du_max is None else np.asarray(du_max, float)
+        self.soft_state = (np.asarray(model.soft_state_bounds, bool) if soft_state is None
+                           else np.asarray(soft_state, bool).reshape(nx))
+        self.terminal_rows = bool(terminal_rows) and ng > 0
+        #: number of path-row blocks: one per stage, plus the terminal block
+        self.n_blocks = N + (1 if self.terminal_rows else 0)
         stride = nx + nu
         self.nw = N * stride + nx
         self.ix = (np.arange(N + 1)[:, None] * stride + np.arange(nx)[None, :])  # (N+1, nx)
@@ -99,16 +119,23 @@ class HorizonQP:
         self.n_soft = soft.size
         bounded = np.flatnonzero(np.isfinite(model.x_lb) | np.isfinite(model.x_ub))
         self.bounded = bounded
-        n_ss = N if (self.n_soft or bounded.size) else 0
+        #: state-bound rows ``sign x_stage[state] <= bound`` as ``(stage 1..N, state, sign, bound, soft)``
+        self.state_rows = [(jj, int(i), sign, float(bound), bool(self.soft_state[i]))
+                           for jj in range(1, N + 1) for i in bounded
+                           for sign, bound in ((1.0, model.x_ub[i]), (-1.0, -model.x_lb[i])) if np.isfinite(bound)]
+        n_ss = N if (self.n_soft or any(r[4] for r in self.state_rows)) else 0
         n_st = 1 if beta is not None else 0
         self.i_sstage = self.nw + np.arange(n_ss)
         self.i_sterm = self.nw + n_ss if n_st else None
         self.n_slack = n_ss + n_st
         self.slacks = slice(self.nw, self.nw + self.n_slack)
-        # terminal auxiliary w = L' (x_N - x_ref): the cone acts on w with unit normals (well conditioned)
+        # terminal auxiliary w = L' (x_N - x_ref_N): the cone acts on w with unit normals (well conditioned)
         self.i_w = self.nw + self.n_slack + np.arange(nx) if n_st else np.zeros(0, dtype=np.int64)
         self.n = self.nw + self.n_slack + self.i_w.size
         self.L_terminal_t = self._cholesky_t(P_terminal) if n_st else None  # P = L L'
+        #: inputs with a finite rate bound
+        self.rate_inputs = (np.zeros(0, dtype=np.int64) if self.du_max is None
+                            else np.flatnonzero(np.isfinite(self.du_max)))
 
         self._P_dense = None
         self._build_cost()
@@ -116,6 +143,7 @@ class HorizonQP:
         self._build_equality_pattern()
         self._build_inequality_pattern()
         self._build_cones()
+        self.zero_references = self.references()
 
     @staticmethod
     def _cholesky_t(P):
@@ -126,13 +154,27 @@ class HorizonQP:
             raise ConfigurationError(f"terminal weight P must be positive definite for the terminal ellipse, "
                                      f"got eigenvalues {np.linalg.eigvalsh(P)}") from exc
 
+    # ------------------------------------------------------------------ references
+    def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
+        """Validated :class:`~ltvmpc.stages.References`: ``x_ref`` ``(nx,)`` or ``(N+1, nx)``, ``u_ref``
+        ``(nu,)`` or ``(N, nu)``, ``u_prev (nu,)``; ``None`` means zero. Raises
+        :class:`~ltvmpc.exceptions.ShapeError` / :class:`~ltvmpc.exceptions.NonFiniteError` naming the argument."""
+        N, nx, nu = self.N, self.nx, self.nu
+        X = References.stack(x_ref, "x_ref", N + 1, nx)
+        U = References.stack(u_ref, "u_ref", N, nu)
+        up = References.stack(u_prev, "u_prev", 1, nu)
+        zero = (X is None or not X.any()) and (U is None or not U.any())
+        return References(np.zeros((N + 1, nx)) if X is None else X, np.zeros((N, nu)) if U is None else U,
+                          np.zeros(nu) if up is None else up[0], zero)
+
     # ------------------------------------------------------------------ constant parts
     def _build_cost(self):
         N, n = self.N, self.n
         rows, cols, vals = [], [], []
 
-        def block(idx_a, M):
-            r, c = np.meshgrid(idx_a, idx_a, indexing="ij")
+        def block(idx_a, M, idx_b=None):
+            idx_b = idx_a if idx_b is None else idx_b
+            r, c = np.meshgrid(idx_a, idx_b, indexing="ij")
             rows.append(r.ravel())
             cols.append(c.ravel())
             vals.append(M.ravel())
@@ -140,6 +182,13 @@ class HorizonQP:
         for j in range(N):
             block(self.ix[j], 2.0 * self.Q)
             block(self.iu[j], 2.0 * self.R)
+        if self.R_delta is not None:  # (u_k - u_{k-1})' Rd (u_k - u_{k-1}), u_{-1} a constant (linear term)
+            Rd2 = 2.0 * self.R_delta
+            for j in range(N):
+                block(self.iu[j], Rd2 * (2.0 if j + 1 < N else 1.0))
+                if j:
+                    block(self.iu[j], -Rd2, self.iu[j - 1])
+                    block(self.iu[j - 1], -Rd2, self.iu[j])
         block(self.ix[N], 2.0 * self.sigma * self.P_terminal)
         if self.i_w.size:
             # w is fixed by its equality row; a 1e-9 weight makes the Hessian strictly positive definite for
@@ -153,11 +202,13 @@ class HorizonQP:
             cols.append(idx)
             vals.append(np.full(idx.size, self.slack_quadratic * self.slack_scale ** 2))
         self.P = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        self.P.sum_duplicates()
         self.P.sort_indices()
         self._q_const = np.zeros(n)
-        self._q_const[self.ix[:N].ravel()] = np.tile(-2.0 * self.Q @ self.x_ref, N)
-        self._q_const[self.ix[N]] = -2.0 * self.sigma * self.P_terminal @ self.x_ref
         self._q_const[self.slacks] = self.slack_weight * self.slack_scale
+        self._Qm2 = -2.0 * self.Q
+        self._Rm2 = -2.0 * self.R
+        self._Pm2 = -2.0 * self.sigma * self.P_terminal
 
     def _build_bounds(self):
         m = self.model
@@ -178,14 +229,12 @@ class HorizonQP:
         r_B = ((j + 1) * nx + a + 0 * np.arange(nu)[None, None, :]).ravel()
         c_B = np.broadcast_to(self.iu[:, None, :], (N, nx, nu)).ravel()
         r_w = c_w = r_L = c_L = v_L = np.zeros(0, dtype=np.int64)
-        self._b_w = np.zeros(0)
-        if self.i_w.size:  # w - L' x_N = -L' x_ref
+        if self.i_w.size:  # w - L' x_N = -L' x_ref_N
             r_w = (N + 1) * nx + np.arange(nx)
             c_w = self.i_w
             r_L = np.repeat(r_w, nx)
             c_L = np.tile(self.ix[N], nx)
             v_L = -self.L_terminal_t.ravel()
-            self._b_w = -self.L_terminal_t @ self.x_ref
         rows = np.concatenate([r_id, r_A, r_B, r_w, r_L])
         cols = np.concatenate([c_id, c_A, c_B, c_w, c_L])
         self.m_eq = (N + 1) * nx + self.i_w.size
@@ -197,44 +246,65 @@ class HorizonQP:
         self._eq_vals[nconst + r_w.size:] = v_L
         self._eq_slice_A = slice(r_id.size, r_id.size + r_A.size)
         self._eq_slice_B = slice(r_id.size + r_A.size, nconst)
+        self._b_w_zero = np.zeros(self.i_w.size)
 
     def _build_inequality_pattern(self):
-        nx, nu, N, ng = self.nx, self.nu, self.N, self.ng
-        j = np.arange(N)[:, None, None]
+        """Rows of ``G z <= h``, in order: the path-row blocks (``block * ng + row``; block ``N`` on ``x_N`` and
+        ``u_{N-1}``), the state-bound rows (:attr:`state_rows`), the input-rate rows."""
+        nx, nu, N, ng, nb = self.nx, self.nu, self.N, self.ng, self.n_blocks
+        j = np.arange(nb)[:, None, None]
         r = np.arange(ng)[None, :, None]
+        ix_b = self.ix[:nb]  # block k's state: x_k (block N: x_N)
+        iu_b = self.iu[np.minimum(np.arange(nb), N - 1)]  # block k's input: u_k (block N: u_{N-1})
         r_Gx = (j * ng + r + 0 * np.arange(nx)[None, None, :]).ravel()
-        c_Gx = np.broadcast_to(self.ix[:N][:, None, :], (N, ng, nx)).ravel()
+        c_Gx = np.broadcast_to(ix_b[:, None, :], (nb, ng, nx)).ravel()
         r_Gu = (j * ng + r + 0 * np.arange(nu)[None, None, :]).ravel()
-        c_Gu = np.broadcast_to(self.iu[:, None, :], (N, ng, nu)).ravel()
-        r_s = (np.arange(N)[:, None] * ng + self.soft_rows[None, :]).ravel()
-        c_s = np.repeat(self.i_sstage, self.n_soft)
-        rows = [r_Gx, r_Gu, r_s]
-        cols = [c_Gx, c_Gu, c_s]
+        c_Gu = np.broadcast_to(iu_b[:, None, :], (nb, ng, nu)).ravel()
+        rows, cols, vals_const, h_const = [r_Gx, r_Gu], [c_Gx, c_Gu], [], []
         alpha = self.slack_scale
-        vals_const = [np.full(r_s.size, -alpha)]
-        h_state = []
-        row0 = N * ng
-        m = self.model
-        for jj in range(1, N + 1):
-            for i in self.bounded:
-                for sign, bound in ((1.0, m.x_ub[i]), (-1.0, -m.x_lb[i])):
-                    if np.isfinite(bound):
+        if self.i_sstage.size and self.n_soft:  # soft path rows of block k use the slack of stage min(k, N-1)
+            blk = np.minimum(np.arange(nb), N - 1)
+            rows.append((np.arange(nb)[:, None] * ng + self.soft_rows[None, :]).ravel())
+            cols.append(np.repeat(self.i_sstage[blk], self.n_soft))
+            vals_const.append(np.full(rows[-1].size, -alpha))
+        row0 = nb * ng
+        for jj, i, sign, bound, soft in self.state_rows:  # soft: sign x - alpha s_{jj-1} <= bound
+            rows.append(np.array([row0, row0] if soft else [row0]))
+            cols.append(np.array([self.ix[jj, i], self.i_sstage[jj - 1]] if soft else [self.ix[jj, i]]))
+            vals_const.append(np.array([sign, -alpha] if soft else [sign]))
+            h_const.append(bound)
+            row0 += 1
+        self.m_state = len(self.state_rows)
+        rate_rows0 = []  # rows of stage 0's rate bound: rhs du_max + sign u_prev per step
+        for k in range(N):
+            for i in self.rate_inputs:
+                for sign in (1.0, -1.0):  # sign (u_k - u_{k-1}) <= du_max
+                    if k:
                         rows.append(np.array([row0, row0]))
-                        cols.append(np.array([self.ix[jj, i], self.i_sstage[jj - 1]]))
-                        vals_const.append(np.array([sign, -alpha]))
-                        h_state.append(bound)
-                        row0 += 1
+                        cols.append(np.array([self.iu[k, i], self.iu[k - 1, i]]))
+                        vals_const.append(np.array([sign, -sign]))
+                    else:
+                        rows.append(np.array([row0]))
+                        cols.append(np.array([self.iu[0, i]]))
+                        vals_const.append(np.array([sign]))
+                        rate_rows0.append((row0, int(i), sign))
+                    h_const.append(float(self.du_max[i]))
+                    row0 += 1
         rows = np.concatenate(rows)
         cols = np.concatenate(cols)
         self.m_in = row0
-        self.m_path = N * ng
+        self.m_path = nb * ng
+        self.m_rate = row0 - self.m_path - self.m_state
+        self._rate0 = (np.array([r[0] for r in rate_rows0], dtype=np.int64),
+                       np.array([r[1] for r in rate_rows0], dtype=np.int64),
+                       np.array([r[2] for r in rate_rows0], float))
         self._in_indices, self._in_indptr, self._in_perm = _csc_pattern(rows, cols, (self.m_in, self.n))
         self._in_vals = np.empty(rows.size)
         self._in_slice_Gx = slice(0, r_Gx.size)
         self._in_slice_Gu = slice(r_Gx.size, r_Gx.size + r_Gu.size)
-        self._in_vals[r_Gx.size + r_Gu.size:] = np.concatenate(vals_const)
+        self._in_vals[r_Gx.size + r_Gu.size:] = np.concatenate(vals_const) if vals_const else np.zeros(0)
         self._h = np.zeros(self.m_in)
-        self._h[self.m_path:] = np.asarray(h_state, float)
+        self._h[self.m_path:] = np.asarray(h_const, float)
 
     def _build_cones(self):
         self.cones = []
@@ -246,77 +316,87 @@ class HorizonQP:
         self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
 
     # ------------------------------------------------------------------ per-step values
-    def assemble(self, x0, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref=None) -> ConicQP:
-        """Write one step's values into the fixed pattern and return the :class:`~ltvmpc.qp.ConicQP`.
-
-        Parameters: ``x0 (nx,)`` measured state; ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``c (N, nx)`` the
-        affine dynamics per stage; ``g (N, ng)``, ``Gx (N, ng, nx)``, ``Gu (N, ng, nu)`` path constraints
-        and Jacobians at ``(Xbar (N, nx), Ubar (N, nu))``; ``U_ref (N, nu)`` input targets (default 0).
-        """
+    def assemble(self, data: StageData, refs: References | None = None) -> ConicQP:
+        """Write one step's :class:`~ltvmpc.stages.StageData` and references into the fixed pattern and
+        return the :class:`~ltvmpc.qp.ConicQP` (references default zero)."""
+        refs = self.zero_references if refs is None else refs
         ev = self._eq_vals
-        ev[self._eq_slice_A] = -A.reshape(-1)
-        ev[self._eq_slice_B] = -B.reshape(-1)
+        ev[self._eq_slice_A] = -data.A.reshape(-1)
+        ev[self._eq_slice_B] = -data.B.reshape(-1)
         Aeq = (ev[self._eq_perm], self._eq_indices, self._eq_indptr, (self.m_eq, self.n))
-        beq = np.concatenate([x0, c.reshape(-1), self._b_w])
-
         iv = self._in_vals
-        iv[self._in_slice_Gx] = Gx.reshape(-1)
-        iv[self._in_slice_Gu] = Gu.reshape(-1)
+        if self.ng:
+            iv[self._in_slice_Gx] = data.C.reshape(-1)
+            iv[self._in_slice_Gu] = data.D.reshape(-1)
         G = (iv[self._in_perm], self._in_indices, self._in_indptr, (self.m_in, self.n))
+        return ConicQP(self.P, self.cost_vector(refs), Aeq, self.eq_rhs(data, refs), G, self.rhs(data, refs),
+                       self.lb, self.ub, self.cones, structure=self)
+
+    def eq_rhs(self, data: StageData, refs: References) -> np.ndarray:
+        """Equality right-hand side ``b = [x0, c_0 .. c_{N-1}, -L' x_ref_N]``."""
+        b_w = self._b_w_zero if refs.zero or not self.i_w.size else -self.L_terminal_t @ refs.x[self.N]
+        return np.concatenate([data.x0, data.c.reshape(-1), b_w])
+
+    def rhs(self, data: StageData, refs: References) -> np.ndarray:
+        """Inequality right-hand side ``h (m_in,)``: the path rows' ``d``, the constant state-bound rows, the
+        rate rows (stage 0's measured from ``refs.u_prev``)."""
         h = self._h.copy()
-        h[:self.m_path] = (-g + np.einsum("jri,ji->jr", Gx, Xbar) + np.einsum("jri,ji->jr", Gu, Ubar)).reshape(-1)
+        if self.ng:
+            h[:self.m_path] = data.d.reshape(-1)
+        rows, inputs, signs = self._rate0
+        if rows.size:
+            h[rows] += signs * refs.u_prev[inputs]
+        return h
 
-        return ConicQP(self.P, self.cost_vector(U_ref), Aeq, beq, G, h, self.lb, self.ub, self.cones,
-                       structure=self)
-
-    def from_values(self, A_data, b, G_data, h, U_ref=None) -> ConicQP:
-        """The QP from values already in the fixed pattern's order (e.g. from :mod:`ltvmpc.compiled`):
-        ``A_data``, ``G_data`` the CSC data of the equality and inequality matrices, ``b``, ``h`` the right
-        hand sides."""
-        Aeq = (A_data, self._eq_indices, self._eq_indptr, (self.m_eq, self.n))
-        G = (G_data, self._in_indices, self._in_indptr, (self.m_in, self.n))
-        return ConicQP(self.P, self.cost_vector(U_ref), Aeq, b, G, h, self.lb, self.ub, self.cones,
-                       structure=self)
-
-    def cost_vector(self, U_ref=None) -> np.ndarray:
-        """Linear cost ``q (n,)`` of the QP for input targets ``U_ref (N, nu)`` (default 0)."""
+    def cost_vector(self, refs: References | None = None) -> np.ndarray:
+        """Linear cost ``q (n,)`` of the QP for the references (``-2 Q x_ref_k``, ``-2 R u_ref_k``,
+        ``-2 sigma P x_ref_N``, ``-2 R_delta u_prev`` on ``u_0``, the slack penalties)."""
         q = self._q_const.copy()
-        if U_ref is not None:
-            q[self.iu.ravel()] = (-2.0 * U_ref @ self.R).reshape(-1)
+        if refs is None or (refs.zero and self.R_delta is None):
+            return q
+        if not refs.zero:
+            N = self.N
+            q[self.ix[:N]] = refs.x[:N] @ self._Qm2  # Q symmetric: (-2 Q x)' = x' (-2 Q)
+            q[self.ix[N]] = self._Pm2 @ refs.x[N]
+            q[self.iu] = refs.u @ self._Rm2
+        if self.R_delta is not None:
+            q[self.iu[0]] -= 2.0 * self.R_delta @ refs.u_prev
         return q
 
-    def objective(self, z: np.ndarray, U_ref=None, q=None) -> float:
+    def objective(self, z: np.ndarray, refs: References | None = None, q=None) -> float:
         """Objective ``1/2 z'Pz + q'z`` of the sparse QP at ``z`` (whichever formulation solved it); ``q (n,)``
-        the QP's linear cost if already built, else it is built for ``U_ref``."""
+        the QP's linear cost if already built, else it is built for ``refs``."""
         if self._P_dense is None:
             self._P_dense = self.P.toarray() if self.n <= 200 else self.P  # dense products are faster when small
         if q is None:
-            q = self._q_const if U_ref is None else self.cost_vector(U_ref)
+            q = self.cost_vector(refs)
         return float(0.5 * z @ (self._P_dense @ z) + q @ z)
 
     def unpack(self, z: np.ndarray):
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""
         return z[self.ix], z[self.iu], self.slack_scale * z[self.slacks]
 
-    def pack(self, X: np.ndarray, U: np.ndarray, slacks: np.ndarray | None = None) -> np.ndarray:
-        """Inverse of :meth:`unpack` (slacks default 0), e.g. to build a warm start."""
+    def pack(self, X: np.ndarray, U: np.ndarray, slacks: np.ndarray | None = None,
+             x_ref_N: np.ndarray | None = None) -> np.ndarray:
+        """Inverse of :meth:`unpack` (slacks default 0, ``x_ref_N`` the terminal reference, default 0), e.g.
+        to build a warm start."""
         z = np.zeros(self.n)
         z[self.ix] = X
         z[self.iu] = U
         if slacks is not None:
             z[self.slacks] = np.asarray(slacks, float) / self.slack_scale
         if self.i_w.size:
-            z[self.i_w] = self.L_terminal_t @ (X[-1] - self.x_ref)
+            z[self.i_w] = self.L_terminal_t @ (X[-1] if x_ref_N is None else X[-1] - x_ref_N)
         return z
 
 
 class Condensed:
-    """Condensed (state-eliminated) QPs of a :class:`HorizonQP`, built straight from the linearisation.
+    """Condensed (state-eliminated) QPs of a :class:`HorizonQP`, built straight from the stage data.
 
     The dynamics fix the states given the inputs: ``x_k = Gamma_k U + omega_k`` (``Gamma (N+1, nx, N nu)``,
     ``omega (N+1, nx)`` the free response from ``x_0``), computed by forward substitution, one stage at a
     time. :meth:`build` returns the dense QP in ``y = [u_0, ..., u_{N-1}, slacks]`` (no equality rows; the
-    inequality rows in the sparse QP's order, the terminal cone on ``w = L'(Gamma_N U + omega_N - x_ref)``),
+    inequality rows in the sparse QP's order, the terminal cone on ``w = L'(Gamma_N U + omega_N - x_ref_N)``),
     without building the sparse QP at all; :meth:`expand` maps its solution back to the sparse ``z``.
 
     Cost per step grows like ``N^2`` (the dense rows) to ``N^3`` (the Hessian), so this is the formulation
@@ -345,15 +425,18 @@ class Condensed:
             W[N] += W_REGULARIZATION * Lt.T @ Lt
         self._W = sp.block_diag(list(W), format="csr").toarray()
         Pd = L.P.toarray()
-        self._H_const = Pd[np.ix_(self.ind, self.ind)]  # 2R blocks and the slack curvature
-        # constant slack columns of the inequality rows, and the state-bound rows (stage, state, sign, bound)
+        self._H_const = Pd[np.ix_(self.ind, self.ind)]  # 2R (and rate) blocks and the slack curvature
+        # constant parts of the inequality rows: the slack columns, and the input columns of the rate rows
         zeros = lambda *s: np.zeros(s)
-        probe = L.assemble(np.zeros(nx), zeros(N, nx, nx), zeros(N, nx, nu), zeros(N, nx), zeros(N, L.ng),
-                           zeros(N, L.ng, nx), zeros(N, L.ng, nu), zeros(N, nx), zeros(N, nu))
-        self._G_slack = probe.G.toarray()[:, self.ind[self.nU:]]
-        m = L.model
-        rows = [(jj, i, sgn, bnd) for jj in range(1, N + 1) for i in L.bounded
-                for sgn, bnd in ((1.0, m.x_ub[i]), (-1.0, -m.x_lb[i])) if np.isfinite(bnd)]
+        probe = L.assemble(StageData(np.zeros(nx), zeros(N, nx, nx), zeros(N, nx, nu), zeros(N, nx),
+                                     zeros(L.n_blocks, L.ng, nx), zeros(L.n_blocks, L.ng, nu),
+                                     zeros(L.n_blocks, L.ng)))
+        Gp = probe.G.toarray()
+        self._G_slack = Gp[:, self.ind[self.nU:]]
+        self._rate = slice(L.m_path + L.m_state, L.m_in)
+        self._G_rate = Gp[self._rate][:, self.ind[:self.nU]]
+        self._h_rate = L._h[self._rate]
+        rows = L.state_rows
         self._sb_stage = np.array([r[0] for r in rows], dtype=np.int64)
         self._sb_state = np.array([r[1] for r in rows], dtype=np.int64)
         self._sb_sign = np.array([r[2] for r in rows], float)
@@ -367,7 +450,6 @@ class Condensed:
         if L.i_sterm is not None:
             self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale
         self._q_slack = L._q_const[self.ind[self.nU:]]
-        self._x_ref = np.tile(L.x_ref, N + 1)
         self._no_rows, self._no_rhs = np.zeros((0, self.ny)), np.zeros(0)
 
     def propagate(self, x0, A, B, c):
@@ -386,45 +468,67 @@ class Condensed:
             M[k + 1] += A[k] @ M[k]
         return M[:, :, :nU], M[:, :, nU]
 
-    def build(self, x0, A, B, c, g, Gx, Gu, Xbar, Ubar, U_ref=None):
-        """The condensed :class:`~ltvmpc.qp.ConicQP` (dense arrays) and the basis ``(Gamma, omega)`` for
-        :meth:`expand`. Arguments as :meth:`HorizonQP.assemble`."""
+    def _input_cost(self, refs: References | None) -> np.ndarray | None:
+        """The sparse QP's linear cost on the inputs ``(N nu,)`` for ``refs`` (None when it is zero)."""
         L = self.layout
-        N, nx, nu, ng, nU = L.N, L.nx, L.nu, L.ng, self.nU
-        Gam, om = self.propagate(x0, A, B, c)
+        if refs is None or (refs.zero and L.R_delta is None):
+            return None
+        return L.cost_vector(refs)[L.iu].reshape(-1)
+
+    def _rate_rhs(self, refs: References | None) -> np.ndarray:
+        L = self.layout
+        h = self._h_rate.copy()
+        rows, inputs, signs = L._rate0
+        if rows.size and refs is not None:
+            h[rows - self._rate.start] += signs * refs.u_prev[inputs]
+        return h
+
+    def build(self, data: StageData, refs: References | None = None):
+        """The condensed :class:`~ltvmpc.qp.ConicQP` (dense arrays) and the basis ``(Gamma, omega)`` for
+        :meth:`expand`, from one step's stage data and references (default zero)."""
+        L = self.layout
+        N, nx, nu, ng, nU, nb = L.N, L.nx, L.nu, L.ng, self.nU, L.n_blocks
+        Gam, om = self.propagate(data.x0, data.A, data.B, data.c)
         Gf = Gam.reshape((N + 1) * nx, nU)
         WG = self._W @ Gf
         H = self._H_const.copy()
         H[:nU, :nU] += Gf.T @ WG
         q = np.empty(self.ny)
-        q[:nU] = (om.reshape(-1) - self._x_ref) @ WG
-        if U_ref is not None:
-            q[:nU] -= 2.0 * (U_ref @ L.R).reshape(-1)
+        xr = None if refs is None or refs.zero else refs.x
+        q[:nU] = (om.reshape(-1) if xr is None else (om - xr).reshape(-1)) @ WG
+        qu = self._input_cost(refs)
+        if qu is not None:
+            q[:nU] += qu
         q[nU:] = self._q_slack
-        # path rows: Gx_j (Gamma_j U + omega_j - xbar_j) + Gu_j (u_j - ubar_j) + g_j <= alpha s
+        # path rows: C_k (Gamma_k U + omega_k) + D_k u_k <= d_k + alpha s (block N: x_N and u_{N-1})
         G = np.empty((L.m_in, self.ny))
-        Gp = G[:L.m_path, :nU].reshape(N, ng, nU)  # a view: the path rows' input columns
-        np.einsum("jri,jik->jrk", Gx, Gam[:N], out=Gp)
-        Gp.reshape(N, ng, N, nu)[self._ar, :, self._ar, :] += Gu
-        hp = -g - np.einsum("jri,ji->jr", Gx, om[:N] - Xbar) + np.einsum("jri,ji->jr", Gu, Ubar)
+        Gp = G[:L.m_path, :nU].reshape(nb, ng, nU)  # a view: the path rows' input columns
+        np.einsum("jri,jik->jrk", data.C, Gam[:nb], out=Gp)
+        Gp[:N].reshape(N, ng, N, nu)[self._ar, :, self._ar, :] += data.D[:N]
+        if nb > N:
+            Gp[N].reshape(ng, N, nu)[:, N - 1, :] += data.D[N]
+        hp = data.d - np.einsum("jri,ji->jr", data.C, om[:nb])
         # state-bound rows: sign * x_jj[i] - alpha s <= bound
         st, si, sg = self._sb_stage, self._sb_state, self._sb_sign
-        G[L.m_path:, :nU] = sg[:, None] * Gam[st, si]
+        G[L.m_path:self._rate.start, :nU] = sg[:, None] * Gam[st, si]
+        G[self._rate, :nU] = self._G_rate
         G[:, nU:] = self._G_slack
-        h = np.concatenate([hp.reshape(-1), self._sb_bound - sg * om[st, si]])
+        h = np.concatenate([hp.reshape(-1), self._sb_bound - sg * om[st, si], self._rate_rhs(refs)])
         cones = []
         if L.i_w.size:
             Lt = L.L_terminal_t
             F = np.zeros((nx, self.ny))
             F[:, :nU] = Lt @ Gam[N]
-            cones.append(SecondOrderCone(F=F, f=Lt @ (om[N] - L.x_ref), e=self._e, d=float(np.sqrt(L.beta))))
+            f = Lt @ (om[N] if xr is None else om[N] - xr[N])
+            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta))))
         qp = ConicQP(H, q, np.zeros((0, self.ny)), np.zeros(0), G, h, self._lb, self._ub, cones)
         qp.dense = True
         return qp, (Gam, om)
 
-    def from_values(self, values, U_ref=None, polygon=None):
+    def from_values(self, values, refs: References | None = None, polygon=None):
         """The condensed QP and its basis from :meth:`ltvmpc.compiled.CompiledStep.condensed`'s arrays
-        ``(H, q, G, h[, F, f], Gamma, omega)`` (``q`` without the input-target term, added here).
+        ``(H, q, G, h[, F, f], Gamma, omega)`` (``q`` with the state references' term but without the
+        inputs' linear cost, and ``h`` with the rate rows' constant rhs: both are completed here).
 
         ``polygon = (facets, scale)`` says that ``G, h`` end with the terminal ellipse's inscribed polygon
         rows for ``facets``; they become the QP's :meth:`~ltvmpc.qp.ConicQP.linear_part` for that count."""
@@ -435,11 +539,14 @@ class Condensed:
         if polygon is None and G.shape[0] != L.m_in:
             raise ShapeError(f"condensed values have {G.shape[0]} rows in G, expected {L.m_in} (rows followed by "
                              f"polygon rows need polygon=(facets, scale))")
+        if L._rate0[0].size and refs is not None:
+            h[self._rate] = self._rate_rhs(refs)
         if polygon is not None:
             G_lin, h_lin = G, h
             G, h = G[:L.m_in], h[:L.m_in]
-        if U_ref is not None:
-            q[:self.nU] -= 2.0 * (U_ref @ L.R).reshape(-1)
+        qu = self._input_cost(refs)
+        if qu is not None:
+            q[:self.nU] += qu
         cones = []
         if L.i_w.size:
             F, f = values[4:6]
@@ -451,8 +558,8 @@ class Condensed:
             qp.set_linear_part(polygon[0], G_lin, h_lin, 1.0 - polygon[1])
         return qp, (Gam.reshape(N + 1, nx, self.nU), om.reshape(N + 1, nx))
 
-    def expand(self, y: np.ndarray, basis) -> np.ndarray:
-        """The sparse QP's ``z`` from the condensed solution ``y`` and :meth:`build`'s basis."""
+    def expand(self, y: np.ndarray, basis, refs: References | None = None) -> np.ndarray:
+        """The sparse QP's ``z`` from the condensed solution ``y``, :meth:`build`'s basis and the references."""
         L = self.layout
         Gam, om = basis
         U = y[:self.nU]
@@ -461,7 +568,8 @@ class Condensed:
         z[L.ix] = X
         z[self.ind] = y
         if L.i_w.size:
-            z[L.i_w] = L.L_terminal_t @ (X[-1] - L.x_ref)
+            xN = X[-1] if refs is None or refs.zero else X[-1] - refs.x[L.N]
+            z[L.i_w] = L.L_terminal_t @ xN
         return z
 
     def restrict(self, z: np.ndarray | None) -> np.ndarray | None:

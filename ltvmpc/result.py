@@ -48,6 +48,13 @@ class SimulationResult:
     metadata: dict = field(default_factory=dict)
     u_shadow: np.ndarray | None = None
     shadow_times: np.ndarray | None = None
+    #: stage-0 state and input references per step ``(K, nx)``, ``(K, nu)`` (NaN where none was given)
+    x_ref: np.ndarray | None = None
+    u_ref: np.ndarray | None = None
+    #: largest violation of the hard constraints on the true plant per step ``(K,)`` (0 = met)
+    hard_violation: np.ndarray | None = None
+    #: the model's bounds, for plots: ``x_lb, x_ub (nx,)``, ``u_lb, u_ub (nu,)``
+    bounds: dict = field(default_factory=dict)
 
     @classmethod
     def allocate(cls, model, steps: int, metadata: dict) -> "SimulationResult":
@@ -58,7 +65,17 @@ class SimulationResult:
                    u=np.full((steps, model.nu), nan), d=np.full((steps, model.nd), nan),
                    margins=np.full((steps, 0), nan), violation=np.full(steps, nan), slack=np.zeros(steps),
                    times={k: np.zeros(steps) for k in TIMING_KEYS}, status=[""] * steps, fallback=[""] * steps,
-                   metadata=dict(metadata))
+                   metadata=dict(metadata), x_ref=np.full((steps, model.nx), nan),
+                   u_ref=np.full((steps, model.nu), nan), hard_violation=np.zeros(steps),
+                   bounds={"x_lb": np.asarray(model.x_lb, float), "x_ub": np.asarray(model.x_ub, float),
+                           "u_lb": np.asarray(model.u_lb, float), "u_ub": np.asarray(model.u_ub, float)})
+
+    def record_reference(self, k: int, x_ref, u_ref) -> None:
+        """Store step ``k``'s stage-0 references (None: not given)."""
+        if x_ref is not None:
+            self.x_ref[k] = x_ref
+        if u_ref is not None:
+            self.u_ref[k] = u_ref
 
     def record(self, k: int, t: float, x, y, plan, d, margins) -> None:
         """Store step ``k``."""
@@ -109,6 +126,30 @@ class SimulationResult:
         """Closed-loop cost ``sum x_k' Q x_k + u_k' R u_k`` (true states, applied inputs)."""
         X = self.x[:-1]
         return float(np.einsum("ki,ij,kj->", X, Q, X) + np.einsum("ki,ij,kj->", self.u, R, self.u))
+
+    def tracking_rms(self) -> float:
+        """RMS over steps of ``||x_k - x_ref_k||`` (true states, states with a reference; NaN without one)."""
+        e = self.x[:-1] - self.x_ref
+        sel = np.isfinite(e)
+        if not sel.any():
+            return float("nan")
+        return float(np.sqrt(np.mean(np.sum(np.where(sel, e, 0.0) ** 2, axis=1))))
+
+    def final_error(self) -> float:
+        """``||x_K - x_ref||`` of the final true state against the last step's reference (NaN without one)."""
+        e = self.x[-1] - self.x_ref[-1]
+        sel = np.isfinite(e)
+        return float(np.linalg.norm(e[sel])) if sel.any() else float("nan")
+
+    def tracking_summary(self) -> dict:
+        """The summary of a run on any model: ``tracking_rms``, ``final_error``, ``max_hard_violation``,
+        ``solver_failures``, ``step_time_ms`` (median/p99/max), ``max_slack``, ``steps``."""
+        return {"solver": self.metadata.get("solver"), "steps": int(self.t.size),
+                "tracking_rms": self.tracking_rms(), "final_error": self.final_error(),
+                "max_hard_violation": float(np.max(self.hard_violation, initial=0.0)),
+                "solver_failures": sum(1 for f in self.fallback if f), "max_slack": float(self.slack.max()),
+                "step_time_ms": _stats_ms(self.times["total"]),
+                "failure_causes": sorted({f for f in self.fallback if f})}
 
     def summary(self) -> dict:
         """The JSON summary (keys documented in the README)."""

@@ -1,6 +1,7 @@
 """Closed-loop simulation: controller + plant + disturbance forecast + measurement noise, with logging.
 
-:func:`simulate` is generic (any controller with ``step(x, d) -> Plan``, any :class:`~ltvmpc.plant.Plant`).
+:func:`simulate` is generic: any controller with ``step(x, d, x_ref=, u_ref=) -> Plan``, any
+:class:`~ltvmpc.plant.Plant` (so any model), with references that change every step.
 :func:`uam_scenario` and :func:`uam_controller` build the paper's two cases:
 
 * case 1: wind only (exact model otherwise);
@@ -22,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from .exceptions import ConfigurationError
+from .exceptions import ConfigurationError, ShapeError
 from .plant import Plant
 from .result import SimulationResult
 from .validation import as_vector, positive, positive_int
@@ -59,31 +60,72 @@ def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon:
     return None  # observer: the controller estimates the disturbance itself
 
 
-def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: str = "preview",
+def _reference_source(reference, N: int, nx: int):
+    """``k, t -> (x_ref, u_ref)`` from :func:`simulate`'s ``reference`` argument."""
+    if reference is None:
+        return lambda k, t: (None, None)
+    if callable(reference):
+        def call(k, t):
+            out = reference(t)
+            if isinstance(out, tuple):
+                if len(out) != 2:
+                    raise ConfigurationError(f"reference(t) must return x_ref or (x_ref, u_ref), got a tuple of "
+                                             f"{len(out)}")
+                return out
+            return out, None
+        return call
+    R = np.asarray(reference, float)
+    if R.shape == (nx,):
+        return lambda k, t: (R, None)
+    if R.ndim == 2 and R.shape[1] == nx and R.shape[0] >= 1:
+        last = R.shape[0] - 1
+        return lambda k, t: (R[np.minimum(np.arange(k, k + N + 1), last)], None)
+    raise ShapeError(f"reference must be None, a callable t -> (x_ref, u_ref), an array ({nx},) or a state "
+                     f"trajectory (K, {nx}) sampled at the sample times, got shape {R.shape}")
+
+
+def _forecaster(disturbance, plant, N: int, ts: float, nd: int):
+    """``t -> (N, nd) forecast or None`` from :func:`simulate`'s ``disturbance`` argument."""
+    if disturbance is None:
+        disturbance = "preview" if nd else "none"
+    if callable(disturbance):
+        return disturbance
+    if disturbance == "none":
+        return lambda t: None
+    check_wind_knowledge(disturbance)
+    return lambda t: forecast(plant.disturbance, t, N, ts, disturbance)
+
+
+def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, disturbance=None,
              noise_std=0.0, seed: int = 0, margins: Callable | None = None,
              margin_violation: Callable | None = None, metadata: dict | None = None,
              progress: bool = False, shadow=None) -> SimulationResult:
-    """Run ``controller`` against ``plant`` from ``x0`` for ``duration`` seconds.
+    """Run ``controller`` against ``plant`` from ``x0`` for ``steps`` control steps.
 
     Parameters
     ----------
     controller
         Object with ``model`` (its ``ts`` is the sample time), ``horizon``, ``reset()`` and
-        ``step(x, d) -> Plan`` (:class:`~ltvmpc.LTVMPC` or the NMPC reference).
+        ``step(x, d, x_ref=..., u_ref=...) -> Plan`` (:class:`~ltvmpc.LTVMPC`, :class:`~ltvmpc.NMPC`).
     plant : Plant
-        True system, integrated between samples.
+        True system, advanced between samples.
     x0 : array (nx,)
         True initial state.
-    duration : float
-        Simulated time (s); ``round(duration / ts)`` control steps.
-    wind_knowledge : str
-        ``preview``, ``hold`` or ``observer`` (see module docstring). With ``observer`` the controller gets
-        no forecast (``d = None``), so it should estimate the disturbance itself: pass an
-        :class:`~ltvmpc.observer.OffsetFreeController` (:func:`run_uam` wraps one automatically).
+    steps : int
+        Number of control steps (the run lasts ``steps * ts`` seconds).
+    reference : optional
+        ``None`` (regulate to zero), an array ``(nx,)`` (a held state reference), a state trajectory
+        ``(K, nx)`` sampled at the sample times (each step sees rows ``k .. k+N``, the last row held past
+        the end), or a callable ``t -> x_ref`` or ``t -> (x_ref, u_ref)`` with ``x_ref`` ``(nx,)`` or ``(N+1,
+        nx)`` and ``u_ref`` ``(nu,)``, ``(N, nu)`` or None, evaluated at each step's time ``t`` (s).
+    disturbance : optional
+        What the controller is told of the plant's disturbance over its horizon: ``"preview"`` (the exact
+        future values, the default when the model has disturbances), ``"hold"`` (the current value held),
+        ``"observer"`` or ``"none"`` (nothing), or a callable ``t -> (N, nd)`` forecast.
     noise_std : float or array (nx,)
         Std of the additive Gaussian measurement noise per state (state units).
     seed : int
-        Seed of the measurement noise generator.
+        Seed of the measurement noise generator (runs are reproducible).
     margins : callable, optional
         ``(x, u, d) -> (nm,)`` constraint margins evaluated on the true plant state each step.
     margin_violation : callable, optional
@@ -95,17 +137,21 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
     shadow : controller, optional
         Solved on every measurement the loop sees, never applied; its inputs and step times are stored in
         ``result.u_shadow`` and ``result.shadow_times`` (open-loop comparison on the same states).
+
+    Returns a :class:`~ltvmpc.result.SimulationResult` with the references recorded next to the states and
+    inputs and ``hard_violation`` measured on the true plant.
     """
     model = controller.model
     ts = model.ts
     nx = model.nx
+    N = controller.horizon
     x = as_vector(x0, "x0", nx)
-    duration = positive(duration, "duration (s)")
-    check_wind_knowledge(wind_knowledge)
+    steps = positive_int(steps, "steps")
     std = np.broadcast_to(np.asarray(noise_std, float), (nx,)).copy()
     if np.any(~np.isfinite(std)) or np.any(std < 0):
         raise ConfigurationError(f"noise_std must be finite and >= 0, got {noise_std!r}")
-    steps = max(1, int(round(duration / ts)))
+    ref_at = _reference_source(reference, N, nx)
+    fc = _forecaster(disturbance, plant, N, ts, model.nd)
     rng = np.random.default_rng(seed)
     res = SimulationResult.allocate(model, steps, metadata or {})
     controller.reset()
@@ -121,18 +167,43 @@ def simulate(controller, plant: Plant, x0, duration: float, *, wind_knowledge: s
     for k in iterator:
         t = k * ts
         y = x + std * rng.standard_normal(nx)
-        D = forecast(plant.disturbance, t, controller.horizon, ts, wind_knowledge)
-        plan = controller.step(y, D)
+        D = fc(t)
+        x_ref, u_ref = ref_at(k, t)
+        plan = controller.step(y, D, x_ref=x_ref, u_ref=u_ref)
         if shadow is not None:
-            sp = shadow.step(y, D)
+            sp = shadow.step(y, D, x_ref=x_ref, u_ref=u_ref)
             res.u_shadow[k], res.shadow_times[k] = sp.u, sp.times.get("total", 0.0)
         d_true = plant.d(t)
         res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)
+        res.record_reference(k, _first(x_ref, nx), _first(u_ref, model.nu))
+        res.hard_violation[k] = hard_violation(controller, x, plan.u, d_true)
         x = plant.advance(x, plan.u, t, ts)
         if not np.isfinite(x).all():
             raise ConfigurationError(f"plant state diverged to {x} at t = {t + ts:.3f} s")
     res.finish(x, margin_violation)
     return res
+
+
+def _first(ref, n: int):
+    """Stage 0 of a reference ``(n,)`` or ``(K, n)`` (None stays None)."""
+    if ref is None:
+        return None
+    a = np.asarray(ref, float)
+    return a.reshape(n) if a.ndim <= 1 else a[0]
+
+
+def hard_violation(controller, x, u, d) -> float:
+    """Largest violation of the controller's hard constraints by the true state ``x`` and the applied input
+    ``u``: the input box, the hard state bounds and the hard path rows (in their own units; 0 if met)."""
+    m = controller.model
+    v = max(float(np.max(m.u_lb - u, initial=0.0)), float(np.max(u - m.u_ub, initial=0.0)))
+    hard = ~np.asarray(getattr(controller, "soft_state_bounds", m.soft_state_bounds), bool)
+    if hard.any():
+        v = max(v, float(np.max((m.x_lb - x)[hard], initial=0.0)), float(np.max((x - m.x_ub)[hard], initial=0.0)))
+    rows = ~np.asarray(m.soft_constraints, bool)
+    if rows.any():
+        v = max(v, float(np.max(np.asarray(m.constraints(x, u, d), float)[rows], initial=0.0)))
+    return v
 
 
 @dataclass(frozen=True)
@@ -235,8 +306,9 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
             "backend": getattr(controller, "solver_name", type(controller).__name__),
             "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),
             "beta": getattr(controller, "beta", None), **scenario.as_dict(), **(metadata or {})}
-    return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], scenario.duration,
-                    wind_knowledge=scenario.wind_knowledge, noise_std=scenario.noise_std,
+    steps = max(1, int(round(scenario.duration / scenario.ts)))
+    return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], steps,
+                    disturbance=scenario.wind_knowledge, noise_std=scenario.noise_std,
                     seed=scenario.seed + 1_000_003, margins=plant_model.margins,
                     margin_violation=UAMPipeModel.margin_violation, metadata=meta, progress=progress,
                     shadow=shadow)

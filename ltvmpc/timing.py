@@ -30,10 +30,10 @@ class CallRecorder:
         self.calls = []
         self.controller.reset()
 
-    def step(self, x, d=None, u_ref=None):
-        """Record ``(x, d)`` and forward the call."""
+    def step(self, x, d=None, **references):
+        """Record ``(x, d)`` and forward the call (with any references)."""
         self.calls.append((np.array(x, float), None if d is None else np.array(d, float)))
-        return self.controller.step(x, d) if u_ref is None else self.controller.step(x, d, u_ref=u_ref)
+        return self.controller.step(x, d, **references)
 
 
 def replay_interleaved(controllers: dict, calls, block: int = 25, breakdown: dict | None = None) -> dict:

@@ -22,8 +22,9 @@ def step_qp(controller, x, D, warm_steps: int = 0):
     """The QP the controller solves at state ``x`` after ``warm_steps`` previous steps from ``x``."""
     for _ in range(warm_steps):
         controller.step(x, D)
-    Xb, Ub, _ = controller._trajectory(np.asarray(x, float))
-    m = controller.model
-    A, B, c = m.linearize_batch(Xb, Ub, D)
-    g, Gx, Gu = m.constraint_jacobians_batch(Xb, Ub, D)
-    return controller.qp.assemble(np.asarray(x, float), A, B, c, g, Gx, Gu, Xb, Ub)
+    from ltvmpc.stages import linearize_stages
+    x = np.asarray(x, float)
+    refs = controller.references()
+    Xb, Ub, _ = controller._trajectory(x, refs)
+    data = linearize_stages(controller.model, x, Xb, Ub, D, controller.qp.terminal_rows)
+    return controller.qp.assemble(data, refs)

@@ -204,7 +204,7 @@ def test_replay_stops_at_a_step_over_its_limit():
     from solvers_bench.replay import StepTooSlow, record, replay
     trace = record(case=2, solver="piqp", duration=0.2)
     slow = FaultInjectingBackend(get_backend("piqp"), mode="timeout", rate=1.0, delay=0.05)
-    ctrl = LTVMPC(UAMPipeModel(), 7, solver=slow)
+    ctrl = LTVMPC(UAMPipeModel(), 7, sigma=0.15, beta=1.1, solver=slow)
     with pytest.raises(StepTooSlow) as err:
         replay(ctrl, trace, max_step_s=0.02)
     assert err.value.step == 0 and err.value.seconds >= 0.05 and "step 0 took" in str(err.value)

@@ -6,6 +6,15 @@ import pytest
 from ltvmpc import LTVMPC, ConfigurationError, ModelError, UAMPipeModel
 from ltvmpc.models import Model
 from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.stages import linearize_stages
+
+
+XR = np.zeros((8, 2))  # zero state references (N = 7)
+
+
+def _arrays(data):
+    """The per-step arrays of a StageData."""
+    return [data.A, data.B, data.c, data.C, data.D, data.d]
 
 
 def _states(ctrl, n=25, seed=0):
@@ -15,7 +24,7 @@ def _states(ctrl, n=25, seed=0):
     x = np.array([np.deg2rad(25.0), 0.0])
     D = np.full((ctrl.N, 1), 3.0)
     for _ in range(n):
-        Xb, Ub, _ = ctrl._trajectory(x)
+        Xb, Ub, _ = ctrl._trajectory(x, ctrl.references())
         out.append((x.copy(), Xb.copy(), Ub.copy(), D + rng.normal(0, 0.5, D.shape)))
         plan = ctrl.step(x, D)
         x = ctrl.model.step(x, plan.u, D[0]) + rng.normal(0, 1e-3, 2)
@@ -23,28 +32,30 @@ def _states(ctrl, n=25, seed=0):
 
 
 @pytest.mark.parametrize("horizon", [1, 7, 40])
-def test_compiled_sparse_values_equal_the_numpy_assembly(horizon):
+def test_compiled_stage_data_equal_the_numpy_linearisation(horizon):
     ctrl = uam_controller(2, solver="piqp", horizon=horizon)
     assert ctrl.evaluation == "compiled"
     for x, Xb, Ub, D in _states(ctrl, 10):
-        lin = ctrl.model.linearize_all(Xb, Ub, D)
-        ref = ctrl.qp.assemble(x, *lin, Xb, Ub)
-        A_data, b, G_data, h, g0, Gu0 = ctrl._compiled.sparse(x, Xb, Ub, D)
-        for got, want in ((A_data, ref.A_data), (b, ref.b), (G_data, ref.G_data), (h, ref.h), (g0, lin[3][0]),
-                          (Gu0, lin[5][0])):
-            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11)
+        ref = linearize_stages(ctrl.model, x, Xb, Ub, D)
+        got = ctrl._compiled.stages(x, Xb, Ub, D)
+        for key in ("A", "B", "c", "C", "D", "d"):
+            np.testing.assert_allclose(getattr(got, key), getattr(ref, key), rtol=1e-11, atol=1e-11)
+        # and so the sparse QPs built from them
+        a, b = ctrl.qp.assemble(got), ctrl.qp.assemble(ref)
+        for u, v in ((a.A_data, b.A_data), (a.b, b.b), (a.G_data, b.G_data), (a.h, b.h)):
+            np.testing.assert_allclose(u, v, rtol=1e-11, atol=1e-11)
 
 
 @pytest.mark.parametrize("horizon", [2, 7])
 def test_compiled_condensed_qp_equals_the_numpy_condensing(horizon):
     ctrl = uam_controller(2, solver="qpsolvers:daqp", horizon=horizon, formulation="condensed")
     assert ctrl._compiled.condensed_compiled
-    U_ref = np.full((horizon, 3), 0.2)
+    rng = np.random.default_rng(3)
+    refs = ctrl.qp.references(x_ref=0.05 * rng.standard_normal((horizon + 1, 2)), u_ref=np.full((horizon, 3), 0.2))
     for x, Xb, Ub, D in _states(ctrl, 10):
-        lin = ctrl.model.linearize_all(Xb, Ub, D)
-        ref, (Gam, om) = ctrl._condensed.build(x, *lin, Xb, Ub, U_ref)
+        ref, (Gam, om) = ctrl._condensed.build(linearize_stages(ctrl.model, x, Xb, Ub, D), refs)
         facets, scale = ctrl._compiled.polygon  # a QP-only backend: the polygon rows come compiled too
-        got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D)[:-2], U_ref,
+        got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D, refs.x)[:-2], refs,
                                                        (facets, scale))
         (Gl, hl, err), (Gl_ref, hl_ref, err_ref) = got.linear_part(facets), ref.linear_part(facets)
         assert Gl.shape == Gl_ref.shape == (ref.G.shape[0] + facets, ref.n) and err == pytest.approx(err_ref)
@@ -127,7 +138,7 @@ def test_compiled_evaluation_needs_symbolic_dynamics_and_the_euler_step():
         LTVMPC(cartpole.CartPole(), 10, solver="piqp", beta=None, evaluation="compiled")
     assert LTVMPC(Pendulum(custom_step=True), 5, solver="piqp", beta=None).evaluation == "numpy"
     with pytest.raises(ConfigurationError, match="evaluation"):
-        LTVMPC(UAMPipeModel(), 5, solver="piqp", evaluation="fast")
+        LTVMPC(UAMPipeModel(), 5, sigma=0.15, beta=1.1, solver="piqp", evaluation="fast")
 
 
 def _have_compiler():
@@ -144,9 +155,9 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
     assert len({p.name.split("_step_")[1] for p in tmp_path.glob("*.so")}) == 2
     b = uam_controller(2, solver="daqp", formulation="condensed")
     x, Xb, Ub, D = _states(b, 5)[-1]
-    for got, want in zip(a._compiled.condensed(x, Xb, Ub, D), b._compiled.condensed(x, Xb, Ub, D)):
+    for got, want in zip(a._compiled.condensed(x, Xb, Ub, D, XR), b._compiled.condensed(x, Xb, Ub, D, XR)):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    for got, want in zip(a._compiled.sparse(x, Xb, Ub, D), b._compiled.sparse(x, Xb, Ub, D)):
+    for got, want in zip(_arrays(a._compiled.stages(x, Xb, Ub, D)), _arrays(b._compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     mtime = {p: p.stat().st_mtime for p in tmp_path.glob("*.so")}
     uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")  # loads the cached libraries
@@ -154,9 +165,9 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
     # a second configuration in the same process gets its own library and its own values
     c1 = uam_controller(1, solver="osqp", evaluation="jit")
     n1 = uam_controller(1, solver="osqp")
-    for got, want in zip(c1._compiled.sparse(x, Xb, Ub, D), n1._compiled.sparse(x, Xb, Ub, D)):
+    for got, want in zip(_arrays(c1._compiled.stages(x, Xb, Ub, D)), _arrays(n1._compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    for got, want in zip(a._compiled.sparse(x, Xb, Ub, D), b._compiled.sparse(x, Xb, Ub, D)):
+    for got, want in zip(_arrays(a._compiled.stages(x, Xb, Ub, D)), _arrays(b._compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
@@ -176,8 +187,8 @@ def test_jit_builds_large_functions_without_optimisation(tmp_path, monkeypatch):
     assert seen == [("-O1",), ("-O0",)]
     ref = uam_controller(2, solver="piqp")
     x, Xb, Ub, D = _states(ref, 5)[-1]
-    for a, b, want in zip(small._compiled.sparse(x, Xb, Ub, D), large._compiled.sparse(x, Xb, Ub, D),
-                          ref._compiled.sparse(x, Xb, Ub, D)):
+    for a, b, want in zip(_arrays(small._compiled.stages(x, Xb, Ub, D)), _arrays(large._compiled.stages(x, Xb, Ub, D)),
+                          _arrays(ref._compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(b, want, rtol=1e-12, atol=1e-12)
         assert a.shape == want.shape
 

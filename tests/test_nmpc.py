@@ -97,10 +97,10 @@ def test_compare_cli_takes_the_condensed_formulation(tmp_path):
     assert s["max_abs_dtheta_deg"] <= 0.01
 
 
-def test_observer_mode_with_the_nmpc_reference_is_a_clear_error():
-    from ltvmpc import ConfigurationError
-    with pytest.raises(ConfigurationError, match="u\\* = 0"):
-        run_uam(uam_nmpc(2), uam_scenario(2, wind_knowledge="observer", duration=0.2))
+def test_observer_mode_runs_with_the_nmpc_reference():
+    """The NMPC takes input references, so the offset-free observer wraps it like the LTV controller."""
+    res = run_uam(uam_nmpc(2), uam_scenario(2, wind_knowledge="observer", duration=0.2))
+    assert not any(res.fallback) and np.isfinite(res.x).all()
 
 
 def test_timing_replay_takes_each_controllers_own_calls_of_one_length():

@@ -5,6 +5,7 @@ import pytest
 import scipy.sparse as sp
 
 from conftest import CASE1_Q, CASE1_R, step_qp
+from ltvmpc.stages import linearize_stages
 from ltvmpc import LTVMPC, UAMPipeModel
 from ltvmpc.qp import SecondOrderCone, inner_polytope_rows
 
@@ -80,16 +81,13 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
 
 
 def test_sparse_assembly_matches_dense_reference():
-    ctrl = LTVMPC(UAMPipeModel(), 6, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), 6, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     rng = np.random.default_rng(0)
     x0 = np.array([0.3, -0.2])
     Xbar = np.vstack([x0, rng.uniform(-0.4, 0.4, (5, 2))])
     Ubar = rng.uniform(-0.8, 0.8, (6, 3))
     D = rng.uniform(0, 6, (6, 1))
-    m = ctrl.model
-    A, B, c = m.linearize_batch(Xbar, Ubar, D)
-    g, Gx, Gu = m.constraint_jacobians_batch(Xbar, Ubar, D)
-    qp = ctrl.qp.assemble(x0, A, B, c, g, Gx, Gu, Xbar, Ubar)
+    qp = ctrl.qp.assemble(linearize_stages(ctrl.model, x0, np.vstack([Xbar, Xbar[-1:]]), Ubar, D))
     P, q, Aeq, beq, G, h, lb, ub = dense_reference(ctrl, x0, Xbar, Ubar, D)
     for got, want in ((qp.P, P), (qp.A, Aeq), (qp.G, G)):
         np.testing.assert_allclose(got.toarray(), want, atol=1e-12)
@@ -105,7 +103,7 @@ def test_sparse_assembly_matches_dense_reference():
 
 
 def test_pattern_is_fixed_across_steps():
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     D = np.full((7, 1), 2.0)
     q1 = step_qp(ctrl, [0.4, 0.0], D)
     q2 = step_qp(ctrl, [0.1, 0.3], D, warm_steps=2)
@@ -158,30 +156,31 @@ def test_fast_condensing_matches_the_dense_elimination_reference(horizon):
     """Condensed.build (forward substitution, no sparse QP) against Condensed.condense (dense solve of the
     assembled sparse QP's equality rows): same Hessian, cost, rows, cone and expansion."""
     from ltvmpc.problem import Condensed
-    ctrl = LTVMPC(UAMPipeModel(), horizon, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), horizon, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     rng = np.random.default_rng(horizon)
     x0 = np.array([0.3, -0.2])
     Xbar = np.vstack([x0, rng.uniform(-0.4, 0.4, (horizon - 1, 2))])
     Ubar = rng.uniform(-0.8, 0.8, (horizon, 3))
     D = rng.uniform(0, 6, (horizon, 1))
-    U_ref = rng.uniform(-0.5, 0.5, (horizon, 3))
-    args = ctrl.model.linearize_all(Xbar, Ubar, D)
-    sparse = ctrl.qp.assemble(x0, *args, Xbar, Ubar, U_ref)
+    refs = ctrl.qp.references(x_ref=rng.uniform(-0.2, 0.2, (horizon + 1, 2)),
+                              u_ref=rng.uniform(-0.5, 0.5, (horizon, 3)))
+    data = linearize_stages(ctrl.model, x0, np.vstack([Xbar, Xbar[-1:]]), Ubar, D)
+    sparse = ctrl.qp.assemble(data, refs)
     cond = Condensed(ctrl.qp)
     ref, S, s0 = cond.condense(sparse)
-    fast, basis = cond.build(x0, *args, Xbar, Ubar, U_ref)
+    fast, basis = cond.build(data, refs)
     for got, want in ((fast.P, ref.P), (fast.q, ref.q), (fast.G, ref.G), (fast.h, ref.h), (fast.lb, ref.lb),
                       (fast.ub, ref.ub), (fast.cones[0].F, ref.cones[0].F), (fast.cones[0].f, ref.cones[0].f),
                       (fast.cones[0].e, ref.cones[0].e)):
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
     assert np.isclose(fast.cones[0].d, ref.cones[0].d)
     y = rng.normal(size=cond.ny)
-    z = cond.expand(y, basis)
+    z = cond.expand(y, basis, refs)
     np.testing.assert_allclose(z, S @ y + s0, atol=1e-10)
     assert np.abs(sparse.A @ z - sparse.b).max() < 1e-9  # the expanded z satisfies the dynamics rows
     # same objective up to the constant of the eliminated states
     y2 = rng.normal(size=cond.ny)
-    d_sparse = sparse.objective(cond.expand(y2, basis)) - sparse.objective(z)
+    d_sparse = sparse.objective(cond.expand(y2, basis, refs)) - sparse.objective(z)
     assert np.isclose(fast.objective(y2) - fast.objective(y), d_sparse, rtol=1e-9, atol=1e-9)
 
 
@@ -213,7 +212,7 @@ def test_sparse_qp_is_strictly_convex_so_quadprog_solves_it():
 def test_dense_linear_part_equals_the_general_polytope_rows(facets):
     from ltvmpc.problem import Condensed
     from ltvmpc.qp import ConicQP
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     qp = Condensed(ctrl.qp).condense(step_qp(ctrl, [0.3, 0.1], np.full((7, 1), 2.0)))[0]
     G, h, err = qp.linear_part(facets)
     general = ConicQP(qp.P, qp.q, qp.A, qp.b, sp.csc_matrix(qp.G), qp.h, qp.lb, qp.ub,

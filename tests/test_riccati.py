@@ -16,7 +16,7 @@ pytestmark = pytest.mark.skipif(__import__("ltvmpc.compiled", fromlist=["c_compi
 
 def qps(horizon=7):
     """First step (ellipse unreachable, slacks active), a transient step, and one near the equilibrium."""
-    ctrl = LTVMPC(UAMPipeModel(), horizon, Q=CASE1_Q, R=CASE1_R, solver="piqp")
+    ctrl = LTVMPC(UAMPipeModel(), horizon, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="piqp")
     D = np.full((horizon, 1), 2.86)
     out = []
     for x, warm in (([np.deg2rad(25), 0.0], 0), ([np.deg2rad(12), -0.5], 3), ([np.deg2rad(0.5), 0.01], 3)):
@@ -147,7 +147,7 @@ def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
     with pytest.raises(ConfigurationError, match="unknown setting.*valid"):
         RiccatiBackend(tolerance=1e-3)
     with pytest.raises(ConfigurationError, match="riccati.*'sparse'.*condensed"):
-        LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="riccati", formulation="condensed")
+        LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="riccati", formulation="condensed")
     import ltvmpc.compiled
     monkeypatch.setattr(ltvmpc.compiled, "c_compiler", lambda: None)
     with pytest.raises(ConfigurationError, match="C compiler"):
@@ -160,12 +160,12 @@ def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
 @pytest.mark.parametrize("solver", ["riccati", "piqp"])
 def test_plan_objective_is_the_qp_objective(solver):
     """The plan's objective (computed with the horizon QP's own dense P) equals the solved QP's objective."""
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver=solver)
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver=solver)
     D = np.full((7, 1), 2.86)
     x = np.array([np.deg2rad(12), -0.5])
     u_ref = np.tile([0.5, 0.0, 0.0], (7, 1))
     qp = step_qp(ctrl, x, D)  # the QP of the first step from x (nothing solved yet)
-    qp.q = ctrl.qp.cost_vector(u_ref)
+    qp.q = ctrl.qp.cost_vector(ctrl.qp.references(u_ref=u_ref))
     plan = ctrl.step(x, D, u_ref=u_ref)
     sol = get_backend(solver).solve(qp)
     assert np.isclose(plan.objective, qp.objective(sol.z), rtol=1e-8, atol=1e-10)

@@ -18,7 +18,7 @@ def hard_version(qp, ctrl):
 
 
 def test_slacks_are_zero_and_solution_unchanged_when_hard_problem_is_feasible():
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     qp = step_qp(ctrl, [np.deg2rad(5), 0.0], np.full((7, 1), 2.86))
     soft = get_backend("clarabel").solve(qp)
     hard = get_backend("clarabel").solve(hard_version(qp, ctrl))
@@ -30,7 +30,7 @@ def test_slacks_are_zero_and_solution_unchanged_when_hard_problem_is_feasible():
 
 def test_soft_problem_solves_where_hard_terminal_set_is_unreachable():
     """theta0 = 25 deg: the ellipse cannot be reached in 7 steps (spec); the hard QP is infeasible."""
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     qp = step_qp(ctrl, [np.deg2rad(25), 0.0], np.zeros((7, 1)))
     hard = get_backend("clarabel").solve(hard_version(qp, ctrl))
     soft = get_backend("clarabel").solve(qp)

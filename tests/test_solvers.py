@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import CASE1_Q, CASE1_R, REQUIRED_SOLVERS, step_qp
+from ltvmpc.qp import ConicQP
 from ltvmpc import LTVMPC, SolverNotFoundError, UAMPipeModel, available_backends, get_backend
 from ltvmpc.solvers import backend_infos
 
@@ -13,7 +14,7 @@ QP_ONLY = ("qpsolvers:osqp", "qpsolvers:clarabel", "qpsolvers:piqp", "qpsolvers:
 def qps():
     """QPs of the paper's scenario: first step (terminal ellipse unreachable, slack active), a step in the
     transient, and one near the equilibrium."""
-    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     D = np.full((7, 1), 2.86)
     out = [step_qp(ctrl, [np.deg2rad(25), 0.0], D)]
     ctrl.reset()
@@ -75,7 +76,7 @@ def test_unknown_solver_lists_installed_ones():
     msg = str(exc.value)
     assert "gurobi-but-misspelled" in msg and "osqp" in msg and "piqp" in msg
     with pytest.raises(SolverNotFoundError):
-        LTVMPC(UAMPipeModel(), solver="nope")
+        LTVMPC(UAMPipeModel(), sigma=0.15, beta=1.1, solver="nope")
 
 
 NATIVE_VS_GENERIC = [("osqp", "qpsolvers:osqp"), ("piqp", "qpsolvers:piqp"), ("proxsuite", "qpsolvers:proxqp")]
@@ -140,7 +141,7 @@ def test_persistent_clarabel_matches_a_fresh_solver():
 
 def test_persistent_backend_sets_up_again_for_a_new_structure():
     ctrl, problems = qps()
-    other = LTVMPC(UAMPipeModel(), 9, Q=CASE1_Q, R=CASE1_R, solver="clarabel")
+    other = LTVMPC(UAMPipeModel(), 9, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="clarabel")
     qp9 = step_qp(other, [0.2, 0.0], np.full((9, 1), 2.0))
     b = get_backend("piqp")
     assert b.solve(problems[0]).ok and b.solve(qp9).ok and b.solve(problems[1]).ok
@@ -168,7 +169,9 @@ def test_generic_violation_check_equals_the_stacked_rows_check():
     for qp in problems:
         G, h, _ = qp.linear_part(b.polygon_facets)
         for z in [b.solve(qp).z] + [rng.normal(size=qp.n) for _ in range(3)]:
-            fresh = ctrl.qp.from_values(qp.A_data, qp.b, qp.G_data, qp.h)  # nothing cached yet
+            fresh = ConicQP(qp.P, qp.q, (qp.A_data, *qp._A_parts[1:]) if qp._A_parts else qp.A, qp.b,
+                            (qp.G_data, *qp._G_parts[1:]) if qp._G_parts else qp.G, qp.h, qp.lb, qp.ub, qp.cones,
+                            structure=qp.structure)  # nothing cached yet
             assert b.violation(fresh, z) == qp.linear_violation(z, G, h)
 
 
@@ -192,7 +195,7 @@ def test_custom_backend_gets_the_shifted_plan_only_when_it_declares_a_warm_start
             return self.inner._solve(qp, None)
 
     be = Mine()
-    ctrl = LTVMPC(UAMPipeModel(), 7, solver=be)
+    ctrl = LTVMPC(UAMPipeModel(), 7, sigma=0.15, beta=1.1, solver=be)
     D = np.full((7, 1), 2.0)
     plans = [ctrl.step([0.2, 0.0], D), ctrl.step([0.19, -0.1], D)]
     assert all(p.ok for p in plans) and be.seen[0] is None

@@ -3,7 +3,8 @@
 A model is a discrete-time system ``x+ = F(x, u, d)`` with
 
 * ``nx`` states, ``nu`` inputs and ``nd`` measured/previewed disturbances,
-* hard input bounds ``u_lb <= u <= u_ub`` and soft state bounds ``x_lb <= x <= x_ub`` (``+-inf`` = none),
+* hard input bounds ``u_lb <= u <= u_ub`` and state bounds ``x_lb <= x <= x_ub`` (``+-inf`` = none), each
+  soft (relaxed with an exact penalty, the default) or hard (:attr:`Model.soft_state_bounds`),
 * ``ng`` path constraints ``g(x, u, d) <= 0``; each row is either *hard* (never relaxed) or *soft*
   (relaxed with an exact L1 penalty by the controller, see :attr:`Model.soft_constraints`).
 
@@ -21,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..exceptions import ConfigurationError, ModelError
+from ..exceptions import ConfigurationError, ModelError, NonFiniteError, ShapeError
 from ..validation import positive
 
 _FD_STEP = 1e-6
@@ -41,6 +42,33 @@ def _central_jacobian(fun, z: np.ndarray, m: int) -> np.ndarray:
     return jac
 
 
+def state_bound_flags(value, nx: int, name: str = "soft_state_bounds") -> np.ndarray:
+    """``(nx,)`` bools from ``None`` (all soft), one bool (all alike) or ``nx`` bools."""
+    if value is None:
+        return np.ones(nx, bool)
+    a = np.asarray(value, dtype=bool)
+    if a.ndim == 0:
+        return np.full(nx, bool(a))
+    if a.shape != (nx,):
+        raise ShapeError(f"{name} must be one bool or {nx} bools (one per state), got shape {a.shape}")
+    return a.copy()
+
+
+def check_operating_point(point, nx: int, nu: int, nd: int):
+    """``(x (nx,), u (nu,), d (nd,))`` from ``(x, u)`` or ``(x, u, d)``, finite, or a clear error."""
+    if not isinstance(point, (tuple, list)) or len(point) not in (2, 3):
+        raise ConfigurationError(f"operating_point must be a tuple (x, u) or (x, u, d), got {point!r}")
+    x = np.asarray(point[0], float).reshape(-1)
+    u = np.asarray(point[1], float).reshape(-1)
+    d = np.zeros(nd) if len(point) == 2 else np.asarray(point[2], float).reshape(-1)
+    for name, v, n in (("x", x, nx), ("u", u, nu), ("d", d, nd)):
+        if v.shape != (n,):
+            raise ShapeError(f"operating_point {name} must have {n} entries, got {v.size}")
+        if not np.isfinite(v).all():
+            raise NonFiniteError(f"operating_point {name} must be finite, got {v.tolist()}")
+    return x, u, d
+
+
 class Model:
     """Base class of discrete-time models (see the module docstring for the conventions).
 
@@ -53,16 +81,24 @@ class Model:
     u_lb, u_ub : array (nu,)
         Hard input bounds (finite or +-inf).
     x_lb, x_ub : array (nx,), optional
-        Soft state bounds; default unbounded.
+        State bounds; default unbounded.
     state_names, input_names, constraint_names : sequence of str, optional
-        Labels used in logs, CSV columns and plots.
+        Labels used in logs, CSV columns and plots. ``constraint_names`` also fixes the number of path rows
+        ``ng`` that :meth:`constraints` returns.
     soft_constraints : sequence of bool (ng,), optional
         Which path-constraint rows are soft. Default: all hard.
+    soft_state_bounds : bool or sequence of bool (nx,), optional
+        Which state bounds are soft (exact L1 penalty) rather than hard (never relaxed: a step whose QP
+        cannot meet them falls back to a safe input). Default: all soft. A controller may override it.
+    operating_point : tuple, optional
+        ``(x (nx,), u (nu,))`` or ``(x, u, d (nd,))``: an equilibrium of the model (``F(x, u, d) = x``)
+        where controllers solve the DARE for their terminal weight; default the origin.
     """
 
     def __init__(self, nx: int, nu: int, nd: int, ts: float, u_lb, u_ub, x_lb=None, x_ub=None,
                  state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
-                 constraint_names: Sequence[str] = (), soft_constraints: Sequence[bool] | None = None):
+                 constraint_names: Sequence[str] = (), soft_constraints: Sequence[bool] | None = None,
+                 soft_state_bounds=None, operating_point=None):
         self.nx, self.nu, self.nd = int(nx), int(nu), int(nd)
         self.ts = positive(ts, "ts (sample time, s)")
         self.u_lb = np.asarray(u_lb, dtype=float).reshape(self.nu)
@@ -79,6 +115,10 @@ class Model:
         ng = len(self.constraint_names)
         self.soft_constraints = (np.zeros(ng, bool) if soft_constraints is None
                                  else np.asarray(soft_constraints, bool).reshape(ng))
+        self.soft_state_bounds = state_bound_flags(soft_state_bounds, self.nx)
+        #: ``(x, u, d)`` where the DARE of the terminal weight is solved (see :meth:`operating_point_of`)
+        self.operating_point = (None if operating_point is None
+                                else check_operating_point(operating_point, self.nx, self.nu, self.nd))
 
     # ----------------------------------------------------------------------------- sizes
     @property

@@ -74,6 +74,9 @@ class Backend:
     persistent: bool = False
     path: str = "qpsolvers"
     description: str = ""
+    #: False for a backend that takes no cost or row coupling neighbouring stages' inputs (the input-rate
+    #: terms ``R_delta``/``du_max`` of :class:`~ltvmpc.LTVMPC`); the controller refuses them at construction.
+    stage_coupling = True
     #: The QP formulations (``LTVMPC(formulation=...)``) this backend takes.
     formulations: tuple = ("sparse", "condensed")
 

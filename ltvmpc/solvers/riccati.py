@@ -495,6 +495,7 @@ class RiccatiBackend(Backend):
     persistent = True
     warm_start = False
     formulations = ("sparse",)
+    stage_coupling = False
     description = ("ltvmpc's own Riccati-structured interior point (C, compiled on first use; sparse formulation, "
                    "ellipse as polygon)")
 

@@ -1,0 +1,115 @@
+"""Stage-wise data of one horizon problem: the representation every formulation and backend reads.
+
+At every control step the model is linearised along a trajectory ``(Xbar, Ubar)``; the result, stage by
+stage (``k = 0 .. N-1``), is
+
+* dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``,
+* path rows ``C_k x_k + D_k u_k <= d_k`` (the model's ``g(x, u, d) <= 0`` linearised at stage ``k``),
+* optionally terminal rows ``C_N x_N + D_N u_{N-1} <= d_N`` (the path rows at the terminal state, with the
+  last input held),
+
+plus the measured state ``x0`` and the references of the cost (:class:`References`). That is
+:class:`StageData`, in the spirit of HPIPM's ``ocp_qp``. Its constant part (weights, bounds, which rows
+are soft, the terminal set) lives in :class:`~ltvmpc.problem.HorizonQP`, which turns the two into the
+sparse QP; :class:`~ltvmpc.problem.Condensed` turns them into the condensed one.
+
+:func:`linearize_stages` computes :class:`StageData` in NumPy from the model's ``linearize_all`` and
+``constraint_jacobians``; :class:`~ltvmpc.compiled.CompiledStep` computes the same arrays in one compiled
+CasADi function. The NumPy path is the reference the tests check the compiled one against.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .exceptions import NonFiniteError, ShapeError
+
+
+@dataclass
+class StageData:
+    """One step's values of the horizon problem (see the module docstring).
+
+    Attributes (``N`` stages, ``Nr = N`` or ``N + 1`` row blocks with terminal rows, ``ng`` rows per block)
+    ----------
+    x0 : array (nx,)
+        Measured (initial) state.
+    A : array (N, nx, nx)
+    B : array (N, nx, nu)
+    c : array (N, nx)
+        Affine dynamics per stage.
+    C : array (Nr, ng, nx)
+    D : array (Nr, ng, nu)
+    d : array (Nr, ng)
+        Linearised path rows ``C_k x + D_k u <= d_k``; block ``N`` (when present) acts on ``x_N`` and
+        ``u_{N-1}``. Row units are those of the model's ``g``.
+    """
+
+    x0: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    d: np.ndarray
+
+    def row_values(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``C_k x + D_k u - d_k`` (ng,): the linearised rows of block ``k`` at ``(x, u)``; <= 0 is feasible."""
+        return self.C[k] @ x + self.D[k] @ u - self.d[k]
+
+
+def linearize_stages(model, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,
+                     terminal_rows: bool = False) -> StageData:
+    """:class:`StageData` of ``model`` along ``Xbar (N+1, nx)`` (``Xbar[N]`` used by terminal rows only),
+    ``Ubar (N, nu)``, ``D (N, nd)``, from ``x0 (nx,)``. The rows' right-hand side is
+    ``d = Gx xbar + Gu ubar - g`` (first-order expansion of ``g <= 0``)."""
+    N = Ubar.shape[0]
+    A, B, c, g, Gx, Gu = model.linearize_all(Xbar[:N], Ubar, D)
+    d = np.einsum("jri,ji->jr", Gx, Xbar[:N]) + np.einsum("jri,ji->jr", Gu, Ubar) - g
+    if terminal_rows:
+        gN, GxN, GuN = model.constraint_jacobians(Xbar[N], Ubar[N - 1], D[N - 1])
+        gN = model._checked(gN, (model.ng,), "g")
+        GxN = model._checked(GxN, (model.ng, model.nx), "dg/dx")
+        GuN = model._checked(GuN, (model.ng, model.nu), "dg/du")
+        Gx = np.concatenate([Gx, GxN[None]])
+        Gu = np.concatenate([Gu, GuN[None]])
+        d = np.concatenate([d, (GxN @ Xbar[N] + GuN @ Ubar[N - 1] - gN)[None]])
+    return StageData(np.asarray(x0, float), A, B, c, Gx, Gu, d)
+
+
+@dataclass
+class References:
+    """The cost's references of one step, validated (see :meth:`from_user`).
+
+    Attributes
+    ----------
+    x : array (N+1, nx)
+        State reference per stage (``x[N]`` is the terminal cost's and the terminal ellipse's centre).
+    u : array (N, nu)
+        Input reference per stage.
+    u_prev : array (nu,)
+        Input applied before this step (``u_{-1}`` of the input-rate terms).
+    zero : bool
+        True when ``x`` and ``u`` are all zero (the fast path of the cost vector).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    u_prev: np.ndarray
+    zero: bool = False
+
+    @staticmethod
+    def stack(value, name: str, rows: int, size: int) -> np.ndarray | None:
+        """``value`` as ``(rows, size)`` from ``None`` (returns None), ``(size,)`` (held) or ``(rows, size)``;
+        raises :class:`ShapeError` / :class:`NonFiniteError` naming ``name``."""
+        if value is None:
+            return None
+        a = np.asarray(value, dtype=float)
+        if a.shape == (size,) or (size == 1 and a.ndim == 0):
+            a = np.broadcast_to(a.reshape(1, size), (rows, size))
+        elif a.shape != (rows, size):
+            raise ShapeError(f"{name} must have shape ({size},) or ({rows}, {size}), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise NonFiniteError(f"{name} must be finite, got {a.tolist()}")
+        return a

@@ -1,23 +1,22 @@
-"""Bring your own model: LTV-MPC swinging a cart-pole's pole back upright.
+"""Cart-pole: LTV-MPC swinging the pole back upright, then moving the cart to a new position.
 
-The model gives only its continuous dynamics ``f`` and its path constraints ``g``; ltvmpc derives the
-Euler step and falls back to finite-difference Jacobians for both. The cart's rail (|p| <= 0.8 m) and the
-pole angle are soft state bounds; the motor's torque-speed line ``|F + k v| <= F_max`` is a hard path
-constraint (linear in u, affine in the state). The terminal ellipse is 4-D: Clarabel takes it as a cone,
-QP-only solvers get the inscribed hypercube.
+The model gives its continuous dynamics ``f`` and its path constraints ``g`` (written once, for NumPy and
+CasADi alike, so the compiled step and the NMPC reference can use them); ltvmpc derives the Euler step and
+its Jacobians. The cart's rail (|p| <= 0.8 m) and the pole angle are soft state bounds; the motor's
+torque-speed line ``|F + k v| <= F_max`` is a hard path constraint (linear in u, affine in the state). The
+cart-position reference steps from 0 to 0.4 m at t = 2 s; the terminal ellipse is 4-D (Clarabel takes it
+as a cone, QP-only solvers get the inscribed hypercube).
 
-Run:  python examples/cartpole.py [--solver piqp] [--plot cartpole.png]
+Run:  python examples/cartpole.py [--solver piqp] [--json cartpole.json] [--plot cartpole.png]
 """
 
 from __future__ import annotations
 
-import argparse
+import sys
 
 import numpy as np
 
-from ltvmpc import LTVMPC, Model
-from ltvmpc.plant import Plant
-from ltvmpc.simulation import simulate
+from ltvmpc import LTVMPC, Model, Plant, simulate
 
 
 class CartPole(Model):
@@ -38,52 +37,49 @@ class CartPole(Model):
                          constraint_names=["motor+", "motor-"], soft_constraints=[False, False])
 
     def f(self, x, u, d):
-        p, v, phi, w = x
-        F = u[0]
+        return np.array(self.f_symbolic(x, u, d, np), dtype=float)
+
+    def f_symbolic(self, x, u, d, ops):
+        """The dynamics in a namespace ``ops`` (``numpy`` or ``casadi``)."""
+        v, phi, w = x[1], x[2], x[3]
         M, m, l, g = self.M, self.m, self.l, self.g
-        s, c = np.sin(phi), np.cos(phi)
-        tmp = (F + m * l * w * w * s) / (M + m)
+        s, c = ops.sin(phi), ops.cos(phi)
+        tmp = (u[0] + m * l * w * w * s) / (M + m)
         phi_dd = (g * s - c * tmp) / (l * (4.0 / 3.0 - m * c * c / (M + m)))
         p_dd = tmp - m * l * phi_dd * c / (M + m)
-        return np.array([v, p_dd, w, phi_dd])
+        return [v, p_dd, w, phi_dd]
 
     def constraints(self, x, u, d):
+        return np.array(self.constraints_symbolic(x, u, d, np), dtype=float)
+
+    def constraints_symbolic(self, x, u, d, ops):
         """Motor torque-speed limit ``|F + k v| <= F_max`` (hard, N)."""
         e = u[0] + self.k * x[1]
-        return np.array([e - self.force_max, -e - self.force_max])
+        return [e - self.force_max, -e - self.force_max]
 
 
-def make_controller(solver="clarabel", horizon: int = 20) -> LTVMPC:
+def make_controller(solver="clarabel", horizon: int = 20, **kw) -> LTVMPC:
     """LTV-MPC for :class:`CartPole` (weights on cart position and pole angle); ``solver`` a backend name or
     instance."""
     model = CartPole()
     return LTVMPC(model, horizon=horizon, Q=np.diag([1.0, 0.1, 10.0, 0.1]), R=np.diag([0.01]),
-                  sigma=1.0, beta=5.0, solver=solver)
+                  sigma=1.0, beta=5.0, solver=solver, **kw)
+
+
+def position_reference(t: float) -> np.ndarray:
+    """Cart at 0 m until t = 2 s, then at 0.4 m; pole upright."""
+    return np.array([0.4 if t >= 2.0 else 0.0, 0.0, 0.0, 0.0])
 
 
 def run(solver: str = "clarabel", phi0: float = 0.4, duration: float = 5.0):
     """Closed loop from pole angle ``phi0`` (rad) on an RK4 plant; returns the SimulationResult."""
     ctrl = make_controller(solver)
     plant = Plant(CartPole(), substeps=10)
-    return simulate(ctrl, plant, [0.0, 0.0, phi0, 0.0], int(round(duration / ctrl.model.ts)), metadata={"solver": solver})
+    return simulate(ctrl, plant, [0.0, 0.0, phi0, 0.0], int(round(duration / ctrl.model.ts)),
+                    reference=position_reference, metadata={"solver": solver, "model": "cart-pole"})
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--solver", default="clarabel")
-    ap.add_argument("--phi0", type=float, default=0.4, help="initial pole angle (rad)")
-    ap.add_argument("--plot", default=None, help="optional PNG of p and phi")
-    a = ap.parse_args()
-    res = run(a.solver, a.phi0)
-    print(f"final |phi| = {abs(res.x[-1, 2]):.2e} rad, final |p| = {abs(res.x[-1, 0]):.2e} m, "
-          f"fallbacks = {sum(bool(f) for f in res.fallback)}, max |p| = {np.abs(res.x[:, 0]).max():.3f} m")
-    if a.plot:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
-        ax[0].plot(res.t_states, res.x[:, 0]); ax[0].set_ylabel("p (m)")
-        ax[1].plot(res.t_states, np.rad2deg(res.x[:, 2])); ax[1].set_ylabel("phi (deg)")
-        ax[2].plot(res.t, res.u[:, 0]); ax[2].set_ylabel("F (N)"); ax[2].set_xlabel("t (s)")
-        fig.tight_layout(); fig.savefig(a.plot)
-        print(f"wrote {a.plot}")
+    from _cli import main
+    main(__doc__, run, 5.0, sys.argv[1:], units={"p": "m", "p_dot": "m/s", "phi": "rad", "phi_dot": "rad/s",
+                                               "F": "N"})

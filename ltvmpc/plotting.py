@@ -61,3 +61,58 @@ def plot_result(res, path, title: str | None = None, others: dict | None = None)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_tracking(res, path, title: str | None = None, states=None, units: dict | None = None) -> Path:
+    """Closed loop of any model: one panel per state (true state, its reference dashed, bounds dotted) and
+    one per input (applied input, reference, bounds), to a PNG at ``path``.
+
+    ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
+    the y-axis label (e.g. ``{"p": "m"}``). Returns the path.
+    """
+    plt = _plt()
+    units = units or {}
+    sel = list(range(res.x.shape[1])) if states is None else list(states)
+    nu = res.u.shape[1]
+    rows = len(sel) + nu
+    fig, axs = plt.subplots(rows, 1, figsize=(8, 1.9 * rows + 0.8), sharex=True, squeeze=False)
+    ax = axs[:, 0]
+    b = res.bounds or {}
+
+    def label(name):
+        return f"{name} ({units[name]})" if name in units else name
+
+    def bounds(a, lo, hi):
+        for v, lab in ((lo, "bound"), (hi, None)):
+            if np.isfinite(v):
+                a.axhline(v, color="r", ls=":", lw=1, label=lab)
+
+    for a, i in zip(ax, sel):
+        a.plot(res.t_states, res.x[:, i], label="state")
+        if res.x_ref is not None and np.isfinite(res.x_ref[:, i]).any():
+            a.plot(res.t, res.x_ref[:, i], "k--", lw=1, label="reference")
+        if "x_lb" in b:
+            bounds(a, b["x_lb"][i], b["x_ub"][i])
+        a.set_ylabel(label(res.state_names[i]))
+    for j in range(nu):
+        a = ax[len(sel) + j]
+        a.step(res.t, res.u[:, j], where="post", label="input")
+        if res.u_ref is not None and np.isfinite(res.u_ref[:, j]).any():
+            a.plot(res.t, res.u_ref[:, j], "k--", lw=1, label="reference")
+        if "u_lb" in b:
+            bounds(a, b["u_lb"][j], b["u_ub"][j])
+        a.set_ylabel(label(res.input_names[j]))
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        if len(a.get_legend_handles_labels()[0]) > 1:  # a legend only where more than one line is drawn
+            a.legend(fontsize=7, loc="best")
+    ax[-1].set_xlabel("t (s)")
+    fails = sum(1 for f in res.fallback if f)
+    fig.suptitle(title or f"{res.metadata.get('model', 'closed loop')} - solver {res.metadata.get('solver')}, "
+                          f"{res.t.size} steps, {fails} fallback steps", fontsize=11)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -136,8 +136,9 @@ class SimulationResult:
         return float(np.sqrt(np.mean(np.sum(np.where(sel, e, 0.0) ** 2, axis=1))))
 
     def final_error(self) -> float:
-        """``||x_K - x_ref||`` of the final true state against the last step's reference (NaN without one)."""
-        e = self.x[-1] - self.x_ref[-1]
+        """``||x_k - x_ref_k||`` at the last control step (true state against that step's reference; NaN
+        without one)."""
+        e = self.x[-2] - self.x_ref[-1]
         sel = np.isfinite(e)
         return float(np.linalg.norm(e[sel])) if sel.any() else float("nan")
 

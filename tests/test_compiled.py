@@ -133,9 +133,16 @@ def test_compiled_evaluation_needs_symbolic_dynamics_and_the_euler_step():
     import sys
     sys.path.insert(0, "examples")
     import cartpole
-    assert LTVMPC(cartpole.CartPole(), 10, solver="piqp", beta=None).evaluation == "numpy"
+    class NumericCartPole(cartpole.CartPole):  # f and g given numerically only
+        def f(self, x, u, d):
+            return np.array(cartpole.CartPole.f_symbolic(self, x, u, d, np), dtype=float)
+
+        def f_symbolic(self, x, u, d, ops):
+            raise NotImplementedError
+
+    assert LTVMPC(NumericCartPole(), 10, solver="piqp", beta=None).evaluation == "numpy"
     with pytest.raises(ConfigurationError, match="f_symbolic"):
-        LTVMPC(cartpole.CartPole(), 10, solver="piqp", beta=None, evaluation="compiled")
+        LTVMPC(NumericCartPole(), 10, solver="piqp", beta=None, evaluation="compiled")
     assert LTVMPC(Pendulum(custom_step=True), 5, solver="piqp", beta=None).evaluation == "numpy"
     with pytest.raises(ConfigurationError, match="evaluation"):
         LTVMPC(UAMPipeModel(), 5, sigma=0.15, beta=1.1, solver="piqp", evaluation="fast")

@@ -156,9 +156,16 @@ class _Buffered:
             if a.size != sizes[i]:
                 from .exceptions import ShapeError
                 raise ShapeError(f"compiled step input {i} has {a.size} values, expected {sizes[i]}")
+        return self.views(self.flat(*args))
+
+    def flat(self, *args) -> np.ndarray:
+        """Evaluate; the outputs concatenated in one new vector."""
         np.concatenate([a.reshape(-1) for a in args], out=self.arg)
         self.eval()
-        out = self.res.copy()
+        return self.res.copy()
+
+    def views(self, out: np.ndarray) -> list:
+        """The outputs as views of :meth:`flat`'s vector, in their declared shapes."""
         o = self.offsets
         return [out[o[i]:o[i + 1]] if len(s) == 1 else out[o[i]:o[i + 1]].reshape(s)
                 for i, s in enumerate(self.out_shapes)]
@@ -301,7 +308,13 @@ class CompiledStep:
     # ------------------------------------------------------------------ evaluation
     def stages(self, x0, Xbar, Ubar, D) -> StageData:
         """The step's :class:`~ltvmpc.stages.StageData` along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``."""
-        return StageData(x0, *self._stage_fn(x0, Xbar, Ubar, D))
+        fn = self._stage_fn
+        for a, size in zip((x0, Xbar, Ubar, D), fn.in_sizes):
+            if a.size != size:
+                from .exceptions import ShapeError
+                raise ShapeError(f"compiled step input has {a.size} values, expected {size}")
+        flat = fn.flat(x0, Xbar, Ubar, D)  # [A, B, c, C, D, d] in one vector (the StageData.flat order)
+        return StageData(x0, *fn.views(flat), flat=flat)
 
     def condensed(self, x0, Xbar, Ubar, D, Xref):
         """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), Gu0 (ng, nu), h0 (ng,))`` of the

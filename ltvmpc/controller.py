@@ -371,6 +371,8 @@ class LTVMPC(ControllerBase):
 
     def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
         """The validated references of one step (see :meth:`step`); ``u_prev`` defaults as described there."""
+        if x_ref is None and u_ref is None and u_prev is None and self.R_delta is None and self.du_max is None:
+            return self.qp.zero_references  # shared and never modified: no rate term reads u_prev
         refs = self.qp.references(x_ref, u_ref)
         refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
         return refs

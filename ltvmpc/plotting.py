@@ -14,6 +14,16 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path, dpi: int) -> Path:
+    """Lay out ``fig``, write it to ``path`` (creating its folder) and close it."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_result(res, path, title: str | None = None, others: dict | None = None) -> Path:
     """Eight panels like the paper's Figs. 5-10: theta, theta_dot (deg), the four margins, inputs, wind, time.
 
@@ -55,12 +65,7 @@ def plot_result(res, path, title: str | None = None, others: dict | None = None)
     md = res.metadata
     fig.suptitle(title or (f"UAM on pipe - case {md.get('case')}, solver {md.get('solver')}, N = {md.get('horizon')}, "
                            f"Ts = {md.get('ts')} s, θ0 = {md.get('theta0_deg')} deg"), fontsize=12)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, 110)
 
 
 def plot_tracking(res, path, title: str | None = None, states=None, units: dict | None = None) -> Path:
@@ -110,9 +115,4 @@ def plot_tracking(res, path, title: str | None = None, states=None, units: dict 
     fails = sum(1 for f in res.fallback if f)
     fig.suptitle(title or f"{res.metadata.get('model', 'closed loop')} - solver {res.metadata.get('solver')}, "
                           f"{res.t.size} steps, {fails} fallback steps", fontsize=11)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, 100)

@@ -143,7 +143,11 @@ class HorizonQP:
         self._build_equality_pattern()
         self._build_inequality_pattern()
         self._build_cones()
+        self._build_gathers()
+        #: the all-zero references, shared by the steps that pass none (never modified)
         self.zero_references = self.references()
+        for a in (self.zero_references.x, self.zero_references.u, self.zero_references.u_prev):
+            a.setflags(write=False)
 
     @staticmethod
     def _cholesky_t(P):
@@ -316,20 +320,68 @@ class HorizonQP:
         self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
 
     # ------------------------------------------------------------------ per-step values
+    def _build_gathers(self):
+        """Index maps taking every value of the QP's ``A``/``G`` data and ``b``/``h`` from one vector
+        ``[StageData.flat, x0, constants]`` (one gather each per step instead of a write per block)."""
+        N, nx, nu, ng, nb = self.N, self.nx, self.nu, self.ng, self.n_blocks
+        sizes = [N * nx * nx, N * nx * nu, N * nx, nb * ng * nx, nb * ng * nu, nb * ng]
+        oA, oB, oc, oC, oD, od, F = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64).tolist()
+        self._flat_size = F
+        # equality data, all negated once per step (the stage values enter as -A, -B): constants stored negated
+        ev = self._eq_vals.copy()
+        eq_src = np.empty(ev.size, dtype=np.int64)
+        is_a = np.zeros(ev.size, bool)
+        is_a[self._eq_slice_A] = True
+        is_b = np.zeros(ev.size, bool)
+        is_b[self._eq_slice_B] = True
+        eq_src[self._eq_slice_A] = oA + np.arange(sizes[0])
+        eq_src[self._eq_slice_B] = oB + np.arange(sizes[1])
+        consts, base = [], F + nx
+        const_eq = ~(is_a | is_b)
+        eq_src[const_eq] = base + np.arange(const_eq.sum())
+        consts.append(-ev[const_eq])
+        base += int(const_eq.sum())
+        iv = self._in_vals.copy()
+        in_src = np.empty(iv.size, dtype=np.int64)
+        stage = np.zeros(iv.size, bool)
+        stage[self._in_slice_Gx] = stage[self._in_slice_Gu] = True
+        in_src[self._in_slice_Gx] = oC + np.arange(sizes[3])
+        in_src[self._in_slice_Gu] = oD + np.arange(sizes[4])
+        in_src[~stage] = base + np.arange((~stage).sum())
+        consts.append(iv[~stage])
+        base += int((~stage).sum())
+        # b = [x0, c, b_w (zero here; set per step for nonzero references)], h = [d, constant rows]
+        zero = base
+        consts.append(np.zeros(1))
+        base += 1
+        self._b_src = np.concatenate([F + np.arange(nx), oc + np.arange(sizes[2]),
+                                      np.full(self.i_w.size, zero)]).astype(np.int64)
+        h_rest = self._h[self.m_path:]
+        self._h_src = np.concatenate([od + np.arange(sizes[5]), base + np.arange(h_rest.size)]).astype(np.int64)
+        consts.append(h_rest)
+        self._eq_take = eq_src[self._eq_perm]
+        self._in_take = in_src[self._in_perm]
+        self._consts = np.concatenate(consts)
+
     def assemble(self, data: StageData, refs: References | None = None) -> ConicQP:
-        """Write one step's :class:`~ltvmpc.stages.StageData` and references into the fixed pattern and
-        return the :class:`~ltvmpc.qp.ConicQP` (references default zero)."""
+        """One step's :class:`~ltvmpc.stages.StageData` and references in the fixed pattern: the
+        :class:`~ltvmpc.qp.ConicQP` (references default zero)."""
         refs = self.zero_references if refs is None else refs
-        ev = self._eq_vals
-        ev[self._eq_slice_A] = -data.A.reshape(-1)
-        ev[self._eq_slice_B] = -data.B.reshape(-1)
-        Aeq = (ev[self._eq_perm], self._eq_indices, self._eq_indptr, (self.m_eq, self.n))
-        iv = self._in_vals
-        if self.ng:
-            iv[self._in_slice_Gx] = data.C.reshape(-1)
-            iv[self._in_slice_Gu] = data.D.reshape(-1)
-        G = (iv[self._in_perm], self._in_indices, self._in_indptr, (self.m_in, self.n))
-        return ConicQP(self.P, self.cost_vector(refs), Aeq, self.eq_rhs(data, refs), G, self.rhs(data, refs),
+        flat = data.flat_values()
+        if flat.size != self._flat_size:
+            raise ShapeError(f"stage data have {flat.size} values, expected {self._flat_size} for this horizon QP")
+        ext = np.concatenate([flat, data.x0, self._consts])
+        A_data = ext[self._eq_take]
+        np.negative(A_data, out=A_data)
+        b = ext[self._b_src]
+        if self.i_w.size and not refs.zero:
+            b[self.m_eq - self.i_w.size:] = -self.L_terminal_t @ refs.x[self.N]
+        h = ext[self._h_src]
+        rows, inputs, signs = self._rate0
+        if rows.size:
+            h[rows] += signs * refs.u_prev[inputs]
+        return ConicQP(self.P, self.cost_vector(refs), (A_data, self._eq_indices, self._eq_indptr, (self.m_eq, self.n)),
+                       b, (ext[self._in_take], self._in_indices, self._in_indptr, (self.m_in, self.n)), h,
                        self.lb, self.ub, self.cones, structure=self)
 
     def eq_rhs(self, data: StageData, refs: References) -> np.ndarray:

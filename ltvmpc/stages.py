@@ -53,6 +53,15 @@ class StageData:
     C: np.ndarray
     D: np.ndarray
     d: np.ndarray
+    #: ``[A, B, c, C, D, d]`` flattened (row-major) into one vector, when the producer has it in one piece
+    #: (the compiled evaluation); :meth:`flat_values` builds it otherwise
+    flat: np.ndarray | None = None
+
+    def flat_values(self) -> np.ndarray:
+        """``[A, B, c, C, D, d]`` flattened (row-major) into one vector."""
+        if self.flat is None:
+            self.flat = np.concatenate([a.reshape(-1) for a in (self.A, self.B, self.c, self.C, self.D, self.d)])
+        return self.flat
 
     def row_values(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``C_k x + D_k u - d_k`` (ng,): the linearised rows of block ``k`` at ``(x, u)``; <= 0 is feasible."""

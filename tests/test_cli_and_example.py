@@ -55,7 +55,7 @@ def test_cartpole_example_closes_the_loop(solver):
     """(riccati: without iterative refinement 2 of its steps stalled and fell back.)"""
     import cartpole
     res = cartpole.run(solver, phi0=0.3, duration=6.0)
-    assert abs(res.x[-1, 2]) < 2e-3 and abs(res.x[-1, 0]) < 1e-2
+    assert abs(res.x[-1, 2]) < 2e-3 and abs(res.x[-1, 0] - 0.4) < 1e-2  # the cart moved to its new reference
     assert all(not f for f in res.fallback)
     model = cartpole.CartPole()
     e = res.u[:, 0] + model.k * res.x[:-1, 1]

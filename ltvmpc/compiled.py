@@ -314,7 +314,7 @@ class CompiledStep:
                 from .exceptions import ShapeError
                 raise ShapeError(f"compiled step input has {a.size} values, expected {size}")
         flat = fn.flat(x0, Xbar, Ubar, D)  # [A, B, c, C, D, d] in one vector (the StageData.flat order)
-        return StageData(x0, *fn.views(flat), flat=flat)
+        return StageData(x0, flat=flat, views=fn.views)
 
     def condensed(self, x0, Xbar, Ubar, D, Xref):
         """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), Gu0 (ng, nu), h0 (ng,))`` of the

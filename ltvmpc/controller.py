@@ -184,14 +184,18 @@ class ControllerBase:
             return clipped
         if rows is None:
             Gu, h = self._hard_rows(x, u0, d)
-        else:
-            Gu, h = rows[0][hard], rows[1][hard]
-        r = Gu @ u0 - h
+            r = Gu @ u0 - h
+        else:  # every row's value first, then the hard ones (one selection instead of two)
+            r = rows[0] @ u0 - rows[1]
+            if hard.size < r.size:
+                r = r[hard]
         worst = float(r.max())
         if not worst <= HARD_TOL:
             return None
         if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
             return clipped
+        if rows is not None:
+            Gu, h = rows[0][hard], rows[1][hard]
         return project_input(u0, lo, hi, Gu, h)
 
     def _fallback(self, x, D, status, it, refs: References) -> Plan:
@@ -467,7 +471,7 @@ class LTVMPC(ControllerBase):
             return qp, basis, (out[-2], out[-1]), t1
         data = self.stage_data(x, Xbar, Ubar, D)
         t1 = time.perf_counter()
-        rows = (data.D[0], data.d[0] - data.C[0] @ x) if self.model.ng else None
+        rows = self.qp.stage0_rows(data, x) if self.model.ng else None
         if self._condensed is None:
             return self.qp.assemble(data, refs), None, rows, t1
         qp, basis = self._condensed.build(data, refs)

@@ -354,11 +354,13 @@ class HorizonQP:
         zero = base
         consts.append(np.zeros(1))
         base += 1
-        self._b_src = np.concatenate([F + np.arange(nx), oc + np.arange(sizes[2]),
-                                      np.full(self.i_w.size, zero)]).astype(np.int64)
+        b_src = np.concatenate([F + np.arange(nx), oc + np.arange(sizes[2]), np.full(self.i_w.size, zero)])
         h_rest = self._h[self.m_path:]
-        self._h_src = np.concatenate([od + np.arange(sizes[5]), base + np.arange(h_rest.size)]).astype(np.int64)
+        h_src = np.concatenate([od + np.arange(sizes[5]), base + np.arange(h_rest.size)])
+        self._bh_src = np.concatenate([b_src, h_src]).astype(np.int64)  # b and h in one gather
         consts.append(h_rest)
+        #: stage 0's rows in the flat vector: C_0 (ng, nx), D_0 (ng, nu), d_0 (ng,)
+        self._row0 = (slice(oC, oC + ng * nx), slice(oD, oD + ng * nu), slice(od, od + ng))
         self._eq_take = eq_src[self._eq_perm]
         self._in_take = in_src[self._in_perm]
         self._consts = np.concatenate(consts)
@@ -371,34 +373,31 @@ class HorizonQP:
         if flat.size != self._flat_size:
             raise ShapeError(f"stage data have {flat.size} values, expected {self._flat_size} for this horizon QP")
         ext = np.concatenate([flat, data.x0, self._consts])
-        A_data = ext[self._eq_take]
-        np.negative(A_data, out=A_data)
-        b = ext[self._b_src]
+        bh = ext[self._bh_src]
+        b, h = bh[:self.m_eq], bh[self.m_eq:]
         if self.i_w.size and not refs.zero:
             b[self.m_eq - self.i_w.size:] = -self.L_terminal_t @ refs.x[self.N]
-        h = ext[self._h_src]
         rows, inputs, signs = self._rate0
         if rows.size:
             h[rows] += signs * refs.u_prev[inputs]
-        return ConicQP(self.P, self.cost_vector(refs), (A_data, self._eq_indices, self._eq_indptr, (self.m_eq, self.n)),
-                       b, (ext[self._in_take], self._in_indices, self._in_indptr, (self.m_in, self.n)), h,
-                       self.lb, self.ub, self.cones, structure=self)
+        eq_take, in_take = self._eq_take, self._in_take
 
-    def eq_rhs(self, data: StageData, refs: References) -> np.ndarray:
-        """Equality right-hand side ``b = [x0, c_0 .. c_{N-1}, -L' x_ref_N]``."""
-        b_w = self._b_w_zero if refs.zero or not self.i_w.size else -self.L_terminal_t @ refs.x[self.N]
-        return np.concatenate([data.x0, data.c.reshape(-1), b_w])
+        def A_data():
+            a = ext[eq_take]
+            return np.negative(a, out=a)
 
-    def rhs(self, data: StageData, refs: References) -> np.ndarray:
-        """Inequality right-hand side ``h (m_in,)``: the path rows' ``d``, the constant state-bound rows, the
-        rate rows (stage 0's measured from ``refs.u_prev``)."""
-        h = self._h.copy()
-        if self.ng:
-            h[:self.m_path] = data.d.reshape(-1)
-        rows, inputs, signs = self._rate0
-        if rows.size:
-            h[rows] += signs * refs.u_prev[inputs]
-        return h
+        # the CSC data of A and G are gathered on first use (the riccati backend reads ext instead)
+        qp = ConicQP(self.P, self.cost_vector(refs), (A_data, self._eq_indices, self._eq_indptr, (self.m_eq, self.n)),
+                     b, (lambda: ext[in_take], self._in_indices, self._in_indptr, (self.m_in, self.n)), h,
+                     self.lb, self.ub, self.cones, structure=self)
+        qp.stage_values = ext
+        return qp
+
+    def stage0_rows(self, data: StageData, x0: np.ndarray):
+        """Stage 0's path rows at the measured state as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``."""
+        flat = data.flat_values()
+        sC, sD, sd = self._row0
+        return flat[sD].reshape(self.ng, self.nu), flat[sd] - flat[sC].reshape(self.ng, self.nx) @ x0
 
     def cost_vector(self, refs: References | None = None) -> np.ndarray:
         """Linear cost ``q (n,)`` of the QP for the references (``-2 Q x_ref_k``, ``-2 R u_ref_k``,

@@ -96,8 +96,8 @@ class ConicQP:
 
     ``P`` is a symmetric (full, not triangular) sparse matrix. ``A`` and ``G`` are given either as scipy
     CSC matrices or as a tuple of CSC parts ``(data, indices, indptr, shape)`` (a condensed QP, :attr:`dense`, has
-    NumPy arrays for ``P``, ``A``, ``G`` and its cones' ``F`` instead); parts are materialised as matrices
-    only when :attr:`A` / :attr:`G` is read, so a persistent backend can copy ``A_data``/``G_data`` straight
+    NumPy arrays for ``P``, ``A``, ``G`` and its cones' ``F`` instead; the parts' data may be a callable that
+    computes it on first use); parts are materialised as matrices only when :attr:`A` / :attr:`G` is read, so a persistent backend can copy ``A_data``/``G_data`` straight
     into its solver without any matrix being built. ``structure`` identifies the fixed sparsity pattern
     (the :class:`~ltvmpc.problem.HorizonQP` that built it; ``None`` if unknown): two QPs with the same
     non-None structure have identical patterns of ``P``, ``A``, ``G`` and identical cones.
@@ -116,11 +116,23 @@ class ConicQP:
         data, indices, indptr, shape = parts
         return sp.csc_matrix((data, indices, indptr), shape=shape)
 
+    #: ``[StageData.flat, x0, constants]`` of a horizon QP whose parts are gathered from it (see
+    #: :meth:`~ltvmpc.problem.HorizonQP.assemble`); a backend may read the stage values straight from it
+    stage_values: np.ndarray | None = None
+
+    def _resolved(self, name: str):
+        """CSC parts ``name`` ("_A_parts" or "_G_parts") with a lazily computed data array evaluated."""
+        parts = self.__dict__[name]
+        if callable(parts[0]):  # (data is computed on first use: a backend that reads stage values skips it)
+            parts = (parts[0](),) + parts[1:]
+            self.__dict__[name] = parts
+        return parts
+
     @property
     def A(self) -> sp.csc_matrix:
         """Equality matrix (CSC)."""
         if self._A is None:
-            self._A = self._materialise(self._A_parts)
+            self._A = self._materialise(self._resolved("_A_parts"))
         return self._A
 
     @A.setter
@@ -131,7 +143,7 @@ class ConicQP:
     def G(self) -> sp.csc_matrix:
         """Inequality matrix (CSC)."""
         if self._G is None:
-            self._G = self._materialise(self._G_parts)
+            self._G = self._materialise(self._resolved("_G_parts"))
         return self._G
 
     @G.setter
@@ -141,12 +153,12 @@ class ConicQP:
     @property
     def A_data(self) -> np.ndarray:
         """CSC data of ``A`` in its fixed pattern order."""
-        return self._A.data if self._A is not None else self._A_parts[0]
+        return self._A.data if self._A is not None else self._resolved("_A_parts")[0]
 
     @property
     def G_data(self) -> np.ndarray:
         """CSC data of ``G`` in its fixed pattern order."""
-        return self._G.data if self._G is not None else self._G_parts[0]
+        return self._G.data if self._G is not None else self._resolved("_G_parts")[0]
 
     @property
     def n(self) -> int:

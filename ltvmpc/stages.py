@@ -27,7 +27,6 @@ import numpy as np
 from .exceptions import NonFiniteError, ShapeError
 
 
-@dataclass
 class StageData:
     """One step's values of the horizon problem (see the module docstring).
 
@@ -44,23 +43,39 @@ class StageData:
     d : array (Nr, ng)
         Linearised path rows ``C_k x + D_k u <= d_k``; block ``N`` (when present) acts on ``x_N`` and
         ``u_{N-1}``. Row units are those of the model's ``g``.
+    flat : array or None
+        ``[A, B, c, C, D, d]`` flattened (row-major) into one vector. The compiled evaluation produces only
+        this vector, and the arrays above are views of it made on first use (``views``, a function of
+        ``flat`` returning the six arrays).
     """
 
-    x0: np.ndarray
-    A: np.ndarray
-    B: np.ndarray
-    c: np.ndarray
-    C: np.ndarray
-    D: np.ndarray
-    d: np.ndarray
-    #: ``[A, B, c, C, D, d]`` flattened (row-major) into one vector, when the producer has it in one piece
-    #: (the compiled evaluation); :meth:`flat_values` builds it otherwise
-    flat: np.ndarray | None = None
+    __slots__ = ("x0", "flat", "_arrays", "_views")
+
+    def __init__(self, x0: np.ndarray, A=None, B=None, c=None, C=None, D=None, d=None, *,
+                 flat: np.ndarray | None = None, views=None):
+        self.x0 = x0
+        self.flat = flat
+        self._views = views
+        self._arrays = None if A is None else (A, B, c, C, D, d)
+        if A is None and (flat is None or views is None):
+            raise ValueError("StageData needs the six arrays, or flat and views")
+
+    def _get(self, i: int) -> np.ndarray:
+        if self._arrays is None:
+            self._arrays = tuple(self._views(self.flat))
+        return self._arrays[i]
+
+    A = property(lambda self: self._get(0), doc="Dynamics matrices (N, nx, nx).")
+    B = property(lambda self: self._get(1), doc="Input matrices (N, nx, nu).")
+    c = property(lambda self: self._get(2), doc="Affine terms (N, nx).")
+    C = property(lambda self: self._get(3), doc="Row state coefficients (Nr, ng, nx).")
+    D = property(lambda self: self._get(4), doc="Row input coefficients (Nr, ng, nu).")
+    d = property(lambda self: self._get(5), doc="Row right-hand sides (Nr, ng).")
 
     def flat_values(self) -> np.ndarray:
         """``[A, B, c, C, D, d]`` flattened (row-major) into one vector."""
         if self.flat is None:
-            self.flat = np.concatenate([a.reshape(-1) for a in (self.A, self.B, self.c, self.C, self.D, self.d)])
+            self.flat = np.concatenate([a.reshape(-1) for a in self._arrays])
         return self.flat
 
     def row_values(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -220,8 +220,35 @@ def test_one_call_path_equals_numpy_gather_and_takes_any_input_layout():
         ro._A_parts = (qp.A_data, *ro._A_parts[1:])
         ro._G_parts = (qp.G_data, *ro._G_parts[1:])
         ro.h = qp.h
+        ro.stage_values = None  # the CSC path (the stage-value path is checked below)
+        np.testing.assert_array_equal(rb.solve(ro).z, sol.z)
+        ro.stage_values = qp.stage_values.copy()
+        ro.stage_values.flags.writeable = False
         np.testing.assert_array_equal(rb.solve(ro).z, sol.z)
     bad = step_qp(ctrl, [0.0, 0.0], np.zeros((25, 1)))
     bad.h = bad.h[:-1]
     out = rb.solve(bad)
     assert not out.ok and "ConfigurationError" in out.status and f"{bad.h.size} values" in out.status
+
+
+@pytest.mark.parametrize("horizon", [7, 25])
+def test_stage_value_path_equals_the_csc_path_and_builds_no_csc_data(horizon):
+    """riccati reads a horizon QP's stage values (ConicQP.stage_values) through the composed maps: the same
+    solution, bit for bit, as from the QP's CSC data, and the CSC data are never computed."""
+    ctrl, problems = qps(horizon)
+    for qp in problems:
+        via_csc = step_qp(ctrl, [0.0, 0.0], np.zeros((horizon, 1)))  # another QP of the same structure
+        via_csc.q, via_csc.b, via_csc.h = qp.q, qp.b, qp.h
+        via_csc._A_parts, via_csc._G_parts = (qp.A_data, *qp._A_parts[1:]), (qp.G_data, *qp._G_parts[1:])
+        via_csc.stage_values = None
+        rb = get_backend("riccati")
+        a, b = rb.solve(qp), rb.solve(via_csc)
+        assert a.ok and b.ok
+        np.testing.assert_array_equal(a.z, b.z)
+    x = np.array([0.2, 0.1])
+    refs = ctrl.references()
+    Xb, Ub, _ = ctrl._trajectory(x, refs)
+    lazy = ctrl.qp.assemble(ctrl.stage_data(x, Xb, Ub, np.full((horizon, 1), 1.0)), refs)
+    rb = get_backend("riccati")
+    assert rb.solve(problems[0]).ok  # the first QP of a structure sets the stage map up (from its CSC pattern)
+    assert rb.solve(lazy).ok and callable(lazy._A_parts[0]) and callable(lazy._G_parts[0])

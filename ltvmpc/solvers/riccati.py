@@ -145,6 +145,7 @@ class StageMap:
 
     def __init__(self, qp, facets: int):
         L = qp.structure
+        self._layout = L
         N, nx, nu0 = L.N, L.nx, L.nu
         ns = 1 if L.i_sstage.size else 0
         nu = nu0 + ns
@@ -342,16 +343,32 @@ class StageMap:
             self._fill_keep = keep  # (the C code holds their addresses)
             self._fill_ptrs = np.array([a.ctypes.data for a in keep], dtype=np.uint64)
             self._fill_dims = np.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
-                                        self._Gd_src.size, self._Gs_src.size], dtype=np.int64)
+                                        self._Gd_src.size, self._Gs_src.size, self._n_sub, self.n, 1],
+                                       dtype=np.int64)
             self._fill = (_library(nx, nu).fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
             # the whole solve in one call (ltvmpc_riccati_qp): the gather's maps and buffers, then the solver's
             extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z]
             self._qp_keep = keep + extra
             self._qp_ptrs = np.array([a.ctypes.data for a in self._qp_keep], dtype=np.uint64)
-            self._qp_dims = np.concatenate([self._fill_dims, [self._n_sub, self.n]]).astype(np.int64)
+            self._qp_dims = self._fill_dims
             vp = ctypes.c_void_p
             self._qp_call = (_library(nx, nu).qp, vp(self._qp_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
                              vp(self._info.ctypes.data))
+            # the same solve reading A_k, B_k and the rows' coefficients straight from the horizon QP's
+            # stage-value vector (ConicQP.stage_values): the maps above composed with the QP's own gathers
+            L = self._layout
+            self._ext_call = None
+            if getattr(L, "_eq_take", None) is not None:
+                ext_keep = list(keep)
+                ext_keep[0], ext_keep[1] = i64(L._eq_take[self._A_take]), i64(L._eq_take[self._B_take])
+                ext_keep[4], ext_keep[8] = i64(L._in_take[self._Gd_src]), i64(L._in_take[self._Gs_src])
+                self._ext_keep = ext_keep + extra
+                self._ext_ptrs = np.array([a.ctypes.data for a in self._ext_keep], dtype=np.uint64)
+                self._ext_dims = self._fill_dims.copy()
+                self._ext_dims[10] = 0
+                self._ext_size = L._flat_size + nx + L._consts.size
+                self._ext_call = (_library(nx, nu).qp, vp(self._ext_dims.ctypes.data),
+                                  vp(self._ext_ptrs.ctypes.data), vp(self._info.ctypes.data))
 
     def solve_into(self, qp, z: np.ndarray, opts) -> int | None:
         """Gather this step's stage problem, solve it and write the QP's solution into ``z (n,)`` (float64,
@@ -366,6 +383,21 @@ class StageMap:
         sA, sb, sq, sG, sh = self._sizes
         return fn(dims, ptrs, _buffer(qp.A_data, sA), _buffer(qp.b, sb), _buffer(qp.q, sq), _buffer(qp.G_data, sG),
                   _buffer(qp.h, sh), opts, _buffer(z, self.n, out=True), info)
+
+    def solve_from_stages(self, qp, z: np.ndarray, opts) -> int | None:
+        """:meth:`solve_into` reading the stage values from ``qp.stage_values`` (a horizon QP built by
+        :meth:`~ltvmpc.problem.HorizonQP.assemble`) instead of the QP's CSC data, which is then never built.
+        Returns None (nothing done) when this structure or QP has no such vector."""
+        if not hasattr(self, "_A"):
+            self._buffers()
+        ext = qp.stage_values
+        if self._fill is None or self._ext_call is None or ext is None:
+            return None
+        fn, dims, ptrs, info = self._ext_call
+        _, sb, sq, _, sh = self._sizes
+        buf = _buffer(ext, self._ext_size)
+        return fn(dims, ptrs, buf, _buffer(qp.b, sb), _buffer(qp.q, sq), buf, _buffer(qp.h, sh), opts,
+                  _buffer(z, self.n, out=True), info)
 
     def opts_address(self, options: dict):
         """A ``ctypes.c_void_p`` to the solver's opts array for ``options`` (arrays kept per distinct
@@ -537,7 +569,9 @@ class RiccatiBackend(Backend):
         # the other starting points are tried
         it = retries = 0
         for start, ptr in zip(self._starts, self._start_ptrs):
-            st = sm.solve_into(qp, z, ptr)
+            st = sm.solve_from_stages(qp, z, ptr)
+            if st is None:
+                st = sm.solve_into(qp, z, ptr)
             if st is None:  # no C map for this structure: gather in NumPy, then the solver alone
                 Z, st, _ = sm.solve(qp, start)
                 z = sm.full(Z, qp)

@@ -530,7 +530,10 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
 /* Gathers one step's stage problem from the horizon QP's arrays, with the index maps StageMap (riccati.py)
  * builds once per structure; the NumPy StageMap.stage_problem is the reference the tests compare it with.
  * dims = N, nw (size of w, 0 without terminal set), nu0 (model inputs), M, mG (rows of G), mP (polygon
- * rows), nGd (entries of G on their home stage), nGs (entries on x_{k+1}). p = addresses of, in order:
+ * rows), nGd (entries of G on their home stage), nGs (entries on x_{k+1}), [8], [9] (see ltvmpc_riccati_qp),
+ * and dims[10]: 1 when Adata is the QP's equality data (A_k, B_k enter negated), 0 when the maps point into
+ * the horizon QP's stage-value vector (HorizonQP.assemble's ext, where they enter as they are; Gdata is then
+ * that vector too). p = addresses of, in order:
  *   A_take (N NX NX), B_take (N NX nu0), gather ((N+1) NZ; -1: a dummy, 0), iw (nw),
  *   Gd_src, Gd_dst (nGd), rowG (mG), poly_rows (mP), Gs_src, Gs_dst (nGs)   [int64]
  *   D_const (M NZ), d_const (M), h_poly (mP), poly_w (mP nw), Lt (nw NX), Pww (nw nw)   [double]
@@ -540,6 +543,7 @@ void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const
                        const double *bq, const double *q, const double *Gdata, const double *h) {
     const int N = (int)dims[0], nw = (int)dims[1], nu0 = (int)dims[2], M = (int)dims[3], mG = (int)dims[4];
     const int mP = (int)dims[5], nGd = (int)dims[6], nGs = (int)dims[7];
+    const double sA = dims[10] ? -1.0 : 1.0;  /* A_k, B_k = sA * Adata[...]: -1 from the QP's rows, +1 from stage values */
 #define IP(i) ((const long long *)(uintptr_t)p[i])
 #define DP(i) ((double *)(uintptr_t)p[i])
     const long long *A_take = IP(0), *B_take = IP(1), *gather = IP(2), *iw = IP(3), *Gd_src = IP(4);
@@ -550,10 +554,10 @@ void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const
     double *C = DP(23);
 #undef IP
 #undef DP
-    for (int i = 0; i < N * NX * NX; ++i) A[i] = -Adata[A_take[i]];
+    for (int i = 0; i < N * NX * NX; ++i) A[i] = sA * Adata[A_take[i]];
     for (int k = 0; k < N; ++k)
         for (int a = 0; a < NX; ++a)
-            for (int j = 0; j < nu0; ++j) B[(k * NX + a) * NU + j] = -Adata[B_take[(k * NX + a) * nu0 + j]];
+            for (int j = 0; j < nu0; ++j) B[(k * NX + a) * NU + j] = sA * Adata[B_take[(k * NX + a) * nu0 + j]];
     for (int i = 0; i < NX; ++i) x0[i] = bq[i];
     for (int i = 0; i < N * NX; ++i) c[i] = bq[NX + i];
     const double *b_w = bq + (size_t)(N + 1) * NX;

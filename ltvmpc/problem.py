@@ -242,6 +242,7 @@ class HorizonQP:
         rows = np.concatenate([r_id, r_A, r_B, r_w, r_L])
         cols = np.concatenate([c_id, c_A, c_B, c_w, c_L])
         self.m_eq = (N + 1) * nx + self.i_w.size
+        self._eq_rows, self._eq_cols = rows, cols
         self._eq_indices, self._eq_indptr, self._eq_perm = _csc_pattern(rows, cols, (self.m_eq, self.n))
         self._eq_vals = np.empty(rows.size)
         self._eq_vals[:r_id.size] = 1.0
@@ -302,6 +303,7 @@ class HorizonQP:
         self._rate0 = (np.array([r[0] for r in rate_rows0], dtype=np.int64),
                        np.array([r[1] for r in rate_rows0], dtype=np.int64),
                        np.array([r[2] for r in rate_rows0], float))
+        self._in_rows, self._in_cols = rows, cols
         self._in_indices, self._in_indptr, self._in_perm = _csc_pattern(rows, cols, (self.m_in, self.n))
         self._in_vals = np.empty(rows.size)
         self._in_slice_Gx = slice(0, r_Gx.size)
@@ -318,6 +320,20 @@ class HorizonQP:
         e = np.zeros(self.n)
         e[self.i_sterm] = self.slack_scale
         self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
+
+    def entries(self, which: str):
+        """The fixed pattern of ``A`` (``which="eq"``) or ``G`` (``"in"``) as the layout defines it:
+        ``(rows, cols, values, positions, shape)``, one entry per nonzero, with ``positions`` the entry's index
+        in the QP's CSC data and ``values`` the constant ones (entries written per step hold no meaning)."""
+        if which == "eq":
+            rows, cols, vals, perm, shape = self._eq_rows, self._eq_cols, self._eq_vals, self._eq_perm, (self.m_eq, self.n)
+        elif which == "in":
+            rows, cols, vals, perm, shape = self._in_rows, self._in_cols, self._in_vals, self._in_perm, (self.m_in, self.n)
+        else:
+            raise ValueError(f"which must be 'eq' or 'in', got {which!r}")
+        positions = np.empty(perm.size, dtype=np.int64)
+        positions[perm] = np.arange(perm.size)
+        return rows, cols, vals, positions, shape
 
     # ------------------------------------------------------------------ per-step values
     def _build_gathers(self):

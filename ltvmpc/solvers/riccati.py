@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
-from types import MappingProxyType
+from types import MappingProxyType, SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -138,9 +138,10 @@ class StageMap:
     stage ``[x_N, s_term, 0...]`` padded to the same width with unit-Hessian dummies. The terminal auxiliary
     ``w = L'(x_N - x_ref)`` and ``x_0`` are eliminated with their equality rows; every inequality row and
     finite bound is put on the stage of its variables, a row on stage ``k``'s variables and ``x_{k+1}`` on
-    stage ``k`` after substituting the dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``. The maps from the
-    QP's CSC data are checked against the QP's pattern when built: a pattern they do not fit (a custom
-    layout) raises :class:`ConfigurationError`.
+    stage ``k`` after substituting the dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``. The placement is
+    computed once per structure from the layout's own entry lists (:meth:`HorizonQP.entries`); per step the
+    values come from the QP's stage-value vector (:meth:`solve_from_stages`, no CSC data built) or, for a QP
+    without one, from its CSC data. A layout the maps do not fit raises :class:`ConfigurationError`.
     """
 
     def __init__(self, qp, facets: int):
@@ -152,7 +153,7 @@ class StageMap:
         nz = nx + nu
         if L.i_sterm is not None and nu < 1:
             raise ConfigurationError("solver 'riccati' needs at least one input")
-        self.N, self.nx, self.nu, self.nz, self.n = N, nx, nu, nz, qp.n
+        self.N, self.nx, self.nu, self.nz, self.n = N, nx, nu, nz, L.n
         idx = np.full((N + 1, nz), -1, dtype=np.int64)  # z index of each stage variable (-1: dummy)
         idx[:, :nx] = L.ix
         idx[:N, nx:nx + nu0] = L.iu
@@ -164,18 +165,18 @@ class StageMap:
         real = idx >= 0
         self._real = real
         self._gather = np.where(real, idx, 0)
-        stage_of = np.full(qp.n, -1, dtype=np.int64)
-        pos_of = np.full(qp.n, -1, dtype=np.int64)
+        stage_of = np.full(L.n, -1, dtype=np.int64)
+        pos_of = np.full(L.n, -1, dtype=np.int64)
         kk, jj = np.nonzero(real)
         stage_of[idx[kk, jj]], pos_of[idx[kk, jj]] = kk, jj
         Lt = L.L_terminal_t if L.i_w.size else np.zeros((0, nx))
         self._Lt = Lt
         self._iw = L.i_w
-        is_w = np.zeros(qp.n, bool)
+        is_w = np.zeros(L.n, bool)
         is_w[L.i_w] = True
 
         # ---- cost: constant Hessian blocks (P must be block diagonal in the stages, plus the w block)
-        P = sp.csr_matrix(qp.P)
+        P = sp.csr_matrix(L.P)
         H = np.zeros((N + 1, nz, nz))
         for k in range(N + 1):
             ii = idx[k][real[k]]
@@ -193,29 +194,26 @@ class StageMap:
         self._Pww = Pww
 
         # ---- dynamics from the equality rows: x_{j+1} - A_j x_j - B_j u_j = c_j (rows (j+1) nx + a)
-        Ae = sp.csc_matrix(qp.A)
-        Ae_c = Ae.tocoo()
-        pos = self._csc_positions(Ae)  # CSC data position of each COO entry of Ae_c
-        r, col = Ae_c.row, Ae_c.col
+        # the equality and inequality patterns as the layout defines them (no matrix of the QP is parsed)
+        r, col, e_vals, pos, e_shape = L.entries("eq")
         dyn = (r >= nx) & (r < (N + 1) * nx)
         j, a = r // nx - 1, r % nx
         sel_next = dyn & (stage_of[col] == j + 1) & (pos_of[col] == a)
         sel_x = dyn & (stage_of[col] == j) & (pos_of[col] < nx)
         sel_u = dyn & (stage_of[col] == j) & (pos_of[col] >= nx) & (pos_of[col] < nx + nu0)
         known = sel_next | sel_x | sel_u | (r < nx) | (r >= (N + 1) * nx)
-        if not known.all() or not np.allclose(Ae_c.data[sel_next], 1.0) or sel_next.sum() != N * nx:
+        if not known.all() or not np.allclose(e_vals[sel_next], 1.0) or sel_next.sum() != N * nx:
             raise ConfigurationError("solver 'riccati': the QP's equality rows are not the horizon dynamics")
         self._A_src, self._A_dst = pos[sel_x], (j * nx * nx + a * nx + pos_of[col])[sel_x]
         self._B_src, self._B_dst = pos[sel_u], (j * nx * nu0 + a * nu0 + (pos_of[col] - nx))[sel_u]
         self._A_size, self._B_size = N * nx * nx, N * nx * nu0
 
         # ---- inequality rows: G (per-step values), polygon rows and bounds (constant)
-        G = sp.csc_matrix(qp.G)
-        self._sizes = (Ae.nnz, Ae.shape[0], qp.n, G.nnz, G.shape[0])  # of A_data, b, q, G_data, h
-        Gc = G.tocoo()
-        gpos = self._csc_positions(G)
-        G_poly, h_poly, _ = qp.cone_polytopes(facets)
-        rows_home = self._row_homes(Gc.row, Gc.col, G.shape[0], stage_of, is_w, N)
+        g_rows, g_cols, _, gpos, g_shape = L.entries("in")
+        self._sizes = (r.size, e_shape[0], L.n, g_rows.size, g_shape[0])  # of A_data, b, q, G_data, h
+        Gc = SimpleNamespace(row=g_rows, col=g_cols)
+        G_poly, h_poly, _ = qp.cone_polytopes(facets)  # (constant: the layout's cones)
+        rows_home = self._row_homes(Gc.row, Gc.col, g_shape[0], stage_of, is_w, N)
         # bounds: finite lb/ub of stage variables (x_0 is fixed: none there)
         b_rows = []  # (stage, position, sign, bound)
         for k in range(N + 1):
@@ -223,10 +221,10 @@ class StageMap:
                 i = idx[k, jp]
                 if i < 0 or (k == 0 and jp < nx):
                     continue
-                if np.isfinite(qp.ub[i]):
-                    b_rows.append((k, jp, 1.0, qp.ub[i]))
-                if np.isfinite(qp.lb[i]):
-                    b_rows.append((k, jp, -1.0, -qp.lb[i]))
+                if np.isfinite(L.ub[i]):
+                    b_rows.append((k, jp, 1.0, L.ub[i]))
+                if np.isfinite(L.lb[i]):
+                    b_rows.append((k, jp, -1.0, -L.lb[i]))
         poly_home = np.zeros(0, dtype=np.int64)
         if G_poly is not None:
             Pc_ = sp.coo_matrix(G_poly)
@@ -239,7 +237,7 @@ class StageMap:
         M = order.size
         self.M = M
         self.m = np.bincount(homes, minlength=N + 1).astype(np.int32)
-        mG, mP = G.shape[0], 0 if G_poly is None else G_poly.shape[0]
+        mG, mP = g_shape[0], 0 if G_poly is None else G_poly.shape[0]
         self._rowG = where[:mG]
         D_const = np.zeros((M, nz))
         d_const = np.zeros(M)
@@ -287,12 +285,6 @@ class StageMap:
         self._d_const = d_const
         self._nu0 = nu0
         self._stage_dummy = ~real
-
-    @staticmethod
-    def _csc_positions(M: sp.csc_matrix) -> np.ndarray:
-        """For ``M.tocoo()``'s entry order, the position of each entry in ``M.data``."""
-        marked = sp.csc_matrix((np.arange(M.nnz, dtype=float), M.indices, M.indptr), shape=M.shape)
-        return marked.tocoo().data.astype(np.int64)
 
     @staticmethod
     def _row_homes(rows, cols, m, stage_of, is_w, N):

@@ -1,7 +1,8 @@
 """Per-step QP data evaluated by one compiled CasADi function instead of NumPy.
 
-For a model with symbolic dynamics (:meth:`~ltvmpc.models.Model.f_symbolic`, and
-:meth:`~ltvmpc.models.Model.constraints_symbolic` for its path rows) and the Euler prediction model, the whole
+For a model with a symbolic discrete step (:meth:`~ltvmpc.models.Model.step_symbolic`, by default the Euler step
+of :meth:`~ltvmpc.models.Model.f_symbolic`) and :meth:`~ltvmpc.models.Model.constraints_symbolic` for its path
+rows, the whole
 per-step work of :meth:`LTVMPC.step` before the solve - the linearisation of the dynamics and path rows along
 the trajectory, as :class:`~ltvmpc.stages.StageData` (or the whole condensed QP) - is one CasADi ``SX``
 function with exact derivatives, built once per controller. Each step calls it through CasADi's
@@ -30,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from .exceptions import ModelError
-from .models.base import Model
 from .stages import StageData
 
 #: Largest ``(N nu)^2 (N + 1) nx`` (multiply-adds of the condensed Hessian) for which the condensed QP is
@@ -39,16 +39,15 @@ CONDENSED_LIMIT = 60_000
 
 
 def supports_compilation(model) -> bool:
-    """True when ``model`` has symbolic dynamics (and path rows) and predicts with the Euler step."""
+    """True when ``model`` has a symbolic discrete step (:meth:`~ltvmpc.models.Model.step_symbolic`: the Euler
+    step of ``f_symbolic``, or the model's own) and symbolic path rows."""
     try:
         import casadi as ca
     except ImportError:  # pragma: no cover - casadi is a dependency
         return False
-    if type(model).step is not Model.step or "step" in vars(model):
-        return False  # a custom discrete step has no symbolic counterpart
     try:
         x, u, d = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("d", max(model.nd, 1))
-        model.f_symbolic(x, u, d, ca)
+        model.step_symbolic(x, u, d, ca)  # (a custom numeric step without its symbolic form raises)
         model.constraints_symbolic(x, u, d, ca)
     except (ModelError, NotImplementedError, TypeError, AttributeError):
         return False
@@ -191,7 +190,7 @@ class CompiledStep:
         nx, nu, nd, N, ng = L.nx, L.nu, m.nd, L.N, L.ng
         self.nd = max(nd, 1)  # a model without disturbances gets one unused (zero) input per stage
         x, u, d = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("d", self.nd)
-        F = x + m.ts * ca.vertcat(*m.f_symbolic(x, u, d, ca))
+        F = ca.vertcat(*m.step_symbolic(x, u, d, ca))  # the model's discrete step (default: Euler of f)
         g = ca.vertcat(*m.constraints_symbolic(x, u, d, ca)) if ng else ca.SX(0, 1)
         Ax, Bu = ca.jacobian(F, x), ca.jacobian(F, u)
         Gx, Gu = ca.jacobian(g, x), ca.jacobian(g, u)

@@ -22,6 +22,7 @@ import numpy as np
 
 from .exceptions import ConfigurationError, NonFiniteError, ShapeError
 from .models.base import state_bound_flags
+from .models.checks import check_model
 from .problem import HorizonQP
 from .safety import project_input
 from .solvers import Backend, get_backend
@@ -30,6 +31,7 @@ from .terminal import lqr_gain, lqr_terminal, operating_point_of
 from .validation import all_finite, as_vector, as_weight, positive, positive_int
 
 HARD_TOL = 1e-6  # accepted violation of a hard row by a solver solution (units of the row)
+MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iterations > 1)
 
 
 @dataclass
@@ -53,9 +55,20 @@ class Plan:
     objective : float
         QP objective value (NaN on failure).
     iterations : int
-        Relinearisation iterations performed (1 = real-time iteration).
+        QPs solved this step (1 = real-time iteration), including a failed last one.
     times : dict
         Wall times in seconds: ``linearize``, ``assemble``, ``solve``, ``total``.
+    converged : bool
+        For ``iterations > 1``: the iteration stopped at a stationary point (last step below ``tol``, or no
+        merit decrease with the step below ``sqrt(tol)``) and the plan meets the nonlinear model
+        (``violation <= sqrt(tol)``). Always True for the real-time iteration.
+    step_norm : float
+        Largest change of the predicted inputs and states in the last iteration (max norm).
+    violation : float
+        Largest violation of the nonlinear model by the plan: dynamics defect ``|x_{k+1} - F(x_k, u_k, d_k)|``
+        and hard path rows (their units); computed for ``iterations > 1``.
+    iteration_status : list of str
+        The status of every QP of this step, in order.
     """
 
     u: np.ndarray
@@ -67,6 +80,10 @@ class Plan:
     objective: float = float("nan")
     iterations: int = 1
     times: dict = field(default_factory=dict)
+    converged: bool = True
+    step_norm: float = 0.0
+    violation: float = 0.0
+    iteration_status: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -96,6 +113,7 @@ class ControllerBase:
         self.slack_weight = positive(slack_weight, "slack_weight")
         self.slack_quadratic = positive(slack_quadratic, "slack_quadratic", strict=False)
         self.operating_point = operating_point_of(model, operating_point)
+        check_model(model, self.operating_point)
         if P is None:
             self.P, self.K = lqr_terminal(model, self.Q, self.R, *self.operating_point)
         else:  # given: no DARE; the fallback's gain from one Riccati step with this P
@@ -260,9 +278,17 @@ class LTVMPC(ControllerBase):
     polygon_facets : int
         Facets of the inscribed polygon used by QP-only backends for the terminal ellipse.
     iterations : int
-        Relinearisations per step (1 = real-time iteration); more iterate towards the NMPC solution.
+        QPs per step, at most: 1 is the real-time iteration; more make a sequential QP method that
+        converges to the NMPC's solution (see ``globalization``, :attr:`Plan.converged`).
     tol : float
-        Stop iterating when the predicted inputs change by less than ``tol`` (max norm).
+        Stop iterating when the predicted inputs and states change by less than ``tol`` (max norm).
+    globalization : str
+        For ``iterations > 1``: ``"line_search"`` (default) keeps dynamically feasible iterates (the model
+        simulated along the inputs) and backtracks along each later QP's input step until an exact-penalty
+        merit function (cost, soft-row penalties with the QP's slacks, ``slack_weight`` times the hard rows'
+        violations) does not increase; it stops when the QP's step is below ``tol``, or when no step
+        decreases the merit (converged if the step is below ``sqrt(tol)``). ``"none"`` takes every full
+        step (which can cycle near active constraints).
     solver_options : dict, optional
         Settings passed to the backend's solver.
     time_limit : float, optional
@@ -299,10 +325,13 @@ class LTVMPC(ControllerBase):
                  iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None,
                  time_limit: float | None = None, formulation: str = "sparse", evaluation: str = "auto",
                  operating_point=None, R_delta=None, du_max=None, soft_state_bounds=None,
-                 terminal_constraints: bool = False):
+                 terminal_constraints: bool = False, globalization: str = "line_search"):
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
+        if globalization not in ("line_search", "none"):
+            raise ConfigurationError(f"globalization must be 'line_search' or 'none', got {globalization!r}")
+        self.globalization = globalization
         self.tol = positive(tol, "tol")
         self.time_limit = None if time_limit is None else positive(time_limit, "time_limit (s)")
         if isinstance(solver, Backend):
@@ -344,8 +373,9 @@ class LTVMPC(ControllerBase):
                                               polygon_facets=facets)
             elif evaluation in ("compiled", "jit"):
                 raise ConfigurationError(
-                    f"evaluation={evaluation!r} needs a model with f_symbolic (and constraints_symbolic) and "
-                    f"the Euler step; {type(model).__name__} has not; use evaluation='auto' or 'numpy'")
+                    f"evaluation={evaluation!r} needs a model with f_symbolic (or step_symbolic, for a model with "
+                    f"its own step) and constraints_symbolic; {type(model).__name__} has not; use "
+                    f"evaluation='auto' or 'numpy'")
         self.evaluation = ("numpy" if self._compiled is None else "jit" if self._compiled.jit else "compiled")
         self._no_disturbance = np.zeros((self.N, 1))
 
@@ -416,6 +446,8 @@ class LTVMPC(ControllerBase):
         # backend declares what it wraps: FaultInjectingBackend, the benchmark suite's proxy)
         warm = (self.qp.pack(Xbar, Ubar, x_ref_N=None if refs.zero else refs.x[self.N])
                 if shifted and self.backend.warm_start else None)
+        statuses: list[str] = []
+        step_norm, converged, merit = 0.0, self.iterations == 1, None
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
             qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, refs)
@@ -433,23 +465,119 @@ class LTVMPC(ControllerBase):
             t_lin += t1 - t0
             t_asm += t2 - t1
             t_sol += t3 - t2
+            statuses.append(sol.status)
             if not sol.ok:
+                converged = False  # (a failed later iteration leaves the last good QP solution, not converged)
                 break
             X, U, S = self.qp.unpack(sol.z)
             good = (sol, qp, it, rows, (X, U, S))
-            if it == self.iterations or (it > 1 and float(np.max(np.abs(U - Ubar))) < self.tol):
+            if self.iterations == 1:
                 break
-            Xbar, Ubar = np.vstack([x[None], X[1:]]), U
+            step_norm = max(float(np.max(np.abs(U - Ubar))), float(np.max(np.abs(X - Xbar))))
+            if it > 1 and step_norm < self.tol:
+                converged = True
+                break
+            if it == self.iterations:
+                break
+            if self.globalization == "line_search":
+                # iterates are dynamically feasible (the model simulated along the inputs), so the merit's
+                # dynamics term vanishes and full steps near the solution are not rejected for their
+                # second-order defect (the Maratos effect); from the second QP on, backtrack along the input
+                # step until the merit decreases
+                if merit is None or it == 1:
+                    Xbar, Ubar = self._rollout(x, U, D), U
+                    merit = self._merit(x, Xbar, Ubar, D, refs)[0]
+                else:
+                    alpha, accepted = 1.0, False
+                    while alpha >= MIN_STEP:
+                        Ua = Ubar + alpha * (U - Ubar)
+                        Xa = self._rollout(x, Ua, D)
+                        trial = self._merit(x, Xa, Ua, D, refs)[0]
+                        if trial <= merit:
+                            accepted = True
+                            break
+                        alpha *= 0.5
+                    if not accepted:  # no decrease along this step: stationary to rounding when the step is small
+                        converged = step_norm <= np.sqrt(self.tol)
+                        break
+                    Xbar, Ubar, merit = Xa, Ua, trial
+            else:
+                Xbar, Ubar = np.vstack([x[None], X[1:]]), U
+                merit = None
             warm = sol.z
         times = {"linearize": t_lin, "assemble": t_asm, "solve": t_sol}
         plan = self._accept(x, D, box, *good) if good is not None else None
         if plan is None:
             plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it, refs)
+        elif self.iterations > 1:
+            plan.violation = self._merit(x, plan.X, plan.U, D, refs)[1]
+            plan.converged = converged and plan.violation <= np.sqrt(self.tol)
+        plan.iterations = it
+        plan.step_norm = step_norm
+        plan.iteration_status = statuses
         plan.times = times
         plan.times["total"] = time.perf_counter() - t_start
         self._plan = plan
         self._u_applied = plan.u
         return plan
+
+    def _rollout(self, x, U, D) -> np.ndarray:
+        """States ``(N+1, nx)`` of the model simulated from ``x`` along ``U (N, nu)``."""
+        m = self.model
+        X = np.empty((self.N + 1, m.nx))
+        X[0] = x
+        for j in range(self.N):
+            X[j + 1] = m.step(X[j], U[j], D[j])
+        return X
+
+    def _merit(self, x, X, U, D, refs: References):
+        """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
+
+        ``merit`` is the exact-penalty function of the optimal control problem: the cost (tracking, rate and
+        terminal terms), the soft rows' penalty with each stage's optimal slack (as in the QP: one slack per
+        stage, and one for the terminal ellipse), and ``slack_weight`` times the L1 norm of the dynamics
+        defect and of the hard rows' and hard bounds' violations. ``violation`` is the largest of those
+        defects and violations (their own units)."""
+        m, N, L = self.model, self.N, self.qp
+        e, eu = X[:N] - refs.x[:N], U - refs.u
+        cost = float(np.einsum("ki,ij,kj->", e, self.Q, e) + np.einsum("ki,ij,kj->", eu, self.R, eu))
+        if self.R_delta is not None:
+            dU = np.diff(np.vstack([refs.u_prev, U]), axis=0)
+            cost += float(np.einsum("ki,ij,kj->", dU, self.R_delta, dU))
+        eN = X[N] - refs.x[N]
+        cost += self.sigma * float(eN @ self.P @ eN)
+        soft = np.asarray(m.soft_constraints, bool)
+        stage_s = np.zeros(N)
+        hard_v = []
+        defect = 0.0
+        worst = 0.0
+        for j in range(N):
+            dyn = np.abs(X[j + 1] - m.step(X[j], U[j], D[j]))
+            defect += float(dyn.sum())
+            worst = max(worst, float(dyn.max(initial=0.0)))
+            if m.ng:
+                g = np.asarray(m.constraints(X[j], U[j], D[j]), float)
+                stage_s[j] = max(stage_s[j], float(g[soft].max(initial=0.0)))
+                hard_v.append(np.maximum(g[~soft], 0.0))
+        if L.terminal_rows:
+            g = np.asarray(m.constraints(X[N], U[N - 1], D[N - 1]), float)
+            stage_s[N - 1] = max(stage_s[N - 1], float(g[soft].max(initial=0.0)))
+            hard_v.append(np.maximum(g[~soft], 0.0))
+        for jj, i, sign, bound, is_soft in L.state_rows:
+            v = max(0.0, sign * X[jj, i] - bound)
+            if is_soft:
+                stage_s[jj - 1] = max(stage_s[jj - 1], v)
+            else:
+                hard_v.append(np.array([v]))
+        slacks = list(stage_s) if L.i_sstage.size else []
+        if self.beta is not None:
+            slacks.append(max(0.0, float(np.linalg.norm(L.L_terminal_t @ eN)) - float(np.sqrt(self.beta))))
+        s = np.asarray(slacks, float)
+        hv = np.concatenate(hard_v) if hard_v else np.zeros(0)
+        worst = max(worst, float(hv.max(initial=0.0)))
+        merit = (cost + self.slack_weight * float(s.sum()) + 0.5 * self.slack_quadratic * float(s @ s)
+                 + self.slack_weight * (defect + float(hv.sum())))
+        return merit, worst
 
     def stage_data(self, x, Xbar, Ubar, D) -> StageData:
         """The :class:`~ltvmpc.stages.StageData` of one iteration along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``

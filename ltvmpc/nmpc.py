@@ -1,7 +1,8 @@
 """Full nonlinear MPC reference: the same optimal control problem as :class:`~ltvmpc.LTVMPC`, solved by
 IPOPT through CasADi with exact derivatives.
 
-Nonlinear Euler prediction model, nonlinear path constraints, the same soft/hard choices and the *same*
+The model's discrete step (:meth:`~ltvmpc.models.Model.step_symbolic`: the Euler step of ``f_symbolic``
+unless the model gives its own), nonlinear path constraints, the same soft/hard choices and the *same*
 slacks and slack penalty as the QP (``slack_weight * s + slack_quadratic * s^2 / 2``), the same weights,
 references, terminal cost and disturbance forecast. The NLP solver is built
 once per controller (``casadi.nlpsol``) and warm-started from the shifted previous solution.
@@ -33,7 +34,8 @@ class NMPC(ControllerBase):
     Parameters
     ----------
     model : Model
-        Must implement ``f_symbolic`` (and ``constraints_symbolic`` if it has path constraints).
+        Must implement ``f_symbolic`` (or ``step_symbolic`` when it has its own discrete ``step``), and
+        ``constraints_symbolic`` if it has path constraints.
     horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point, R_delta, du_max, soft_state_bounds, terminal_constraints
         As for :class:`~ltvmpc.LTVMPC` (the same defaults).
     tol : float
@@ -107,8 +109,7 @@ class NMPC(ControllerBase):
                     g.append(uj[i] - (up[i] if j == 0 else U[i, j - 1]))
                     lbg.append(np.array([-self.du_max[i]]))
                     ubg.append(np.array([self.du_max[i]]))
-            fj = ca.vertcat(*m.f_symbolic(xj, uj, dj, ca))
-            g.append(X[:, j + 1] - (xj + m.ts * fj))
+            g.append(X[:, j + 1] - ca.vertcat(*m.step_symbolic(xj, uj, dj, ca)))  # the model's discrete step
             lbg.append(np.zeros(nx))
             ubg.append(np.zeros(nx))
             if m.ng:

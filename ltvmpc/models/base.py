@@ -42,6 +42,22 @@ def _central_jacobian(fun, z: np.ndarray, m: int) -> np.ndarray:
     return jac
 
 
+def has_own_step(model) -> bool:
+    """True when ``model`` overrides the numeric :meth:`Model.step` (its prediction is not the Euler step)."""
+    return type(model).step is not Model.step or "step" in vars(model)
+
+
+def _sized(value, n: int, name: str, size_name: str, dtype=float) -> np.ndarray:
+    """``value`` as a vector of ``n`` entries, or a :class:`ShapeError` naming ``name`` and the size."""
+    a = np.asarray(value, dtype=dtype)
+    if a.size != n or a.ndim > 1:
+        raise ShapeError(f"{name} must have {size_name} = {n} entries, got shape {a.shape}")
+    a = a.reshape(n)
+    if dtype is float and np.isnan(a).any():
+        raise NonFiniteError(f"{name} contains NaN: {a.tolist()}")
+    return a
+
+
 def state_bound_flags(value, nx: int, name: str = "soft_state_bounds") -> np.ndarray:
     """``(nx,)`` bools from ``None`` (all soft), one bool (all alike) or ``nx`` bools."""
     if value is None:
@@ -101,12 +117,12 @@ class Model:
                  soft_state_bounds=None, operating_point=None):
         self.nx, self.nu, self.nd = int(nx), int(nu), int(nd)
         self.ts = positive(ts, "ts (sample time, s)")
-        self.u_lb = np.asarray(u_lb, dtype=float).reshape(self.nu)
-        self.u_ub = np.asarray(u_ub, dtype=float).reshape(self.nu)
+        self.u_lb = _sized(u_lb, self.nu, "u_lb", "nu")
+        self.u_ub = _sized(u_ub, self.nu, "u_ub", "nu")
         if np.any(self.u_lb > self.u_ub):
             raise ConfigurationError(f"input bounds must satisfy u_lb <= u_ub, got {self.u_lb} > {self.u_ub}")
-        self.x_lb = np.full(self.nx, -np.inf) if x_lb is None else np.asarray(x_lb, float).reshape(self.nx)
-        self.x_ub = np.full(self.nx, np.inf) if x_ub is None else np.asarray(x_ub, float).reshape(self.nx)
+        self.x_lb = np.full(self.nx, -np.inf) if x_lb is None else _sized(x_lb, self.nx, "x_lb", "nx")
+        self.x_ub = np.full(self.nx, np.inf) if x_ub is None else _sized(x_ub, self.nx, "x_ub", "nx")
         if np.any(self.x_lb > self.x_ub):
             raise ConfigurationError(f"state bounds must satisfy x_lb <= x_ub, got {self.x_lb} > {self.x_ub}")
         self.state_names = list(state_names) if state_names else [f"x{i}" for i in range(self.nx)]
@@ -114,7 +130,8 @@ class Model:
         self.constraint_names = list(constraint_names)
         ng = len(self.constraint_names)
         self.soft_constraints = (np.zeros(ng, bool) if soft_constraints is None
-                                 else np.asarray(soft_constraints, bool).reshape(ng))
+                                 else _sized(soft_constraints, ng, "soft_constraints", "ng (one per constraint_names entry)",
+                                             dtype=bool))
         self.soft_state_bounds = state_bound_flags(soft_state_bounds, self.nx)
         #: ``(x, u, d)`` where the DARE of the terminal weight is solved (see :meth:`operating_point_of`)
         self.operating_point = (None if operating_point is None
@@ -210,6 +227,21 @@ class Model:
         reference override this (and :meth:`constraints_symbolic` if they have path constraints).
         """
         raise ModelError(f"{type(self).__name__} has no f_symbolic(); the NMPC reference needs it")
+
+    def step_symbolic(self, x, u, d, ops):
+        """The discrete prediction step in a symbolic namespace ``ops`` (casadi): a list of ``nx`` expressions.
+
+        Default: the explicit Euler step of :meth:`f_symbolic`, which is what :meth:`step` computes unless a
+        model overrides it. A model with its own numeric :meth:`step` (e.g. RK4) must also override this
+        (the same step, symbolically) for the NMPC reference and the compiled evaluation; otherwise both
+        refuse it with a :class:`ModelError` (the LTV controller still works with ``evaluation="numpy"``).
+        """
+        if has_own_step(self):
+            raise ModelError(f"{type(self).__name__} has its own step() but no step_symbolic(); the NMPC reference "
+                             f"and the compiled evaluation need the same discrete step symbolically (override "
+                             f"step_symbolic(x, u, d, ops)), or use LTVMPC(evaluation='numpy')")
+        f = self.f_symbolic(x, u, d, ops)
+        return [x[i] + self.ts * f[i] for i in range(self.nx)]
 
     def constraints_symbolic(self, x, u, d, ops):
         """Path rows ``g <= 0`` in a symbolic namespace (list of ``ng`` expressions); default none."""

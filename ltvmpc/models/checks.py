@@ -1,0 +1,80 @@
+"""Checks of a user's model, run when a controller is built (before any long work).
+
+:func:`check_model` evaluates the model at a few seeded sample points and raises
+:class:`~ltvmpc.exceptions.ModelError` with a message that says what to pass when
+
+* ``step`` (or ``f``) returns the wrong number of values, or a non-finite one at a sample point;
+* ``constraints`` returns a number of rows other than ``ng`` (the length of ``constraint_names``);
+* a hard path row is not linear in ``u`` (the controller checks the applied input against the hard rows
+  exactly, through their input Jacobian, so such a row could be accepted and violated): the row is named
+  and the message says to make it soft or linear.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..exceptions import ModelError
+
+#: Sample points per check, and the relative tolerance of the linearity-in-u test (finite differences of a
+#: numeric model reach about 1e-8 relative; a row nonlinear in u misses by far more at these distances).
+SAMPLES = 4
+LINEAR_TOL = 1e-5
+
+
+def _box_sample(rng, lo, hi, center, scale: float = 0.5):
+    """Points within finite bounds (around ``center`` where a bound is infinite)."""
+    lo_f = np.where(np.isfinite(lo), lo, center - 1.0)
+    hi_f = np.where(np.isfinite(hi), hi, center + 1.0)
+    mid = 0.5 * (lo_f + hi_f)
+    return mid + scale * (hi_f - lo_f) * rng.uniform(-0.5, 0.5, lo.size)
+
+
+def _vector(value, n: int, what: str, model) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.shape != (n,):
+        raise ModelError(f"{type(model).__name__}.{what} returned shape {a.shape}, expected ({n},)")
+    return a
+
+
+def check_model(model, operating_point=None, seed: int = 7) -> None:
+    """Raise :class:`~ltvmpc.exceptions.ModelError` for the defects listed in the module docstring."""
+    from .base import Model
+    nx, nu, nd, ng = model.nx, model.nu, model.nd, model.ng
+    rng = np.random.default_rng(seed)
+    x_c, u_c, d_c = (operating_point if operating_point is not None
+                     else (np.zeros(nx), np.zeros(nu), np.zeros(nd)))
+    x_c = np.clip(x_c, model.x_lb, model.x_ub)
+    hard = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
+    has_f = type(model).f is not Model.f
+    for _ in range(SAMPLES):
+        x = _box_sample(rng, model.x_lb, model.x_ub, x_c)
+        u1, u2 = (_box_sample(rng, model.u_lb, model.u_ub, u_c) for _ in range(2))
+        d = d_c + 0.1 * rng.standard_normal(nd)
+        if has_f:
+            _vector(model.f(x, u1, d), nx, "f(x, u, d)", model)
+        xn = _vector(model.step(x, u1, d), nx, "step(x, u, d)", model)
+        if not np.isfinite(xn).all():
+            raise ModelError(f"{type(model).__name__}.step returned non-finite values {xn.tolist()} at x={x.tolist()}, "
+                             f"u={u1.tolist()}")
+        g = np.asarray(model.constraints(x, u1, d), dtype=float)
+        if g.shape != (ng,):
+            raise ModelError(
+                f"{type(model).__name__}.constraints returned {g.size} rows, but the model declares ng = {ng} "
+                f"(constraint_names={model.constraint_names!r}); pass constraint_names with one name per row "
+                f"(and soft_constraints to make rows soft)")
+        if not hard.size:
+            continue
+        g1, _, Gu = model.constraint_jacobians(x, u1, d)
+        g2 = np.asarray(model.constraints(x, u2, d), dtype=float)
+        pred = np.asarray(g1, float) + np.asarray(Gu, float) @ (u2 - u1)
+        err = np.abs(g2 - pred)[hard]
+        scale = 1.0 + np.abs(g2[hard]) + np.abs(np.asarray(g1, float)[hard])
+        bad = np.flatnonzero(err > LINEAR_TOL * scale)
+        if bad.size:
+            r = int(hard[bad[0]])
+            raise ModelError(
+                f"{type(model).__name__}: hard path row {r} ({model.constraint_names[r]!r}) is not linear in u "
+                f"(at x={np.round(x, 6).tolist()} its first-order model in u misses by {err[bad[0]]:.3g}); hard rows "
+                f"are checked exactly through their input Jacobian, so make this row soft (soft_constraints) or "
+                f"write it linear in u")

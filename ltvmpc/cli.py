@@ -57,6 +57,11 @@ def _add_simulate(sub):
                         "with the system compiler, cached), or NumPy")
     p.add_argument("--time-limit", type=float, default=None,
                    help="per-step solver time limit (s); a slower solve counts as failed and falls back")
+    p.add_argument("--normal-force", choices=("paper", "physical"), default="paper",
+                   help="the controller's normal-force model: the paper's eq. 22, or with the physical wind sign "
+                        "and the centripetal term")
+    p.add_argument("--plant-normal-force", choices=("paper", "physical"), default=None,
+                   help="the simulated plant's normal-force model (default: the controller's)")
     p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")
     p.add_argument("--csv", type=Path, help="per-step CSV log path (default: <out>/case<C>_<solver>.csv)")
     p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/case<C>_<solver>.json)")
@@ -67,14 +72,17 @@ def _add_simulate(sub):
 
 
 def _cmd_simulate(args) -> int:
+    from .models import UAMParams
     from .simulation import run_uam, uam_controller, uam_scenario
+    plant_nf = args.plant_normal_force or args.normal_force
     scenario = uam_scenario(case=args.case, theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                             wind_knowledge=args.wind_knowledge, ts=args.ts, mass_factor=args.mass_factor,
-                            noise_std=args.noise_std)
+                            noise_std=args.noise_std, params=UAMParams(normal_force=plant_nf))
     ctrl = uam_controller(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                           sigma=args.sigma, beta=args.beta, polygon_facets=args.polygon_facets,
                           iterations=args.iterations, no_slip_margin=args.no_slip_margin,
-                          time_limit=args.time_limit, formulation=args.formulation, evaluation=args.evaluation)
+                          time_limit=args.time_limit, formulation=args.formulation, evaluation=args.evaluation,
+                          params=UAMParams(normal_force=args.normal_force))
     res = run_uam(ctrl, scenario, progress=not args.no_progress,
                   metadata={"solver": args.solver, "backend": ctrl.solver_name})
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"

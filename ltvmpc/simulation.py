@@ -231,7 +231,8 @@ class UAMScenario:
         """Plain fields for JSON (wind and params summarised by name)."""
         d = asdict(self)
         d.pop("wind")
-        d.pop("params")
+        params = d.pop("params")
+        d["plant_normal_force"] = getattr(self.params, "normal_force", None)
         return d
 
 
@@ -305,7 +306,9 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
     meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),
             "backend": getattr(controller, "solver_name", type(controller).__name__),
             "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),
-            "beta": getattr(controller, "beta", None), **scenario.as_dict(), **(metadata or {})}
+            "beta": getattr(controller, "beta", None),
+            "normal_force": getattr(getattr(controller.model, "params", None), "normal_force", None),
+            **scenario.as_dict(), **(metadata or {})}
     steps = max(1, int(round(scenario.duration / scenario.ts)))
     return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], steps,
                     disturbance=scenario.wind_knowledge, noise_std=scenario.noise_std,

@@ -99,3 +99,15 @@ def test_riccati_checks_script_runs(capsys):
     out = capsys.readouterr().out
     assert "refine=3: failed steps 0 of 250" in out
     assert "refine=0: failed steps 0 of" not in out
+
+
+def test_sqp_convergence_script_prints_both_globalisations(capsys):
+    """examples/sqp_convergence.py (the README's SQP table): the full step cycles on the unicycle case and the
+    line search converges to the NMPC's input."""
+    import sqp_convergence
+    sqp_convergence.main()
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
+    assert len(rows) == 4
+    unicycle_none, unicycle_ls = rows[0], rows[1]
+    assert unicycle_none[-6] == "False" and unicycle_ls[-6] == "True"
+    assert float(unicycle_ls[-3]) <= 1e-6 < float(unicycle_none[-3])

@@ -15,10 +15,13 @@ torque = st.floats(-1.0, 1.0)
 force = st.floats(0.0, 8.0)
 
 
+normal = st.sampled_from(["paper", "physical"])
+
+
 @settings(max_examples=60, deadline=None)
-@given(angles, rates, thrust, torque, torque, force)
-def test_dynamics_jacobian_matches_finite_differences(th, w, F, t2, t3, fd):
-    m = UAMPipeModel()
+@given(angles, rates, thrust, torque, torque, force, normal)
+def test_dynamics_jacobian_matches_finite_differences(th, w, F, t2, t3, fd, nf):
+    m = UAMPipeModel(UAMParams(normal_force=nf))
     x, u, d = np.array([th, w]), np.array([F, t2, t3]), np.array([fd])
     A, B, c = m.linearize(x, u, d)
     J = _central_jacobian(lambda z: m.step(z[:2], z[2:], d), np.r_[x, u], 2)
@@ -29,9 +32,9 @@ def test_dynamics_jacobian_matches_finite_differences(th, w, F, t2, t3, fd):
 
 
 @settings(max_examples=60, deadline=None)
-@given(angles, rates, thrust, torque, torque, force)
-def test_constraint_jacobian_matches_finite_differences(th, w, F, t2, t3, fd):
-    m = UAMPipeModel()
+@given(angles, rates, thrust, torque, torque, force, normal)
+def test_constraint_jacobian_matches_finite_differences(th, w, F, t2, t3, fd, nf):
+    m = UAMPipeModel(UAMParams(normal_force=nf))
     x, u, d = np.array([th, w]), np.array([F, t2, t3]), np.array([fd])
     g, Gx, Gu = m.constraint_jacobians(x, u, d)
     fd_g, fd_Gx, fd_Gu = Model.constraint_jacobians(m, x, u, d)  # base-class finite differences
@@ -105,9 +108,9 @@ def test_finite_difference_fallback_for_user_model():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(1, 9), st.integers(0, 2 ** 31 - 1))
-def test_fused_linearisation_equals_the_separate_calls(n, seed):
-    m = UAMPipeModel(no_slip_margin=0.02)
+@given(st.integers(1, 9), st.integers(0, 2 ** 31 - 1), normal)
+def test_fused_linearisation_equals_the_separate_calls(n, seed, nf):
+    m = UAMPipeModel(UAMParams(normal_force=nf), no_slip_margin=0.02)
     rng = np.random.default_rng(seed)
     X = rng.uniform(-0.6, 0.6, (n, 2))
     U = rng.uniform(-1, 1, (n, 3))
@@ -116,3 +119,33 @@ def test_fused_linearisation_equals_the_separate_calls(n, seed):
     separate = Model.linearize_all(m, X, U, D)
     for a, b in zip(fused, separate):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_physical_normal_force_has_the_wind_sign_and_the_centripetal_term():
+    """With the corrected gravity sign the wind at theta_1 lifts the tilted vehicle (-F_D sin(theta_1 +
+    theta)), and the circular motion round the pipe takes m L theta_dot^2 from the normal force."""
+    p = UAMParams(normal_force="physical")
+    x, d = np.array([0.3, 0.8]), np.array([5.0])
+    want = p.m * p.g * np.cos(0.3) - 5.0 * np.sin(p.theta_1 + 0.3) - p.m * p.L * 0.8 ** 2
+    assert np.isclose(UAMPipeModel(p).normal_force0(x, d), want)
+    paper = UAMParams()
+    assert np.isclose(UAMPipeModel(paper).normal_force0(x, d),
+                      paper.m * paper.g * np.cos(0.3) + 5.0 * np.sin(paper.theta_1 + 0.3))
+    with pytest.raises(ConfigurationError, match="normal_force"):
+        UAMParams(normal_force="exact")
+
+
+def test_paper_model_controller_on_the_physical_plant_and_the_margin_that_covers_it():
+    """Case 1 (10 s, clarabel): a controller with the paper's normal force keeps the physical plant within
+    its no-slip bound only from no_slip_margin = 0.04 (0.01 leaves 0.020 N m, 0.03 leaves 0.007 N m); a
+    controller with the physical model needs no more than the default 0.01. (README, "Model notes".)"""
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    plant = uam_scenario(1, params=UAMParams(normal_force="physical"))
+
+    def worst_slip(nf, margin):
+        c = uam_controller(1, solver="clarabel", params=UAMParams(normal_force=nf), no_slip_margin=margin)
+        return float(np.max(run_uam(c, plant).margins[:, 2:4]))
+
+    assert worst_slip("paper", 0.01) > 0.015
+    assert worst_slip("paper", 0.04) < 0.0
+    assert worst_slip("physical", 0.01) < 0.0

@@ -33,6 +33,14 @@ from ..exceptions import ConfigurationError
 from .base import Model
 
 
+#: How the total normal force ``F_n0`` is modelled. ``"paper"``: ``m g cos(theta) + F_D sin(theta_1 + theta)``
+#: (eq. 22 as printed). ``"physical"``: ``m g cos(theta) - F_D sin(theta_1 + theta) - m L theta_dot^2``; with
+#: the corrected gravity sign a wind at ``theta_1`` above horizontal lifts the tilted vehicle off the pipe
+#: (the wind term's sign), and moving on the circle of radius ``L`` round the pipe's centre takes the
+#: centripetal force ``m L theta_dot^2`` from the normal force.
+NORMAL_FORCE_MODELS = ("paper", "physical")
+
+
 @dataclass(frozen=True)
 class UAMParams:
     """Physical parameters of the UAM on the pipe; defaults are the paper's Table 1.
@@ -43,7 +51,8 @@ class UAMParams:
     horizontal (rad); ``mu`` wheel/pipe friction coefficient; ``C_d`` drag coefficient times windward area
     (m^2); ``rho`` air density (kg/m^3); ``F_min, F_max`` thrust bounds (N); ``tau_min, tau_max`` wheel
     torque bounds (N m; the no-slip bound, about 0.85 N m, is far tighter); ``theta_min, theta_max`` soft
-    tilt bounds (rad).
+    tilt bounds (rad); ``normal_force``: ``"paper"`` (eq. 22 as printed, the default, so the paper's
+    results stay reproducible) or ``"physical"`` (see :data:`NORMAL_FORCE_MODELS`).
     """
 
     m: float = 10.0
@@ -63,8 +72,12 @@ class UAMParams:
     tau_max: float = 200.0
     theta_min: float = -np.pi / 6
     theta_max: float = np.pi / 6
+    normal_force: str = "paper"
 
     def __post_init__(self):
+        if self.normal_force not in NORMAL_FORCE_MODELS:
+            raise ConfigurationError(f"UAMParams.normal_force must be one of {', '.join(NORMAL_FORCE_MODELS)}, "
+                                     f"got {self.normal_force!r}")
         for name in ("m", "L", "g", "R_w", "R_G", "C_d", "rho"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
@@ -125,23 +138,32 @@ class UAMPipeModel(Model):
             soft_constraints=[True, True, True, False, False, False, False])
 
     # ---------------------------------------------------------------- physics (vectorised over leading axes)
-    def forces(self, th, F_T, tau_2, tau_3, F_D, ops=np):
-        """``(F_t, F_n0, F_n)`` (N) from scalars or arrays; ``ops`` is the math namespace (numpy or casadi).
+    @property
+    def _normal_terms(self):
+        """``(wind sign, centripetal factor)`` of ``F_n0`` for the parameters' ``normal_force`` model."""
+        return (1.0, 0.0) if self.params.normal_force == "paper" else (-1.0, 1.0)
+
+    def forces(self, th, F_T, tau_2, tau_3, F_D, ops=np, thd=0.0):
+        """``(F_t, F_n0, F_n)`` (N) from scalars or arrays (``thd`` the tilt rate, rad/s, used by the
+        ``"physical"`` normal force); ``ops`` is the math namespace (numpy or casadi).
 
         The single definition of the contact physics, used by the numeric model and by the NMPC's
         symbolic one.
         """
         p = self.params
+        sgn, cen = self._normal_terms
         ft = (p.m * p.g * ops.sin(th) + F_T + (tau_2 + tau_3) * np.cos(p.theta_s) / p.R_w
               + F_D * ops.cos(p.theta_1 + th))
-        fn0 = p.m * p.g * ops.cos(th) + F_D * ops.sin(p.theta_1 + th)
+        fn0 = p.m * p.g * ops.cos(th) + sgn * F_D * ops.sin(p.theta_1 + th)
+        if cen:
+            fn0 = fn0 - cen * p.m * p.L * thd * thd
         fn = fn0 + (tau_2 - tau_3) * np.sin(p.theta_s) / p.R_w
         return ft, fn0, fn
 
-    def path_rows(self, th, F_T, tau_2, tau_3, F_D, ops=np):
+    def path_rows(self, th, F_T, tau_2, tau_3, F_D, ops=np, thd=0.0):
         """The 7 path-constraint rows ``g <= 0`` (see the class docstring) as a list, numpy or casadi."""
         p = self.params
-        ft, fn0, fn = self.forces(th, F_T, tau_2, tau_3, F_D, ops)
+        ft, fn0, fn = self.forces(th, F_T, tau_2, tau_3, F_D, ops, thd)
         tg = np.tan(p.gamma_s)
         k = (1.0 - self.no_slip_margin) * p.mu * p.R_w / (2.0 * np.cos(p.theta_s))
         return [-fn, ft - tg * fn, -ft - tg * fn, tau_2 - k * fn0, -tau_2 - k * fn0, tau_3 - k * fn0,
@@ -152,9 +174,9 @@ class UAMPipeModel(Model):
         return self.forces(x[..., 0], u[..., 0], u[..., 1], u[..., 2], d[..., 0])[0]
 
     def normal_force0(self, x, d):
-        """Total normal pressing force ``F_n0`` (N) from gravity and wind."""
+        """Total normal pressing force ``F_n0`` (N) from gravity and wind (and the tilt rate, ``"physical"``)."""
         z = np.zeros_like(x[..., 0])
-        return self.forces(x[..., 0], z, z, z, d[..., 0])[1]
+        return self.forces(x[..., 0], z, z, z, d[..., 0], thd=x[..., 1])[1]
 
     def no_slip_bound(self, x, d):
         """Per-wheel no-slip torque bound ``b = mu R_w F_n0 / (2 cos theta_s)`` (N m)."""
@@ -169,7 +191,7 @@ class UAMPipeModel(Model):
         """
         x, u, d = (np.asarray(a, float) for a in (x, u, d))
         p = self.params
-        ft, fn0, fn = self.forces(x[..., 0], u[..., 0], u[..., 1], u[..., 2], d[..., 0])
+        ft, fn0, fn = self.forces(x[..., 0], u[..., 0], u[..., 1], u[..., 2], d[..., 0], thd=x[..., 1])
         b = p.mu * p.R_w * fn0 / (2.0 * np.cos(p.theta_s))
         return np.stack([fn, np.abs(ft) - np.tan(p.gamma_s) * fn,
                          np.abs(u[..., 1]) - b, np.abs(u[..., 2]) - b], axis=-1)
@@ -187,7 +209,7 @@ class UAMPipeModel(Model):
 
     def constraints_symbolic(self, x, u, d, ops):
         """Path rows ``g <= 0`` for a symbolic namespace ``ops``."""
-        return self.path_rows(x[0], u[0], u[1], u[2], d[0], ops)
+        return self.path_rows(x[0], u[0], u[1], u[2], d[0], ops, x[1])
 
     def f(self, x, u, d):
         """Continuous dynamics ``[theta_dot, F_t / (m L)]``; broadcasts over leading axes."""
@@ -246,15 +268,20 @@ class UAMPipeModel(Model):
         s1 = fc["st1"] * cs + fc["ct1"] * sn          # sin(theta_1 + theta)
         c1 = fc["ct1"] * cs - fc["st1"] * sn          # cos(theta_1 + theta)
         mg = p.m * p.g
+        sgn, cen = self._normal_terms
+        thd = X[:, 1]
         grav = mg * sn + fd * c1                      # F_t without the inputs
-        fn0 = mg * cs + fd * s1
+        fn0 = mg * cs + sgn * fd * s1 - cen * p.m * p.L * thd * thd
         dft = mg * cs - fd * s1                       # d F_t / d theta
-        dfn0 = fd * c1 - mg * sn                      # d F_n0 / d theta
+        dfn0 = sgn * fd * c1 - mg * sn                # d F_n0 / d theta
         ft = grav + U[:, 0] + (U[:, 1] + U[:, 2]) * (fc["c"] / p.R_w)
         fn = fn0 + (U[:, 1] - U[:, 2]) * (fc["s"] / p.R_w)
         g = np.column_stack([ft, fn, fn0, U[:, 1], U[:, 2]]) @ fc["M"]
         Gx = np.zeros((n, 7, 2))
         Gx[:, :, 0] = np.column_stack([dft, dfn0, dfn0]) @ fc["Mx"]
+        if cen:  # d F_n0 / d theta_dot
+            d1 = -2.0 * cen * p.m * p.L * thd
+            Gx[:, :, 1] = np.column_stack([np.zeros(n), d1, d1]) @ fc["Mx"]
         A = np.zeros((n, 2, 2))
         A[:, 0, 0] = A[:, 1, 1] = 1.0
         A[:, 0, 1] = self.ts
@@ -287,16 +314,23 @@ class UAMPipeModel(Model):
         s, c = np.sin(p.theta_s), np.cos(p.theta_s)
         tg = np.tan(p.gamma_s)
         k = (1.0 - self.no_slip_margin) * p.mu * p.R_w / (2.0 * c)
-        dfn0 = -p.m * p.g * np.sin(th) + fd * np.cos(p.theta_1 + th)
+        sgn, cen = self._normal_terms
+        thd = X[:, 1]
+        dfn0 = -p.m * p.g * np.sin(th) + sgn * fd * np.cos(p.theta_1 + th)
         dft = p.m * p.g * np.cos(th) - fd * np.sin(p.theta_1 + th)
         dfn_du = np.array([0.0, s / p.R_w, -s / p.R_w])
         dft_du = np.array([1.0, c / p.R_w, c / p.R_w])
-        g = np.stack(self.path_rows(th, U[:, 0], U[:, 1], U[:, 2], fd), axis=1)
+        g = np.stack(self.path_rows(th, U[:, 0], U[:, 1], U[:, 2], fd, thd=thd), axis=1)
         Gx = np.zeros((n, 7, 2))
         Gx[:, 0, 0] = -dfn0
         Gx[:, 1, 0] = dft - tg * dfn0
         Gx[:, 2, 0] = -dft - tg * dfn0
         Gx[:, 3:, 0] = -k * dfn0[:, None]
+        if cen:  # the rows' dependence on theta_dot through F_n0
+            d1 = -2.0 * cen * p.m * p.L * thd
+            Gx[:, 0, 1] = -d1
+            Gx[:, 1, 1] = Gx[:, 2, 1] = -tg * d1
+            Gx[:, 3:, 1] = -k * d1[:, None]
         Gu = np.zeros((n, 7, 3))
         Gu[:, 0] = -dfn_du
         Gu[:, 1] = dft_du - tg * dfn_du

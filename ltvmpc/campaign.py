@@ -103,6 +103,7 @@ def save_campaign(summary: dict, records: list, json_path, plot_path=None) -> No
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps({**summary, "records": records}, indent=2) + "\n")
     if plot_path:
+        Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt

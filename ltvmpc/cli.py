@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-from .exceptions import LTVMPCError
+from .exceptions import ConfigurationError, LTVMPCError
 
 
 def _scenario_args(p, wind_modes=("preview", "hold", "observer")) -> None:
@@ -71,9 +71,33 @@ def _add_simulate(sub):
     p.set_defaults(func=_cmd_simulate)
 
 
+def check_outputs(*paths) -> None:
+    """Make sure every output path can be written before any long work starts: its folder exists or is
+    created, and a file can be created in it. Raises :class:`ConfigurationError` (exit code 2) naming the
+    path otherwise."""
+    import tempfile
+    for p in paths:
+        if p is None:
+            continue
+        p = Path(p)
+        if p.is_dir():
+            raise ConfigurationError(f"output path {p} is a folder; give a file path")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=p.parent, prefix=".ltvmpc-write-check-"):
+                pass
+        except OSError as exc:
+            raise ConfigurationError(f"cannot write {p}: {exc.strerror or exc} (its folder {p.parent} must exist "
+                                     f"or be creatable, and be writable)") from None
+
+
 def _cmd_simulate(args) -> int:
     from .models import UAMParams
     from .simulation import run_uam, uam_controller, uam_scenario
+    stem = f"case{args.case}_{args.solver.replace(':', '-')}"
+    paths = {"plot": args.plot or args.out / f"{stem}.png", "csv": args.csv or args.out / f"{stem}.csv",
+             "json": args.json or args.out / f"{stem}.json"}
+    check_outputs(*paths.values())
     plant_nf = args.plant_normal_force or args.normal_force
     scenario = uam_scenario(case=args.case, theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                             wind_knowledge=args.wind_knowledge, ts=args.ts, mass_factor=args.mass_factor,
@@ -85,9 +109,6 @@ def _cmd_simulate(args) -> int:
                           params=UAMParams(normal_force=args.normal_force))
     res = run_uam(ctrl, scenario, progress=not args.no_progress,
                   metadata={"solver": args.solver, "backend": ctrl.solver_name})
-    stem = f"case{args.case}_{args.solver.replace(':', '-')}"
-    paths = {"plot": args.plot or args.out / f"{stem}.png", "csv": args.csv or args.out / f"{stem}.csv",
-             "json": args.json or args.out / f"{stem}.json"}
     res.plot(paths["plot"])
     res.save_csv(paths["csv"])
     res.save_json(paths["json"])
@@ -130,6 +151,7 @@ def _add_compare(sub):
 
 def _cmd_compare(args) -> int:
     from .compare import compare, save_comparison
+    check_outputs(args.json, args.plot)
     s, ltv, nmpc = compare(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                            theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                            wind_knowledge=args.wind_knowledge, iterations=args.iterations,
@@ -177,6 +199,7 @@ def _cmd_campaign(args) -> int:
     from .campaign import campaign, save_campaign
     from .validation import positive_int
     positive_int(args.runs, "runs")
+    check_outputs(args.json, args.plot)
     s, recs = campaign(args.runs, seed=args.seed, solver=args.solver, wind_knowledge=args.wind_knowledge,
                        duration=args.duration, no_slip_margin=args.no_slip_margin, jobs=args.jobs,
                        dask_scheduler=args.dask_scheduler, progress=not args.no_progress)

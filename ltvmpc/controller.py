@@ -24,7 +24,7 @@ from .exceptions import ConfigurationError, NonFiniteError, ShapeError
 from .models.base import state_bound_flags
 from .models.checks import check_model
 from .problem import HorizonQP
-from .safety import project_input
+from .safety import project_input, safe_input
 from .solvers import Backend, get_backend
 from .stages import References, StageData, linearize_stages
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
@@ -225,7 +225,9 @@ class ControllerBase:
             U = np.tile(refs.u[0] - self.K @ (x - refs.x[0]), (N, 1))
             cause = "LQR law"
         Gu, h = self._hard_rows(x, U[0], D[0])
-        u0 = project_input(U[0], *self._input_box(refs.u_prev), Gu, h)
+        u0, feasible = safe_input(U[0], *self._input_box(refs.u_prev), Gu, h)
+        if not feasible:  # no input meets the hard rows here: the least-violating one, and the plan says so
+            cause += ", no input meets the hard rows: least-violating input"
         U[0] = u0
         X = np.empty((N + 1, m.nx))
         X[0] = x

@@ -1,36 +1,59 @@
-"""Safe inputs: projection of a candidate input onto the hard constraints at the current state.
+"""Safe inputs: the input closest to a candidate that meets the hard constraints at the current state.
 
-Used whenever the QP solve cannot be trusted. Hard constraints are the input box and the hard path rows
-(linear in ``u`` at the current state). Dykstra's alternating projection finds the nearest point of their
-intersection; the result is always clipped to the box, so no input outside the bounds is ever returned.
+Used whenever the QP solve cannot be trusted. Hard constraints are the input box (within the rate bound of
+the previous input, when there is one) and the hard path rows, linear in ``u`` at the current state:
+``Gu u <= h``. :func:`safe_input` solves the small projection QP
+
+    minimise ||u - u_c||^2   subject to   lb <= u <= ub,  Gu u <= h
+
+exactly with DAQP (a dense active-set solver; ``nu`` variables). Where no input meets the rows within the
+box it returns the least-violating one instead (the rows relaxed by slacks with a large L1 weight) and says
+so. The returned input is always finite and inside the box.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+#: Weight of the rows' slacks in the least-violating problem (per unit of row violation), against the unit
+#: weight of the distance to the candidate.
+VIOLATION_WEIGHT = 1e6
+_INF = 1e30  # DAQP's infinity for absent bounds
+_FEASIBLE_TOL = 1e-9
+
+
+def _box(lb, ub):
+    return np.maximum(np.asarray(lb, float), -_INF), np.minimum(np.asarray(ub, float), _INF)
+
+
+def safe_input(u: np.ndarray, lb: np.ndarray, ub: np.ndarray, Gu: np.ndarray | None = None,
+               h: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+    """``(u_safe (nu,), feasible)``: the point of ``{lb <= u <= ub, Gu u <= h}`` nearest to ``u`` (shapes
+    ``(nu,)``, ``(m, nu)``, ``(m,)``), or, when that set is empty, the least-violating input in the box
+    (``feasible`` False). A NaN candidate counts as zero."""
+    import daqp
+    c = np.nan_to_num(np.asarray(u, float), nan=0.0, posinf=0.0, neginf=0.0)
+    lo, hi = _box(lb, ub)
+    c_box = np.clip(c, lo, hi)
+    if Gu is None or Gu.shape[0] == 0 or float((Gu @ c_box - h).max()) <= _FEASIBLE_TOL:
+        return c_box, True
+    nu, m = c.size, Gu.shape[0]
+    A = np.ascontiguousarray(Gu, dtype=float)
+    x, _, flag, _ = daqp.solve(np.eye(nu), -c, A, np.concatenate([hi, h]), np.concatenate([lo, np.full(m, -_INF)]))
+    if flag > 0 and np.isfinite(x).all() and float((Gu @ x - h).max()) <= 1e-7 * max(1.0, float(np.abs(h).max())):
+        return np.clip(x, lo, hi), True
+    # no input meets the rows: minimise ||u - c||^2 / 2 + w sum(s), Gu u - s <= h, s >= 0 (s tiny curvature)
+    H = np.diag(np.concatenate([np.ones(nu), np.full(m, 1e-9)]))
+    f = np.concatenate([-c, np.full(m, VIOLATION_WEIGHT)])
+    A2 = np.hstack([A, -np.eye(m)])
+    bu = np.concatenate([hi, np.full(m, _INF), h])
+    bl = np.concatenate([lo, np.zeros(m), np.full(m, -_INF)])
+    x2, _, flag2, _ = daqp.solve(H, f, A2, bu, bl)
+    out = x2[:nu] if flag2 > 0 and np.isfinite(x2).all() else c_box
+    return np.clip(out, lo, hi), False
+
 
 def project_input(u: np.ndarray, lb: np.ndarray, ub: np.ndarray, Gu: np.ndarray | None = None,
-                  h: np.ndarray | None = None, iterations: int = 200, tol: float = 1e-12) -> np.ndarray:
-    """Nearest point to ``u`` of ``{lb <= u <= ub, Gu u <= h}`` (Dykstra); shapes ``(nu,)``, ``(m, nu)``, ``(m,)``."""
-    u = np.clip(np.nan_to_num(np.asarray(u, float)), lb, ub)
-    if Gu is None or Gu.shape[0] == 0 or (Gu @ u - h).max() <= tol:
-        return u
-    sets = [("box", None)] + [("half", i) for i in range(Gu.shape[0])]
-    incr = [np.zeros_like(u) for _ in sets]
-    y = u.copy()
-    for _ in range(iterations):
-        for k, (kind, i) in enumerate(sets):
-            v = y + incr[k]
-            if kind == "box":
-                p = np.clip(v, lb, ub)
-            else:
-                a = Gu[i]
-                nrm = float(a @ a)
-                viol = float(a @ v - h[i])
-                p = v - (viol / nrm) * a if (viol > 0 and nrm > 0) else v
-            incr[k] = v - p
-            y = p
-        if np.all(Gu @ y <= h + tol):
-            break
-    return np.clip(y, lb, ub)
+                  h: np.ndarray | None = None) -> np.ndarray:
+    """:func:`safe_input`'s input alone."""
+    return safe_input(u, lb, ub, Gu, h)[0]

@@ -111,3 +111,25 @@ def test_sqp_convergence_script_prints_both_globalisations(capsys):
     unicycle_none, unicycle_ls = rows[0], rows[1]
     assert unicycle_none[-6] == "False" and unicycle_ls[-6] == "True"
     assert float(unicycle_ls[-3]) <= 1e-6 < float(unicycle_none[-3])
+
+
+@pytest.mark.parametrize("flag,path", [("--json", "/dev/null/x.json"), ("--plot", "/proc/x.png"),
+                                       ("--csv", "/dev/null/sub/x.csv")])
+def test_bad_output_path_is_exit_code_2_before_any_simulation(flag, path, tmp_path, capsys, monkeypatch):
+    import ltvmpc.simulation as simulation
+    monkeypatch.setattr(simulation, "run_uam", lambda *a, **k: pytest.fail("the simulation started"))
+    code = main(["simulate", "--case", "1", "--duration", "0.1", "--no-progress", "--out", str(tmp_path), flag,
+                 path])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and path in err[0]
+
+
+def test_campaign_with_json_only_writes_both_outputs(tmp_path, monkeypatch):
+    """--json without --plot in an empty folder: the default plot's folder (ltvmpc-out) did not exist and the
+    campaign died after all its runs with FileNotFoundError."""
+    monkeypatch.chdir(tmp_path)
+    code = main(["campaign", "--runs", "2", "--duration", "0.1", "--json", "camp.json", "--no-progress"])
+    assert code == 0
+    assert json.loads((tmp_path / "camp.json").read_text())["runs"] == 2
+    import matplotlib.image
+    assert matplotlib.image.imread(tmp_path / "ltvmpc-out" / "campaign.png").ndim == 3

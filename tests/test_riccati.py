@@ -252,3 +252,29 @@ def test_stage_value_path_equals_the_csc_path_and_builds_no_csc_data(horizon):
     rb = get_backend("riccati")
     assert rb.solve(problems[0]).ok  # the first QP of a structure sets the stage map up (from its CSC pattern)
     assert rb.solve(lazy).ok and callable(lazy._A_parts[0]) and callable(lazy._G_parts[0])
+
+
+def test_riccati_solves_problems_without_inequality_rows():
+    """No path rows, no finite state or input bounds: every step used to fail in ctypes ('Buffer size too
+    small (0 instead of at least 8 bytes)') and silently applied the LQR law."""
+    from ltvmpc import Model
+
+    class Free(Model):
+        def __init__(self):
+            super().__init__(nx=2, nu=1, nd=0, ts=0.1, u_lb=[-np.inf], u_ub=[np.inf])
+
+        def f(self, x, u, d):
+            return np.array(self.f_symbolic(x, u, d, np), dtype=float)
+
+        def f_symbolic(self, x, u, d, ops):
+            return [x[1], u[0] - 0.1 * x[1]]
+
+    for evaluation in ("compiled", "numpy"):
+        r = LTVMPC(Free(), 10, solver="riccati", evaluation=evaluation)
+        c = LTVMPC(Free(), 10, solver="clarabel")
+        x = np.array([1.0, 0.0])
+        for _ in range(5):
+            p, q = r.step(x), c.step(x)
+            assert p.ok and p.status == "optimal" and r.backend._map.M == 0
+            np.testing.assert_allclose(p.u, q.u, atol=1e-7)
+            x = r.model.step(x, p.u, np.zeros(0))

@@ -82,3 +82,32 @@ def test_fallback_before_any_plan_uses_clipped_lqr():
     assert plan.fallback.startswith("LQR law")
     assert np.all(np.abs(plan.u[1:]) <= UAMPipeModel().no_slip_bound(np.array([np.deg2rad(25), 0]), np.array([2.0])))
     assert -10 <= plan.u[0] <= 10
+
+
+def test_safe_input_meets_the_hard_rows_where_a_feasible_input_exists():
+    """The smallest case of the random-problem search: box [-1, 1]^2 and the hard row u0 + 0.5 u1 <= 0. The
+    alternating projection stopped once the row held and then clipped to the box, returning (0.6, -1.0) (row
+    value +0.1) although u = 0 is feasible. The projection QP returns the true nearest feasible input."""
+    from ltvmpc.safety import safe_input
+    Gu, h, lb, ub = np.array([[1.0, 0.5]]), np.array([0.0]), -np.ones(2), np.ones(2)
+    c = np.array([1.0956935, -1.84170629])
+    u, feasible = safe_input(c, lb, ub, Gu, h)
+    assert feasible and (Gu @ u - h).max() <= 1e-9 and np.all((u >= lb) & (u <= ub))
+    # optimal: the nearest point of the feasible polygon (KKT: on the row's edge, u1 at its bound)
+    np.testing.assert_allclose(u, [0.5, -1.0], atol=1e-9)
+    rng = np.random.default_rng(0)
+    for _ in range(200):  # every candidate: feasible output, no farther than any feasible sample point
+        c = rng.uniform(-4, 4, 2)
+        u, ok = safe_input(c, lb, ub, Gu, h)
+        assert ok and float((Gu @ u - h)[0]) <= 1e-9
+        pts = rng.uniform(-1, 1, (50, 2))
+        pts = pts[(pts @ Gu[0]) <= 0]
+        assert np.linalg.norm(u - c) <= np.linalg.norm(pts - c, axis=1).min() + 1e-9
+
+
+def test_safe_input_without_a_feasible_input_is_least_violating_and_says_so():
+    from ltvmpc.safety import safe_input
+    Gu, h = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-0.5, -0.5])  # u0 <= -0.5 and u0 >= 0.5: empty
+    u, feasible = safe_input(np.array([0.3, 2.0]), -np.ones(2), np.ones(2), Gu, h)
+    assert not feasible and np.all(np.abs(u) <= 1.0)
+    assert (Gu @ u - h).max() <= 1.0 + 1e-9  # the least total violation (1.0) of the two rows

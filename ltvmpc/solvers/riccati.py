@@ -95,6 +95,8 @@ def _buffer(a: np.ndarray, size: int, out: bool = False):
     a read-only or non-contiguous input is copied first (an output must be neither)."""
     if a.size != size:
         raise ConfigurationError(f"solver 'riccati': an array of {a.size} values where {size} were expected")
+    if size == 0:  # (no rows: ctypes cannot take an empty buffer, and the solver reads none of it)
+        return _DOUBLE(0.0)
     if a.dtype == _F64:
         try:  # (a read-only or non-contiguous array refuses a writable contiguous buffer)
             return _DOUBLE.from_buffer(a)

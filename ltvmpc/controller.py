@@ -26,11 +26,11 @@ from .models.checks import check_model
 from .problem import HorizonQP
 from .safety import project_input, safe_input
 from .solvers import Backend, get_backend
+from .solvers.base import ACCEPT_TOL
 from .stages import References, StageData, linearize_stages
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
 from .validation import all_finite, as_vector, as_weight, positive, positive_int
 
-HARD_TOL = 1e-6  # accepted violation of a hard row by a solver solution (units of the row)
 MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iterations > 1)
 
 
@@ -192,11 +192,14 @@ class ControllerBase:
         ``box = (lo, hi)`` the input's hard box; ``rows = (Gu (ng, nu), h (ng,))`` all path rows at stage 0 as
         ``Gu u <= h`` (from the stage data), else they are evaluated with the model at ``(x, u0, d)``."""
         lo, hi = box
-        # the box within HARD_TOL (a NaN fails the comparison); clipped onto it, the input to return if the
-        # hard rows hold
+        # the box within ACCEPT_TOL scaled to the bound (a NaN fails the comparison); clipped onto it, the input
+        # to return if the hard rows hold
         clipped = np.minimum(np.maximum(u0, lo), hi)
-        if not float(np.abs(clipped - u0).max(initial=0.0)) <= HARD_TOL:
-            return None
+        gap = np.abs(clipped - u0)
+        g = float(gap.max(initial=0.0))
+        if not g <= ACCEPT_TOL:  # (NaN fails) beyond the unscaled tolerance: each input against its bound's scale
+            if g != g or not bool(np.all(gap <= ACCEPT_TOL * (1.0 + np.abs(clipped)))):
+                return None
         hard = self._hard_index
         if not hard.size:
             return clipped
@@ -208,13 +211,13 @@ class ControllerBase:
             if hard.size < r.size:
                 r = r[hard]
         worst = float(r.max())
-        if not worst <= HARD_TOL:
-            return None
-        if worst <= 0.0:  # inside the hard rows: only the box clip (within HARD_TOL) is left to do
+        if worst <= 0.0:  # inside the hard rows: only the box clip (within ACCEPT_TOL) is left to do
             return clipped
         if rows is not None:
             Gu, h = rows[0][hard], rows[1][hard]
-        return project_input(u0, lo, hi, Gu, h)
+        if not bool(np.all(r <= ACCEPT_TOL * (1.0 + np.abs(h)))):  # NaN fails too
+            return None
+        return project_input(u0, lo, hi, Gu, h)  # (exactly onto the hard constraints)
 
     def _fallback(self, x, D, status, it, refs: References) -> Plan:
         m, N = self.model, self.N

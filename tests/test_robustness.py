@@ -111,3 +111,43 @@ def test_safe_input_without_a_feasible_input_is_least_violating_and_says_so():
     u, feasible = safe_input(np.array([0.3, 2.0]), -np.ones(2), np.ones(2), Gu, h)
     assert not feasible and np.all(np.abs(u) <= 1.0)
     assert (Gu @ u - h).max() <= 1.0 + 1e-9  # the least total violation (1.0) of the two rows
+
+
+def test_an_answer_the_backend_accepts_is_not_thrown_away_by_the_controller():
+    """A backend's answer is accepted with row violations up to its feasibility tolerance (1e-5), but the
+    controller rejected an input that broke a hard row by more than 1e-6: a solution 5e-6 from the optimum
+    was replaced by the LQR law, 0.7 away, with the plan still 'optimal'. One tolerance now: the input is
+    accepted and projected exactly onto the hard rows."""
+    from ltvmpc.solvers import Backend, get_backend
+    from ltvmpc.solvers.base import ACCEPT_TOL
+
+    class Nudged(Backend):
+        """Clarabel's solution with the first input pushed 5e-6 past its most active hard no-slip row (a
+        step of 5e-6 along that row's normal: the dynamics rows move by less than 1e-6)."""
+        name = "nudged"
+        native_cones = True  # (Clarabel takes the terminal ellipse as a cone)
+
+        def __init__(self):
+            super().__init__()
+            self.inner = get_backend("clarabel")
+
+        def _solve(self, qp, initvals):
+            sol = self.inner._solve(qp, initvals)
+            L = qp.structure
+            z = sol.z.copy()
+            G = qp.G.toarray()
+            g = G @ z - qp.h
+            r = 3 + int(np.argmax(g[3:7]))  # stage 0's hard rows are G rows 3..6
+            a = G[r, L.iu[0]]
+            z[L.iu[0]] += (5e-6 - g[r]) * a / (a @ a)
+            sol.z = z
+            return sol
+
+    x, D = np.array([np.deg2rad(25.0), 0.0]), np.full((7, 1), 2.86)
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=1.0, beta=1.1, solver=Nudged())
+    plan = ctrl.step(x, D)
+    assert plan.ok and 5e-6 <= ACCEPT_TOL
+    ref = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=1.0, beta=1.1, solver="clarabel").step(x, D)
+    g = ctrl.model.constraints(x, plan.u, D[0])
+    assert g[3:].max() <= 1e-12  # projected: the hard rows hold exactly
+    assert np.abs(plan.u - ref.u).max() <= 1e-4

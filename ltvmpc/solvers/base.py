@@ -17,6 +17,13 @@ from ..validation import all_finite
 OK_STATUSES = ("optimal", "optimal_inaccurate")
 
 
+#: The one acceptance tolerance of a solution (row units): a backend's answer whose rows are violated by more
+#: is a failed solve, and the controller accepts the first input of an answer within it on each hard row and
+#: bound, scaled by ``1 + |right-hand side|`` (so an answer the backend accepted is never rejected there),
+#: then projects that input exactly onto the hard constraints.
+ACCEPT_TOL = 1e-5
+
+
 @dataclass
 class QPSolution:
     """Result of one backend call.
@@ -81,8 +88,9 @@ class Backend:
     formulations: tuple = ("sparse", "condensed")
 
     #: Largest violation of the QP's rows (equality, inequality, bounds, cones; row units) that a returned
-    #: solution may have before the step is reported ``"infeasible_solution"`` instead of optimal.
-    feasibility_tol: float = 1e-5
+    #: solution may have before the step is reported ``"infeasible_solution"`` instead of optimal
+    #: (:data:`ACCEPT_TOL`, which the controller's check of the applied input shares).
+    feasibility_tol: float = ACCEPT_TOL
     #: Put ``info["residuals"]``, a callable returning ``(primal_residual, dual_residual, duality_gap)``
     #: (qpsolvers' definitions), into every successful solution. Only the needed arrays are captured during
     #: the timed solve; the products run when the callable is called. Off by default (benchmarks use it).

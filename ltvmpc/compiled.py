@@ -242,6 +242,11 @@ class CompiledStep:
         else:
             outs += [ca.SX(0, 1)] * 3
         shapes += [(nb, ng, nx), (nb, ng, nu), (nb, ng)]
+        # after the stage data: stage 0's rows at the measured state (Gu0 u <= h0), for the input check
+        outs += self._row0() if ng else [ca.SX(0, 1)] * 2
+        shapes += [(ng, nu), (ng,)]
+        self._flat_size = F = sum(int(np.prod(sh)) for sh in shapes[:6])
+        self._rows0_slices = (slice(F, F + ng * nu), slice(F + ng * nu, F + ng * nu + ng), (ng, nu))
         return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step", self.jit)
 
     def _build_condensed(self, C, polygon_facets=None):
@@ -308,12 +313,12 @@ class CompiledStep:
     def stages(self, x0, Xbar, Ubar, D) -> StageData:
         """The step's :class:`~ltvmpc.stages.StageData` along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``."""
         fn = self._stage_fn
-        for a, size in zip((x0, Xbar, Ubar, D), fn.in_sizes):
-            if a.size != size:
-                from .exceptions import ShapeError
-                raise ShapeError(f"compiled step input has {a.size} values, expected {size}")
-        flat = fn.flat(x0, Xbar, Ubar, D)  # [A, B, c, C, D, d] in one vector (the StageData.flat order)
-        return StageData(x0, flat=flat, views=fn.views)
+        # (the inputs' total size is checked by the concatenation into the function's argument buffer)
+        out = fn.flat(x0, Xbar, Ubar, D)  # [A, B, c, C, D, d, Gu0, h0] in one vector
+        F, (sGu, sh, shape) = self._flat_size, self._rows0_slices
+        # the six stage arrays are views made on first use (the sparse QP reads the flat vector only)
+        return StageData(x0, flat=out[:F], views=lambda _flat: fn.views(out)[:6],
+                         rows0=(out[sGu].reshape(shape), out[sh]))
 
     def condensed(self, x0, Xbar, Ubar, D, Xref):
         """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), Gu0 (ng, nu), h0 (ng,))`` of the
@@ -339,6 +344,8 @@ class CompiledStep:
         ref = linearize_stages(m, X[0], X, U, D, L.terminal_rows)
         got = self.stages(X[0], X, U, Dc)
         pairs = [(getattr(got, k), getattr(ref, k)) for k in ("A", "B", "c", "C", "D", "d")]
+        if m.ng:  # the stage-0 rows of the input check
+            pairs += list(zip(got.rows0, (ref.D[0], ref.d[0] - ref.C[0] @ X[0])))
         if self._condensed is not None:
             Xr = 0.1 * rng.standard_normal((L.N + 1, L.nx))
             refs = References(Xr, np.zeros((L.N, L.nu)), np.zeros(L.nu))

@@ -411,6 +411,8 @@ class HorizonQP:
 
     def stage0_rows(self, data: StageData, x0: np.ndarray):
         """Stage 0's path rows at the measured state as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``."""
+        if data.rows0 is not None:
+            return data.rows0
         flat = data.flat_values()
         sC, sD, sd = self._row0
         return flat[sD].reshape(self.ng, self.nu), flat[sd] - flat[sC].reshape(self.ng, self.nx) @ x0

@@ -31,12 +31,14 @@ def safe_input(u: np.ndarray, lb: np.ndarray, ub: np.ndarray, Gu: np.ndarray | N
     """``(u_safe (nu,), feasible)``: the point of ``{lb <= u <= ub, Gu u <= h}`` nearest to ``u`` (shapes
     ``(nu,)``, ``(m, nu)``, ``(m,)``), or, when that set is empty, the least-violating input in the box
     (``feasible`` False). A NaN candidate counts as zero."""
-    import daqp
-    c = np.nan_to_num(np.asarray(u, float), nan=0.0, posinf=0.0, neginf=0.0)
-    lo, hi = _box(lb, ub)
-    c_box = np.clip(c, lo, hi)
+    c = np.asarray(u, float)
+    if not np.isfinite(c).all():
+        c = np.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0)
+    c_box = np.minimum(np.maximum(c, lb), ub)
     if Gu is None or Gu.shape[0] == 0 or float((Gu @ c_box - h).max()) <= _FEASIBLE_TOL:
-        return c_box, True
+        return c_box, True  # (the nearest point of the box meets the rows: it is the answer)
+    import daqp
+    lo, hi = _box(lb, ub)
     nu, m = c.size, Gu.shape[0]
     A = np.ascontiguousarray(Gu, dtype=float)
     x, _, flag, _ = daqp.solve(np.eye(nu), -c, A, np.concatenate([hi, h]), np.concatenate([lo, np.full(m, -_INF)]))

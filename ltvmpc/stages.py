@@ -49,13 +49,16 @@ class StageData:
         ``flat`` returning the six arrays).
     """
 
-    __slots__ = ("x0", "flat", "_arrays", "_views")
+    __slots__ = ("x0", "flat", "_arrays", "_views", "rows0")
 
     def __init__(self, x0: np.ndarray, A=None, B=None, c=None, C=None, D=None, d=None, *,
-                 flat: np.ndarray | None = None, views=None):
+                 flat: np.ndarray | None = None, views=None, rows0=None):
         self.x0 = x0
         self.flat = flat
         self._views = views
+        #: stage 0's rows at ``x0`` as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``, when the producer
+        #: computed them (``None``: :meth:`~ltvmpc.problem.HorizonQP.stage0_rows` computes them)
+        self.rows0 = rows0
         self._arrays = None if A is None else (A, B, c, C, D, d)
         if A is None and (flat is None or views is None):
             raise ValueError("StageData needs the six arrays, or flat and views")

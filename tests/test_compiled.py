@@ -40,6 +40,9 @@ def test_compiled_stage_data_equal_the_numpy_linearisation(horizon):
         got = ctrl._compiled.stages(x, Xb, Ub, D)
         for key in ("A", "B", "c", "C", "D", "d"):
             np.testing.assert_allclose(getattr(got, key), getattr(ref, key), rtol=1e-11, atol=1e-11)
+        for a, b in zip(ctrl.qp.stage0_rows(got, x), ctrl.qp.stage0_rows(ref, x)):  # compiled, then NumPy
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11)
+        assert got.rows0 is not None and ref.rows0 is None
         # and so the sparse QPs built from them
         a, b = ctrl.qp.assemble(got), ctrl.qp.assemble(ref)
         for u, v in ((a.A_data, b.A_data), (a.b, b.b), (a.G_data, b.G_data), (a.h, b.h)):

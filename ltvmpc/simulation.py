@@ -231,7 +231,7 @@ class UAMScenario:
         """Plain fields for JSON (wind and params summarised by name)."""
         d = asdict(self)
         d.pop("wind")
-        params = d.pop("params")
+        d.pop("params")
         d["plant_normal_force"] = getattr(self.params, "normal_force", None)
         return d
 

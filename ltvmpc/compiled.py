@@ -194,10 +194,10 @@ class CompiledStep:
         g = ca.vertcat(*m.constraints_symbolic(x, u, d, ca)) if ng else ca.SX(0, 1)
         Ax, Bu = ca.jacobian(F, x), ca.jacobian(F, u)
         Gx, Gu = ca.jacobian(g, x), ca.jacobian(g, u)
-        # per stage: A, B, c, C, D, d with d = C xbar + D ubar - g (the rows C x + D u <= d)
-        stage = ca.Function("stage", [x, u, d], [Ax, Bu, F - ca.mtimes(Ax, x) - ca.mtimes(Bu, u), Gx, Gu,
-                                                 ca.mtimes(Gx, x) + ca.mtimes(Gu, u) - g])
-        rows = ca.Function("rows", [x, u, d], [Gx, Gu, ca.mtimes(Gx, x) + ca.mtimes(Gu, u) - g])
+        # the rows C x + D u <= d at (x, u, d): C, D, d = C xbar + D ubar - g; per stage with A, B, c
+        row_exprs = [Gx, Gu, ca.mtimes(Gx, x) + ca.mtimes(Gu, u) - g]
+        stage = ca.Function("stage", [x, u, d], [Ax, Bu, F - ca.mtimes(Ax, x) - ca.mtimes(Bu, u)] + row_exprs)
+        rows = ca.Function("rows", [x, u, d], row_exprs)
         x0 = ca.SX.sym("x0", nx)
         xs = [ca.SX.sym(f"x_{j}", nx) for j in range(N + 1)]
         us = [ca.SX.sym(f"u_{j}", nu) for j in range(N)]

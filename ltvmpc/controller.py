@@ -162,6 +162,24 @@ class ControllerBase:
             raise NonFiniteError(f"disturbance d must be finite, got {D.tolist()}")
         return D
 
+    def _rollout(self, x, U, D) -> np.ndarray:
+        """States ``(N+1, nx)`` of the model simulated from ``x`` along ``U (N, nu)``."""
+        m = self.model
+        X = np.empty((self.N + 1, m.nx))
+        X[0] = x
+        for j in range(self.N):
+            X[j + 1] = m.step(X[j], U[j], D[j])
+        return X
+
+    def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
+        """The validated references of one step (see :meth:`LTVMPC.step`); ``u_prev`` defaults as described
+        there. ``self._layout`` is the controller's :class:`~ltvmpc.problem.HorizonQP` (its shapes and slacks)."""
+        if x_ref is None and u_ref is None and u_prev is None and self.R_delta is None and self.du_max is None:
+            return self._layout.zero_references  # shared and never modified: no rate term reads u_prev
+        refs = self._layout.references(x_ref, u_ref)
+        refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
+        return refs
+
     def _previous_input(self, u_prev, U_ref) -> np.ndarray:
         """``u_{-1}`` of the rate terms: ``u_prev`` if given, else the input applied at the previous step, else
         (first step) ``u_ref[0]`` or the operating point's input, clipped to the input box."""
@@ -220,7 +238,7 @@ class ControllerBase:
         return project_input(u0, lo, hi, Gu, h)  # (exactly onto the hard constraints)
 
     def _fallback(self, x, D, status, it, refs: References) -> Plan:
-        m, N = self.model, self.N
+        N = self.N
         if self._plan is not None:
             U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
             cause = "shifted previous plan"
@@ -232,10 +250,7 @@ class ControllerBase:
         if not feasible:  # no input meets the hard rows here: the least-violating one, and the plan says so
             cause += ", no input meets the hard rows: least-violating input"
         U[0] = u0
-        X = np.empty((N + 1, m.nx))
-        X[0] = x
-        for j in range(N):
-            X[j + 1] = m.step(X[j], U[j], D[j])
+        X = self._rollout(x, U, D)
         if not np.isfinite(X).all():
             X = np.tile(x, (N + 1, 1))
         return Plan(u=u0, X=X, U=U, status=status, fallback=f"{cause} ({status})", iterations=it)
@@ -356,6 +371,7 @@ class LTVMPC(ControllerBase):
         self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
                             slack_quadratic=self.slack_quadratic, R_delta=self.R_delta, du_max=self.du_max,
                             soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints)
+        self._layout = self.qp
         if formulation not in ("sparse", "condensed"):
             raise ConfigurationError(f"formulation must be 'sparse' or 'condensed', got {formulation!r}")
         if formulation not in getattr(self.backend, "formulations", ("sparse", "condensed")):
@@ -407,14 +423,6 @@ class LTVMPC(ControllerBase):
         Ubar = np.empty_like(U)
         Ubar[:-1], Ubar[-1] = U[1:], U[-1]
         return Xw, Ubar, True
-
-    def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
-        """The validated references of one step (see :meth:`step`); ``u_prev`` defaults as described there."""
-        if x_ref is None and u_ref is None and u_prev is None and self.R_delta is None and self.du_max is None:
-            return self.qp.zero_references  # shared and never modified: no rate term reads u_prev
-        refs = self.qp.references(x_ref, u_ref)
-        refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
-        return refs
 
     def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:
         """One control step from measured state ``x (nx,)``.
@@ -489,15 +497,15 @@ class LTVMPC(ControllerBase):
                 # dynamics term vanishes and full steps near the solution are not rejected for their
                 # second-order defect (the Maratos effect); from the second QP on, backtrack along the input
                 # step until the merit decreases
-                if merit is None or it == 1:
+                if it == 1:
                     Xbar, Ubar = self._rollout(x, U, D), U
-                    merit = self._merit(x, Xbar, Ubar, D, refs)[0]
+                    merit = self._merit(Xbar, Ubar, D, refs)[0]
                 else:
                     alpha, accepted = 1.0, False
                     while alpha >= MIN_STEP:
                         Ua = Ubar + alpha * (U - Ubar)
                         Xa = self._rollout(x, Ua, D)
-                        trial = self._merit(x, Xa, Ua, D, refs)[0]
+                        trial = self._merit(Xa, Ua, D, refs)[0]
                         if trial <= merit:
                             accepted = True
                             break
@@ -508,14 +516,13 @@ class LTVMPC(ControllerBase):
                     Xbar, Ubar, merit = Xa, Ua, trial
             else:
                 Xbar, Ubar = np.vstack([x[None], X[1:]]), U
-                merit = None
             warm = sol.z
         times = {"linearize": t_lin, "assemble": t_asm, "solve": t_sol}
         plan = self._accept(x, D, box, *good) if good is not None else None
         if plan is None:
             plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it, refs)
         elif self.iterations > 1:
-            plan.violation = self._merit(x, plan.X, plan.U, D, refs)[1]
+            plan.violation = self._merit(plan.X, plan.U, D, refs)[1]
             plan.converged = converged and plan.violation <= np.sqrt(self.tol)
         plan.iterations = it
         plan.step_norm = step_norm
@@ -526,16 +533,7 @@ class LTVMPC(ControllerBase):
         self._u_applied = plan.u
         return plan
 
-    def _rollout(self, x, U, D) -> np.ndarray:
-        """States ``(N+1, nx)`` of the model simulated from ``x`` along ``U (N, nu)``."""
-        m = self.model
-        X = np.empty((self.N + 1, m.nx))
-        X[0] = x
-        for j in range(self.N):
-            X[j + 1] = m.step(X[j], U[j], D[j])
-        return X
-
-    def _merit(self, x, X, U, D, refs: References):
+    def _merit(self, X, U, D, refs: References):
         """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
 
         ``merit`` is the exact-penalty function of the optimal control problem: the cost (tracking, rate and

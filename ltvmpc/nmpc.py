@@ -29,7 +29,7 @@ class NMPC(ControllerBase):
     same references, rate terms and terminal ingredients, the same softening (one slack per stage shared
     by the stage's soft path rows, the soft bounds of the state it leads to and, for the last stage, the
     soft terminal rows; one slack for the terminal ellipse; each costing ``slack_weight * s +
-    slack_quadratic * s^2 / 2``), with the nonlinear Euler model and nonlinear path rows.
+    slack_quadratic * s^2 / 2``), with the model's nonlinear discrete step and nonlinear path rows.
 
     Parameters
     ----------
@@ -167,12 +167,6 @@ class NMPC(ControllerBase):
         """Forget the previous plan, applied input and warm start."""
         super().reset()
         self._last_w = None
-
-    def references(self, x_ref=None, u_ref=None, u_prev=None):
-        """The validated references of one step, as :meth:`LTVMPC.references`."""
-        refs = self._layout.references(x_ref, u_ref)
-        refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
-        return refs
 
     def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:
         """One NMPC step; the arguments and the returned :class:`~ltvmpc.Plan` are those of

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from .stages import first_stage
 from .validation import as_vector
 
 
@@ -125,7 +126,7 @@ class OffsetFreeController:
         t0 = time.perf_counter()
         x_hat, d_hat = self.ekf.update(y, self._u_prev)
         self.d_hat = d_hat
-        target = self.x_target if x_ref is None else np.asarray(x_ref, float).reshape(-1, self.model.nx)[0]
+        target = self.x_target if x_ref is None else first_stage(x_ref, self.model.nx)
         u_s = self.model.equilibrium_input(target, d_hat, self.controller.R) if u_ref is None else u_ref
         t1 = time.perf_counter()
         plan = self.controller.step(x_hat, d_hat, x_ref=x_ref, u_ref=u_s, u_prev=u_prev)

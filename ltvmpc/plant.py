@@ -37,12 +37,12 @@ class Plant:
 
     def __init__(self, model, disturbance: Callable[[np.ndarray], np.ndarray] | None = None, substeps: int = 10,
                  integrator: str = "auto"):
-        from .models.base import Model
+        from .models.base import has_continuous_dynamics
         self.model = model
         self.substeps = positive_int(substeps, "substeps")
         if integrator not in INTEGRATORS:
             raise ConfigurationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-        has_f = type(model).f is not Model.f
+        has_f = has_continuous_dynamics(model)
         if integrator == "rk4" and not has_f:
             raise ConfigurationError(f"integrator='rk4' needs continuous dynamics f(); {type(model).__name__} "
                                      f"defines only step(); use integrator='step'")

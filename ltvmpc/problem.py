@@ -251,7 +251,6 @@ class HorizonQP:
         self._eq_vals[nconst + r_w.size:] = v_L
         self._eq_slice_A = slice(r_id.size, r_id.size + r_A.size)
         self._eq_slice_B = slice(r_id.size + r_A.size, nconst)
-        self._b_w_zero = np.zeros(self.i_w.size)
 
     def _build_inequality_pattern(self):
         """Rows of ``G z <= h``, in order: the path-row blocks (``block * ng + row``; block ``N`` on ``x_N`` and
@@ -299,7 +298,8 @@ class HorizonQP:
         cols = np.concatenate(cols)
         self.m_in = row0
         self.m_path = nb * ng
-        self.m_rate = row0 - self.m_path - self.m_state
+        #: the input-rate rows of ``G`` (after the path and state-bound rows)
+        self.rate_slice = slice(self.m_path + self.m_state, row0)
         self._rate0 = (np.array([r[0] for r in rate_rows0], dtype=np.int64),
                        np.array([r[1] for r in rate_rows0], dtype=np.int64),
                        np.array([r[2] for r in rate_rows0], float))
@@ -393,9 +393,8 @@ class HorizonQP:
         b, h = bh[:self.m_eq], bh[self.m_eq:]
         if self.i_w.size and not refs.zero:
             b[self.m_eq - self.i_w.size:] = -self.L_terminal_t @ refs.x[self.N]
-        rows, inputs, signs = self._rate0
-        if rows.size:
-            h[rows] += signs * refs.u_prev[inputs]
+        if self._rate0[0].size:
+            h[self.rate_slice] = self.rate_rhs(refs)
         eq_take, in_take = self._eq_take, self._in_take
 
         def A_data():
@@ -408,6 +407,14 @@ class HorizonQP:
                      self.lb, self.ub, self.cones, structure=self)
         qp.stage_values = ext
         return qp
+
+    def rate_rhs(self, refs: References) -> np.ndarray:
+        """Right-hand side of the input-rate rows: ``du_max``, with stage 0's rows measured from
+        ``refs.u_prev`` (``du_max + sign u_prev``)."""
+        h = self._h[self.rate_slice].copy()
+        rows, inputs, signs = self._rate0
+        h[rows - self.rate_slice.start] += signs * refs.u_prev[inputs]
+        return h
 
     def stage0_rows(self, data: StageData, x0: np.ndarray):
         """Stage 0's path rows at the measured state as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``."""
@@ -502,7 +509,7 @@ class Condensed:
                                      zeros(L.n_blocks, L.ng)))
         Gp = probe.G.toarray()
         self._G_slack = Gp[:, self.ind[self.nU:]]
-        self._rate = slice(L.m_path + L.m_state, L.m_in)
+        self._rate = L.rate_slice
         self._G_rate = Gp[self._rate][:, self.ind[:self.nU]]
         self._h_rate = L._h[self._rate]
         rows = L.state_rows
@@ -544,14 +551,6 @@ class Condensed:
             return None
         return L.cost_vector(refs)[L.iu].reshape(-1)
 
-    def _rate_rhs(self, refs: References | None) -> np.ndarray:
-        L = self.layout
-        h = self._h_rate.copy()
-        rows, inputs, signs = L._rate0
-        if rows.size and refs is not None:
-            h[rows - self._rate.start] += signs * refs.u_prev[inputs]
-        return h
-
     def build(self, data: StageData, refs: References | None = None):
         """The condensed :class:`~ltvmpc.qp.ConicQP` (dense arrays) and the basis ``(Gamma, omega)`` for
         :meth:`expand`, from one step's stage data and references (default zero)."""
@@ -582,7 +581,8 @@ class Condensed:
         G[L.m_path:self._rate.start, :nU] = sg[:, None] * Gam[st, si]
         G[self._rate, :nU] = self._G_rate
         G[:, nU:] = self._G_slack
-        h = np.concatenate([hp.reshape(-1), self._sb_bound - sg * om[st, si], self._rate_rhs(refs)])
+        h = np.concatenate([hp.reshape(-1), self._sb_bound - sg * om[st, si],
+                            L.rate_rhs(L.zero_references if refs is None else refs)])
         cones = []
         if L.i_w.size:
             Lt = L.L_terminal_t
@@ -609,7 +609,7 @@ class Condensed:
             raise ShapeError(f"condensed values have {G.shape[0]} rows in G, expected {L.m_in} (rows followed by "
                              f"polygon rows need polygon=(facets, scale))")
         if L._rate0[0].size and refs is not None:
-            h[self._rate] = self._rate_rhs(refs)
+            h[self._rate] = L.rate_rhs(refs)
         if polygon is not None:
             G_lin, h_lin = G, h
             G, h = G[:L.m_in], h[:L.m_in]

@@ -26,6 +26,7 @@ import numpy as np
 from .exceptions import ConfigurationError, ShapeError
 from .plant import Plant
 from .result import SimulationResult
+from .stages import first_stage
 from .validation import as_vector, positive, positive_int
 
 WIND_KNOWLEDGE = ("preview", "hold", "observer")
@@ -175,21 +176,13 @@ def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, distur
             res.u_shadow[k], res.shadow_times[k] = sp.u, sp.times.get("total", 0.0)
         d_true = plant.d(t)
         res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)
-        res.record_reference(k, _first(x_ref, nx), _first(u_ref, model.nu))
+        res.record_reference(k, first_stage(x_ref, nx), first_stage(u_ref, model.nu))
         res.hard_violation[k] = hard_violation(controller, x, plan.u, d_true)
         x = plant.advance(x, plan.u, t, ts)
         if not np.isfinite(x).all():
             raise ConfigurationError(f"plant state diverged to {x} at t = {t + ts:.3f} s")
     res.finish(x, margin_violation)
     return res
-
-
-def _first(ref, n: int):
-    """Stage 0 of a reference ``(n,)`` or ``(K, n)`` (None stays None)."""
-    if ref is None:
-        return None
-    a = np.asarray(ref, float)
-    return a.reshape(n) if a.ndim <= 1 else a[0]
 
 
 def hard_violation(controller, x, u, d) -> float:

@@ -81,9 +81,13 @@ class StageData:
             self.flat = np.concatenate([a.reshape(-1) for a in self._arrays])
         return self.flat
 
-    def row_values(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``C_k x + D_k u - d_k`` (ng,): the linearised rows of block ``k`` at ``(x, u)``; <= 0 is feasible."""
-        return self.C[k] @ x + self.D[k] @ u - self.d[k]
+
+def first_stage(ref, n: int) -> np.ndarray | None:
+    """Stage 0 of a reference given as ``(n,)`` (held) or ``(K, n)`` (one row per stage); None stays None."""
+    if ref is None:
+        return None
+    a = np.asarray(ref, float)
+    return a.reshape(n) if a.ndim <= 1 else a[0]
 
 
 def linearize_stages(model, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,

@@ -42,6 +42,11 @@ def _central_jacobian(fun, z: np.ndarray, m: int) -> np.ndarray:
     return jac
 
 
+def has_continuous_dynamics(model) -> bool:
+    """True when ``model`` defines the continuous dynamics :meth:`Model.f`."""
+    return type(model).f is not Model.f
+
+
 def has_own_step(model) -> bool:
     """True when ``model`` overrides the numeric :meth:`Model.step` (its prediction is not the Euler step)."""
     return type(model).step is not Model.step or "step" in vars(model)

@@ -39,14 +39,14 @@ def _vector(value, n: int, what: str, model) -> np.ndarray:
 
 def check_model(model, operating_point=None, seed: int = 7) -> None:
     """Raise :class:`~ltvmpc.exceptions.ModelError` for the defects listed in the module docstring."""
-    from .base import Model
+    from .base import has_continuous_dynamics
     nx, nu, nd, ng = model.nx, model.nu, model.nd, model.ng
     rng = np.random.default_rng(seed)
     x_c, u_c, d_c = (operating_point if operating_point is not None
                      else (np.zeros(nx), np.zeros(nu), np.zeros(nd)))
     x_c = np.clip(x_c, model.x_lb, model.x_ub)
     hard = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
-    has_f = type(model).f is not Model.f
+    has_f = has_continuous_dynamics(model)
     for _ in range(SAMPLES):
         x = _box_sample(rng, model.x_lb, model.x_ub, x_c)
         u1, u2 = (_box_sample(rng, model.u_lb, model.u_ub, u_c) for _ in range(2))

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
-from types import MappingProxyType, SimpleNamespace
+from types import MappingProxyType
 
 import numpy as np
 import scipy.sparse as sp
@@ -213,9 +213,8 @@ class StageMap:
         # ---- inequality rows: G (per-step values), polygon rows and bounds (constant)
         g_rows, g_cols, _, gpos, g_shape = L.entries("in")
         self._sizes = (r.size, e_shape[0], L.n, g_rows.size, g_shape[0])  # of A_data, b, q, G_data, h
-        Gc = SimpleNamespace(row=g_rows, col=g_cols)
         G_poly, h_poly, _ = qp.cone_polytopes(facets)  # (constant: the layout's cones)
-        rows_home = self._row_homes(Gc.row, Gc.col, g_shape[0], stage_of, is_w, N)
+        rows_home = self._row_homes(g_rows, g_cols, g_shape[0], stage_of, is_w, N)
         # bounds: finite lb/ub of stage variables (x_0 is fixed: none there)
         b_rows = []  # (stage, position, sign, bound)
         for k in range(N + 1):
@@ -265,21 +264,21 @@ class StageMap:
             D_const[rr, jp] = sgn
             d_const[rr] = bnd
         # G entries: on the home stage (direct) or on x_{home+1} (substituted through the dynamics)
-        home_e = rows_home[Gc.row]
-        st_e = stage_of[Gc.col]
+        home_e = rows_home[g_rows]
+        st_e = stage_of[g_cols]
         direct = st_e == home_e
-        sub = (st_e == home_e + 1) & (pos_of[Gc.col] < nx)
+        sub = (st_e == home_e + 1) & (pos_of[g_cols] < nx)
         if not np.all(direct | sub):
             raise ConfigurationError("solver 'riccati': an inequality row spans more than two stages")
         self._Gd_src = gpos[direct]
-        self._Gd_dst = self._rowG[Gc.row[direct]] * nz + pos_of[Gc.col[direct]]
+        self._Gd_dst = self._rowG[g_rows[direct]] * nz + pos_of[g_cols[direct]]
         # substituted rows: unique rows, their stage, and their x_{k+1} coefficients
-        sub_rows = np.unique(Gc.row[sub])
+        sub_rows = np.unique(g_rows[sub])
         self._sub_rows = self._rowG[sub_rows]
         self._sub_stage = rows_home[sub_rows]
-        loc = np.searchsorted(sub_rows, Gc.row[sub])
+        loc = np.searchsorted(sub_rows, g_rows[sub])
         self._Gs_src = gpos[sub]
-        self._Gs_dst = loc * nx + pos_of[Gc.col[sub]]
+        self._Gs_dst = loc * nx + pos_of[g_cols[sub]]
         self._n_sub = sub_rows.size
         if (self._sub_stage >= N).any():
             raise ConfigurationError("solver 'riccati': a row on x_{N+1}")
@@ -344,25 +343,22 @@ class StageMap:
             extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z]
             self._qp_keep = keep + extra
             self._qp_ptrs = np.array([a.ctypes.data for a in self._qp_keep], dtype=np.uint64)
-            self._qp_dims = self._fill_dims
             vp = ctypes.c_void_p
-            self._qp_call = (_library(nx, nu).qp, vp(self._qp_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
+            self._qp_call = (_library(nx, nu).qp, vp(self._fill_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
                              vp(self._info.ctypes.data))
             # the same solve reading A_k, B_k and the rows' coefficients straight from the horizon QP's
             # stage-value vector (ConicQP.stage_values): the maps above composed with the QP's own gathers
             L = self._layout
-            self._ext_call = None
-            if getattr(L, "_eq_take", None) is not None:
-                ext_keep = list(keep)
-                ext_keep[0], ext_keep[1] = i64(L._eq_take[self._A_take]), i64(L._eq_take[self._B_take])
-                ext_keep[4], ext_keep[8] = i64(L._in_take[self._Gd_src]), i64(L._in_take[self._Gs_src])
-                self._ext_keep = ext_keep + extra
-                self._ext_ptrs = np.array([a.ctypes.data for a in self._ext_keep], dtype=np.uint64)
-                self._ext_dims = self._fill_dims.copy()
-                self._ext_dims[10] = 0
-                self._ext_size = L._flat_size + nx + L._consts.size
-                self._ext_call = (_library(nx, nu).qp, vp(self._ext_dims.ctypes.data),
-                                  vp(self._ext_ptrs.ctypes.data), vp(self._info.ctypes.data))
+            ext_keep = list(keep)
+            ext_keep[0], ext_keep[1] = i64(L._eq_take[self._A_take]), i64(L._eq_take[self._B_take])
+            ext_keep[4], ext_keep[8] = i64(L._in_take[self._Gd_src]), i64(L._in_take[self._Gs_src])
+            self._ext_keep = ext_keep + extra
+            self._ext_ptrs = np.array([a.ctypes.data for a in self._ext_keep], dtype=np.uint64)
+            self._ext_dims = self._fill_dims.copy()
+            self._ext_dims[10] = 0
+            self._ext_size = L._flat_size + nx + L._consts.size
+            self._ext_call = (_library(nx, nu).qp, vp(self._ext_dims.ctypes.data),
+                              vp(self._ext_ptrs.ctypes.data), vp(self._info.ctypes.data))
 
     def solve_into(self, qp, z: np.ndarray, opts) -> int | None:
         """Gather this step's stage problem, solve it and write the QP's solution into ``z (n,)`` (float64,
@@ -385,7 +381,7 @@ class StageMap:
         if not hasattr(self, "_A"):
             self._buffers()
         ext = qp.stage_values
-        if self._fill is None or self._ext_call is None or ext is None:
+        if self._fill is None or ext is None:
             return None
         fn, dims, ptrs, info = self._ext_call
         _, sb, sq, _, sh = self._sizes

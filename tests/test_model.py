@@ -139,13 +139,7 @@ def test_paper_model_controller_on_the_physical_plant_and_the_margin_that_covers
     """Case 1 (10 s, clarabel): a controller with the paper's normal force keeps the physical plant within
     its no-slip bound only from no_slip_margin = 0.04 (0.01 leaves 0.020 N m, 0.03 leaves 0.007 N m); a
     controller with the physical model needs no more than the default 0.01. (README, "Model notes".)"""
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
-    plant = uam_scenario(1, params=UAMParams(normal_force="physical"))
-
-    def worst_slip(nf, margin):
-        c = uam_controller(1, solver="clarabel", params=UAMParams(normal_force=nf), no_slip_margin=margin)
-        return float(np.max(run_uam(c, plant).margins[:, 2:4]))
-
-    assert worst_slip("paper", 0.01) > 0.015
-    assert worst_slip("paper", 0.04) < 0.0
-    assert worst_slip("physical", 0.01) < 0.0
+    from normal_force_margin import worst_slip  # examples/normal_force_margin.py (the README's table)
+    assert worst_slip(1, "paper", 0.01, 10.0) > 0.015
+    assert worst_slip(1, "paper", 0.04, 10.0) < 0.0
+    assert worst_slip(1, "physical", 0.01, 10.0) < 0.0

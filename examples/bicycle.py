@@ -1,4 +1,5 @@
 """Unicycle following a circle: a time-varying state and input reference, a corridor, hard turn-rate bounds.
+=========================================================================================================
 
 Three states ``[p_x, p_y, psi]`` (m, m, rad), two inputs ``[v, omega]`` (m/s, rad/s) with hard bounds
 ``0 <= v <= 2`` and ``|omega| <= 1.2``. The reference runs round a circle of radius 3 m at 1 m/s

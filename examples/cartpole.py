@@ -1,8 +1,9 @@
 """Cart-pole: LTV-MPC swinging the pole back upright, then moving the cart to a new position.
+==========================================================================================
 
 The model gives its continuous dynamics ``f`` and its path constraints ``g`` (written once, for NumPy and
 CasADi alike, so the compiled step and the NMPC reference can use them); ltvmpc derives the Euler step and
-its Jacobians. The cart's rail (|p| <= 0.8 m) and the pole angle are soft state bounds; the motor's
+its Jacobians. The cart's rail (``|p| <= 0.8`` m) and the pole angle are soft state bounds; the motor's
 torque-speed line ``|F + k v| <= F_max`` is a hard path constraint (linear in u, affine in the state). The
 cart-position reference steps from 0 to 0.4 m at t = 2 s; the terminal ellipse is 4-D (Clarabel takes it
 as a cone, QP-only solvers get the inscribed hypercube).
@@ -22,10 +23,10 @@ from ltvmpc import LTVMPC, Model, Plant, simulate
 class CartPole(Model):
     """Cart-pole with the pole upright at phi = 0.
 
-    State ``[p, p_dot, phi, phi_dot]`` (m, m/s, rad, rad/s); input ``[F]`` (N) on the cart, |F| <= 10 N;
+    State ``[p, p_dot, phi, phi_dot]`` (m, m/s, rad, rad/s); input ``[F]`` (N) on the cart, ``|F| <= 10 N``;
     no disturbance (nd = 0). Parameters: cart mass ``M`` (kg), pole mass ``m`` (kg), pole half-length
-    ``l`` (m), gravity ``g`` (m/s^2), motor back-EMF slope ``k`` (N s/m). Soft state bounds |p| <= 0.8 m,
-    |phi| <= 0.6 rad; hard motor rows ``+-(F + k v) <= F_max``.
+    ``l`` (m), gravity ``g`` (m/s^2), motor back-EMF slope ``k`` (N s/m). Soft state bounds ``|p| <= 0.8`` m,
+    ``|phi| <= 0.6 rad``; hard motor rows ``+-(F + k v) <= F_max``.
     """
 
     def __init__(self, ts: float = 0.02, M: float = 1.0, m: float = 0.1, l: float = 0.5, g: float = 9.81,

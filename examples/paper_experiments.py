@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ltvmpc.cli import HelpFormatter
 from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
 
 SWEEPS = {
@@ -70,7 +71,7 @@ def plot_sweep(runs, path: Path, title: str) -> None:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--case", type=int, choices=(1, 2), default=1)
     ap.add_argument("--solver", default="clarabel")
     ap.add_argument("--seed", type=int, default=0)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+from ltvmpc.cli import HelpFormatter
 from ltvmpc import ConfigurationError, available_backends, get_backend
 from ltvmpc.compare import compare
 
@@ -28,7 +29,7 @@ def _settle(loop: dict) -> str:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--solvers", nargs="+", default=["clarabel", "osqp", "qpsolvers:daqp+condensed", "daqp+condensed",
                                                      "riccati"],
                     help="LTV solvers, each optionally +condensed")

@@ -1,4 +1,5 @@
 """Planar quadrotor: from an offset to hover at a nonzero position, with raw rotor thrusts in [0, T_max].
+======================================================================================================
 
 Six states ``[p_x, p_z, phi, v_x, v_z, omega]`` (m, m, rad, m/s, m/s, rad/s), two inputs ``[T_1, T_2]`` (N),
 each in ``[0, T_max]``. Hovering needs ``T_1 = T_2 = m g / 2``: a nonzero equilibrium input, so the model

@@ -1,24 +1,58 @@
 """ltvmpc - fast linear-time-varying MPC of constrained nonlinear systems on sparse conic QPs.
 
 Main entry points: :class:`LTVMPC` (the controller), :class:`NMPC` (the nonlinear reference),
-:class:`~ltvmpc.models.Model` (bring your own system), :class:`Plant` and :func:`simulate` (closed loops
-with references), :class:`UAMPipeModel` (the paper's system), :func:`available_backends` (installed
-solver names).
+:class:`Model` (bring your own system), :class:`Plant` and :func:`simulate` (closed loops with references),
+:class:`UAMPipeModel` (the paper's system), :func:`available_backends` (installed solver names).
+
+The names are loaded on first access (PEP 562 module ``__getattr__``), so ``import ltvmpc`` stays cheap:
+NumPy, SciPy, the solver packages, CasADi, python-control and matplotlib are imported only by the parts
+that use them.
 """
 
-from .controller import LTVMPC, Plan
-from .nmpc import NMPC
-from .plant import Plant
-from .simulation import simulate
-from .stages import References, StageData
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .exceptions import (ConfigurationError, LTVMPCError, ModelError, NonFiniteError, ShapeError,
                          SolverError, SolverNotFoundError)
-from .models import Model, UAMParams, UAMPipeModel
-from .solvers import available_backends, get_backend
-from .wind import Wind, WindParams
 
 __version__ = "0.1.0"
 
-__all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "StageData", "References", "Model", "UAMParams", "UAMPipeModel", "Wind", "WindParams",
-           "available_backends", "get_backend", "LTVMPCError", "ConfigurationError", "ShapeError",
-           "NonFiniteError", "SolverNotFoundError", "ModelError", "SolverError", "__version__"]
+#: public name -> submodule that defines it
+_LAZY = {
+    "LTVMPC": "controller", "Plan": "controller", "NMPC": "nmpc", "Plant": "plant", "simulate": "simulation",
+    "SimulationResult": "result", "References": "stages", "StageData": "stages", "Model": "models",
+    "UAMParams": "models", "UAMPipeModel": "models", "available_backends": "solvers",
+    "get_backend": "solvers", "Wind": "wind", "WindParams": "wind",
+}
+
+if TYPE_CHECKING:  # the same names, for type checkers and IDEs
+    from .controller import LTVMPC, Plan
+    from .models import Model, UAMParams, UAMPipeModel
+    from .nmpc import NMPC
+    from .plant import Plant
+    from .result import SimulationResult
+    from .simulation import simulate
+    from .solvers import available_backends, get_backend
+    from .stages import References, StageData
+    from .wind import Wind, WindParams
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ltvmpc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later accesses skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
+__all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
+           "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
+           "ConfigurationError", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
+           "SolverError", "__version__"]

@@ -6,7 +6,8 @@ wind and the measurement noise (case 2 noise, std 1e-4). Every run can therefore
 ``ltvmpc simulate --case 2 --seed <seed> --theta0 <theta0> --mass-factor <m> ...`` (the JSON lists the
 exact command for any failed run).
 
-A run is *stabilised* when |theta| < 0.3 deg over its last second. ``hard_violations`` counts steps where
+A run is *stabilised* when ``|theta| < 0.3 deg`` over its last second and the tilt never left the state set
+``|theta| <= 30 deg`` (``SimulationResult.summary``). ``hard_violations`` counts steps where
 the true plant violated an input bound or one of the four margins g1..g4.
 """
 
@@ -52,7 +53,7 @@ def run_one(run: CampaignRun, solver: str = "piqp", wind_knowledge: str = "obser
     m = UAMPipeModel()
     bad = (res.violation > 0) | np.any(res.u < m.u_lb - 1e-9, axis=1) | np.any(res.u > m.u_ub + 1e-9, axis=1)
     return {**asdict(run), "final_tilt_deg": s["final_tilt_deg"], "settling_time_s": s["settling_time_s"],
-            "stabilised": s["final_tilt_deg"] < 0.3, "hard_violation_steps": int(bad.sum()),
+            "stabilised": s["stabilised"], "hard_violation_steps": int(bad.sum()),
             "max_margin_violation": s["max_margin_violation"], "fallbacks": s["solver_failures"]}
 
 
@@ -112,7 +113,7 @@ def save_campaign(summary: dict, records: list, json_path, plot_path=None) -> No
         ax[0].set_xlabel("final tilt (deg, max |theta| in the last 1 s)")
         st = [r["settling_time_s"] for r in records if r["settling_time_s"] is not None]
         ax[1].hist(st, bins=40)
-        ax[1].set_xlabel("settling time (s, |theta| < 0.3 deg)")
+        ax[1].set_xlabel("settling time (s, ``|theta| < 0.3 deg``)")
         ax[2].scatter([r["theta0_deg"] for r in records], [r["mass_factor"] for r in records], s=6,
                       c=["r" if (not r["stabilised"] or r["hard_violation_steps"]) else "g" for r in records])
         ax[2].set_xlabel("theta0 (deg)")

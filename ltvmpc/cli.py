@@ -13,6 +13,18 @@ from pathlib import Path
 from .exceptions import ConfigurationError, LTVMPCError
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends ``(default: X)`` to an option's help unless the help already names its default or there is
+    none (a ``None`` default means "depends on other options", which the help text then says)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is argparse.SUPPRESS \
+                or isinstance(action, (argparse._StoreTrueAction, argparse._HelpAction)):
+            return text
+        return super()._get_help_string(action) or text
+
+
 def _scenario_args(p, wind_modes=("preview", "hold", "observer")) -> None:
     """The flags that define one closed-loop scenario of the paper's system (simulate, compare)."""
     p.add_argument("--solver", default="clarabel", help="solver backend name (see `ltvmpc solvers`)")
@@ -32,13 +44,13 @@ def _scenario_args(p, wind_modes=("preview", "hold", "observer")) -> None:
 def _add_simulate(sub):
     p = sub.add_parser(
         "simulate", help="closed-loop simulation of the paper's UAM-on-a-pipe case",
-        description="Simulate the UAM balancing on a pipe under wind (case 1) or wind + 10%% mass error + "
+        description="Simulate the UAM balancing on a pipe under wind (case 1) or wind + 10% mass error + "
                     "sensor noise (case 2), controlled by LTV-MPC with the chosen solver. Writes a PNG plot, "
                     "a per-step CSV log and a JSON summary, and prints the summary.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     _scenario_args(p)
     p.add_argument("--sigma", type=float, default=1.0,
-                   help="terminal cost scale (the paper's 0.15 stalls the loop, see README 'Model notes')")
+                   help="terminal cost scale (the paper's 0.15 stalls the loop, see the docs' UAM case study)")
     p.add_argument("--beta", type=float, default=1.1, help="terminal ellipse level x'Px <= beta")
     p.add_argument("--mass-factor", type=float, default=None,
                    help="plant mass / nominal (default: 1.0 in case 1, 1.1 in case 2)")
@@ -118,6 +130,12 @@ def _cmd_simulate(args) -> int:
           f"theta0 = {s['theta0_deg']} deg, {s['duration']} s")
     print(f"  final tilt (max |theta|, last 1 s): {s['final_tilt_deg']:.4g} deg")
     print(f"  settling time (|theta| < 0.3 deg):  {settle}")
+    if s["left_state_set"]:
+        e = s["left_state_set"]
+        print(f"  NOT STABILISED: the tilt left the state set |theta| <= 30 deg at t = {e['t_s']:.2f} s "
+              f"({e['tilt_deg']:.2f} deg)")
+    elif not s["stabilised"]:
+        print(f"  NOT STABILISED: final tilt {s['final_tilt_deg']:.3g} deg is outside the 0.3 deg band")
     print(f"  max margin violation (<= 0 ok):     {s['max_margin_violation']:.4g}")
     print(f"  solver failures (fallback steps):   {s['solver_failures']} of {s['steps']}")
     print(f"  step time median / p99 / max:       {s['step_time_ms']['median']:.3f} / "
@@ -133,7 +151,7 @@ def _add_compare(sub):
                     "and mass draws), and solve the NMPC in shadow on every state the LTV loop visits. "
                     "Writes a JSON summary (accuracy, cost ratio, step times, speed ratio measured in this "
                     "run) and a PNG overlaying both trajectories.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     _scenario_args(p, wind_modes=("preview", "hold"))
     p.add_argument("--iterations", type=int, default=1, help="LTV relinearisations per step (1 = RTI)")
     p.add_argument("--polygon-facets", type=int, default=16, help="ellipse polygon facets for QP-only solvers")
@@ -143,14 +161,20 @@ def _add_compare(sub):
                    help="times both controllers replay the LTV loop side by side for the step times (pooled)")
     p.add_argument("--timing-block", type=int, default=25,
                    help="consecutive steps each controller runs in turn during that replay")
-    p.add_argument("--json", type=Path, default=Path("ltvmpc-out/compare.json"), help="JSON summary path")
-    p.add_argument("--plot", type=Path, default=Path("ltvmpc-out/compare.png"), help="overlay PNG path")
+    p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/compare_case<C>_<solver>.json)")
+    p.add_argument("--plot", type=Path,
+                   help="PNG path: both runs overlaid and their difference (default: <out>/compare_case<C>_<solver>.png)")
+    p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
+                   help="folder for the outputs not given a path explicitly")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=_cmd_compare)
 
 
 def _cmd_compare(args) -> int:
     from .compare import compare, save_comparison
+    stem = f"compare_case{args.case}_{args.solver.replace(':', '-')}"
+    args.json = args.json or args.out / f"{stem}.json"
+    args.plot = args.plot or args.out / f"{stem}.png"
     check_outputs(args.json, args.plot)
     s, ltv, nmpc = compare(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                            theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
@@ -179,7 +203,7 @@ def _add_campaign(sub):
         description="Many case-2 runs with theta0 ~ U[-30, 30] deg, plant mass ~ U[0.9, 1.1] x nominal and "
                     "seeded wind and noise. Reports the stabilised rate, hard violations on the true plant, "
                     "fallbacks, settling times, and a replay command for every failed run.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     p.add_argument("--runs", type=int, default=100, help="number of runs")
     p.add_argument("--seed", type=int, default=0, help="base seed (run i uses seed + i)")
     p.add_argument("--solver", default="piqp", help="solver backend name")

@@ -8,7 +8,7 @@
 3. a timing replay: both controllers, reset, step through the LTV loop's calls side by side;
 4. the metrics below, all measured in this one run.
 
-Metrics: ``max_abs_dtheta_deg`` / ``rms_dtheta_deg`` (closed loop, |theta_LTV - theta_NMPC| over time);
+Metrics: ``max_abs_dtheta_deg`` / ``rms_dtheta_deg`` (closed loop, ``|theta_LTV - theta_NMPC|`` over time);
 ``cost_ratio`` (closed-loop cost ``sum x'Qx + u'Ru`` of LTV / NMPC); ``first_input_rel_error``
 (``||u_LTV - u_NMPC|| / ||u_NMPC||`` in shadow mode, ``median`` and ``max``; denominator floored at 1e-6);
 ``ltv_step_time_ms`` / ``nmpc_step_time_ms`` (``median``, ``p99`` of the controller step, both timed side by

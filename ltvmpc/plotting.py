@@ -1,21 +1,41 @@
-"""Paper-style figures of closed-loop results (matplotlib, Agg backend, PNG)."""
+"""Figures of closed-loop results (matplotlib, Agg backend, PNG).
+
+Each figure has a builder that returns the :class:`matplotlib.figure.Figure` (``figure_result``,
+``figure_tracking``; for inspection, notebooks and tests) and a ``plot_*`` function that builds it and writes
+a PNG. Conventions: every axis has a y-label with its unit; bounds and constraint limits are drawn in red
+dotted lines; references in black dashes; a legend is drawn only where more than one run (or line that the
+axis label does not already name) is on an axis.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
+from .result import SETTLE_BAND_DEG
 
-def _plt():
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from .result import SimulationResult
+
+#: style of the limit lines (bounds, constraint limits)
+LIMIT = {"color": "tab:red", "ls": ":", "lw": 1.2}
+
+
+def _plt() -> Any:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
-def _save(plt, fig, path, dpi: int) -> Path:
-    """Lay out ``fig``, write it to ``path`` (creating its folder) and close it."""
+def save_figure(fig: "Figure", path: str | Path, dpi: int = 110) -> Path:
+    """Lay out ``fig``, write it to ``path`` as PNG (creating its folder), close it; returns the path."""
+    plt = _plt()
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -24,56 +44,121 @@ def _save(plt, fig, path, dpi: int) -> Path:
     return path
 
 
-def plot_result(res, path, title: str | None = None, others: dict | None = None) -> Path:
-    """Eight panels like the paper's Figs. 5-10: theta, theta_dot (deg), the four margins, inputs, wind, time.
+def _limit(a: "Axes", value: float, label: str | None = None) -> None:
+    if np.isfinite(value):
+        a.axhline(value, label=label, **LIMIT)
 
-    ``others`` maps a label to further results drawn on the same axes (e.g. an NMPC reference).
+
+def _bounds_near(a: "Axes", lo: float, hi: float, data: np.ndarray, unit: str) -> str:
+    """Draw the bounds ``lo``, ``hi`` on ``a`` when they lie within 3x the data's range (else they would
+    squash the data to a line); returns a note naming bounds left off, for the panel title."""
+    span = float(np.nanmax(np.abs(data))) if np.size(data) else 0.0
+    off = [v for v in (lo, hi) if np.isfinite(v) and abs(v) > 3.0 * max(span, 1e-12)]
+    for v in (lo, hi):
+        if v not in off:
+            _limit(a, v)
+    return f" (bounds {', '.join(f'{v:g}' for v in off)} {unit} off scale)" if off else ""
+
+
+def figure_result(res: "SimulationResult", title: str | None = None,
+                  others: Mapping[str, "SimulationResult"] | None = None) -> "Figure":
+    """The UAM figure (the layout of the paper's Figs. 5-10), one run or several overlaid.
+
+    Panels: (a) tilt theta (deg) with the reference 0, the +-0.3 deg settling band and the state-set limits
+    +-30 deg; (b) theta_dot (deg/s); (c) g1 = F_n (N, must stay > 0); (d) ``g2 = |F_t| - tan(gamma_s) F_n`` (N,
+    <= 0); (e) no-slip margins g3 (solid), g4 (dashed) (N m, <= 0); (f) thrust F_T (N) and (g) wheel torques
+    tau_2 (solid), tau_3 (dashed) (N m), with their bounds; (h) wind force F_D (N); (i) controller step time
+    (ms) against Ts; (j) the largest soft-constraint slack per step. With ``others`` (label -> result, e.g.
+    the NMPC reference) every run is drawn on the same axes, one colour per run, and a last row shows the
+    difference of the first run minus each other: (k) theta (deg), (l) inputs (N, N m).
     """
     plt = _plt()
     runs = {res.metadata.get("solver") or "ltvmpc": res}
     runs.update(others or {})
-    fig, axs = plt.subplots(4, 2, figsize=(12, 12), sharex=True)
+    many = len(runs) > 1
+    rows = 6 if many else 5
+    fig, axs = plt.subplots(rows, 2, figsize=(12, 2.3 * rows + 0.8), sharex=True)
     ax = axs.ravel()
-    for label, r in runs.items():
+    for n, (label, r) in enumerate(runs.items()):
+        c = f"C{n}"
         tt = r.t_states
-        ax[0].plot(tt, np.rad2deg(r.x[:, 0]), label=label)
-        ax[1].plot(tt, np.rad2deg(r.x[:, 1]), label=label)
+        ax[0].plot(tt, np.rad2deg(r.x[:, 0]), color=c, label=label)
+        ax[1].plot(tt, np.rad2deg(r.x[:, 1]), color=c, label=label)
         if r.margins.shape[1] >= 4:
-            ax[2].plot(r.t, r.margins[:, 0], label=f"g1 = F_n ({label})")
-            ax[2].plot(r.t, r.margins[:, 1], label=f"g2 = |F_t| - tan(γs) F_n ({label})")
-            ax[3].plot(r.t, r.margins[:, 2], label=f"g3 (wheel 2) ({label})")
-            ax[3].plot(r.t, r.margins[:, 3], "--", label=f"g4 (wheel 3) ({label})")
-        ax[4].plot(r.t, r.u[:, 0], label=label)
-        ax[5].plot(r.t, r.u[:, 1], label=f"τ2 ({label})")
-        ax[5].plot(r.t, r.u[:, 2], "--", label=f"τ3 ({label})")
-        ax[6].plot(r.t, r.d[:, 0], label=label)
-        ax[7].semilogy(r.t, 1e3 * np.maximum(r.times["total"], 1e-9), ".", ms=2, label=f"step ({label})")
-    if len(runs) == 1:
-        ts = res.ts
-        ax[7].axhline(1e3 * ts, color="r", lw=1, label=f"Ts = {1e3 * ts:g} ms")
-    ax[2].axhline(0.0, color="k", lw=0.6)
-    ax[3].axhline(0.0, color="k", lw=0.6)
-    labels = ["(a) θ (deg)", "(b) θ̇ (deg/s)", "(c) support margins g1 (>0), g2 (≤0) (N)",
-              "(d) no-slip margins g3, g4 (≤0) (N m)", "(e) thrust F_T (N)", "(f) wheel torques (N m)",
-              "(g) wind force F_D (N)", "(h) controller step time (ms)"]
-    for a, lab in zip(ax, labels):
-        a.set_title(lab, fontsize=10, loc="left")
+            ax[2].plot(r.t, r.margins[:, 0], color=c, label=label)
+            ax[3].plot(r.t, r.margins[:, 1], color=c, label=label)
+            ax[4].plot(r.t, r.margins[:, 2], color=c, label=label)
+            ax[4].plot(r.t, r.margins[:, 3], "--", color=c)
+        ax[5].step(r.t, r.u[:, 0], where="post", color=c, label=label)
+        ax[6].step(r.t, r.u[:, 1], where="post", color=c, label=label)
+        ax[6].step(r.t, r.u[:, 2], "--", where="post", color=c)
+        ax[7].plot(r.t, r.d[:, 0], color=c, label=label)
+        ax[8].semilogy(r.t, 1e3 * np.maximum(r.times["total"], 1e-9), ".", ms=2, color=c, label=label)
+        ax[9].plot(r.t, r.slack, color=c, label=label)
+    ax[0].axhline(0.0, color="k", ls="--", lw=1, label="reference")
+    ax[0].axhspan(-SETTLE_BAND_DEG, SETTLE_BAND_DEG, color="tab:green", alpha=0.25,
+                  label=f"settling band ±{SETTLE_BAND_DEG:g}°")
+    b = res.bounds or {}
+    if "x_ub" in b:
+        _limit(ax[0], float(np.rad2deg(b["x_ub"][0])), "limits (state set; bounds below)")
+        _limit(ax[0], float(np.rad2deg(b["x_lb"][0])))
+    for a in ax[2:5]:
+        _limit(a, 0.0)
+    notes = {5: "", 6: ""}
+    if "u_ub" in b:
+        for n, j, unit in ((5, 0, "N"), (6, 1, "N m")):
+            data = np.concatenate([r.u[:, j:j + 1 + (n == 6)].ravel() for r in runs.values()])
+            notes[n] = _bounds_near(ax[n], float(b["u_lb"][j]), float(b["u_ub"][j]), data, unit)
+    _limit(ax[8], 1e3 * res.ts)
+    ylabels = ["θ (deg)", "θ̇ (deg/s)", "g1 = F_n (N), > 0", "g2 = |F_t| − tan γs·F_n (N), ≤ 0",
+               "g3 —, g4 - - (N m), ≤ 0", "thrust F_T (N)", "τ2 —, τ3 - - (N m)", "wind force F_D (N)",
+               "step time (ms)", "largest slack"]
+    titles = ["(a) tilt", "(b) tilt rate", "(c) support: normal force", "(d) support cone",
+              "(e) wheel no-slip", "(f) thrust" + notes[5], "(g) wheel torques" + notes[6], "(h) wind",
+              f"(i) controller step time (dotted: Ts = {1e3 * res.ts:g} ms)",
+              "(j) soft-constraint slack"]
+    if many:
+        first = res
+        for n, (label, r) in enumerate(list(runs.items())[1:], start=1):
+            k = min(first.t.size, r.t.size)
+            ax[10].plot(first.t_states[:k + 1], np.rad2deg(first.x[:k + 1, 0] - r.x[:k + 1, 0]), color=f"C{n}",
+                        label=f"θ: first − {label}")
+            du = first.u[:k] - r.u[:k]
+            ax[11].plot(first.t[:k], du[:, 0], color=f"C{n}", label=f"F_T (N): first − {label}")
+            ax[11].plot(first.t[:k], du[:, 1:], "--", color=f"C{n}", lw=0.8)
+        ylabels += ["Δθ (deg)", "ΔF_T — (N), Δτ - - (N m)"]
+        names = list(runs)
+        other = names[1] if len(names) == 2 else "each other run"
+        titles += [f"(k) tilt difference: {names[0]} − {other}", f"(l) input difference: {names[0]} − {other}"]
+    for a, yl, t in zip(ax, ylabels, titles):
+        a.set_title(t, fontsize=10, loc="left")
+        a.set_ylabel(yl, fontsize=9)
         a.grid(True, alpha=0.3)
-        a.legend(fontsize=7, loc="best")
+    ax[0].legend(fontsize=7, loc="upper right")  # reference, band and state set are not named by the label
+    if many:  # one legend naming the runs, on the panels where they can be told apart
+        for a in (ax[1], ax[8]):
+            a.legend(fontsize=7, loc="best")
     for a in axs[-1]:
         a.set_xlabel("t (s)")
     md = res.metadata
     fig.suptitle(title or (f"UAM on pipe - case {md.get('case')}, solver {md.get('solver')}, N = {md.get('horizon')}, "
                            f"Ts = {md.get('ts')} s, θ0 = {md.get('theta0_deg')} deg"), fontsize=12)
-    return _save(plt, fig, path, 110)
+    return fig
 
 
-def plot_tracking(res, path, title: str | None = None, states=None, units: dict | None = None) -> Path:
+def plot_result(res: "SimulationResult", path: str | Path, title: str | None = None,
+                others: Mapping[str, "SimulationResult"] | None = None) -> Path:
+    """Write :func:`figure_result` to the PNG ``path``; returns the path."""
+    return save_figure(figure_result(res, title, others), path, 110)
+
+
+def figure_tracking(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
+                    units: Mapping[str, str] | None = None) -> "Figure":
     """Closed loop of any model: one panel per state (true state, its reference dashed, bounds dotted) and
-    one per input (applied input, reference, bounds), to a PNG at ``path``.
+    one per input (applied input, reference, bounds).
 
     ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
-    the y-axis label (e.g. ``{"p": "m"}``). Returns the path.
+    the y-axis label (e.g. ``{"p": "m"}``).
     """
     plt = _plt()
     units = units or {}
@@ -84,13 +169,12 @@ def plot_tracking(res, path, title: str | None = None, states=None, units: dict 
     ax = axs[:, 0]
     b = res.bounds or {}
 
-    def label(name):
+    def label(name: str) -> str:
         return f"{name} ({units[name]})" if name in units else name
 
-    def bounds(a, lo, hi):
-        for v, lab in ((lo, "bound"), (hi, None)):
-            if np.isfinite(v):
-                a.axhline(v, color="r", ls=":", lw=1, label=lab)
+    def bounds(a: "Axes", lo: float, hi: float) -> None:
+        _limit(a, lo, "bound")
+        _limit(a, hi, None if np.isfinite(lo) else "bound")
 
     for a, i in zip(ax, sel):
         a.plot(res.t_states, res.x[:, i], label="state")
@@ -115,4 +199,10 @@ def plot_tracking(res, path, title: str | None = None, states=None, units: dict 
     fails = sum(1 for f in res.fallback if f)
     fig.suptitle(title or f"{res.metadata.get('model', 'closed loop')} - solver {res.metadata.get('solver')}, "
                           f"{res.t.size} steps, {fails} fallback steps", fontsize=11)
-    return _save(plt, fig, path, 100)
+    return fig
+
+
+def plot_tracking(res: "SimulationResult", path: str | Path, title: str | None = None,
+                  states: Sequence[int] | None = None, units: Mapping[str, str] | None = None) -> Path:
+    """Write :func:`figure_tracking` to the PNG ``path``; returns the path."""
+    return save_figure(figure_tracking(res, title, states, units), path, 100)

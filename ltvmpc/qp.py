@@ -17,11 +17,15 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import qpsolvers
 import scipy.sparse as sp
 
 from .exceptions import ConfigurationError
+
+if TYPE_CHECKING:
+    import qpsolvers
 
 
 @dataclass
@@ -238,6 +242,8 @@ class ConicQP:
         ``dense`` hands qpsolvers NumPy arrays (dense solvers, or dense backends of ProxQP/PIQP); default
         :attr:`dense`.
         """
+        import qpsolvers  # imported on first use: it probes every installed solver package
+
         G, h, _ = self.linear_part(facets)
         A, b = (self.A, self.b) if self.m_eq else (None, None)
         if self.dense if dense is None else dense:

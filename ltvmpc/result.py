@@ -108,19 +108,33 @@ class SimulationResult:
         return np.append(self.t, self.t[-1] + self.ts)
 
     def final_tilt_deg(self, window: float = 1.0) -> float:
-        """max |x[:, 0]| (deg) over the last ``window`` seconds of true states."""
+        """max ``|x[:, 0]|`` (deg) over the last ``window`` seconds of true states."""
         tt = self.t_states
         sel = tt >= tt[-1] - window - 1e-9
         return float(np.rad2deg(np.abs(self.x[sel, 0]).max()))
 
     def settling_time(self, band_deg: float = SETTLE_BAND_DEG) -> float | None:
-        """First time (s) after which |theta| stays below ``band_deg``; None if it never settles."""
+        """First time (s) after which ``|theta|`` stays below ``band_deg``; None if it never settles."""
         outside = np.flatnonzero(np.rad2deg(np.abs(self.x[:, 0])) >= band_deg)
         tt = self.t_states
         if outside.size == 0:
             return 0.0
         last = outside[-1]
         return None if last == tt.size - 1 else float(tt[last + 1])
+
+    def tilt_exit(self) -> tuple[float, float] | None:
+        """``(t, |theta|)`` (s, deg) at the first true state whose ``|x[:, 0]|`` exceeds the model's bound on
+        state 0 (the paper's state set ``|theta| <= pi/6`` for the UAM); None if it stays inside, or if the
+        model gives that state no finite bound."""
+        ub = self.bounds.get("x_ub")
+        lb = self.bounds.get("x_lb")
+        if ub is None or lb is None or not (np.isfinite(ub[0]) and np.isfinite(lb[0])):
+            return None
+        out = np.flatnonzero((self.x[:, 0] > ub[0] + 1e-9) | (self.x[:, 0] < lb[0] - 1e-9))
+        if out.size == 0:
+            return None
+        k = int(out[0])
+        return float(self.t_states[k]), float(np.rad2deg(abs(self.x[k, 0])))
 
     def cost(self, Q, R) -> float:
         """Closed-loop cost ``sum x_k' Q x_k + u_k' R u_k`` (true states, applied inputs)."""
@@ -156,8 +170,13 @@ class SimulationResult:
         """The JSON summary (keys documented in the README)."""
         fails = sum(1 for f in self.fallback if f)
         out = {k: self.metadata.get(k) for k in ("solver", "case", "horizon", "ts", "theta0_deg", "duration")}
+        exit_ = self.tilt_exit()
+        final = self.final_tilt_deg()
         out.update({
-            "final_tilt_deg": self.final_tilt_deg(),
+            "final_tilt_deg": final,
+            # stabilised: the tilt ends within the settling band and never left the state set on the way
+            "stabilised": bool(final < SETTLE_BAND_DEG and exit_ is None),
+            "left_state_set": None if exit_ is None else {"t_s": exit_[0], "tilt_deg": exit_[1]},
             "settling_time_s": self.settling_time(),
             "max_margin_violation": float(np.max(self.violation)) if np.isfinite(self.violation).all() else None,
             "solver_failures": fails,

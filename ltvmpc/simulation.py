@@ -132,7 +132,8 @@ def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, distur
     margin_violation : callable, optional
         ``margins (K, nm) -> (K,)`` violation (<= 0 when satisfied).
     metadata : dict, optional
-        Stored in the result and its JSON summary.
+        Stored in the result and its JSON summary; ``model`` (the model's class name) and ``solver`` (the
+        controller's backend) are added unless given.
     progress : bool
         Show a tqdm progress bar.
     shadow : controller, optional
@@ -154,7 +155,8 @@ def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, distur
     ref_at = _reference_source(reference, N, nx)
     fc = _forecaster(disturbance, plant, N, ts, model.nd)
     rng = np.random.default_rng(seed)
-    res = SimulationResult.allocate(model, steps, metadata or {})
+    meta = {"model": type(model).__name__, "solver": getattr(controller, "solver_name", None), **(metadata or {})}
+    res = SimulationResult.allocate(model, steps, meta)
     controller.reset()
     if shadow is not None:
         shadow.reset()
@@ -203,7 +205,7 @@ def hard_violation(controller, x, u, d) -> float:
 class UAMScenario:
     """One closed-loop experiment of the paper's system (fully determined by its fields).
 
-    ``case`` 1 or 2; ``theta0_deg`` initial tilt (deg, |.| <= 30); ``duration`` (s); ``seed`` (wind and
+    ``case`` 1 or 2; ``theta0_deg`` initial tilt (deg, within [-30, 30]); ``duration`` (s); ``seed`` (wind and
     noise); ``wind_knowledge``; ``mass_factor`` plant mass / nominal; ``noise_std`` measurement noise std
     (rad and rad/s); ``substeps`` RK4 sub-steps per sample; ``ts`` sample time (s).
     """

@@ -30,17 +30,15 @@ from .exceptions import NonFiniteError, ShapeError
 class StageData:
     """One step's values of the horizon problem (see the module docstring).
 
-    Attributes (``N`` stages, ``Nr = N`` or ``N + 1`` row blocks with terminal rows, ``ng`` rows per block)
+    ``N`` stages, ``Nr = N`` or ``N + 1`` row blocks (with terminal rows), ``ng`` rows per block.
+
+    Attributes
     ----------
     x0 : array (nx,)
         Measured (initial) state.
-    A : array (N, nx, nx)
-    B : array (N, nx, nu)
-    c : array (N, nx)
-        Affine dynamics per stage.
-    C : array (Nr, ng, nx)
-    D : array (Nr, ng, nu)
-    d : array (Nr, ng)
+    A, B, c : arrays (N, nx, nx), (N, nx, nu), (N, nx)
+        Affine dynamics per stage, ``x_{k+1} = A_k x_k + B_k u_k + c_k``.
+    C, D, d : arrays (Nr, ng, nx), (Nr, ng, nu), (Nr, ng)
         Linearised path rows ``C_k x + D_k u <= d_k``; block ``N`` (when present) acts on ``x_N`` and
         ``u_{N-1}``. Row units are those of the model's ``g``.
     flat : array or None

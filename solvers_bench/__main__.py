@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ltvmpc.cli import HelpFormatter
+
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -12,7 +14,7 @@ def main(argv=None) -> int:
         p = argparse.ArgumentParser(prog="python -m solvers_bench speed",
                                     description="Step and solve time of every backend on the same recorded "
                                                 "states, the NMPC reference, and scaling in the horizon.",
-                                    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                    formatter_class=HelpFormatter)
         p.add_argument("--json", default="bench-out/speed.json", help="output JSON path")
         p.add_argument("--backends", nargs="*", help="backend names (default: every installed one)")
         p.add_argument("--steps", type=int, default=500, help="recorded states replayed per backend")

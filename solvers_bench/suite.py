@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ltvmpc.cli import HelpFormatter
 from ltvmpc import available_backends
 from ltvmpc.parallel import run_tasks
 from ltvmpc.simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
@@ -190,7 +191,7 @@ def main(argv=None) -> int:
         prog="python -m solvers_bench",
         description="Closed-loop benchmark of ltvmpc's solver backends on the paper's UAM scenarios, against "
                     "the NMPC reference. `python -m solvers_bench speed --help` for the speed benchmark.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, default=Path("bench-out"), help="output folder")
     p.add_argument("--quick", action="store_true",
                    help="cases 1 and 2 at the paper's defaults, the four required solvers, default settings, NMPC")

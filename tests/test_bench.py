@@ -40,8 +40,9 @@ def test_suite_rows_report_plots_and_resume(tmp_path):
             assert float(x["primal_residual"]) < 1e-6 and float(x["dual_residual"]) < 1e-4
     report = (tmp_path / "report.md").read_text()
     assert "## Settings: default" in report and "Metric definitions" in report and "CPU" in report
-    assert (tmp_path / "step_time_distribution.png").stat().st_size > 5000
-    assert (tmp_path / "accuracy_vs_speed.png").stat().st_size > 5000
+    import matplotlib.image
+    for png in ("step_time_distribution.png", "accuracy_vs_speed.png"):
+        assert matplotlib.image.imread(tmp_path / png)[..., :3].std() > 0.05  # a drawn figure, not blank
     # resume: nothing new is run, nothing duplicated
     run_suite(tmp_path, SHORT, ["clarabel", "piqp"], ["default", "low"], progress=False)
     assert len(rows(tmp_path / "results.csv")) == len(r)

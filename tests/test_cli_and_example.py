@@ -21,8 +21,10 @@ def test_simulate_writes_plot_csv_and_json(tmp_path, capsys):
     assert s["solver"] == "piqp" and s["case"] == 2 and s["horizon"] == 7 and s["theta0_deg"] == 25.0
     for k in ("step_time_ms", "solve_time_ms"):
         assert set(s[k]) == {"median", "p99", "max"} and s[k]["median"] > 0
-    png = (tmp_path / "c2.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20000
+    import matplotlib.image
+    img = matplotlib.image.imread(tmp_path / "c2.png")
+    assert img.shape[:2] == (round(12.3 * 110), 12 * 110)  # the ten-panel UAM figure (plotting.figure_result)
+    assert img[..., :3].std() > 0.05
     rows = (out / "case2_piqp.csv").read_text().splitlines()
     assert len(rows) == 51 and rows[0].startswith("t,theta,theta_deg,theta_dot")
     assert "final tilt" in capsys.readouterr().out
@@ -63,12 +65,13 @@ def test_cartpole_example_closes_the_loop(solver):
 
 
 def test_paper_experiments_script_writes_a_png_and_a_csv_per_sweep(tmp_path, capsys):
+    import matplotlib.image
     import paper_experiments  # examples/ is on sys.path (conftest)
     paper_experiments.main(["--case", "2", "--solver", "osqp", "--duration", "0.2", "--out", str(tmp_path),
                             "--no-progress"])
     for sweep, values in paper_experiments.SWEEPS[2].items():
         stem = tmp_path / f"case2_{sweep}"
-        assert stem.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+        assert matplotlib.image.imread(stem.with_suffix(".png"))[..., :3].std() > 0.05
         rows = stem.with_suffix(".csv").read_text().splitlines()
         assert rows[0].startswith("run,final_tilt_deg,settling_time_s,max_margin_violation")
         assert [r.split(",")[0] for r in rows[1:]] == [f"{sweep} = {v:g}" for v in values]

@@ -79,7 +79,8 @@ def test_campaign_cli(tmp_path):
                  "--no-progress"]) == 0
     data = json.loads(j.read_text())
     assert data["runs"] == 2 and len(data["records"]) == 2
-    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    import matplotlib.image
+    assert matplotlib.image.imread(tmp_path / "c.png")[..., :3].std() > 0.05
 
 
 def test_model_with_wrong_jacobian_shape_raises_model_error():

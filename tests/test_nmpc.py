@@ -64,7 +64,8 @@ def test_compare_cli_writes_json_and_overlay(tmp_path):
     assert s["speed_ratio"] == pytest.approx(s["nmpc_step_time_ms"]["median"] / s["ltv_step_time_ms"]["median"])
     assert s["ltv_run_compute_s"] > 0 and s["nmpc_run_compute_s"] > 0
     assert set(s["nmpc_closed_loop_step_time_ms"]) == {"median", "p99"}
-    assert p.read_bytes()[:4] == b"\x89PNG"
+    import matplotlib.image
+    assert matplotlib.image.imread(p).shape[:2] == (round(14.6 * 110), 12 * 110)  # overlay + difference row
 
 
 def test_compare_rejects_a_bad_timing_setting_by_name():

@@ -20,21 +20,39 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import qpsolvers
+import importlib
 
 from ..exceptions import ConfigurationError, SolverNotFoundError
 from .base import Backend, QPSolution
-from .clarabel_backend import ClarabelConicBackend
-from .daqp_backend import DAQPBackend
-from .osqp_backend import OSQPBackend
-from .piqp_backend import PIQPBackend
-from .proxsuite_backend import ProxSuiteBackend
-from .qpsolvers_backend import QpsolversBackend
-from .riccati import RiccatiBackend
 
-#: Native persistent backends by name (each imports its solver; all are dependencies of ltvmpc).
-NATIVE = {"clarabel": ClarabelConicBackend, "osqp": OSQPBackend, "piqp": PIQPBackend, "proxsuite": ProxSuiteBackend,
-          "daqp": DAQPBackend, "riccati": RiccatiBackend}
+#: Native persistent backends by name -> (module, class). A backend's module imports its solver package, so it
+#: is imported only when that backend is first asked for (``import ltvmpc`` loads no solver package).
+NATIVE_PATHS = {"clarabel": ("clarabel_backend", "ClarabelConicBackend"), "osqp": ("osqp_backend", "OSQPBackend"),
+                "piqp": ("piqp_backend", "PIQPBackend"), "proxsuite": ("proxsuite_backend", "ProxSuiteBackend"),
+                "daqp": ("daqp_backend", "DAQPBackend"), "riccati": ("riccati", "RiccatiBackend")}
+
+#: qpsolvers solver names that the project's ``solvers`` extra installs; named in the error for a missing one.
+EXTRA_SOLVERS = {"quadprog": "quadprog", "scs": "scs", "highs": "highspy"}
+
+
+def native_class(name: str) -> type[Backend]:
+    """The backend class of native backend ``name`` (imports its module, and so its solver, on first use)."""
+    module, cls = NATIVE_PATHS[name]
+    return getattr(importlib.import_module(f"{__name__}.{module}"), cls)
+
+
+def _qpsolvers_names() -> list[str]:
+    import qpsolvers  # imports scipy.sparse.linalg and probes every solver package: only when asked
+
+    return list(qpsolvers.available_solvers)
+
+
+def _qpsolvers_factory(solver: str) -> Callable[..., Backend]:
+    def make(**kw) -> Backend:
+        from .qpsolvers_backend import QpsolversBackend
+
+        return QpsolversBackend(solver, **kw)
+    return make
 
 
 @dataclass(frozen=True)
@@ -52,11 +70,12 @@ class BackendInfo:
 def _registry() -> dict[str, tuple[Callable[..., Backend], str | None]]:
     """name -> (factory, alias target or None). Only installed solvers are listed."""
     reg: dict[str, tuple[Callable[..., Backend], str | None]] = {}
-    for name, cls in NATIVE.items():
-        reg[name] = (cls, None)
-    for s in qpsolvers.available_solvers:
-        reg[f"qpsolvers:{s}"] = ((lambda s=s: (lambda **kw: QpsolversBackend(s, **kw)))(), None)
-    aliases = {s: f"qpsolvers:{s}" for s in qpsolvers.available_solvers if s not in reg and s != "proxqp"}
+    for name in NATIVE_PATHS:
+        reg[name] = ((lambda name=name: (lambda **kw: native_class(name)(**kw)))(), None)
+    installed = _qpsolvers_names()
+    for s in installed:
+        reg[f"qpsolvers:{s}"] = (_qpsolvers_factory(s), None)
+    aliases = {s: f"qpsolvers:{s}" for s in installed if s not in reg and s != "proxqp"}
     for alias, target in aliases.items():
         reg[alias] = (reg[target][0], target)
     return reg
@@ -68,11 +87,20 @@ def available_backends() -> list[str]:
 
 
 def get_backend(name: str, **options) -> Backend:
-    """Instantiate the backend called ``name`` with ``options`` (``polygon_facets`` and solver settings)."""
+    """Instantiate the backend called ``name`` with ``options`` (``polygon_facets`` and solver settings).
+
+    Raises :class:`~ltvmpc.SolverNotFoundError` naming the installed solvers, and for a solver of the
+    ``solvers`` extra that is not installed, the command that installs it.
+    """
     reg = _registry()
     if name not in reg:
+        bare = name.removeprefix("qpsolvers:")
+        hint = ""
+        if bare in EXTRA_SOLVERS:
+            hint = (f"; {bare!r} is not installed: pip install \"ltvmpc[solvers]\" (or pip install "
+                    f"{EXTRA_SOLVERS[bare]}) installs it")
         raise SolverNotFoundError(
-            f"unknown solver {name!r}; installed solvers are: {', '.join(sorted(reg))}")
+            f"unknown solver {name!r}{hint}; installed solvers are: {', '.join(sorted(reg))}")
     return reg[name][0](**options)
 
 
@@ -84,7 +112,7 @@ def backend_infos() -> list[BackendInfo]:
             b = factory()
             note = ""
         except ConfigurationError as exc:  # e.g. riccati without a C compiler: listed, with the reason
-            b, note = NATIVE[name], f" [unavailable here: {exc}]"
+            b, note = native_class(name), f" [unavailable here: {exc}]"
         desc = b.description + (f" (alias of {target})" if target else "") + note
         out.append(BackendInfo(name, b.path, b.native_cones, b.warm_start, b.persistent, desc))
     return out

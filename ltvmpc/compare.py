@@ -22,6 +22,7 @@ those step times over one run, averaged over the repeats);
 from __future__ import annotations
 
 import json
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,7 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
             raise ConfigurationError(f"{label} must be an integer >= 1, got {value!r}")
     scenario = uam_scenario(case=case, theta0_deg=theta0_deg, duration=duration, seed=seed,
                             wind_knowledge=wind_knowledge, ts=ts)
-    common = dict(case=case, horizon=horizon, ts=ts, sigma=sigma, beta=beta)
+    common: dict[str, Any] = dict(case=case, horizon=horizon, ts=ts, sigma=sigma, beta=beta)
     ltv = uam_controller(solver=solver, iterations=iterations, polygon_facets=polygon_facets,
                          formulation=formulation, **common)
     recorder = CallRecorder(ltv)
@@ -61,7 +62,8 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     # interleaved in blocks, so that a slow period of a shared machine hits both alike; neither has the
     # other (or the shadow solve) between two of its own steps within a block
     # (repeated, the samples pooled: a slow period shorter than the whole measurement moves the medians less)
-    nmpc_timer, pooled = uam_nmpc(**common), {"ltv": [], "nmpc": []}
+    nmpc_timer = uam_nmpc(**common)
+    pooled: dict[str, list[np.ndarray]] = {"ltv": [], "nmpc": []}
     timing_failures = {"ltv": 0, "nmpc": 0}
     for _ in range(timing_repeats):
         timed = replay_interleaved({"ltv": ltv, "nmpc": nmpc_timer}, recorder.calls, block=timing_block)
@@ -71,6 +73,7 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     ltv_times, nmpc_times = (np.concatenate(pooled[n]) for n in ("ltv", "nmpc"))
     Q, R = CASE_WEIGHTS[case]["Q"], CASE_WEIGHTS[case]["R"]
     dth = np.rad2deg(np.abs(ltv_res.x[:, 0] - nmpc_res.x[:, 0]))
+    assert ltv_res.u_shadow is not None  # (run with a shadow controller above)
     du = np.linalg.norm(ltv_res.u - ltv_res.u_shadow, axis=1)
     rel = du / np.maximum(np.linalg.norm(ltv_res.u_shadow, axis=1), 1e-6)
     lt, nt = _ms(ltv_times), _ms(nmpc_times)

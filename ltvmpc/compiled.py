@@ -345,6 +345,7 @@ class CompiledStep:
         got = self.stages(X[0], X, U, Dc)
         pairs = [(getattr(got, k), getattr(ref, k)) for k in ("A", "B", "c", "C", "D", "d")]
         if m.ng:  # the stage-0 rows of the input check
+            assert got.rows0 is not None  # (the compiled function always returns them)
             pairs += list(zip(got.rows0, (ref.D[0], ref.d[0] - ref.C[0] @ X[0])))
         if self._condensed is not None:
             Xr = 0.1 * rng.standard_normal((L.N + 1, L.nx))

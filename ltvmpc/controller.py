@@ -100,6 +100,9 @@ class ControllerBase:
     ``du_max``, ``soft_state_bounds`` (nx,), ``terminal_constraints``.
     """
 
+    #: the horizon problem's layout (shapes, slacks, references), set by the subclass's constructor
+    _layout: HorizonQP
+
     def _setup_common(self, model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic,
                       operating_point=None, R_delta=None, du_max=None, soft_state_bounds=None,
                       terminal_constraints=False):
@@ -191,7 +194,7 @@ class ControllerBase:
         u = U_ref[0] if U_ref is not None else self.operating_point[1]
         return np.clip(u, m.u_lb, m.u_ub)
 
-    def _input_box(self, u_prev):
+    def _input_box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The hard box of the applied input: the input bounds, within ``du_max`` of ``u_prev``."""
         m = self.model
         if self.du_max is None:
@@ -468,8 +471,9 @@ class LTVMPC(ControllerBase):
             if basis is None:
                 sol = self.backend.solve(qp, warm)
             else:
+                assert self._condensed is not None  # a basis comes only from the condensed formulation
                 sol = self.backend.solve(qp, self._condensed.restrict(warm))
-                if sol.ok:
+                if sol.ok and sol.z is not None:
                     sol.z = self._condensed.expand(sol.z, basis, refs)
                     sol.info["objective"] = self.qp.objective(sol.z, refs)
             t3 = time.perf_counter()
@@ -479,7 +483,7 @@ class LTVMPC(ControllerBase):
             t_asm += t2 - t1
             t_sol += t3 - t2
             statuses.append(sol.status)
-            if not sol.ok:
+            if not sol.ok or sol.z is None:
                 converged = False  # (a failed later iteration leaves the last good QP solution, not converged)
                 break
             X, U, S = self.qp.unpack(sol.z)

@@ -105,7 +105,7 @@ class NMPC(ControllerBase):
                 du = uj - (up if j == 0 else U[:, j - 1])
                 cost += ca.bilin(ca.DM(self.R_delta), du, du)
             if self.du_max is not None:
-                for i in np.flatnonzero(np.isfinite(self.du_max)):
+                for i in np.flatnonzero(np.isfinite(self.du_max)).tolist():
                     g.append(uj[i] - (up[i] if j == 0 else U[i, j - 1]))
                     lbg.append(np.array([-self.du_max[i]]))
                     ubg.append(np.array([self.du_max[i]]))
@@ -114,8 +114,8 @@ class NMPC(ControllerBase):
             ubg.append(np.zeros(nx))
             if m.ng:
                 rows_at(xj, uj, dj, j)
-        for jj, i, sign, bound, is_soft in L.state_rows:
-            g.append(sign * X[i, jj] - (Ss[jj - 1] if is_soft else 0))
+        for js, i, sign, bound, is_soft in L.state_rows:
+            g.append(sign * X[i, js] - (Ss[js - 1] if is_soft else 0))
             lbg.append(np.array([-np.inf]))
             ubg.append(np.array([bound]))
         if L.terminal_rows:
@@ -146,7 +146,7 @@ class NMPC(ControllerBase):
         ubx[iu] = np.tile(m.u_ub, N)
         lbx[self._nw_x + self._nw_u:] = 0.0
         self._lbx, self._ubx = lbx, ubx
-        self._last_w = None
+        self._last_w: np.ndarray | None = None
 
     def _unpack(self, wv: np.ndarray):
         nx, nu, N = self.model.nx, self.model.nu, self.N

@@ -23,9 +23,10 @@ def run_tasks(fn: Callable, args_list: Iterable[tuple], jobs: int = 1, dask_sche
             for fut in as_completed([client.submit(fn, *a, pure=False, **kwargs) for a in args_list]):
                 yield fut.result()
     elif jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import as_completed as completed
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for fut in as_completed([pool.submit(fn, *a, **kwargs) for a in args_list]):
+            for fut in completed([pool.submit(fn, *a, **kwargs) for a in args_list]):
                 yield fut.result()
     else:
         for a in args_list:

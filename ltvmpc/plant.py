@@ -9,12 +9,15 @@ must then be the model's ``ts``).
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from .exceptions import ConfigurationError
 from .validation import positive_int
+
+if TYPE_CHECKING:
+    from .models.base import Model
 
 INTEGRATORS = ("auto", "rk4", "step")
 
@@ -35,7 +38,7 @@ class Plant:
         when the model defines ``f``, else ``step``).
     """
 
-    def __init__(self, model, disturbance: Callable[[np.ndarray], np.ndarray] | None = None, substeps: int = 10,
+    def __init__(self, model: Model, disturbance: Callable[[np.ndarray], np.ndarray] | None = None, substeps: int = 10,
                  integrator: str = "auto"):
         from .models.base import has_continuous_dynamics
         self.model = model

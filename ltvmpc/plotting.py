@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from .result import SimulationResult
 
 #: style of the limit lines (bounds, constraint limits)
-LIMIT = {"color": "tab:red", "ls": ":", "lw": 1.2}
+LIMIT: dict[str, Any] = {"color": "tab:red", "ls": ":", "lw": 1.2}
 
 
 def _plt() -> Any:

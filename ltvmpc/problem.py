@@ -392,6 +392,7 @@ class HorizonQP:
         bh = ext[self._bh_src]
         b, h = bh[:self.m_eq], bh[self.m_eq:]
         if self.i_w.size and not refs.zero:
+            assert self.L_terminal_t is not None  # (terminal coordinates exist exactly when i_w does)
             b[self.m_eq - self.i_w.size:] = -self.L_terminal_t @ refs.x[self.N]
         if self._rate0[0].size:
             h[self.rate_slice] = self.rate_rhs(refs)
@@ -498,6 +499,7 @@ class Condensed:
         W[N] = 2.0 * L.sigma * L.P_terminal
         if L.i_w.size:
             Lt = L.L_terminal_t
+            assert Lt is not None
             W[N] += W_REGULARIZATION * Lt.T @ Lt
         self._W = sp.block_diag(list(W), format="csr").toarray()
         Pd = L.P.toarray()
@@ -624,6 +626,7 @@ class Condensed:
         qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
         qp.dense = True
         if polygon is not None:
+            assert G_lin is not None and h_lin is not None
             qp.set_linear_part(polygon[0], G_lin, h_lin, 1.0 - polygon[1])
         return qp, (Gam.reshape(N + 1, nx, self.nU), om.reshape(N + 1, nx))
 

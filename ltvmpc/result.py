@@ -49,10 +49,10 @@ class SimulationResult:
     u_shadow: np.ndarray | None = None
     shadow_times: np.ndarray | None = None
     #: stage-0 state and input references per step ``(K, nx)``, ``(K, nu)`` (NaN where none was given)
-    x_ref: np.ndarray | None = None
-    u_ref: np.ndarray | None = None
+    x_ref: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    u_ref: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
     #: largest violation of the hard constraints on the true plant per step ``(K,)`` (0 = met)
-    hard_violation: np.ndarray | None = None
+    hard_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: the model's bounds, for plots: ``x_lb, x_ub (nx,)``, ``u_lb, u_ub (nu,)``
     bounds: dict = field(default_factory=dict)
 

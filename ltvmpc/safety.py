@@ -38,6 +38,7 @@ def safe_input(u: np.ndarray, lb: np.ndarray, ub: np.ndarray, Gu: np.ndarray | N
     if Gu is None or Gu.shape[0] == 0 or float((Gu @ c_box - h).max()) <= _FEASIBLE_TOL:
         return c_box, True  # (the nearest point of the box meets the rows: it is the answer)
     import daqp
+    assert h is not None, "safe_input: rows Gu need their right-hand side h"
     lo, hi = _box(lb, ub)
     nu, m = c.size, Gu.shape[0]
     A = np.ascontiguousarray(Gu, dtype=float)

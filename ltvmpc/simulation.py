@@ -19,7 +19,7 @@ Wind knowledge (how the controller learns the disturbance over its horizon):
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -28,6 +28,10 @@ from .plant import Plant
 from .result import SimulationResult
 from .stages import first_stage
 from .validation import as_vector, positive, positive_int
+
+if TYPE_CHECKING:
+    from .models import UAMParams
+    from .wind import WindParams
 
 WIND_KNOWLEDGE = ("preview", "hold", "observer")
 
@@ -50,8 +54,9 @@ def check_wind_knowledge(mode: str) -> str:
 
 
 def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon: int, ts: float,
-             mode: str) -> np.ndarray:
-    """Disturbance forecast ``(horizon, nd)`` at time ``t`` for wind-knowledge ``mode``."""
+             mode: str) -> np.ndarray | None:
+    """Disturbance forecast ``(horizon, nd)`` at time ``t`` for wind-knowledge ``mode`` (None for
+    ``"observer"``: the controller estimates the disturbance itself)."""
     if mode == "preview":
         return np.asarray(disturbance(t + ts * np.arange(horizon)), float).reshape(horizon, -1)
     if mode == "hold":
@@ -160,8 +165,8 @@ def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, distur
     controller.reset()
     if shadow is not None:
         shadow.reset()
-        res.u_shadow = np.full_like(res.u, np.nan)
-        res.shadow_times = np.zeros(steps)
+        u_shadow = res.u_shadow = np.full_like(res.u, np.nan)
+        shadow_times = res.shadow_times = np.zeros(steps)
     iterator = range(steps)
     if progress:
         from tqdm import tqdm
@@ -175,7 +180,7 @@ def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, distur
         plan = controller.step(y, D, x_ref=x_ref, u_ref=u_ref)
         if shadow is not None:
             sp = shadow.step(y, D, x_ref=x_ref, u_ref=u_ref)
-            res.u_shadow[k], res.shadow_times[k] = sp.u, sp.times.get("total", 0.0)
+            u_shadow[k], shadow_times[k] = sp.u, sp.times.get("total", 0.0)
         d_true = plant.d(t)
         res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)
         res.record_reference(k, first_stage(x_ref, nx), first_stage(u_ref, model.nu))
@@ -219,8 +224,8 @@ class UAMScenario:
     noise_std: float = 0.0
     substeps: int = 10
     ts: float = 0.02
-    wind: object = None
-    params: object = None
+    wind: WindParams | None = None
+    params: UAMParams | None = None
 
     def as_dict(self) -> dict:
         """Plain fields for JSON (wind and params summarised by name)."""
@@ -289,6 +294,8 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
     from .models import UAMPipeModel
     from .wind import Wind
     p = scenario.params
+    if p is None:
+        raise ConfigurationError("the scenario has no UAMParams; make it with uam_scenario()")
     if abs(controller.model.ts - scenario.ts) > 1e-12:
         raise ConfigurationError(f"controller ts {controller.model.ts} differs from scenario ts {scenario.ts}")
     wind = Wind(scenario.wind, seed=scenario.seed, sample_time=scenario.ts, C_d=p.C_d, rho=p.rho)

@@ -22,9 +22,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING, Callable, Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import NonFiniteError, ShapeError
+
+if TYPE_CHECKING:
+    from .models.base import Model
 
 
 class StageData:
@@ -49,20 +55,26 @@ class StageData:
 
     __slots__ = ("x0", "flat", "_arrays", "_views", "rows0")
 
-    def __init__(self, x0: np.ndarray, A=None, B=None, c=None, C=None, D=None, d=None, *,
-                 flat: np.ndarray | None = None, views=None, rows0=None):
+    def __init__(self, x0: np.ndarray, A: np.ndarray | None = None, B: np.ndarray | None = None,
+                 c: np.ndarray | None = None, C: np.ndarray | None = None, D: np.ndarray | None = None,
+                 d: np.ndarray | None = None, *, flat: np.ndarray | None = None,
+                 views: Callable[[np.ndarray], Sequence[np.ndarray]] | None = None,
+                 rows0: tuple[np.ndarray, np.ndarray] | None = None):
         self.x0 = x0
         self.flat = flat
         self._views = views
         #: stage 0's rows at ``x0`` as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``, when the producer
         #: computed them (``None``: :meth:`~ltvmpc.problem.HorizonQP.stage0_rows` computes them)
         self.rows0 = rows0
-        self._arrays = None if A is None else (A, B, c, C, D, d)
+        # (per step on the compiled path: one test, not six; the six arrays are given together or not at all)
+        self._arrays: tuple[np.ndarray, ...] | None = (
+            None if A is None else (A, B, c, C, D, d))  # type: ignore[assignment]
         if A is None and (flat is None or views is None):
             raise ValueError("StageData needs the six arrays, or flat and views")
 
     def _get(self, i: int) -> np.ndarray:
         if self._arrays is None:
+            assert self._views is not None and self.flat is not None  # (checked at construction)
             self._arrays = tuple(self._views(self.flat))
         return self._arrays[i]
 
@@ -76,11 +88,11 @@ class StageData:
     def flat_values(self) -> np.ndarray:
         """``[A, B, c, C, D, d]`` flattened (row-major) into one vector."""
         if self.flat is None:
-            self.flat = np.concatenate([a.reshape(-1) for a in self._arrays])
+            self.flat = np.concatenate([self._get(i).reshape(-1) for i in range(6)])
         return self.flat
 
 
-def first_stage(ref, n: int) -> np.ndarray | None:
+def first_stage(ref: ArrayLike | None, n: int) -> np.ndarray | None:
     """Stage 0 of a reference given as ``(n,)`` (held) or ``(K, n)`` (one row per stage); None stays None."""
     if ref is None:
         return None
@@ -88,7 +100,7 @@ def first_stage(ref, n: int) -> np.ndarray | None:
     return a.reshape(n) if a.ndim <= 1 else a[0]
 
 
-def linearize_stages(model, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,
+def linearize_stages(model: Model, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,
                      terminal_rows: bool = False) -> StageData:
     """:class:`StageData` of ``model`` along ``Xbar (N+1, nx)`` (``Xbar[N]`` used by terminal rows only),
     ``Ubar (N, nu)``, ``D (N, nd)``, from ``x0 (nx,)``. The rows' right-hand side is
@@ -129,7 +141,7 @@ class References:
     zero: bool = False
 
     @staticmethod
-    def stack(value, name: str, rows: int, size: int) -> np.ndarray | None:
+    def stack(value: ArrayLike | None, name: str, rows: int, size: int) -> np.ndarray | None:
         """``value`` as ``(rows, size)`` from ``None`` (returns None), ``(size,)`` (held) or ``(rows, size)``;
         raises :class:`ShapeError` / :class:`NonFiniteError` naming ``name``."""
         if value is None:

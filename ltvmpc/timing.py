@@ -52,7 +52,8 @@ def replay_interleaved(controllers: dict, calls, block: int = 25, breakdown: dic
         from .exceptions import ShapeError
         raise ShapeError(f"every controller needs the same number of calls, got {sorted(lengths)}")
     K, block = lengths.pop() if lengths else 0, max(1, int(block))
-    out, parts = {}, {}
+    out: dict[str, list] = {}
+    parts: dict[str, dict[str, np.ndarray]] = {}
     for name, c in controllers.items():
         c.reset()
         out[name] = [np.empty(K), np.empty(K), 0]

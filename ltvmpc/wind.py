@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError
 from .validation import positive
@@ -38,7 +39,7 @@ class WindParams:
     phi_r: float = 0.0
     weights: tuple = (0.3, 0.3, 0.3, 0.4)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if len(self.weights) != 4 or not np.all(np.isfinite(self.weights)):
             raise ConfigurationError(f"WindParams.weights must be 4 finite numbers, got {self.weights!r}")
         if self.T_p <= 0:
@@ -85,7 +86,7 @@ class Wind:
             self._R = np.concatenate([self._R, self._rng.uniform(-1.0, 1.0, self._CHUNK)])
         return self._R[idx]
 
-    def components(self, t) -> np.ndarray:
+    def components(self, t: ArrayLike) -> np.ndarray:
         """The four wind speeds ``[V_c, V_p, V_g, V_r]`` (m/s) at times ``t``; shape ``t.shape + (4,)``."""
         p = self.params
         t = np.asarray(t, dtype=float)
@@ -100,11 +101,11 @@ class Wind:
         vr = np.where(in_rand, p.V_rmax * R * np.cos(p.w_r * t + p.phi_r), 0.0)
         return np.stack([vc, vp, vg, vr], axis=-1)
 
-    def speed(self, t) -> np.ndarray:
+    def speed(self, t: ArrayLike) -> np.ndarray:
         """Weighted wind speed ``V(t)`` (m/s), same shape as ``t``."""
         return self.components(t) @ np.asarray(self.params.weights, dtype=float)
 
-    def force(self, t) -> np.ndarray:
+    def force(self, t: ArrayLike) -> np.ndarray:
         """Drag force ``F_D(t) = 0.5 C_d rho V(t)^2`` (N), same shape as ``t``."""
         v = self.speed(t)
         return 0.5 * self.C_d * self.rho * v * v

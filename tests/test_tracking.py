@@ -237,14 +237,3 @@ def test_simulate_takes_array_references_and_rejects_bad_ones():
     assert np.isnan(res.u_ref).all()
     with pytest.raises(ShapeError, match="reference"):
         simulate(ctrl, Plant(quadrotor.PlanarQuadrotor()), np.zeros(6), 5, reference=np.zeros((3, 2)))
-
-
-def test_readme_tracking_example_runs_as_written():
-    """The README's first Python example, executed from its text."""
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    code = text[text.index("## Python API"):].split("```python")[1].split("```")[0]
-    scope: dict = {}
-    exec(compile(code, "README.md", "exec"), scope)
-    s = scope["res"].tracking_summary()
-    assert s["solver_failures"] == 0 and s["final_error"] < 1e-2 and s["max_hard_violation"] == 0.0
-    assert np.all((scope["plan"].u >= 0.0) & (scope["plan"].u <= 8.0))

@@ -18,9 +18,8 @@ Names:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
-
 import importlib
+from typing import Any, Callable
 
 from ..exceptions import ConfigurationError, SolverNotFoundError
 from .base import Backend, QPSolution
@@ -48,7 +47,7 @@ def _qpsolvers_names() -> list[str]:
 
 
 def _qpsolvers_factory(solver: str) -> Callable[..., Backend]:
-    def make(**kw) -> Backend:
+    def make(**kw: Any) -> Backend:
         from .qpsolvers_backend import QpsolversBackend
 
         return QpsolversBackend(solver, **kw)
@@ -86,7 +85,7 @@ def available_backends() -> list[str]:
     return sorted(_registry())
 
 
-def get_backend(name: str, **options) -> Backend:
+def get_backend(name: str, **options: Any) -> Backend:
     """Instantiate the backend called ``name`` with ``options`` (``polygon_facets`` and solver settings).
 
     Raises :class:`~ltvmpc.SolverNotFoundError` naming the installed solvers, and for a solver of the
@@ -108,6 +107,7 @@ def backend_infos() -> list[BackendInfo]:
     """One :class:`BackendInfo` per name (aliases included, described by their target)."""
     out = []
     for name, (factory, target) in sorted(_registry().items()):
+        b: Backend | type[Backend]
         try:
             b = factory()
             note = ""

@@ -7,6 +7,7 @@ A backend never raises for a failed solve: it returns a solution whose ``status`
 from __future__ import annotations
 
 import time
+from typing import Any
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,7 +97,7 @@ class Backend:
     #: the timed solve; the products run when the callable is called. Off by default (benchmarks use it).
     compute_residuals: bool = False
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         from ..validation import positive_int
         self.polygon_facets = positive_int(polygon_facets, "polygon_facets", minimum=3)
         self.settings = settings
@@ -112,9 +113,10 @@ class Backend:
         if sol.status in OK_STATUSES and (sol.z is None or not all_finite(sol.z)):
             sol.status = "nan"
         elif sol.status in OK_STATUSES:
-            sol._finite_z = sol.z
+            z = sol._finite_z = sol.z
+            assert z is not None  # (checked above)
             # a backend whose solver reports the unscaled primal residual may fill info["violation"]
-            viol = sol.info["violation"] if "violation" in sol.info else self.violation(qp, sol.z)
+            viol = sol.info["violation"] if "violation" in sol.info else self.violation(qp, z)
             sol.info["violation"] = viol
             if viol > self.feasibility_tol:
                 sol.status = "infeasible_solution"

@@ -9,6 +9,8 @@ allows; it keeps its symbolic factorisation. Interior point: no warm start.
 
 from __future__ import annotations
 
+from typing import Any
+
 import clarabel
 import numpy as np
 import scipy.sparse as sp
@@ -72,7 +74,7 @@ class ClarabelConicBackend(PersistentBackend):
         status = str(sol.status).split(".")[-1]
         ours = ACCEPTED.get(status)
         z = np.asarray(sol.x, float) if ours else None
-        info = {"status": status}
+        info: dict[str, Any] = {"status": status}
         if z is not None and self.compute_residuals:
             # conic form A z + s = b, s in K, dual y in K*: P z + q + A'y = 0, gap = z'Pz + q'z + b'y
             A, y, b = self._stack.matrix(), np.asarray(sol.z, float), self._rhs(qp)

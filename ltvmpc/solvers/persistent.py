@@ -8,6 +8,8 @@ the solver's own stacked matrix with one NumPy gather, so no sparse matrix is bu
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -93,7 +95,8 @@ class PersistentBackend(Backend):
 
     def _setup_checker(self, qp: ConicQP) -> None:
         """Rows ``[A; G; polygon]`` (polygon only for QP-only backends) for the fast feasibility check."""
-        G_poly, self._chk_h_poly = (None, np.zeros(0)) if self.native_cones else qp.cone_polytopes(self.polygon_facets)[:2]
+        G_poly, self._chk_h_poly = ((None, np.zeros(0)) if self.native_cones
+                                    else qp.cone_polytopes(self.polygon_facets)[:2])  # type: tuple[Any, np.ndarray]
         self._chk = StackedMatrix([_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
 
     def violation(self, qp: ConicQP, z: np.ndarray) -> float:

@@ -8,6 +8,7 @@ settings to override them.
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import qpsolvers
@@ -79,7 +80,7 @@ class QpsolversBackend(Backend):
                 status = "optimal_inaccurate"
         if status == "failed" or sol.x is None:
             return QPSolution(None, "failed", 0.0, info={"retries": retries})
-        info = {"retries": retries}
+        info: dict[str, Any] = {"retries": retries}
         if self.compute_residuals:
             def residuals(sol=sol):
                 try:

@@ -70,12 +70,12 @@ def _library(nx: int, nu: int):
         fill = lib.ltvmpc_stage_fill
         fill.restype = None
         fill.argtypes = [ctypes.c_void_p] * 7
-        fn.fill = fill  # the stage-data gather of the same library (see StageMap._fill_c)
+        fn.fill = fill  # type: ignore[attr-defined]  # the stage-data gather of the same library (see StageMap._fill_c)
         qp = lib.ltvmpc_riccati_qp
         qp.restype = ctypes.c_int
         dbl = ctypes.POINTER(ctypes.c_double)
         qp.argtypes = [ctypes.c_void_p] * 2 + [dbl] * 5 + [ctypes.c_void_p, dbl, ctypes.c_void_p]
-        fn.qp = qp  # gather, solve and scatter in one call (see StageMap.solve_into)
+        fn.qp = qp  # type: ignore[attr-defined]  # gather, solve and scatter in one call (see StageMap.solve_into)
         _LIBS[key] = fn
     return _LIBS[key]
 
@@ -99,12 +99,12 @@ def _buffer(a: np.ndarray, size: int, out: bool = False):
         return _DOUBLE(0.0)
     if a.dtype == _F64:
         try:  # (a read-only or non-contiguous array refuses a writable contiguous buffer)
-            return _DOUBLE.from_buffer(a)
+            return _DOUBLE.from_buffer(a)  # type: ignore[arg-type]  # an ndarray exports the buffer protocol
         except (TypeError, ValueError, BufferError):
             pass
     if out:
         raise ConfigurationError("solver 'riccati': the output must be a writable contiguous float64 array")
-    return _DOUBLE.from_buffer(np.array(a, dtype=np.float64))
+    return _DOUBLE.from_buffer(np.array(a, dtype=np.float64))  # type: ignore[arg-type]
 
 
 def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):

@@ -65,7 +65,7 @@ def _replay_cmd(r: dict, solver: str, wind_knowledge: str, duration: float, marg
 
 def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str = "observer",
              duration: float = 10.0, no_slip_margin: float = 0.11, jobs: int = 1,
-             dask_scheduler: str | None = None, progress: bool = True):
+             dask_scheduler: str | None = None, progress: bool = True) -> tuple[dict, list[dict]]:
     """Run a campaign; returns ``(summary dict, per-run records)``."""
     from tqdm import tqdm
     todo = draw_runs(runs, seed)
@@ -98,7 +98,8 @@ def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str
     return summary, records
 
 
-def save_campaign(summary: dict, records: list, json_path, plot_path=None) -> None:
+def save_campaign(summary: dict, records: list, json_path: str | Path,
+                  plot_path: str | Path | None = None) -> None:
     """Write the JSON summary (with every run's record) and a histogram PNG."""
     p = Path(json_path)
     p.parent.mkdir(parents=True, exist_ok=True)

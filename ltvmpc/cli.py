@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from .exceptions import ConfigurationError, LTVMPCError
 
@@ -25,7 +26,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action) or text
 
 
-def _scenario_args(p, wind_modes=("preview", "hold", "observer")) -> None:
+def _scenario_args(p: argparse.ArgumentParser, wind_modes: tuple[str, ...] = ("preview", "hold", "observer")) -> None:
     """The flags that define one closed-loop scenario of the paper's system (simulate, compare)."""
     p.add_argument("--solver", default="clarabel", help="solver backend name (see `ltvmpc solvers`)")
     p.add_argument("--case", type=int, choices=(1, 2), default=1,
@@ -41,7 +42,7 @@ def _scenario_args(p, wind_modes=("preview", "hold", "observer")) -> None:
                            if "observer" in wind_modes else ""))
 
 
-def _add_simulate(sub):
+def _add_simulate(sub: Any) -> None:
     p = sub.add_parser(
         "simulate", help="closed-loop simulation of the paper's UAM-on-a-pipe case",
         description="Simulate the UAM balancing on a pipe under wind (case 1) or wind + 10% mass error + "
@@ -83,7 +84,7 @@ def _add_simulate(sub):
     p.set_defaults(func=_cmd_simulate)
 
 
-def check_outputs(*paths) -> None:
+def check_outputs(*paths: str | Path | None) -> None:
     """Make sure every output path can be written before any long work starts: its folder exists or is
     created, and a file can be created in it. Raises :class:`ConfigurationError` (exit code 2) naming the
     path otherwise."""
@@ -103,7 +104,7 @@ def check_outputs(*paths) -> None:
                                      f"or be creatable, and be writable)") from None
 
 
-def _cmd_simulate(args) -> int:
+def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import UAMParams
     from .simulation import run_uam, uam_controller, uam_scenario
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"
@@ -144,7 +145,7 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
-def _add_compare(sub):
+def _add_compare(sub: Any) -> None:
     p = sub.add_parser(
         "compare", help="LTV-MPC against the full NMPC reference (IPOPT) on the identical scenario",
         description="Run LTV-MPC and the NMPC reference closed loop on the same scenario (same wind, noise "
@@ -170,7 +171,7 @@ def _add_compare(sub):
     p.set_defaults(func=_cmd_compare)
 
 
-def _cmd_compare(args) -> int:
+def _cmd_compare(args: argparse.Namespace) -> int:
     from .compare import compare, save_comparison
     stem = f"compare_case{args.case}_{args.solver.replace(':', '-')}"
     args.json = args.json or args.out / f"{stem}.json"
@@ -197,7 +198,7 @@ def _cmd_compare(args) -> int:
     return 0
 
 
-def _add_campaign(sub):
+def _add_campaign(sub: Any) -> None:
     p = sub.add_parser(
         "campaign", help="Monte Carlo campaign: random theta0, plant mass, wind and noise",
         description="Many case-2 runs with theta0 ~ U[-30, 30] deg, plant mass ~ U[0.9, 1.1] x nominal and "
@@ -219,7 +220,7 @@ def _add_campaign(sub):
     p.set_defaults(func=_cmd_campaign)
 
 
-def _cmd_campaign(args) -> int:
+def _cmd_campaign(args: argparse.Namespace) -> int:
     from .campaign import campaign, save_campaign
     from .validation import positive_int
     positive_int(args.runs, "runs")
@@ -241,7 +242,7 @@ def _cmd_campaign(args) -> int:
     return 0
 
 
-def _add_solvers(sub):
+def _add_solvers(sub: Any) -> None:
     p = sub.add_parser("solvers", help="list installed solver backends",
                        description="List the solver names accepted by --solver on this machine, which API "
                                    "path each uses, and whether it takes cones natively, warm-starts and "
@@ -250,7 +251,7 @@ def _add_solvers(sub):
     p.set_defaults(func=_cmd_solvers)
 
 
-def _cmd_solvers(args) -> int:
+def _cmd_solvers(args: argparse.Namespace) -> int:
     from .solvers import backend_infos
     infos = backend_infos()
     if args.json:
@@ -280,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ltvmpc`` console script; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)

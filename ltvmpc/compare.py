@@ -26,14 +26,15 @@ from typing import Any
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError
-from .result import _json_default
+from .result import SimulationResult, _json_default
 from .timing import CallRecorder, replay_interleaved
 from .simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
 
 
-def _ms(seconds) -> dict:
+def _ms(seconds: ArrayLike) -> dict:
     ms = 1e3 * np.asarray(seconds, float)
     return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
 
@@ -41,7 +42,8 @@ def _ms(seconds) -> dict:
 def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02, theta0_deg: float = 25.0,
             duration: float = 10.0, seed: int = 0, wind_knowledge: str = "preview", iterations: int = 1,
             sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False,
-            formulation: str = "sparse", timing_block: int = 25, timing_repeats: int = 3):
+            formulation: str = "sparse", timing_block: int = 25, timing_repeats: int = 3
+            ) -> tuple[dict, SimulationResult, SimulationResult]:
     """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``. ``formulation`` is the
     LTV-MPC's QP formulation (``"sparse"`` or ``"condensed"``, see :class:`~ltvmpc.LTVMPC`);
     ``timing_block`` the number of consecutive steps each controller runs in turn in the timing replay, and
@@ -73,7 +75,7 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     ltv_times, nmpc_times = (np.concatenate(pooled[n]) for n in ("ltv", "nmpc"))
     Q, R = CASE_WEIGHTS[case]["Q"], CASE_WEIGHTS[case]["R"]
     dth = np.rad2deg(np.abs(ltv_res.x[:, 0] - nmpc_res.x[:, 0]))
-    assert ltv_res.u_shadow is not None  # (run with a shadow controller above)
+    assert ltv_res.u_shadow is not None and ltv_res.shadow_times is not None  # (run with a shadow controller)
     du = np.linalg.norm(ltv_res.u - ltv_res.u_shadow, axis=1)
     rel = du / np.maximum(np.linalg.norm(ltv_res.u_shadow, axis=1), 1e-6)
     lt, nt = _ms(ltv_times), _ms(nmpc_times)
@@ -97,7 +99,8 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
     return summary, ltv_res, nmpc_res
 
 
-def save_comparison(summary: dict, ltv_res, nmpc_res, json_path=None, plot_path=None) -> None:
+def save_comparison(summary: dict, ltv_res: SimulationResult, nmpc_res: SimulationResult,
+                    json_path: str | Path | None = None, plot_path: str | Path | None = None) -> None:
     """Write the JSON summary and the overlay PNG (LTV and NMPC trajectories on the same axes)."""
     if json_path:
         p = Path(json_path)

@@ -27,18 +27,23 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from .exceptions import ModelError
 from .stages import StageData
 
+if TYPE_CHECKING:
+    from .models.base import Model
+    from .problem import Condensed, HorizonQP
+
 #: Largest ``(N nu)^2 (N + 1) nx`` (multiply-adds of the condensed Hessian) for which the condensed QP is
 #: compiled; beyond it the expression graph gets large and :meth:`Condensed.build` in NumPy is used.
 CONDENSED_LIMIT = 60_000
 
 
-def supports_compilation(model) -> bool:
+def supports_compilation(model: Model) -> bool:
     """True when ``model`` has a symbolic discrete step (:meth:`~ltvmpc.models.Model.step_symbolic`: the Euler
     step of ``f_symbolic``, or the model's own) and symbolic path rows."""
     try:
@@ -64,7 +69,8 @@ def c_compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
-def compile_shared(c_file: Path, stem: str, flags=("-O1",), what: str = "evaluation='jit'") -> Path:
+def compile_shared(c_file: Path, stem: str, flags: Sequence[str] = ("-O1",),
+                   what: str = "evaluation='jit'") -> Path:
     """Compile the C source ``c_file`` to ``<cache>/<stem>_<hash>.so`` (cached by the hash of the code and
     ``flags``) and return the library's path.
 
@@ -98,7 +104,7 @@ def compile_shared(c_file: Path, stem: str, flags=("-O1",), what: str = "evaluat
 JIT_O1_LIMIT = 6000
 
 
-def jit_compile(fun):
+def jit_compile(fun: Any) -> Any:
     """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back.
 
     Needs a C compiler (``$CC``, else ``gcc`` or ``cc``); raises :class:`ConfigurationError` without one.
@@ -129,7 +135,8 @@ class _Buffered:
     buffer writes raw memory.
     """
 
-    def __init__(self, ca, inputs, outputs, out_shapes, name, jit=False):
+    def __init__(self, ca: Any, inputs: list, outputs: list, out_shapes: list[tuple[int, ...]], name: str,
+                 jit: bool = False) -> None:
         self.in_sizes = [int(i.numel()) for i in inputs]
         sx_in = [ca.vertcat(*inputs)]
         sx_out = [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1) for o in outputs])]
@@ -146,10 +153,10 @@ class _Buffered:
         self.arg = np.zeros(sum(self.in_sizes))
         self.res = np.zeros(self.n_out)
         self.buf, self.eval = self.fun.buffer()
-        self.buf.set_arg(0, memoryview(self.arg))
-        self.buf.set_res(0, memoryview(self.res))
+        self.buf.set_arg(0, memoryview(self.arg))  # type: ignore[arg-type]  # (an ndarray is a buffer)
+        self.buf.set_res(0, memoryview(self.res))  # type: ignore[arg-type]
 
-    def __call__(self, *args):
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         sizes = self.in_sizes
         for i, a in enumerate(args):
             if a.size != sizes[i]:
@@ -157,7 +164,7 @@ class _Buffered:
                 raise ShapeError(f"compiled step input {i} has {a.size} values, expected {sizes[i]}")
         return self.views(self.flat(*args))
 
-    def flat(self, *args) -> np.ndarray:
+    def flat(self, *args: np.ndarray) -> np.ndarray:
         """Evaluate; the outputs concatenated in one new vector."""
         np.concatenate([a.reshape(-1) for a in args], out=self.arg)
         self.eval()
@@ -180,7 +187,8 @@ class CompiledStep:
     ``Xref (N+1, nx)``.
     """
 
-    def __init__(self, layout, condensed=None, jit: bool = False, polygon_facets: int | None = None):
+    def __init__(self, layout: HorizonQP, condensed: Condensed | None = None, jit: bool = False,
+                 polygon_facets: int | None = None) -> None:
         import casadi as ca
         self.ca = ca
         self.jit = bool(jit)
@@ -210,28 +218,28 @@ class CompiledStep:
         self._sym = (x0, xs, us, ds)
         self._xref = ca.SX.sym("xref", (N + 1) * nx)
         self._stage_fn = self._build_stages()
-        self._condensed = None
+        self._condensed: _Buffered | None = None
         #: ``(facets, scale)`` when the condensed function also writes the terminal ellipse's inscribed
         #: polygon rows after ``G, h`` (QP-only backends: the QP's linear part is then not rebuilt per step)
-        self.polygon = None
+        self.polygon: tuple[int, float] | None = None
         if condensed is not None and (N * nu) ** 2 * (N + 1) * nx <= CONDENSED_LIMIT:
             self._condensed = self._build_condensed(condensed, polygon_facets)
         self.condensed_compiled = self._condensed is not None
         self._check(condensed)
 
     # ------------------------------------------------------------------ graph construction
-    def _inputs(self, with_refs: bool = False):
+    def _inputs(self, with_refs: bool = False) -> list:
         ca = self.ca
         x0, xs, us, ds = self._sym
         ins = [x0, ca.vertcat(*xs), ca.vertcat(*us), ca.vertcat(*ds)]
         return ins + [self._xref] if with_refs else ins
 
-    def _row0(self):
+    def _row0(self) -> list:
         """Stage 0's rows as ``Gu0 u <= h0`` at the measured state (``h0 = d_0 - C_0 x0``)."""
         C, D, d = self._blocks[0]
         return [D.T, d - self.ca.mtimes(C, self._sym[0])]  # D (ng, nu) as row-major
 
-    def _build_stages(self):
+    def _build_stages(self) -> _Buffered:
         ca, L = self.ca, self.layout
         flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix
         N, nx, nu, ng, nb = L.N, L.nx, L.nu, L.ng, L.n_blocks
@@ -249,7 +257,7 @@ class CompiledStep:
         self._rows0_slices = (slice(F, F + ng * nu), slice(F + ng * nu, F + ng * nu + ng), (ng, nu))
         return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step", self.jit)
 
-    def _build_condensed(self, C, polygon_facets=None):
+    def _build_condensed(self, C: Condensed, polygon_facets: int | None = None) -> _Buffered:
         ca, L = self.ca, self.layout
         x0, xs, us, _ = self._sym
         N, nx, nu, ng, nU, ny = L.N, L.nx, L.nu, L.ng, C.nU, C.ny
@@ -300,7 +308,7 @@ class CompiledStep:
                 Nm, k = ca.DM(np.asarray(normals)), normals.shape[0]
                 e = ca.DM(C._e).T
                 G_poly = ca.mtimes(Nm, Fc) - scale * ca.repmat(e, k, 1)
-                h_poly = scale * float(np.sqrt(L.beta)) - ca.mtimes(Nm, fc)
+                h_poly = scale * float(np.sqrt(L.beta or 0.0)) - ca.mtimes(Nm, fc)  # (i_w exists with beta)
                 outs[2:4] = [ca.vertcat(G, G_poly).T, ca.vertcat(h, h_poly)]
                 shapes[2:4] = [(L.m_in + k, ny), (L.m_in + k,)]
             outs += [Fc.T, fc]
@@ -310,7 +318,7 @@ class CompiledStep:
         return _Buffered(ca, self._inputs(with_refs=True), outs, shapes, "ltvmpc_condensed_step", self.jit)
 
     # ------------------------------------------------------------------ evaluation
-    def stages(self, x0, Xbar, Ubar, D) -> StageData:
+    def stages(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:
         """The step's :class:`~ltvmpc.stages.StageData` along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``."""
         fn = self._stage_fn
         # (the inputs' total size is checked by the concatenation into the function's argument buffer)
@@ -320,15 +328,18 @@ class CompiledStep:
         return StageData(x0, flat=out[:F], views=lambda _flat: fn.views(out)[:6],
                          rows0=(out[sGu].reshape(shape), out[sh]))
 
-    def condensed(self, x0, Xbar, Ubar, D, Xref):
+    def condensed(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,
+                  Xref: np.ndarray) -> list[np.ndarray]:
         """``(H, q, G, h[, F, f], Gamma ((N+1) nx, N nu), omega ((N+1) nx,), Gu0 (ng, nu), h0 (ng,))`` of the
         condensed QP for state references ``Xref (N+1, nx)`` (``q`` without the inputs' linear cost; ``F, f``
         only with a terminal ellipse; with :attr:`polygon` the rows of ``G, h`` are followed by the
         ellipse's inscribed polygon rows)."""
+        if self._condensed is None:
+            raise ModelError("this compiled step was built without the condensed QP (formulation='sparse')")
         return self._condensed(x0, Xbar, Ubar, D, Xref)
 
     # ------------------------------------------------------------------ self-check
-    def _check(self, condensed) -> None:
+    def _check(self, condensed: Condensed | None) -> None:
         """Compare with the NumPy path at one random point; refuse a model whose numeric and symbolic
         forms disagree (the LTV controller would otherwise silently solve a different problem)."""
         from .stages import References, linearize_stages
@@ -347,7 +358,7 @@ class CompiledStep:
         if m.ng:  # the stage-0 rows of the input check
             assert got.rows0 is not None  # (the compiled function always returns them)
             pairs += list(zip(got.rows0, (ref.D[0], ref.d[0] - ref.C[0] @ X[0])))
-        if self._condensed is not None:
+        if self._condensed is not None and condensed is not None:
             Xr = 0.1 * rng.standard_normal((L.N + 1, L.nx))
             refs = References(Xr, np.zeros((L.N, L.nu)), np.zeros(L.nu))
             want, _ = condensed.build(ref, refs)

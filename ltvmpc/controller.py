@@ -18,18 +18,25 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+from typing import TYPE_CHECKING, Any, Protocol
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError, NonFiniteError, ShapeError
 from .models.base import state_bound_flags
 from .models.checks import check_model
 from .problem import HorizonQP
 from .safety import project_input, safe_input
-from .solvers import Backend, get_backend
+from .qp import ConicQP
+from .solvers import Backend, QPSolution, get_backend
 from .solvers.base import ACCEPT_TOL
 from .stages import References, StageData, linearize_stages
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
 from .validation import all_finite, as_vector, as_weight, positive, positive_int
+
+if TYPE_CHECKING:
+    from .models.base import Model
 
 MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iterations > 1)
 
@@ -91,6 +98,22 @@ class Plan:
         return not self.fallback
 
 
+class Controller(Protocol):
+    """What :func:`~ltvmpc.simulate` needs of a controller: :class:`LTVMPC`, :class:`~ltvmpc.NMPC` and the
+    wrappers (offset-free observer, call recorder) all have it."""
+
+    @property
+    def model(self) -> Model: ...
+
+    @property
+    def horizon(self) -> int: ...
+
+    def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan: ...
+
+    def reset(self) -> None: ...
+
+
 class ControllerBase:
     """What every controller in ltvmpc shares: weights, terminal ingredients, references, disturbance handling,
     the hard check of the applied input and the safe fallback. Subclasses implement :meth:`step`.
@@ -103,9 +126,11 @@ class ControllerBase:
     #: the horizon problem's layout (shapes, slacks, references), set by the subclass's constructor
     _layout: HorizonQP
 
-    def _setup_common(self, model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic,
-                      operating_point=None, R_delta=None, du_max=None, soft_state_bounds=None,
-                      terminal_constraints=False):
+    def _setup_common(self, model: Model, horizon: int, Q: ArrayLike | None, R: ArrayLike | None, sigma: float,
+                      beta: float | None, P: ArrayLike | None, slack_weight: float, slack_quadratic: float,
+                      operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
+                      du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
+                      terminal_constraints: bool = False) -> None:
         self.model = model
         nx, nu = model.nx, model.nu
         self.N = positive_int(horizon, "horizon")
@@ -148,10 +173,11 @@ class ControllerBase:
         self._plan = None
         self._u_applied = None
 
-    def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:  # pragma: no cover - interface
+    def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def disturbance_stack(self, d) -> np.ndarray:
+    def disturbance_stack(self, d: ArrayLike | None) -> np.ndarray:
         """Disturbance over the horizon as ``(N, nd)`` from ``None`` (zeros), ``(nd,)`` (held) or ``(N, nd)``."""
         nd, N = self.model.nd, self.N
         if d is None:
@@ -165,7 +191,7 @@ class ControllerBase:
             raise NonFiniteError(f"disturbance d must be finite, got {D.tolist()}")
         return D
 
-    def _rollout(self, x, U, D) -> np.ndarray:
+    def _rollout(self, x: np.ndarray, U: np.ndarray, D: np.ndarray) -> np.ndarray:
         """States ``(N+1, nx)`` of the model simulated from ``x`` along ``U (N, nu)``."""
         m = self.model
         X = np.empty((self.N + 1, m.nx))
@@ -174,7 +200,8 @@ class ControllerBase:
             X[j + 1] = m.step(X[j], U[j], D[j])
         return X
 
-    def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
+    def references(self, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
+                   u_prev: ArrayLike | None = None) -> References:
         """The validated references of one step (see :meth:`LTVMPC.step`); ``u_prev`` defaults as described
         there. ``self._layout`` is the controller's :class:`~ltvmpc.problem.HorizonQP` (its shapes and slacks)."""
         if x_ref is None and u_ref is None and u_prev is None and self.R_delta is None and self.du_max is None:
@@ -183,7 +210,7 @@ class ControllerBase:
         refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
         return refs
 
-    def _previous_input(self, u_prev, U_ref) -> np.ndarray:
+    def _previous_input(self, u_prev: ArrayLike | None, U_ref: np.ndarray | None) -> np.ndarray:
         """``u_{-1}`` of the rate terms: ``u_prev`` if given, else the input applied at the previous step, else
         (first step) ``u_ref[0]`` or the operating point's input, clipped to the input box."""
         m = self.model
@@ -201,13 +228,14 @@ class ControllerBase:
             return m.u_lb, m.u_ub
         return np.maximum(m.u_lb, u_prev - self.du_max), np.minimum(m.u_ub, u_prev + self.du_max)
 
-    def _hard_rows(self, x, u, d):
+    def _hard_rows(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
         hard = self._hard_index
         g, _, Gu = self.model.constraint_jacobians(x, u, d)
         return Gu[hard], (Gu[hard] @ u - g[hard])
 
-    def _checked_input(self, x, u0, d, box, rows=None) -> np.ndarray | None:
+    def _checked_input(self, x: np.ndarray, u0: np.ndarray, d: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+                       rows: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
         """``u0`` projected within tolerance onto the hard constraints, or None if it violates them.
 
         ``box = (lo, hi)`` the input's hard box; ``rows = (Gu (ng, nu), h (ng,))`` all path rows at stage 0 as
@@ -240,7 +268,7 @@ class ControllerBase:
             return None
         return project_input(u0, lo, hi, Gu, h)  # (exactly onto the hard constraints)
 
-    def _fallback(self, x, D, status, it, refs: References) -> Plan:
+    def _fallback(self, x: np.ndarray, D: np.ndarray, status: str, it: int, refs: References) -> Plan:
         N = self.N
         if self._plan is not None:
             U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
@@ -342,13 +370,15 @@ class LTVMPC(ControllerBase):
         Also impose the path rows at the terminal state ``x_N`` (with ``u_{N-1}`` held).
     """
 
-    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 1.0, beta: float | None = None,
-                 P=None, solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
+    def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
+                 sigma: float = 1.0, beta: float | None = None, P: ArrayLike | None = None,
+                 solver: str | Backend = "clarabel", slack_weight: float = 1e3, slack_quadratic: float = 1.0,
                  polygon_facets: int = 16,
                  iterations: int = 1, tol: float = 1e-8, solver_options: dict | None = None,
                  time_limit: float | None = None, formulation: str = "sparse", evaluation: str = "auto",
-                 operating_point=None, R_delta=None, du_max=None, soft_state_bounds=None,
-                 terminal_constraints: bool = False, globalization: str = "line_search"):
+                 operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
+                 du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
+                 terminal_constraints: bool = False, globalization: str = "line_search") -> None:
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
@@ -414,7 +444,7 @@ class LTVMPC(ControllerBase):
         super().reset()
         self.backend.reset()
 
-    def _trajectory(self, x: np.ndarray, refs: References):
+    def _trajectory(self, x: np.ndarray, refs: References) -> tuple[np.ndarray, np.ndarray, bool]:
         """``(Xbar (N+1, nx), Ubar (N, nu), warm)``: the previous plan shifted one stage (first step: ``x`` held,
         ``u = u_ref``); ``warm`` is False on the first step."""
         N = self.N
@@ -427,7 +457,8 @@ class LTVMPC(ControllerBase):
         Ubar[:-1], Ubar[-1] = U[1:], U[-1]
         return Xw, Ubar, True
 
-    def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:
+    def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
         """One control step from measured state ``x (nx,)``.
 
         Parameters
@@ -463,7 +494,8 @@ class LTVMPC(ControllerBase):
         warm = (self.qp.pack(Xbar, Ubar, x_ref_N=None if refs.zero else refs.x[self.N])
                 if shifted and self.backend.warm_start else None)
         statuses: list[str] = []
-        step_norm, converged, merit = 0.0, self.iterations == 1, None
+        step_norm, converged = 0.0, self.iterations == 1
+        merit = np.inf  # (set by the first iteration before any comparison)
         for it in range(1, self.iterations + 1):
             t0 = time.perf_counter()
             qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, refs)
@@ -537,7 +569,7 @@ class LTVMPC(ControllerBase):
         self._u_applied = plan.u
         return plan
 
-    def _merit(self, X, U, D, refs: References):
+    def _merit(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
         """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
 
         ``merit`` is the exact-penalty function of the optimal control problem: the cost (tracking, rate and
@@ -555,7 +587,7 @@ class LTVMPC(ControllerBase):
         cost += self.sigma * float(eN @ self.P @ eN)
         soft = np.asarray(m.soft_constraints, bool)
         stage_s = np.zeros(N)
-        hard_v = []
+        hard_v: list[np.ndarray] = []
         defect = 0.0
         worst = 0.0
         for j in range(N):
@@ -576,7 +608,7 @@ class LTVMPC(ControllerBase):
                 stage_s[jj - 1] = max(stage_s[jj - 1], v)
             else:
                 hard_v.append(np.array([v]))
-        slacks = list(stage_s) if L.i_sstage.size else []
+        slacks: list[float] = stage_s.tolist() if L.i_sstage.size else []
         if self.beta is not None:
             slacks.append(max(0.0, float(np.linalg.norm(L.L_terminal_t @ eN)) - float(np.sqrt(self.beta))))
         s = np.asarray(slacks, float)
@@ -586,7 +618,7 @@ class LTVMPC(ControllerBase):
                  + self.slack_weight * (defect + float(hv.sum())))
         return merit, worst
 
-    def stage_data(self, x, Xbar, Ubar, D) -> StageData:
+    def stage_data(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:
         """The :class:`~ltvmpc.stages.StageData` of one iteration along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``
         with disturbances ``D (N, nd)`` from ``x (nx,)``, by the controller's evaluation."""
         comp = self._compiled
@@ -594,7 +626,8 @@ class LTVMPC(ControllerBase):
             return comp.stages(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance)
         return linearize_stages(self.model, x, Xbar, Ubar, D, self.qp.terminal_rows)
 
-    def _build_qp(self, x, Xbar, Ubar, D, refs):
+    def _build_qp(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,
+                  refs: References) -> tuple[ConicQP, Any, tuple[np.ndarray, np.ndarray] | None, float]:
         """The QP of one iteration: ``(qp, condensed basis or None, stage-0 rows (Gu0, h0), t)`` with ``t``
         the time at which the linearisation ended (the rest is assembly); the stage-0 rows are
         ``Gu0 u <= h0`` at the measured state."""
@@ -612,10 +645,12 @@ class LTVMPC(ControllerBase):
         qp, basis = self._condensed.build(data, refs)
         return qp, basis, rows, t1
 
-    def _accept(self, x, D, box, sol, qp, it, rows, unpacked) -> Plan | None:
+    def _accept(self, x: np.ndarray, D: np.ndarray, box: tuple[np.ndarray, np.ndarray], sol: QPSolution,
+                qp: ConicQP, it: int, rows: tuple[np.ndarray, np.ndarray] | None,
+                unpacked: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Plan | None:
         X, U, S = unpacked
         u0 = self._checked_input(x, U[0], D[0], box, rows)
-        if u0 is None:
+        if u0 is None or sol.z is None:
             return None
         if "objective" in sol.info:
             obj = sol.info["objective"]

@@ -15,11 +15,18 @@ from __future__ import annotations
 
 import time
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .controller import ControllerBase, Plan
 from .exceptions import ConfigurationError
 from .validation import as_vector, positive, positive_int
+
+if TYPE_CHECKING:
+    from .models.base import Model
+    from .stages import References
 
 
 class NMPC(ControllerBase):
@@ -48,10 +55,12 @@ class NMPC(ControllerBase):
 
     solver_name = "nmpc:ipopt"
 
-    def __init__(self, model, horizon: int = 7, Q=None, R=None, sigma: float = 1.0, beta: float | None = None,
-                 P=None, slack_weight: float = 1e3, slack_quadratic: float = 1.0, tol: float = 1e-8,
-                 max_iter: int = 500, ipopt_options: dict | None = None, operating_point=None, R_delta=None,
-                 du_max=None, soft_state_bounds=None, terminal_constraints: bool = False):
+    def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
+                 sigma: float = 1.0, beta: float | None = None, P: ArrayLike | None = None,
+                 slack_weight: float = 1e3, slack_quadratic: float = 1.0, tol: float = 1e-8,
+                 max_iter: int = 500, ipopt_options: dict | None = None, operating_point: tuple | None = None,
+                 R_delta: ArrayLike | None = None, du_max: ArrayLike | None = None,
+                 soft_state_bounds: bool | ArrayLike | None = None, terminal_constraints: bool = False) -> None:
         try:
             import casadi as ca
         except ImportError as exc:  # pragma: no cover - casadi is a dependency
@@ -88,7 +97,7 @@ class NMPC(ControllerBase):
         cost = 0
         g, lbg, ubg = [X[:, 0] - x0], [np.zeros(nx)], [np.zeros(nx)]
 
-        def rows_at(xj, uj, dj, j):
+        def rows_at(xj: Any, uj: Any, dj: Any, j: int) -> None:
             rows = m.constraints_symbolic(xj, uj, dj, ca)
             for r in soft:
                 g.append(rows[r] - (Ss[j] if n_ss else 0))
@@ -148,13 +157,13 @@ class NMPC(ControllerBase):
         self._lbx, self._ubx = lbx, ubx
         self._last_w: np.ndarray | None = None
 
-    def _unpack(self, wv: np.ndarray):
+    def _unpack(self, wv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nx, nu, N = self.model.nx, self.model.nu, self.N
         X = wv[:self._nw_x].reshape(N + 1, nx)
         U = wv[self._nw_x:self._nw_x + self._nw_u].reshape(N, nu)
         return X, U, wv[self._nw_x + self._nw_u:]
 
-    def _initial_guess(self, x: np.ndarray, refs) -> np.ndarray:
+    def _initial_guess(self, x: np.ndarray, refs: References) -> np.ndarray:
         N = self.N
         if self._last_w is None:
             return np.concatenate([np.tile(x, N + 1), refs.u.ravel(), np.zeros(self._ns)])
@@ -168,7 +177,8 @@ class NMPC(ControllerBase):
         super().reset()
         self._last_w = None
 
-    def step(self, x, d=None, *, x_ref=None, u_ref=None, u_prev=None) -> Plan:
+    def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
         """One NMPC step; the arguments and the returned :class:`~ltvmpc.Plan` are those of
         :meth:`LTVMPC.step`."""
         t0 = time.perf_counter()

@@ -15,10 +15,17 @@ from __future__ import annotations
 
 import time
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .stages import first_stage
 from .validation import as_vector
+
+if TYPE_CHECKING:
+    from .controller import ControllerBase, Plan
+    from .models.base import Model
 
 
 class DisturbanceEKF:
@@ -38,8 +45,10 @@ class DisturbanceEKF:
         Initial disturbance estimate (default 0) with std ``d0_std``.
     """
 
-    def __init__(self, model, meas_std=1e-4, process_std=(1e-6, 1e-4), disturbance_std=0.05, d0=None,
-                 d0_std: float = 5.0):
+    def __init__(self, model: Model, meas_std: float | ArrayLike = 1e-4,
+                 process_std: float | ArrayLike = (1e-6, 1e-4), disturbance_std: float | ArrayLike = 0.05,
+                 d0: ArrayLike | None = None,
+                 d0_std: float = 5.0) -> None:
         self.model = model
         nx, nd = model.nx, model.nd
         self.Rv = np.diag(np.maximum(np.broadcast_to(np.asarray(meas_std, float), (nx,)), 1e-6) ** 2)
@@ -49,13 +58,13 @@ class DisturbanceEKF:
         self.d0_std = float(d0_std)
         self.reset()
 
-    def reset(self, x0=None) -> None:
+    def reset(self, x0: ArrayLike | None = None) -> None:
         """Forget the estimate; the first :meth:`update` initialises the state from its measurement."""
         nx, nd = self.model.nx, self.model.nd
         self.z = None if x0 is None else np.concatenate([as_vector(x0, "x0", nx), self.d0])
         self.Pz = np.diag(np.concatenate([np.diag(self.Rv), np.full(nd, self.d0_std ** 2)]))
 
-    def _jacobian(self, x, u, d):
+    def _jacobian(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         m = self.model
         A, B, _ = m.linearize(x, u, d)
         Bd = np.empty((m.nx, m.nd))
@@ -71,7 +80,7 @@ class DisturbanceEKF:
         F[:nx, nx:] = Bd
         return F
 
-    def update(self, y, u_prev=None):
+    def update(self, y: ArrayLike, u_prev: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Fuse measurement ``y (nx,)`` after input ``u_prev (nu,)`` was applied; returns ``(x_hat, d_hat)``."""
         m = self.model
         nx = m.nx
@@ -81,8 +90,9 @@ class DisturbanceEKF:
             return self.z[:nx].copy(), self.z[nx:].copy()
         x, d = self.z[:nx], self.z[nx:]
         if u_prev is not None:
-            F = self._jacobian(x, u_prev, d)
-            self.z = np.concatenate([m.step(x, u_prev, d), d])
+            u = np.asarray(u_prev, float)
+            F = self._jacobian(x, u, d)
+            self.z = np.concatenate([m.step(x, u, d), d])
             self.Pz = F @ self.Pz @ F.T + self.Qw
         S = self.Pz[:nx, :nx] + self.Rv
         K = np.linalg.solve(S, self.Pz[:nx, :]).T  # (nx+nd, nx)
@@ -99,12 +109,12 @@ class OffsetFreeController:
     ``u`` is the wrapped controller's (safe) input; ``plan.times["observer"]`` holds the EKF time.
     """
 
-    def __init__(self, controller, ekf: DisturbanceEKF | None = None):
+    def __init__(self, controller: ControllerBase, ekf: DisturbanceEKF | None = None) -> None:
         self.controller = controller
         self.model = controller.model
         self.ekf = ekf if ekf is not None else DisturbanceEKF(controller.model)
         self.x_target = np.zeros(self.model.nx)  # the wrapped controller's state target
-        self._u_prev = None
+        self._u_prev: np.ndarray | None = None
         self.d_hat = np.zeros(self.model.nd)
 
     @property
@@ -120,13 +130,15 @@ class OffsetFreeController:
         self.ekf.reset()
         self._u_prev = None
 
-    def step(self, y, d=None, *, x_ref=None, u_ref=None, u_prev=None):
+    def step(self, y: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
         """One step from measurement ``y``; ``x_ref`` (the wrapped controller's state reference) also moves
         the steady-state input target, which is used unless ``u_ref`` is given."""
         t0 = time.perf_counter()
         x_hat, d_hat = self.ekf.update(y, self._u_prev)
         self.d_hat = d_hat
         target = self.x_target if x_ref is None else first_stage(x_ref, self.model.nx)
+        assert target is not None
         u_s = self.model.equilibrium_input(target, d_hat, self.controller.R) if u_ref is None else u_ref
         t1 = time.perf_counter()
         plan = self.controller.step(x_hat, d_hat, x_ref=x_ref, u_ref=u_s, u_prev=u_prev)

@@ -6,11 +6,11 @@ submission order), so callers can save them as they come.
 
 from __future__ import annotations
 
-from typing import Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 
 def run_tasks(fn: Callable, args_list: Iterable[tuple], jobs: int = 1, dask_scheduler: str | None = None,
-              **kwargs) -> Iterator:
+              **kwargs: Any) -> Iterator:
     """Yield ``fn(*args, **kwargs)`` for every ``args`` of ``args_list`` as each finishes.
 
     ``dask_scheduler`` (an address) uses an existing Dask distributed cluster; else ``jobs > 1`` uses a

@@ -34,18 +34,25 @@ the constructor; :meth:`HorizonQP.assemble` only writes the stage data's values 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from .exceptions import ShapeError
 from .qp import ConicQP, SecondOrderCone
 from .stages import References, StageData
 
+if TYPE_CHECKING:
+    from .models.base import Model
+
 #: Hessian weight on the terminal auxiliary ``w`` (see :class:`HorizonQP`).
 W_REGULARIZATION = 1e-9
 
 
-def _csc_pattern(rows: np.ndarray, cols: np.ndarray, shape):
+def _csc_pattern(rows: np.ndarray, cols: np.ndarray,
+                 shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CSC structure of a COO pattern and the permutation taking COO-ordered values to CSC ``data``."""
     m = sp.coo_matrix((np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape=shape).tocsc()
     m.sort_indices()
@@ -92,9 +99,10 @@ class HorizonQP:
         Also impose the path rows at the terminal state ``x_N`` (with the last input ``u_{N-1}`` held).
     """
 
-    def __init__(self, model, horizon: int, Q, R, P_terminal, sigma: float, beta, slack_weight: float,
-                 slack_quadratic: float = 1.0, slack_scale: float = 0.1, R_delta=None, du_max=None,
-                 soft_state=None, terminal_rows: bool = False):
+    def __init__(self, model: Model, horizon: int, Q: np.ndarray, R: np.ndarray, P_terminal: np.ndarray,
+                 sigma: float, beta: float | None, slack_weight: float, slack_quadratic: float = 1.0,
+                 slack_scale: float = 0.1, R_delta: np.ndarray | None = None, du_max: np.ndarray | None = None,
+                 soft_state: np.ndarray | None = None, terminal_rows: bool = False) -> None:
         self.model = model
         nx, nu, N, ng = model.nx, model.nu, int(horizon), model.ng
         self.nx, self.nu, self.N, self.ng = nx, nu, N, ng
@@ -150,7 +158,7 @@ class HorizonQP:
             a.setflags(write=False)
 
     @staticmethod
-    def _cholesky_t(P):
+    def _cholesky_t(P: np.ndarray) -> np.ndarray:
         try:
             return np.linalg.cholesky(P).T
         except np.linalg.LinAlgError as exc:
@@ -159,7 +167,8 @@ class HorizonQP:
                                      f"got eigenvalues {np.linalg.eigvalsh(P)}") from exc
 
     # ------------------------------------------------------------------ references
-    def references(self, x_ref=None, u_ref=None, u_prev=None) -> References:
+    def references(self, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
+                   u_prev: ArrayLike | None = None) -> References:
         """Validated :class:`~ltvmpc.stages.References`: ``x_ref`` ``(nx,)`` or ``(N+1, nx)``, ``u_ref``
         ``(nu,)`` or ``(N, nu)``, ``u_prev (nu,)``; ``None`` means zero. Raises
         :class:`~ltvmpc.exceptions.ShapeError` / :class:`~ltvmpc.exceptions.NonFiniteError` naming the argument."""
@@ -172,11 +181,11 @@ class HorizonQP:
                           np.zeros(nu) if up is None else up[0], zero)
 
     # ------------------------------------------------------------------ constant parts
-    def _build_cost(self):
+    def _build_cost(self) -> None:
         N, n = self.N, self.n
         rows, cols, vals = [], [], []
 
-        def block(idx_a, M, idx_b=None):
+        def block(idx_a: np.ndarray, M: np.ndarray, idx_b: np.ndarray | None = None) -> None:
             idx_b = idx_a if idx_b is None else idx_b
             r, c = np.meshgrid(idx_a, idx_b, indexing="ij")
             rows.append(r.ravel())
@@ -214,7 +223,7 @@ class HorizonQP:
         self._Rm2 = -2.0 * self.R
         self._Pm2 = -2.0 * self.sigma * self.P_terminal
 
-    def _build_bounds(self):
+    def _build_bounds(self) -> None:
         m = self.model
         self.lb = np.full(self.n, -np.inf)
         self.ub = np.full(self.n, np.inf)
@@ -222,7 +231,7 @@ class HorizonQP:
         self.ub[self.iu.ravel()] = np.tile(m.u_ub, self.N)
         self.lb[self.slacks] = 0.0
 
-    def _build_equality_pattern(self):
+    def _build_equality_pattern(self) -> None:
         nx, nu, N = self.nx, self.nu, self.N
         j = np.arange(N)[:, None, None]
         a = np.arange(nx)[None, :, None]
@@ -238,6 +247,7 @@ class HorizonQP:
             c_w = self.i_w
             r_L = np.repeat(r_w, nx)
             c_L = np.tile(self.ix[N], nx)
+            assert self.L_terminal_t is not None  # (terminal coordinates exist exactly when i_w does)
             v_L = -self.L_terminal_t.ravel()
         rows = np.concatenate([r_id, r_A, r_B, r_w, r_L])
         cols = np.concatenate([c_id, c_A, c_B, c_w, c_L])
@@ -252,7 +262,7 @@ class HorizonQP:
         self._eq_slice_A = slice(r_id.size, r_id.size + r_A.size)
         self._eq_slice_B = slice(r_id.size + r_A.size, nconst)
 
-    def _build_inequality_pattern(self):
+    def _build_inequality_pattern(self) -> None:
         """Rows of ``G z <= h``, in order: the path-row blocks (``block * ng + row``; block ``N`` on ``x_N`` and
         ``u_{N-1}``), the state-bound rows (:attr:`state_rows`), the input-rate rows."""
         nx, nu, N, ng, nb = self.nx, self.nu, self.N, self.ng, self.n_blocks
@@ -264,14 +274,17 @@ class HorizonQP:
         c_Gx = np.broadcast_to(ix_b[:, None, :], (nb, ng, nx)).ravel()
         r_Gu = (j * ng + r + 0 * np.arange(nu)[None, None, :]).ravel()
         c_Gu = np.broadcast_to(iu_b[:, None, :], (nb, ng, nu)).ravel()
-        rows, cols, vals_const, h_const = [r_Gx, r_Gu], [c_Gx, c_Gu], [], []
+        rows: list[np.ndarray] = [r_Gx, r_Gu]
+        cols: list[np.ndarray] = [c_Gx, c_Gu]
+        vals_const: list[np.ndarray] = []
+        h_const: list[float] = []
         alpha = self.slack_scale
         if self.i_sstage.size and self.n_soft:  # soft path rows of block k use the slack of stage min(k, N-1)
             blk = np.minimum(np.arange(nb), N - 1)
             rows.append((np.arange(nb)[:, None] * ng + self.soft_rows[None, :]).ravel())
             cols.append(np.repeat(self.i_sstage[blk], self.n_soft))
             vals_const.append(np.full(rows[-1].size, -alpha))
-        row0 = nb * ng
+        row0 = int(nb * ng)
         for jj, i, sign, bound, soft in self.state_rows:  # soft: sign x - alpha s_{jj-1} <= bound
             rows.append(np.array([row0, row0] if soft else [row0]))
             cols.append(np.array([self.ix[jj, i], self.i_sstage[jj - 1]] if soft else [self.ix[jj, i]]))
@@ -280,8 +293,9 @@ class HorizonQP:
             row0 += 1
         self.m_state = len(self.state_rows)
         rate_rows0 = []  # rows of stage 0's rate bound: rhs du_max + sign u_prev per step
+        du_max = self.du_max if self.du_max is not None else np.zeros(0)  # (rate_inputs is empty without it)
         for k in range(N):
-            for i in self.rate_inputs:
+            for i in self.rate_inputs.tolist():
                 for sign in (1.0, -1.0):  # sign (u_k - u_{k-1}) <= du_max
                     if k:
                         rows.append(np.array([row0, row0]))
@@ -292,10 +306,9 @@ class HorizonQP:
                         cols.append(np.array([self.iu[0, i]]))
                         vals_const.append(np.array([sign]))
                         rate_rows0.append((row0, int(i), sign))
-                    h_const.append(float(self.du_max[i]))
+                    h_const.append(float(du_max[i]))
                     row0 += 1
-        rows = np.concatenate(rows)
-        cols = np.concatenate(cols)
+        in_rows, in_cols = np.concatenate(rows), np.concatenate(cols)
         self.m_in = row0
         self.m_path = nb * ng
         #: the input-rate rows of ``G`` (after the path and state-bound rows)
@@ -303,16 +316,16 @@ class HorizonQP:
         self._rate0 = (np.array([r[0] for r in rate_rows0], dtype=np.int64),
                        np.array([r[1] for r in rate_rows0], dtype=np.int64),
                        np.array([r[2] for r in rate_rows0], float))
-        self._in_rows, self._in_cols = rows, cols
-        self._in_indices, self._in_indptr, self._in_perm = _csc_pattern(rows, cols, (self.m_in, self.n))
-        self._in_vals = np.empty(rows.size)
+        self._in_rows, self._in_cols = in_rows, in_cols
+        self._in_indices, self._in_indptr, self._in_perm = _csc_pattern(in_rows, in_cols, (self.m_in, self.n))
+        self._in_vals = np.empty(in_rows.size)
         self._in_slice_Gx = slice(0, r_Gx.size)
         self._in_slice_Gu = slice(r_Gx.size, r_Gx.size + r_Gu.size)
         self._in_vals[r_Gx.size + r_Gu.size:] = np.concatenate(vals_const) if vals_const else np.zeros(0)
         self._h = np.zeros(self.m_in)
         self._h[self.m_path:] = np.asarray(h_const, float)
 
-    def _build_cones(self):
+    def _build_cones(self) -> None:
         self.cones = []
         if self.beta is None:
             return
@@ -321,7 +334,7 @@ class HorizonQP:
         e[self.i_sterm] = self.slack_scale
         self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
 
-    def entries(self, which: str):
+    def entries(self, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]:
         """The fixed pattern of ``A`` (``which="eq"``) or ``G`` (``"in"``) as the layout defines it:
         ``(rows, cols, values, positions, shape)``, one entry per nonzero, with ``positions`` the entry's index
         in the QP's CSC data and ``values`` the constant ones (entries written per step hold no meaning)."""
@@ -336,7 +349,7 @@ class HorizonQP:
         return rows, cols, vals, positions, shape
 
     # ------------------------------------------------------------------ per-step values
-    def _build_gathers(self):
+    def _build_gathers(self) -> None:
         """Index maps taking every value of the QP's ``A``/``G`` data and ``b``/``h`` from one vector
         ``[StageData.flat, x0, constants]`` (one gather each per step instead of a write per block)."""
         N, nx, nu, ng, nb = self.N, self.nx, self.nu, self.ng, self.n_blocks
@@ -398,7 +411,7 @@ class HorizonQP:
             h[self.rate_slice] = self.rate_rhs(refs)
         eq_take, in_take = self._eq_take, self._in_take
 
-        def A_data():
+        def A_data() -> np.ndarray:
             a = ext[eq_take]
             return np.negative(a, out=a)
 
@@ -417,7 +430,7 @@ class HorizonQP:
         h[rows - self.rate_slice.start] += signs * refs.u_prev[inputs]
         return h
 
-    def stage0_rows(self, data: StageData, x0: np.ndarray):
+    def stage0_rows(self, data: StageData, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Stage 0's path rows at the measured state as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``."""
         if data.rows0 is not None:
             return data.rows0
@@ -440,7 +453,7 @@ class HorizonQP:
             q[self.iu[0]] -= 2.0 * self.R_delta @ refs.u_prev
         return q
 
-    def objective(self, z: np.ndarray, refs: References | None = None, q=None) -> float:
+    def objective(self, z: np.ndarray, refs: References | None = None, q: np.ndarray | None = None) -> float:
         """Objective ``1/2 z'Pz + q'z`` of the sparse QP at ``z`` (whichever formulation solved it); ``q (n,)``
         the QP's linear cost if already built, else it is built for ``refs``."""
         if self._P_dense is None:
@@ -449,7 +462,7 @@ class HorizonQP:
             q = self.cost_vector(refs)
         return float(0.5 * z @ (self._P_dense @ z) + q @ z)
 
-    def unpack(self, z: np.ndarray):
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""
         return z[self.ix], z[self.iu], self.slack_scale * z[self.slacks]
 
@@ -530,7 +543,8 @@ class Condensed:
         self._q_slack = L._q_const[self.ind[self.nU:]]
         self._no_rows, self._no_rhs = np.zeros((0, self.ny)), np.zeros(0)
 
-    def propagate(self, x0, A, B, c):
+    def propagate(self, x0: np.ndarray, A: np.ndarray, B: np.ndarray,
+                  c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(Gamma (N+1, nx, N nu), omega (N+1, nx))`` with ``x_k = Gamma_k U + omega_k``.
 
         Forward substitution on ``[Gamma_k | omega_k]`` (one matrix product per stage): stage ``k + 1`` is
@@ -553,7 +567,7 @@ class Condensed:
             return None
         return L.cost_vector(refs)[L.iu].reshape(-1)
 
-    def build(self, data: StageData, refs: References | None = None):
+    def build(self, data: StageData, refs: References | None = None) -> tuple[ConicQP, Any]:
         """The condensed :class:`~ltvmpc.qp.ConicQP` (dense arrays) and the basis ``(Gamma, omega)`` for
         :meth:`expand`, from one step's stage data and references (default zero)."""
         L = self.layout
@@ -591,12 +605,13 @@ class Condensed:
             F = np.zeros((nx, self.ny))
             F[:, :nU] = Lt @ Gam[N]
             f = Lt @ (om[N] if xr is None else om[N] - xr[N])
-            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta))))
+            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta or 0.0))))  # (cone only with beta)
         qp = ConicQP(H, q, np.zeros((0, self.ny)), np.zeros(0), G, h, self._lb, self._ub, cones)
         qp.dense = True
         return qp, (Gam, om)
 
-    def from_values(self, values, refs: References | None = None, polygon=None):
+    def from_values(self, values: Any, refs: References | None = None,
+                    polygon: tuple[Any, float] | None = None) -> tuple[ConicQP, Any]:
         """The condensed QP and its basis from :meth:`ltvmpc.compiled.CompiledStep.condensed`'s arrays
         ``(H, q, G, h[, F, f], Gamma, omega)`` (``q`` with the state references' term but without the
         inputs' linear cost, and ``h`` with the rate rows' constant rhs: both are completed here).
@@ -621,7 +636,7 @@ class Condensed:
         cones = []
         if L.i_w.size:
             F, f = values[4:6]
-            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta))))
+            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta or 0.0))))  # (cone only with beta)
         Gam, om = values[-2:]
         qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
         qp.dense = True
@@ -630,7 +645,7 @@ class Condensed:
             qp.set_linear_part(polygon[0], G_lin, h_lin, 1.0 - polygon[1])
         return qp, (Gam.reshape(N + 1, nx, self.nU), om.reshape(N + 1, nx))
 
-    def expand(self, y: np.ndarray, basis, refs: References | None = None) -> np.ndarray:
+    def expand(self, y: np.ndarray, basis: Any, refs: References | None = None) -> np.ndarray:
         """The sparse QP's ``z`` from the condensed solution ``y``, :meth:`build`'s basis and the references."""
         L = self.layout
         Gam, om = basis
@@ -648,7 +663,7 @@ class Condensed:
         """The free part ``y`` of a full vector ``z`` (e.g. a warm start)."""
         return None if z is None else z[self.ind]
 
-    def condense(self, qp: ConicQP):
+    def condense(self, qp: ConicQP) -> tuple[ConicQP, np.ndarray, np.ndarray]:
         """Slow reference: ``(dense ConicQP in y, S (n, n_y), s0 (n,))`` of an assembled sparse ``qp``, by a
         dense solve of its equality rows for the states (``z = S y + s0``)."""
         A = qp.A.toarray()

@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -46,7 +46,7 @@ class SecondOrderCone:
         """``||F z + f|| - (e' z + d)``: <= 0 inside the cone."""
         return float(np.linalg.norm(self.F @ z + self.f) - (self.e @ z + self.d))
 
-    def polytope(self, facets: int = 16):
+    def polytope(self, facets: int = 16) -> tuple[np.ndarray, np.ndarray]:
         """Cached :func:`inner_polytope_rows` of this cone (the rows are constant for a constant cone)."""
         cache = self.__dict__.setdefault("_poly_cache", {})
         if facets not in cache:
@@ -55,7 +55,7 @@ class SecondOrderCone:
 
 
 @functools.lru_cache(maxsize=32)
-def _polytope_normals(m: int, facets: int):
+def _polytope_normals(m: int, facets: int) -> tuple[np.ndarray, float]:
     """Unit facet normals ``(rows, m)`` and the radius scale of the inscribed polytope (see below)."""
     if m == 2:
         if facets < 3:
@@ -70,7 +70,7 @@ def _polytope_normals(m: int, facets: int):
     return N, scale
 
 
-def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
+def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16) -> tuple[Any, np.ndarray, float]:
     """Linear rows ``G z <= h`` of a polytope inscribed in ``cone`` (every point satisfies the cone).
 
     * inner dimension 2: regular ``facets``-gon with its vertices on the circle of radius ``e'z + d``
@@ -90,7 +90,7 @@ def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16):
     return sp.csc_matrix(G), h, error
 
 
-def _dense(M) -> np.ndarray:
+def _dense(M: Any) -> np.ndarray:
     """``M`` as a NumPy array (sparse matrices converted)."""
     return M.toarray() if sp.issparse(M) else np.asarray(M)
 
@@ -107,16 +107,21 @@ class ConicQP:
     non-None structure have identical patterns of ``P``, ``A``, ``G`` and identical cones.
     """
 
-    def __init__(self, P, q, A, b, G, h, lb, ub, cones=None, structure=None):
+    def __init__(self, P: Any, q: np.ndarray, A: Any, b: np.ndarray, G: Any, h: np.ndarray, lb: np.ndarray,
+                 ub: np.ndarray, cones: list | None = None, structure: Any = None) -> None:
         self.P, self.q, self.b, self.h, self.lb, self.ub = P, q, b, h, lb, ub
         self.cones = list(cones or [])
         self.structure = structure
         # (data, indices, indptr, shape) parts come as a tuple; anything else is a whole matrix
+        self._A: Any
+        self._A_parts: Any
+        self._G: Any
+        self._G_parts: Any
         self._A, self._A_parts = (None, A) if type(A) is tuple else (A, None)
         self._G, self._G_parts = (None, G) if type(G) is tuple else (G, None)
 
     @staticmethod
-    def _materialise(parts):
+    def _materialise(parts: Any) -> sp.csc_matrix:
         data, indices, indptr, shape = parts
         return sp.csc_matrix((data, indices, indptr), shape=shape)
 
@@ -124,7 +129,7 @@ class ConicQP:
     #: :meth:`~ltvmpc.problem.HorizonQP.assemble`); a backend may read the stage values straight from it
     stage_values: np.ndarray | None = None
 
-    def _resolved(self, name: str):
+    def _resolved(self, name: str) -> Any:
         """CSC parts ``name`` ("_A_parts" or "_G_parts") with a lazily computed data array evaluated."""
         parts = self.__dict__[name]
         if callable(parts[0]):  # (data is computed on first use: a backend that reads stage values skips it)
@@ -140,7 +145,7 @@ class ConicQP:
         return self._A
 
     @A.setter
-    def A(self, value):
+    def A(self, value: Any) -> None:
         self._A, self._A_parts = value, None
 
     @property
@@ -151,7 +156,7 @@ class ConicQP:
         return self._G
 
     @G.setter
-    def G(self, value):
+    def G(self, value: Any) -> None:
         self._G, self._G_parts = value, None
 
     @property
@@ -183,7 +188,7 @@ class ConicQP:
         """``1/2 z' P z + q' z``."""
         return float(0.5 * z @ (self.P @ z) + self.q @ z)
 
-    def cone_polytopes(self, facets: int = 16):
+    def cone_polytopes(self, facets: int = 16) -> tuple[Any, np.ndarray, float]:
         """``(G_poly, h_poly, error)``: the inner polytope rows of every cone stacked (``G_poly`` None when
         there are no cones). Constant for a constant set of cones (cached per cone)."""
         if not self.cones:
@@ -193,7 +198,7 @@ class ConicQP:
              else sp.csc_matrix(sp.vstack([p[0] for p in parts])))
         return G, np.concatenate([p[1] for p in parts]), max(p[2] for p in parts)
 
-    def linear_part(self, facets: int = 16):
+    def linear_part(self, facets: int = 16) -> tuple[Any, np.ndarray, float]:
         """``(G, h, error)`` with every cone replaced by its inner polytope rows appended to ``G`` (computed
         once per QP and facet count: a QP is not modified after it is built)."""
         cache = self.__dict__.setdefault("_linear_cache", {})
@@ -207,7 +212,7 @@ class ConicQP:
         must start with this QP's own ``G, h``."""
         self.__dict__.setdefault("_linear_cache", {})[int(facets)] = (G, h, float(error))
 
-    def _linear_part(self, facets):
+    def _linear_part(self, facets: int) -> tuple[Any, np.ndarray, float]:
         if self.cones and isinstance(self.G, np.ndarray) and all(isinstance(c.F, np.ndarray) for c in self.cones):
             return self._dense_linear_part(facets)
         G_poly, h_poly, err = self.cone_polytopes(facets)
@@ -217,7 +222,7 @@ class ConicQP:
             return np.vstack([self.G, _dense(G_poly)]), np.concatenate([self.h, h_poly]), err
         return sp.csc_matrix(sp.vstack([self.G, G_poly])), np.concatenate([self.h, h_poly]), err
 
-    def _dense_linear_part(self, facets):
+    def _dense_linear_part(self, facets: int) -> tuple[Any, np.ndarray, float]:
         """:meth:`linear_part` of a dense QP, written straight into one array (same rows as the general path)."""
         m, n = self.G.shape
         blocks = [_polytope_normals(c.dim, int(facets)) for c in self.cones]
@@ -257,7 +262,7 @@ class ConicQP:
         v = self.linear_violation(z, self.G, self.h)
         return max([v] + [c.residual(z) for c in self.cones])
 
-    def linear_violation(self, z: np.ndarray, G, h) -> float:
+    def linear_violation(self, z: np.ndarray, G: Any, h: np.ndarray) -> float:
         """Largest violation at ``z`` of the equality rows, the bounds and ``G z <= h`` (cones not included)."""
         v = max(np.max(G @ z - h, initial=0.0), np.max(self.lb - z, initial=0.0), np.max(z - self.ub, initial=0.0))
         if self.b.size:

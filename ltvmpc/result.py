@@ -10,8 +10,13 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .controller import Plan
+    from .models.base import Model
 
 SETTLE_BAND_DEG = 0.3
 TIMING_KEYS = ("linearize", "assemble", "solve", "total")
@@ -57,7 +62,7 @@ class SimulationResult:
     bounds: dict = field(default_factory=dict)
 
     @classmethod
-    def allocate(cls, model, steps: int, metadata: dict) -> "SimulationResult":
+    def allocate(cls, model: Model, steps: int, metadata: dict) -> "SimulationResult":
         """Empty log for ``steps`` steps of ``model``."""
         nan = np.nan
         return cls(state_names=list(model.state_names), input_names=list(model.input_names),
@@ -70,14 +75,15 @@ class SimulationResult:
                    bounds={"x_lb": np.asarray(model.x_lb, float), "x_ub": np.asarray(model.x_ub, float),
                            "u_lb": np.asarray(model.u_lb, float), "u_ub": np.asarray(model.u_ub, float)})
 
-    def record_reference(self, k: int, x_ref, u_ref) -> None:
+    def record_reference(self, k: int, x_ref: np.ndarray | None, u_ref: np.ndarray | None) -> None:
         """Store step ``k``'s stage-0 references (None: not given)."""
         if x_ref is not None:
             self.x_ref[k] = x_ref
         if u_ref is not None:
             self.u_ref[k] = u_ref
 
-    def record(self, k: int, t: float, x, y, plan, d, margins) -> None:
+    def record(self, k: int, t: float, x: np.ndarray, y: np.ndarray, plan: Plan, d: np.ndarray,
+               margins: np.ndarray | None) -> None:
         """Store step ``k``."""
         self.t[k], self.x[k], self.y[k], self.u[k], self.d[k] = t, x, y, plan.u, d
         if margins is not None:
@@ -90,7 +96,8 @@ class SimulationResult:
         self.status[k] = plan.status
         self.fallback[k] = plan.fallback
 
-    def finish(self, x_final, margin_violation=None) -> None:
+    def finish(self, x_final: np.ndarray,
+               margin_violation: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         """Store the final state and compute the per-step violation."""
         self.x[-1] = x_final
         if margin_violation is not None and self.margins.shape[1]:
@@ -136,7 +143,7 @@ class SimulationResult:
         k = int(out[0])
         return float(self.t_states[k]), float(np.rad2deg(abs(self.x[k, 0])))
 
-    def cost(self, Q, R) -> float:
+    def cost(self, Q: np.ndarray, R: np.ndarray) -> float:
         """Closed-loop cost ``sum x_k' Q x_k + u_k' R u_k`` (true states, applied inputs)."""
         X = self.x[:-1]
         return float(np.einsum("ki,ij,kj->", X, Q, X) + np.einsum("ki,ij,kj->", self.u, R, self.u))
@@ -213,7 +220,7 @@ class SimulationResult:
             cols[f"t_{key}_ms"] = 1e3 * self.times[key]
         return cols
 
-    def save_csv(self, path) -> Path:
+    def save_csv(self, path: str | Path) -> Path:
         """Write one row per step (columns from :meth:`columns`, plus ``status`` and ``fallback``)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -226,20 +233,20 @@ class SimulationResult:
                 w.writerow([f"{cols[n][k]:.10g}" for n in cols] + [self.status[k], self.fallback[k]])
         return path
 
-    def save_json(self, path) -> Path:
+    def save_json(self, path: str | Path) -> Path:
         """Write :meth:`summary` as JSON."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
         return path
 
-    def plot(self, path, title: str | None = None) -> Path:
+    def plot(self, path: str | Path, title: str | None = None) -> Path:
         """Draw the paper-style figure (see :func:`ltvmpc.plotting.plot_result`) to ``path``."""
         from .plotting import plot_result
         return plot_result(self, path, title=title)
 
 
-def _json_default(o):
+def _json_default(o: Any) -> Any:
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
     if isinstance(o, np.ndarray):

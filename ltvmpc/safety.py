@@ -22,7 +22,7 @@ _INF = 1e30  # DAQP's infinity for absent bounds
 _FEASIBLE_TOL = 1e-9
 
 
-def _box(lb, ub):
+def _box(lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.maximum(np.asarray(lb, float), -_INF), np.minimum(np.asarray(ub, float), _INF)
 
 

@@ -19,9 +19,10 @@ Wind knowledge (how the controller learns the disturbance over its horizon):
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError, ShapeError
 from .plant import Plant
@@ -30,7 +31,9 @@ from .stages import first_stage
 from .validation import as_vector, positive, positive_int
 
 if TYPE_CHECKING:
-    from .models import UAMParams
+    from .controller import LTVMPC, Controller
+    from .models import UAMParams, UAMPipeModel
+    from .nmpc import NMPC
     from .wind import WindParams
 
 WIND_KNOWLEDGE = ("preview", "hold", "observer")
@@ -66,12 +69,12 @@ def forecast(disturbance: Callable[[np.ndarray], np.ndarray], t: float, horizon:
     return None  # observer: the controller estimates the disturbance itself
 
 
-def _reference_source(reference, N: int, nx: int):
+def _reference_source(reference: ArrayLike | Callable | None, N: int, nx: int) -> Callable[[int, float], tuple]:
     """``k, t -> (x_ref, u_ref)`` from :func:`simulate`'s ``reference`` argument."""
     if reference is None:
         return lambda k, t: (None, None)
     if callable(reference):
-        def call(k, t):
+        def call(k: int, t: float) -> tuple:
             out = reference(t)
             if isinstance(out, tuple):
                 if len(out) != 2:
@@ -90,7 +93,8 @@ def _reference_source(reference, N: int, nx: int):
                      f"trajectory (K, {nx}) sampled at the sample times, got shape {R.shape}")
 
 
-def _forecaster(disturbance, plant, N: int, ts: float, nd: int):
+def _forecaster(disturbance: str | Callable | None, plant: Plant, N: int, ts: float,
+                nd: int) -> Callable[[float], np.ndarray | None]:
     """``t -> (N, nd) forecast or None`` from :func:`simulate`'s ``disturbance`` argument."""
     if disturbance is None:
         disturbance = "preview" if nd else "none"
@@ -102,10 +106,11 @@ def _forecaster(disturbance, plant, N: int, ts: float, nd: int):
     return lambda t: forecast(plant.disturbance, t, N, ts, disturbance)
 
 
-def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, disturbance=None,
-             noise_std=0.0, seed: int = 0, margins: Callable | None = None,
+def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
+             reference: ArrayLike | Callable | None = None, disturbance: str | Callable | None = None,
+             noise_std: float | ArrayLike = 0.0, seed: int = 0, margins: Callable | None = None,
              margin_violation: Callable | None = None, metadata: dict | None = None,
-             progress: bool = False, shadow=None) -> SimulationResult:
+             progress: bool = False, shadow: Controller | None = None) -> SimulationResult:
     """Run ``controller`` against ``plant`` from ``x0`` for ``steps`` control steps.
 
     Parameters
@@ -192,7 +197,7 @@ def simulate(controller, plant: Plant, x0, steps: int, *, reference=None, distur
     return res
 
 
-def hard_violation(controller, x, u, d) -> float:
+def hard_violation(controller: Controller, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> float:
     """Largest violation of the controller's hard constraints by the true state ``x`` and the applied input
     ``u``: the input box, the hard state bounds and the hard path rows (in their own units; 0 if met)."""
     m = controller.model
@@ -238,7 +243,8 @@ class UAMScenario:
 
 def uam_scenario(case: int = 1, theta0_deg: float = 25.0, duration: float = 10.0, seed: int = 0,
                  wind_knowledge: str = "preview", ts: float = 0.02, mass_factor: float | None = None,
-                 noise_std: float | None = None, substeps: int = 10, wind=None, params=None) -> UAMScenario:
+                 noise_std: float | None = None, substeps: int = 10, wind: WindParams | None = None,
+                 params: UAMParams | None = None) -> UAMScenario:
     """Validated :class:`UAMScenario`; ``mass_factor``/``noise_std`` default to the case's values."""
     from .models import UAMParams
     from .wind import WindParams
@@ -258,22 +264,24 @@ def uam_scenario(case: int = 1, theta0_deg: float = 25.0, duration: float = 10.0
                        params=params if params is not None else UAMParams())
 
 
-def _uam_setup(case, ts, Q, R, params, no_slip_margin):
+def _uam_setup(case: int, ts: float, Q: ArrayLike | None, R: ArrayLike | None, params: UAMParams | None,
+               no_slip_margin: float) -> tuple[UAMPipeModel, np.ndarray, np.ndarray]:
     from .models import UAMPipeModel
     if case not in CASE_WEIGHTS:
         raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
     w = CASE_WEIGHTS[case]
     model = UAMPipeModel(params, ts=ts, no_slip_margin=no_slip_margin)
-    return model, (w["Q"] if Q is None else Q), (w["R"] if R is None else R)
+    return model, np.asarray(w["Q"] if Q is None else Q, float), np.asarray(w["R"] if R is None else R, float)
 
 
 def uam_controller(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02,
-                   sigma: float = 1.0, beta: float | None = 1.1, Q=None, R=None, params=None,
-                   no_slip_margin: float = 0.01, **kwargs):
+                   sigma: float = 1.0, beta: float | None = 1.1, Q: ArrayLike | None = None,
+                   R: ArrayLike | None = None, params: UAMParams | None = None, no_slip_margin: float = 0.01,
+                   **kwargs: Any) -> LTVMPC:
     """:class:`~ltvmpc.LTVMPC` for the UAM with the paper's case weights (nominal model).
 
     ``sigma`` defaults to 1 (the LQR terminal cost); the paper's 0.15 makes the loop stall at 5-11 deg
-    (README, "Model notes"). Extra keyword arguments go to :class:`~ltvmpc.LTVMPC`.
+    (see the docs' UAM case study). Extra keyword arguments go to :class:`~ltvmpc.LTVMPC`.
     """
     from .controller import LTVMPC
     model, Q, R = _uam_setup(case, ts, Q, R, params, no_slip_margin)
@@ -281,15 +289,16 @@ def uam_controller(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts
 
 
 def uam_nmpc(case: int = 1, horizon: int = 7, ts: float = 0.02, sigma: float = 1.0, beta: float | None = 1.1,
-             Q=None, R=None, params=None, no_slip_margin: float = 0.01, **kwargs):
+             Q: ArrayLike | None = None, R: ArrayLike | None = None, params: UAMParams | None = None,
+             no_slip_margin: float = 0.01, **kwargs: Any) -> NMPC:
     """:class:`~ltvmpc.nmpc.NMPC` reference for the UAM, same problem as :func:`uam_controller`."""
     from .nmpc import NMPC
     model, Q, R = _uam_setup(case, ts, Q, R, params, no_slip_margin)
     return NMPC(model, horizon=horizon, Q=Q, R=R, sigma=sigma, beta=beta, **kwargs)
 
 
-def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata: dict | None = None,
-            shadow=None) -> SimulationResult:
+def run_uam(controller: Controller, scenario: UAMScenario, progress: bool = False,
+            metadata: dict | None = None, shadow: Controller | None = None) -> SimulationResult:
     """Simulate ``controller`` on the UAM ``scenario`` (true plant with the scenario's mass and wind)."""
     from .models import UAMPipeModel
     from .wind import Wind
@@ -302,7 +311,10 @@ def run_uam(controller, scenario: UAMScenario, progress: bool = False, metadata:
     plant_model = UAMPipeModel(p.with_mass(scenario.mass_factor), ts=scenario.ts, no_slip_margin=0.0)
     plant = Plant(plant_model, lambda t: wind.force(t).reshape(-1, 1), substeps=scenario.substeps)
     if scenario.wind_knowledge == "observer" and not hasattr(controller, "ekf"):
+        from .controller import ControllerBase
         from .observer import DisturbanceEKF, OffsetFreeController
+        if not isinstance(controller, ControllerBase):
+            raise ConfigurationError(f"wind_knowledge='observer' wraps an LTVMPC or NMPC, got {type(controller).__name__}")
         controller = OffsetFreeController(controller, DisturbanceEKF(controller.model,
                                                                      meas_std=max(scenario.noise_std, 1e-6)))
     meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),

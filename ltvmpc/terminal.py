@@ -8,12 +8,19 @@ origin, ``P ~= [[21.5, 3.35], [3.35, 0.80]]``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError, ModelError
 
+if TYPE_CHECKING:
+    from .models.base import Model
 
-def operating_point_of(model, operating_point=None):
+
+def operating_point_of(model: Model, operating_point: Sequence[ArrayLike] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x (nx,), u (nu,), d (nd,))``: ``operating_point`` if given (``(x, u)`` or ``(x, u, d)``), else the
     model's :attr:`~ltvmpc.models.Model.operating_point`, else the origin."""
     from .models.base import check_operating_point
@@ -25,7 +32,7 @@ def operating_point_of(model, operating_point=None):
     return np.zeros(model.nx), np.zeros(model.nu), np.zeros(model.nd)
 
 
-def _linearized(model, x, u, d):
+def _linearized(model: Model, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     A, B, _ = model.linearize(x, u, d)
     nx, nu = model.nx, model.nu
     if np.shape(A) != (nx, nx) or np.shape(B) != (nx, nu):
@@ -34,7 +41,8 @@ def _linearized(model, x, u, d):
     return np.asarray(A, float), np.asarray(B, float)
 
 
-def lqr_terminal(model, Q: np.ndarray, R: np.ndarray, x_ref=None, u_ref=None, d_ref=None):
+def lqr_terminal(model: Model, Q: np.ndarray, R: np.ndarray, x_ref: np.ndarray | None = None,
+                 u_ref: np.ndarray | None = None, d_ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(P (nx, nx), K (nu, nx))``: DARE solution and LQR gain (``u = u_ref - K (x - x_ref)``).
 
     The model is linearised at ``(x_ref, u_ref, d_ref)`` (default all zeros). Raises
@@ -57,7 +65,7 @@ def lqr_terminal(model, Q: np.ndarray, R: np.ndarray, x_ref=None, u_ref=None, d_
     return 0.5 * (P + P.T), np.asarray(K, float)
 
 
-def lqr_gain(model, P: np.ndarray, R: np.ndarray, x, u, d) -> np.ndarray:
+def lqr_gain(model: Model, P: np.ndarray, R: np.ndarray, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The one-step LQR gain ``K = (R + B'PB)^-1 B'PA`` (nu, nx) of a given terminal weight ``P`` at ``(x, u,
     d)``; no DARE is solved (``R`` positive definite makes the system solvable for any ``P >= 0``)."""
     A, B = _linearized(model, x, u, d)

@@ -9,7 +9,13 @@ its own data in cache, as it would alone. :class:`CallRecorder` records the call
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from .controller import Controller, Plan
 
 
 class CallRecorder:
@@ -18,11 +24,11 @@ class CallRecorder:
     Everything else (``model``, ``horizon``, ``solver_name``, ...) is the wrapped controller's.
     """
 
-    def __init__(self, controller):
+    def __init__(self, controller: Controller) -> None:
         self.controller = controller
         self.calls: list[tuple[np.ndarray, np.ndarray | None]] = []
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str) -> Any:
         return getattr(self.controller, name)
 
     def reset(self) -> None:
@@ -30,13 +36,13 @@ class CallRecorder:
         self.calls = []
         self.controller.reset()
 
-    def step(self, x, d=None, **references):
+    def step(self, x: ArrayLike, d: ArrayLike | None = None, **references: Any) -> Plan:
         """Record ``(x, d)`` and forward the call (with any references)."""
         self.calls.append((np.array(x, float), None if d is None else np.array(d, float)))
         return self.controller.step(x, d, **references)
 
 
-def replay_interleaved(controllers: dict, calls, block: int = 25, breakdown: dict | None = None) -> dict:
+def replay_interleaved(controllers: dict, calls: Any, block: int = 25, breakdown: dict | None = None) -> dict:
     """Step every controller through ``calls`` (a sequence of ``(x, d)``, or ``{name: sequence}`` of equal
     lengths when the controllers need different calls, e.g. forecasts for different horizons) interleaved in
     blocks of ``block`` calls (``block=1`` alternates at every call: every step then starts with cold caches).

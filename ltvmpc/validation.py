@@ -10,6 +10,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError, NonFiniteError, ShapeError
 
@@ -25,7 +26,7 @@ def all_finite(a: np.ndarray) -> bool:
     return bool(np.isfinite(a).all())
 
 
-def as_vector(value, name: str, size: int, *, allow_inf: bool = False) -> np.ndarray:
+def as_vector(value: ArrayLike, name: str, size: int, *, allow_inf: bool = False) -> np.ndarray:
     """Return ``value`` as a float64 vector of length ``size`` or raise."""
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0 and size == 1:
@@ -40,7 +41,7 @@ def as_vector(value, name: str, size: int, *, allow_inf: bool = False) -> np.nda
     return arr
 
 
-def as_array(value, name: str, shape: Sequence[int]) -> np.ndarray:
+def as_array(value: ArrayLike, name: str, shape: Sequence[int]) -> np.ndarray:
     """Return ``value`` as a finite float64 array of exactly ``shape`` or raise."""
     arr = np.asarray(value, dtype=float)
     if arr.shape != tuple(shape):
@@ -50,7 +51,7 @@ def as_array(value, name: str, shape: Sequence[int]) -> np.ndarray:
     return arr
 
 
-def as_weight(value, name: str, size: int, *, definite: bool = True) -> np.ndarray:
+def as_weight(value: ArrayLike | None, name: str, size: int, *, definite: bool = True) -> np.ndarray:
     """Return a symmetric weight matrix of shape ``(size, size)``.
 
     A 1-D input of length ``size`` is read as a diagonal. ``definite=True`` requires positive definite,
@@ -77,7 +78,7 @@ def as_weight(value, name: str, size: int, *, definite: bool = True) -> np.ndarr
     return 0.5 * (arr + arr.T)
 
 
-def positive(value, name: str, *, strict: bool = True) -> float:
+def positive(value: float, name: str, *, strict: bool = True) -> float:
     """Return ``value`` as a finite float that is > 0 (or >= 0 with ``strict=False``)."""
     try:
         v = float(value)
@@ -89,7 +90,7 @@ def positive(value, name: str, *, strict: bool = True) -> float:
     return v
 
 
-def positive_int(value, name: str, minimum: int = 1) -> int:
+def positive_int(value: int, name: str, minimum: int = 1) -> int:
     """Return ``value`` as an int >= ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ConfigurationError(f"{name} must be an integer >= {minimum}, got {value!r}")

@@ -18,9 +18,10 @@ methods take stacks ``X (N, nx)``, ``U (N, nu)``, ``D (N, nd)`` and return stack
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..exceptions import ConfigurationError, ModelError, NonFiniteError, ShapeError
 from ..validation import positive
@@ -28,7 +29,7 @@ from ..validation import positive
 _FD_STEP = 1e-6
 
 
-def _central_jacobian(fun, z: np.ndarray, m: int) -> np.ndarray:
+def _central_jacobian(fun: Callable[[np.ndarray], np.ndarray], z: np.ndarray, m: int) -> np.ndarray:
     """Central-difference Jacobian of ``fun: R^n -> R^m`` at ``z``; returns shape (m, n)."""
     n = z.size
     jac = np.empty((m, n))
@@ -42,19 +43,19 @@ def _central_jacobian(fun, z: np.ndarray, m: int) -> np.ndarray:
     return jac
 
 
-def has_continuous_dynamics(model) -> bool:
+def has_continuous_dynamics(model: Model) -> bool:
     """True when ``model`` defines the continuous dynamics :meth:`Model.f`."""
     return type(model).f is not Model.f
 
 
-def has_own_step(model) -> bool:
+def has_own_step(model: Model) -> bool:
     """True when ``model`` overrides the numeric :meth:`Model.step` (its prediction is not the Euler step)."""
     return type(model).step is not Model.step or "step" in vars(model)
 
 
-def _sized(value, n: int, name: str, size_name: str, dtype=float) -> np.ndarray:
+def _sized(value: ArrayLike, n: int, name: str, size_name: str, dtype: type = float) -> np.ndarray:
     """``value`` as a vector of ``n`` entries, or a :class:`ShapeError` naming ``name`` and the size."""
-    a = np.asarray(value, dtype=dtype)
+    a: np.ndarray = np.asarray(value, dtype=dtype)
     if a.size != n or a.ndim > 1:
         raise ShapeError(f"{name} must have {size_name} = {n} entries, got shape {a.shape}")
     a = a.reshape(n)
@@ -63,7 +64,7 @@ def _sized(value, n: int, name: str, size_name: str, dtype=float) -> np.ndarray:
     return a
 
 
-def state_bound_flags(value, nx: int, name: str = "soft_state_bounds") -> np.ndarray:
+def state_bound_flags(value: bool | ArrayLike | None, nx: int, name: str = "soft_state_bounds") -> np.ndarray:
     """``(nx,)`` bools from ``None`` (all soft), one bool (all alike) or ``nx`` bools."""
     if value is None:
         return np.ones(nx, bool)
@@ -75,7 +76,8 @@ def state_bound_flags(value, nx: int, name: str = "soft_state_bounds") -> np.nda
     return a.copy()
 
 
-def check_operating_point(point, nx: int, nu: int, nd: int):
+def check_operating_point(point: Sequence[ArrayLike], nx: int, nu: int,
+                          nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x (nx,), u (nu,), d (nd,))`` from ``(x, u)`` or ``(x, u, d)``, finite, or a clear error."""
     if not isinstance(point, (tuple, list)) or len(point) not in (2, 3):
         raise ConfigurationError(f"operating_point must be a tuple (x, u) or (x, u, d), got {point!r}")
@@ -116,10 +118,12 @@ class Model:
         where controllers solve the DARE for their terminal weight; default the origin.
     """
 
-    def __init__(self, nx: int, nu: int, nd: int, ts: float, u_lb, u_ub, x_lb=None, x_ub=None,
+    def __init__(self, nx: int, nu: int, nd: int, ts: float, u_lb: ArrayLike, u_ub: ArrayLike,
+                 x_lb: ArrayLike | None = None, x_ub: ArrayLike | None = None,
                  state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
                  constraint_names: Sequence[str] = (), soft_constraints: Sequence[bool] | None = None,
-                 soft_state_bounds=None, operating_point=None):
+                 soft_state_bounds: bool | ArrayLike | None = None,
+                 operating_point: Sequence[ArrayLike] | None = None) -> None:
         self.nx, self.nu, self.nd = int(nx), int(nu), int(nd)
         self.ts = positive(ts, "ts (sample time, s)")
         self.u_lb = _sized(u_lb, self.nu, "u_lb", "nu")
@@ -157,7 +161,7 @@ class Model:
         """Discrete prediction model ``x+ = x + ts * f(x, u, d)`` (explicit Euler), shape (nx,)."""
         return np.asarray(x, float) + self.ts * np.asarray(self.f(x, u, d), float)
 
-    def linearize(self, x: np.ndarray, u: np.ndarray, d: np.ndarray):
+    def linearize(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Affine model of :meth:`step` at ``(x, u, d)``: ``x+ ~= A x + B u + c``.
 
         Returns ``A (nx, nx)``, ``B (nx, nu)``, ``c (nx,)`` with ``c = F(x, u, d) - A x - B u``.
@@ -172,7 +176,7 @@ class Model:
         c = self.step(x, u, d) - A @ x - B @ u
         return A, B, c
 
-    def linearize_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray):
+    def linearize_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Stacked :meth:`linearize`: returns ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``c (N, nx)``."""
         n = X.shape[0]
         A = np.empty((n, self.nx, self.nx))
@@ -189,7 +193,7 @@ class Model:
         """Path constraints ``g(x, u, d)`` (ng,), feasible where every row is ``<= 0``."""
         return np.zeros(0)
 
-    def constraint_jacobians(self, x: np.ndarray, u: np.ndarray, d: np.ndarray):
+    def constraint_jacobians(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``g (ng,)``, ``dg/dx (ng, nx)`` and ``dg/du (ng, nu)`` at ``(x, u, d)``; default finite differences."""
         x = np.asarray(x, float)
         u = np.asarray(u, float)
@@ -201,7 +205,7 @@ class Model:
         jac = _central_jacobian(lambda zz: self.constraints(zz[:self.nx], zz[self.nx:], d), z, self.ng)
         return g, jac[:, :self.nx], jac[:, self.nx:]
 
-    def constraint_jacobians_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray):
+    def constraint_jacobians_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Stacked :meth:`constraint_jacobians`: ``g (N, ng)``, ``Gx (N, ng, nx)``, ``Gu (N, ng, nu)``."""
         n, ng = X.shape[0], self.ng
         g = np.empty((n, ng))
@@ -214,7 +218,8 @@ class Model:
             Gu[j] = self._checked(Guj, (ng, self.nu), "dg/du")
         return g, Gx, Gu
 
-    def linearize_all(self, X: np.ndarray, U: np.ndarray, D: np.ndarray):
+    def linearize_all(self, X: np.ndarray, U: np.ndarray,
+                      D: np.ndarray) -> tuple[np.ndarray, ...]:
         """Everything the LTV controller needs per step in one call:
         ``(A, B, c, g, Gx, Gu)`` of :meth:`linearize_batch` and :meth:`constraint_jacobians_batch`.
 
@@ -225,7 +230,7 @@ class Model:
         return A, B, c, g, Gx, Gu
 
     # ----------------------------------------------------------------------------- symbolic (NMPC)
-    def f_symbolic(self, x, u, d, ops):
+    def f_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
         """Continuous dynamics in a symbolic namespace ``ops`` (casadi), for the NMPC reference.
 
         ``x, u, d`` are indexable symbols; return a list of ``nx`` expressions. Models that want the NMPC
@@ -233,7 +238,7 @@ class Model:
         """
         raise ModelError(f"{type(self).__name__} has no f_symbolic(); the NMPC reference needs it")
 
-    def step_symbolic(self, x, u, d, ops):
+    def step_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
         """The discrete prediction step in a symbolic namespace ``ops`` (casadi): a list of ``nx`` expressions.
 
         Default: the explicit Euler step of :meth:`f_symbolic`, which is what :meth:`step` computes unless a
@@ -248,14 +253,14 @@ class Model:
         f = self.f_symbolic(x, u, d, ops)
         return [x[i] + self.ts * f[i] for i in range(self.nx)]
 
-    def constraints_symbolic(self, x, u, d, ops):
+    def constraints_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
         """Path rows ``g <= 0`` in a symbolic namespace (list of ``ng`` expressions); default none."""
         if self.ng:
             raise ModelError(f"{type(self).__name__} has path constraints but no constraints_symbolic()")
         return []
 
     # ----------------------------------------------------------------------------- helpers
-    def _checked(self, arr, shape, what: str) -> np.ndarray:
+    def _checked(self, arr: ArrayLike, shape: tuple[int, ...], what: str) -> np.ndarray:
         arr = np.asarray(arr, dtype=float)
         if arr.shape != tuple(shape):
             raise ModelError(f"{type(self).__name__} returned {what} of shape {arr.shape}, expected {tuple(shape)}")

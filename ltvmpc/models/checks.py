@@ -12,9 +12,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..exceptions import ModelError
+
+if TYPE_CHECKING:
+    from .base import Model
 
 #: Sample points per check, and the relative tolerance of the linearity-in-u test (finite differences of a
 #: numeric model reach about 1e-8 relative; a row nonlinear in u misses by far more at these distances).
@@ -22,7 +28,8 @@ SAMPLES = 4
 LINEAR_TOL = 1e-5
 
 
-def _box_sample(rng, lo, hi, center, scale: float = 0.5):
+def _box_sample(rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, center: np.ndarray,
+                scale: float = 0.5) -> np.ndarray:
     """Points within finite bounds (around ``center`` where a bound is infinite)."""
     lo_f = np.where(np.isfinite(lo), lo, center - 1.0)
     hi_f = np.where(np.isfinite(hi), hi, center + 1.0)
@@ -30,20 +37,20 @@ def _box_sample(rng, lo, hi, center, scale: float = 0.5):
     return mid + scale * (hi_f - lo_f) * rng.uniform(-0.5, 0.5, lo.size)
 
 
-def _vector(value, n: int, what: str, model) -> np.ndarray:
+def _vector(value: ArrayLike, n: int, what: str, model: Model) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != (n,):
         raise ModelError(f"{type(model).__name__}.{what} returned shape {a.shape}, expected ({n},)")
     return a
 
 
-def check_model(model, operating_point=None, seed: int = 7) -> None:
+def check_model(model: Model, operating_point: Sequence[ArrayLike] | None = None, seed: int = 7) -> None:
     """Raise :class:`~ltvmpc.exceptions.ModelError` for the defects listed in the module docstring."""
     from .base import has_continuous_dynamics
     nx, nu, nd, ng = model.nx, model.nu, model.nd, model.ng
     rng = np.random.default_rng(seed)
-    x_c, u_c, d_c = (operating_point if operating_point is not None
-                     else (np.zeros(nx), np.zeros(nu), np.zeros(nd)))
+    x_c, u_c, d_c = (np.asarray(v, float) for v in (operating_point if operating_point is not None
+                                                    else (np.zeros(nx), np.zeros(nu), np.zeros(nd))))
     x_c = np.clip(x_c, model.x_lb, model.x_ub)
     hard = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
     has_f = has_continuous_dynamics(model)

@@ -26,6 +26,7 @@ Model notes (deliberate decisions, see the README section "Model notes"):
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class UAMParams:
     theta_max: float = np.pi / 6
     normal_force: str = "paper"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.normal_force not in NORMAL_FORCE_MODELS:
             raise ConfigurationError(f"UAMParams.normal_force must be one of {', '.join(NORMAL_FORCE_MODELS)}, "
                                      f"got {self.normal_force!r}")
@@ -139,11 +140,12 @@ class UAMPipeModel(Model):
 
     # ---------------------------------------------------------------- physics (vectorised over leading axes)
     @property
-    def _normal_terms(self):
+    def _normal_terms(self) -> tuple[float, float]:
         """``(wind sign, centripetal factor)`` of ``F_n0`` for the parameters' ``normal_force`` model."""
         return (1.0, 0.0) if self.params.normal_force == "paper" else (-1.0, 1.0)
 
-    def forces(self, th, F_T, tau_2, tau_3, F_D, ops=np, thd=0.0):
+    def forces(self, th: Any, F_T: Any, tau_2: Any, tau_3: Any, F_D: Any, ops: Any = np,
+               thd: Any = 0.0) -> tuple[Any, Any, Any]:
         """``(F_t, F_n0, F_n)`` (N) from scalars or arrays (``thd`` the tilt rate, rad/s, used by the
         ``"physical"`` normal force); ``ops`` is the math namespace (numpy or casadi).
 
@@ -160,7 +162,8 @@ class UAMPipeModel(Model):
         fn = fn0 + (tau_2 - tau_3) * np.sin(p.theta_s) / p.R_w
         return ft, fn0, fn
 
-    def path_rows(self, th, F_T, tau_2, tau_3, F_D, ops=np, thd=0.0):
+    def path_rows(self, th: Any, F_T: Any, tau_2: Any, tau_3: Any, F_D: Any, ops: Any = np,
+                  thd: Any = 0.0) -> list:
         """The 7 path-constraint rows ``g <= 0`` (see the class docstring) as a list, numpy or casadi."""
         p = self.params
         ft, fn0, fn = self.forces(th, F_T, tau_2, tau_3, F_D, ops, thd)
@@ -169,21 +172,21 @@ class UAMPipeModel(Model):
         return [-fn, ft - tg * fn, -ft - tg * fn, tau_2 - k * fn0, -tau_2 - k * fn0, tau_3 - k * fn0,
                 -tau_3 - k * fn0]
 
-    def tangential_force(self, x, u, d):
+    def tangential_force(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Net tangential force ``F_t = m L theta_ddot`` (N); broadcasts over leading axes."""
         return self.forces(x[..., 0], u[..., 0], u[..., 1], u[..., 2], d[..., 0])[0]
 
-    def normal_force0(self, x, d):
+    def normal_force0(self, x: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Total normal pressing force ``F_n0`` (N) from gravity and wind (and the tilt rate, ``"physical"``)."""
         z = np.zeros_like(x[..., 0])
         return self.forces(x[..., 0], z, z, z, d[..., 0], thd=x[..., 1])[1]
 
-    def no_slip_bound(self, x, d):
+    def no_slip_bound(self, x: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Per-wheel no-slip torque bound ``b = mu R_w F_n0 / (2 cos theta_s)`` (N m)."""
         p = self.params
         return p.mu * p.R_w * self.normal_force0(x, d) / (2.0 * np.cos(p.theta_s))
 
-    def margins(self, x, u, d) -> np.ndarray:
+    def margins(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         """The paper's four constraint margins (Fig. 5c), shape ``(..., 4)``.
 
         ``g1 = F_n`` (feasible > 0), ``g2 = |F_t| - tan(gamma_s) F_n`` (<= 0),
@@ -202,22 +205,22 @@ class UAMPipeModel(Model):
         m = np.asarray(margins, float)
         return np.max(np.stack([-m[..., 0], m[..., 1], m[..., 2], m[..., 3]], axis=-1), axis=-1)
 
-    def f_symbolic(self, x, u, d, ops):
+    def f_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
         """Continuous dynamics for a symbolic namespace ``ops`` (e.g. casadi); ``x, u, d`` indexable."""
         ft = self.forces(x[0], u[0], u[1], u[2], d[0], ops)[0]
         return [x[1], ft / (self.params.m * self.params.L)]
 
-    def constraints_symbolic(self, x, u, d, ops):
+    def constraints_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
         """Path rows ``g <= 0`` for a symbolic namespace ``ops``."""
         return self.path_rows(x[0], u[0], u[1], u[2], d[0], ops, x[1])
 
-    def f(self, x, u, d):
+    def f(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Continuous dynamics ``[theta_dot, F_t / (m L)]``; broadcasts over leading axes."""
         x, u, d = (np.asarray(a, float) for a in (x, u, d))
         p = self.params
         return np.stack([x[..., 1], self.tangential_force(x, u, d) / (p.m * p.L)], axis=-1)
 
-    def _f_jacobians(self, X, U, D):
+    def _f_jacobians(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = self.params
         n = X.shape[0]
         th = X[:, 0]
@@ -229,7 +232,7 @@ class UAMPipeModel(Model):
         fu[:, 1, :] = np.array([1.0, np.cos(p.theta_s) / p.R_w, np.cos(p.theta_s) / p.R_w]) / mL
         return fx, fu
 
-    def linearize_batch(self, X, U, D):
+    def linearize_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         X, U, D = (np.asarray(a, float) for a in (X, U, D))
         fx, fu = self._f_jacobians(X, U, D)
         A = np.eye(2)[None] + self.ts * fx
@@ -237,7 +240,7 @@ class UAMPipeModel(Model):
         c = X + self.ts * self.f(X, U, D) - np.einsum("nij,nj->ni", A, X) - np.einsum("nij,nj->ni", B, U)
         return A, B, c
 
-    def _fused_constants(self):
+    def _fused_constants(self) -> Any:
         """Constant matrices of :meth:`linearize_all` (computed once)."""
         if getattr(self, "_fc", None) is None:
             p = self.params
@@ -259,7 +262,7 @@ class UAMPipeModel(Model):
                         "ct1": np.cos(p.theta_1), "st1": np.sin(p.theta_1), "s": s, "c": c}
         return self._fc
 
-    def linearize_all(self, X, U, D):
+    def linearize_all(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, ...]:
         """Fused :meth:`linearize_batch` + :meth:`constraint_jacobians_batch` (trig evaluated once)."""
         p, fc = self.params, self._fused_constants()
         n = X.shape[0]
@@ -293,19 +296,19 @@ class UAMPipeModel(Model):
         Gu = np.broadcast_to(fc["Gu"], (n, 7, 3))
         return A, B, c, g, Gx, Gu
 
-    def linearize(self, x, u, d):
+    def linearize(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         A, B, c = self.linearize_batch(np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(d))
         return A[0], B[0], c[0]
 
-    def constraints(self, x, u, d):
+    def constraints(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         g, _, _ = self.constraint_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(d))
         return g[0]
 
-    def constraint_jacobians(self, x, u, d):
+    def constraint_jacobians(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g, Gx, Gu = self.constraint_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(d))
         return g[0], Gx[0], Gu[0]
 
-    def constraint_jacobians_batch(self, X, U, D):
+    def constraint_jacobians_batch(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         X, U, D = (np.asarray(a, float) for a in (X, U, D))
         p = self.params
         n = X.shape[0]

@@ -35,11 +35,11 @@ class ClarabelConicBackend(PersistentBackend):
     warm_start = False
     description = "Clarabel native API, persistent, second-order cones exact"
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS, **settings}
 
-    def _settings(self):
+    def _settings(self) -> Any:
         s = clarabel.DefaultSettings()
         for k, v in self.options.items():
             setattr(s, k, v)
@@ -69,7 +69,7 @@ class ClarabelConicBackend(PersistentBackend):
         self._stack.set_block(1, qp.G_data)
         self.solver.update(q=qp.q, A=self._stack.data(), b=self._rhs(qp))
 
-    def _run(self, qp: ConicQP, initvals) -> QPSolution:
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         sol = self.solver.solve()
         status = str(sol.status).split(".")[-1]
         ours = ACCEPTED.get(status)

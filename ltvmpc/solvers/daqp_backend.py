@@ -12,8 +12,11 @@ start: daqp 0.11's ``Model`` returned exitflag -2 on them where ``daqp.solve`` s
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from ..qp import ConicQP
 from .base import Backend, QPSolution
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
@@ -29,7 +32,7 @@ class DAQPBackend(Backend):
     warm_start = True
     description = "DAQP native API (dense active set), workspace kept, warm active set (ellipse as polygon)"
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         import daqp
         super().__init__(polygon_facets=polygon_facets, **settings)
         self._daqp = daqp
@@ -37,11 +40,11 @@ class DAQPBackend(Backend):
         self.reset()
 
     def reset(self) -> None:
-        self._model = None
-        self._shape = None
-        self._bound_key = None
+        self._model: Any = None  # daqp.Model of the current structure
+        self._shape: tuple[int, int, int] | None = None
+        self._bound_key: tuple | None = None
 
-    def _bounds(self, qp, h):
+    def _bounds(self, qp: ConicQP, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(bupper, blower)``: simple bounds (clipped to DAQP's infinity), rows ``G``, equality rows."""
         n, m_in, m_eq = qp.n, h.size, qp.m_eq
         key = (qp.lb, qp.ub, n, m_in, m_eq)  # the arrays themselves are kept, so identity is meaningful
@@ -59,7 +62,7 @@ class DAQPBackend(Backend):
             bu[n + m_in:] = bl[n + m_in:] = qp.b
         return bu, bl
 
-    def _solve(self, qp, initvals):
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         G, h, _ = qp.linear_part(self.polygon_facets)
         dense = lambda M: M.toarray() if hasattr(M, "toarray") else np.asarray(M)
         n, m_in, m_eq = qp.n, h.size, qp.m_eq
@@ -99,7 +102,7 @@ class DAQPBackend(Backend):
         if self.compute_residuals:
             lam = np.array(info["lam"], float)
             P, q = H, qp.q
-            def residuals():
+            def residuals() -> tuple[float, float, float]:
                 M = np.vstack([np.eye(n), A])
                 Mz = M @ x
                 primal = float(np.max(np.maximum(Mz - bu, bl - Mz), initial=0.0))

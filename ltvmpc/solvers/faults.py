@@ -11,8 +11,11 @@ controller's own hard-row check of the applied input stands between a corrupt an
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from ..qp import ConicQP
 from ..exceptions import ConfigurationError
 from .base import Backend, QPSolution
 
@@ -39,7 +42,7 @@ class FaultInjectingBackend(Backend):
         self.delay = float(delay)
         self.injected = 0
 
-    def _solve(self, qp, initvals):
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         sol = self.inner.solve(qp, initvals)
         if self.rng.random() >= self.rate:
             return sol
@@ -58,8 +61,8 @@ class FaultInjectingBackend(Backend):
         z *= 10.0
         return QPSolution(z, "optimal", 0.0)
 
-    def violation(self, qp, z):
+    def violation(self, qp: ConicQP, z: np.ndarray) -> float:
         return 0.0 if self.bypass_checks else self.inner.violation(qp, z)
 
-    def reset(self):
+    def reset(self) -> None:
         self.inner.reset()

@@ -8,10 +8,13 @@ A solve that does not converge is retried with the settings in
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from ..qp import ConicQP
 from .base import QPSolution
 from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
@@ -24,17 +27,17 @@ class OSQPBackend(PersistentBackend):
     warm_start = True
     description = "OSQP native API, persistent, warm-started (ellipse as inscribed polygon)"
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS["osqp"], "warm_starting": True, "verbose": False, **settings}
 
-    def _bounds(self, qp):
+    def _bounds(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
         l = np.concatenate([qp.b, ninf, qp.lb[self._fin]])
         u = np.concatenate([qp.b, qp.h, self._h_poly, qp.ub[self._fin]])
         return l, u
 
-    def _setup(self, qp):
+    def _setup(self, qp: ConicQP) -> None:
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
         blocks = [_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box]
@@ -44,13 +47,13 @@ class OSQPBackend(PersistentBackend):
         self.solver = osqp.OSQP()
         self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=self._l, u=self._u, **self.options)
 
-    def _update(self, qp):
+    def _update(self, qp: ConicQP) -> None:
         self._stack.set_block(0, qp.A_data)
         self._stack.set_block(1, qp.G_data)
         self._q, (self._l, self._u) = qp.q, self._bounds(qp)
         self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._stack.data())
 
-    def _run(self, qp, initvals):
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         if initvals is not None:
             self.solver.warm_start(x=initvals)
         res = self.solver.solve(raise_error=False)
@@ -66,7 +69,7 @@ class OSQPBackend(PersistentBackend):
                     break
         ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
         # OSQP's prim_res is ||A z - proj_[l,u](A z)||_inf on the unscaled problem: the row violation itself
-        info = {"retries": retries, "objective": float(res.info.obj_val)}
+        info: dict[str, Any] = {"retries": retries, "objective": float(res.info.obj_val)}
         if ok and retries == 0:
             info["violation"] = float(res.info.prim_res)
         if ok and self.compute_residuals:

@@ -8,7 +8,7 @@ the solver's own stacked matrix with one NumPy gather, so no sparse matrix is bu
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -17,7 +17,7 @@ from ..qp import ConicQP
 from .base import Backend, QPSolution
 
 
-def _pattern(parts_or_matrix) -> sp.csc_matrix:
+def _pattern(parts_or_matrix: Any) -> sp.csc_matrix:
     m = (parts_or_matrix if sp.issparse(parts_or_matrix) or isinstance(parts_or_matrix, np.ndarray)
          else ConicQP._materialise(parts_or_matrix))
     m = sp.csc_matrix(m)
@@ -62,7 +62,7 @@ class StackedMatrix:
         return sp.csc_matrix((self.data(), self.indices, self.indptr), shape=self.shape)
 
 
-def box_rows(qp: ConicQP):
+def box_rows(qp: ConicQP) -> tuple[sp.csc_matrix, np.ndarray]:
     """Identity rows of the finite bounds: ``(I_fin csc, indices)``."""
     fin = np.flatnonzero(np.isfinite(qp.lb) | np.isfinite(qp.ub))
     return sp.csc_matrix(sp.identity(qp.n, format="csr")[fin]), fin
@@ -74,7 +74,7 @@ class PersistentBackend(Backend):
     path = "native"
     persistent = True
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self._structure = None
         self._P = None
@@ -83,7 +83,7 @@ class PersistentBackend(Backend):
     def reset(self) -> None:
         self._structure = None
 
-    def _solve(self, qp: ConicQP, initvals) -> QPSolution:
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         if qp.structure is None or qp.structure is not self._structure or qp.P is not self._P:
             self._setup(qp)
             self._setup_checker(qp)
@@ -120,11 +120,12 @@ class PersistentBackend(Backend):
     def _update(self, qp: ConicQP) -> None:
         raise NotImplementedError
 
-    def _run(self, qp: ConicQP, initvals) -> QPSolution:
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         raise NotImplementedError
 
 
-def lu_residuals(P, q, M, l, u, z, y):
+def lu_residuals(P: Any, q: np.ndarray, M: Any, l: np.ndarray, u: np.ndarray, z: np.ndarray,
+                 y: np.ndarray) -> tuple[float, float, float]:
     """qpsolvers-style residuals of ``min 1/2 z'Pz + q'z  s.t.  l <= M z <= u`` at primal ``z``, dual ``y``.
 
     ``y > 0`` multiplies the upper bound, ``y < 0`` the lower one. Returns ``(primal, dual, gap)``:
@@ -140,9 +141,10 @@ def lu_residuals(P, q, M, l, u, z, y):
     return primal, dual, gap
 
 
-def deferred_lu_residuals(P, q, M, l, u, z, y):
+def deferred_lu_residuals(P: Any, q: np.ndarray, M: Any, l: np.ndarray, u: np.ndarray, z: np.ndarray,
+                          y: np.ndarray) -> Callable[[], tuple[float, float, float]]:
     """A callable computing :func:`lu_residuals` later; ``M`` is a matrix, CSC parts, or a callable."""
-    def evaluate():
+    def evaluate() -> tuple[float, float, float]:
         mat = M() if callable(M) else (ConicQP._materialise(M) if isinstance(M, tuple) else M)
         return lu_residuals(P, q, mat, l, u, z, y)
     return evaluate

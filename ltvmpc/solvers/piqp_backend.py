@@ -6,10 +6,13 @@ Interior-point methods gain little from a primal warm start, and PIQP's API take
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import piqp
 import scipy.sparse as sp
 
+from ..qp import ConicQP
 from .base import QPSolution
 from .persistent import PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
@@ -22,11 +25,11 @@ class PIQPBackend(PersistentBackend):
     warm_start = False
     description = "PIQP native sparse API, persistent (ellipse as inscribed polygon)"
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS["piqp"], **settings}
 
-    def _setup(self, qp):
+    def _setup(self, qp: ConicQP) -> None:
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         self._Aeq = _pattern(qp.A)
         self._stack = StackedMatrix([_pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
@@ -38,13 +41,13 @@ class PIQPBackend(PersistentBackend):
                           np.concatenate([qp.h, self._h_poly]), qp.lb, qp.ub)
         self._A_last = self._Aeq
 
-    def _update(self, qp):
+    def _update(self, qp: ConicQP) -> None:
         self._stack.set_block(0, qp.G_data)
         A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
         self.solver.update(c=qp.q, A=A, b=qp.b, G=self._stack.matrix(), h_u=np.concatenate([qp.h, self._h_poly]))
         self._A_last = A
 
-    def _run(self, qp, initvals):
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         status = self.solver.solve()
         ok = status == piqp.PIQP_SOLVED
         r = self.solver.result

@@ -8,10 +8,13 @@ passes.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import proxsuite
 import scipy.sparse as sp
 
+from ..qp import ConicQP
 from .base import QPSolution
 from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
@@ -26,16 +29,16 @@ class ProxSuiteBackend(PersistentBackend):
     warm_start = True
     description = "ProxSuite ProxQP native sparse API, persistent, warm-started (ellipse as inscribed polygon)"
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
 
-    def _lu(self, qp):
+    def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
         return (np.concatenate([ninf, qp.lb[self._fin]]),
                 np.concatenate([qp.h, self._h_poly, qp.ub[self._fin]]))
 
-    def _setup(self, qp):
+    def _setup(self, qp: ConicQP) -> None:
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
         self._Aeq = _pattern(qp.A)
@@ -48,14 +51,14 @@ class ProxSuiteBackend(PersistentBackend):
         self.solver.init(sp.csc_matrix(qp.P), qp.q, self._Aeq, qp.b, self._stack.matrix(), l, u)
         self._A_last = self._Aeq
 
-    def _update(self, qp):
+    def _update(self, qp: ConicQP) -> None:
         self._stack.set_block(0, qp.G_data)
         A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
         l, u = self._lu(qp)
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
         self._A_last = A
 
-    def _run(self, qp, initvals):
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         if initvals is not None:
             self.solver.solve(initvals, None, None)
         else:

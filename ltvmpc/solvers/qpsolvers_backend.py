@@ -50,7 +50,7 @@ class QpsolversBackend(Backend):
 
     path = "qpsolvers"
 
-    def __init__(self, solver: str, polygon_facets: int = 16, **settings):
+    def __init__(self, solver: str, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.solver = solver
         self.name = f"qpsolvers:{solver}"
@@ -82,7 +82,7 @@ class QpsolversBackend(Backend):
             return QPSolution(None, "failed", 0.0, info={"retries": retries})
         info: dict[str, Any] = {"retries": retries}
         if self.compute_residuals:
-            def residuals(sol=sol):
+            def residuals(sol: Any = sol) -> tuple[float, float, float]:
                 try:
                     return float(sol.primal_residual()), float(sol.dual_residual()), float(sol.duality_gap())
                 except Exception:  # residuals need duals that some solvers do not return

@@ -32,9 +32,12 @@ import ctypes
 from pathlib import Path
 from types import MappingProxyType
 
+from typing import Any
+
 import numpy as np
 import scipy.sparse as sp
 
+from ..qp import ConicQP
 from ..exceptions import ConfigurationError
 from .base import Backend, QPSolution
 
@@ -55,7 +58,7 @@ _STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2
            -4: "library compiled for other sizes"}
 
 
-def _library(nx: int, nu: int):
+def _library(nx: int, nu: int) -> Any:
     """The solver compiled for stage sizes ``nx``, ``nu`` (compile-time constants, so that its small loops
     unroll; compiled once per size and code version, cached on disk)."""
     key = (int(nx), int(nu))
@@ -90,7 +93,7 @@ _F64 = np.dtype(np.float64)
 _DOUBLE = ctypes.c_double
 
 
-def _buffer(a: np.ndarray, size: int, out: bool = False):
+def _buffer(a: np.ndarray, size: int, out: bool = False) -> Any:
     """``a``'s memory as a ``ctypes.c_double`` (passed by reference), checked to be ``size`` float64 values;
     a read-only or non-contiguous input is copied first (an output must be neither)."""
     if a.size != size:
@@ -107,7 +110,9 @@ def _buffer(a: np.ndarray, size: int, out: bool = False):
     return _DOUBLE.from_buffer(np.array(a, dtype=np.float64))  # type: ignore[arg-type]
 
 
-def riccati_solve(x0, A, B, b, H, g, D, d, m, opts=None, z0=None):
+def riccati_solve(x0: np.ndarray, A: np.ndarray, B: np.ndarray, b: np.ndarray, H: np.ndarray, g: np.ndarray,
+                  D: np.ndarray, d: np.ndarray, m: np.ndarray, opts: dict | None = None,
+                  z0: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray]:
     """Solve a stage-wise QP (see ``riccati_ipm.c``) directly.
 
     Shapes (``N`` stages, ``nz = nx + nu``; the terminal stage ``N`` has ``nz`` variables too, the first
@@ -146,7 +151,7 @@ class StageMap:
     without one, from its CSC data. A layout the maps do not fit raises :class:`ConfigurationError`.
     """
 
-    def __init__(self, qp, facets: int):
+    def __init__(self, qp: ConicQP, facets: int) -> None:
         L = qp.structure
         self._layout = L
         N, nx, nu0 = L.N, L.nx, L.nu
@@ -288,7 +293,8 @@ class StageMap:
         self._stage_dummy = ~real
 
     @staticmethod
-    def _row_homes(rows, cols, m, stage_of, is_w, N):
+    def _row_homes(rows: np.ndarray, cols: np.ndarray, m: int, stage_of: np.ndarray, is_w: np.ndarray,
+                   N: int) -> np.ndarray:
         """Home stage of each row: the lowest stage of its variables (``w`` counts as stage ``N``)."""
         st = np.where(is_w[cols], N, stage_of[cols])
         if (st < 0).any():
@@ -298,7 +304,7 @@ class StageMap:
         home[home == N + 1] = N  # an empty row: anywhere (the terminal stage)
         return home
 
-    def _buffers(self):
+    def _buffers(self) -> None:
         """Per-step arrays, allocated once (the solver reads them during the call only)."""
         N, nx, nu, nz = self.N, self.nx, self.nu, self.nz
         self._A = np.empty((N, nx, nx))
@@ -360,7 +366,7 @@ class StageMap:
             self._ext_call = (_library(nx, nu).qp, vp(self._ext_dims.ctypes.data),
                               vp(self._ext_ptrs.ctypes.data), vp(self._info.ctypes.data))
 
-    def solve_into(self, qp, z: np.ndarray, opts) -> int | None:
+    def solve_into(self, qp: ConicQP, z: np.ndarray, opts: Any) -> int | None:
         """Gather this step's stage problem, solve it and write the QP's solution into ``z (n,)`` (float64,
         C-contiguous), all in one C call (``ltvmpc_riccati_qp``); ``opts`` is the address of a solver opts array
         (:meth:`opts_address`). Returns the solver's status (``info (8,)`` in ``self._info``, the QP's objective
@@ -374,7 +380,7 @@ class StageMap:
         return fn(dims, ptrs, _buffer(qp.A_data, sA), _buffer(qp.b, sb), _buffer(qp.q, sq), _buffer(qp.G_data, sG),
                   _buffer(qp.h, sh), opts, _buffer(z, self.n, out=True), info)
 
-    def solve_from_stages(self, qp, z: np.ndarray, opts) -> int | None:
+    def solve_from_stages(self, qp: ConicQP, z: np.ndarray, opts: Any) -> int | None:
         """:meth:`solve_into` reading the stage values from ``qp.stage_values`` (a horizon QP built by
         :meth:`~ltvmpc.problem.HorizonQP.assemble`) instead of the QP's CSC data, which is then never built.
         Returns None (nothing done) when this structure or QP has no such vector."""
@@ -389,7 +395,7 @@ class StageMap:
         return fn(dims, ptrs, buf, _buffer(qp.b, sb), _buffer(qp.q, sq), buf, _buffer(qp.h, sh), opts,
                   _buffer(z, self.n, out=True), info)
 
-    def opts_address(self, options: dict):
+    def opts_address(self, options: dict) -> Any:
         """A ``ctypes.c_void_p`` to the solver's opts array for ``options`` (arrays kept per distinct
         settings; a backend uses a handful)."""
         key = _opt_values(options, self.M)
@@ -399,7 +405,7 @@ class StageMap:
             cache[key] = (arr, ctypes.c_void_p(arr.ctypes.data))
         return cache[key][1]
 
-    def _fill_c(self, qp) -> bool:
+    def _fill_c(self, qp: ConicQP) -> bool:
         """:meth:`stage_problem`'s gathers in C; False (nothing done) when this structure has no C map."""
         if not hasattr(self, "_A"):
             self._buffers()
@@ -412,14 +418,14 @@ class StageMap:
         return True
 
     @staticmethod
-    def _permutation(src, dst, size):
+    def _permutation(src: np.ndarray, dst: np.ndarray, size: int) -> np.ndarray | None:
         if dst.size != size or np.unique(dst).size != size:
             return None
         take = np.empty(size, dtype=np.int64)
         take[dst] = src
         return take
 
-    def stage_problem(self, qp):
+    def stage_problem(self, qp: ConicQP) -> tuple[np.ndarray, ...]:
         """Write this step's stage problem into the buffers and return ``(x0, A, B, b, H, g, D, d, m)`` (views
         of buffers reused at the next call). The rows listed in ``_sub_rows`` still hold only their stage-k
         part: their ``x_{k+1}`` coefficients are in ``_C``, substituted by the solver (see
@@ -462,7 +468,7 @@ class StageMap:
             C[self._Gs_dst] = Gd[self._Gs_src]
         return x0, A, B, c, self.H, g, D, d, self.m
 
-    def substituted(self, qp):
+    def substituted(self, qp: ConicQP) -> tuple[np.ndarray, ...]:
         """:meth:`stage_problem` with the dynamics substituted into the rows (the QP the C code solves), in
         NumPy: the reference that tests check the solver's input against."""
         x0, A, B, c, H, g, D, d, m = self.stage_problem(qp)
@@ -473,7 +479,8 @@ class StageMap:
         d[r] -= np.einsum("ra,ra->r", C, c[k])
         return x0.copy(), A.copy(), B.copy(), c.copy(), H.copy(), g.copy(), D, d, m.copy()
 
-    def solve(self, qp, options: dict, z0: np.ndarray | None = None):
+    def solve(self, qp: ConicQP, options: dict,
+              z0: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray]:
         """Build this step's stage problem and solve it: ``(Z (N + 1, nz), status, info (8,))``, views of
         buffers that the next call overwrites."""
         if not self._fill_c(qp):
@@ -490,7 +497,7 @@ class StageMap:
         st = fn(self.N, self.nx, self.nu, self.nu, *self._ptrs)
         return self._Z, int(st), self._info
 
-    def full(self, Z: np.ndarray, qp) -> np.ndarray:
+    def full(self, Z: np.ndarray, qp: ConicQP) -> np.ndarray:
         """The sparse QP's ``z (n,)`` (a new array) from the stage solution ``Z (N + 1, nz)``."""
         if not hasattr(self, "_full_src"):
             self._full_src = np.flatnonzero(self._real.ravel())
@@ -521,7 +528,7 @@ class RiccatiBackend(Backend):
     description = ("ltvmpc's own Riccati-structured interior point (C, compiled on first use; sparse formulation, "
                    "ellipse as polygon)")
 
-    def __init__(self, polygon_facets: int = 16, **settings):
+    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         unknown = sorted(set(settings) - set(_DEFAULTS))
         if unknown:
@@ -535,10 +542,10 @@ class RiccatiBackend(Backend):
         self.reset()
 
     def reset(self) -> None:
-        self._map = None
+        self._map: StageMap | None = None
         self._structure = None
 
-    def _solve(self, qp, initvals):
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         if self._map is None or qp.structure is not self._structure:
             if qp.structure is None or getattr(qp, "dense", False):
                 raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
@@ -558,13 +565,15 @@ class RiccatiBackend(Backend):
         # tolerances, like other solvers' inaccurate answers (Backend.solve still checks its rows); otherwise
         # the other starting points are tried
         it = retries = 0
+        st = -1
         for start, ptr in zip(self._starts, self._start_ptrs):
-            st = sm.solve_from_stages(qp, z, ptr)
-            if st is None:
-                st = sm.solve_into(qp, z, ptr)
-            if st is None:  # no C map for this structure: gather in NumPy, then the solver alone
-                Z, st, _ = sm.solve(qp, start)
+            code = sm.solve_from_stages(qp, z, ptr)
+            if code is None:
+                code = sm.solve_into(qp, z, ptr)
+            if code is None:  # no C map for this structure: gather in NumPy, then the solver alone
+                Z, code, _ = sm.solve(qp, start)
                 z = sm.full(Z, qp)
+            st = int(code)
             info = sm._info.tolist()
             it += int(info[0])
             if st == 0 or (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL

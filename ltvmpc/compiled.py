@@ -59,40 +59,10 @@ def supports_compilation(model: Model) -> bool:
     return True
 
 
-def _cache_dir() -> Path:
-    """Where JIT-compiled step functions are kept: ``$LTVMPC_CACHE`` or ``~/.cache/ltvmpc/jit``."""
-    return Path(os.environ.get("LTVMPC_CACHE", Path.home() / ".cache" / "ltvmpc" / "jit"))
-
-
 def c_compiler() -> str | None:
-    """The C compiler used for compiled code: ``$CC``, else ``gcc`` or ``cc`` on the path (None if none)."""
-    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-
-
-def compile_shared(c_file: Path, stem: str, flags: Sequence[str] = ("-O1",),
-                   what: str = "evaluation='jit'") -> Path:
-    """Compile the C source ``c_file`` to ``<cache>/<stem>_<hash>.so`` (cached by the hash of the code and
-    ``flags``) and return the library's path.
-
-    Raises :class:`ConfigurationError` (naming ``what`` needs it) without a C compiler or when it fails.
-    """
-    from .exceptions import ConfigurationError
-    cc = c_compiler()
-    if not cc:
-        raise ConfigurationError(f"{what} needs a C compiler (set CC, or install gcc)")
-    cache = _cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
-    code = Path(c_file).read_bytes()
-    digest = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:12]
-    so = cache / f"{stem}_{digest}.so"
-    if not so.exists():
-        part = so.with_suffix(f".{os.getpid()}.part")
-        res = subprocess.run([cc, *flags, "-fPIC", "-shared", str(c_file), "-o", str(part), "-lm"],
-                             capture_output=True, text=True)
-        if res.returncode != 0:
-            raise ConfigurationError(f"{what}: {cc} failed to compile {Path(c_file).name}:\n{res.stderr[-2000:]}")
-        os.replace(part, so)
-    return so
+    """The C compiler used for native code (see :func:`ltvmpc.native.c_compiler`)."""
+    from .native import c_compiler as cc
+    return cc()
 
 
 #: Largest function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's optimiser is
@@ -113,7 +83,9 @@ def jit_compile(fun: Any) -> Any:
     function (same model, horizon, weights and bounds) load the cached library.
     """
     import casadi as ca
+
     from .exceptions import ConfigurationError
+    from .native import build_library
     if not c_compiler():
         raise ConfigurationError("evaluation='jit' needs a C compiler (set CC, or install gcc); "
                                  "use evaluation='compiled' instead")
@@ -122,7 +94,7 @@ def jit_compile(fun: Any) -> Any:
         gen.add(fun)
         gen.generate(tmp + os.sep)
         flags = ("-O1",) if fun.n_instructions() <= JIT_O1_LIMIT else ("-O0",)
-        so = compile_shared(Path(tmp) / f"{fun.name()}.c", fun.name(), flags=flags)
+        so = build_library(Path(tmp) / f"{fun.name()}.c", fun.name(), flags=flags)
     return ca.external(fun.name(), str(so))
 
 

@@ -432,6 +432,7 @@ class LTVMPC(ControllerBase):
                     f"evaluation='auto' or 'numpy'")
         self.evaluation = ("numpy" if self._compiled is None else "jit" if self._compiled.jit else "compiled")
         self._no_disturbance = np.zeros((self.N, 1))
+        self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
 
     @property
     def solver_name(self) -> str:

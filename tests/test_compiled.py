@@ -186,11 +186,12 @@ def test_jit_builds_large_functions_without_optimisation(tmp_path, monkeypatch):
     """Above JIT_O1_LIMIT instructions the function is compiled with -O0 (gcc -O1 is superlinear on it), and
     gives the same values."""
     import ltvmpc.compiled as comp
+    import ltvmpc.native as native
     monkeypatch.setenv("LTVMPC_CACHE", str(tmp_path))
     seen = []
-    real = comp.compile_shared
-    monkeypatch.setattr(comp, "compile_shared", lambda c, stem, flags=("-O1",), **kw: (seen.append(flags),
-                                                                                         real(c, stem, flags, **kw))[1])
+    real = native.build_library
+    monkeypatch.setattr(native, "build_library", lambda c, stem, flags=("-O1",), **kw: (seen.append(flags),
+                                                                                          real(c, stem, flags, **kw))[1])
     small = uam_controller(2, solver="osqp", evaluation="jit")
     monkeypatch.setattr(comp, "JIT_O1_LIMIT", 100)
     large = uam_controller(2, solver="piqp", evaluation="jit")

@@ -7,7 +7,7 @@ Names:
 * ``daqp`` - native dense active-set backend with its workspace kept between
   steps, for the condensed formulation;
 * ``riccati`` - ltvmpc's own Riccati-structured interior-point solver for the sparse formulation (C source
-  compiled on first use; needs a C compiler), linear in the horizon;
+  compiled when the controller is built; needs a C compiler), linear in the horizon;
 * ``qpsolvers:<solver>`` - every solver qpsolvers finds installed (``qpsolvers.available_solvers``),
   called afresh each step through ``qpsolvers.solve_problem``, cones as inscribed polygons;
 * plain aliases ``daqp``, ``quadprog``, ``scs``, ... - the qpsolvers path of solvers without a native backend.

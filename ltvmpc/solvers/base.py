@@ -138,5 +138,11 @@ class Backend:
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         raise NotImplementedError
 
+    def prepare(self, layout: Any) -> None:
+        """Build what this backend needs for the QPs of ``layout`` (a :class:`~ltvmpc.problem.HorizonQP`)
+        before the first step, raising :class:`~ltvmpc.ConfigurationError` if it cannot (e.g. a native
+        library that does not compile). The controller calls it when it is built, so that no control step
+        ever compiles anything. Default: nothing to build."""
+
     def reset(self) -> None:
         """Forget any state kept between steps (persistent backends override)."""

@@ -10,8 +10,8 @@ recursion and one forward pass (``riccati_ipm.c``; the method of HPIPM, in plain
 this problem). The cost per iteration is linear in the horizon ``N`` with small dense blocks, so it is the
 fastest backend for long horizons.
 
-* Needs a C compiler (``$CC``, else ``gcc``/``cc``): the C source shipped with ltvmpc is compiled on first
-  use and cached (``$LTVMPC_CACHE``, default ``~/.cache/ltvmpc/jit``); without one the backend raises
+* Needs a C compiler (``$CC``, else ``gcc``/``cc``): the C source shipped with ltvmpc is compiled when a
+  controller is built (never in a step) and cached (see :mod:`ltvmpc.native`); without one the backend raises
   :class:`~ltvmpc.exceptions.ConfigurationError` when it is created.
 * Takes the sparse formulation only (``formulation="sparse"``), the terminal ellipse as its inscribed
   polygon (``polygon_facets``), like the other QP-only backends. Its stage map and buffers are built once
@@ -53,9 +53,11 @@ RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
 #: Reduced tolerances (primal residual, dual residual relative to the gradient scale, complementarity gap)
 #: under which a solve that stopped short is returned as ``"optimal_inaccurate"``.
 INACCURATE_TOL = 1e-6
-_STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2: "out of memory",
-           -3: "non-finite iterate",
-           -4: "library compiled for other sizes"}
+_STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2: "workspace too small",
+           -3: "non-finite iterate", -4: "library compiled for other sizes", -5: "a substituted row on no stage",
+           -6: "invalid options", -7: "diverged: the QP is infeasible (or its hard rows nearly so)"}
+#: status of a divergence (infeasible QP): the other starts are not tried, the answer would be the same
+DIVERGED = -7
 
 
 def _library(nx: int, nu: int) -> Any:
@@ -63,13 +65,17 @@ def _library(nx: int, nu: int) -> Any:
     unroll; compiled once per size and code version, cached on disk)."""
     key = (int(nx), int(nu))
     if key not in _LIBS:
-        from ..compiled import compile_shared
-        so = compile_shared(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
-                            flags=("-O3", f"-DNX={key[0]}", f"-DNU={key[1]}"), what="solver 'riccati'")
-        lib = ctypes.CDLL(str(so))
+        from ..native import load_library
+        lib = load_library(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
+                           ("-O3", f"-DNX={key[0]}", f"-DNU={key[1]}"), "solver 'riccati'")
         fn = lib.ltvmpc_riccati_ipm
         fn.restype = ctypes.c_int
-        fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 5)
+        fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 6
+                       + [ctypes.c_longlong])
+        memsize = lib.ltvmpc_riccati_memsize
+        memsize.restype = ctypes.c_longlong
+        memsize.argtypes = [ctypes.c_int, ctypes.c_void_p]
+        fn.memsize = memsize  # type: ignore[attr-defined]  # workspace bytes for (N, rows per stage)
         fill = lib.ltvmpc_stage_fill
         fill.restype = None
         fill.argtypes = [ctypes.c_void_p] * 7
@@ -81,6 +87,38 @@ def _library(nx: int, nu: int) -> Any:
         fn.qp = qp  # type: ignore[attr-defined]  # gather, solve and scatter in one call (see StageMap.solve_into)
         _LIBS[key] = fn
     return _LIBS[key]
+
+
+#: valid range of each setting: (lower, upper, lower bound inclusive, integer)
+_RANGES = {"tol": (0.0, 1.0, False, False), "tol_gap": (0.0, 1.0, False, False), "max_iter": (1, 10_000, True, True),
+           "reg": (0.0, 1.0, True, False), "mu0": (0.0, 1e12, True, False), "t_min": (0.0, 1e12, False, False),
+           "refine": (0, 20, True, True)}
+
+
+def _checked_options(options: dict) -> dict:
+    """``options`` with each value checked against :data:`_RANGES`; a bad one raises
+    :class:`ConfigurationError` naming it and its valid range (the C code would otherwise compute with
+    infinities: e.g. ``t_min <= 0`` gives ``lam = mu0 / 0``)."""
+    out = {}
+    for key, value in options.items():
+        lo, hi, closed, integer = _RANGES[key]
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        ok = ok and np.isfinite(value) and (value >= lo if closed else value > lo) and value <= hi
+        if integer:
+            ok = ok and float(value).is_integer()
+        if not ok:
+            kind = "an integer" if integer else "a number"
+            raise ConfigurationError(f"solver 'riccati': {key} must be {kind} in {'[' if closed else '('}{lo:g}, "
+                                     f"{hi:g}], got {value!r}")
+        out[key] = int(value) if integer else float(value)
+    return out
+
+
+def workspace(nx: int, nu: int, N: int, m: np.ndarray) -> tuple[np.ndarray, int]:
+    """The solver's workspace for ``N`` stages with ``m (N + 1,)`` int32 rows each: ``(buffer, bytes)``,
+    allocated once per problem structure (a solve allocates nothing)."""
+    nbytes = int(_library(nx, nu).memsize(int(N), np.ascontiguousarray(m, dtype=np.int32).ctypes.data))
+    return np.zeros(max(1, -(-nbytes // 8))), nbytes
 
 
 def _opt_values(options: dict, M: int) -> tuple:
@@ -133,8 +171,9 @@ def riccati_solve(x0: np.ndarray, A: np.ndarray, B: np.ndarray, b: np.ndarray, H
     info = np.zeros(8)
     p = lambda a: a.ctypes.data
     D, d = D.copy(), d.copy()  # (the solver may modify them in place)
+    work, nbytes = workspace(nx, nu, N, m)
     st = fn(N, nx, nu, nu, p(m), p(x0), p(A), p(B), p(b), p(H[:N]), p(g[:N]), p(H[N]), p(g[N]), p(D), p(d), p(opt),
-            0, None, None, None, p(Z), p(info))
+            0, None, None, None, p(Z), p(info), p(work), nbytes)
     return Z, int(st), info
 
 
@@ -322,10 +361,12 @@ class StageMap:
         self._C = np.zeros((self._n_sub, nx))
         self._sub_row32 = self._sub_rows.astype(np.int32)
         self._sub_stage32 = self._sub_stage.astype(np.int32)
+        self._work, self._work_bytes = workspace(nx, nu, N, self.m)
         p = lambda a: a.ctypes.data  # the buffers never move: their addresses are taken once
         self._ptrs = tuple(p(a) for a in (self.m, self._x0, self._A, self._B, self._c)) + (
             p(self.H), p(self._g), p(self.H[N]), p(self._g[N]), p(self._D), p(self._d), p(self._opt), self._n_sub,
-            p(self._sub_row32), p(self._sub_stage32), p(self._C), p(self._Z), p(self._info))
+            p(self._sub_row32), p(self._sub_stage32), p(self._C), p(self._Z), p(self._info), p(self._work),
+            self._work_bytes)
         # A and B come from one gather each when the pattern holds every entry (the horizon QP's does)
         self._A_take = self._permutation(self._A_src, self._A_dst, self._A_size)
         self._B_take = self._permutation(self._B_src, self._B_dst, self._B_size)
@@ -342,11 +383,11 @@ class StageMap:
             self._fill_keep = keep  # (the C code holds their addresses)
             self._fill_ptrs = np.array([a.ctypes.data for a in keep], dtype=np.uint64)
             self._fill_dims = np.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
-                                        self._Gd_src.size, self._Gs_src.size, self._n_sub, self.n, 1],
-                                       dtype=np.int64)
+                                        self._Gd_src.size, self._Gs_src.size, self._n_sub, self.n, 1,
+                                        self._work_bytes], dtype=np.int64)
             self._fill = (_library(nx, nu).fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
             # the whole solve in one call (ltvmpc_riccati_qp): the gather's maps and buffers, then the solver's
-            extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z]
+            extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z, self._work]
             self._qp_keep = keep + extra
             self._qp_ptrs = np.array([a.ctypes.data for a in self._qp_keep], dtype=np.uint64)
             vp = ctypes.c_void_p
@@ -525,8 +566,8 @@ class RiccatiBackend(Backend):
     warm_start = False
     formulations = ("sparse",)
     stage_coupling = False
-    description = ("ltvmpc's own Riccati-structured interior point (C, compiled on first use; sparse formulation, "
-                   "ellipse as polygon)")
+    description = ("ltvmpc's own Riccati-structured interior point (C, compiled when the controller is built; "
+                   "sparse formulation, ellipse as polygon)")
 
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
@@ -534,12 +575,17 @@ class RiccatiBackend(Backend):
         if unknown:
             raise ConfigurationError(f"unknown setting(s) {unknown} for solver 'riccati'; valid: {sorted(_DEFAULTS)}")
         # read-only: the solver's opts arrays are built from them once per QP structure (see _solve)
-        self.options = MappingProxyType({**_DEFAULTS, **settings})
+        self.options = MappingProxyType(_checked_options({**_DEFAULTS, **settings}))
         from ..compiled import c_compiler
         if not c_compiler():  # a missing compiler is a configuration error, not a failed step
             raise ConfigurationError("solver 'riccati' needs a C compiler (set CC, or install gcc); "
                                      "choose another solver, e.g. piqp")
         self.reset()
+
+    def prepare(self, layout: Any) -> None:
+        """Compile (or load from the cache) the solver for the stage sizes of ``layout``: ``nx`` states and
+        ``nu`` inputs plus the stage slack. Raises :class:`ConfigurationError` with the compiler's message."""
+        _library(layout.nx, layout.nu + (1 if layout.i_sstage.size else 0))
 
     def reset(self) -> None:
         self._map: StageMap | None = None
@@ -579,6 +625,9 @@ class RiccatiBackend(Backend):
             if st == 0 or (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL
                            and info[3] <= INACCURATE_TOL * info[6] and info[1] * sm.M <= INACCURATE_TOL):
                 break
+            if st == DIVERGED:  # infeasible: another start would diverge too
+                return QPSolution(None, f"primal_infeasible ({_STATUS[st]}; primal residual {info[2]:.1e})", 0.0,
+                                  iterations=it, info={"retries": retries})
             retries += 1
         else:
             return QPSolution(None, f"failed ({_STATUS.get(st, st)}; primal residual {info[2]:.1e}, "

@@ -15,8 +15,13 @@
  * iteration is linear in N. All matrices are dense row-major; sizes are those of one stage.
  *
  * Returns 0 (converged), 1 (iteration limit, see info), -1 (a reduced Hessian block not positive
- * definite), -2 (out of memory), -3 (non-finite iterate), -4 (sizes differ from the compiled NX, NU), -5 (a
- * substituted row on a stage without dynamics).
+ * definite), -2 (workspace smaller than ltvmpc_riccati_memsize), -3 (non-finite iterate), -4 (sizes differ
+ * from the compiled NX, NU), -5 (a substituted row on a stage without dynamics), -6 (invalid opts), -7
+ * (diverged: the multipliers grew without bound while the rows stayed violated, the sign of an infeasible
+ * QP; the solve stops there instead of running to the iteration limit).
+ *
+ * Memory: the caller passes a workspace of ltvmpc_riccati_memsize(N, m) bytes, allocated once per problem
+ * structure (HPIPM's memsize/create pattern); a solve allocates nothing.
  * info[0..6] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
  * violation of the returned point (rows and dynamics, in row units), and the gradient scale max(1, |g|).
  * opts[0..6] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average
@@ -341,15 +346,48 @@ static double stationarity_defect(const Prob *pr, const double *dz, const double
     return nrm;
 }
 
+/* Doubles and ints of the workspace for N stages with m[k] rows each (one definition, used by both the
+ * memsize query and the solver). */
+static size_t workspace_counts(int N, const int *m, size_t *n_int) {
+    const int nx = NX, nu = NU, nz = NZ;
+    int M = 0, mmax = 1;
+    for (int k = 0; k <= N; ++k) { M += m[k]; if (m[k] > mmax) mmax = m[k]; }
+    const size_t nv = (size_t)(N + 1) * NZ, npi = (size_t)N * nx, Ms = (size_t)(M > 0 ? M : 1);
+    size_t total = 0;
+    total += 4 * nv + 2 * npi + 8 * Ms;                       /* z rd dz dz_aff | pi dpi | lam t ri rc dlam dt W tmp */
+    total += 2 * npi;                                         /* re, dpi_aff */
+    total += 2 * Ms;                                          /* dlam_aff dt_aff */
+    total += 2 * npi + 3 * Ms + nv;                           /* refinement: zeros and the correction */
+    total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
+    total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
+    total += (size_t)(N + 1) * nu * nu;                       /* Lu */
+    total += (size_t)nz * nz + (size_t)nx * nz + (size_t)(nz + mmax + nx); /* Mw F w1 */
+    total += Ms * NZ;                                         /* rval */
+    *n_int = (size_t)(N + 2) + 2 * Ms;                        /* roff | rcnt rcol */
+    return total;
+}
+
+/* Bytes of workspace ltvmpc_riccati_ipm needs for N stages with m[k] rows (k = 0..N). */
+long long ltvmpc_riccati_memsize(int N, const int *m) {
+    size_t n_int;
+    const size_t n_dbl = workspace_counts(N, m, &n_int);
+    return (long long)(n_dbl * sizeof(double) + n_int * sizeof(int));
+}
+
 int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
                        const double *x0, const double *A, const double *B, const double *b,
                        const double *H, const double *g, const double *HN, const double *gN,
                        double *D, double *d, const double *opts, int n_sub, const int *sub_row,
-                       const int *sub_stage, const double *sub_coef, double *z_out, double *info) {
+                       const int *sub_stage, const double *sub_coef, double *z_out, double *info,
+                       void *work, long long work_bytes) {
     const double tol = opts[0], tol_mu = opts[1], reg = opts[3], mu0 = opts[4], t_min = opts[5];
     const int max_iter = (int)opts[2], refine = (int)opts[6];
     Prob pr;
     if (nx != NX || nu != NU || nt != NU) return -4;
+    /* (riccati.py validates the options; these checks keep a direct caller from infinities and NaN) */
+    if (!(tol > 0.0) || !(tol_mu >= 0.0) || !(max_iter >= 1) || !(reg >= 0.0) || !(mu0 >= 0.0) || !(t_min > 0.0)
+        || !(refine >= 0) || !isfinite(tol + tol_mu + reg + mu0 + t_min)) return -6;
+    if (!work || work_bytes < ltvmpc_riccati_memsize(N, m)) return -2;
     /* rows given on stage k's variables and x_{k+1} (coefficients sub_coef, NX per row): substitute the
      * dynamics x_{k+1} = A_k x_k + B_k u_k + b_k into them (D and d are modified in place) */
     for (int i = 0; i < n_sub; ++i) {
@@ -366,8 +404,10 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     pr.x0 = x0; pr.A = A; pr.B = B; pr.b = b; pr.H = H; pr.g = g; pr.HN = HN; pr.gN = gN; pr.D = D; pr.d = d;
     pr.reg = reg;
     const int nz = NZ;
-    pr.roff = (int *)malloc(sizeof(int) * (size_t)(N + 2));
-    if (!pr.roff) return -2;
+    size_t n_int;
+    const size_t n_dbl = workspace_counts(N, m, &n_int);
+    double *mem = (double *)work;  /* doubles first (aligned), then the ints */
+    pr.roff = (int *)(mem + n_dbl);
     int M = 0;
     for (int k = 0; k <= N; ++k) { pr.roff[k] = M; M += m[k]; }
     pr.roff[N + 1] = M;
@@ -375,19 +415,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     int mmax = 1;
     for (int k = 0; k <= N; ++k) if (m[k] > mmax) mmax = m[k];
     const size_t nv = (size_t)(N + 1) * NZ, npi = (size_t)N * nx, Ms = (size_t)(M > 0 ? M : 1);
-    size_t total = 0;
-    total += 4 * nv + 2 * npi + 8 * Ms;                       /* z rd dz dz_aff | pi dpi | lam t ri rc dlam dt W tmp */
-    total += 2 * npi;                                         /* re, dpi_aff */
-    total += 2 * Ms;                                          /* dlam_aff dt_aff */
-    total += 2 * npi + 3 * Ms + nv;                           /* refinement: zeros and the correction */
-    total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
-    total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
-    total += (size_t)(N + 1) * nu * nu;                       /* Lu */
-    total += (size_t)nz * nz + (size_t)nx * nz + (size_t)(nz + mmax + nx); /* Mw F w1 */
-    total += Ms * NZ;                                         /* rval */
-    double *mem = (double *)malloc(total * sizeof(double));  /* every array is written before it is read */
-    if (!mem) { free(pr.roff); return -2; }
-    double *q = mem;
+    double *q = mem;  /* every array is written before it is read */
 #define TAKE(ptr, cnt) do { ptr = q; q += (cnt); } while (0)
     double *z, *rd, *dz, *dza, *pi, *dpi, *lam, *t, *ri, *rc, *dlam, *dt, *W, *tmp, *re, *dpia, *dlama, *dta;
     TAKE(z, nv); TAKE(rd, nv); TAKE(dz, nv); TAKE(dza, nv);
@@ -405,8 +433,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(pr.w1, (size_t)(nz + mmax + nx));
     TAKE(pr.rval, Ms * NZ);
 #undef TAKE
-    pr.rcnt = (int *)malloc(sizeof(int) * Ms * 2);
-    if (!pr.rcnt) { free(mem); free(pr.roff); return -2; }
+    pr.rcnt = pr.roff + (N + 2);
     pr.rcol = pr.rcnt + Ms;
     for (int r = 0; r < M; ++r) {  /* a row with one nonzero is a bound, any other row is kept dense */
         const double *row = D + (size_t)r * NZ;
@@ -440,7 +467,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
      * Newton step of length a, so they are computed afresh only at the start, every RECOMPUTE iterations
      * against rounding drift, and to confirm convergence; in between they are scaled. */
     enum { RECOMPUTE = 4 };
-    const double REFINE_W = 1e8;
+    const double REFINE_W = 1e8, DIVERGE = 1e10;
     int fresh_at = -1;
     for (it = 0; it <= max_iter; ++it) {
         if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
@@ -468,6 +495,14 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             }
             if (rp <= tol && rdn <= tol_d) { status = 0; break; }
         }
+        /* divergence: multipliers beyond DIVERGE x the gradient scale while the rows are still violated. On a
+         * feasible QP the multipliers converge to finite values of the order of the cost gradient; on an
+         * infeasible one they grow geometrically and the primal residual stalls. */
+        if (it >= 5 && rp > 1e3 * tol) {
+            double lmax = 0.0;
+            for (int i = 0; i < M; ++i) lmax = fmax(lmax, lam[i]);
+            if (lmax > DIVERGE * gmax) { status = -7; break; }
+        }
         if (it == max_iter) break;
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */
@@ -477,7 +512,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         double mu_aff = 0.0;
         for (int i = 0; i < M; ++i) mu_aff += (t[i] + a_aff * dta[i]) * (lam[i] + a_aff * dlama[i]);
         mu_aff = M > 0 ? mu_aff / M : 0.0;
-        const double ratio = mu > 0.0 ? mu_aff / mu : 0.0;
+        /* Mehrotra's centering (mu_aff / mu)^3, clamped to [0, 1]: rounding can give mu_aff slightly above mu */
+        const double ratio = fmin(1.0, fmax(0.0, mu > 0.0 ? mu_aff / mu : 0.0));
         const double sigma = ratio * ratio * ratio;
         /* corrector */
         for (int i = 0; i < M; ++i) rc[i] = t[i] * lam[i] + dta[i] * dlama[i] - sigma * mu;
@@ -523,7 +559,6 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     }
     memcpy(z_out, z, sizeof(double) * nv);
     info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol; info[6] = gmax;
-    free(mem); free(pr.roff); free(pr.rcnt);
     return status;
 }
 
@@ -590,7 +625,8 @@ void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const
 /* One solve of a horizon QP as StageMap (riccati.py) sets it up, in a single call from Python: the gather
  * (ltvmpc_stage_fill with dims[0..7], p[0..23]), the solve (ltvmpc_riccati_ipm on the buffers at p[16..23]
  * and p[24..28] = m (int32, N+1), H ((N+1) NZ NZ), sub_row, sub_stage (int32, dims[8] = number of rows with
- * coefficients on x_{k+1}), Z ((N+1) NZ)), then the solution scattered back into the QP's variables,
+ * coefficients on x_{k+1}), Z ((N+1) NZ)) with the workspace p[29] of dims[11] bytes (allocated once per
+ * structure, see ltvmpc_riccati_memsize), then the solution scattered back into the QP's variables,
  * z (dims[9] entries: z[gather] = Z, w = Lt x_N + b_w), and the QP's objective 1/2 z'Pz + q'z into info[7]
  * (the stage objective over the real variables plus the constant w terms 1/2 b_w'Pww b_w + q_w'b_w).
  * The solve starts cold, from z = 0. Returns the solver's status (z and info[7] are written whatever it is). */
@@ -609,7 +645,8 @@ int ltvmpc_riccati_qp(const long long *dims, const unsigned long long *p, const 
     for (int i = 0; i < nv; ++i) Z[i] = 0.0;  /* a cold start: z = 0 (x_0 is set by the solver) */
     const int st = ltvmpc_riccati_ipm(N, NX, NU, NU, NP(24), DP(16), DP(17), DP(18), DP(19), H, g,
                                       H + (size_t)N * NZ * NZ, g + (size_t)N * NZ, DP(21), DP(22), opts, n_sub,
-                                      NP(26), NP(27), DP(23), Z, info);
+                                      NP(26), NP(27), DP(23), Z, info, (void *)(uintptr_t)p[29],
+                                      dims[11]);
     for (int i = 0; i < n; ++i) z[i] = 0.0;
     double obj = 0.0;
     for (int k = 0; k <= N; ++k) {

@@ -48,7 +48,7 @@ def _memsize(lib) -> int:
     f = lib.ltvmpc_riccati_memsize
     f.restype = ctypes.c_longlong
     m = (ctypes.c_int * 4)(1, 1, 1, 1)
-    return int(f(3, m))
+    return int(f(3, m, 2, 1))  # (the libraries of these tests are built for NX = 2, NU = 1)
 
 
 def test_cache_folder_is_created_private(cache):
@@ -174,3 +174,17 @@ def test_an_infeasible_hard_qp_ends_with_an_infeasibility_status_in_few_iteratio
     # before the divergence test: all three starts ran to their limit of 50 iterations (150)
     assert sol.iterations <= 40, sol.iterations
     assert not get_backend("clarabel").solve(qp).ok  # (it is infeasible: Clarabel agrees)
+
+
+def test_the_library_built_at_install_gives_the_specialised_solvers_closed_loop(monkeypatch):
+    """Without a C compiler riccati runs on the generic library that pip install compiled (any stage sizes);
+    its closed loop is the specialised library's."""
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    fast = run_uam(uam_controller(2, solver="riccati"), uam_scenario(2, duration=1.0))
+    import ltvmpc.native
+    monkeypatch.setattr(ltvmpc.native, "c_compiler", lambda: None)
+    ctrl = uam_controller(2, solver="riccati")
+    assert ctrl.backend.library == "installed"
+    generic = run_uam(ctrl, uam_scenario(2, duration=1.0))
+    assert not any(generic.fallback)
+    np.testing.assert_allclose(generic.u, fast.u, atol=1e-8)

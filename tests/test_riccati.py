@@ -148,9 +148,16 @@ def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
         RiccatiBackend(tolerance=1e-3)
     with pytest.raises(ConfigurationError, match="riccati.*'sparse'.*condensed"):
         LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="riccati", formulation="condensed")
-    import ltvmpc.compiled
-    monkeypatch.setattr(ltvmpc.compiled, "c_compiler", lambda: None)
-    with pytest.raises(ConfigurationError, match="C compiler"):
+    with pytest.raises(ConfigurationError, match="specialize must be None, True or False"):
+        RiccatiBackend(specialize="yes")
+    import ltvmpc.native
+    import ltvmpc.solvers.riccati as riccati
+    monkeypatch.setattr(ltvmpc.native, "c_compiler", lambda: None)
+    with pytest.raises(ConfigurationError, match="specialize=True needs a C compiler"):
+        RiccatiBackend(specialize=True)
+    assert RiccatiBackend().library == "installed"  # no compiler: the library built at install
+    monkeypatch.setattr(riccati, "installed_library_path", lambda: None)
+    with pytest.raises(ConfigurationError, match="no compiled solver and no C compiler"):
         RiccatiBackend()
     from ltvmpc.solvers import backend_infos
     info = {b.name: b for b in backend_infos()}["riccati"]

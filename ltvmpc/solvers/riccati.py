@@ -60,32 +60,61 @@ _STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2
 DIVERGED = -7
 
 
-def _library(nx: int, nu: int) -> Any:
-    """The solver compiled for stage sizes ``nx``, ``nu`` (compile-time constants, so that its small loops
-    unroll; compiled once per size and code version, cached on disk)."""
-    key = (int(nx), int(nu))
+def _bind(lib: ctypes.CDLL) -> Any:
+    """The solver entry point of ``lib`` with its argument types, and the library's other entry points as its
+    attributes (``fill``, ``qp``, ``memsize``)."""
+    fn = lib.ltvmpc_riccati_ipm
+    fn.restype = ctypes.c_int
+    fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 6
+                   + [ctypes.c_longlong])
+    fill = lib.ltvmpc_stage_fill
+    fill.restype = None
+    fill.argtypes = [ctypes.c_void_p] * 7
+    fn.fill = fill  # type: ignore[attr-defined]  # the stage-data gather of the same library (StageMap._fill_c)
+    qp = lib.ltvmpc_riccati_qp
+    qp.restype = ctypes.c_int
+    dbl = ctypes.POINTER(ctypes.c_double)
+    qp.argtypes = [ctypes.c_void_p] * 2 + [dbl] * 5 + [ctypes.c_void_p, dbl, ctypes.c_void_p]
+    fn.qp = qp  # type: ignore[attr-defined]  # gather, solve and scatter in one call (StageMap.solve_into)
+    memsize = lib.ltvmpc_riccati_memsize
+    memsize.restype = ctypes.c_longlong
+    memsize.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
+    fn.memsize = memsize  # type: ignore[attr-defined]  # workspace bytes for (N, rows per stage, nx, nu)
+    return fn
+
+
+def installed_library_path() -> Path | None:
+    """The generic solver library that ``pip install`` compiled next to this module (any stage sizes), or
+    None when the installation has none."""
+    import importlib.machinery
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = _SOURCE.with_name("_riccati_generic" + suffix)
+        if path.is_file():
+            return path
+    return None
+
+
+def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
+    """The solver for stage sizes ``nx``, ``nu``: with ``specialize`` (default: when a C compiler is at hand)
+    a library compiled for exactly these sizes, so that its small loops unroll (built once per size in the
+    cache, see :mod:`ltvmpc.native`), else the generic library built at install."""
+    from ..native import c_compiler
+    if specialize is None:
+        specialize = c_compiler() is not None
+    key: tuple = (int(nx), int(nu)) if specialize else ("generic",)
     if key not in _LIBS:
-        from ..native import load_library
-        lib = load_library(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
-                           ("-O3", f"-DNX={key[0]}", f"-DNU={key[1]}"), "solver 'riccati'")
-        fn = lib.ltvmpc_riccati_ipm
-        fn.restype = ctypes.c_int
-        fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 6
-                       + [ctypes.c_longlong])
-        memsize = lib.ltvmpc_riccati_memsize
-        memsize.restype = ctypes.c_longlong
-        memsize.argtypes = [ctypes.c_int, ctypes.c_void_p]
-        fn.memsize = memsize  # type: ignore[attr-defined]  # workspace bytes for (N, rows per stage)
-        fill = lib.ltvmpc_stage_fill
-        fill.restype = None
-        fill.argtypes = [ctypes.c_void_p] * 7
-        fn.fill = fill  # type: ignore[attr-defined]  # the stage-data gather of the same library (see StageMap._fill_c)
-        qp = lib.ltvmpc_riccati_qp
-        qp.restype = ctypes.c_int
-        dbl = ctypes.POINTER(ctypes.c_double)
-        qp.argtypes = [ctypes.c_void_p] * 2 + [dbl] * 5 + [ctypes.c_void_p, dbl, ctypes.c_void_p]
-        fn.qp = qp  # type: ignore[attr-defined]  # gather, solve and scatter in one call (see StageMap.solve_into)
-        _LIBS[key] = fn
+        if specialize:
+            from ..native import load_library
+            lib = load_library(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
+                               ("-O3", f"-DNX={key[0]}", f"-DNU={key[1]}"), "solver 'riccati' (specialize=True)")
+        else:
+            path = installed_library_path()
+            if path is None:
+                raise ConfigurationError(
+                    "solver 'riccati': this installation has no compiled solver (reinstall ltvmpc with a C "
+                    "compiler present: pip install -e . builds it), and specialize=False")
+            lib = ctypes.CDLL(str(path))
+        _LIBS[key] = _bind(lib)
     return _LIBS[key]
 
 
@@ -114,10 +143,12 @@ def _checked_options(options: dict) -> dict:
     return out
 
 
-def workspace(nx: int, nu: int, N: int, m: np.ndarray) -> tuple[np.ndarray, int]:
-    """The solver's workspace for ``N`` stages with ``m (N + 1,)`` int32 rows each: ``(buffer, bytes)``,
-    allocated once per problem structure (a solve allocates nothing)."""
-    nbytes = int(_library(nx, nu).memsize(int(N), np.ascontiguousarray(m, dtype=np.int32).ctypes.data))
+def workspace(lib: Any, nx: int, nu: int, N: int, m: np.ndarray) -> tuple[np.ndarray, int]:
+    """The workspace of solver library ``lib`` for ``N`` stages with ``m (N + 1,)`` rows each: ``(buffer,
+    bytes)``, allocated once per problem structure (a solve allocates nothing)."""
+    nbytes = int(lib.memsize(int(N), np.ascontiguousarray(m, dtype=np.int32).ctypes.data, int(nx), int(nu)))
+    if nbytes < 0:
+        raise ConfigurationError(f"solver 'riccati': the library takes no stages of {nx} states and {nu} inputs")
     return np.zeros(max(1, -(-nbytes // 8))), nbytes
 
 
@@ -150,8 +181,8 @@ def _buffer(a: np.ndarray, size: int, out: bool = False) -> Any:
 
 def riccati_solve(x0: np.ndarray, A: np.ndarray, B: np.ndarray, b: np.ndarray, H: np.ndarray, g: np.ndarray,
                   D: np.ndarray, d: np.ndarray, m: np.ndarray, opts: dict | None = None,
-                  z0: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray]:
-    """Solve a stage-wise QP (see ``riccati_ipm.c``) directly.
+                  z0: np.ndarray | None = None, specialize: bool | None = None) -> tuple[np.ndarray, int, np.ndarray]:
+    """Solve a stage-wise QP (see ``riccati_ipm.c``) directly (``specialize``: see :func:`_library`).
 
     Shapes (``N`` stages, ``nz = nx + nu``; the terminal stage ``N`` has ``nz`` variables too, the first
     ``nx`` being ``x_N``): ``x0 (nx,)``, ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``b (N, nx)``, ``H (N + 1, nz,
@@ -161,7 +192,7 @@ def riccati_solve(x0: np.ndarray, A: np.ndarray, B: np.ndarray, b: np.ndarray, H
     scale, 0``).
     """
     N, nx, nu = A.shape[0], A.shape[1], B.shape[2]
-    fn = _library(nx, nu)
+    fn = _library(nx, nu, specialize)
     nz = nx + nu
     c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
     x0, A, B, b, H, g, D, d = map(c, (x0, A, B, b, H, g, D, d))
@@ -171,7 +202,7 @@ def riccati_solve(x0: np.ndarray, A: np.ndarray, B: np.ndarray, b: np.ndarray, H
     info = np.zeros(8)
     p = lambda a: a.ctypes.data
     D, d = D.copy(), d.copy()  # (the solver may modify them in place)
-    work, nbytes = workspace(nx, nu, N, m)
+    work, nbytes = workspace(fn, nx, nu, N, m)
     st = fn(N, nx, nu, nu, p(m), p(x0), p(A), p(B), p(b), p(H[:N]), p(g[:N]), p(H[N]), p(g[N]), p(D), p(d), p(opt),
             0, None, None, None, p(Z), p(info), p(work), nbytes)
     return Z, int(st), info
@@ -190,7 +221,7 @@ class StageMap:
     without one, from its CSC data. A layout the maps do not fit raises :class:`ConfigurationError`.
     """
 
-    def __init__(self, qp: ConicQP, facets: int) -> None:
+    def __init__(self, qp: ConicQP, facets: int, lib: Any = None) -> None:
         L = qp.structure
         self._layout = L
         N, nx, nu0 = L.N, L.nx, L.nu
@@ -200,6 +231,8 @@ class StageMap:
         if L.i_sterm is not None and nu < 1:
             raise ConfigurationError("solver 'riccati' needs at least one input")
         self.N, self.nx, self.nu, self.nz, self.n = N, nx, nu, nz, L.n
+        #: the solver library (see :func:`_library`); default the one for these sizes
+        self._lib = lib if lib is not None else _library(nx, nu)
         idx = np.full((N + 1, nz), -1, dtype=np.int64)  # z index of each stage variable (-1: dummy)
         idx[:, :nx] = L.ix
         idx[:N, nx:nx + nu0] = L.iu
@@ -361,7 +394,7 @@ class StageMap:
         self._C = np.zeros((self._n_sub, nx))
         self._sub_row32 = self._sub_rows.astype(np.int32)
         self._sub_stage32 = self._sub_stage.astype(np.int32)
-        self._work, self._work_bytes = workspace(nx, nu, N, self.m)
+        self._work, self._work_bytes = workspace(self._lib, nx, nu, N, self.m)
         p = lambda a: a.ctypes.data  # the buffers never move: their addresses are taken once
         self._ptrs = tuple(p(a) for a in (self.m, self._x0, self._A, self._B, self._c)) + (
             p(self.H), p(self._g), p(self.H[N]), p(self._g[N]), p(self._D), p(self._d), p(self._opt), self._n_sub,
@@ -384,14 +417,14 @@ class StageMap:
             self._fill_ptrs = np.array([a.ctypes.data for a in keep], dtype=np.uint64)
             self._fill_dims = np.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
                                         self._Gd_src.size, self._Gs_src.size, self._n_sub, self.n, 1,
-                                        self._work_bytes], dtype=np.int64)
-            self._fill = (_library(nx, nu).fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
+                                        self._work_bytes, nx, nu], dtype=np.int64)
+            self._fill = (self._lib.fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
             # the whole solve in one call (ltvmpc_riccati_qp): the gather's maps and buffers, then the solver's
             extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z, self._work]
             self._qp_keep = keep + extra
             self._qp_ptrs = np.array([a.ctypes.data for a in self._qp_keep], dtype=np.uint64)
             vp = ctypes.c_void_p
-            self._qp_call = (_library(nx, nu).qp, vp(self._fill_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
+            self._qp_call = (self._lib.qp, vp(self._fill_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
                              vp(self._info.ctypes.data))
             # the same solve reading A_k, B_k and the rows' coefficients straight from the horizon QP's
             # stage-value vector (ConicQP.stage_values): the maps above composed with the QP's own gathers
@@ -404,7 +437,7 @@ class StageMap:
             self._ext_dims = self._fill_dims.copy()
             self._ext_dims[10] = 0
             self._ext_size = L._flat_size + nx + L._consts.size
-            self._ext_call = (_library(nx, nu).qp, vp(self._ext_dims.ctypes.data),
+            self._ext_call = (self._lib.qp, vp(self._ext_dims.ctypes.data),
                               vp(self._ext_ptrs.ctypes.data), vp(self._info.ctypes.data))
 
     def solve_into(self, qp: ConicQP, z: np.ndarray, opts: Any) -> int | None:
@@ -526,7 +559,7 @@ class StageMap:
         buffers that the next call overwrites."""
         if not self._fill_c(qp):
             self.stage_problem(qp)
-        fn = _library(self.nx, self.nu)
+        fn = self._lib
         opt = _opt_values(options, self.M)
         if opt != getattr(self, "_opt_set", None):
             self._opt[:] = opt
@@ -566,26 +599,46 @@ class RiccatiBackend(Backend):
     warm_start = False
     formulations = ("sparse",)
     stage_coupling = False
-    description = ("ltvmpc's own Riccati-structured interior point (C, compiled when the controller is built; "
-                   "sparse formulation, ellipse as polygon)")
+    description = ("ltvmpc's own Riccati-structured interior point (C, built at install; specialised to the stage "
+                   "sizes when the controller is built if a C compiler is at hand; sparse formulation, ellipse as "
+                   "polygon)")
 
-    def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
+    def __init__(self, polygon_facets: int = 16, specialize: bool | None = None, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         unknown = sorted(set(settings) - set(_DEFAULTS))
         if unknown:
-            raise ConfigurationError(f"unknown setting(s) {unknown} for solver 'riccati'; valid: {sorted(_DEFAULTS)}")
+            raise ConfigurationError(f"unknown setting(s) {unknown} for solver 'riccati'; valid: "
+                                     f"{sorted([*_DEFAULTS, 'specialize'])}")
         # read-only: the solver's opts arrays are built from them once per QP structure (see _solve)
         self.options = MappingProxyType(_checked_options({**_DEFAULTS, **settings}))
-        from ..compiled import c_compiler
-        if not c_compiler():  # a missing compiler is a configuration error, not a failed step
-            raise ConfigurationError("solver 'riccati' needs a C compiler (set CC, or install gcc); "
-                                     "choose another solver, e.g. piqp")
+        from ..native import c_compiler
+        if specialize not in (None, True, False):
+            raise ConfigurationError(f"solver 'riccati': specialize must be None, True or False, got {specialize!r}")
+        if specialize and not c_compiler():
+            raise ConfigurationError("solver 'riccati': specialize=True needs a C compiler (set CC, or install "
+                                     "gcc); specialize=False uses the library built at install")
+        if specialize is None:
+            specialize = c_compiler() is not None
+        if not specialize and installed_library_path() is None:
+            raise ConfigurationError("solver 'riccati': this installation has no compiled solver and no C compiler "
+                                     "is at hand (reinstall ltvmpc with a C compiler, or choose another solver, "
+                                     "e.g. piqp)")
+        #: True: a library compiled for the stage sizes (when the controller is built); False: the generic
+        #: library built at install
+        self.specialize = bool(specialize)
+        self._lib: Any = None
         self.reset()
 
+    @property
+    def library(self) -> str:
+        """Which solver library this backend uses: ``"specialised"`` or ``"installed"``."""
+        return "specialised" if self.specialize else "installed"
+
     def prepare(self, layout: Any) -> None:
-        """Compile (or load from the cache) the solver for the stage sizes of ``layout``: ``nx`` states and
-        ``nu`` inputs plus the stage slack. Raises :class:`ConfigurationError` with the compiler's message."""
-        _library(layout.nx, layout.nu + (1 if layout.i_sstage.size else 0))
+        """Load the solver for the stage sizes of ``layout`` (``nx`` states, ``nu`` inputs plus the stage
+        slack): compiled now (or loaded from the cache) when :attr:`specialize`, else the installed one.
+        Raises :class:`ConfigurationError`, with the compiler's message when it fails."""
+        self._lib = _library(layout.nx, layout.nu + (1 if layout.i_sstage.size else 0), self.specialize)
 
     def reset(self) -> None:
         self._map: StageMap | None = None
@@ -595,7 +648,9 @@ class RiccatiBackend(Backend):
         if self._map is None or qp.structure is not self._structure:
             if qp.structure is None or getattr(qp, "dense", False):
                 raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
-            self._map = StageMap(qp, self.polygon_facets)
+            L = qp.structure
+            lib = self._lib or _library(L.nx, L.nu + (1 if L.i_sstage.size else 0), self.specialize)
+            self._map = StageMap(qp, self.polygon_facets, lib)
             self._structure = qp.structure
             # the default start, then the retry starts (self.options is read-only)
             self._starts = [{**self.options, "mu0": mu0, "t_min": t_min}

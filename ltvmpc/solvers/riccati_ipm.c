@@ -34,10 +34,18 @@
 #include <stdint.h>
 #include <string.h>
 
-/* The stage sizes are compile-time constants (-DNX=.. -DNU=..; riccati.py compiles one library per size),
- * so that the small loops over them are unrolled. The terminal stage has NU variables after x_N too. */
-#ifndef NX
-#error "compile with -DNX=<states> -DNU=<inputs per stage>"
+/* Stage sizes. Compiled with -DNX=.. -DNU=.. they are compile-time constants, so that the small loops over
+ * them unroll (riccati.py builds one such library per size when a C compiler is at hand). Without them this
+ * is the generic library that `pip install` builds next to the package: the sizes are set from the
+ * arguments of every entry point, per thread. The terminal stage has NU variables after x_N too. */
+#ifdef NX
+#define LTV_FIXED_SIZES 1
+#define SET_SIZES(nx_, nu_) ((nx_) == NX && (nu_) == NU)
+#else
+static _Thread_local int ltv_nx, ltv_nu;
+#define NX ltv_nx
+#define NU ltv_nu
+#define SET_SIZES(nx_, nu_) ((nx_) >= 1 && (nu_) >= 1 ? (ltv_nx = (nx_), ltv_nu = (nu_), 1) : 0)
 #endif
 #define NZ (NX + NU)
 
@@ -367,8 +375,10 @@ static size_t workspace_counts(int N, const int *m, size_t *n_int) {
     return total;
 }
 
-/* Bytes of workspace ltvmpc_riccati_ipm needs for N stages with m[k] rows (k = 0..N). */
-long long ltvmpc_riccati_memsize(int N, const int *m) {
+/* Bytes of workspace ltvmpc_riccati_ipm needs for N stages with m[k] rows (k = 0..N) of sizes nx, nu; -1
+ * for sizes this library was not built for. */
+long long ltvmpc_riccati_memsize(int N, const int *m, int nx, int nu) {
+    if (!SET_SIZES(nx, nu) || N < 1) return -1;
     size_t n_int;
     const size_t n_dbl = workspace_counts(N, m, &n_int);
     return (long long)(n_dbl * sizeof(double) + n_int * sizeof(int));
@@ -383,11 +393,11 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     const double tol = opts[0], tol_mu = opts[1], reg = opts[3], mu0 = opts[4], t_min = opts[5];
     const int max_iter = (int)opts[2], refine = (int)opts[6];
     Prob pr;
-    if (nx != NX || nu != NU || nt != NU) return -4;
+    if (!SET_SIZES(nx, nu) || nt != nu) return -4;
     /* (riccati.py validates the options; these checks keep a direct caller from infinities and NaN) */
     if (!(tol > 0.0) || !(tol_mu >= 0.0) || !(max_iter >= 1) || !(reg >= 0.0) || !(mu0 >= 0.0) || !(t_min > 0.0)
         || !(refine >= 0) || !isfinite(tol + tol_mu + reg + mu0 + t_min)) return -6;
-    if (!work || work_bytes < ltvmpc_riccati_memsize(N, m)) return -2;
+    if (!work || work_bytes < ltvmpc_riccati_memsize(N, m, nx, nu)) return -2;
     /* rows given on stage k's variables and x_{k+1} (coefficients sub_coef, NX per row): substitute the
      * dynamics x_{k+1} = A_k x_k + B_k u_k + b_k into them (D and d are modified in place) */
     for (int i = 0; i < n_sub; ++i) {
@@ -566,6 +576,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
  * builds once per structure; the NumPy StageMap.stage_problem is the reference the tests compare it with.
  * dims = N, nw (size of w, 0 without terminal set), nu0 (model inputs), M, mG (rows of G), mP (polygon
  * rows), nGd (entries of G on their home stage), nGs (entries on x_{k+1}), [8], [9] (see ltvmpc_riccati_qp),
+ * dims[12], dims[13]: the stage sizes NX, NU (checked against, or setting, the library's),
  * and dims[10]: 1 when Adata is the QP's equality data (A_k, B_k enter negated), 0 when the maps point into
  * the horizon QP's stage-value vector (HorizonQP.assemble's ext, where they enter as they are; Gdata is then
  * that vector too). p = addresses of, in order:
@@ -576,6 +587,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
  * The inputs are the QP's equality CSC data Adata, its rhs bq, the linear cost q, G's CSC data and h. */
 void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const double *Adata,
                        const double *bq, const double *q, const double *Gdata, const double *h) {
+    if (!SET_SIZES((int)dims[12], (int)dims[13]) || dims[1] > dims[12]) return;  /* (checked by the callers) */
     const int N = (int)dims[0], nw = (int)dims[1], nu0 = (int)dims[2], M = (int)dims[3], mG = (int)dims[4];
     const int mP = (int)dims[5], nGd = (int)dims[6], nGs = (int)dims[7];
     const double sA = dims[10] ? -1.0 : 1.0;  /* A_k, B_k = sA * Adata[...]: -1 from the QP's rows, +1 from stage values */
@@ -598,8 +610,8 @@ void ltvmpc_stage_fill(const long long *dims, const unsigned long long *p, const
     const double *b_w = bq + (size_t)(N + 1) * NX;
     for (int i = 0; i < (N + 1) * NZ; ++i) g[i] = gather[i] >= 0 ? q[gather[i]] : 0.0;
     if (nw) {  /* w = Lt x_N + b_w: its cost 1/2 w' Pww w + q_w' w adds Lt' (Pww b_w + q_w) to x_N's gradient */
-        double v[64];
-        for (int i = 0; i < nw && i < 64; ++i) {
+        double v[NX];  /* nw <= NX, checked on entry */
+        for (int i = 0; i < nw; ++i) {
             double s = q[iw[i]];
             for (int j = 0; j < nw; ++j) s += Pww[i * nw + j] * b_w[j];
             v[i] = s;
@@ -637,6 +649,8 @@ int ltvmpc_riccati_qp(const long long *dims, const unsigned long long *p, const 
 #define IP(i) ((const long long *)(uintptr_t)p[i])
 #define DP(i) ((double *)(uintptr_t)p[i])
 #define NP(i) ((const int *)(uintptr_t)p[i])
+    if (!SET_SIZES((int)dims[12], (int)dims[13])) return -4;
+    if (nw > NX) return -5;
     ltvmpc_stage_fill(dims, p, Adata, bq, q, Gdata, h);
     const long long *gather = IP(2), *iw = IP(3);
     const double *Lt = DP(14), *Pww = DP(15), *H = DP(25);
@@ -676,3 +690,9 @@ int ltvmpc_riccati_qp(const long long *dims, const unsigned long long *p, const 
 #undef NP
     return st;
 }
+
+#ifdef LTVMPC_EXTENSION
+/* Built by setuptools as an extension-module file so that `pip install` compiles it next to the package;
+ * riccati.py loads it with ctypes and never imports it. */
+void *PyInit__riccati_generic(void) { return 0; }
+#endif

@@ -30,7 +30,7 @@ from .problem import HorizonQP
 from .safety import project_input, safe_input
 from .qp import ConicQP
 from .solvers import Backend, QPSolution, get_backend
-from .solvers.base import ACCEPT_TOL
+from .solvers.base import ACCEPT_TOL, DEFAULT_BUDGET_SAMPLES
 from .stages import References, StageData, linearize_stages
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
 from .validation import all_finite, as_vector, as_weight, positive, positive_int
@@ -344,8 +344,12 @@ class LTVMPC(ControllerBase):
         Settings passed to the backend's solver.
     time_limit : float, optional
         Per-step solver time limit (s). A solve that takes longer counts as failed (status
-        ``"time_limit"``) and the safe fallback input is applied; OSQP and Clarabel also get it as their own
-        time limit so they stop early.
+        ``"time_limit (...)"``, with the solver's own status) and the safe fallback input is applied. It is also
+        the backend's time budget (:meth:`~ltvmpc.solvers.Backend.set_time_budget`): every solver and retry
+        chain stops within it (OSQP, Clarabel and DAQP by their own time limits, PIQP and ProxSuite by an
+        iteration limit sized from their measured time per iteration, riccati and qpsolvers by stopping
+        their retries). Default None: no limit, and a budget of
+        :data:`~ltvmpc.solvers.base.DEFAULT_BUDGET_SAMPLES` sample times.
     formulation : str
         ``"sparse"`` (states kept as variables, banded QP; linear cost in N) or ``"condensed"`` (states
         eliminated, dense QP in the inputs and slacks; for short horizons and dense solvers such as
@@ -390,10 +394,7 @@ class LTVMPC(ControllerBase):
         if isinstance(solver, Backend):
             self.backend = solver
         elif isinstance(solver, str):
-            opts = dict(solver_options or {})
-            if self.time_limit is not None and solver.split(":")[-1] in ("osqp", "clarabel"):
-                opts.setdefault("time_limit", self.time_limit)
-            self.backend = get_backend(solver, polygon_facets=polygon_facets, **opts)
+            self.backend = get_backend(solver, polygon_facets=polygon_facets, **dict(solver_options or {}))
         else:
             raise ConfigurationError(f"solver must be a backend name or a Backend, got {type(solver).__name__}")
         if (self.R_delta is not None or self.du_max is not None) and not getattr(self.backend, "stage_coupling",
@@ -433,6 +434,9 @@ class LTVMPC(ControllerBase):
         self.evaluation = ("numpy" if self._compiled is None else "jit" if self._compiled.jit else "compiled")
         self._no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
+        # every solve, with its retries, ends within the time limit, or without one within a few sample times
+        self.backend.set_time_budget(self.time_limit if self.time_limit is not None
+                                     else DEFAULT_BUDGET_SAMPLES * model.ts)
 
     @property
     def solver_name(self) -> str:
@@ -511,7 +515,7 @@ class LTVMPC(ControllerBase):
                     sol.info["objective"] = self.qp.objective(sol.z, refs)
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:
-                sol.status = "time_limit"
+                sol.status = f"time_limit ({t3 - t2:.3g} s > {self.time_limit:g} s; solver: {sol.status})"
             t_lin += t1 - t0
             t_asm += t2 - t1
             t_sol += t3 - t2

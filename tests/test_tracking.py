@@ -26,8 +26,13 @@ def test_example_tracks_its_reference_with_every_solver(example, duration, solve
     s = res.tracking_summary()
     assert s["max_hard_violation"] <= 1e-6  # a fallback step is safe too
     # ProxSuite reports one feasible cart-pole QP (pole at 0.4 rad, terminal slack 15.7) as primal infeasible;
-    # the shifted previous plan is applied there (counted, not hidden: the README's solver table says so)
-    assert s["solver_failures"] <= (1 if (solver, example) == ("proxsuite", cartpole) else 0)
+    # the shifted previous plan is applied there (counted, not hidden: the docs' solver page says so). OSQP's
+    # retry chain needs more than the default budget (10 sample times) on one cart-pole step (before the budget
+    # it took 0.4-0.6 s there and then converged): that step falls back, and its cause says so
+    expected = {("proxsuite", cartpole): 1, ("osqp", cartpole): 1}.get((solver, example), 0)
+    assert s["solver_failures"] <= expected
+    if solver == "osqp" and s["solver_failures"]:
+        assert all("budget" in f or "time limit" in f for f in res.fallback if f)
     err = np.linalg.norm(res.x[:-1] - res.x_ref, axis=1)
     assert err[-1] < 0.25 * err.max()  # converging onto the reference (the cart-pole's steps at t = 2 s)
     assert np.isfinite(res.x_ref).all()  # the reference is recorded next to the states

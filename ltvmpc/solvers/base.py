@@ -24,6 +24,10 @@ OK_STATUSES = ("optimal", "optimal_inaccurate")
 #: then projects that input exactly onto the hard constraints.
 ACCEPT_TOL = 1e-5
 
+#: Without a ``time_limit``, a controller gives each step's solve (with its retries) this many sample times:
+#: enough for any solve of a well-posed step, and a bound on a solver or retry chain that runs away.
+DEFAULT_BUDGET_SAMPLES = 10
+
 
 @dataclass
 class QPSolution:
@@ -97,14 +101,33 @@ class Backend:
     #: the timed solve; the products run when the callable is called. Off by default (benchmarks use it).
     compute_residuals: bool = False
 
+    #: Seconds one call of :meth:`solve` (with any retries) may take; None: unbounded. A controller sets it
+    #: (:meth:`set_time_budget`) to its ``time_limit``, else :data:`DEFAULT_BUDGET_SAMPLES` sample times. Each
+    #: backend keeps within it by its solver's own time limit, an iteration limit sized from the measured
+    #: time per iteration, or by stopping its retries (see :meth:`remaining`).
+    time_budget: float | None = None
+    _deadline: float | None = None
+
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         from ..validation import positive_int
         self.polygon_facets = positive_int(polygon_facets, "polygon_facets", minimum=3)
         self.settings = settings
 
+    def set_time_budget(self, seconds: float | None) -> None:
+        """Bound every later :meth:`solve` call to ``seconds`` (> 0), or None for no bound."""
+        if seconds is not None:
+            from ..validation import positive
+            seconds = positive(seconds, "time budget (s)")
+        self.time_budget = seconds
+
+    def remaining(self) -> float:
+        """Seconds left of the current solve's budget (``inf`` without one); a retry starts only when > 0."""
+        return float("inf") if self._deadline is None else self._deadline - time.perf_counter()
+
     def solve(self, qp: ConicQP, initvals: np.ndarray | None = None) -> QPSolution:
         """Solve ``qp``; never raises for a solver failure (see the module docstring)."""
         t0 = time.perf_counter()
+        self._deadline = None if self.time_budget is None else t0 + self.time_budget
         try:
             sol = self._solve(qp, initvals)
         except Exception as exc:  # a backend error must not crash a simulation

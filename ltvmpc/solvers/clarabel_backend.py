@@ -41,6 +41,8 @@ class ClarabelConicBackend(PersistentBackend):
 
     def _settings(self) -> Any:
         s = clarabel.DefaultSettings()
+        if self.time_budget is not None:  # Clarabel's own time limit (s); a user's time_limit setting wins
+            s.time_limit = float(self.time_budget)
         for k, v in self.options.items():
             setattr(s, k, v)
         return s

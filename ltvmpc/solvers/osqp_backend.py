@@ -45,7 +45,8 @@ class OSQPBackend(PersistentBackend):
         self._Pu = sp.triu(qp.P, format="csc")
         self._q, (self._l, self._u) = qp.q, self._bounds(qp)
         self.solver = osqp.OSQP()
-        self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=self._l, u=self._u, **self.options)
+        self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=self._l, u=self._u,
+                          **self._timed(self.options, self.time_budget))
 
     def _update(self, qp: ConicQP) -> None:
         self._stack.set_block(0, qp.A_data)
@@ -53,18 +54,31 @@ class OSQPBackend(PersistentBackend):
         self._q, (self._l, self._u) = qp.q, self._bounds(qp)
         self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._stack.data())
 
+    @staticmethod
+    def _timed(options: dict, seconds: float | None) -> dict:
+        """``options`` with OSQP's own ``time_limit`` (s) set to ``seconds`` unless the user gave one."""
+        if seconds is None or "time_limit" in options:
+            return options
+        return {**options, "time_limit": max(float(seconds), 1e-6)}
+
     def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         if initvals is not None:
             self.solver.warm_start(x=initvals)
         res = self.solver.solve(raise_error=False)
         retries = 0
+        attempts = [str(res.info.status)]
         if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
             for extra in RETRY_SETTINGS["osqp"]:
+                left = self.remaining()
+                if left <= 0:  # the budget is spent: the chain stops here
+                    attempts.append(f"budget of {self.time_budget:g} s spent")
+                    break
                 retries += 1
                 tmp = osqp.OSQP()
                 tmp.setup(self._Pu, q=self._q, A=self._stack.matrix(), l=self._l, u=self._u,
-                          **{**self.options, **extra})
+                          **self._timed({**self.options, **extra}, left if np.isfinite(left) else None))
                 res = tmp.solve(raise_error=False)
+                attempts.append(f"{extra}: {res.info.status}")
                 if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED:
                     break
         ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
@@ -76,5 +90,6 @@ class OSQPBackend(PersistentBackend):
             M = (self._stack.data(), self._stack.indices, self._stack.indptr, self._stack.shape)
             info["residuals"] = deferred_lu_residuals(qp.P, self._q, M, self._l, self._u, np.array(res.x),
                                                       np.array(res.y))
-        return QPSolution(np.array(res.x) if ok else None, "optimal" if ok else f"failed ({res.info.status})",
+        # a failure names every attempt of the retry chain (the fallback's cause, hence failure_causes, shows it)
+        return QPSolution(np.array(res.x) if ok else None, "optimal" if ok else f"failed ({'; '.join(attempts)})",
                           0.0, iterations=int(res.info.iter), info=info)

@@ -68,6 +68,29 @@ def box_rows(qp: ConicQP) -> tuple[sp.csc_matrix, np.ndarray]:
     return sp.csc_matrix(sp.identity(qp.n, format="csr")[fin]), fin
 
 
+class IterationBudget:
+    """An iteration limit that keeps a solver without a time limit of its own (PIQP, ProxSuite) within the
+    backend's remaining time budget: the remaining time over the measured seconds per iteration (the largest
+    of the last few solves, so a slow period does not make the limit optimistic), never above ``default``
+    and never below ``floor``. Before any solve has been measured the limit is ``default``."""
+
+    def __init__(self, default: int, floor: int = 20) -> None:
+        self.default, self.floor = int(default), int(floor)
+        self._per_iter: list[float] = []
+
+    def limit(self, remaining: float) -> int:
+        """The iteration limit for a solve that may take ``remaining`` seconds."""
+        if not self._per_iter or not np.isfinite(remaining):
+            return self.default
+        k = int(remaining / max(self._per_iter))
+        return max(self.floor, min(self.default, k))
+
+    def record(self, seconds: float, iterations: int) -> None:
+        """Measure a finished solve: ``seconds`` of wall time for ``iterations`` iterations."""
+        if iterations > 0 and seconds > 0:
+            self._per_iter = (self._per_iter + [seconds / iterations])[-5:]
+
+
 class PersistentBackend(Backend):
     """Backend that sets up its solver once per QP structure and updates values in place afterwards."""
 

@@ -6,6 +6,7 @@ Interior-point methods gain little from a primal warm start, and PIQP's API take
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,7 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals
+from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 
@@ -28,6 +29,9 @@ class PIQPBackend(PersistentBackend):
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS["piqp"], **settings}
+        # PIQP has no time limit: an iteration limit sized from its measured time per iteration keeps it within
+        # the step's budget (its own max_iter, 250 by default, stays the upper bound)
+        self._iters = IterationBudget(int(self.options.get("max_iter", piqp.SparseSolver().settings.max_iter)))
 
     def _setup(self, qp: ConicQP) -> None:
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
@@ -48,9 +52,16 @@ class PIQPBackend(PersistentBackend):
         self._A_last = A
 
     def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        cap = self._iters.limit(self.remaining())
+        if cap != self.solver.settings.max_iter:
+            self.solver.settings.max_iter = cap
+        t0 = time.perf_counter()
         status = self.solver.solve()
         ok = status == piqp.PIQP_SOLVED
         r = self.solver.result
+        self._iters.record(time.perf_counter() - t0, int(r.info.iter))
+        if not ok and int(r.info.iter) >= cap < self._iters.default:
+            status = f"{status}; stopped at {cap} iterations by the {self.time_budget:g} s budget"
         info = {}
         if ok and self.compute_residuals:
             hu = np.concatenate([qp.h, self._h_poly])

@@ -8,6 +8,7 @@ passes.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,7 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution
-from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
+from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _OUT = proxsuite.proxqp.QPSolverOutput
@@ -32,6 +33,10 @@ class ProxSuiteBackend(PersistentBackend):
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
+        # ProxSuite has no time limit: an iteration limit sized from its measured time per iteration keeps it
+        # within the step's budget (a run to its own limit of 10000 iterations took minutes on some QPs)
+        default = proxsuite.proxqp.sparse.QP(1, 0, 0).settings.max_iter
+        self._iters = IterationBudget(int(self.options.get("max_iter", default)))
 
     def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
@@ -59,15 +64,22 @@ class ProxSuiteBackend(PersistentBackend):
         self._A_last = A
 
     def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        cap = self._iters.limit(self.remaining())
+        if cap != self.solver.settings.max_iter:
+            self.solver.settings.max_iter = cap
+        t0 = time.perf_counter()
         if initvals is not None:
             self.solver.solve(initvals, None, None)
         else:
             self.solver.solve()
         r = self.solver.results
+        self._iters.record(time.perf_counter() - t0, int(r.info.iter))
         st = r.info.status
         status = ("optimal" if st == _OUT.PROXQP_SOLVED else
                   "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
         z = np.array(r.x) if status != f"failed ({st})" else None
+        if z is None and int(r.info.iter) >= cap < self._iters.default:
+            status = f"failed ({st}; stopped at {cap} iterations by the {self.time_budget:g} s budget)"
         info = {}
         if z is not None and self.compute_residuals:
             l, u = self._lu(qp)

@@ -41,6 +41,10 @@ RETRY_SETTINGS: dict[str, list[dict]] = {
              {"rho": 10.0}],
 }
 
+#: The keyword of each solver's own wall-time limit (s), where it has one: the time budget is passed through it.
+TIME_LIMIT_KEY = {"osqp": "time_limit", "clarabel": "time_limit", "highs": "time_limit", "daqp": "time_limit",
+                  "scs": "time_limit_secs"}
+
 #: Solvers that need dense matrices through qpsolvers.
 _DENSE_ONLY = {"quadprog", "daqp"}
 
@@ -60,16 +64,26 @@ class QpsolversBackend(Backend):
         opts.update(settings)
         self.options = opts
 
+    def _timed(self, options: dict) -> dict:
+        """``options`` with the solver's own time limit set to the remaining budget (unless given)."""
+        key, left = TIME_LIMIT_KEY.get(self.solver), self.remaining()
+        if key is None or key in options or not np.isfinite(left):
+            return options
+        return {**options, key: max(left, 1e-6)}
+
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         problem = qp.to_qpsolvers(self.polygon_facets, dense=qp.dense or self.solver in _DENSE_ONLY)
         with warnings.catch_warnings():  # a non-converged solve is reported through the status instead
             warnings.simplefilter("ignore")
-            sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals, **self.options)
+            sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals, **self._timed(self.options))
             retries = 0
             for extra in (RETRY_SETTINGS.get(self.solver, []) if not sol.found else []):
+                if self.remaining() <= 0:  # the budget is spent: the chain stops here
+                    return QPSolution(None, f"failed (budget of {self.time_budget:g} s spent after {retries + 1} "
+                                            "attempt(s))", 0.0, info={"retries": retries})
                 retries += 1
                 sol = qpsolvers.solve_problem(problem, solver=self.solver, initvals=initvals,
-                                              **{**self.options, **extra})
+                                              **self._timed({**self.options, **extra}))
                 if sol.found:
                     break
         status = "optimal" if sol.found else "failed"

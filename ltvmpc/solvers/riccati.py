@@ -684,6 +684,9 @@ class RiccatiBackend(Backend):
                 return QPSolution(None, f"primal_infeasible ({_STATUS[st]}; primal residual {info[2]:.1e})", 0.0,
                                   iterations=it, info={"retries": retries})
             retries += 1
+            if self.remaining() <= 0:  # the step's budget is spent: no further start
+                return QPSolution(None, f"failed ({_STATUS.get(st, st)}; budget of {self.time_budget:g} s spent after "
+                                        f"{retries} start(s))", 0.0, iterations=it, info={"retries": retries - 1})
         else:
             return QPSolution(None, f"failed ({_STATUS.get(st, st)}; primal residual {info[2]:.1e}, "
                                     f"dual residual {info[3]:.1e}, mu {info[1]:.1e})", 0.0, iterations=it,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from .exceptions import (ConfigurationError, LTVMPCError, ModelError, NonFiniteError, ShapeError,
+from .exceptions import (ConditioningWarning, ConfigurationError, LTVMPCError, ModelError, NonFiniteError, ShapeError,
                          SolverError, SolverNotFoundError)
 
 __version__ = "0.1.0"
@@ -54,5 +54,5 @@ def __dir__() -> list[str]:
 
 __all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
            "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
-           "ConfigurationError", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
+           "ConfigurationError", "ConditioningWarning", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
            "SolverError", "__version__"]

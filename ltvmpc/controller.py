@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .exceptions import ConfigurationError, NonFiniteError, ShapeError
+from .exceptions import ConditioningWarning, ConfigurationError, NonFiniteError, ShapeError
 from .models.base import state_bound_flags
 from .models.checks import check_model
 from .problem import HorizonQP
@@ -39,6 +39,11 @@ if TYPE_CHECKING:
     from .models.base import Model
 
 MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iterations > 1)
+
+
+#: Condition number of the terminal weight above which a controller warns (ConditioningWarning): beyond it
+#: interior-point solvers start to report feasible QPs as infeasible (seen from 2e7 on random problems).
+COND_LIMIT = 1e8
 
 
 @dataclass
@@ -145,8 +150,9 @@ class ControllerBase:
         if P is None:
             self.P, self.K = lqr_terminal(model, self.Q, self.R, *self.operating_point)
         else:  # given: no DARE; the fallback's gain from one Riccati step with this P
-            self.P = as_weight(P, "P", nx, definite=self.beta is not None)
+            self.P = as_weight(P, "P", nx, definite=False)
             self.K = lqr_gain(model, self.P, self.R, *self.operating_point)
+        self._check_terminal_weight(given=P is not None)
         self.R_delta = None if R_delta is None else as_weight(R_delta, "R_delta", nu, definite=False)
         self.du_max = None
         if du_max is not None:
@@ -162,6 +168,40 @@ class ControllerBase:
         self._plan: Plan | None = None
         self._u_applied: np.ndarray | None = None
         self._hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
+
+    def _check_terminal_weight(self, given: bool) -> None:
+        """Refuse a singular terminal weight under a terminal ellipse, naming what the user passed; warn (a
+        :class:`~ltvmpc.exceptions.ConditioningWarning`) when its condition number exceeds
+        :data:`COND_LIMIT`."""
+        w = np.linalg.eigvalsh(self.P)
+        names = self.model.state_names
+        scale = max(float(w.max()), 1e-300)
+        singular = float(w.min()) <= 1e-12 * scale
+        if singular and self.beta is not None:
+            if given:
+                raise ConfigurationError(
+                    f"the terminal ellipse (beta={self.beta:g}) needs a positive definite terminal weight, but the P "
+                    f"you passed has eigenvalues {np.round(w, 12).tolist()}; pass a positive definite P, or "
+                    f"beta=None for no terminal ellipse")
+            qw = np.diag(self.Q)
+            zero = [names[i] for i in np.flatnonzero(qw <= 1e-12 * max(float(qw.max()), 1e-300))]
+            why = (f"Q gives no weight to {', '.join(zero)}" if zero else
+                   f"Q is singular (eigenvalues {np.round(np.linalg.eigvalsh(self.Q), 12).tolist()})")
+            raise ConfigurationError(
+                f"the terminal ellipse (beta={self.beta:g}) needs a positive definite terminal weight, but the DARE "
+                f"solution for your Q is singular ({why}); give Q positive weight on every state, pass P=, or "
+                f"beta=None for no terminal ellipse")
+        if not singular:
+            cond = scale / float(w.min())
+            if cond > COND_LIMIT:
+                import warnings
+                source = "the P you passed" if given else (
+                    f"the DARE solution at the operating point (the model linearised there is weakly "
+                    f"controllable, or Q nearly singular)")
+                warnings.warn(
+                    f"terminal weight P has condition number {cond:.1e} (> {COND_LIMIT:.0e}), from {source}: "
+                    f"solvers may fail on feasible QPs; scale the states, give Q more weight, or pass a better-"
+                    f"conditioned P", ConditioningWarning, stacklevel=4)
 
     @property
     def horizon(self) -> int:

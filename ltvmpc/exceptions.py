@@ -32,5 +32,10 @@ class ModelError(LTVMPCError):
     """A user model returned something inconsistent (for example a Jacobian of the wrong shape)."""
 
 
+class ConditioningWarning(UserWarning):
+    """A controller's problem data are badly conditioned (the message names the quantity, its condition number
+    and the likely cause); solvers may then report failures on feasible QPs."""
+
+
 class SolverError(LTVMPCError):
     """A backend failed in a way that could not be reported as a failed solve status."""

@@ -22,7 +22,7 @@ def ctrl(**kw):
     (dict(R=np.diag([0.1, 0.0, 0.2])), "R must be positive definite"),
     (dict(R=np.eye(2)), r"R .*shape"),
     (dict(P=np.diag([1.0, -1.0])), "P must be positive semidefinite"),
-    (dict(P=np.diag([1.0, 0.0]), beta=1.1), "P must be positive definite"),
+    (dict(P=np.diag([1.0, 0.0]), beta=1.1), "terminal ellipse .* positive definite terminal weight, but the P you passed"),
     (dict(Q=np.diag([np.nan, 1.0])), "Q must be finite"),
     (dict(horizon=0), "horizon must be an integer >= 1"),
     (dict(horizon=2.5), "horizon must be an integer"),

@@ -1,0 +1,53 @@
+"""Terminal weights: a singular one under a terminal ellipse is refused in the user's terms, a badly
+conditioned one is warned about once, naming its condition number and the likely cause."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from ltvmpc import LTVMPC, ConditioningWarning, ConfigurationError, Model
+
+
+class TwoModes(Model):
+    """Two decoupled modes x+ = diag(a) x + b u (discrete step, known symbolically)."""
+
+    def __init__(self, a=(1.0, 1.02), b=(1.0, 1.0)):
+        self.a, self.b = np.asarray(a, float), np.asarray(b, float)
+        super().__init__(nx=2, nu=1, nd=0, ts=0.1, u_lb=[-10.0], u_ub=[10.0], state_names=["p", "q"])
+
+    def step(self, x, u, d):
+        return self.a * np.asarray(x, float) + self.b * float(u[0])
+
+    def step_symbolic(self, x, u, d, ops):
+        return [self.a[0] * x[0] + self.b[0] * u[0], self.a[1] * x[1] + self.b[1] * u[0]]
+
+    def constraints_symbolic(self, x, u, d, ops):
+        return []
+
+
+def test_a_singular_q_under_a_terminal_ellipse_names_q_and_the_state():
+    with pytest.raises(ConfigurationError, match=r"DARE solution for your Q is singular \(Q gives no weight to p\)"):
+        LTVMPC(TwoModes(a=(0.5, 1.02)), horizon=5, Q=[0.0, 1.0], beta=1.0)
+
+
+def test_a_singular_p_passed_under_a_terminal_ellipse_names_the_p_passed():
+    with pytest.raises(ConfigurationError, match="the P you passed has eigenvalues"):
+        LTVMPC(TwoModes(), horizon=5, P=np.diag([1.0, 0.0]), beta=1.0)
+    LTVMPC(TwoModes(), horizon=5, P=np.diag([1.0, 0.0]))  # without an ellipse a singular P is a valid cost
+
+
+def test_a_weakly_controllable_model_warns_once_with_the_condition_number():
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        LTVMPC(TwoModes(b=(1.0, 1e-5)), horizon=5, solver="piqp")
+    cond = [w for w in seen if issubclass(w.category, ConditioningWarning)]
+    assert len(cond) == 1
+    msg = str(cond[0].message)
+    assert "condition number" in msg and "weakly controllable" in msg
+
+
+def test_a_well_conditioned_problem_does_not_warn():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConditioningWarning)
+        LTVMPC(TwoModes(), horizon=5, solver="piqp")

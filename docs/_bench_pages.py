@@ -13,6 +13,7 @@ from pathlib import Path
 from solvers_bench.speed import speed_markdown
 
 SPEED_COMMAND = "python -m solvers_bench speed --json docs/_data/speed.json"
+RANDOM_COMMAND = "python -m solvers_bench random --json docs/_data/random.json"
 
 
 def provenance(res: dict, command: str) -> str:
@@ -42,6 +43,30 @@ def speed_page(res: dict) -> str:
     return "\n".join(head) + "\n" + speed_markdown(res)
 
 
+def random_page(res: dict) -> str:
+    """The random-problem suite's counts per backend (see ``solvers_bench/random_problems.py``)."""
+    lines = ["<!-- generated from docs/_data/random.json by docs/_bench_pages.py; do not edit -->", "",
+             provenance(res, RANDOM_COMMAND),
+             f"{res['problems']} problems ({res['feasible_problems']} with a feasible first QP, "
+             f"{res['feasible_well_conditioned']} of them with a terminal weight of condition number below 1e8); "
+             f"{res['loops_per_backend']} closed loops of {res['steps_per_loop']} steps per backend; "
+             f"{res['seconds']:.0f} s.", "",
+             "| backend | exceptions escaped | first step: failures on feasible QPs (well-conditioned) | closed "
+             "loops: fallbacks on feasible QPs (well-conditioned) | all fallbacks | inputs outside the box | "
+             "hard-row violation where feasible | first input vs reference |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, c in res["backends"].items():
+        lines.append(f"| `{name}` | {c['escaped']} | {c['first_step_failures_feasible']} "
+                     f"({c['first_step_failures_feasible_well_conditioned']}) | {c['loop_fallbacks_feasible']} "
+                     f"({c['loop_fallbacks_feasible_well_conditioned']}) | {c['loop_fallbacks']} | {c['outside_box']} | "
+                     f"{c['max_hard_violation_feasible']:.1e} | {c['max_du']:.1e} |")
+    causes = [(name, x) for name, c in res["backends"].items() for x in c["causes"]]
+    if causes:
+        lines += ["", "Causes of the fallbacks on feasible QPs (at most three per backend):", ""]
+        lines += [f"- `{name}`, {x}" for name, x in causes]
+    return "\n".join(lines) + "\n"
+
+
 def write_pages(data: Path, out: Path) -> list[Path]:
     """Render every known benchmark JSON in ``data`` to a Markdown page in ``out``; returns the pages."""
     out.mkdir(parents=True, exist_ok=True)
@@ -52,5 +77,11 @@ def write_pages(data: Path, out: Path) -> list[Path]:
         page.write_text(speed_page(json.loads(speed.read_text())))
     else:
         page.write_text(f"No speed result in this build: run `{SPEED_COMMAND}` and build again.\n")
+    written.append(page)
+    rnd, page = data / "random.json", out / "random.md"
+    if rnd.exists():
+        page.write_text(random_page(json.loads(rnd.read_text())))
+    else:
+        page.write_text(f"No random-problem result in this build: run `{RANDOM_COMMAND}` and build again.\n")
     written.append(page)
     return written

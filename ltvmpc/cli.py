@@ -214,8 +214,10 @@ def _add_campaign(sub: Any) -> None:
                    help="no-slip tightening; 0.11 covers the campaign's +-10%% mass range")
     p.add_argument("--jobs", type=int, default=1, help="local worker processes")
     p.add_argument("--dask-scheduler", default=None, help="address of an existing Dask distributed scheduler")
-    p.add_argument("--json", type=Path, default=Path("ltvmpc-out/campaign.json"), help="JSON output")
-    p.add_argument("--plot", type=Path, default=Path("ltvmpc-out/campaign.png"), help="histogram PNG")
+    p.add_argument("--json", type=Path, help="JSON output (default: <out>/campaign.json)")
+    p.add_argument("--plot", type=Path, help="histogram PNG (default: <out>/campaign.png)")
+    p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
+                   help="folder for the outputs not given a path explicitly")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_campaign)
 
@@ -224,6 +226,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     from .campaign import campaign, save_campaign
     from .validation import positive_int
     positive_int(args.runs, "runs")
+    args.json = args.json or args.out / "campaign.json"
+    args.plot = args.plot or args.out / "campaign.png"
     check_outputs(args.json, args.plot)
     s, recs = campaign(args.runs, seed=args.seed, solver=args.solver, wind_knowledge=args.wind_knowledge,
                        duration=args.duration, no_slip_margin=args.no_slip_margin, jobs=args.jobs,

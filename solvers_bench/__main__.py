@@ -8,8 +8,47 @@ import sys
 from ltvmpc.cli import HelpFormatter
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Run a benchmark command; bad input (a solver that is not installed, an output path that cannot be
+    written) is one line on stderr and exit code 2, before any run starts."""
+    from ltvmpc.exceptions import LTVMPCError
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _dispatch(argv)
+    except LTVMPCError as exc:
+        print(f"python -m solvers_bench: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(argv: list[str]) -> int:
+    if argv and argv[0] == "random":
+        p = argparse.ArgumentParser(prog="python -m solvers_bench random",
+                                    description="Seeded random MPC problems: every backend's first step against "
+                                                "an exact reference on the same QP, and closed loops.",
+                                    formatter_class=HelpFormatter)
+        p.add_argument("--json", default="bench-out/random.json", help="output JSON path")
+        p.add_argument("--problems", type=int, default=300, help="random problems (seeds 0..problems-1)")
+        p.add_argument("--loops", type=int, default=30, help="closed loops per backend (the first seeds)")
+        p.add_argument("--steps", type=int, default=50, help="steps per closed loop")
+        p.add_argument("--fast", action="store_true", help="small problems only (nx <= 4, nu <= 2, N <= 15)")
+        p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+        a = p.parse_args(argv[1:])
+        from ltvmpc.cli import check_outputs
+        check_outputs(a.json)
+        import json
+        from pathlib import Path
+
+        from .random_problems import run
+        from .system import machine_info, versions
+        res = run(a.problems, a.loops, a.steps, fast=a.fast, progress=not a.no_progress)
+        res["machine"], res["versions"] = machine_info(), versions()
+        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        for name, c in res["backends"].items():
+            print(f"  {name:<10} escaped {c['escaped']}  first-step failures on feasible QPs "
+                  f"{c['first_step_failures_feasible']}  loop fallbacks on feasible QPs {c['loop_fallbacks_feasible']}"
+                  f"  inputs outside the box {c['outside_box']}")
+        print(f"wrote {a.json}")
+        return 0
     if argv and argv[0] == "speed":
         p = argparse.ArgumentParser(prog="python -m solvers_bench speed",
                                     description="Step and solve time of every backend on the same recorded "
@@ -22,8 +61,13 @@ def main(argv=None) -> int:
                        help="controllers alternate every BLOCK recorded states (1: at every state)")
         p.add_argument("--no-rss", action="store_true", help="skip the N = 400 peak-memory run")
         p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+        a = p.parse_args(argv[1:])
+        from pathlib import Path
+
+        from ltvmpc.cli import check_outputs
+        check_outputs(a.json, Path(a.json).with_suffix(".md"))
         from .speed import main as speed_main
-        return speed_main(p.parse_args(argv[1:]))
+        return speed_main(a)
     from .suite import main as suite_main
     return suite_main(argv[1:] if argv and argv[0] == "run" else argv)
 

@@ -216,6 +216,8 @@ def main(argv=None) -> int:
     unknown = [s for s in solvers if s not in available_backends()]
     if unknown:
         p.error(f"unknown solver(s) {', '.join(unknown)}; installed: {', '.join(available_backends())}")
+    from ltvmpc.cli import check_outputs
+    check_outputs(a.out / "results.csv", a.out / "report.md")  # (before any run: exit code 2 otherwise)
     t0 = time.perf_counter()
     path = run_suite(a.out, scen, solvers, profiles, jobs=a.jobs, dask_scheduler=a.dask_scheduler,
                      export_dir=a.export_qps, export_steps=a.export_steps, progress=not a.no_progress,

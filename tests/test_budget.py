@@ -46,11 +46,10 @@ def test_a_spent_budget_stops_the_riccati_starts():
     assert "budget" in sol.status and sol.info["retries"] == 0  # one start, then the budget was spent
 
 
-@pytest.mark.parametrize("solver", ["proxsuite", "piqp"])
-def test_solvers_without_a_time_limit_get_an_iteration_limit_from_the_budget(solver):
-    ctrl = uam_controller(1, solver=solver)
+def test_piqp_gets_an_iteration_limit_from_the_budget():
+    ctrl = uam_controller(1, solver="piqp")
     qp = step_qp(ctrl, np.array([0.4, 0.0]), np.full((7, 1), 2.0))
-    be = get_backend(solver)
+    be = get_backend("piqp")
     default = be._iters.default
     assert be.solve(qp).ok and be.solver.settings.max_iter == default  # nothing measured yet: the default
     be.set_time_budget(1e-9)
@@ -58,3 +57,31 @@ def test_solvers_without_a_time_limit_get_an_iteration_limit_from_the_budget(sol
     assert be.solver.settings.max_iter == be._iters.floor  # no time left: the floor
     be.set_time_budget(10.0)
     assert be.solve(qp).ok and be.solver.settings.max_iter == default  # plenty: the solver's own limit
+
+
+def test_proxsuite_sizes_both_its_iteration_limits_from_the_budget():
+    ctrl = uam_controller(1, solver="proxsuite")
+    qp = step_qp(ctrl, np.array([0.4, 0.0]), np.full((7, 1), 2.0))
+    be = get_backend("proxsuite")
+    be.set_time_budget(0.2)
+    assert be.solve(qp).ok  # (a probe of 200 inner iterations solves it)
+    s = be.solver.settings
+    per = be._iters.seconds_per_iteration()
+    assert per is not None and s.max_iter * s.max_iter_in <= 2 * 0.2 / per
+    be.set_time_budget(1e-9)
+    be.solve(qp)
+    assert (s.max_iter, s.max_iter_in) == (5, 20)  # no time left: the floor
+
+
+def test_proxsuite_ends_an_infeasible_random_qp_within_the_budget():
+    """Seed 1 of the random problems is infeasible; ProxSuite's first solve on it used to run 116556 inner
+    iterations (23 s)."""
+    import time
+    from solvers_bench.random_problems import controller, draw
+    p = draw(1)
+    ctrl = controller(p, "proxsuite")
+    assert ctrl.backend.time_budget == pytest.approx(DEFAULT_BUDGET_SAMPLES * p.model.ts)
+    qp = step_qp(ctrl, p.x0, ctrl.disturbance_stack(None))
+    t0 = time.perf_counter()
+    sol = ctrl.backend.solve(qp)
+    assert not sol.ok and time.perf_counter() - t0 <= 1.5 * ctrl.backend.time_budget + 0.1

@@ -61,6 +61,13 @@ class FaultInjectingBackend(Backend):
         z *= 10.0
         return QPSolution(z, "optimal", 0.0)
 
+    def set_time_budget(self, seconds: float | None) -> None:
+        """The wrapped backend's budget (the wrapper adds none of its own, except an injected timeout)."""
+        self.inner.set_time_budget(seconds)
+
+    def prepare(self, layout: Any) -> None:
+        self.inner.prepare(layout)
+
     def violation(self, qp: ConicQP, z: np.ndarray) -> float:
         return 0.0 if self.bypass_checks else self.inner.violation(qp, z)
 

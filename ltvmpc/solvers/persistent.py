@@ -85,6 +85,10 @@ class IterationBudget:
         k = int(remaining / max(self._per_iter))
         return max(self.floor, min(self.default, k))
 
+    def seconds_per_iteration(self) -> float | None:
+        """The largest measured seconds per iteration of the last few solves (None before any)."""
+        return max(self._per_iter) if self._per_iter else None
+
     def record(self, seconds: float, iterations: int) -> None:
         """Measure a finished solve: ``seconds`` of wall time for ``iterations`` iterations."""
         if iterations > 0 and seconds > 0:

@@ -33,10 +33,14 @@ class ProxSuiteBackend(PersistentBackend):
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
         self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
-        # ProxSuite has no time limit: an iteration limit sized from its measured time per iteration keeps it
-        # within the step's budget (a run to its own limit of 10000 iterations took minutes on some QPs)
-        default = proxsuite.proxqp.sparse.QP(1, 0, 0).settings.max_iter
-        self._iters = IterationBudget(int(self.options.get("max_iter", default)))
+        # ProxSuite has no time limit. Its limits are on outer iterations (max_iter, default 10000) and on inner
+        # iterations per outer one (max_iter_in, 1500), so a solve may run 15 million inner iterations (on a
+        # random infeasible QP: 116556 of them, 23 s). Both limits are therefore sized together from the
+        # measured seconds per inner iteration so that their product fits the remaining budget (see _caps).
+        s = proxsuite.proxqp.sparse.QP(1, 0, 0).settings
+        self._max_out = int(self.options.get("max_iter", s.max_iter))
+        self._max_in = int(self.options.get("max_iter_in", s.max_iter_in))
+        self._iters = IterationBudget(self._max_out * self._max_in)
 
     def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
@@ -63,10 +67,23 @@ class ProxSuiteBackend(PersistentBackend):
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
         self._A_last = A
 
-    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
-        cap = self._iters.limit(self.remaining())
-        if cap != self.solver.settings.max_iter:
-            self.solver.settings.max_iter = cap
+    #: inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29)
+    PROBE_ITERATIONS = 200
+
+    def _caps(self, total: float) -> tuple[int, int]:
+        """``(max_iter, max_iter_in)`` whose product is about ``total`` inner iterations (at most the solver's
+        own limits; at least 5 outer iterations of 20 inner ones)."""
+        if not np.isfinite(total):
+            return self._max_out, self._max_in
+        total = max(float(total), 0.0)  # (a spent budget: the floor)
+        inner = int(min(self._max_in, max(20, 2 * np.sqrt(total))))
+        return int(min(self._max_out, max(5, total // inner))), inner
+
+    def _attempt(self, initvals: np.ndarray | None, total: float) -> Any:
+        s = self.solver.settings
+        out, inner = self._caps(total)
+        if (s.max_iter, s.max_iter_in) != (out, inner):
+            s.max_iter, s.max_iter_in = out, inner
         t0 = time.perf_counter()
         if initvals is not None:
             self.solver.solve(initvals, None, None)
@@ -74,12 +91,25 @@ class ProxSuiteBackend(PersistentBackend):
             self.solver.solve()
         r = self.solver.results
         self._iters.record(time.perf_counter() - t0, int(r.info.iter))
+        return r
+
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        left = self.remaining()
+        per = self._iters.seconds_per_iteration()
+        capped = np.isfinite(left)
+        if capped and per is None:  # not measured yet: a short probe first, then the rest of the budget
+            r = self._attempt(initvals, self.PROBE_ITERATIONS)
+            per, left = self._iters.seconds_per_iteration(), self.remaining()
+            if r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and left > 0 and per:
+                r = self._attempt(initvals, left / per)
+        else:
+            r = self._attempt(initvals, left / per if capped and per else float("inf"))
         st = r.info.status
         status = ("optimal" if st == _OUT.PROXQP_SOLVED else
                   "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
         z = np.array(r.x) if status != f"failed ({st})" else None
-        if z is None and int(r.info.iter) >= cap < self._iters.default:
-            status = f"failed ({st}; stopped at {cap} iterations by the {self.time_budget:g} s budget)"
+        if z is None and st == _OUT.PROXQP_MAX_ITER_REACHED and capped:
+            status = f"failed ({st}; iteration limits sized to the {self.time_budget:g} s budget)"
         info = {}
         if z is not None and self.compute_residuals:
             l, u = self._lu(qp)

@@ -67,10 +67,10 @@ def test_proxsuite_sizes_both_its_iteration_limits_from_the_budget():
     assert be.solve(qp).ok  # (a probe of 200 inner iterations solves it)
     s = be.solver.settings
     per = be._iters.seconds_per_iteration()
-    assert per is not None and s.max_iter * s.max_iter_in <= 2 * 0.2 / per
+    assert per is not None and s.max_iter * s.max_iter_in <= max(2 * 0.2 / per, be.FLOOR ** 2)
     be.set_time_budget(1e-9)
     be.solve(qp)
-    assert (s.max_iter, s.max_iter_in) == (5, 20)  # no time left: the floor
+    assert (s.max_iter, s.max_iter_in) == (be.FLOOR, be.FLOOR)  # no time left: the floor
 
 
 def test_proxsuite_ends_an_infeasible_random_qp_within_the_budget():

@@ -86,8 +86,9 @@ class IterationBudget:
         return max(self.floor, min(self.default, k))
 
     def seconds_per_iteration(self) -> float | None:
-        """The largest measured seconds per iteration of the last few solves (None before any)."""
-        return max(self._per_iter) if self._per_iter else None
+        """The median measured seconds per iteration of the last few solves (None before any; the median,
+        because a structure's first solve also pays the solver's setup)."""
+        return float(np.median(self._per_iter)) if self._per_iter else None
 
     def record(self, seconds: float, iterations: int) -> None:
         """Measure a finished solve: ``seconds`` of wall time for ``iterations`` iterations."""

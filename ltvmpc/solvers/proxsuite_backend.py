@@ -67,17 +67,21 @@ class ProxSuiteBackend(PersistentBackend):
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
         self._A_last = A
 
-    #: inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29)
-    PROBE_ITERATIONS = 200
+    #: inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29
+    #: inner and 11 outer iterations; the random problems at most 8 outer ones)
+    PROBE_ITERATIONS = 400
+    #: the least outer and inner iteration limits
+    FLOOR = 20
 
     def _caps(self, total: float) -> tuple[int, int]:
         """``(max_iter, max_iter_in)`` whose product is about ``total`` inner iterations (at most the solver's
-        own limits; at least 5 outer iterations of 20 inner ones)."""
+        own limits; at least FLOOR of each). Outer iterations come first: a feasible QP needs few inner
+        iterations per outer one, and a runaway solve is a runaway of inner iterations."""
         if not np.isfinite(total):
             return self._max_out, self._max_in
         total = max(float(total), 0.0)  # (a spent budget: the floor)
-        inner = int(min(self._max_in, max(20, 2 * np.sqrt(total))))
-        return int(min(self._max_out, max(5, total // inner))), inner
+        inner = int(min(self._max_in, max(self.FLOOR, total / 10)))
+        return int(min(self._max_out, max(self.FLOOR, total // inner))), inner
 
     def _attempt(self, initvals: np.ndarray | None, total: float) -> Any:
         s = self.solver.settings

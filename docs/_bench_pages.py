@@ -50,7 +50,9 @@ def random_page(res: dict) -> str:
              f"{res['problems']} problems ({res['feasible_problems']} with a feasible first QP, "
              f"{res['feasible_well_conditioned']} of them with a terminal weight of condition number below 1e8); "
              f"{res['loops_per_backend']} closed loops of {res['steps_per_loop']} steps per backend; "
-             f"{res['seconds']:.0f} s.", "",
+             f"{res['seconds']:.0f} s. \"All fallbacks\" also counts the closed-loop steps whose QP the reference "
+             "finds infeasible (a hard row or bound that no input can meet from that state), where a fallback is "
+             "the designed answer.", "",
              "| backend | exceptions escaped | first step: failures on feasible QPs (well-conditioned) | closed "
              "loops: fallbacks on feasible QPs (well-conditioned) | all fallbacks | inputs outside the box | "
              "hard-row violation where feasible | first input vs reference |",

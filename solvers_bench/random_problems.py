@@ -8,7 +8,7 @@ set under ``-m slow``.
 A problem (:func:`draw`, fully determined by its seed) is a linear model ``x+ = A x + B u`` with ``nx`` in
 1..8 states, ``nu`` in 1..4 inputs and a horizon ``N`` in 3..60; ``A`` has spectral radius in [0.5, 1.3]
 (unstable ones included) and in about one problem of six one state is weakly controllable (its row of ``B``
-scaled by 1e-3); input bounds always, state bounds on some states (hard or soft), 0-3 random path rows
+scaled by 1e-6 to 1e-2, which can make the terminal weight badly conditioned); input bounds always, state bounds on some states (hard or soft), 0-3 random path rows
 ``c'x + d'u <= h`` (hard or soft), random diagonal weights. The reference is Clarabel with tight
 tolerances on the same QP (no terminal ellipse, so every backend solves exactly the same QP). Per backend
 the suite records: exceptions that escaped, inputs applied outside the box, hard-row violations on the
@@ -85,8 +85,8 @@ def draw(seed: int, max_nx: int = 8, max_nu: int = 4, max_N: int = 60) -> Random
     A *= rng.uniform(0.5, 1.3) / rho
     B = rng.standard_normal((nx, nu))
     weak = bool(rng.random() < 1 / 6)
-    if weak:
-        B[rng.integers(nx)] *= 1e-3
+    if weak:  # one state nearly uncontrollable: its row of B scaled by 1e-6..1e-2
+        B[rng.integers(nx)] *= 10.0 ** rng.uniform(-6.0, -2.0)
     u_b = rng.uniform(0.5, 5.0, nu)
     x_b = np.where(rng.random(nx) < 0.5, rng.uniform(1.0, 10.0, nx), np.inf)
     soft_x = rng.random(nx) < 0.5

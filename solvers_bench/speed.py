@@ -26,7 +26,7 @@ median), ``overhead_ratio`` (best backend step median / its solve median), ``hor
 (best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
 ``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``targets`` (the speed
-issue's targets: ``{key: {description, value, target, met}}``), ``machine``, ``versions``.
+benchmark's targets: ``{key: {description, value, target, met}}``), ``machine``, ``versions``.
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     return out
 
 
-#: The speed issue's targets: (key, description, value from the result, comparison, bound).
+#: The speed benchmark's targets: (key, description, value from the result, comparison, bound).
 TARGETS = (
     ("step_median_us", "N = 7 best step median (us)", lambda r: r["backends"][r["best_backend"]]["step_time_median_us"],
      "<=", 100.0),
@@ -205,7 +205,7 @@ TARGETS = (
 
 
 def targets(res: dict) -> dict:
-    """``{key: {description, value, target, met}}`` for the speed issue's targets (``met`` None when the value
+    """``{key: {description, value, target, met}}`` for the speed benchmark's targets (``met`` None when the value
     was not measured in this run)."""
     out = {}
     ops = {"<=": lambda a, b: a <= b, ">=": lambda a, b: a >= b, "<": lambda a, b: a < b}

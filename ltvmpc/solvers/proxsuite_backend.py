@@ -75,12 +75,12 @@ class ProxSuiteBackend(PersistentBackend):
 
     def _caps(self, total: float) -> tuple[int, int]:
         """``(max_iter, max_iter_in)`` whose product is about ``total`` inner iterations (at most the solver's
-        own limits; at least FLOOR of each). Outer iterations come first: a feasible QP needs few inner
-        iterations per outer one, and a runaway solve is a runaway of inner iterations."""
+        own limits; at least FLOOR of each): both about the square root of ``total``, so that neither outer nor
+        inner iterations can run away alone."""
         if not np.isfinite(total):
             return self._max_out, self._max_in
         total = max(float(total), 0.0)  # (a spent budget: the floor)
-        inner = int(min(self._max_in, max(self.FLOOR, total / 10)))
+        inner = int(min(self._max_in, max(self.FLOOR, np.sqrt(total))))
         return int(min(self._max_out, max(self.FLOOR, total // inner))), inner
 
     def _attempt(self, initvals: np.ndarray | None, total: float) -> Any:

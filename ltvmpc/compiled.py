@@ -23,15 +23,14 @@ from __future__ import annotations
 
 import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .exceptions import ModelError
+from .native import c_compiler  # (re-exported: the C compiler native code uses)
 from .stages import StageData
 
 if TYPE_CHECKING:
@@ -57,12 +56,6 @@ def supports_compilation(model: Model) -> bool:
     except (ModelError, NotImplementedError, TypeError, AttributeError):
         return False
     return True
-
-
-def c_compiler() -> str | None:
-    """The C compiler used for native code (see :func:`ltvmpc.native.c_compiler`)."""
-    from .native import c_compiler as cc
-    return cc()
 
 
 #: Largest function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's optimiser is

@@ -196,8 +196,8 @@ class ControllerBase:
             if cond > COND_LIMIT:
                 import warnings
                 source = "the P you passed" if given else (
-                    f"the DARE solution at the operating point (the model linearised there is weakly "
-                    f"controllable, or Q nearly singular)")
+                    "the DARE solution at the operating point (the model linearised there is weakly "
+                    "controllable, or Q nearly singular)")
                 warnings.warn(
                     f"terminal weight P has condition number {cond:.1e} (> {COND_LIMIT:.0e}), from {source}: "
                     f"solvers may fail on feasible QPs; scale the states, give Q more weight, or pass a better-"

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ltvmpc import LTVMPC, ConditioningWarning, ConfigurationError, Model, Plant, simulate
+from ltvmpc import LTVMPC, ConditioningWarning, ConfigurationError, Model
 from ltvmpc.qp import ConicQP
 from ltvmpc.solvers import Backend, QPSolution, get_backend
 
@@ -148,7 +148,6 @@ def first_step(p: RandomProblem, backends: tuple[str, ...] = BACKENDS) -> dict:
     qp = ref_ctrl.qp.assemble(ref_ctrl.stage_data(p.x0, Xb, Ub, ref_ctrl.disturbance_stack(None)), refs)
     ref = reference(qp)
     out["feasible"] = ref.ok
-    nx, nu = p.model.nx, p.model.nu
     for name in backends:
         rec: dict[str, Any] = {"escaped": None}
         try:

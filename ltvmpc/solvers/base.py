@@ -29,6 +29,14 @@ ACCEPT_TOL = 1e-5
 DEFAULT_BUDGET_SAMPLES = 10
 
 
+def with_time_limit(options: dict, key: str | None, seconds: float | None) -> dict:
+    """``options`` with a solver's own wall-time limit setting ``key`` set to ``seconds`` (at least 1 us),
+    unless the solver has no such setting (``key`` None), there is no finite limit, or the user gave one."""
+    if key is None or seconds is None or not np.isfinite(seconds) or key in options:
+        return options
+    return {**options, key: max(float(seconds), 1e-6)}
+
+
 @dataclass
 class QPSolution:
     """Result of one backend call.

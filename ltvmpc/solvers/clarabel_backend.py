@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..qp import ConicQP
-from .base import QPSolution
+from .base import QPSolution, with_time_limit
 from .persistent import PersistentBackend, StackedMatrix, _pattern
 
 DEFAULT_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "verbose": False,
@@ -41,9 +41,8 @@ class ClarabelConicBackend(PersistentBackend):
 
     def _settings(self) -> Any:
         s = clarabel.DefaultSettings()
-        if self.time_budget is not None:  # Clarabel's own time limit (s); a user's time_limit setting wins
-            s.time_limit = float(self.time_budget)
-        for k, v in self.options.items():
+        # Clarabel's own time limit (s) from the budget; a user's time_limit setting wins
+        for k, v in with_time_limit(self.options, "time_limit", self.time_budget).items():
             setattr(s, k, v)
         return s
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..qp import ConicQP
-from .base import Backend, QPSolution
+from .base import Backend, QPSolution, with_time_limit
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _INF = 1e30  # DAQP's infinity
@@ -38,12 +38,6 @@ class DAQPBackend(Backend):
         self._daqp = daqp
         self.options = {**DEFAULT_SETTINGS.get("daqp", {}), **settings}
         self.reset()
-
-    def _timed_options(self) -> dict:
-        """The settings, with DAQP's own ``time_limit`` (s) from the time budget unless the user gave one."""
-        if self.time_budget is None or "time_limit" in self.options:
-            return self.options
-        return {**self.options, "time_limit": float(self.time_budget)}
 
     def reset(self) -> None:
         self._model: Any = None  # daqp.Model of the current structure
@@ -82,11 +76,11 @@ class DAQPBackend(Backend):
             sense = np.zeros(n + m_in + m_eq, dtype=np.int32)
             sense[n + m_in:] = 5
             x, fval, flag, info = self._daqp.solve(H, qp.q, A, bu, bl, sense, primal_start=initvals,
-                                                   **self._timed_options())
+                                                   **with_time_limit(self.options, "time_limit", self.time_budget))
         elif self._model is None or shape != self._shape:
             self._model = self._daqp.Model()
             self._model.setup(H, qp.q, A, bu, bl, np.zeros(n + m_in, dtype=np.int32), primal_start=initvals)
-            opts = self._timed_options()
+            opts = with_time_limit(self.options, "time_limit", self.time_budget)
             if opts:  # the settings property returns a copy: assign the whole dict
                 self._model.settings = {**self._model.settings, **opts}
             self._shape = shape

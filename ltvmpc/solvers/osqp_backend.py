@@ -15,7 +15,7 @@ import osqp
 import scipy.sparse as sp
 
 from ..qp import ConicQP
-from .base import QPSolution
+from .base import QPSolution, with_time_limit
 from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
 
@@ -46,20 +46,13 @@ class OSQPBackend(PersistentBackend):
         self._q, (self._l, self._u) = qp.q, self._bounds(qp)
         self.solver = osqp.OSQP()
         self.solver.setup(P=self._Pu, q=qp.q, A=self._stack.matrix(), l=self._l, u=self._u,
-                          **self._timed(self.options, self.time_budget))
+                          **with_time_limit(self.options, "time_limit", self.time_budget))
 
     def _update(self, qp: ConicQP) -> None:
         self._stack.set_block(0, qp.A_data)
         self._stack.set_block(1, qp.G_data)
         self._q, (self._l, self._u) = qp.q, self._bounds(qp)
         self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._stack.data())
-
-    @staticmethod
-    def _timed(options: dict, seconds: float | None) -> dict:
-        """``options`` with OSQP's own ``time_limit`` (s) set to ``seconds`` unless the user gave one."""
-        if seconds is None or "time_limit" in options:
-            return options
-        return {**options, "time_limit": max(float(seconds), 1e-6)}
 
     def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         if initvals is not None:
@@ -76,7 +69,7 @@ class OSQPBackend(PersistentBackend):
                 retries += 1
                 tmp = osqp.OSQP()
                 tmp.setup(self._Pu, q=self._q, A=self._stack.matrix(), l=self._l, u=self._u,
-                          **self._timed({**self.options, **extra}, left if np.isfinite(left) else None))
+                          **with_time_limit({**self.options, **extra}, "time_limit", left))
                 res = tmp.solve(raise_error=False)
                 attempts.append(f"{extra}: {res.info.status}")
                 if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED:

@@ -14,7 +14,7 @@ import numpy as np
 import qpsolvers
 
 from ..qp import ConicQP
-from .base import Backend, QPSolution
+from .base import Backend, QPSolution, with_time_limit
 
 #: Tight defaults per qpsolvers solver name (override with backend settings).
 DEFAULT_SETTINGS: dict[str, dict] = {
@@ -66,10 +66,7 @@ class QpsolversBackend(Backend):
 
     def _timed(self, options: dict) -> dict:
         """``options`` with the solver's own time limit set to the remaining budget (unless given)."""
-        key, left = TIME_LIMIT_KEY.get(self.solver), self.remaining()
-        if key is None or key in options or not np.isfinite(left):
-            return options
-        return {**options, key: max(left, 1e-6)}
+        return with_time_limit(options, TIME_LIMIT_KEY.get(self.solver), self.remaining())
 
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         problem = qp.to_qpsolvers(self.polygon_facets, dense=qp.dense or self.solver in _DENSE_ONLY)

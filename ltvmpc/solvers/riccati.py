@@ -94,6 +94,12 @@ def installed_library_path() -> Path | None:
     return None
 
 
+def stage_sizes(layout: Any) -> tuple[int, int]:
+    """``(nx, nu)`` of the stage-wise form of a :class:`~ltvmpc.problem.HorizonQP`: its states, and its inputs
+    plus the stage slack when the layout has one."""
+    return int(layout.nx), int(layout.nu) + (1 if layout.i_sstage.size else 0)
+
+
 def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
     """The solver for stage sizes ``nx``, ``nu``: with ``specialize`` (default: when a C compiler is at hand)
     a library compiled for exactly these sizes, so that its small loops unroll (built once per size in the
@@ -224,9 +230,9 @@ class StageMap:
     def __init__(self, qp: ConicQP, facets: int, lib: Any = None) -> None:
         L = qp.structure
         self._layout = L
-        N, nx, nu0 = L.N, L.nx, L.nu
-        ns = 1 if L.i_sstage.size else 0
-        nu = nu0 + ns
+        N, nu0 = L.N, L.nu
+        nx, nu = stage_sizes(L)
+        ns = nu - nu0
         nz = nx + nu
         if L.i_sterm is not None and nu < 1:
             raise ConfigurationError("solver 'riccati' needs at least one input")
@@ -638,7 +644,7 @@ class RiccatiBackend(Backend):
         """Load the solver for the stage sizes of ``layout`` (``nx`` states, ``nu`` inputs plus the stage
         slack): compiled now (or loaded from the cache) when :attr:`specialize`, else the installed one.
         Raises :class:`ConfigurationError`, with the compiler's message when it fails."""
-        self._lib = _library(layout.nx, layout.nu + (1 if layout.i_sstage.size else 0), self.specialize)
+        self._lib = _library(*stage_sizes(layout), self.specialize)
 
     def reset(self) -> None:
         self._map: StageMap | None = None
@@ -649,7 +655,7 @@ class RiccatiBackend(Backend):
             if qp.structure is None or getattr(qp, "dense", False):
                 raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
             L = qp.structure
-            lib = self._lib or _library(L.nx, L.nu + (1 if L.i_sstage.size else 0), self.specialize)
+            lib = self._lib or _library(*stage_sizes(L), self.specialize)
             self._map = StageMap(qp, self.polygon_facets, lib)
             self._structure = qp.structure
             # the default start, then the retry starts (self.options is read-only)

@@ -35,7 +35,7 @@ class ProxSuiteBackend(PersistentBackend):
         self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
         # ProxSuite has no time limit. Its limits are on outer iterations (max_iter, default 10000) and on inner
         # iterations per outer one (max_iter_in, 1500), so a solve may run 15 million inner iterations (on a
-        # random infeasible QP: 116556 of them, 23 s). Both limits are therefore sized together from the
+        # random infeasible QP, tests/test_budget.py: 116556 of them, 23 s). Both limits are sized together from the
         # measured seconds per inner iteration so that their product fits the remaining budget (see _caps).
         s = proxsuite.proxqp.sparse.QP(1, 0, 0).settings
         self._max_out = int(self.options.get("max_iter", s.max_iter))

@@ -14,8 +14,15 @@ Decision vector (``N`` stages, interleaved for a banded KKT system)::
 * ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref_N)`` with ``P = L L'`` (an equality row), so the cone
   and its inscribed polygon act on ``w`` with unit normals; without it OSQP stalls on most first steps.
 
-Slacks enter the QP scaled, as ``s / slack_scale`` (see :class:`HorizonQP`); :meth:`HorizonQP.unpack`
-returns them in row units.
+Slacks enter the QP scaled, as ``s / slack_scales`` (see :class:`HorizonQP`); :meth:`HorizonQP.unpack`
+returns them in row units. The stage slacks use ``slack_scale``. The terminal slack's row ``||w||`` is
+measured in ``sqrt(P)`` units, so a terminal weight with a large eigenvalue (a weakly controllable mode) makes
+its QP variable ``sqrt(eig_max(P))`` times larger than a state-unit distance; interior-point solvers
+(Clarabel, PIQP) then call feasible QPs infeasible. Its factor is therefore
+``slack_scale * max(1, sqrt(eig_max(P)) / TERMINAL_SLACK_RATIO)``: unchanged for ``eig_max(P) <= 1e4``,
+and never more than ``TERMINAL_SLACK_RATIO`` times a state-unit distance beyond (measured on a two-mode model
+with ``cond(P) = 3.6e8``: Clarabel failed 50 of 50 steps unscaled and none scaled, see
+``tests/test_conditioning.py``).
 
 Every slack is >= 0 and costs ``slack_weight * s + slack_quadratic * s^2 / 2``. The L1 part is an exact
 penalty (slacks are zero whenever the hard problem is feasible and the weight exceeds the constraint's
@@ -49,6 +56,9 @@ if TYPE_CHECKING:
 
 #: Hessian weight on the terminal auxiliary ``w`` (see :class:`HorizonQP`).
 W_REGULARIZATION = 1e-9
+#: The terminal slack's QP variable is at most this many state-unit distances (its factor, see the module
+#: docstring, is ``slack_scale * max(1, sqrt(eig_max(P)) / TERMINAL_SLACK_RATIO)``)
+TERMINAL_SLACK_RATIO = 100.0
 
 
 def _csc_pattern(rows: np.ndarray, cols: np.ndarray,
@@ -85,8 +95,10 @@ class HorizonQP:
     slack_quadratic : float
         Quadratic penalty ``s^2 / 2`` weight on every slack (>= 0).
     slack_scale : float
-        The QP variable of each slack is ``s / slack_scale`` (a change of variables that leaves the optimum
-        unchanged; 0.1 keeps the slack duals near the size of the other duals, which OSQP needs to converge).
+        The QP variable of each stage slack is ``s / slack_scale`` (a change of variables that leaves the
+        optimum unchanged; 0.1 keeps the slack duals near the size of the other duals, which OSQP needs to
+        converge). The terminal slack's factor grows with ``sqrt(eig_max(P_terminal))`` beyond 100 (see the
+        module docstring); the per-slack factors are :attr:`slack_scales`.
     R_delta (nu, nu) : array, optional
         Input-rate weight: adds ``(u_k - u_{k-1})' R_delta (u_k - u_{k-1})`` per stage, ``u_{-1}`` the
         references' ``u_prev``.
@@ -141,6 +153,12 @@ class HorizonQP:
         self.i_w = self.nw + self.n_slack + np.arange(nx) if n_st else np.zeros(0, dtype=np.int64)
         self.n = self.nw + self.n_slack + self.i_w.size
         self.L_terminal_t = self._cholesky_t(P_terminal) if n_st else None  # P = L L'
+        #: ``(n_slack,)`` factor of each slack's QP variable: ``s = slack_scales * z[slacks]`` (stage slacks
+        #: ``slack_scale``; the terminal one grows with ``||L'||_2 = sqrt(eig_max(P))``, see the module docstring)
+        self.slack_scales = np.full(self.n_slack, self.slack_scale)
+        if n_st:
+            root = float(np.sqrt(max(np.linalg.eigvalsh(P_terminal).max(), 0.0)))
+            self.slack_scales[-1] = self.slack_scale * max(1.0, root / TERMINAL_SLACK_RATIO)
         #: inputs with a finite rate bound
         self.rate_inputs = (np.zeros(0, dtype=np.int64) if self.du_max is None
                             else np.flatnonzero(np.isfinite(self.du_max)))
@@ -213,12 +231,12 @@ class HorizonQP:
             idx = np.arange(self.nw, self.nw + self.n_slack)
             rows.append(idx)
             cols.append(idx)
-            vals.append(np.full(idx.size, self.slack_quadratic * self.slack_scale ** 2))
+            vals.append(self.slack_quadratic * self.slack_scales ** 2)
         self.P = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
         self.P.sum_duplicates()
         self.P.sort_indices()
         self._q_const = np.zeros(n)
-        self._q_const[self.slacks] = self.slack_weight * self.slack_scale
+        self._q_const[self.slacks] = self.slack_weight * self.slack_scales
         self._Qm2 = -2.0 * self.Q
         self._Rm2 = -2.0 * self.R
         self._Pm2 = -2.0 * self.sigma * self.P_terminal
@@ -331,7 +349,7 @@ class HorizonQP:
             return
         F = sp.csc_matrix((np.ones(self.nx), (np.arange(self.nx), self.i_w)), shape=(self.nx, self.n))
         e = np.zeros(self.n)
-        e[self.i_sterm] = self.slack_scale
+        e[self.i_sterm] = self.slack_scales[-1]
         self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
 
     def entries(self, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]:
@@ -464,7 +482,7 @@ class HorizonQP:
 
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Split a solution into ``X (N+1, nx)``, ``U (N, nu)`` and the slacks ``(n_slack,)`` in row units."""
-        return z[self.ix], z[self.iu], self.slack_scale * z[self.slacks]
+        return z[self.ix], z[self.iu], self.slack_scales * z[self.slacks]
 
     def pack(self, X: np.ndarray, U: np.ndarray, slacks: np.ndarray | None = None,
              x_ref_N: np.ndarray | None = None) -> np.ndarray:
@@ -474,7 +492,7 @@ class HorizonQP:
         z[self.ix] = X
         z[self.iu] = U
         if slacks is not None:
-            z[self.slacks] = np.asarray(slacks, float) / self.slack_scale
+            z[self.slacks] = np.asarray(slacks, float) / self.slack_scales
         if self.i_w.size:
             z[self.i_w] = self.L_terminal_t @ (X[-1] if x_ref_N is None else X[-1] - x_ref_N)
         return z
@@ -539,7 +557,7 @@ class Condensed:
         self._lb, self._ub = L.lb[self.ind], L.ub[self.ind]
         self._e = np.zeros(self.ny)
         if L.i_sterm is not None:
-            self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale
+            self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scales[-1]
         self._q_slack = L._q_const[self.ind[self.nU:]]
         self._no_rows, self._no_rhs = np.zeros((0, self.ny)), np.zeros(0)
 

@@ -51,3 +51,23 @@ def test_a_well_conditioned_problem_does_not_warn():
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConditioningWarning)
         LTVMPC(TwoModes(), horizon=5, solver="piqp")
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "piqp"])
+def test_a_large_terminal_eigenvalue_does_not_make_interior_points_call_feasible_qps_infeasible(solver):
+    """cond(P) = 3.6e8 (b = 1e-4 on the unstable mode) and a state far outside the reachable ellipse: only
+    the soft terminal slack (5e3 to 5e4 in sqrt(P) units) keeps the QP feasible. With that slack measured in
+    sqrt(P) units, Clarabel called 50 of 50 of these QPs PrimalInfeasible and PIQP 15; in state units
+    (HorizonQP.slack_scales) neither fails, and both agree with DAQP's optimum."""
+    model = TwoModes(a=(0.9, 1.05), b=(1.0, 1e-4))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConditioningWarning)
+        ctrl = LTVMPC(model, horizon=20, solver=solver, beta=1.0)
+        ref = LTVMPC(model, horizon=20, solver="daqp", beta=1.0)
+    x = np.array([0.0, 0.1])
+    for _ in range(10):
+        plan, expected = ctrl.step(x), ref.step(x)
+        assert not plan.fallback and plan.status.startswith("optimal"), plan.fallback
+        assert plan.slack_max > 1e3  # (the QPs are feasible only through the terminal slack)
+        assert plan.u == pytest.approx(expected.u, abs=1e-6)
+        x = model.step(x, plan.u, None)

@@ -18,6 +18,8 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
     ix = lambda j: [j * (nx + nu) + i for i in range(nx)]
     iu = lambda j: [j * (nx + nu) + nx + i for i in range(nu)]
     alpha = L.slack_scale
+    # the terminal slack's variable grows with sqrt(eig_max(P)) beyond 100 (HorizonQP.slack_scales)
+    alpha_term = alpha * max(1.0, np.sqrt(np.linalg.eigvalsh(ctrl.P).max()) / 100.0)
     P = np.zeros((n, n))
     q = np.zeros(n)
     for j in range(N):
@@ -25,8 +27,9 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
         P[np.ix_(iu(j), iu(j))] = 2 * ctrl.R
     P[np.ix_(ix(N), ix(N))] = 2 * ctrl.sigma * ctrl.P
     for k in range(L.nw, n - nx):
-        P[k, k] = L.slack_quadratic * alpha ** 2
-        q[k] = ctrl.slack_weight * alpha
+        a = alpha_term if k == n - nx - 1 else alpha  # (the terminal slack comes last before w)
+        P[k, k] = L.slack_quadratic * a ** 2
+        q[k] = ctrl.slack_weight * a
     for k in range(n - nx, n):
         P[k, k] = 1e-9  # terminal auxiliary w: tiny weight, strictly convex QP
     Aeq = np.zeros(((N + 2) * nx, n))
@@ -44,7 +47,7 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
     path_slack = {(j, rr): stage_slack[j] for j in range(N) for rr in soft}
     state_slack = {(j, i): stage_slack[j - 1] for j in range(1, N + 1) for i in range(nx)
                    if np.isfinite(m.x_lb[i]) or np.isfinite(m.x_ub[i])}
-    assert L.i_sterm == L.nw + N
+    assert L.i_sterm == n - nx - 1
     for j in range(N):
         A, B, c = m.linearize(Xbar[j], Ubar[j], D[j])
         r = slice((j + 1) * nx, (j + 2) * nx)
@@ -100,6 +103,28 @@ def test_sparse_assembly_matches_dense_reference():
     z[ctrl.qp.i_w] = np.linalg.cholesky(ctrl.P).T @ xN
     assert np.isclose(np.linalg.norm(cone.F @ z + cone.f), np.sqrt(xN @ ctrl.P @ xN))
     assert np.isclose(cone.e @ z + cone.d, np.sqrt(ctrl.beta) + ctrl.qp.slack_scale * z[ctrl.qp.i_sterm])
+
+
+def test_a_large_terminal_eigenvalue_scales_the_terminal_slack_as_the_dense_reference_does():
+    """cond(P) = 3.6e8: the terminal slack's factor is slack_scale sqrt(eig_max(P)) / 100, in the QP's
+    cost, its cone and unpack."""
+    from test_conditioning import TwoModes
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ctrl = LTVMPC(TwoModes(a=(0.9, 1.05), b=(1.0, 1e-4)), 5, beta=1.0, solver="clarabel")
+    x0 = np.array([0.5, 0.01])
+    Xbar, Ubar, D = np.tile(x0, (6, 1)), np.zeros((5, 1)), np.zeros((5, 0))
+    qp = ctrl.qp.assemble(linearize_stages(ctrl.model, x0, Xbar, Ubar, D))
+    P, q, *_ = dense_reference(ctrl, x0, Xbar[:5], Ubar, D)
+    np.testing.assert_allclose(qp.P.toarray(), P, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(qp.q, q, rtol=1e-12)
+    factor = ctrl.qp.slack_scale * np.sqrt(np.linalg.eigvalsh(ctrl.P).max()) / 100.0
+    assert factor > 10 * ctrl.qp.slack_scale  # (the branch under test)
+    assert qp.cones[0].e[ctrl.qp.i_sterm] == pytest.approx(factor)
+    z = np.zeros(qp.n)
+    z[ctrl.qp.i_sterm] = 2.0
+    assert ctrl.qp.unpack(z)[2][-1] == pytest.approx(2.0 * factor)
 
 
 def test_pattern_is_fixed_across_steps():

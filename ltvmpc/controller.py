@@ -489,6 +489,18 @@ class LTVMPC(ControllerBase):
         super().reset()
         self.backend.reset()
 
+    def next_qp(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
+                u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> ConicQP:
+        """The sparse horizon QP that the next :meth:`step` from ``x`` solves first (linearised along the
+        shifted previous plan), without solving it or changing the controller; to inspect a step or hand the
+        same QP to another backend (``backend.solve(qp)``). Arguments as in :meth:`step`; a condensed
+        controller solves the condensed form of this QP."""
+        x = as_vector(x, "state x", self.model.nx)
+        D = self.disturbance_stack(d)
+        refs = self.references(x_ref, u_ref, u_prev)
+        Xbar, Ubar, _ = self._trajectory(x, refs)
+        return self.qp.assemble(self.stage_data(x, Xbar, Ubar, D), refs)
+
     def _trajectory(self, x: np.ndarray, refs: References) -> tuple[np.ndarray, np.ndarray, bool]:
         """``(Xbar (N+1, nx), Ubar (N, nu), warm)``: the previous plan shifted one stage (first step: ``x`` held,
         ``u = u_ref``); ``warm`` is False on the first step."""

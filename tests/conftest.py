@@ -22,9 +22,4 @@ def step_qp(controller, x, D, warm_steps: int = 0):
     """The QP the controller solves at state ``x`` after ``warm_steps`` previous steps from ``x``."""
     for _ in range(warm_steps):
         controller.step(x, D)
-    from ltvmpc.stages import linearize_stages
-    x = np.asarray(x, float)
-    refs = controller.references()
-    Xb, Ub, _ = controller._trajectory(x, refs)
-    data = linearize_stages(controller.model, x, Xb, Ub, D, controller.qp.terminal_rows)
-    return controller.qp.assemble(data, refs)
+    return controller.next_qp(x, D)

@@ -48,20 +48,24 @@ def random_page(res: dict) -> str:
     lines = ["<!-- generated from docs/_data/random.json by docs/_bench_pages.py; do not edit -->", "",
              provenance(res, RANDOM_COMMAND),
              f"{res['problems']} problems ({res['feasible_problems']} with a feasible first QP, "
-             f"{res['feasible_well_conditioned']} of them with a terminal weight of condition number below 1e8); "
+             f"{res['feasible_well_conditioned']} of them with a terminal weight of condition number below 1e8 "
+             f"and {res['feasible_ill_conditioned']} above; {res['weak_unstable']} with a weakly controllable "
+             f"unstable mode; {res['with_terminal_ellipse']} with a terminal ellipse); "
              f"{res['loops_per_backend']} closed loops of {res['steps_per_loop']} steps per backend; "
-             f"{res['seconds']:.0f} s. \"All fallbacks\" also counts the closed-loop steps whose QP the reference "
+             f"{res['seconds']:.0f} s. The counts in brackets are those on well-conditioned problems, where the "
+             "suite requires 0 for `riccati`, `piqp`, `clarabel` and `daqp`. \"All fallbacks\" also counts the closed-loop steps whose QP the reference "
              "finds infeasible (a hard row or bound that no input can meet from that state), where a fallback is "
              "the designed answer.", "",
              "| backend | exceptions escaped | first step: failures on feasible QPs (well-conditioned) | closed "
              "loops: fallbacks on feasible QPs (well-conditioned) | all fallbacks | inputs outside the box | "
-             "hard-row violation where feasible | first input vs reference |",
+             "hard-row violation where feasible | first input vs reference (well / ill-conditioned) |",
              "|---|---|---|---|---|---|---|---|"]
     for name, c in res["backends"].items():
         lines.append(f"| `{name}` | {c['escaped']} | {c['first_step_failures_feasible']} "
                      f"({c['first_step_failures_feasible_well_conditioned']}) | {c['loop_fallbacks_feasible']} "
                      f"({c['loop_fallbacks_feasible_well_conditioned']}) | {c['loop_fallbacks']} | {c['outside_box']} | "
-                     f"{c['max_hard_violation_feasible']:.1e} | {c['max_du']:.1e} |")
+                     f"{c['max_hard_violation_feasible']:.1e} | {c['max_du']:.1e} / "
+                     f"{c['max_du_ill_conditioned']:.1e} |")
     causes = [(name, x) for name, c in res["backends"].items() for x in c["causes"]]
     if causes:
         lines += ["", "Causes of the fallbacks on feasible QPs (at most three per backend):", ""]

@@ -42,7 +42,8 @@ MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iteration
 
 
 #: Condition number of the terminal weight above which a controller warns (ConditioningWarning): beyond it
-#: interior-point solvers start to report feasible QPs as infeasible (seen from 2e7 on random problems).
+#: backends start to fail on feasible QPs (``python -m solvers_bench random``, shown on the docs' robustness
+#: page, splits its counts at this limit).
 COND_LIMIT = 1e8
 
 

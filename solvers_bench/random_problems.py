@@ -6,14 +6,23 @@ closed loops per backend); ``tests/test_random_problems.py`` runs a fast subset 
 set under ``-m slow``.
 
 A problem (:func:`draw`, fully determined by its seed) is a linear model ``x+ = A x + B u`` with ``nx`` in
-1..8 states, ``nu`` in 1..4 inputs and a horizon ``N`` in 3..60; ``A`` has spectral radius in [0.5, 1.3]
-(unstable ones included) and in about one problem of six one state is weakly controllable (its row of ``B``
-scaled by 1e-6 to 1e-2, which can make the terminal weight badly conditioned); input bounds always, state bounds on some states (hard or soft), 0-3 random path rows
-``c'x + d'u <= h`` (hard or soft), random diagonal weights. The reference is Clarabel with tight
-tolerances on the same QP (no terminal ellipse, so every backend solves exactly the same QP). Per backend
-the suite records: exceptions that escaped, inputs applied outside the box, hard-row violations on the
-plant at states where a feasible input exists, fallbacks on feasible QPs (split by whether the terminal
-weight's condition number is below 1e8), and the first input's distance to the reference.
+1..8 states, ``nu`` in 1..4 inputs and a horizon ``N`` in 3..60; input bounds always, state bounds on some
+states (hard or soft), 0-3 random path rows ``c'x + d'u <= h`` (hard or soft), random diagonal weights. Two
+families of dynamics:
+
+* ``"random"``: ``A`` has spectral radius in [0.5, 1.3] (unstable ones included); in about one problem of six
+  one state is weakly controllable (its row of ``B`` scaled by 1e-6 to 1e-2);
+* ``"weak-unstable"`` (about one problem in five with ``nx >= 2``): one *unstable* mode (eigenvalue 1.02 to
+  1.15) that the inputs reach only through a gain of 1e-5 to 1e-2, the other modes stable, in random
+  coordinates, starting where the bounded inputs can still hold the mode. Its DARE terminal weight has a
+  condition number from about 1e4 up to 1e12, so these are the feasible, badly conditioned problems.
+
+Every weak-unstable problem and about one other in six has a soft terminal ellipse (``beta``). The
+reference is Clarabel with tight tolerances on the QP each backend solves: the QP itself for a backend that
+takes cones, and the QP with the ellipse replaced by its inscribed polygon (:func:`polygon_qp`) for the
+others. Per backend the suite records: exceptions that escaped, inputs applied outside the box, hard-row
+violations on the plant at states where a feasible input exists, fallbacks on feasible QPs (split by whether
+the terminal weight's condition number is below 1e8), and the first input's distance to the reference.
 """
 
 from __future__ import annotations
@@ -73,6 +82,9 @@ class RandomProblem:
     R: np.ndarray
     x0: np.ndarray
     weak: bool
+    #: terminal ellipse level (None: no ellipse)
+    beta: float | None = None
+    family: str = "random"
 
 
 def draw(seed: int, max_nx: int = 8, max_nu: int = 4, max_N: int = 60) -> RandomProblem:
@@ -96,8 +108,38 @@ def draw(seed: int, max_nx: int = 8, max_nu: int = 4, max_N: int = 60) -> Random
     soft_rows = rng.random(ng) < 0.5
     model = RandomLinearModel(A, B, u_b, x_b, soft_x, C, D, h, soft_rows)
     x0 = np.clip(rng.standard_normal(nx) * 2.0, -0.8 * x_b, 0.8 * x_b)
-    return RandomProblem(seed, model, N, np.diag(rng.uniform(0.1, 10.0, nx)), np.diag(rng.uniform(0.01, 1.0, nu)),
-                         x0, weak)
+    Q, R = np.diag(rng.uniform(0.1, 10.0, nx)), np.diag(rng.uniform(0.01, 1.0, nu))
+    # (a second stream for the family and the ellipse, so that the "random" problems keep their draws)
+    rng2 = np.random.default_rng([seed, 2])
+    family, beta = "random", None
+    if nx >= 2 and rng2.random() < 0.2:
+        family, weak = "weak-unstable", True
+        A, B, x0 = _weak_unstable(rng2, nx, nu, u_b, x_b)
+        model = RandomLinearModel(A, B, u_b, x_b, soft_x, C, D, h, soft_rows)
+    if family == "weak-unstable" or rng2.random() < 1 / 6:
+        beta = float(rng2.uniform(0.5, 5.0))
+    return RandomProblem(seed, model, N, Q, R, x0, weak, beta, family)
+
+
+def _weak_unstable(rng: np.random.Generator, nx: int, nu: int, u_b: np.ndarray,
+                   x_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, x0)``: stable modes plus one unstable mode ``lam`` reached through a gain of 1e-5..1e-2, in
+    random coordinates ``x = T xi``; the mode starts at a quarter of what the bounded inputs can hold
+    (``(lam - 1) |xi_w| <= |b_w| u_b``) so that the problem is feasible."""
+    As = rng.standard_normal((nx - 1, nx - 1))
+    As *= rng.uniform(0.3, 0.95) / max(abs(np.linalg.eigvals(As)).max(), 1e-9)
+    lam = rng.uniform(1.02, 1.15)
+    Am = np.zeros((nx, nx))
+    Am[:-1, :-1], Am[-1, -1] = As, lam
+    Bm = rng.standard_normal((nx, nu))
+    Bm[-1] *= 10.0 ** rng.uniform(-5.0, -2.0)
+    T = np.linalg.qr(rng.standard_normal((nx, nx)))[0] @ np.diag(rng.uniform(0.5, 2.0, nx))
+    Ti = np.linalg.inv(T)
+    xi = rng.standard_normal(nx)
+    hold = float(np.abs(Bm[-1]) @ u_b) / (lam - 1.0)
+    xi[-1] = 0.25 * hold * rng.uniform(-1.0, 1.0)
+    x0 = np.clip(T @ xi, -0.8 * x_b, 0.8 * x_b)
+    return T @ Am @ Ti, T @ Bm, x0
 
 
 class Recorder(Backend):
@@ -134,7 +176,14 @@ def reference(qp: ConicQP) -> QPSolution:
 def controller(p: RandomProblem, solver: str | Backend) -> LTVMPC:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConditioningWarning)  # (recorded through cond(P) instead)
-        return LTVMPC(p.model, horizon=p.horizon, Q=p.Q, R=p.R, solver=solver, evaluation="numpy")
+        return LTVMPC(p.model, horizon=p.horizon, Q=p.Q, R=p.R, beta=p.beta, solver=solver, evaluation="numpy")
+
+
+def polygon_qp(qp: ConicQP, facets: int) -> ConicQP:
+    """``qp`` with every cone replaced by its inscribed polygon of ``facets`` facets: the QP a backend
+    without cones solves (its exact reference)."""
+    G, h, _ = qp.linear_part(facets)
+    return ConicQP(qp.P, qp.q, qp.A, qp.b, G, h, qp.lb, qp.ub, [], None)
 
 
 def first_step(p: RandomProblem, backends: tuple[str, ...] = BACKENDS) -> dict:
@@ -143,17 +192,21 @@ def first_step(p: RandomProblem, backends: tuple[str, ...] = BACKENDS) -> dict:
     out: dict[str, Any] = {}
     ref_ctrl = controller(p, "clarabel")
     out["cond_P"] = float(np.linalg.cond(ref_ctrl.P))
-    refs = ref_ctrl.references()
-    Xb, Ub, _ = ref_ctrl._trajectory(p.x0, refs)
-    qp = ref_ctrl.qp.assemble(ref_ctrl.stage_data(p.x0, Xb, Ub, ref_ctrl.disturbance_stack(None)), refs)
-    ref = reference(qp)
-    out["feasible"] = ref.ok
+    qp = ref_ctrl.next_qp(p.x0)
+    exact = reference(qp)
+    out["feasible"] = exact.ok
+    polygons: dict[int, QPSolution] = {}
     for name in backends:
         rec: dict[str, Any] = {"escaped": None}
         try:
             ctrl = controller(p, name)
             sol = ctrl.backend.solve(qp)
             rec["ok"] = sol.ok
+            ref, facets = exact, ctrl.backend.polygon_facets
+            if qp.cones and not ctrl.backend.native_cones:
+                if facets not in polygons:
+                    polygons[facets] = reference(polygon_qp(qp, facets))
+                ref = polygons[facets]
             if sol.ok and ref.ok and sol.z is not None and ref.z is not None:
                 u, u_ref = ctrl.qp.unpack(sol.z)[1][0], ctrl.qp.unpack(ref.z)[1][0]
                 rec["du"] = float(np.abs(u - u_ref).max() / (1.0 + np.abs(u_ref).max()))
@@ -209,11 +262,11 @@ def run(n_problems: int = 300, n_loops: int = 30, steps: int = 50, backends: tup
     ``{backends: {name: counts}, problems, loops, ...}`` that the docs' page shows."""
     caps = dict(max_nx=4, max_nu=2, max_N=15) if fast else {}
     counts = {b: {"escaped": 0, "refused": 0, "first_step_failures_feasible": 0,
-                  "first_step_failures_feasible_well_conditioned": 0, "max_du": 0.0,
+                  "first_step_failures_feasible_well_conditioned": 0, "max_du": 0.0, "max_du_ill_conditioned": 0.0,
                   "loop_fallbacks_feasible": 0, "loop_fallbacks_feasible_well_conditioned": 0,
                   "loop_fallbacks": 0, "outside_box": 0, "max_hard_violation_feasible": 0.0, "causes": []}
               for b in backends}
-    feasible_problems = well = 0
+    feasible_problems = well = ellipse = weak_unstable = 0
     t0 = time.perf_counter()
     it = range(n_problems)
     if progress:
@@ -225,6 +278,8 @@ def run(n_problems: int = 300, n_loops: int = 30, steps: int = 50, backends: tup
         good = fs["cond_P"] < COND_LIMIT
         feasible_problems += bool(fs["feasible"])
         well += bool(fs["feasible"] and good)
+        ellipse += p.beta is not None
+        weak_unstable += p.family == "weak-unstable"
         for b in backends:
             r, c = fs[b], counts[b]
             c["escaped"] += r["escaped"] is not None
@@ -232,7 +287,8 @@ def run(n_problems: int = 300, n_loops: int = 30, steps: int = 50, backends: tup
             if fs["feasible"] and not r.get("ok", True):
                 c["first_step_failures_feasible"] += 1
                 c["first_step_failures_feasible_well_conditioned"] += good
-            c["max_du"] = max(c["max_du"], r.get("du", 0.0))
+            key = "max_du" if good else "max_du_ill_conditioned"
+            c[key] = max(c[key], r.get("du", 0.0))
             if seed < n_loops:
                 loop = closed_loop(p, b, steps)
                 c["escaped"] += loop["escaped"] is not None
@@ -244,5 +300,7 @@ def run(n_problems: int = 300, n_loops: int = 30, steps: int = 50, backends: tup
                                                        loop["hard_violation_feasible"])
                 c["causes"] += [f"seed {seed}: {x}" for x in loop["causes"]][:3]
     return {"problems": n_problems, "feasible_problems": feasible_problems, "feasible_well_conditioned": well,
+            "feasible_ill_conditioned": feasible_problems - well, "with_terminal_ellipse": ellipse,
+            "weak_unstable": weak_unstable,
             "loops_per_backend": min(n_loops, n_problems), "steps_per_loop": steps, "fast": fast,
             "seconds": time.perf_counter() - t0, "backends": counts}

@@ -71,3 +71,18 @@ def test_a_large_terminal_eigenvalue_does_not_make_interior_points_call_feasible
         assert plan.slack_max > 1e3  # (the QPs are feasible only through the terminal slack)
         assert plan.u == pytest.approx(expected.u, abs=1e-6)
         x = model.step(x, plan.u, None)
+
+
+def test_proxsuite_converges_on_a_well_conditioned_model_with_large_duals():
+    """b = 1e-3 (cond(P) = 3.6e6, below the warning limit), the weak mode beyond what the inputs can hold: the
+    inputs saturate and the duals are large. With only an absolute tolerance of 1e-9 ProxSuite ran out of
+    iterations on 27 of 30 steps; with a relative one it converges to DAQP's inputs."""
+    model = TwoModes(a=(0.9, 1.05), b=(1.0, 1e-3))
+    ctrl = LTVMPC(model, horizon=7, solver="proxsuite")
+    ref = LTVMPC(model, horizon=7, solver="daqp")
+    x = np.array([1.0, 1.0])
+    for _ in range(30):
+        plan, expected = ctrl.step(x), ref.step(x)
+        assert not plan.fallback, plan.fallback
+        assert plan.u == pytest.approx(expected.u, abs=1e-6)
+        x = model.step(x, plan.u, None)

@@ -9,6 +9,8 @@ from solvers_bench.random_problems import STRICT, run
 
 def _check(res):
     assert res["feasible_problems"] > 0.8 * res["problems"]  # (the draw is mostly feasible: the claims bite)
+    # the draw covers feasible problems on both sides of the conditioning limit, and terminal ellipses
+    assert res["feasible_ill_conditioned"] > 0 and res["weak_unstable"] > 0 and res["with_terminal_ellipse"] > 0
     for name, c in res["backends"].items():
         assert c["escaped"] == 0, name
         assert c["outside_box"] == 0, name

@@ -25,7 +25,10 @@ DEFAULT_SETTINGS: dict[str, dict] = {
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-10},
     # ProxQP's infeasibility test gives false positives on the slack structure of the soft rows; with
     # primal_infeasibility_solving it keeps iterating, and Backend.solve checks every returned solution.
-    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0, "primal_infeasibility_solving": True},
+    # eps_rel: an absolute 1e-9 alone is out of reach when the duals are large (TwoModes with b = 1e-3,
+    # cond(P) = 3.6e6, tests/test_conditioning.py: 27 of 30 closed-loop steps ran out of iterations; none
+    # with eps_rel = 1e-9)
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "primal_infeasibility_solving": True},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
     "highs": {},
     "daqp": {},

@@ -12,7 +12,10 @@
  *
  * Mehrotra predictor-corrector on the KKT system; every Newton system is solved by one backward Riccati
  * recursion (factorisation shared by predictor and corrector) and one forward pass, so the cost of an
- * iteration is linear in N. All matrices are dense row-major; sizes are those of one stage.
+ * iteration is linear in N. The recursion keeps the cost-to-go in square-root form, P_k = Lp_k Lp_k' (as
+ * HPIPM does), so that it stays positive definite under rounding. All matrices are dense row-major; sizes
+ * are those of one stage. An iteration whose complementarity falls below rounding (MU_STALL) ends the solve
+ * with status 1.
  *
  * Returns 0 (converged), 1 (iteration limit, see info), -1 (a reduced Hessian block not positive
  * definite), -2 (workspace smaller than ltvmpc_riccati_memsize), -3 (non-finite iterate), -4 (sizes differ
@@ -111,8 +114,8 @@ typedef struct {
     int *rcnt, *rcol;
     double *rval;
     double reg;
-    /* Riccati storage */
-    double *P, *p, *K, *kf, *Lu;
+    /* Riccati storage: P_k and its Cholesky factor Lp_k (lower, P_k = Lp_k Lp_k') */
+    double *P, *Lp, *p, *K, *kf, *Lu;
     /* scratch */
     double *Mw, *F, *w1;
 } Prob;
@@ -218,9 +221,11 @@ static void reduced_hessian(const Prob *pr, int k, const double *W, double *rest
 }
 
 /* eliminate the inputs of a stage with Hessian Mw (NZ x NZ): Lu = chol(M_uu + reg I), K = -M_uu^{-1} M_ux,
- * and (when P is given) P = M_xx + M_xu K */
+ * and (when P is given) the cost-to-go in square-root form: Lxu = M_xu Luu^{-T}, Lp = chol(M_xx - Lxu Lxu'),
+ * P = Lp Lp'. P is then positive semidefinite by construction (the explicit M_xx + M_xu K loses definiteness
+ * to rounding when the terminal weight has eigenvalues far apart, and the next stage's M_uu with it). */
 static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *restrict Lu, double *restrict K,
-                            double *restrict P) {
+                            double *restrict P, double *restrict Lp) {
     for (int i = 0; i < NU; ++i)
         for (int j = 0; j < NU; ++j) Lu[i * NU + j] = 0.5 * (Mw[(NX + i) * NZ + NX + j] + Mw[(NX + j) * NZ + NX + i]);
     for (int i = 0; i < NU; ++i) Lu[i * NU + i] += pr->reg;
@@ -232,13 +237,53 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
         for (int i = 0; i < NU; ++i) K[i * NX + c] = col[i];
     }
     if (P) {
+        double Lxu[NX * NU];  /* row i: Luu^{-1} M_ux[:, i] (forward substitution; Lu's diagonal is reciprocal) */
+        for (int i = 0; i < NX; ++i)
+            for (int a = 0; a < NU; ++a) {
+                double s = Mw[(NX + a) * NZ + i];
+                for (int b = 0; b < a; ++b) s -= Lu[a * NU + b] * Lxu[i * NU + b];
+                Lxu[i * NU + a] = s * Lu[a * NU + a];
+            }
+        int bad = 1;
+        for (int attempt = 0; bad && attempt < 1; ++attempt) {
+            for (int i = 0; i < NX; ++i)
+                for (int j = 0; j <= i; ++j) {
+                    double s = 0.5 * (Mw[i * NZ + j] + Mw[j * NZ + i]);
+                    for (int a = 0; a < NU; ++a) s -= Lxu[i * NU + a] * Lxu[j * NU + a];
+                    Lp[i * NX + j] = s + (i == j && attempt ? 1e-12 * fabs(Mw[i * NZ + i]) : 0.0);
+                }
+            bad = chol(NX, Lp, NX);
+        }
+        if (bad) {
+            /* rounding left the Schur complement indefinite (near the end, with barrier weights of 1e20):
+             * the explicit P = M_xx + M_xu K for this stage, and Lp marked unusable (Lp[0] < 0) so that the
+             * previous stage adds [A B]' P [A B] directly. A diagonal shift instead spoilt the directions. */
+            for (int i = 0; i < NX; ++i)
+                for (int j = 0; j <= i; ++j) {
+                    double s = Mw[i * NZ + j];
+                    for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
+                    P[i * NX + j] = P[j * NX + i] = Lp[i * NX + j] = s;
+                }
+            if (chol(NX, Lp, NX) != 0) {  /* (that P is indefinite too: no factor for the previous stage) */
+                Lp[0] = -1.0;
+                return 0;
+            }
+            for (int i = 0; i < NX; ++i) {
+                Lp[i * NX + i] = 1.0 / Lp[i * NX + i];
+                for (int j = i + 1; j < NX; ++j) Lp[i * NX + j] = 0.0;
+            }
+            return 0;
+        }
+        for (int i = 0; i < NX; ++i) {  /* chol keeps reciprocal diagonals: back to the factor itself */
+            Lp[i * NX + i] = 1.0 / Lp[i * NX + i];
+            for (int j = i + 1; j < NX; ++j) Lp[i * NX + j] = 0.0;
+        }
         for (int i = 0; i < NX; ++i)
             for (int j = 0; j <= i; ++j) {
-                double s = Mw[i * NZ + j];
-                for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
-                P[i * NX + j] = s;
+                double s = 0.0;
+                for (int l = 0; l <= j; ++l) s += Lp[i * NX + l] * Lp[j * NX + l];
+                P[i * NX + j] = P[j * NX + i] = s;
             }
-        for (int i = 0; i < NX; ++i) for (int j = i + 1; j < NX; ++j) P[i * NX + j] = P[j * NX + i];
     }
     return 0;
 }
@@ -250,27 +295,45 @@ static int factor(Prob *pr, const double *W) {
     double *Mw = pr->Mw, *F = pr->F;
     reduced_hessian(pr, N, W, Mw);
     if (eliminate_inputs(pr, Mw, pr->Lu + (size_t)N * NU * NU, pr->K + (size_t)N * NU * NX,
-                         pr->P + (size_t)N * NX * NX)) return -1;
+                         pr->P + (size_t)N * NX * NX, pr->Lp + (size_t)N * NX * NX)) return -1;
     for (int k = N - 1; k >= 0; --k) {
         const double *A = pr->A + (size_t)k * NX * NX, *B = pr->B + (size_t)k * NX * NU;
-        const double *P1 = pr->P + (size_t)(k + 1) * NX * NX;
+        const double *L1 = pr->Lp + (size_t)(k + 1) * NX * NX, *P1 = pr->P + (size_t)(k + 1) * NX * NX;
         reduced_hessian(pr, k, W, Mw);
-        /* F = P1 [A B]  (NX x NZ); Mw += [A B]' F */
-        for (int i = 0; i < NX; ++i)
-            for (int j = 0; j < NZ; ++j) {
-                double s = 0.0;
-                if (j < NX) for (int l = 0; l < NX; ++l) s += P1[i * NX + l] * A[l * NX + j];
-                else for (int l = 0; l < NX; ++l) s += P1[i * NX + l] * B[l * NU + (j - NX)];
-                F[i * NZ + j] = s;
-            }
-        for (int i = 0; i < NZ; ++i)
-            for (int j = 0; j < NZ; ++j) {
-                double s = 0.0;
-                for (int l = 0; l < NX; ++l) s += (i < NX ? A[l * NX + i] : B[l * NU + (i - NX)]) * F[l * NZ + j];
-                Mw[i * NZ + j] += s;
-            }
+        if (L1[0] > 0.0) {
+            /* F = Lp1' [A B] (NX x NZ, Lp1 lower); Mw += F' F = [A B]' P1 [A B], positive semidefinite as computed */
+            for (int i = 0; i < NX; ++i)
+                for (int j = 0; j < NZ; ++j) {
+                    double s = 0.0;
+                    if (j < NX) for (int l = i; l < NX; ++l) s += L1[l * NX + i] * A[l * NX + j];
+                    else for (int l = i; l < NX; ++l) s += L1[l * NX + i] * B[l * NU + (j - NX)];
+                    F[i * NZ + j] = s;
+                }
+            for (int i = 0; i < NZ; ++i)
+                for (int j = 0; j <= i; ++j) {
+                    double s = 0.0;
+                    for (int l = 0; l < NX; ++l) s += F[l * NZ + i] * F[l * NZ + j];
+                    Mw[i * NZ + j] += s;
+                    if (j < i) Mw[j * NZ + i] += s;
+                }
+        } else {  /* (no usable factor of P1: F = P1 [A B], Mw += [A B]' F) */
+            for (int i = 0; i < NX; ++i)
+                for (int j = 0; j < NZ; ++j) {
+                    double s = 0.0;
+                    if (j < NX) for (int l = 0; l < NX; ++l) s += P1[i * NX + l] * A[l * NX + j];
+                    else for (int l = 0; l < NX; ++l) s += P1[i * NX + l] * B[l * NU + (j - NX)];
+                    F[i * NZ + j] = s;
+                }
+            for (int i = 0; i < NZ; ++i)
+                for (int j = 0; j < NZ; ++j) {
+                    double s = 0.0;
+                    for (int l = 0; l < NX; ++l) s += (i < NX ? A[l * NX + i] : B[l * NU + (i - NX)]) * F[l * NZ + j];
+                    Mw[i * NZ + j] += s;
+                }
+        }
         if (eliminate_inputs(pr, Mw, pr->Lu + (size_t)k * NU * NU, pr->K + (size_t)k * NU * NX,
-                             k >= 1 ? pr->P + (size_t)k * NX * NX : NULL)) return -1;
+                             k >= 1 ? pr->P + (size_t)k * NX * NX : NULL,
+                             k >= 1 ? pr->Lp + (size_t)k * NX * NX : NULL)) return -1;
     }
     return 0;
 }
@@ -366,7 +429,7 @@ static size_t workspace_counts(int N, const int *m, size_t *n_int) {
     total += 2 * npi;                                         /* re, dpi_aff */
     total += 2 * Ms;                                          /* dlam_aff dt_aff */
     total += 2 * npi + 3 * Ms + nv;                           /* refinement: zeros and the correction */
-    total += (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P p */
+    total += 2 * (size_t)(N + 1) * nx * nx + (size_t)(N + 1) * nx; /* P Lp p */
     total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
     total += (size_t)(N + 1) * nu * nu;                       /* Lu */
     total += (size_t)nz * nz + (size_t)nx * nz + (size_t)(nz + mmax + nx); /* Mw F w1 */
@@ -436,7 +499,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(re_zero, npi); TAKE(ri_zero, Ms); TAKE(rcorr_z, nv); TAKE(rcorr_pi, npi); TAKE(rcorr_l, Ms); TAKE(rcorr_t, Ms);
     memset(re_zero, 0, sizeof(double) * npi);
     memset(ri_zero, 0, sizeof(double) * Ms);
-    TAKE(pr.P, (size_t)(N + 1) * nx * nx); TAKE(pr.p, (size_t)(N + 1) * nx);
+    TAKE(pr.P, (size_t)(N + 1) * nx * nx); TAKE(pr.Lp, (size_t)(N + 1) * nx * nx); TAKE(pr.p, (size_t)(N + 1) * nx);
     TAKE(pr.K, (size_t)(N + 1) * nu * nx); TAKE(pr.kf, (size_t)(N + 1) * nu);
     TAKE(pr.Lu, (size_t)(N + 1) * nu * nu);
     TAKE(pr.Mw, (size_t)nz * nz); TAKE(pr.F, (size_t)nx * nz);
@@ -477,7 +540,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
      * Newton step of length a, so they are computed afresh only at the start, every RECOMPUTE iterations
      * against rounding drift, and to confirm convergence; in between they are scaled. */
     enum { RECOMPUTE = 4 };
-    const double REFINE_W = 1e8, DIVERGE = 1e10;
+    const double REFINE_W = 1e8, DIVERGE = 1e10, MU_STALL = 1e-16;
     int fresh_at = -1;
     for (it = 0; it <= max_iter; ++it) {
         if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
@@ -505,6 +568,11 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             }
             if (rp <= tol && rdn <= tol_d) { status = 0; break; }
         }
+        /* stalled: a complementarity below MU_STALL x the gradient scale leaves barrier weights so large that
+         * the Newton systems are rounding; further iterations only damage the point (with tol = 1e-16 the dual
+         * residual went from 1e-6 to 3e3 after 30 iterations). Stop with the iteration-limit status: the
+         * caller accepts the point under its reduced tolerances or tries another start. */
+        if (M > 0 && mu < MU_STALL * fmax(gmax, 1.0)) break;
         /* divergence: multipliers beyond DIVERGE x the gradient scale while the rows are still violated. On a
          * feasible QP the multipliers converge to finite values of the order of the cost gradient; on an
          * infeasible one they grow geometrically and the primal residual stalls. */

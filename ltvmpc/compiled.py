@@ -273,7 +273,7 @@ class CompiledStep:
                 Nm, k = ca.DM(np.asarray(normals)), normals.shape[0]
                 e = ca.DM(C._e).T
                 G_poly = ca.mtimes(Nm, Fc) - scale * ca.repmat(e, k, 1)
-                h_poly = scale * float(np.sqrt(L.beta or 0.0)) - ca.mtimes(Nm, fc)  # (i_w exists with beta)
+                h_poly = scale * L.terminal_level - ca.mtimes(Nm, fc)  # (i_w exists with beta)
                 outs[2:4] = [ca.vertcat(G, G_poly).T, ca.vertcat(h, h_poly)]
                 shapes[2:4] = [(L.m_in + k, ny), (L.m_in + k,)]
             outs += [Fc.T, fc]

@@ -398,10 +398,11 @@ class LTVMPC(ControllerBase):
     evaluation : str
         How the per-step stage data are computed: ``"compiled"`` (one CasADi function with exact
         derivatives, built once from the model's ``f_symbolic``/``constraints_symbolic``, see
-        :mod:`ltvmpc.compiled`), ``"numpy"`` (the model's ``linearize_all``), ``"auto"`` (compiled when the
-        model supports it), or ``"jit"`` (compiled, then generated as C and built with the system's C
-        compiler, cached on disk; the first build takes a few seconds). All give the same QP (checked at
-        construction).
+        :mod:`ltvmpc.compiled`), ``"numpy"`` (the model's ``linearize_all``), ``"auto"`` (a
+        :class:`~ltvmpc.LinearModel`'s stage data built once at construction, reported as
+        ``evaluation == "constant"``; else compiled when the model supports it), or ``"jit"`` (compiled,
+        then generated as C and built with the system's C compiler, cached on disk; the first build takes a
+        few seconds). All give the same QP (checked at construction).
     operating_point : tuple, optional
         ``(x, u)`` or ``(x, u, d)`` where the DARE for ``P`` is solved (an equilibrium, e.g. a hover
         thrust). Default the model's ``operating_point``, else the origin.
@@ -461,8 +462,14 @@ class LTVMPC(ControllerBase):
         if evaluation not in ("auto", "compiled", "jit", "numpy"):
             raise ConfigurationError(f"evaluation must be 'auto', 'compiled', 'jit' or 'numpy', got {evaluation!r}")
         from .compiled import CompiledStep, supports_compilation
+        from .models.linear import LinearModel
         self._compiled = None
-        if evaluation != "numpy":
+        #: a LinearModel's stage data, built once (``evaluation="constant"``): no relinearisation per step
+        self._constant: StageData | None = None
+        self._constant_E: tuple[np.ndarray, np.ndarray] | None = None
+        if isinstance(model, LinearModel) and evaluation == "auto":
+            self._constant = self._constant_stages(model)
+        elif evaluation != "numpy":
             if supports_compilation(model):
                 facets = None if getattr(self.backend, "native_cones", True) else self.backend.polygon_facets
                 self._compiled = CompiledStep(self.qp, self._condensed, jit=evaluation == "jit",
@@ -472,7 +479,10 @@ class LTVMPC(ControllerBase):
                     f"evaluation={evaluation!r} needs a model with f_symbolic (or step_symbolic, for a model with "
                     f"its own step) and constraints_symbolic; {type(model).__name__} has not; use "
                     f"evaluation='auto' or 'numpy'")
-        self.evaluation = ("numpy" if self._compiled is None else "jit" if self._compiled.jit else "compiled")
+        #: how the stage data is computed: ``"constant"`` (a LinearModel's, built once), ``"compiled"``,
+        #: ``"jit"`` or ``"numpy"``
+        self.evaluation = ("constant" if self._constant is not None else "numpy" if self._compiled is None
+                           else "jit" if self._compiled.jit else "compiled")
         self._no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
@@ -668,7 +678,9 @@ class LTVMPC(ControllerBase):
                 hard_v.append(np.array([v]))
         slacks: list[float] = stage_s.tolist() if L.i_sstage.size else []
         if self.beta is not None:
-            slacks.append(max(0.0, float(np.linalg.norm(L.L_terminal_t @ eN)) - float(np.sqrt(self.beta))))
+            # (in sqrt(P) units, as the QP's unpack: ||L' e|| = ell ||L_terminal_t e||)
+            slacks.append(max(0.0, L.terminal_norm * float(np.linalg.norm(L.L_terminal_t @ eN))
+                              - float(np.sqrt(self.beta))))
         s = np.asarray(slacks, float)
         hv = np.concatenate(hard_v) if hard_v else np.zeros(0)
         worst = max(worst, float(hv.max(initial=0.0)))
@@ -676,9 +688,31 @@ class LTVMPC(ControllerBase):
                  + self.slack_weight * (defect + float(hv.sum())))
         return merit, worst
 
+    def _constant_stages(self, model: Any) -> StageData:
+        """A :class:`~ltvmpc.models.LinearModel`'s stage data with zero disturbance (its arrays do not depend on
+        the trajectory); with ``nd > 0`` the disturbance terms ``E_k d_k`` and ``-F d_k`` are added per step."""
+        N, nx, nu = self.N, model.nx, model.nu
+        model.stacked(N)  # (raises for per-stage matrices of another length)
+        data = linearize_stages(model, np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)),
+                                np.zeros((N, model.nd)), self.qp.terminal_rows)
+        if model.nd:
+            self._constant_E = (model.stacked(N)[3], model.F)
+        data.flat_values()
+        return data
+
     def stage_data(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:
         """The :class:`~ltvmpc.stages.StageData` of one iteration along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``
         with disturbances ``D (N, nd)`` from ``x (nx,)``, by the controller's evaluation."""
+        const = self._constant
+        if const is not None:
+            if self._constant_E is None:  # (shares the constant arrays and their flat vector)
+                return StageData(x, const.A, const.B, const.c, const.C, const.D, const.d, flat=const.flat)
+            E, F = self._constant_E
+            d = const.d.copy()
+            d[:self.N] -= D @ F.T
+            if d.shape[0] > self.N:  # terminal rows: the last stage's disturbance held
+                d[self.N] -= F @ D[-1]
+            return StageData(x, const.A, const.B, const.c + np.einsum("kij,kj->ki", E, D), const.C, const.D, d)
         comp = self._compiled
         if comp is not None:
             return comp.stages(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance)

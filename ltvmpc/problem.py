@@ -10,19 +10,23 @@ Decision vector (``N`` stages, interleaved for a banded KKT system)::
   penalty: its dual is the L1 norm of the stage's multipliers, far below ``slack_weight``). One shared slack
   instead of one per row cuts the QP from ``N (nx + nu) + N (n_soft + n_bounded) + ...`` to
   ``N (nx + nu + 1) + ...`` variables (N = 7 UAM: 68 -> 47),
-* ``s_term (1)``: slack of the terminal ellipse ``|| w || <= sqrt(beta) + s``,
-* ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref_N)`` with ``P = L L'`` (an equality row), so the cone
-  and its inscribed polygon act on ``w`` with unit normals; without it OSQP stalls on most first steps.
+* ``s_term (1)``: slack of the terminal ellipse ``sqrt((x_N - x_ref_N)' P (x_N - x_ref_N)) <= sqrt(beta) + s``,
+* ``w (nx)``: terminal auxiliary ``w = L' (x_N - x_ref_N) / ell`` with ``P = L L'`` (an equality row), so the
+  cone ``||w|| <= (sqrt(beta) + s) / ell`` and its inscribed polygon act on ``w`` with unit normals; without
+  ``w`` OSQP stalls on most first steps. ``ell = sqrt(eig_max(P))`` when that exceeds
+  :data:`TERMINAL_SCALING_FROM` (100), else 1.
 
 Slacks enter the QP scaled, as ``s / slack_scales`` (see :class:`HorizonQP`); :meth:`HorizonQP.unpack`
-returns them in row units. The stage slacks use ``slack_scale``. The terminal slack's row ``||w||`` is
-measured in ``sqrt(P)`` units, so a terminal weight with a large eigenvalue (a weakly controllable mode) makes
-its QP variable ``sqrt(eig_max(P))`` times larger than a state-unit distance; interior-point solvers
-(Clarabel, PIQP) then call feasible QPs infeasible. Its factor is therefore
-``slack_scale * max(1, sqrt(eig_max(P)) / TERMINAL_SLACK_RATIO)``: unchanged for ``eig_max(P) <= 1e4``,
-and never more than ``TERMINAL_SLACK_RATIO`` times a state-unit distance beyond (measured on a two-mode model
-with ``cond(P) = 3.6e8``: Clarabel failed 50 of 50 steps unscaled and none scaled, see
-``tests/test_conditioning.py``).
+returns them in row units (the terminal one in ``sqrt(P)`` units, ``s`` above). The stage slacks use
+``slack_scale``, the terminal one ``slack_scale * ell``. The division by ``ell`` is the QP's scaling of the
+terminal set, where it is needed: without it, a terminal weight with a large eigenvalue (a weakly
+controllable mode) puts coefficients of ``sqrt(eig_max(P))`` into the rows of ``w`` and makes the terminal
+slack variable that many times larger than a state-unit distance, and interior-point solvers call feasible
+QPs infeasible (on a two-mode model with ``cond(P) = 3.6e8`` Clarabel did on 50 of 50 steps, see
+``tests/test_conditioning.py``; PIQP on random problems of ``solvers_bench/random_problems.py`` with
+``cond(P)`` from 5e6, see ``tests/test_random_problems.py``). Scaled, every row of the terminal set has coefficients of order one and the
+terminal slack is a distance in state units; the optimum is unchanged (a change of variables and a
+positive row scaling).
 
 Every slack is >= 0 and costs ``slack_weight * s + slack_quadratic * s^2 / 2``. The L1 part is an exact
 penalty (slacks are zero whenever the hard problem is feasible and the weight exceeds the constraint's
@@ -30,7 +34,7 @@ multiplier); the small quadratic part has zero slope at ``s = 0``, so it keeps t
 the slack block curvature (ProxQP and OSQP converge much better with it). Input bounds, hard state bounds,
 hard path rows and input-rate bounds are never relaxed.
 
-Rows: equality ``x_0 = x_meas``, ``x_{j+1} - A_j x_j - B_j u_j = c_j``, ``w - L' x_N = -L' x_ref_N``;
+Rows: equality ``x_0 = x_meas``, ``x_{j+1} - A_j x_j - B_j u_j = c_j``, ``w - L' x_N / ell = -L' x_ref_N / ell``;
 inequality, the path rows of the :class:`~ltvmpc.stages.StageData` ``C_k x_k + D_k u_k <= d_k (+ s)``, the
 state bounds, the input-rate rows ``+-(u_k - u_{k-1}) <= du_max``.
 
@@ -56,9 +60,11 @@ if TYPE_CHECKING:
 
 #: Hessian weight on the terminal auxiliary ``w`` (see :class:`HorizonQP`).
 W_REGULARIZATION = 1e-9
-#: The terminal slack's QP variable is at most this many state-unit distances (its factor, see the module
-#: docstring, is ``slack_scale * max(1, sqrt(eig_max(P)) / TERMINAL_SLACK_RATIO)``)
-TERMINAL_SLACK_RATIO = 100.0
+#: ``sqrt(eig_max(P))`` above which the terminal set is written in state-distance units (see the module
+#: docstring). Below it the rows stay in ``sqrt(P)`` units: there they are well scaled, and OSQP's and
+#: ProxSuite's convergence on the shipped examples was tuned to them (scaled at every size, OSQP failed the
+#: paper's case 1 and fell back on 90 cart-pole steps).
+TERMINAL_SCALING_FROM = 100.0
 
 
 def _csc_pattern(rows: np.ndarray, cols: np.ndarray,
@@ -149,16 +155,22 @@ class HorizonQP:
         self.i_sterm = self.nw + n_ss if n_st else None
         self.n_slack = n_ss + n_st
         self.slacks = slice(self.nw, self.nw + self.n_slack)
-        # terminal auxiliary w = L' (x_N - x_ref_N): the cone acts on w with unit normals (well conditioned)
+        # terminal auxiliary w = L' (x_N - x_ref_N) / ell: the cone acts on w with unit normals (well conditioned)
         self.i_w = self.nw + self.n_slack + np.arange(nx) if n_st else np.zeros(0, dtype=np.int64)
         self.n = self.nw + self.n_slack + self.i_w.size
-        self.L_terminal_t = self._cholesky_t(P_terminal) if n_st else None  # P = L L'
-        #: ``(n_slack,)`` factor of each slack's QP variable: ``s = slack_scales * z[slacks]`` (stage slacks
-        #: ``slack_scale``; the terminal one grows with ``||L'||_2 = sqrt(eig_max(P))``, see the module docstring)
+        #: ``ell``, the scale of the terminal set: ``sqrt(eig_max(P_terminal)) = ||L'||_2`` when that exceeds
+        #: :data:`TERMINAL_SCALING_FROM`, else 1 (and 1 without an ellipse); see the module docstring
+        root = float(np.sqrt(np.linalg.eigvalsh(P_terminal).max())) if n_st else 1.0
+        self.terminal_norm = root if root > TERMINAL_SCALING_FROM else 1.0
+        #: ``L' / ell`` with ``P = L L'``: ``w = L_terminal_t (x_N - x_ref_N)``, ``||w|| <= terminal_level``
+        self.L_terminal_t = self._cholesky_t(P_terminal) / self.terminal_norm if n_st else None
+        #: ``sqrt(beta) / ell``: the terminal cone's level in the units of ``w``
+        self.terminal_level = float(np.sqrt(beta)) / self.terminal_norm if n_st and beta is not None else 0.0
+        #: ``(n_slack,)`` factor of each slack's QP variable: ``s = slack_scales * z[slacks]`` in row units
+        #: (stage slacks ``slack_scale``; the terminal one ``slack_scale * ell``, see the module docstring)
         self.slack_scales = np.full(self.n_slack, self.slack_scale)
         if n_st:
-            root = float(np.sqrt(max(np.linalg.eigvalsh(P_terminal).max(), 0.0)))
-            self.slack_scales[-1] = self.slack_scale * max(1.0, root / TERMINAL_SLACK_RATIO)
+            self.slack_scales[-1] = self.slack_scale * self.terminal_norm
         #: inputs with a finite rate bound
         self.rate_inputs = (np.zeros(0, dtype=np.int64) if self.du_max is None
                             else np.flatnonzero(np.isfinite(self.du_max)))
@@ -260,7 +272,7 @@ class HorizonQP:
         r_B = ((j + 1) * nx + a + 0 * np.arange(nu)[None, None, :]).ravel()
         c_B = np.broadcast_to(self.iu[:, None, :], (N, nx, nu)).ravel()
         r_w = c_w = r_L = c_L = v_L = np.zeros(0, dtype=np.int64)
-        if self.i_w.size:  # w - L' x_N = -L' x_ref_N
+        if self.i_w.size:  # w - L' x_N / ell = -L' x_ref_N / ell (L_terminal_t holds L' / ell)
             r_w = (N + 1) * nx + np.arange(nx)
             c_w = self.i_w
             r_L = np.repeat(r_w, nx)
@@ -349,8 +361,8 @@ class HorizonQP:
             return
         F = sp.csc_matrix((np.ones(self.nx), (np.arange(self.nx), self.i_w)), shape=(self.nx, self.n))
         e = np.zeros(self.n)
-        e[self.i_sterm] = self.slack_scales[-1]
-        self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=float(np.sqrt(self.beta))))
+        e[self.i_sterm] = self.slack_scale  # (s / ell in the units of w: slack_scales[-1] / terminal_norm)
+        self.cones.append(SecondOrderCone(F=F, f=np.zeros(self.nx), e=e, d=self.terminal_level))
 
     def entries(self, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]:
         """The fixed pattern of ``A`` (``which="eq"``) or ``G`` (``"in"``) as the layout defines it:
@@ -557,7 +569,7 @@ class Condensed:
         self._lb, self._ub = L.lb[self.ind], L.ub[self.ind]
         self._e = np.zeros(self.ny)
         if L.i_sterm is not None:
-            self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scales[-1]
+            self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale  # (in the units of w)
         self._q_slack = L._q_const[self.ind[self.nU:]]
         self._no_rows, self._no_rhs = np.zeros((0, self.ny)), np.zeros(0)
 
@@ -623,7 +635,7 @@ class Condensed:
             F = np.zeros((nx, self.ny))
             F[:, :nU] = Lt @ Gam[N]
             f = Lt @ (om[N] if xr is None else om[N] - xr[N])
-            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta or 0.0))))  # (cone only with beta)
+            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=L.terminal_level))  # (cone only with beta)
         qp = ConicQP(H, q, np.zeros((0, self.ny)), np.zeros(0), G, h, self._lb, self._ub, cones)
         qp.dense = True
         return qp, (Gam, om)
@@ -654,7 +666,7 @@ class Condensed:
         cones = []
         if L.i_w.size:
             F, f = values[4:6]
-            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=float(np.sqrt(L.beta or 0.0))))  # (cone only with beta)
+            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=L.terminal_level))  # (cone only with beta)
         Gam, om = values[-2:]
         qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
         qp.dense = True

@@ -18,8 +18,10 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
     ix = lambda j: [j * (nx + nu) + i for i in range(nx)]
     iu = lambda j: [j * (nx + nu) + nx + i for i in range(nu)]
     alpha = L.slack_scale
-    # the terminal slack's variable grows with sqrt(eig_max(P)) beyond 100 (HorizonQP.slack_scales)
-    alpha_term = alpha * max(1.0, np.sqrt(np.linalg.eigvalsh(ctrl.P).max()) / 100.0)
+    # the terminal set in state-distance units beyond sqrt(eig_max(P)) = 100: w = L' x_N / ell, slack factor alpha ell
+    root = np.sqrt(np.linalg.eigvalsh(ctrl.P).max())
+    ell = root if root > 100.0 else 1.0  # (scaled only beyond sqrt(eig_max(P)) = 100)
+    alpha_term = alpha * ell
     P = np.zeros((n, n))
     q = np.zeros(n)
     for j in range(N):
@@ -39,7 +41,7 @@ def dense_reference(ctrl, x0, Xbar, Ubar, D):
     # terminal auxiliary w = L' x_N (last nx variables), with P = L L'
     w = list(range(n - nx, n))
     Aeq[(N + 1) * nx:, w] = np.eye(nx)
-    Aeq[(N + 1) * nx:, ix(N)] = -np.linalg.cholesky(ctrl.P).T
+    Aeq[(N + 1) * nx:, ix(N)] = -np.linalg.cholesky(ctrl.P).T / ell
     G_rows, h_rows = [], []
     soft = list(np.flatnonzero(m.soft_constraints))
     # one slack per stage j, shared by the soft path rows of stage j and the state bounds of x_{j+1}
@@ -96,18 +98,22 @@ def test_sparse_assembly_matches_dense_reference():
         np.testing.assert_allclose(got.toarray(), want, atol=1e-12)
     for got, want in ((qp.q, q), (qp.b, beq), (qp.h, h), (qp.lb, lb), (qp.ub, ub)):
         np.testing.assert_allclose(got, want, atol=1e-12)
-    # the terminal cone on a point satisfying w = L' x_N: ||L' x_N|| <= sqrt(beta) + s_term
+    # the terminal cone on a point satisfying its w row: sqrt(x_N' P x_N) <= sqrt(beta) + s_term, over ell
     cone = qp.cones[0]
     z = rng.normal(size=qp.n)
     xN = z[ctrl.qp.ix[-1]]
-    z[ctrl.qp.i_w] = np.linalg.cholesky(ctrl.P).T @ xN
-    assert np.isclose(np.linalg.norm(cone.F @ z + cone.f), np.sqrt(xN @ ctrl.P @ xN))
-    assert np.isclose(cone.e @ z + cone.d, np.sqrt(ctrl.beta) + ctrl.qp.slack_scale * z[ctrl.qp.i_sterm])
+    assert np.sqrt(np.linalg.eigvalsh(ctrl.P).max()) < 100.0  # (the UAM's terminal set stays in sqrt(P) units)
+    ell = 1.0
+    z[ctrl.qp.i_w] = np.linalg.cholesky(ctrl.P).T @ xN / ell
+    np.testing.assert_allclose(Aeq @ z - beq, qp.A @ z - qp.b, atol=1e-12)
+    assert np.isclose(np.linalg.norm(cone.F @ z + cone.f), np.sqrt(xN @ ctrl.P @ xN) / ell)
+    s_term = ctrl.qp.unpack(z)[2][-1]  # (row units: sqrt(P) units)
+    assert np.isclose(cone.e @ z + cone.d, (np.sqrt(ctrl.beta) + s_term) / ell)
 
 
-def test_a_large_terminal_eigenvalue_scales_the_terminal_slack_as_the_dense_reference_does():
-    """cond(P) = 3.6e8: the terminal slack's factor is slack_scale sqrt(eig_max(P)) / 100, in the QP's
-    cost, its cone and unpack."""
+def test_a_large_terminal_eigenvalue_scales_the_terminal_set_as_the_dense_reference_does():
+    """cond(P) = 3.6e8: the terminal rows in state-distance units (coefficients of order one), the terminal
+    slack's factor slack_scale sqrt(eig_max(P)) in the QP's cost and unpack."""
     from test_conditioning import TwoModes
     import warnings
     with warnings.catch_warnings():
@@ -116,12 +122,15 @@ def test_a_large_terminal_eigenvalue_scales_the_terminal_slack_as_the_dense_refe
     x0 = np.array([0.5, 0.01])
     Xbar, Ubar, D = np.tile(x0, (6, 1)), np.zeros((5, 1)), np.zeros((5, 0))
     qp = ctrl.qp.assemble(linearize_stages(ctrl.model, x0, Xbar, Ubar, D))
-    P, q, *_ = dense_reference(ctrl, x0, Xbar[:5], Ubar, D)
+    P, q, Aeq, beq, *_ = dense_reference(ctrl, x0, Xbar[:5], Ubar, D)
     np.testing.assert_allclose(qp.P.toarray(), P, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(qp.q, q, rtol=1e-12)
-    factor = ctrl.qp.slack_scale * np.sqrt(np.linalg.eigvalsh(ctrl.P).max()) / 100.0
-    assert factor > 10 * ctrl.qp.slack_scale  # (the branch under test)
-    assert qp.cones[0].e[ctrl.qp.i_sterm] == pytest.approx(factor)
+    np.testing.assert_allclose(qp.A.toarray(), Aeq, rtol=1e-12, atol=1e-12)
+    w_rows = qp.A.toarray()[-ctrl.qp.i_w.size:]  # w - L' x_N / ell = ...
+    assert np.abs(w_rows).max() <= 1.0 + 1e-12  # (before: entries up to sqrt(eig_max(P)) = 3.3e4)
+    factor = ctrl.qp.slack_scale * np.sqrt(np.linalg.eigvalsh(ctrl.P).max())
+    assert factor > 1e3 * ctrl.qp.slack_scale  # (a large eigenvalue: the scaling matters)
+    assert qp.cones[0].e[ctrl.qp.i_sterm] == pytest.approx(ctrl.qp.slack_scale)
     z = np.zeros(qp.n)
     z[ctrl.qp.i_sterm] = 2.0
     assert ctrl.qp.unpack(z)[2][-1] == pytest.approx(2.0 * factor)

@@ -76,7 +76,7 @@ def test_a_large_terminal_eigenvalue_does_not_make_interior_points_call_feasible
 def test_proxsuite_converges_on_a_well_conditioned_model_with_large_duals():
     """b = 1e-3 (cond(P) = 3.6e6, below the warning limit), the weak mode beyond what the inputs can hold: the
     inputs saturate and the duals are large. With only an absolute tolerance of 1e-9 ProxSuite ran out of
-    iterations on 27 of 30 steps; with a relative one it converges to DAQP's inputs."""
+    iterations on 27 of 30 steps; with a relative one (1e-10) it converges to DAQP's inputs."""
     model = TwoModes(a=(0.9, 1.05), b=(1.0, 1e-3))
     ctrl = LTVMPC(model, horizon=7, solver="proxsuite")
     ref = LTVMPC(model, horizon=7, solver="daqp")

@@ -27,8 +27,9 @@ DEFAULT_SETTINGS: dict[str, dict] = {
     # primal_infeasibility_solving it keeps iterating, and Backend.solve checks every returned solution.
     # eps_rel: an absolute 1e-9 alone is out of reach when the duals are large (TwoModes with b = 1e-3,
     # cond(P) = 3.6e6, tests/test_conditioning.py: 27 of 30 closed-loop steps ran out of iterations; none
-    # with eps_rel = 1e-9)
-    "proxqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "primal_infeasibility_solving": True},
+    # with eps_rel = 1e-10). At 1e-9 its objective on the case-1 first-step QP was 1.2e-6 below DAQP's
+    # (slightly infeasible); at 1e-10 they agree to 1e-11 (tests/test_riccati.py)
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 1e-10, "primal_infeasibility_solving": True},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
     "highs": {},
     "daqp": {},

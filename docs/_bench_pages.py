@@ -14,6 +14,7 @@ from solvers_bench.speed import speed_markdown
 
 SPEED_COMMAND = "python -m solvers_bench speed --json docs/_data/speed.json"
 RANDOM_COMMAND = "python -m solvers_bench random --json docs/_data/random.json"
+PEERS_COMMAND = "python -m solvers_bench peers --json docs/_data/peers.json"
 
 
 def provenance(res: dict, command: str) -> str:
@@ -66,6 +67,12 @@ def random_page(res: dict) -> str:
                      f"({c['loop_fallbacks_feasible_well_conditioned']}) | {c['loop_fallbacks']} | {c['outside_box']} | "
                      f"{c['max_hard_violation_feasible']:.1e} | {c['max_du']:.1e} / "
                      f"{c['max_du_ill_conditioned']:.1e} |")
+    failed = [(name, c.get("first_step_failed_seeds_well_conditioned", [])) for name, c in res["backends"].items()]
+    failed = [(n, s) for n, s in failed if s and n in ("riccati", "piqp", "clarabel", "daqp")]
+    if failed:
+        lines += ["", "First steps of feasible, well-conditioned problems that a strict backend failed (seeds; "
+                      "`python -m solvers_bench random` draws problem `seed` as `draw(seed)`):", ""]
+        lines += [f"- `{n}`: {', '.join(map(str, s))}" for n, s in failed]
     causes = [(name, x) for name, c in res["backends"].items() for x in c["causes"]]
     if causes:
         lines += ["", "Causes of the fallbacks on feasible QPs (at most three per backend):", ""]
@@ -90,4 +97,26 @@ def write_pages(data: Path, out: Path) -> list[Path]:
     else:
         page.write_text(f"No random-problem result in this build: run `{RANDOM_COMMAND}` and build again.\n")
     written.append(page)
+    peers, page = data / "peers.json", out / "peers.md"
+    if peers.exists():
+        page.write_text(peers_page(json.loads(peers.read_text())))
+    else:
+        page.write_text(f"No peer result in this build: run `{PEERS_COMMAND}` and build again.\n")
+    written.append(page)
     return written
+
+
+def peers_page(res: dict) -> str:
+    """The peer benchmark's table and targets (see ``solvers_bench/peers.py``)."""
+    from solvers_bench.peers import peers_markdown
+    ver = res["versions"]
+    tools = ", ".join(f"{k} {ver[k]}" for k in ("qpmpc", "tinympc", "do-mpc", "daqp", "casadi") if k in ver)
+    p = res["problem"]
+    return "\n".join([
+        "<!-- generated from docs/_data/peers.json by docs/_bench_pages.py; do not edit -->", "",
+        provenance(res, PEERS_COMMAND),
+        f"Peer versions: {tools}. {p['states']} replayed states per horizon ({p['states_left_out']} left out "
+        f"where the reference found no feasible input at some horizon); TinyMPC's rho = {p['rho']:g}. Times are "
+        "medians and 99th percentiles over the replay, all tools interleaved; the error is the largest "
+        "first-input difference from the reference (Clarabel at 1e-13) over all states.", "",
+        peers_markdown(res)])

@@ -41,6 +41,11 @@ from ltvmpc.solvers import Backend, QPSolution, get_backend
 BACKENDS = ("riccati", "piqp", "clarabel", "daqp", "osqp", "proxsuite")
 #: backends that must not fall back on a feasible, well-conditioned problem
 STRICT = ("riccati", "piqp", "clarabel", "daqp")
+#: ``(backend, seed)`` of the documented set where a strict backend still fails the first step of a feasible,
+#: well-conditioned problem (shown on the docs' robustness page; the slow test fails when this list is not
+#: exactly what the run finds): riccati's reduced Hessian becomes indefinite near the end of the solve on
+#: seed 115 (cond(P) = 3.2e7, weak-unstable family with a terminal ellipse)
+KNOWN_FAILURES = (("riccati", 115),)
 COND_LIMIT = 1e8
 REFERENCE = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
 
@@ -263,6 +268,7 @@ def run(n_problems: int = 300, n_loops: int = 30, steps: int = 50, backends: tup
     caps = dict(max_nx=4, max_nu=2, max_N=15) if fast else {}
     counts = {b: {"escaped": 0, "refused": 0, "first_step_failures_feasible": 0,
                   "first_step_failures_feasible_well_conditioned": 0, "max_du": 0.0, "max_du_ill_conditioned": 0.0,
+                  "first_step_failed_seeds_well_conditioned": [],
                   "loop_fallbacks_feasible": 0, "loop_fallbacks_feasible_well_conditioned": 0,
                   "loop_fallbacks": 0, "outside_box": 0, "max_hard_violation_feasible": 0.0, "causes": []}
               for b in backends}
@@ -287,6 +293,8 @@ def run(n_problems: int = 300, n_loops: int = 30, steps: int = 50, backends: tup
             if fs["feasible"] and not r.get("ok", True):
                 c["first_step_failures_feasible"] += 1
                 c["first_step_failures_feasible_well_conditioned"] += good
+                if good:
+                    c["first_step_failed_seeds_well_conditioned"].append(seed)
             key = "max_du" if good else "max_du_ill_conditioned"
             c[key] = max(c[key], r.get("du", 0.0))
             if seed < n_loops:

@@ -49,6 +49,42 @@ def _dispatch(argv: list[str]) -> int:
                   f"  inputs outside the box {c['outside_box']}")
         print(f"wrote {a.json}")
         return 0
+    if argv and argv[0] == "peers":
+        p = argparse.ArgumentParser(prog="python -m solvers_bench peers",
+                                    description="ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole at "
+                                                "N = 7, 25, 100: step time and first-input error on the same "
+                                                "states (see solvers_bench/peers.py for the conversions).",
+                                    formatter_class=HelpFormatter)
+        p.add_argument("--json", default="bench-out/peers.json", help="output JSON path")
+        p.add_argument("--plot", default=None, help="step time against accuracy (PNG; default: the JSON's path "
+                                                    "with .png)")
+        p.add_argument("--states", type=int, default=200, help="replayed states per horizon")
+        p.add_argument("--horizons", type=int, nargs="*", default=[7, 25, 100], help="horizons N")
+        p.add_argument("--backends", nargs="*", default=None, help="ltvmpc backends (default: riccati daqp piqp "
+                                                                  "clarabel osqp)")
+        p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+        a = p.parse_args(argv[1:])
+        from pathlib import Path
+
+        from ltvmpc.cli import check_outputs
+        plot = a.plot or str(Path(a.json).with_suffix(".png"))
+        check_outputs(a.json, plot)
+        import json
+
+        from . import peers
+        from .system import machine_info, versions
+        if not peers.installed("tinympc"):
+            from ltvmpc.exceptions import ConfigurationError
+            raise ConfigurationError("the peer benchmark needs TinyMPC for the shared terminal weight: pip install "
+                                     "--no-deps tinympc (and pip install \"ltvmpc[peers]\" for qpmpc and do-mpc)")
+        res = peers.run(tuple(a.horizons), a.states, tuple(a.backends or peers.LTVMPC_BACKENDS),
+                        progress=not a.no_progress)
+        res["machine"], res["versions"] = machine_info(), versions()
+        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        peers.plot_peers(res, plot)
+        print(peers.peers_markdown(res))
+        print(f"wrote {a.json} and {plot}")
+        return 0
     if argv and argv[0] == "speed":
         p = argparse.ArgumentParser(prog="python -m solvers_bench speed",
                                     description="Step and solve time of every backend on the same recorded "

@@ -107,6 +107,15 @@ def write_report(out: Path) -> Path:
     if errors:
         lines += ["## Rows that raised", ""] + [f"- {r['scenario']} / {r['solver']} / {r['settings']}: {r['error']}"
                                                     for r in errors]
+    peers_json = out / "peers.json"
+    if peers_json.exists():  # python -m solvers_bench peers --json <out>/peers.json
+        import json
+
+        from .peers import peers_markdown, plot_peers
+        res = json.loads(peers_json.read_text())
+        lines += ["## Peers (python -m solvers_bench peers)", "", peers_markdown(res),
+                  "![step time against first-input error](peers.png)", ""]
+        plot_peers(res, out / "peers.png")
     lines += ["", DEFINITIONS]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")

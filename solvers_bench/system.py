@@ -8,7 +8,7 @@ import platform
 from importlib import metadata
 
 PACKAGES = ("ltvmpc", "numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "casadi",
-            "daqp", "quadprog", "scs", "highspy")
+            "daqp", "quadprog", "scs", "highspy", "qpmpc", "tinympc", "do-mpc")
 
 
 def cpu_name() -> str:

@@ -271,7 +271,8 @@ class HorizonQP:
         c_A = np.broadcast_to(self.ix[:N][:, None, :], (N, nx, nx)).ravel()
         r_B = ((j + 1) * nx + a + 0 * np.arange(nu)[None, None, :]).ravel()
         c_B = np.broadcast_to(self.iu[:, None, :], (N, nx, nu)).ravel()
-        r_w = c_w = r_L = c_L = v_L = np.zeros(0, dtype=np.int64)
+        r_w = c_w = r_L = c_L = np.zeros(0, dtype=np.int64)
+        v_L: np.ndarray = np.zeros(0)
         if self.i_w.size:  # w - L' x_N / ell = -L' x_ref_N / ell (L_terminal_t holds L' / ell)
             r_w = (N + 1) * nx + np.arange(nx)
             c_w = self.i_w

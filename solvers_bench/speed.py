@@ -201,6 +201,14 @@ TARGETS = (
      lambda r: None if r.get("horizon_scaling", {}).get("100") is None else r["horizon_scaling"]["100"] / 1000.0,
      "<=", 1.5),
     ("peak_rss_mb_N400", "peak RSS, 10 s case-2 run at N = 400 (MB)", lambda r: r.get("peak_rss_mb_N400"), "<", 300.0),
+    # the next goals (python -m solvers_bench peers judges the peer and LinearModel goals in its own JSON)
+    ("speed_ratio_vs_nmpc_100", "speed ratio vs NMPC, next goal", lambda r: r["speed_ratio_vs_nmpc"], ">=", 100.0),
+    ("N100_step_ms_0.4", "N = 100 step (ms), next goal",
+     lambda r: None if r.get("horizon_scaling", {}).get("100") is None else r["horizon_scaling"]["100"] / 1000.0,
+     "<=", 0.4),
+    ("jitter_p99_over_median", "best backend p99 step / median step over the replay",
+     lambda r: r["backends"][r["best_backend"]]["step_time_p99_us"] / r["backends"][r["best_backend"]]["step_time_median_us"],
+     "<=", 2.0),
 )
 
 

@@ -88,12 +88,15 @@ def test_the_random_benchmark_writes_what_it_says(given, tmp_path, monkeypatch, 
 
 
 @pytest.mark.parametrize("argv", [["speed", "--json", "/dev/null/x.json"], ["--quick", "--out", "/proc/x"],
-                                  ["random", "--json", "/dev/null/r.json"]])
+                                  ["random", "--json", "/dev/null/r.json"], ["peers", "--json", "/dev/null/p.json"],
+                                  ["peers", "--plot", "/proc/x/p.png"]])
 def test_benchmark_output_paths_are_checked_before_any_run(argv, capsys, monkeypatch):
+    import solvers_bench.peers as peers
     import solvers_bench.random_problems as rp
     import solvers_bench.speed as speed
     import solvers_bench.suite as suite
     monkeypatch.setattr(rp, "run", lambda *a, **k: pytest.fail("the benchmark started"))
+    monkeypatch.setattr(peers, "run", lambda *a, **k: pytest.fail("the benchmark started"))
     monkeypatch.setattr(speed, "run_speed", lambda *a, **k: pytest.fail("the benchmark started"))
     monkeypatch.setattr(suite, "run_suite", lambda *a, **k: pytest.fail("the benchmark started"))
     from solvers_bench.__main__ import main as bench

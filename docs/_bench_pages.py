@@ -81,28 +81,19 @@ def random_page(res: dict) -> str:
 
 
 def write_pages(data: Path, out: Path) -> list[Path]:
-    """Render every known benchmark JSON in ``data`` to a Markdown page in ``out``; returns the pages."""
+    """Render every known benchmark JSON in ``data`` to a Markdown page in ``out``; returns the pages (a page
+    whose JSON is missing says which command writes it)."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    speed = data / "speed.json"
-    page = out / "speed.md"
-    if speed.exists():
-        page.write_text(speed_page(json.loads(speed.read_text())))
-    else:
-        page.write_text(f"No speed result in this build: run `{SPEED_COMMAND}` and build again.\n")
-    written.append(page)
-    rnd, page = data / "random.json", out / "random.md"
-    if rnd.exists():
-        page.write_text(random_page(json.loads(rnd.read_text())))
-    else:
-        page.write_text(f"No random-problem result in this build: run `{RANDOM_COMMAND}` and build again.\n")
-    written.append(page)
-    peers, page = data / "peers.json", out / "peers.md"
-    if peers.exists():
-        page.write_text(peers_page(json.loads(peers.read_text())))
-    else:
-        page.write_text(f"No peer result in this build: run `{PEERS_COMMAND}` and build again.\n")
-    written.append(page)
+    for name, render, what, command in (("speed", speed_page, "speed", SPEED_COMMAND),
+                                        ("random", random_page, "random-problem", RANDOM_COMMAND),
+                                        ("peers", peers_page, "peer", PEERS_COMMAND)):
+        source, page = data / f"{name}.json", out / f"{name}.md"
+        if source.exists():
+            page.write_text(render(json.loads(source.read_text())))
+        else:
+            page.write_text(f"No {what} result in this build: run `{command}` and build again.\n")
+        written.append(page)
     return written
 
 

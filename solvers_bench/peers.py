@@ -41,8 +41,9 @@ Conversions (each tool solves exactly this problem)
 The run
 -------
 A seeded set of states (closed loops of the reference from several starts, some riding the pole-angle
-bound) is replayed; at every state each tool makes one step, tools interleaved in a rotating order, each
-keeping its own warm start. The reference is Clarabel with tolerances of 1e-13 on the same QP, solved
+bound) is replayed through every tool, each keeping its own warm start, interleaved in blocks of
+:data:`BLOCK` states (each tool steps through a block in turn, in a rotating order; the first two steps of
+each block are left out of the times). The reference is Clarabel with tolerances of 1e-13 on the same QP, solved
 afresh at every state (:data:`REFERENCE_SETTINGS`). Per tool: median and p99 step time and the largest first-input error against the
 reference.
 """
@@ -69,6 +70,8 @@ LTVMPC_BACKENDS = ("riccati", "daqp", "piqp", "clarabel", "osqp")
 PEERS = ("qpmpc", "tinympc", "do-mpc")
 #: ltvmpc's first-input error allowed by the peer target (max abs, every state)
 ACCURACY = 1e-6
+#: states per block of the interleaved replay
+BLOCK = 20
 #: Clarabel for the reference: at 1e-10 its first input was 1.2e-6 from DAQP's on one N = 25 state (the
 #: terminal weight's eigenvalues reach 9e4); at these settings the two agree to 1e-10
 REFERENCE_SETTINGS = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "tol_ktratio": 1e-10,
@@ -259,7 +262,7 @@ def replay_states(A: np.ndarray, B: np.ndarray, P: np.ndarray, count: int, seed:
 
 
 def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple[str, ...] = LTVMPC_BACKENDS,
-        peers: tuple[str, ...] = PEERS, progress: bool = False, warmup: int = 10) -> dict:
+        peers: tuple[str, ...] = PEERS, progress: bool = False, warmup: int = 2) -> dict:
     """The benchmark: ``{"problem", "horizons": {N: {tool: {median_ms, p99_ms, max_error, ...}}}, "missing"}``."""
     A, B = cartpole_lti()
     P = terminal_weight(A, B)
@@ -269,7 +272,7 @@ def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple
     U_refs = {}
     for N in horizons:
         ref = reference_input(A, B, P, N)
-        U_refs[N] = np.array([_or_nan(ref, x) for x in X])
+        U_refs[N] = np.array([_or_nan(ref, x, B.shape[1]) for x in X])
     keep = np.all([np.isfinite(U).all(axis=1) for U in U_refs.values()], axis=0)
     X = X[keep]
     U_refs = {N: U[keep] for N, U in U_refs.items()}
@@ -283,7 +286,7 @@ def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(horizons) * len(X), desc="peers", unit="state")
-    with _quiet_stdout():
+    with quiet_stdout():
         for N in horizons:
             out["horizons"][str(N)] = _horizon(A, B, P, N, X, U_refs[N], backends,
                                                [p for p in peers if p not in missing], warmup, bar)
@@ -293,7 +296,7 @@ def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple
     return out
 
 
-class _quiet_stdout:
+class quiet_stdout:
     """File descriptor 1 sent to /dev/null (TinyMPC's C++ prints a line per solve); Python's own output
     keeps going to the original stdout."""
 
@@ -318,14 +321,12 @@ class _quiet_stdout:
         os.close(self._null)
 
 
-def _or_nan(ref: Callable, x: np.ndarray) -> np.ndarray:
+def _or_nan(ref: Callable, x: np.ndarray, nu: int) -> np.ndarray:
+    """The reference's input at ``x``, or NaN where it finds no feasible input."""
     try:
         return ref(x)
     except RuntimeError:
-        return np.full(B_COLS, np.nan)
-
-
-B_COLS = 1  # (inputs of the cart-pole)
+        return np.full(nu, np.nan)
 
 
 def _horizon(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, X: np.ndarray, U_ref: np.ndarray,
@@ -339,27 +340,33 @@ def _horizon(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, X: np.ndarray,
     times: dict[str, list[float]] = {n: [] for n in names}
     solves: dict[str, list[float]] = {n: [] for n in names}
     errs: dict[str, list[float]] = {n: [] for n in names}
-    for i, x in enumerate(X):
-        order = names[i % len(names):] + names[:i % len(names)]  # rotating: no tool always goes first
-        for n in order:
-            t0 = time.perf_counter()
-            u = tools[n](x)
-            t1 = time.perf_counter()
-            times[n].append(t1 - t0)
-            if isinstance(tools[n], LTVMPCStep):
-                solves[n].append(tools[n].solve_time)
-            errs[n].append(float(np.abs(u - U_ref[i]).max()) if np.isfinite(u).all() else float("inf"))
+    # interleaved in blocks of BLOCK states: each tool steps through a block in turn (rotating which goes
+    # first), so that slow periods of the machine hit every tool alike while each runs with its own data in
+    # cache (state by state, do-mpc's working set evicted ltvmpc's and doubled its step)
+    for b0 in range(0, len(X), BLOCK):
+        rot = (b0 // BLOCK) % len(names)
+        for n in names[rot:] + names[:rot]:
+            for i in range(b0, min(b0 + BLOCK, len(X))):
+                t0 = time.perf_counter()
+                u = tools[n](X[i])
+                t1 = time.perf_counter()
+                times[n].append(t1 - t0)
+                if isinstance(tools[n], LTVMPCStep):
+                    solves[n].append(tools[n].solve_time)
+                errs[n].append(float(np.abs(u - U_ref[i]).max()) if np.isfinite(u).all() else float("inf"))
         if bar is not None:
-            bar.update(1)
+            bar.update(min(BLOCK, len(X) - b0))
     res = {}
     for n in names:
-        t = np.array(times[n][warmup:]) * 1e3
+        # (the first `warmup` steps of every block are cold: left out of the times)
+        keep = np.array([(i % BLOCK) >= warmup for i in range(len(X))])
+        t = np.array(times[n])[keep] * 1e3
         e = np.array(errs[n])
         res[n] = {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
                   "max_error": float(e.max()), "errors_above_1e-3": int((e > 1e-3).sum()),
                   "errors_above_1e-6": int((e > 1e-6).sum())}
         if solves[n]:  # ltvmpc: the step's own work beyond the solver call (us, median over the replay)
-            res[n]["step_minus_solve_us"] = float(np.median(t - np.array(solves[n][warmup:]) * 1e3) * 1e3)
+            res[n]["step_minus_solve_us"] = float(np.median(t - np.array(solves[n])[keep] * 1e3) * 1e3)
     return res
 
 

@@ -18,7 +18,7 @@ def problem():
 
 
 def _inputs(step, X):
-    with pz._quiet_stdout():
+    with pz.quiet_stdout():
         return np.array([step(x) for x in X])
 
 

@@ -108,6 +108,6 @@ def peers_page(res: dict) -> str:
         provenance(res, PEERS_COMMAND),
         f"Peer versions: {tools}. {p['states']} replayed states per horizon ({p['states_left_out']} left out "
         f"where the reference found no feasible input at some horizon); TinyMPC's rho = {p['rho']:g}. Times are "
-        "medians and 99th percentiles over the replay, all tools interleaved; the error is the largest "
-        "first-input difference from the reference (Clarabel at 1e-13) over all states.", "",
+        "medians and 99th percentiles over the replay, the tools interleaved in blocks of 20 states; the error "
+        "is the largest first-input difference from the reference (Clarabel at 1e-13) over all states.", "",
         peers_markdown(res)])

@@ -42,39 +42,26 @@ def _check(files, out):
     assert written == set(files.values()), written ^ set(files.values())  # and nothing else
 
 
-@pytest.mark.parametrize("with_out", [False, True])
-@pytest.mark.parametrize("given", _combos(tuple(SIM)))
-def test_simulate_writes_what_it_says(given, with_out, tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
-    argv = ["simulate", "--solver", "piqp", "--duration", "0.1", "--no-progress"] + _argv(given, with_out, SIM)
-    assert main(argv) == 0
-    _check(_expected(given, with_out, SIM, SIM_DEFAULT), capsys.readouterr().out)
-
-
 CMP = {"--json": "c.json", "--plot": "c.png"}
-
-
-@pytest.mark.parametrize("with_out", [False, True])
-@pytest.mark.parametrize("given", _combos(tuple(CMP)))
-def test_compare_writes_what_it_says(given, with_out, tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
-    argv = ["compare", "--solver", "piqp", "--duration", "0.1", "--timing-repeats", "1", "--no-progress"]
-    assert main(argv + _argv(given, with_out, CMP)) == 0
-    defaults = {"--json": "compare_case1_piqp.json", "--plot": "compare_case1_piqp.png"}
-    _check(_expected(given, with_out, CMP, defaults), capsys.readouterr().out)
-
-
 CAMP = {"--json": "k.json", "--plot": "k.png"}
+#: command -> (its argv without output flags, its output flags with the names the test gives, its defaults)
+COMMANDS = {
+    "simulate": (["simulate", "--solver", "piqp", "--duration", "0.1", "--no-progress"], SIM, SIM_DEFAULT),
+    "compare": (["compare", "--solver", "piqp", "--duration", "0.1", "--timing-repeats", "1", "--no-progress"], CMP,
+                {"--json": "compare_case1_piqp.json", "--plot": "compare_case1_piqp.png"}),
+    "campaign": (["campaign", "--runs", "1", "--duration", "0.1", "--no-progress"], CAMP,
+                 {"--json": "campaign.json", "--plot": "campaign.png"}),
+}
 
 
-@pytest.mark.parametrize("with_out", [False, True])
-@pytest.mark.parametrize("given", _combos(tuple(CAMP)))
-def test_campaign_writes_what_it_says(given, with_out, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("command, given, with_out", [
+    (command, given, with_out) for command, (_, names, _) in COMMANDS.items()
+    for given in _combos(tuple(names)) for with_out in (False, True)])
+def test_every_command_writes_what_it_says(command, given, with_out, tmp_path, monkeypatch, capsys):
+    base, names, defaults = COMMANDS[command]
     monkeypatch.chdir(tmp_path)
-    argv = ["campaign", "--runs", "1", "--duration", "0.1", "--no-progress"] + _argv(given, with_out, CAMP)
-    assert main(argv) == 0
-    defaults = {"--json": "campaign.json", "--plot": "campaign.png"}
-    _check(_expected(given, with_out, CAMP, defaults), capsys.readouterr().out)
+    assert main(base + _argv(given, with_out, names)) == 0
+    _check(_expected(given, with_out, names, defaults), capsys.readouterr().out)
 
 
 @pytest.mark.parametrize("given", [(), ("--json",)])

@@ -20,12 +20,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def _parser(command: str, description: str) -> argparse.ArgumentParser:
+    """The argument parser of ``python -m solvers_bench <command>``."""
+    return argparse.ArgumentParser(prog=f"python -m solvers_bench {command}", description=description,
+                                   formatter_class=HelpFormatter)
+
+
 def _dispatch(argv: list[str]) -> int:
     if argv and argv[0] == "random":
-        p = argparse.ArgumentParser(prog="python -m solvers_bench random",
-                                    description="Seeded random MPC problems: every backend's first step against "
-                                                "an exact reference on the same QP, and closed loops.",
-                                    formatter_class=HelpFormatter)
+        p = _parser("random", "Seeded random MPC problems: every backend's first step against "
+                             "an exact reference on the same QP, and closed loops.")
         p.add_argument("--json", default="bench-out/random.json", help="output JSON path")
         p.add_argument("--problems", type=int, default=300, help="random problems (seeds 0..problems-1)")
         p.add_argument("--loops", type=int, default=30, help="closed loops per backend (the first seeds)")
@@ -35,14 +39,11 @@ def _dispatch(argv: list[str]) -> int:
         a = p.parse_args(argv[1:])
         from ltvmpc.cli import check_outputs
         check_outputs(a.json)
-        import json
-        from pathlib import Path
 
         from .random_problems import run
-        from .system import machine_info, versions
+        from .system import write_result
         res = run(a.problems, a.loops, a.steps, fast=a.fast, progress=not a.no_progress)
-        res["machine"], res["versions"] = machine_info(), versions()
-        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        write_result(res, a.json)
         for name, c in res["backends"].items():
             print(f"  {name:<10} escaped {c['escaped']}  first-step failures on feasible QPs "
                   f"{c['first_step_failures_feasible']}  loop fallbacks on feasible QPs {c['loop_fallbacks_feasible']}"
@@ -50,11 +51,9 @@ def _dispatch(argv: list[str]) -> int:
         print(f"wrote {a.json}")
         return 0
     if argv and argv[0] == "peers":
-        p = argparse.ArgumentParser(prog="python -m solvers_bench peers",
-                                    description="ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole at "
-                                                "N = 7, 25, 100: step time and first-input error on the same "
-                                                "states (see solvers_bench/peers.py for the conversions).",
-                                    formatter_class=HelpFormatter)
+        p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole at "
+                             "N = 7, 25, 100: step time and first-input error on the same "
+                             "states (see solvers_bench/peers.py for the conversions).")
         p.add_argument("--json", default="bench-out/peers.json", help="output JSON path")
         p.add_argument("--plot", default=None, help="step time against accuracy (PNG; default: the JSON's path "
                                                     "with .png)")
@@ -69,27 +68,23 @@ def _dispatch(argv: list[str]) -> int:
         from ltvmpc.cli import check_outputs
         plot = a.plot or str(Path(a.json).with_suffix(".png"))
         check_outputs(a.json, plot)
-        import json
 
         from . import peers
-        from .system import machine_info, versions
+        from .system import write_result
         if not peers.installed("tinympc"):
             from ltvmpc.exceptions import ConfigurationError
             raise ConfigurationError("the peer benchmark needs TinyMPC for the shared terminal weight: pip install "
                                      "--no-deps tinympc (and pip install \"ltvmpc[peers]\" for qpmpc and do-mpc)")
         res = peers.run(tuple(a.horizons), a.states, tuple(a.backends or peers.LTVMPC_BACKENDS),
                         progress=not a.no_progress)
-        res["machine"], res["versions"] = machine_info(), versions()
-        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        write_result(res, a.json)
         peers.plot_peers(res, plot)
         print(peers.peers_markdown(res))
         print(f"wrote {a.json} and {plot}")
         return 0
     if argv and argv[0] == "speed":
-        p = argparse.ArgumentParser(prog="python -m solvers_bench speed",
-                                    description="Step and solve time of every backend on the same recorded "
-                                                "states, the NMPC reference, and scaling in the horizon.",
-                                    formatter_class=HelpFormatter)
+        p = _parser("speed", "Step and solve time of every backend on the same recorded "
+                             "states, the NMPC reference, and scaling in the horizon.")
         p.add_argument("--json", default="bench-out/speed.json", help="output JSON path")
         p.add_argument("--backends", nargs="*", help="backend names (default: every installed one)")
         p.add_argument("--steps", type=int, default=500, help="recorded states replayed per backend")

@@ -31,10 +31,8 @@ benchmark's targets: ``{key: {description, value, target, met}}``), ``machine``,
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -42,7 +40,7 @@ from ltvmpc import available_backends
 from ltvmpc.simulation import uam_controller, uam_nmpc
 
 from .replay import StepTooSlow, record, replay, replay_interleaved
-from .system import machine_info, versions
+from .system import machine_info, versions, write_result
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel", "riccati")
 CONDENSED = ("daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp")
@@ -266,9 +264,7 @@ def speed_markdown(res: dict) -> str:
 def main(args) -> int:
     res = run_speed(backends=args.backends, steps=args.steps, rss=not args.no_rss, progress=not args.no_progress,
                     block=args.block)
-    path = Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res, indent=2) + "\n")
+    path = write_result(res, args.json)
     path.with_suffix(".md").write_text(speed_markdown(res))
     print(f"best backend {res['best_backend']}: step median "
           f"{res['backends'][res['best_backend']]['step_time_median_us']:.0f} us, NMPC "

@@ -6,6 +6,7 @@ import datetime
 import os
 import platform
 from importlib import metadata
+from pathlib import Path
 
 PACKAGES = ("ltvmpc", "numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "casadi",
             "daqp", "quadprog", "scs", "highspy", "qpmpc", "tinympc", "do-mpc")
@@ -33,4 +34,16 @@ def versions() -> dict:
             out[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             pass
+    return out
+
+
+def write_result(res: dict, path: "str | os.PathLike[str]") -> Path:
+    """Write a benchmark result as JSON to ``path`` (creating its folder), stamped with :func:`machine_info`
+    and :func:`versions` unless it carries them already; returns the path."""
+    import json
+    res.setdefault("machine", machine_info())
+    res.setdefault("versions", versions())
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
     return out

@@ -104,11 +104,16 @@ def linear_model(A: np.ndarray, B: np.ndarray) -> LinearModel:
                        state_names=["p", "v", "phi", "w"], input_names=["F"])
 
 
+def controller(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, solver: Any) -> LTVMPC:
+    """ltvmpc on the benchmark's problem: hard state bounds, terminal weight ``P``, backend ``solver``."""
+    return LTVMPC(linear_model(A, B), horizon=N, Q=np.diag(Q), R=np.diag(R), P=P, solver=solver)
+
+
 class LTVMPCStep:
     """One ltvmpc controller as a peer tool: ``step(x) -> u``, keeping the last step's solver time (s)."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, solver: Any) -> None:
-        self.ctrl = LTVMPC(linear_model(A, B), horizon=N, Q=np.diag(Q), R=np.diag(R), P=P, solver=solver)
+        self.ctrl = controller(A, B, P, N, solver)
         self.solve_time = 0.0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -117,15 +122,10 @@ class LTVMPCStep:
         return plan.u
 
 
-def ltvmpc_step(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, solver: Any) -> LTVMPCStep:
-    return LTVMPCStep(A, B, P, N, solver)
-
-
 def reference_input(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int) -> Callable:
     """The reference: Clarabel at :data:`REFERENCE_SETTINGS` on the same QP, a fresh start per state."""
     from ltvmpc.solvers import get_backend
-    ctrl = LTVMPC(linear_model(A, B), horizon=N, Q=np.diag(Q), R=np.diag(R), P=P,
-                  solver=get_backend("clarabel", **REFERENCE_SETTINGS))
+    ctrl = controller(A, B, P, N, get_backend("clarabel", **REFERENCE_SETTINGS))
 
     def solve(x: np.ndarray) -> np.ndarray:
         ctrl.reset()
@@ -333,7 +333,7 @@ def _horizon(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, X: np.ndarray,
              backends: tuple[str, ...], peers: list[str], warmup: int, bar: Any) -> dict:
     """One horizon of :func:`run`: every tool steps through ``X``, interleaved; ``U_ref (len(X), nu)`` the
     reference's inputs."""
-    tools: dict[str, Callable] = {f"ltvmpc {b}": ltvmpc_step(A, B, P, N, b) for b in backends}
+    tools: dict[str, Callable] = {f"ltvmpc {b}": LTVMPCStep(A, B, P, N, b) for b in backends}
     for p in peers:
         tools[p] = PEER_BUILDERS[p](A, B, P, N)
     names = list(tools)
@@ -357,9 +357,8 @@ def _horizon(A: np.ndarray, B: np.ndarray, P: np.ndarray, N: int, X: np.ndarray,
         if bar is not None:
             bar.update(min(BLOCK, len(X) - b0))
     res = {}
+    keep = np.arange(len(X)) % BLOCK >= warmup  # (the first `warmup` steps of every block are cold: left out)
     for n in names:
-        # (the first `warmup` steps of every block are cold: left out of the times)
-        keep = np.array([(i % BLOCK) >= warmup for i in range(len(X))])
         t = np.array(times[n])[keep] * 1e3
         e = np.array(errs[n])
         res[n] = {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),

@@ -692,11 +692,11 @@ class LTVMPC(ControllerBase):
         """A :class:`~ltvmpc.models.LinearModel`'s stage data with zero disturbance (its arrays do not depend on
         the trajectory); with ``nd > 0`` the disturbance terms ``E_k d_k`` and ``-F d_k`` are added per step."""
         N, nx, nu = self.N, model.nx, model.nu
-        model.stacked(N)  # (raises for per-stage matrices of another length)
+        E = model.stacked(N)[3]  # (raises for per-stage matrices of another length)
         data = linearize_stages(model, np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)),
                                 np.zeros((N, model.nd)), self.qp.terminal_rows)
         if model.nd:
-            self._constant_E = (model.stacked(N)[3], model.F)
+            self._constant_E = (E, model.F)
         data.flat_values()
         return data
 

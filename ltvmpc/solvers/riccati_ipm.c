@@ -91,6 +91,14 @@ static int chol(int n, double *L, int ld) {
     return 0;
 }
 
+/* chol's result (reciprocal diagonal, upper triangle untouched) turned into the lower factor itself */
+static void lower_factor(int n, double *L) {
+    for (int i = 0; i < n; ++i) {
+        L[i * n + i] = 1.0 / L[i * n + i];
+        for (int j = i + 1; j < n; ++j) L[i * n + j] = 0.0;
+    }
+}
+
 /* solve L L' y = v in place (L from chol) */
 static void chol_solve(int n, const double *L, int ld, double *v) {
     for (int i = 0; i < n; ++i) {
@@ -244,46 +252,36 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
                 for (int b = 0; b < a; ++b) s -= Lu[a * NU + b] * Lxu[i * NU + b];
                 Lxu[i * NU + a] = s * Lu[a * NU + a];
             }
-        int bad = 1;
-        for (int attempt = 0; bad && attempt < 1; ++attempt) {
-            for (int i = 0; i < NX; ++i)
-                for (int j = 0; j <= i; ++j) {
-                    double s = 0.5 * (Mw[i * NZ + j] + Mw[j * NZ + i]);
-                    for (int a = 0; a < NU; ++a) s -= Lxu[i * NU + a] * Lxu[j * NU + a];
-                    Lp[i * NX + j] = s + (i == j && attempt ? 1e-12 * fabs(Mw[i * NZ + i]) : 0.0);
-                }
-            bad = chol(NX, Lp, NX);
-        }
-        if (bad) {
-            /* rounding left the Schur complement indefinite (near the end, with barrier weights of 1e20):
-             * the explicit P = M_xx + M_xu K for this stage, and Lp marked unusable (Lp[0] < 0) so that the
-             * previous stage adds [A B]' P [A B] directly. A diagonal shift instead spoilt the directions. */
-            for (int i = 0; i < NX; ++i)
-                for (int j = 0; j <= i; ++j) {
-                    double s = Mw[i * NZ + j];
-                    for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
-                    P[i * NX + j] = P[j * NX + i] = Lp[i * NX + j] = s;
-                }
-            if (chol(NX, Lp, NX) != 0) {  /* (that P is indefinite too: no factor for the previous stage) */
-                Lp[0] = -1.0;
-                return 0;
-            }
-            for (int i = 0; i < NX; ++i) {
-                Lp[i * NX + i] = 1.0 / Lp[i * NX + i];
-                for (int j = i + 1; j < NX; ++j) Lp[i * NX + j] = 0.0;
-            }
-            return 0;
-        }
-        for (int i = 0; i < NX; ++i) {  /* chol keeps reciprocal diagonals: back to the factor itself */
-            Lp[i * NX + i] = 1.0 / Lp[i * NX + i];
-            for (int j = i + 1; j < NX; ++j) Lp[i * NX + j] = 0.0;
-        }
         for (int i = 0; i < NX; ++i)
             for (int j = 0; j <= i; ++j) {
-                double s = 0.0;
-                for (int l = 0; l <= j; ++l) s += Lp[i * NX + l] * Lp[j * NX + l];
-                P[i * NX + j] = P[j * NX + i] = s;
+                double s = 0.5 * (Mw[i * NZ + j] + Mw[j * NZ + i]);
+                for (int a = 0; a < NU; ++a) s -= Lxu[i * NU + a] * Lxu[j * NU + a];
+                Lp[i * NX + j] = s;
             }
+        if (chol(NX, Lp, NX) == 0) {
+            lower_factor(NX, Lp);
+            for (int i = 0; i < NX; ++i)
+                for (int j = 0; j <= i; ++j) {
+                    double s = 0.0;
+                    for (int l = 0; l <= j; ++l) s += Lp[i * NX + l] * Lp[j * NX + l];
+                    P[i * NX + j] = P[j * NX + i] = s;
+                }
+            return 0;
+        }
+        /* rounding left the Schur complement indefinite (near the end, with barrier weights of 1e20): the
+         * explicit P = M_xx + M_xu K for this stage, with its factor when it has one, else Lp marked unusable
+         * (Lp[0] < 0) so that the previous stage adds [A B]' P [A B] directly. (A diagonal shift of the Schur
+         * complement instead spoilt the directions: 2 of 250 cart-pole steps failed.) */
+        for (int i = 0; i < NX; ++i)
+            for (int j = 0; j <= i; ++j) {
+                double s = Mw[i * NZ + j];
+                for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
+                P[i * NX + j] = P[j * NX + i] = Lp[i * NX + j] = s;
+            }
+        if (chol(NX, Lp, NX) == 0)
+            lower_factor(NX, Lp);
+        else
+            Lp[0] = -1.0;
     }
     return 0;
 }

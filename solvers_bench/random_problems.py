@@ -43,9 +43,8 @@ BACKENDS = ("riccati", "piqp", "clarabel", "daqp", "osqp", "proxsuite")
 STRICT = ("riccati", "piqp", "clarabel", "daqp")
 #: ``(backend, seed)`` of the documented set where a strict backend still fails the first step of a feasible,
 #: well-conditioned problem (shown on the docs' robustness page; the slow test fails when this list is not
-#: exactly what the run finds): riccati's reduced Hessian becomes indefinite near the end of the solve on
-#: seed 115 (cond(P) = 3.2e7, weak-unstable family with a terminal ellipse)
-KNOWN_FAILURES = (("riccati", 115),)
+#: exactly what the run finds): none
+KNOWN_FAILURES: tuple[tuple[str, int], ...] = ()
 COND_LIMIT = 1e8
 REFERENCE = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
 

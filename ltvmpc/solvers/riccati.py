@@ -50,8 +50,9 @@ _DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 
 #: converged every time (7.2 iterations on average, at most 13), and so did each of these alone (9.8 and 8.1
 #: on average); ``python examples/riccati_checks.py`` reproduces these counts.
 RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
-#: Reduced tolerances (primal residual, dual residual relative to the gradient scale, complementarity gap)
-#: under which a solve that stopped short is returned as ``"optimal_inaccurate"``.
+#: Reduced tolerances (primal residual; dual residual relative to the gradient scale ``max(1, |g|)``;
+#: complementarity gap relative to ``max(1, |objective|)``, as Clarabel's relative gap) under which a solve
+#: that stopped short is returned as ``"optimal_inaccurate"``.
 INACCURATE_TOL = 1e-6
 _STATUS = {1: "iteration limit", -1: "reduced Hessian not positive definite", -2: "workspace too small",
            -3: "non-finite iterate", -4: "library compiled for other sizes", -5: "a substituted row on no stage",
@@ -183,6 +184,18 @@ def _buffer(a: np.ndarray, size: int, out: bool = False) -> Any:
     if out:
         raise ConfigurationError("solver 'riccati': the output must be a writable contiguous float64 array")
     return _DOUBLE.from_buffer(np.array(a, dtype=np.float64))  # type: ignore[arg-type]
+
+
+def _inaccurate_ok(info: list, M: int, qp: ConicQP, z: np.ndarray) -> bool:
+    """Whether a solve that stopped short (``info`` as :func:`riccati_solve` returns it, ``M`` rows, ``z`` the
+    QP's variables) meets the reduced tolerances :data:`INACCURATE_TOL`. The gap is judged against the
+    objective: with a soft terminal ellipse on a badly conditioned terminal weight the slack's gradient is
+    1e6 and its multiplier with it, and the factorisation breaks down at an average complementarity of 1e-7
+    (a total gap of 4e-5 on an objective of 3e3) before it reaches an absolute 1e-6."""
+    if not (info[2] <= INACCURATE_TOL and info[3] <= INACCURATE_TOL * info[6]):
+        return False
+    objective = qp.objective(z)
+    return bool(np.isfinite(objective) and info[1] * M <= INACCURATE_TOL * max(1.0, abs(objective)))
 
 
 def riccati_solve(x0: np.ndarray, A: np.ndarray, B: np.ndarray, b: np.ndarray, H: np.ndarray, g: np.ndarray,
@@ -683,8 +696,7 @@ class RiccatiBackend(Backend):
             st = int(code)
             info = sm._info.tolist()
             it += int(info[0])
-            if st == 0 or (int(info[4]) in (1, -1) and info[2] <= INACCURATE_TOL
-                           and info[3] <= INACCURATE_TOL * info[6] and info[1] * sm.M <= INACCURATE_TOL):
+            if st == 0 or (int(info[4]) in (1, -1) and _inaccurate_ok(info, sm.M, qp, z)):
                 break
             if st == DIVERGED:  # infeasible: another start would diverge too
                 return QPSolution(None, f"primal_infeasible ({_STATUS[st]}; primal residual {info[2]:.1e})", 0.0,

@@ -414,6 +414,13 @@ class LTVMPC(ControllerBase):
         Which state bounds are soft; default the model's ``soft_state_bounds`` (all soft unless it says).
     terminal_constraints : bool
         Also impose the path rows at the terminal state ``x_N`` (with ``u_{N-1}`` held).
+    native_step : bool or None
+        Take each step in one native call (:mod:`ltvmpc.native_step`): for a :class:`~ltvmpc.LinearModel`
+        with ``solver="riccati"`` and ``iterations=1``, the QP's vectors from the state and references, the
+        solve and the check of the first input all in C; any step the call does not accept outright goes
+        through the Python step, so the plans are the same. Default None: when possible
+        (:attr:`native_step` says whether it is used); True: required (:class:`ConfigurationError` naming
+        why not); False: never.
     """
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
@@ -424,7 +431,8 @@ class LTVMPC(ControllerBase):
                  time_limit: float | None = None, formulation: str = "sparse", evaluation: str = "auto",
                  operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
                  du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
-                 terminal_constraints: bool = False, globalization: str = "line_search") -> None:
+                 terminal_constraints: bool = False, globalization: str = "line_search",
+                 native_step: bool | None = None) -> None:
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
@@ -488,6 +496,15 @@ class LTVMPC(ControllerBase):
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
         self.backend.set_time_budget(self.time_limit if self.time_limit is not None
                                      else DEFAULT_BUDGET_SAMPLES * model.ts)
+        from .native_step import NativeStep, native_step_unavailable
+        if native_step not in (None, True, False):
+            raise ConfigurationError(f"native_step must be None, True or False, got {native_step!r}")
+        reason = native_step_unavailable(self)
+        if native_step and reason is not None:
+            raise ConfigurationError(f"native_step=True: {reason}")
+        self._native = NativeStep(self) if native_step is not False and reason is None else None
+        #: whether a step is one native call (a LinearModel with solver 'riccati', see :mod:`ltvmpc.native_step`)
+        self.native_step = self._native is not None
 
     @property
     def solver_name(self) -> str:
@@ -552,6 +569,10 @@ class LTVMPC(ControllerBase):
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)
         box = self._input_box(refs.u_prev)
+        if self._native is not None:
+            plan = self._native_plan(x, D, refs, box, t_start)
+            if plan is not None:
+                return plan
         Xbar, Ubar, shifted = self._trajectory(x, refs)
         t_lin = t_asm = t_sol = 0.0
         sol = None
@@ -633,6 +654,28 @@ class LTVMPC(ControllerBase):
         plan.iteration_status = statuses
         plan.times = times
         plan.times["total"] = time.perf_counter() - t_start
+        self._plan = plan
+        self._u_applied = plan.u
+        return plan
+
+    def _native_plan(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
+                     t_start: float) -> Plan | None:
+        """The step as one native call (:mod:`ltvmpc.native_step`): the plan when the call solved the QP from
+        the default start and accepted its first input, else None (the Python step then takes it: retries,
+        the projection onto the hard rows, the fallback)."""
+        ns = self._native
+        assert ns is not None
+        ns.load(x, D, refs, box)
+        if ns.run() != 0:
+            return None
+        solve = float(ns.times[1])
+        if self.time_limit is not None and solve > self.time_limit:
+            return None
+        X, U, S = self.qp.unpack(ns.z)
+        plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max(initial=0.0)),
+                    objective=float(ns.info[7]), iteration_status=["optimal"])
+        plan.times = {"linearize": 0.0, "assemble": float(ns.times[0]), "solve": solve,
+                      "total": time.perf_counter() - t_start}
         self._plan = plan
         self._u_applied = plan.u
         return plan

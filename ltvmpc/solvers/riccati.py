@@ -81,6 +81,10 @@ def _bind(lib: ctypes.CDLL) -> Any:
     memsize.restype = ctypes.c_longlong
     memsize.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
     fn.memsize = memsize  # type: ignore[attr-defined]  # workspace bytes for (N, rows per stage, nx, nu)
+    step = lib.ltvmpc_affine_step
+    step.restype = ctypes.c_int
+    step.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_double] + [ctypes.c_void_p] * 2
+    fn.affine_step = step  # type: ignore[attr-defined]  # a LinearModel's whole step (ltvmpc.native_step)
     return fn
 
 
@@ -663,7 +667,9 @@ class RiccatiBackend(Backend):
         self._map: StageMap | None = None
         self._structure = None
 
-    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+    def stage_map(self, qp: ConicQP) -> StageMap:
+        """The :class:`StageMap` of ``qp``'s structure (built on the first QP of a structure, then kept), with
+        the solver's opts arrays for the default start and the retry starts (:attr:`start_addresses`)."""
         if self._map is None or qp.structure is not self._structure:
             if qp.structure is None or getattr(qp, "dense", False):
                 raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
@@ -675,7 +681,16 @@ class RiccatiBackend(Backend):
             self._starts = [{**self.options, "mu0": mu0, "t_min": t_min}
                             for mu0, t_min in ((self.options["mu0"], self.options["t_min"]),) + RETRY_STARTS]
             self._start_ptrs = [self._map.opts_address(o) for o in self._starts]
-        sm = self._map
+        return self._map
+
+    @property
+    def start_addresses(self) -> list:
+        """Addresses of the solver's opts arrays, the default start first, then :data:`RETRY_STARTS` (after
+        :meth:`stage_map`)."""
+        return list(self._start_ptrs)
+
+    def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        sm = self.stage_map(qp)
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
         # took 6.8 iterations on average (at most 12) against 7.2 (at most 13) from z = 0
         # (examples/riccati_checks.py)

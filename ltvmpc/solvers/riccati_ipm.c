@@ -32,10 +32,12 @@
  * t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1), refine (iterative-refinement steps
  * allowed per Newton direction).
  */
+#define _POSIX_C_SOURCE 200809L /* clock_gettime under -std=c11 */
 #include <math.h>
 #include <stdlib.h>
 #include <stdint.h>
 #include <string.h>
+#include <time.h>
 
 /* Stage sizes. Compiled with -DNX=.. -DNU=.. they are compile-time constants, so that the small loops over
  * them unroll (riccati.py builds one such library per size when a C compiler is at hand). Without them this
@@ -755,6 +757,72 @@ int ltvmpc_riccati_qp(const long long *dims, const unsigned long long *p, const 
 #undef DP
 #undef NP
     return st;
+}
+
+/* seconds on a monotonic clock */
+static double now_s(void) {
+    struct timespec ts;
+#ifdef CLOCK_MONOTONIC
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+#else
+    timespec_get(&ts, TIME_UTC);
+#endif
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* One controller step on a horizon QP whose vectors are affine in the step's data (a LinearModel), in one
+ * call: the QP's varying entries from the step data, the solve (ltvmpc_riccati_qp, reading the stage values
+ * as solve_from_stages does), and the acceptance of the first input. ltvmpc/native_step.py derives the maps
+ * from the Python assembly at construction and checks them there; the Python step is the reference.
+ *
+ * v (sdims[0]): the step data [x, D, x_ref, u_ref, u_prev] (NativeStep.layout). T (sdims[1]) holds the QP's
+ * vectors one after another, [stage values | b | q | h | h0] (h0: stage 0's hard rows at the measured state,
+ * Gu0 u <= h0), preloaded with their constant entries; per step the sdims[2] entries reset_dst go back to
+ * reset_val, then T[dst_i] += coef_i v[src_i] for the sdims[3] terms. sdims[4..8]: offsets in T of b, q, h,
+ * h0 and the stage values (0); sdims[9] = nu, sdims[10] = rows of h0, sdims[11] = n (QP variables).
+ * sp = addresses of reset_dst, dst, src [int64], reset_val, coef, T, lo, hi (the input box, nu), Gu0 (rows x
+ * nu), iu0 (int64, nu: u_0 in z), z (n), u (nu, out).
+ * The solve uses the riccati_qp call's dims and p (StageMap's ext call), opts and info (8 entries) as it does;
+ * times[0], times[1]: seconds spent outside and inside the interior point.
+ * Returns 0: solved and accepted (u = u_0 clipped onto the box, within accept_tol of it, and the hard rows
+ * hold at u); 1: solved, but the input needs the caller's check (beyond the box's tolerance, or a hard row
+ * above 0: the caller projects or rejects); 2: not solved by the default start (info[4] the status: the
+ * caller's general path retries). */
+int ltvmpc_affine_step(const long long *sdims, const unsigned long long *sp, const double *v,
+                       const long long *dims, const unsigned long long *p, const double *opts, double accept_tol,
+                       double *info, double *times) {
+    const double t0 = now_s();
+#define IP(i) ((const long long *)(uintptr_t)sp[i])
+#define DP(i) ((double *)(uintptr_t)sp[i])
+    const long long *reset_dst = IP(0), *dst = IP(1), *src = IP(2), *iu0 = IP(9);
+    const double *reset_val = DP(3), *coef = DP(4), *lo = DP(6), *hi = DP(7), *Gu0 = DP(8);
+    double *T = DP(5), *z = DP(10), *u = DP(11);
+#undef IP
+#undef DP
+    const long long n_reset = sdims[2], n_terms = sdims[3], nu = sdims[9], nh = sdims[10];
+    for (long long i = 0; i < n_reset; ++i) T[reset_dst[i]] = reset_val[i];
+    for (long long i = 0; i < n_terms; ++i) T[dst[i]] += coef[i] * v[src[i]];
+    const double *ext = T + sdims[8], *b = T + sdims[4], *q = T + sdims[5], *h = T + sdims[6], *h0 = T + sdims[7];
+    const double t1 = now_s();
+    const int st = ltvmpc_riccati_qp(dims, p, ext, b, q, ext, h, opts, z, info);
+    const double t2 = now_s();
+    int out = 2;
+    if (st == 0 && info[5] <= accept_tol) {  /* converged, and its rows and dynamics within the tolerance */
+        out = 0;
+        for (long long j = 0; j < nu; ++j) {  /* the box within accept_tol scaled to the bound (NaN fails) */
+            const double u0 = z[iu0[j]], c = u0 < lo[j] ? lo[j] : (u0 > hi[j] ? hi[j] : u0);
+            if (!(fabs(c - u0) <= accept_tol * (1.0 + fabs(c)))) out = 1;
+            u[j] = c;
+        }
+        for (long long r = 0; r < nh && out == 0; ++r) {  /* stage 0's hard rows at u_0 */
+            double s = -h0[r];
+            for (long long j = 0; j < nu; ++j) s += Gu0[r * nu + j] * z[iu0[j]];
+            if (!(s <= 0.0)) out = 1;
+        }
+    }
+    times[0] = (t1 - t0) + (now_s() - t2);
+    times[1] = t2 - t1;
+    return out;
 }
 
 #ifdef LTVMPC_EXTENSION

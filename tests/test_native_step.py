@@ -1,0 +1,123 @@
+"""The whole step in one native call (LinearModel with riccati): the same plans as the Python step, with
+moving references, forecasts, path rows, a terminal ellipse and per-stage matrices; steps the call does not
+accept go through the Python step; clear errors when it is required but not possible."""
+
+import numpy as np
+import pytest
+
+from ltvmpc import LTVMPC, ConfigurationError, LinearModel
+
+TS = 0.05
+A = np.array([[1.0, TS, 0.0], [0.0, 1.0, TS], [0.2, 0.0, 0.98]])  # one unstable mode
+B = np.array([[0.0, 0.0], [TS, 0.0], [0.0, TS]])
+E = np.array([[0.0], [TS], [0.0]])
+C = np.array([[1.0, 0.5, 0.0]])
+D = np.array([[0.2, -0.1]])
+F = np.array([[0.3]])
+H = np.array([0.8])
+N = 12
+
+
+def linear(soft=False, per_stage=False):
+    A_, B_ = (np.stack([A * (1.0 + 0.01 * k) for k in range(N)]), np.stack([B] * N)) if per_stage else (A, B)
+    return LinearModel(A_, B_, TS, [-2.0, -2.0], [2.0, 2.0], c=[0.0, 0.01, 0.0], E=E, C=C, D=D, F=F, h=H,
+                       x_ub=[np.inf, 1.5, np.inf], x_lb=[-np.inf, -1.5, -np.inf], soft_constraints=[soft])
+
+
+def pair(model, **kw):
+    kw = dict(horizon=N, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1], solver="riccati", P=np.eye(3) * 10.0, **kw)
+    native, python = LTVMPC(model, native_step=True, **kw), LTVMPC(model, native_step=False, **kw)
+    assert native.native_step and not python.native_step
+    return native, python
+
+
+def assert_same(a, b):
+    """The same plan up to rounding: the affine map sums the QP's vectors in another order (1e-16 apart),
+    which the solve turns into differences of about 1e-11."""
+    assert a.status == b.status and a.fallback == b.fallback
+    for name in ("u", "U", "X"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9, err_msg=name)
+    assert abs(a.objective - b.objective) <= 1e-9 * (1.0 + abs(b.objective))
+    assert abs(a.slack_max - b.slack_max) <= 1e-9
+
+
+@pytest.mark.parametrize("case", ["hard rows", "soft rows", "terminal ellipse", "per-stage matrices",
+                                  "terminal rows"])
+def test_the_native_step_gives_the_python_steps_plans(case):
+    model = linear(soft=case == "soft rows", per_stage=case == "per-stage matrices")
+    native, python = pair(model, beta=0.5 if case == "terminal ellipse" else None,
+                          terminal_constraints=case == "terminal rows")
+    rng = np.random.default_rng(1)
+    x = np.array([0.3, 0.0, -0.2])
+    for k in range(30):
+        # a per-stage state reference and an input reference that move every step, a changing forecast
+        x_ref = np.outer(np.ones(N + 1), [0.5 * np.sin(0.2 * k), 0.0, 0.0])
+        x_ref[:, 1] = np.linspace(0.0, 0.1 * np.cos(0.3 * k), N + 1)
+        u_ref = np.full(2, 0.05 * k % 0.3)
+        d = rng.uniform(-1.0, 1.0, (N, 1))
+        a, b = native.step(x, d, x_ref=x_ref, u_ref=u_ref), python.step(x, d, x_ref=x_ref, u_ref=u_ref)
+        assert_same(a, b)
+        assert not a.fallback
+        x = model.step(x, a.u, d[0]) + rng.normal(0.0, 0.01, 3)
+
+
+def test_zero_references_after_moving_ones_are_zero_again():
+    """The native buffers hold the references of the last step; a step without references must not reuse
+    them."""
+    native, python = pair(linear())
+    x = np.array([0.3, 0.0, -0.2])
+    for kw in ({"x_ref": [0.4, 0.0, 0.0]}, {}, {"u_ref": [0.1, -0.1]}, {}):
+        assert_same(native.step(x, **kw), python.step(x, **kw))
+
+
+def test_a_step_the_native_call_does_not_accept_goes_through_the_python_step():
+    """With one interior-point iteration the default start cannot converge: the Python step retries and
+    falls back, exactly as without the native call."""
+    native, python = pair(linear(), solver_options={"max_iter": 1})
+    x = np.array([0.3, 0.0, -0.2])
+    for _ in range(3):
+        a, b = native.step(x), python.step(x)
+        assert a.fallback and a.fallback == b.fallback
+        np.testing.assert_array_equal(a.u, b.u)
+        x = linear().step(x, a.u, np.zeros(1))
+
+
+def test_an_active_hard_row_at_stage_0_holds_on_the_native_step():
+    native, python = pair(linear())
+    x = np.array([1.2, 0.2, 0.0])  # C x = 1.3 > h: the row needs the inputs
+    a, b = native.step(x), python.step(x)
+    assert_same(a, b)
+    row = C @ x + D @ a.u + F @ np.zeros(1) - H
+    assert row.max() <= 0.0
+
+
+def test_a_first_input_above_a_hard_row_is_left_to_the_python_step():
+    """The native call accepts u_0 only inside stage 0's hard rows (the interior point keeps them strictly, so
+    here its own copy of the row is tightened by 1e-3 to put u_0 above it): it returns 1, and the step is the
+    Python step's, which checks the real row."""
+    native, python = pair(linear())
+    ns = native._native
+    x = np.array([1.2, 0.2, 0.0])
+    ns._reset_val[ns._reset_dst >= ns._offsets[4]] -= 1e-3  # (h0, the last of the native vectors)
+    ns.load(x, np.zeros((N, 1)), native.qp.zero_references, (native.model.u_lb, native.model.u_ub))
+    assert ns.run() == 1
+    assert_same(native.step(x), python.step(x))
+
+
+def test_native_step_true_names_why_it_is_not_possible():
+    with pytest.raises(ConfigurationError, match="solver 'clarabel' is not 'riccati'"):
+        LTVMPC(linear(), horizon=5, solver="clarabel", native_step=True)
+    with pytest.raises(ConfigurationError, match="iterations=2"):
+        LTVMPC(linear(), horizon=5, solver="riccati", iterations=2, native_step=True)
+    with pytest.raises(ConfigurationError, match="native_step must be None, True or False"):
+        LTVMPC(linear(), horizon=5, solver="riccati", native_step="yes")
+    assert LTVMPC(linear(), horizon=5, solver="riccati").native_step  # the default when possible
+    assert not LTVMPC(linear(), horizon=5, solver="clarabel").native_step
+
+
+def test_the_native_steps_times_split_the_interior_point_from_the_rest():
+    native, _ = pair(linear())
+    plan = native.step(np.array([0.3, 0.0, -0.2]))
+    t = plan.times
+    assert t["solve"] > 0.0 and t["assemble"] > 0.0 and t["linearize"] == 0.0
+    assert t["solve"] + t["assemble"] <= t["total"]

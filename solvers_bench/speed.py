@@ -25,8 +25,10 @@ linearize_median_us, assemble_median_us}}``,
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
-``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``, ``targets`` (the speed
-benchmark's targets: ``{key: {description, value, target, met}}``), ``machine``, ``versions``.
+``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``,
+``flop_floor: {N: ...}`` (riccati's interior point at N = 7 and 100 against the machine's flop floor, see
+:mod:`solvers_bench.floor`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
+target, met}}``), ``machine``, ``versions``.
 """
 
 from __future__ import annotations
@@ -182,6 +184,12 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         out["sparse_overtakes_condensed_at_N"] = min(over) if over else None
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
+    if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
+        from .floor import floor_of
+        out["flop_floor"] = {}
+        for N in (7, 100):
+            ctrl = uam_controller(2, solver="riccati", horizon=N, evaluation="jit")
+            out["flop_floor"][str(N)] = floor_of(ctrl, trace.y[:scaling_steps], trace.forecasts(N)[:scaling_steps])
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
@@ -252,6 +260,20 @@ def speed_markdown(res: dict) -> str:
               + (f"; peak RSS at N = 400: {res['peak_rss_mb_N400']:.0f} MB." if "peak_rss_mb_N400" in res else ".")]
     for n, v in res.get("condensed_stopped", {}).items():
         lines += [f"Stopped (`-` above): `{n}` (condensed) at N = {N}: {why}." for N, why in v.items()]
+    if res.get("flop_floor"):
+        lines += ["", "`riccati`'s interior point against the flop floor (`solvers_bench/floor.py`: the flops of one "
+                      "iteration, counted from the C code's operations for the stage sizes, over one core's peak "
+                      "rate; the interior point alone, timed in one ctypes call):", "",
+                  "| N | stage nx, nu | rows (dense / bounds) | flops per iteration | iterations | solve (us) | "
+                  "us per iteration | GFLOP/s | of peak | floor of the solve (us) |", "|---" * 10 + "|"]
+        for N, f in res["flop_floor"].items():
+            peak = f["peak"]
+            lines.append(f"| {N} | {f['nx']}, {f['nu']} | {f['rows_dense']} / {f['rows_bound']} | "
+                         f"{f['iteration_flops']} | {f['iterations_median']:.0f} | {f['solve_median_us']:.1f} | "
+                         f"{f['us_per_iteration']:.2f} | {f['gflops_achieved']:.2f} | "
+                         f"{100 * f.get('fraction_of_peak', float('nan')):.1f} % | {f.get('solve_floor_us', float('nan')):.2f} |")
+        lines += ["", f"Peak: {peak['mhz']:.0f} MHz x {peak['flops_per_cycle']} flops per cycle ({peak['simd']}) = "
+                      f"{peak['gflops']:.1f} GFLOP/s per core." if peak.get("gflops") else ""]
     if "targets" in res:
         lines += ["", "| target | this run | bound | met |", "|---|---|---|---|"]
         for t in res["targets"].values():

@@ -211,3 +211,27 @@ def test_replay_stops_at_a_step_over_its_limit():
     assert err.value.step == 0 and err.value.seconds >= 0.05 and "step 0 took" in str(err.value)
     total, _, fails = replay(ctrl, trace, max_step_s=10.0)  # within the limit: the whole replay
     assert total.shape == (trace.y.shape[0],) and fails == 0
+
+
+def test_the_flop_floor_of_riccati_is_below_what_it_measures():
+    """floor_of times riccati's interior point on a LinearModel's closed loop and counts its flops: the rate
+    it implies stays below one core's peak (a flop count inflated past the machine would break that), and the
+    count is linear in the horizon."""
+    from ltvmpc import LTVMPC, LinearModel
+    from solvers_bench.floor import factorization_flops, floor_of, iteration_flops
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    model = LinearModel(A, B, 0.1, [-1.0], [1.0], x_lb=[-5.0, -1.0], x_ub=[5.0, 1.0], C=[[1.0, 1.0]], D=[[0.2]],
+                        h=[4.0])
+    ctrl = LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati")
+    states = np.array([[3.0 - 0.1 * k, 0.5] for k in range(30)])
+    f = floor_of(ctrl, states)
+    assert f["N"] == 20 and f["nx"] == 2 and f["nu"] == 2  # (input and the stage slack)
+    assert f["rows_dense"] >= 20 and f["rows_bound"] > 0
+    assert 0.0 < f["fraction_of_peak"] < 1.0
+    assert f["solve_floor_us"] < f["solve_median_us"]
+    assert abs(f["us_per_iteration"] * f["iterations_median"] - f["solve_median_us"]) < 1e-6 * f["solve_median_us"]
+    rows = (np.ones(21, int), np.full(21, 3))
+    assert 0 < factorization_flops(2, 2, *rows) < iteration_flops(2, 2, *rows)
+    long = (np.ones(42, int), np.full(42, 3))
+    assert iteration_flops(2, 2, *long) == 2 * iteration_flops(2, 2, *rows)

@@ -1,0 +1,135 @@
+"""The flop floor of the ``riccati`` interior point: how far its solves are from what the machine allows.
+
+A lower bound on the time of one solve is its floating-point work divided by the core's peak rate. The work
+of one interior-point iteration (:func:`iteration_flops`) is counted from the operations of
+``ltvmpc/solvers/riccati_ipm.c`` for the stage sizes: the Riccati factorisation (per stage: the reduced
+Hessian's row terms, ``F = Lp' [A B]`` and ``F' F``, the Cholesky factor of the input block, the gain ``K``,
+the square-root Schur complement and its factor, ``P = Lp Lp'``) and two Newton directions (predictor and
+corrector: a backward and a forward sweep each). A multiply-add counts as two flops. The peak
+(:func:`peak_gflops`) is one core's clock times its double-precision flops per cycle with all SIMD lanes
+and two FMA units busy (32 with AVX-512, 16 with AVX2 and FMA, 8 with AVX, 4 with SSE2): no code runs
+faster, so ``floor = iterations x flops / peak`` is a bound no implementation can beat. Blocks of 10-20
+numbers keep most SIMD lanes idle, so real kernels on these sizes reach a fraction of it (BLASFEO, HPIPM's
+kernels, reach tens of percent).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def factorization_flops(nx: int, nu: int, dense_rows: np.ndarray, bound_rows: np.ndarray) -> int:
+    """Flops of one backward Riccati factorisation over ``N + 1`` stages (``dense_rows[k]``, ``bound_rows[k]``
+    rows of each kind on stage ``k``; ``nu`` the stage's inputs, slack included)."""
+    nz = nx + nu
+    per_stage = (nz * nx * (nx + 1)        # F = Lp1' [A B] (Lp1 lower triangular)
+                 + nz * (nz + 1) * nx      # Mw += F' F (one triangle)
+                 + nu ** 3 // 3 + nu ** 2  # Cholesky of the input block
+                 + 2 * nx * nu ** 2        # K = -Muu^{-1} Mux
+                 + nx * nu ** 2            # Lxu = Mxu Luu^{-T}
+                 + nx * (nx + 1) * nu      # Schur complement Mxx - Lxu Lxu'
+                 + 2 * (nx ** 3 // 3))     # its Cholesky factor, and P = Lp Lp'
+    n_stages = len(dense_rows)
+    rows = int(np.sum(dense_rows)) * (nz * nz + 2 * nz) + 3 * int(np.sum(bound_rows))
+    return int(n_stages * per_stage + rows)
+
+
+def direction_flops(nx: int, nu: int, dense_rows: np.ndarray, bound_rows: np.ndarray) -> int:
+    """Flops of one Newton direction (backward and forward sweep) over the stages."""
+    nz = nx + nu
+    per_stage = (2 * nx * nx + 2 * nx * nz + 2 * nu * nu + 2 * nu * nx  # backward: P1 b, [A B]' ., kf, p
+                 + 2 * nu * nx + 2 * nx * nz + 2 * nx * nx)               # forward: K dx, dynamics, dpi
+    rows = int(np.sum(dense_rows)) * 4 * nz + 4 * int(np.sum(bound_rows))
+    return int(len(dense_rows) * per_stage + rows)
+
+
+def iteration_flops(nx: int, nu: int, dense_rows: np.ndarray, bound_rows: np.ndarray) -> int:
+    """One interior-point iteration: the factorisation and two directions."""
+    return factorization_flops(nx, nu, dense_rows, bound_rows) + 2 * direction_flops(nx, nu, dense_rows, bound_rows)
+
+
+def _cpu_flags() -> tuple[float | None, set]:
+    mhz, flags = None, set()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if mhz is None and line.startswith("cpu MHz"):
+                mhz = float(line.split(":", 1)[1])
+            elif not flags and line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return mhz, flags
+
+
+def peak_gflops() -> dict:
+    """One core's peak double-precision rate: ``{mhz, simd, flops_per_cycle, gflops}`` (``gflops`` None when
+    the clock is not known)."""
+    mhz, flags = _cpu_flags()
+    if "avx512f" in flags:
+        simd, per_cycle = "avx512f", 32
+    elif "avx2" in flags and "fma" in flags:
+        simd, per_cycle = "avx2+fma", 16
+    elif "avx" in flags:
+        simd, per_cycle = "avx", 8
+    else:
+        simd, per_cycle = "sse2", 4
+    return {"mhz": mhz, "simd": simd, "flops_per_cycle": per_cycle,
+            "gflops": None if mhz is None else mhz * 1e-3 * per_cycle}
+
+
+def _stage_rows(sm: object) -> tuple[np.ndarray, np.ndarray]:
+    """``(dense_rows, bound_rows)`` per stage of the stage problem in a :class:`~ltvmpc.solvers.riccati.StageMap`'s
+    buffers (after the solver substituted the dynamics into them: a row with one nonzero is a bound, as the
+    solver classifies them)."""
+    m = np.asarray(sm.m)  # type: ignore[attr-defined]
+    bound = (np.asarray(sm._D) != 0.0).sum(axis=1) <= 1  # type: ignore[attr-defined]
+    off = np.concatenate([[0], np.cumsum(m)])
+    dense = np.array([int((~bound[off[k]:off[k + 1]]).sum()) for k in range(m.size)])
+    return dense, m - dense
+
+
+def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = None) -> dict:
+    """The flop floor of ``ctrl`` (an :class:`~ltvmpc.LTVMPC` with solver ``riccati``) on the QPs of a closed
+    loop through ``states (n, nx)`` with disturbance forecasts ``forecasts (n, N, nd)``: each step's QP (:meth:`~ltvmpc.LTVMPC.next_qp`) is gathered into the
+    solver's stage buffers and the interior point alone is timed (one ctypes call, default start), then the
+    controller steps. Returns ``{nx, nu, N, rows_dense, rows_bound, factorization_flops, iteration_flops,
+    iterations_median, solve_median_us, us_per_iteration, gflops_achieved, peak, fraction_of_peak,
+    solve_floor_us}``."""
+    import time
+    from ltvmpc.solvers.riccati import _opt_values
+    backend = ctrl.backend  # type: ignore[attr-defined]
+    times, iters = [], []
+    dense = bounds = None
+    for i, x in enumerate(states):
+        d = None if forecasts is None else forecasts[i]
+        qp = ctrl.next_qp(x, d)  # type: ignore[attr-defined]
+        sm = backend.stage_map(qp)
+        if not hasattr(sm, "_A"):
+            sm._buffers()
+        if not sm._fill_c(qp):
+            sm.stage_problem(qp)
+        sm._opt[:] = _opt_values(backend.options, sm.M)
+        sm._Z.fill(0.0)
+        t0 = time.perf_counter()
+        st = sm._lib(sm.N, sm.nx, sm.nu, sm.nu, *sm._ptrs)
+        times.append(time.perf_counter() - t0)
+        if st == 0:
+            iters.append(float(sm._info[0]))
+        if dense is None:
+            dense, bounds = _stage_rows(sm)
+        ctrl.step(x, d)  # type: ignore[attr-defined]  # (the next QP is linearised along this plan)
+    nx, nu = int(sm.nx), int(sm.nu)
+    f_it = iteration_flops(nx, nu, dense, bounds)
+    it_med = float(np.median(iters))
+    t_med = float(np.median(times))
+    per_it = t_med / max(it_med, 1.0)
+    peak = peak_gflops()
+    achieved = f_it / per_it * 1e-9
+    out = {"nx": nx, "nu": nu, "N": int(len(dense) - 1), "rows_dense": int(dense.sum()),
+           "rows_bound": int(bounds.sum()), "factorization_flops": factorization_flops(nx, nu, dense, bounds),
+           "iteration_flops": f_it, "iterations_median": it_med, "solve_median_us": 1e6 * t_med,
+           "us_per_iteration": 1e6 * per_it, "gflops_achieved": achieved, "peak": peak}
+    if peak["gflops"]:
+        out["fraction_of_peak"] = achieved / peak["gflops"]
+        out["solve_floor_us"] = it_med * f_it / (peak["gflops"] * 1e3)
+    return out

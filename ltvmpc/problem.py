@@ -461,6 +461,13 @@ class HorizonQP:
         h[rows - self.rate_slice.start] += signs * refs.u_prev[inputs]
         return h
 
+    def zero_stage_data(self) -> StageData:
+        """:class:`~ltvmpc.stages.StageData` of zeros in this layout's shapes: a QP of the fixed pattern (for a
+        backend to set up its structure before the first step; the values are not meaningful)."""
+        N, nx, nu, ng, nb = self.N, self.nx, self.nu, self.ng, self.n_blocks
+        return StageData(np.zeros(nx), np.zeros((N, nx, nx)), np.zeros((N, nx, nu)), np.zeros((N, nx)),
+                         np.zeros((nb, ng, nx)), np.zeros((nb, ng, nu)), np.zeros((nb, ng)))
+
     def stage0_rows(self, data: StageData, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Stage 0's path rows at the measured state as ``(Gu (ng, nu), h (ng,))`` with ``Gu u <= h``."""
         if data.rows0 is not None:

@@ -285,3 +285,20 @@ def test_riccati_solves_problems_without_inequality_rows():
             assert p.ok and p.status == "optimal" and r.backend._map.M == 0
             np.testing.assert_allclose(p.u, q.u, atol=1e-7)
             x = r.model.step(x, p.u, np.zeros(0))
+
+
+def test_no_step_builds_the_stage_map(monkeypatch):
+    """The stage map of the QP structure (3-6 ms for the paper's case) is built with the controller, not in
+    the first step, and a reset keeps it: before, the first step after construction and after every reset
+    took that time (3.5 ms against a 75 us median, in `solvers_bench speed`'s replay)."""
+    ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="riccati")
+    built = []
+    original = StageMap.__init__
+    monkeypatch.setattr(StageMap, "__init__", lambda self, *a, **k: (built.append(1), original(self, *a, **k))[1])
+    D = np.full((7, 1), 2.86)
+    for k in range(6):
+        if k == 3:
+            ctrl.reset()
+        plan = ctrl.step([np.deg2rad(10.0 - k), 0.0], D)
+        assert plan.ok
+    assert built == []

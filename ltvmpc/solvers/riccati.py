@@ -650,7 +650,8 @@ class RiccatiBackend(Backend):
         #: library built at install
         self.specialize = bool(specialize)
         self._lib: Any = None
-        self.reset()
+        self._map: StageMap | None = None
+        self._structure = None
 
     @property
     def library(self) -> str:
@@ -659,13 +660,19 @@ class RiccatiBackend(Backend):
 
     def prepare(self, layout: Any) -> None:
         """Load the solver for the stage sizes of ``layout`` (``nx`` states, ``nu`` inputs plus the stage
-        slack): compiled now (or loaded from the cache) when :attr:`specialize`, else the installed one.
-        Raises :class:`ConfigurationError`, with the compiler's message when it fails."""
+        slack): compiled now (or loaded from the cache) when :attr:`specialize`, else the installed one; and
+        build the :class:`StageMap` of its structure with its buffers (3-6 ms for the paper's case, which would
+        otherwise be spent in the first step). Raises :class:`ConfigurationError`, with the compiler's message
+        when it fails, or when the layout does not fit the stage-wise form."""
         self._lib = _library(*stage_sizes(layout), self.specialize)
+        if hasattr(layout, "zero_stage_data"):
+            sm = self.stage_map(layout.assemble(layout.zero_stage_data()))
+            if not hasattr(sm, "_A"):
+                sm._buffers()
 
     def reset(self) -> None:
-        self._map: StageMap | None = None
-        self._structure = None
+        """Nothing to forget: every solve starts cold, and the stage map belongs to the QP structure (it is
+        rebuilt when the structure changes), not to the steps."""
 
     def stage_map(self, qp: ConicQP) -> StageMap:
         """The :class:`StageMap` of ``qp``'s structure (built on the first QP of a structure, then kept), with

@@ -15,6 +15,9 @@ kernels, reach tens of percent).
 
 from __future__ import annotations
 
+import time
+from typing import Any
+
 import numpy as np
 
 
@@ -88,6 +91,34 @@ def _stage_rows(sm: object) -> tuple[np.ndarray, np.ndarray]:
     return dense, m - dense
 
 
+def _timed_solve(backend: Any, sm: Any, qp: Any) -> tuple[float, int]:
+    """Gather ``qp`` into the stage map's buffers and time the interior point alone (one ctypes call from the
+    default start, z = 0): ``(seconds, status)``."""
+    from ltvmpc.solvers.riccati import _opt_values
+    if not hasattr(sm, "_A"):
+        sm._buffers()
+    if not sm._fill_c(qp):
+        sm.stage_problem(qp)
+    sm._opt[:] = _opt_values(backend.options, sm.M)
+    sm._Z.fill(0.0)
+    t0 = time.perf_counter()
+    st = sm._lib(sm.N, sm.nx, sm.nu, sm.nu, *sm._ptrs)
+    return time.perf_counter() - t0, int(st)
+
+
+def repeat_jitter(ctrl: Any, x: np.ndarray, forecast: np.ndarray | None = None, repeats: int = 500) -> dict:
+    """The machine's own jitter on this work: the QP of ``ctrl`` (riccati) at state ``x`` solved ``repeats``
+    times by the interior point alone (gathered afresh each time, untimed), the same data every time, so that
+    every difference between the solves comes from the machine (interrupts, other processes, caches, clock).
+    ``{median_us, p99_us, p99_over_median}``."""
+    qp = ctrl.next_qp(x, forecast)  # type: ignore[attr-defined]
+    backend = ctrl.backend  # type: ignore[attr-defined]
+    sm = backend.stage_map(qp)
+    t = 1e6 * np.array([_timed_solve(backend, sm, qp)[0] for _ in range(repeats)])
+    med, p99 = float(np.median(t)), float(np.percentile(t, 99))
+    return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med}
+
+
 def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = None) -> dict:
     """The flop floor of ``ctrl`` (an :class:`~ltvmpc.LTVMPC` with solver ``riccati``) on the QPs of a closed
     loop through ``states (n, nx)`` with disturbance forecasts ``forecasts (n, N, nd)``: each step's QP (:meth:`~ltvmpc.LTVMPC.next_qp`) is gathered into the
@@ -95,8 +126,6 @@ def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = No
     controller steps. Returns ``{nx, nu, N, rows_dense, rows_bound, factorization_flops, iteration_flops,
     iterations_median, solve_median_us, us_per_iteration, gflops_achieved, peak, fraction_of_peak,
     solve_floor_us}``."""
-    import time
-    from ltvmpc.solvers.riccati import _opt_values
     backend = ctrl.backend  # type: ignore[attr-defined]
     times, iters = [], []
     dense = bounds = None
@@ -104,15 +133,8 @@ def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = No
         d = None if forecasts is None else forecasts[i]
         qp = ctrl.next_qp(x, d)  # type: ignore[attr-defined]
         sm = backend.stage_map(qp)
-        if not hasattr(sm, "_A"):
-            sm._buffers()
-        if not sm._fill_c(qp):
-            sm.stage_problem(qp)
-        sm._opt[:] = _opt_values(backend.options, sm.M)
-        sm._Z.fill(0.0)
-        t0 = time.perf_counter()
-        st = sm._lib(sm.N, sm.nx, sm.nu, sm.nu, *sm._ptrs)
-        times.append(time.perf_counter() - t0)
+        t, st = _timed_solve(backend, sm, qp)
+        times.append(t)
         if st == 0:
             iters.append(float(sm._info[0]))
         if dense is None:

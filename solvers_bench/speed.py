@@ -27,7 +27,8 @@ median), ``overhead_ratio`` (best backend step median / its solve median), ``hor
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
 ``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``,
 ``flop_floor: {N: ...}`` (riccati's interior point at N = 7 and 100 against the machine's flop floor, see
-:mod:`solvers_bench.floor`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
+:mod:`solvers_bench.floor`), ``jitter_floor`` (one recorded QP solved as often as the replay has steps by the
+interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.
 """
 
@@ -185,11 +186,15 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
-        from .floor import floor_of
+        from .floor import floor_of, repeat_jitter
         out["flop_floor"] = {}
         for N in (7, 100):
             ctrl = uam_controller(2, solver="riccati", horizon=N, evaluation="jit")
             out["flop_floor"][str(N)] = floor_of(ctrl, trace.y[:scaling_steps], trace.forecasts(N)[:scaling_steps])
+        # the machine's jitter on the same work: one recorded QP solved as often as the replay has steps
+        ctrl = uam_controller(2, solver="riccati", evaluation="jit")
+        n = out["states"]
+        out["jitter_floor"] = repeat_jitter(ctrl, trace.y[n // 2], trace.forecasts(7)[n // 2], n)
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
@@ -274,6 +279,11 @@ def speed_markdown(res: dict) -> str:
                          f"{100 * f.get('fraction_of_peak', float('nan')):.1f} % | {f.get('solve_floor_us', float('nan')):.2f} |")
         lines += ["", f"Peak: {peak['mhz']:.0f} MHz x {peak['flops_per_cycle']} flops per cycle ({peak['simd']}) = "
                       f"{peak['gflops']:.1f} GFLOP/s per core." if peak.get("gflops") else ""]
+    if res.get("jitter_floor"):
+        j = res["jitter_floor"]
+        lines += ["", f"The machine's jitter on this work: one recorded QP solved {res.get('states', '')} times by "
+                      f"`riccati`'s interior point alone, the same data every time: median {j['median_us']:.1f} us, "
+                      f"p99 {j['p99_us']:.1f} us, p99 / median **{j['p99_over_median']:.2f}**."]
     if "targets" in res:
         lines += ["", "| target | this run | bound | met |", "|---|---|---|---|"]
         for t in res["targets"].values():

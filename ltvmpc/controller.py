@@ -672,7 +672,7 @@ class LTVMPC(ControllerBase):
         if self.time_limit is not None and solve > self.time_limit:
             return None
         X, U, S = self.qp.unpack(ns.z)
-        plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max(initial=0.0)),
+        plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max()) if S.size else 0.0,
                     objective=float(ns.info[7]), iteration_status=["optimal"])
         plan.times = {"linearize": 0.0, "assemble": float(ns.times[0]), "solve": solve,
                       "total": time.perf_counter() - t_start}

@@ -118,12 +118,12 @@ class NativeStep:
         o_ext, o_b, o_q, o_h, o_h0 = (int(x) for x in self._offsets)
         self._sdims = np.array([self.n_v, T0.size, self._reset_dst.size, self._dst.size, o_b, o_q, o_h, o_h0, o_ext,
                                 nu, self._Gu0.shape[0], L.n], dtype=np.int64)
-        fn, dims, ptrs, info = sm._ext_call
-        vp = ctypes.c_void_p
+        _, dims, ptrs, info = sm._ext_call
         self._fn = sm._lib.affine_step
-        self._args = (vp(self._sdims.ctypes.data), vp(self._sp.ctypes.data), vp(self.v.ctypes.data), dims, ptrs,
-                      ctrl.backend.start_addresses[0], ctypes.c_double(ctrl.backend.feasibility_tol), info,
-                      vp(self.times.ctypes.data))
+        self._addresses = np.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
+                                    ptrs.value, ctrl.backend.start_addresses[0].value, info.value,
+                                    self.times.ctypes.data], dtype=np.uint64)
+        self._args = (ctypes.c_void_p(self._addresses.ctypes.data), ctypes.c_double(ctrl.backend.feasibility_tol))
         self._zero_refs_written = True  # v holds zero references
 
     def _evaluate(self, v: np.ndarray) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None]:

@@ -83,7 +83,7 @@ def _bind(lib: ctypes.CDLL) -> Any:
     fn.memsize = memsize  # type: ignore[attr-defined]  # workspace bytes for (N, rows per stage, nx, nu)
     step = lib.ltvmpc_affine_step
     step.restype = ctypes.c_int
-    step.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_double] + [ctypes.c_void_p] * 2
+    step.argtypes = [ctypes.c_void_p, ctypes.c_double]
     fn.affine_step = step  # type: ignore[attr-defined]  # a LinearModel's whole step (ltvmpc.native_step)
     return fn
 

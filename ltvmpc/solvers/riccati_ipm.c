@@ -783,15 +783,20 @@ static double now_s(void) {
  * sp = addresses of reset_dst, dst, src [int64], reset_val, coef, T, lo, hi (the input box, nu), Gu0 (rows x
  * nu), iu0 (int64, nu: u_0 in z), z (n), u (nu, out).
  * The solve uses the riccati_qp call's dims and p (StageMap's ext call), opts and info (8 entries) as it does;
- * times[0], times[1]: seconds spent outside and inside the interior point.
+ * times[0], times[1]: seconds spent outside and inside the interior point. All of these arrive as the
+ * addresses in a (sdims, sp, v, dims, p, opts, info, times).
  * Returns 0: solved and accepted (u = u_0 clipped onto the box, within accept_tol of it, and the hard rows
  * hold at u); 1: solved, but the input needs the caller's check (beyond the box's tolerance, or a hard row
  * above 0: the caller projects or rejects); 2: not solved by the default start (info[4] the status: the
  * caller's general path retries). */
-int ltvmpc_affine_step(const long long *sdims, const unsigned long long *sp, const double *v,
-                       const long long *dims, const unsigned long long *p, const double *opts, double accept_tol,
-                       double *info, double *times) {
+int ltvmpc_affine_step(const unsigned long long *a, double accept_tol) {
     const double t0 = now_s();
+    /* a = addresses of sdims, sp, v, dims, p, opts, info, times (one argument: each ctypes argument costs) */
+    const long long *sdims = (const long long *)(uintptr_t)a[0], *dims = (const long long *)(uintptr_t)a[3];
+    const unsigned long long *sp = (const unsigned long long *)(uintptr_t)a[1];
+    const unsigned long long *p = (const unsigned long long *)(uintptr_t)a[4];
+    const double *v = (const double *)(uintptr_t)a[2], *opts = (const double *)(uintptr_t)a[5];
+    double *info = (double *)(uintptr_t)a[6], *times = (double *)(uintptr_t)a[7];
 #define IP(i) ((const long long *)(uintptr_t)sp[i])
 #define DP(i) ((double *)(uintptr_t)sp[i])
     const long long *reset_dst = IP(0), *dst = IP(1), *src = IP(2), *iu0 = IP(9);

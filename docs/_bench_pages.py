@@ -102,12 +102,13 @@ def peers_page(res: dict) -> str:
     from solvers_bench.peers import peers_markdown
     ver = res["versions"]
     tools = ", ".join(f"{k} {ver[k]}" for k in ("qpmpc", "tinympc", "do-mpc", "daqp", "casadi") if k in ver)
-    p = res["problem"]
+    counts = "; ".join(f"{p['problem']['title']}: {p['states']} replayed states per horizon "
+                       f"({p['states_left_out']} left out where the reference found no feasible input at some "
+                       f"horizon)" for p in res["problems"].values())
     return "\n".join([
         "<!-- generated from docs/_data/peers.json by docs/_bench_pages.py; do not edit -->", "",
         provenance(res, PEERS_COMMAND),
-        f"Peer versions: {tools}. {p['states']} replayed states per horizon ({p['states_left_out']} left out "
-        f"where the reference found no feasible input at some horizon); TinyMPC's rho = {p['rho']:g}. Times are "
-        "medians and 99th percentiles over the replay, the tools interleaved in blocks of 20 states; the error "
-        "is the largest first-input difference from the reference (Clarabel at 1e-13) over all states.", "",
+        f"Peer versions: {tools}. {counts}; TinyMPC's rho = {res['rho']:g}. Times are medians and 99th "
+        "percentiles over the replay, the tools interleaved in blocks of 20 states; the error is the largest "
+        "first-input difference from the reference (Clarabel at 1e-13) over all states.", "",
         peers_markdown(res)])

@@ -51,9 +51,9 @@ def _dispatch(argv: list[str]) -> int:
         print(f"wrote {a.json}")
         return 0
     if argv and argv[0] == "peers":
-        p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole at "
-                             "N = 7, 25, 100: step time and first-input error on the same "
-                             "states (see solvers_bench/peers.py for the conversions).")
+        p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole and the UAM "
+                             "linearised at the origin, at N = 7, 25, 100: step time and first-input error "
+                             "on the same states (see solvers_bench/peers.py for the conversions).")
         p.add_argument("--json", default="bench-out/peers.json", help="output JSON path")
         p.add_argument("--plot", default=None, help="step time against accuracy (PNG; default: the JSON's path "
                                                     "with .png)")
@@ -61,6 +61,8 @@ def _dispatch(argv: list[str]) -> int:
         p.add_argument("--horizons", type=int, nargs="*", default=[7, 25, 100], help="horizons N")
         p.add_argument("--backends", nargs="*", default=None, help="ltvmpc backends (default: riccati daqp piqp "
                                                                   "clarabel osqp)")
+        p.add_argument("--problems", nargs="*", default=["cart-pole", "uam"], choices=["cart-pole", "uam"],
+                       help="benchmark problems")
         p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
         a = p.parse_args(argv[1:])
         from pathlib import Path
@@ -71,12 +73,13 @@ def _dispatch(argv: list[str]) -> int:
 
         from . import peers
         from .system import write_result
-        if not peers.installed("tinympc"):
+        if "cart-pole" in a.problems and not peers.installed("tinympc"):
             from ltvmpc.exceptions import ConfigurationError
-            raise ConfigurationError("the peer benchmark needs TinyMPC for the shared terminal weight: pip install "
-                                     "--no-deps tinympc (and pip install \"ltvmpc[peers]\" for qpmpc and do-mpc)")
+            raise ConfigurationError("the cart-pole peer problem needs TinyMPC for the shared terminal weight: pip "
+                                     "install --no-deps tinympc (and pip install \"ltvmpc[peers]\" for qpmpc and "
+                                     "do-mpc), or run --problems uam")
         res = peers.run(tuple(a.horizons), a.states, tuple(a.backends or peers.LTVMPC_BACKENDS),
-                        progress=not a.no_progress)
+                        progress=not a.no_progress, problems=tuple(a.problems))
         write_result(res, a.json)
         peers.plot_peers(res, plot)
         print(peers.peers_markdown(res))

@@ -155,3 +155,55 @@ def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = No
         out["fraction_of_peak"] = achieved / peak["gflops"]
         out["solve_floor_us"] = it_med * f_it / (peak["gflops"] * 1e3)
     return out
+
+
+#: the starting points the warm-start study tries from the shifted previous solution: ``(mu0, t_min)``
+#: (``t = max(d - D z, t_min)``, ``lam = mu0 / t``); the cold start is riccati's default (z = 0, 100, 0.1)
+WARM_STARTS = tuple((mu0, t_min) for mu0 in (10.0, 1.0, 0.1, 0.01) for t_min in (0.1, 0.01, 0.001))
+
+
+def warm_start_study(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None,
+                     starts: tuple = WARM_STARTS) -> dict:
+    """Iterations of riccati's interior point from a cold start against warm starts along a closed loop of
+    ``ctrl`` (riccati) through ``states (n, nx)`` (forecasts ``(n, N, nd)``): at every state the same QP is
+    solved cold (``z = 0``, the default start) and from the previous cold solution shifted one stage with each
+    ``(mu0, t_min)`` of ``starts``. Returns ``{label: {mean_iterations, max_iterations, failures}}`` (a failure:
+    not converged from that start), label ``"cold"`` or ``"warm mu0=.. t_min=.."``."""
+    from ltvmpc.solvers.riccati import _DEFAULTS
+    backend = ctrl.backend
+    configs = [("cold", False, _DEFAULTS["mu0"], _DEFAULTS["t_min"])]
+    configs += [(f"warm mu0={m:g} t_min={t:g}", True, m, t) for m, t in starts]
+    its: dict[str, list[float]] = {c[0]: [] for c in configs}
+    prev = None
+    for i, x in enumerate(states):
+        d = None if forecasts is None else forecasts[i]
+        qp = ctrl.next_qp(x, d)
+        sm = backend.stage_map(qp)
+        cold = None
+        for label, warm, mu0, t_min in configs:
+            z0 = np.vstack([prev[1:], prev[-1:]]) if warm and prev is not None else None
+            Z, st, info = sm.solve(qp, {**dict(backend.options), "mu0": mu0, "t_min": t_min}, z0=z0)
+            its[label].append(float(info[0]) if st == 0 else np.nan)
+            if not warm:
+                cold = Z.copy()
+        prev = cold
+        ctrl.step(x, d)
+    out = {}
+    for label, v in its.items():
+        a = np.array(v)
+        ok = a[np.isfinite(a)]
+        out[label] = {"mean_iterations": float(ok.mean()) if ok.size else None,
+                      "max_iterations": float(ok.max()) if ok.size else None, "failures": int((~np.isfinite(a)).sum())}
+    return out
+
+
+def warm_start_markdown(study: dict, what: str) -> str:
+    """A warm-start study as a Markdown table."""
+    lines = [f"Warm starts of `riccati`'s interior point, {what} (`solvers_bench/floor.py`, "
+             "`warm_start_study`: the same QPs, cold against the shifted previous solution):", "",
+             "| start | mean iterations | max iterations | not converged |", "|---|---|---|---|"]
+    for label, r in study.items():
+        mean = "-" if r["mean_iterations"] is None else f"{r['mean_iterations']:.2f}"
+        mx = "-" if r["max_iterations"] is None else f"{r['max_iterations']:.0f}"
+        lines.append(f"| {label} | {mean} | {mx} | {r['failures']} |")
+    return "\n".join(lines) + "\n"

@@ -374,7 +374,9 @@ def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple
         peers: tuple[str, ...] = PEERS, progress: bool = False, warmup: int = 2,
         problems: tuple[str, ...] = tuple(PROBLEMS)) -> dict:
     """The benchmark: ``{"problems": {name: {"problem", "states", "states_left_out", "not_expressible",
-    "horizons": {N: {tool: {median_ms, p99_ms, max_error, ...}}}}}, "missing", "targets"}``."""
+    "horizons": {N: {tool: {median_ms, p99_ms, max_error, ...}}}, "warm_start_N7"}}, "missing", "targets"}``
+    (``warm_start_N7``: :func:`~solvers_bench.floor.warm_start_study` of riccati at N = 7 on the same
+    states)."""
     missing = [p for p in peers if not installed(p)]
     out: dict[str, Any] = {"problems": {}, "missing": missing, "rho": RHO}
     bar = None
@@ -405,6 +407,9 @@ def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple
         with quiet_stdout():
             for N in horizons:
                 res["horizons"][str(N)] = _horizon(prob, N, X, U_refs[N], backends, run_peers, warmup, bar)
+        if "riccati" in backends:  # the warm-start decision, measured on the same states (N = 7)
+            from .floor import warm_start_study
+            res["warm_start_N7"] = warm_start_study(controller(prob, 7, "riccati"), X)
         out["problems"][name] = res
     if bar is not None:
         bar.close()
@@ -528,6 +533,9 @@ def peers_markdown(res: dict) -> str:
         for peer, why in pr.get("not_expressible", {}).items():
             lines += ["", f"Not run on this problem: {peer} ({why})."]
         lines.append("")
+        if pr.get("warm_start_N7"):
+            from .floor import warm_start_markdown
+            lines += [warm_start_markdown(pr["warm_start_N7"], f"{pr['problem']['title']}, N = 7, the same states")]
     lines += ["| target | value | goal | met | |", "|---|---|---|---|---|"]
     for name, t in res["targets"].items():
         v = "-" if t["value"] is None else f"{t['value']:.2f}"

@@ -28,7 +28,9 @@ median), ``overhead_ratio`` (best backend step median / its solve median), ``hor
 ``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``,
 ``flop_floor: {N: ...}`` (riccati's interior point at N = 7 and 100 against the machine's flop floor, see
 :mod:`solvers_bench.floor`), ``jitter_floor`` (one recorded QP solved as often as the replay has steps by the
-interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
+interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``warm_start``
+(riccati's iterations from a cold start against warm starts on the same QPs, see
+:func:`solvers_bench.floor.warm_start_study`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.
 """
 
@@ -195,6 +197,9 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         ctrl = uam_controller(2, solver="riccati", evaluation="jit")
         n = out["states"]
         out["jitter_floor"] = repeat_jitter(ctrl, trace.y[n // 2], trace.forecasts(7)[n // 2], n)
+        from .floor import warm_start_study
+        ctrl = uam_controller(2, solver="riccati", evaluation="jit")
+        out["warm_start"] = warm_start_study(ctrl, trace.y[:n], trace.forecasts(7)[:n])
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
@@ -284,6 +289,9 @@ def speed_markdown(res: dict) -> str:
         lines += ["", f"The machine's jitter on this work: one recorded QP solved {res.get('states', '')} times by "
                       f"`riccati`'s interior point alone, the same data every time: median {j['median_us']:.1f} us, "
                       f"p99 {j['p99_us']:.1f} us, p99 / median **{j['p99_over_median']:.2f}**."]
+    if res.get("warm_start"):
+        from .floor import warm_start_markdown
+        lines += ["", warm_start_markdown(res["warm_start"], f"case 2, N = 7, {res.get('states', '')} replayed states")]
     if "targets" in res:
         lines += ["", "| target | this run | bound | met |", "|---|---|---|---|"]
         for t in res["targets"].values():

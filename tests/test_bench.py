@@ -235,6 +235,10 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
     assert 0 < factorization_flops(2, 2, *rows) < iteration_flops(2, 2, *rows)
     long = (np.ones(42, int), np.full(42, 3))
     assert iteration_flops(2, 2, *long) == 2 * iteration_flops(2, 2, *rows)
-    from solvers_bench.floor import repeat_jitter
+    from solvers_bench.floor import repeat_jitter, warm_start_study
     j = repeat_jitter(ctrl, states[0], repeats=50)
     assert 0.0 < j["median_us"] <= j["p99_us"] and j["p99_over_median"] >= 1.0
+    study = warm_start_study(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states[:10],
+                             starts=((1.0, 0.01),))
+    assert set(study) == {"cold", "warm mu0=1 t_min=0.01"}
+    assert study["cold"]["failures"] == 0 and 1.0 <= study["cold"]["mean_iterations"] <= study["cold"]["max_iterations"]

@@ -415,12 +415,12 @@ class LTVMPC(ControllerBase):
     terminal_constraints : bool
         Also impose the path rows at the terminal state ``x_N`` (with ``u_{N-1}`` held).
     native_step : bool or None
-        Take each step in one native call (:mod:`ltvmpc.native_step`): for a :class:`~ltvmpc.LinearModel`
-        with ``solver="riccati"`` and ``iterations=1``, the QP's vectors from the state and references, the
-        solve and the check of the first input all in C; any step the call does not accept outright goes
-        through the Python step, so the plans are the same. Default None: when possible
-        (:attr:`native_step` says whether it is used); True: required (:class:`ConfigurationError` naming
-        why not); False: never.
+        Take each step in one native call (:mod:`ltvmpc.native_step`): with ``solver="riccati"``,
+        ``iterations=1`` and stage data from a :class:`~ltvmpc.LinearModel` or the compiled stage function
+        (``evaluation`` ``"constant"``, ``"compiled"`` or ``"jit"``), the QP's vectors, the solve and the check
+        of the first input are all in C; any step the call does not accept outright goes through the Python
+        step, so the plans are the same. Default None: when possible (:attr:`native_step` says whether it is
+        used); True: required (:class:`ConfigurationError` naming why not); False: never.
     """
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
@@ -503,7 +503,7 @@ class LTVMPC(ControllerBase):
         if native_step and reason is not None:
             raise ConfigurationError(f"native_step=True: {reason}")
         self._native = NativeStep(self) if native_step is not False and reason is None else None
-        #: whether a step is one native call (a LinearModel with solver 'riccati', see :mod:`ltvmpc.native_step`)
+        #: whether a step is one native call (solver 'riccati', see :mod:`ltvmpc.native_step`)
         self.native_step = self._native is not None
 
     @property
@@ -665,7 +665,11 @@ class LTVMPC(ControllerBase):
         the projection onto the hard rows, the fallback)."""
         ns = self._native
         assert ns is not None
-        ns.load(x, D, refs, box)
+        if ns.constant:
+            ns.load(x, D, refs, box)
+        else:  # the compiled stage function linearises along the shifted plan
+            Xbar, Ubar, _ = self._trajectory(x, refs)
+            ns.load(x, D, refs, box, (Xbar, Ubar))
         if ns.run() != 0:
             return None
         solve = float(ns.times[1])

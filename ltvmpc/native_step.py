@@ -1,20 +1,26 @@
-"""The whole controller step in one native call, for a :class:`~ltvmpc.LinearModel` solved by ``riccati``.
+"""The whole controller step in one native call, for the ``riccati`` backend.
 
-For a linear model every vector of the horizon QP (the stage values the solver reads, the equality
-right-hand side ``b``, the linear cost ``q``, the row bounds ``h``) and stage 0's hard rows at the measured
-state are *affine* in the step's data
+A step of :class:`~ltvmpc.LTVMPC` builds the horizon QP from this step's stage data (the model linearised
+along the shifted plan), solves it and checks the first input. With ``solver="riccati"``, ``iterations=1``
+and stage data that come either from a :class:`~ltvmpc.LinearModel` (built once) or from the compiled stage
+function (``evaluation="compiled"`` or ``"jit"``), all of that after the stage function is one C call,
+``ltvmpc_native_step`` in ``solvers/riccati_ipm.c``:
 
-    ``v = [x (nx), D (N nd), x_ref ((N+1) nx), u_ref (N nu), u_prev (nu)]``
+* the QP's stage-value vector ``ext = [flat stage data | x0 | constants]``
+  (:meth:`~ltvmpc.problem.HorizonQP.assemble`): the flat data copied from the compiled function's result,
+  or for a LinearModel kept as built, with its disturbance terms ``E_k d_k``, ``-F d_k`` applied as an affine
+  map of the forecast;
+* ``b`` and ``h`` gathered from ``ext`` with the assembly's own index (``HorizonQP._bh_src``), and the
+  references' terms on ``b``, ``q``, ``h`` as an affine map of ``x_ref``, ``u_ref``, ``u_prev``;
+* the solve from the default start, and the acceptance of ``u_0`` (the input box within the shared
+  tolerance, stage 0's hard rows at the measured state).
 
-(the state, the disturbance forecast, the references and the previous input). :class:`NativeStep` derives
-that affine map from the Python assembly itself (:meth:`~ltvmpc.problem.HorizonQP.assemble` and
-:meth:`~ltvmpc.problem.HorizonQP.stage0_rows`, evaluated at ``v = 0`` and at every unit vector), checks it at
-a random ``v`` and keeps its nonzero terms. A step is then one C call (``ltvmpc_affine_step`` in
-``solvers/riccati_ipm.c``): the QP's varying entries from ``v``, the solve with the default start, and the
-acceptance of the first input (within the box and stage 0's hard rows); Python validates the arguments and
-builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the reference: whatever the native call
-does not accept outright (no convergence from the default start, an input to project onto the hard rows, a
-time limit exceeded) is handed to it, so the plan is the reference path's in every case
+The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
+the data they act on) and checked at a random point at construction, so the C code never restates the
+problem's formulation. Python validates the arguments, shifts the plan, evaluates the compiled stage
+function and builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the reference: whatever the
+native call does not accept outright (no convergence from the default start, an input to project onto the
+hard rows, a time limit exceeded) is handed to it, so the plan is the reference path's in every case
 (``tests/test_native_step.py``).
 """
 
@@ -28,15 +34,19 @@ import numpy as np
 from .exceptions import ConfigurationError
 from .stages import References
 
-#: relative agreement of the derived affine map with the assembly at a random point, checked at construction
+#: agreement (relative to the largest entry) of the derived maps with the assembly at a random point,
+#: checked at construction
 AFFINE_CHECK_TOL = 1e-9
+#: the evaluations whose stage data the native step takes
+EVALUATIONS = ("constant", "compiled", "jit")
 
 
 def native_step_unavailable(ctrl: Any) -> str | None:
     """Why ``ctrl`` (an :class:`~ltvmpc.LTVMPC`) cannot take its steps in one native call, or None when it can."""
     from .solvers.riccati import RiccatiBackend
-    if ctrl.evaluation != "constant":
-        return f"the model is not a LinearModel (evaluation={ctrl.evaluation!r}; 'constant' is needed)"
+    if ctrl.evaluation not in EVALUATIONS:
+        return (f"evaluation={ctrl.evaluation!r} (the native step takes a LinearModel's stage data or the compiled "
+                f"stage function's: 'constant', 'compiled' or 'jit')")
     if type(ctrl.backend) is not RiccatiBackend:
         return f"solver {ctrl.backend.name!r} is not 'riccati'"
     if ctrl.iterations != 1:
@@ -46,12 +56,21 @@ def native_step_unavailable(ctrl: Any) -> str | None:
     return None
 
 
+def _layout(sizes: dict[str, int]) -> dict[str, slice]:
+    out, o = {}, 0
+    for name, size in sizes.items():
+        out[name] = slice(o, o + size)
+        o += size
+    return out
+
+
 class NativeStep:
-    """The affine map of one controller's horizon QP and the buffers of its native step (built once).
+    """The maps and buffers of one controller's native step (built once, at construction).
 
     ``ctrl`` is an :class:`~ltvmpc.LTVMPC` for which :func:`native_step_unavailable` is None. Raises
-    :class:`~ltvmpc.ConfigurationError` when the solver's stage map has no C gather for this structure or the
-    assembly turns out not to be affine (neither happens for a LinearModel: the check guards the derivation).
+    :class:`~ltvmpc.ConfigurationError` when the solver's stage map has no C gather for this structure or a
+    derived map disagrees with the assembly (a guard on the derivation: neither happens for the layouts the
+    controller builds).
     """
 
     def __init__(self, ctrl: Any) -> None:
@@ -61,103 +80,163 @@ class NativeStep:
         self.ctrl = ctrl
         L, m, N = ctrl.qp, ctrl.model, ctrl.N
         nx, nu, nd = m.nx, m.nu, m.nd
+        self.constant = ctrl.evaluation == "constant"
         #: ``{name: slice}`` of the step data vector ``v``
-        sizes = {"x": nx, "D": N * nd, "x_ref": (N + 1) * nx, "u_ref": N * nu, "u_prev": nu}
-        self.layout: dict[str, slice] = {}
-        o = 0
-        for name, size in sizes.items():
-            self.layout[name] = slice(o, o + size)
-            o += size
-        self.n_v = o
-        self._hard = ctrl._hard_index
-        # the riccati backend's stage map for this structure, and its one-call solve reading the stage values
-        qp0, _ = self._evaluate(np.zeros(self.n_v))
-        sm = ctrl.backend.stage_map(qp0)
+        self.layout = _layout({"x": nx, "D": N * nd, "x_ref": (N + 1) * nx, "u_ref": N * nu, "u_prev": nu})
+        self.n_v = self.layout["u_prev"].stop
+        sm = ctrl.backend.stage_map(L.assemble(L.zero_stage_data()))
         if not hasattr(sm, "_A"):
             sm._buffers()
         if sm._fill is None:
             raise ConfigurationError("native step: the riccati stage map has no C gather for this structure")
         self._sm = sm
-        parts, Gu0 = self._vectors(np.zeros(self.n_v))
-        self._offsets = np.cumsum([0] + [len(a) for a in parts[:-1]])
-        T0 = np.concatenate(parts)
-        # the affine map, column by column from the assembly
+        F = L._flat_size
+        n_ext = F + nx + L._consts.size
+        m_b, m_h = L.m_eq, L.m_in
+        o_b, o_q, o_h = n_ext, n_ext + m_b, n_ext + m_b + L.n
+        self._T = np.zeros(o_h + m_h)
+        ext = self._T[:n_ext]
+        ext[F + nx:] = L._consts
+        terms1: tuple = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        reset1 = (np.zeros(0, np.int64), np.zeros(0))
+        self._fn = None
+        if self.constant:  # the flat stage data: built once, plus the forecast's terms
+            D0 = np.zeros((N, nd))
+            flat0 = ctrl.stage_data(np.zeros(nx), None, None, D0).flat_values()
+            cols = []
+            for i in range(N * nd):
+                e = np.zeros(N * nd)
+                e[i] = 1.0
+                cols.append(ctrl.stage_data(np.zeros(nx), None, None, e.reshape(N, nd)).flat_values() - flat0)
+            S = np.array(cols).T if cols else np.zeros((F, 0))
+            S[np.abs(S) <= 1e-15 * (1.0 + np.abs(flat0[:, None]))] = 0.0
+            ext[:F] = flat0
+            dst, src = np.nonzero(S)
+            reset1 = (np.unique(dst).astype(np.int64), flat0[np.unique(dst)])
+            terms1 = (dst.astype(np.int64), (src + self.layout["D"].start).astype(np.int64), S[dst, src])
+            self._res = np.zeros(1)
+        else:  # the compiled stage function writes [flat | Gu0 | h0] into its result buffer
+            self._fn = ctrl._compiled._stage_fn
+            self._res = self._fn.res
+        # the references' terms on b, q, h: differences of the assembly at fixed stage data (zeros: the terms do
+        # not depend on them, and a model's Jacobians may not exist at the origin, e.g. a distance's)
+        data = L.zero_stage_data()
+        base = self._vectors(data, np.zeros(self.n_v))
+        r0 = self.layout["x_ref"].start
         cols = []
-        for i in range(self.n_v):
+        for i in range(r0, self.n_v):
             e = np.zeros(self.n_v)
             e[i] = 1.0
-            Ti, Gi = self._vectors(e)
-            if Gi.shape != Gu0.shape or not np.array_equal(Gi, Gu0):
-                raise ConfigurationError("native step: stage 0's hard-row coefficients depend on the step data")
-            cols.append(np.concatenate(Ti) - T0)
-        S = np.array(cols).T if cols else np.zeros((T0.size, 0))
-        S[np.abs(S) <= 1e-15 * (1.0 + np.abs(T0[:, None]))] = 0.0  # (rounding of the differences)
-        rng = np.random.default_rng(0)
-        v = rng.standard_normal(self.n_v)
-        Tv = np.concatenate(self._vectors(v)[0])
-        if not np.allclose(Tv, T0 + S @ v, rtol=AFFINE_CHECK_TOL, atol=AFFINE_CHECK_TOL * (1.0 + np.abs(Tv).max())):
-            raise ConfigurationError("native step: the horizon QP is not affine in the step data")
+            cols.append(self._vectors(data, e) - base)
+        S = np.array(cols).T if cols else np.zeros((base.size, 0))
+        S[np.abs(S) <= 1e-15 * (1.0 + np.abs(base[:, None]))] = 0.0
+        if not np.isfinite(S).all():
+            raise ConfigurationError("native step: the references' terms of the QP are not finite")
         dst, src = np.nonzero(S)
-        self._reset_dst = np.unique(dst).astype(np.int64)
-        self._reset_val = T0[self._reset_dst].copy()
-        self._dst, self._src = dst.astype(np.int64), src.astype(np.int64)
-        self._coef = S[dst, src].copy()
-        self._T = T0  # the working vectors [stage values | b | q | h | h0]; constant entries stay as they are
-        self._Gu0 = np.ascontiguousarray(Gu0, dtype=np.float64).reshape(-1, nu) if Gu0.size else np.zeros((0, nu))
+        q_const = L.cost_vector(L.zero_references)
+        q_dst = np.unique(dst[(dst >= m_b) & (dst < m_b + L.n)])
+        reset2 = (q_dst + o_b, q_const[q_dst - m_b])
+        dst_T = np.where(dst < m_b, dst + o_b, np.where(dst < m_b + L.n, dst - m_b + o_q, dst - m_b - L.n + o_h))
+        terms2 = (dst_T.astype(np.int64), (src + r0).astype(np.int64), S[dst, src])
+        self._T[o_q:o_q + L.n] = q_const
+        self._reset_dst = np.concatenate([reset1[0], reset2[0]]).astype(np.int64)
+        self._reset_val = np.concatenate([reset1[1], reset2[1]])
+        self._dst = np.concatenate([terms1[0], terms2[0]]).astype(np.int64)
+        self._src = np.concatenate([terms1[1], terms2[1]]).astype(np.int64)
+        self._coef = np.concatenate([terms1[2], terms2[2]])
+        # (copies: the C code holds their addresses, and nothing else may change them)
+        self._b_src = np.array(L._bh_src[:m_b], dtype=np.int64)
+        self._h_src = np.array(L._bh_src[m_b:], dtype=np.int64)
+        self._hard = np.array(ctrl._hard_index, dtype=np.int64)
         self.v = np.zeros(self.n_v)
         self._box = np.empty((2, nu))
-        self._box[0], self._box[1] = ctrl._input_box(ctrl.qp.zero_references.u_prev)
-        self._iu0 = np.ascontiguousarray(L.iu[0], dtype=np.int64)
+        self._box[0], self._box[1] = ctrl._input_box(L.zero_references.u_prev)
+        self._iu0 = np.array(L.iu[0], dtype=np.int64)
         self.z = np.zeros(L.n)
         self._u = np.zeros(nu)
         self._info = sm._info
         self.times = np.zeros(2)
-        self._keep = [self._reset_dst, self._dst, self._src, self._reset_val, self._coef, self._T, self._box[0],
-                      self._box[1], self._Gu0, self._iu0, self.z, self._u]
+        ng, nb = L.ng, L.n_blocks
+        oC = N * nx * nx + N * nx * nu + N * nx  # stage 0's C, D, d in the flat data [A, B, c, C, D, d]
+        oD, od = oC + nb * ng * nx, oC + nb * ng * nx + nb * ng * nu
+        self._sdims = np.array([self.n_v, F, nx, nu, L.n, ng, o_b, o_q, o_h, reset1[0].size, terms1[0].size,
+                                reset2[0].size, terms2[0].size, m_b, m_h, self._hard.size, oC, oD, od,
+                                0 if self.constant else 1], dtype=np.int64)
+        self._keep = [self._reset_dst, self._dst, self._src, self._b_src, self._h_src, self._hard, self._iu0,
+                      self._reset_val, self._coef, self._T, self._res, self._box[0], self._box[1], self.z, self._u]
         self._sp = np.array([a.ctypes.data for a in self._keep], dtype=np.uint64)
-        o_ext, o_b, o_q, o_h, o_h0 = (int(x) for x in self._offsets)
-        self._sdims = np.array([self.n_v, T0.size, self._reset_dst.size, self._dst.size, o_b, o_q, o_h, o_h0, o_ext,
-                                nu, self._Gu0.shape[0], L.n], dtype=np.int64)
         _, dims, ptrs, info = sm._ext_call
-        self._fn = sm._lib.affine_step
+        self._call = sm._lib.native_step
         self._addresses = np.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
                                     ptrs.value, ctrl.backend.start_addresses[0].value, info.value,
                                     self.times.ctypes.data], dtype=np.uint64)
         self._args = (ctypes.c_void_p(self._addresses.ctypes.data), ctypes.c_double(ctrl.backend.feasibility_tol))
         self._zero_refs_written = True  # v holds zero references
+        self._check()
 
-    def _evaluate(self, v: np.ndarray) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None]:
-        """The reference assembly at step data ``v``: ``(QP, stage 0's rows (Gu, h) or None)``."""
-        ctrl, N, m = self.ctrl, self.ctrl.N, self.ctrl.model
+    # ------------------------------------------------------------------ the reference assembly
+    def _refs(self, v: np.ndarray) -> References:
+        N, m = self.ctrl.N, self.ctrl.model
         lay = self.layout
-        x = v[lay["x"]]
-        D = v[lay["D"]].reshape(N, m.nd)
         X, U = v[lay["x_ref"]].reshape(N + 1, m.nx), v[lay["u_ref"]].reshape(N, m.nu)
-        refs = References(X.copy(), U.copy(), v[lay["u_prev"]].copy(), not (X.any() or U.any()))
-        data = ctrl.stage_data(x, np.zeros((N + 1, m.nx)), np.zeros((N, m.nu)), D)  # (a constant model's)
-        rows = ctrl.qp.stage0_rows(data, x) if m.ng else None
-        return ctrl.qp.assemble(data, refs), rows
+        return References(X.copy(), U.copy(), v[lay["u_prev"]].copy(), not (X.any() or U.any()))
 
-    def _vectors(self, v: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """``([stage values, b, q, h, h0], Gu0)`` of the assembly at ``v`` (``h0``, ``Gu0``: stage 0's hard rows)."""
-        qp, rows = self._evaluate(v)
-        if rows is None:
-            Gu0, h0 = np.zeros((0, self.ctrl.model.nu)), np.zeros(0)
-        else:
-            Gu0, h0 = rows[0][self._hard], rows[1][self._hard]
-        return [np.array(qp.stage_values, float), np.array(qp.b, float), np.array(qp.q, float),
-                np.array(qp.h, float), np.array(h0, float)], np.array(Gu0, float)
+    def _stage_data(self, v: np.ndarray, Xbar: np.ndarray | None = None, Ubar: np.ndarray | None = None) -> Any:
+        ctrl, N, m = self.ctrl, self.ctrl.N, self.ctrl.model
+        x, D = v[self.layout["x"]], v[self.layout["D"]].reshape(N, m.nd)
+        Xbar = np.tile(x, (N + 1, 1)) if Xbar is None else Xbar
+        Ubar = np.zeros((N, m.nu)) if Ubar is None else Ubar
+        return ctrl.stage_data(x, Xbar, Ubar, D)
 
-    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray]) -> None:
-        """Write one step's validated data into the native buffers: ``x (nx,)``, ``D (N, nd)``, ``refs`` and the
-        input box ``(lo, hi)``."""
+    def _vectors(self, data: Any, v: np.ndarray) -> np.ndarray:
+        """``[b, q, h]`` of the reference assembly of stage data ``data`` with the references in ``v``."""
+        qp = self.ctrl.qp.assemble(data, self._refs(v))
+        return np.concatenate([qp.b, qp.q, qp.h])
+
+    def _check(self) -> None:
+        """Run the native maps at a random point (random state, forecast, references and, for a compiled model,
+        trajectory) and compare the QP's vectors and stage 0's hard rows with the reference assembly."""
+        ctrl, L, N, m = self.ctrl, self.ctrl.qp, self.ctrl.N, self.ctrl.model
+        rng = np.random.default_rng(0)
+        v = 0.1 * rng.standard_normal(self.n_v)
+        Xbar = v[self.layout["x"]] + 0.05 * rng.standard_normal((N + 1, m.nx))
+        Ubar = 0.05 * rng.standard_normal((N, m.nu))
+        data = self._stage_data(v, Xbar, Ubar)
+        qp = L.assemble(data, self._refs(v))
+        want = np.concatenate([qp.stage_values, qp.b, qp.q, qp.h])
+        self.v[:] = v
+        self._zero_refs_written = False
+        if self._fn is not None:
+            self._evaluate(v[self.layout["x"]], Xbar, Ubar, v[self.layout["D"]].reshape(N, m.nd))
+        self._call(self._args[0], ctypes.c_double(-1.0))  # (a negative tolerance: the solve runs, nothing accepted)
+        got = self._T
+        scale = 1.0 + np.abs(want).max()
+        if got.shape != want.shape or not np.allclose(got, want, rtol=AFFINE_CHECK_TOL, atol=AFFINE_CHECK_TOL * scale):
+            bad = int(np.argmax(np.abs(got - want))) if got.shape == want.shape else -1
+            raise ConfigurationError(f"native step: the native QP vectors disagree with the assembly (entry {bad})")
+
+    # ------------------------------------------------------------------ per step
+    def _evaluate(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> None:
+        """The compiled stage function along ``Xbar``, ``Ubar`` into its result buffer (which the call reads)."""
+        fn = self._fn
+        assert fn is not None
+        if not D.shape[1]:
+            D = self.ctrl._no_disturbance
+        np.concatenate([x, Xbar.reshape(-1), Ubar.reshape(-1), D.reshape(-1)], out=fn.arg)
+        fn.eval()
+
+    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
+             trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Write one step's validated data into the native buffers: ``x (nx,)``, ``D (N, nd)``, ``refs``, the
+        input box ``(lo, hi)`` and, for a compiled model, the trajectory ``(Xbar (N+1, nx), Ubar (N, nu))`` to
+        linearise along (its stage function is evaluated here)."""
         v, lay = self.v, self.layout
         v[lay["x"]] = x
         if D.size:
             v[lay["D"]] = D.ravel()
         if refs is self.ctrl.qp.zero_references:  # the shared zero references: written once
             if not self._zero_refs_written:
-                v[lay["x"].stop:] = 0.0
+                v[lay["D"].stop:] = 0.0
                 self._zero_refs_written = True
         else:
             v[lay["x_ref"]] = refs.x.ravel()
@@ -166,12 +245,15 @@ class NativeStep:
             self._zero_refs_written = False
         if self.ctrl.du_max is not None:
             self._box[0], self._box[1] = box
+        if self._fn is not None:
+            assert trajectory is not None
+            self._evaluate(x, trajectory[0], trajectory[1], D)
 
     def run(self) -> int:
         """The native call on the loaded data: 0 solved and accepted (``self.z`` the QP's solution, the
         applied input in :attr:`u`), 1 solved but the input needs the controller's check, 2 not solved by the
         default start. :attr:`times` holds the seconds outside and inside the interior point."""
-        return int(self._fn(*self._args))
+        return int(self._call(*self._args))
 
     @property
     def u(self) -> np.ndarray:

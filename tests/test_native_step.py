@@ -92,19 +92,27 @@ def test_an_active_hard_row_at_stage_0_holds_on_the_native_step():
 
 
 def test_a_first_input_above_a_hard_row_is_left_to_the_python_step():
-    """The native call accepts u_0 only inside stage 0's hard rows (the interior point keeps them strictly, so
-    here its own copy of the row is tightened by 1e-3 to put u_0 above it): it returns 1, and the step is the
-    Python step's, which checks the real row."""
-    native, python = pair(linear())
+    """The native call accepts u_0 only inside stage 0's hard rows. The interior point keeps hard rows
+    strictly, so here the call's list of hard rows is pointed at a soft row that stage 0 breaks (no input can
+    meet it: its slack is active): the call returns 1, and the step is the Python step's."""
+    model = LinearModel(A, B, TS, [-2.0, -2.0], [2.0, 2.0], C=[[1.0, 0.5, 0.0], [0.0, 0.0, 0.0]],
+                        D=[[0.2, -0.1], [1.0, 0.0]], h=[0.8, 5.0], soft_constraints=[True, False])
+    native, python = pair(model)
     ns = native._native
-    x = np.array([1.2, 0.2, 0.0])
-    ns._reset_val[ns._reset_dst >= ns._offsets[4]] -= 1e-3  # (h0, the last of the native vectors)
-    ns.load(x, np.zeros((N, 1)), native.qp.zero_references, (native.model.u_lb, native.model.u_ub))
+    x = np.array([1.6, 0.2, 0.0])  # row 0: 1.7 + (0.2, -0.1) u > 0.8 for every u in the box
+    ns.load(x, np.zeros((N, 0)), native.qp.zero_references, (model.u_lb, model.u_ub))
+    assert ns.run() == 0  # (the hard row u_0 <= 5 holds)
+    assert list(ns._hard) == [1]
+    ns._hard[0] = 0  # (the call's copy of the hard-row indices)
     assert ns.run() == 1
-    assert_same(native.step(x), python.step(x))
+    a, b = native.step(x), python.step(x)
+    assert_same(a, b)
+    assert a.slack_max > 0.0
 
 
 def test_native_step_true_names_why_it_is_not_possible():
+    with pytest.raises(ConfigurationError, match="evaluation='numpy'"):
+        LTVMPC(linear(), horizon=5, solver="riccati", evaluation="numpy", native_step=True)
     with pytest.raises(ConfigurationError, match="solver 'clarabel' is not 'riccati'"):
         LTVMPC(linear(), horizon=5, solver="clarabel", native_step=True)
     with pytest.raises(ConfigurationError, match="iterations=2"):
@@ -121,3 +129,23 @@ def test_the_native_steps_times_split_the_interior_point_from_the_rest():
     t = plan.times
     assert t["solve"] > 0.0 and t["assemble"] > 0.0 and t["linearize"] == 0.0
     assert t["solve"] + t["assemble"] <= t["total"]
+
+
+@pytest.mark.parametrize("evaluation", ["compiled", "jit"])
+def test_the_native_step_of_a_compiled_model_gives_the_python_steps_plans(evaluation):
+    """The paper's UAM (relinearised at every step by the compiled stage function) in closed loop with a tilt
+    reference that moves and the wind forecast: the native step's plans are the Python step's."""
+    from ltvmpc.simulation import uam_controller
+    if evaluation == "jit" and __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
+        pytest.skip("evaluation='jit' needs a C compiler")
+    native = uam_controller(2, solver="riccati", evaluation=evaluation)
+    python = uam_controller(2, solver="riccati", evaluation=evaluation, native_step=False)
+    assert native.native_step and not python.native_step
+    model = native.model
+    x = np.array([np.deg2rad(20.0), 0.0])
+    for k in range(40):
+        x_ref = np.array([np.deg2rad(2.0) * np.sin(0.3 * k), 0.0])
+        d = np.full((native.N, 1), 2.0 + 0.5 * np.sin(0.1 * k))
+        a, b = native.step(x, d, x_ref=x_ref), python.step(x, d, x_ref=x_ref)
+        assert_same(a, b)
+        x = model.step(x, a.u, d[0])

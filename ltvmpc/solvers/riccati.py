@@ -83,10 +83,10 @@ def _bind(lib: ctypes.CDLL) -> Any:
     memsize.restype = ctypes.c_longlong
     memsize.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
     fn.memsize = memsize  # type: ignore[attr-defined]  # workspace bytes for (N, rows per stage, nx, nu)
-    step = lib.ltvmpc_affine_step
+    step = lib.ltvmpc_native_step
     step.restype = ctypes.c_int
     step.argtypes = [ctypes.c_void_p, ctypes.c_double]
-    fn.affine_step = step  # type: ignore[attr-defined]  # a LinearModel's whole step (ltvmpc.native_step)
+    fn.native_step = step  # type: ignore[attr-defined]  # a whole controller step (ltvmpc.native_step)
     return fn
 
 

@@ -770,44 +770,58 @@ static double now_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-/* One controller step on a horizon QP whose vectors are affine in the step's data (a LinearModel), in one
- * call: the QP's varying entries from the step data, the solve (ltvmpc_riccati_qp, reading the stage values
- * as solve_from_stages does), and the acceptance of the first input. ltvmpc/native_step.py derives the maps
- * from the Python assembly at construction and checks them there; the Python step is the reference.
+/* One controller step in one call (ltvmpc/native_step.py sets it up and is checked against the Python step,
+ * which stays the reference): this step's stage values, the QP's vectors, the solve (ltvmpc_riccati_qp,
+ * reading the stage values as solve_from_stages does) and the acceptance of the first input.
  *
- * v (sdims[0]): the step data [x, D, x_ref, u_ref, u_prev] (NativeStep.layout). T (sdims[1]) holds the QP's
- * vectors one after another, [stage values | b | q | h | h0] (h0: stage 0's hard rows at the measured state,
- * Gu0 u <= h0), preloaded with their constant entries; per step the sdims[2] entries reset_dst go back to
- * reset_val, then T[dst_i] += coef_i v[src_i] for the sdims[3] terms. sdims[4..8]: offsets in T of b, q, h,
- * h0 and the stage values (0); sdims[9] = nu, sdims[10] = rows of h0, sdims[11] = n (QP variables).
- * sp = addresses of reset_dst, dst, src [int64], reset_val, coef, T, lo, hi (the input box, nu), Gu0 (rows x
- * nu), iu0 (int64, nu: u_0 in z), z (n), u (nu, out).
- * The solve uses the riccati_qp call's dims and p (StageMap's ext call), opts and info (8 entries) as it does;
- * times[0], times[1]: seconds spent outside and inside the interior point. All of these arrive as the
- * addresses in a (sdims, sp, v, dims, p, opts, info, times).
+ * T holds [ext | b | q | h]: ext the horizon QP's stage-value vector [flat stage data (F) | x0 (nx) | consts]
+ * (HorizonQP.assemble), b, q, h its vectors. v is the step data [x (nx), D, x_ref, u_ref, u_prev]
+ * (NativeStep.layout). In order:
+ *   1. the flat stage data: copied from the compiled stage function's result `res` (evaluated by the caller
+ *      just before, for a model linearised every step), or for a LinearModel left as built, its disturbance
+ *      terms applied by the first affine phase (T[rd] = rv, then T[dst] += coef v[src], rd, dst in ext);
+ *   2. x0 into ext; b and h gathered from ext (b_src, h_src: HorizonQP._bh_src);
+ *   3. the second affine phase (q reset to its constant part, then the references' terms on b, q and h);
+ *   4. stage 0's hard rows at x0 from the flat data: Gu0 = D_0[hard], h0 = d_0[hard] - C_0[hard] x0;
+ *   5. the solve from the default start; 6. the acceptance of u_0.
+ * sdims = n_v, F, nx, nu, n (QP variables), ng, o_b, o_q, o_h (offsets in T), n_reset1, n_terms1, n_reset2,
+ *   n_terms2, m_b, m_h (sizes of b, h), nh (hard rows), oC, oD, od (stage 0's C, D, d in the flat data),
+ *   has_res (1: step 1 copies res).
+ * sp = addresses of reset_dst, dst, src, b_src, h_src, hard, iu0 [int64], reset_val, coef, T, res, lo, hi
+ *   (the input box), z (n), u (nu, out) [double]; reset and term arrays hold phase 1 then phase 2.
+ * a = addresses of sdims, sp, v, dims, p (StageMap's ext call), opts, info (8), times (2: seconds outside
+ *   and inside the interior point); one argument, since each ctypes argument costs.
  * Returns 0: solved and accepted (u = u_0 clipped onto the box, within accept_tol of it, and the hard rows
- * hold at u); 1: solved, but the input needs the caller's check (beyond the box's tolerance, or a hard row
+ * hold at u_0); 1: solved, but the input needs the caller's check (beyond the box's tolerance, or a hard row
  * above 0: the caller projects or rejects); 2: not solved by the default start (info[4] the status: the
  * caller's general path retries). */
-int ltvmpc_affine_step(const unsigned long long *a, double accept_tol) {
+int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
     const double t0 = now_s();
-    /* a = addresses of sdims, sp, v, dims, p, opts, info, times (one argument: each ctypes argument costs) */
-    const long long *sdims = (const long long *)(uintptr_t)a[0], *dims = (const long long *)(uintptr_t)a[3];
+    const long long *sd = (const long long *)(uintptr_t)a[0], *dims = (const long long *)(uintptr_t)a[3];
     const unsigned long long *sp = (const unsigned long long *)(uintptr_t)a[1];
     const unsigned long long *p = (const unsigned long long *)(uintptr_t)a[4];
     const double *v = (const double *)(uintptr_t)a[2], *opts = (const double *)(uintptr_t)a[5];
     double *info = (double *)(uintptr_t)a[6], *times = (double *)(uintptr_t)a[7];
 #define IP(i) ((const long long *)(uintptr_t)sp[i])
 #define DP(i) ((double *)(uintptr_t)sp[i])
-    const long long *reset_dst = IP(0), *dst = IP(1), *src = IP(2), *iu0 = IP(9);
-    const double *reset_val = DP(3), *coef = DP(4), *lo = DP(6), *hi = DP(7), *Gu0 = DP(8);
-    double *T = DP(5), *z = DP(10), *u = DP(11);
+    const long long *reset_dst = IP(0), *dst = IP(1), *src = IP(2), *b_src = IP(3), *h_src = IP(4), *hard = IP(5);
+    const long long *iu0 = IP(6);
+    const double *reset_val = DP(7), *coef = DP(8), *res = DP(10), *lo = DP(11), *hi = DP(12);
+    double *T = DP(9), *z = DP(13), *u = DP(14);
 #undef IP
 #undef DP
-    const long long n_reset = sdims[2], n_terms = sdims[3], nu = sdims[9], nh = sdims[10];
-    for (long long i = 0; i < n_reset; ++i) T[reset_dst[i]] = reset_val[i];
-    for (long long i = 0; i < n_terms; ++i) T[dst[i]] += coef[i] * v[src[i]];
-    const double *ext = T + sdims[8], *b = T + sdims[4], *q = T + sdims[5], *h = T + sdims[6], *h0 = T + sdims[7];
+    const long long F = sd[1], nx = sd[2], nu = sd[3], o_b = sd[6], o_q = sd[7], o_h = sd[8];
+    const long long r1 = sd[9], n1 = sd[10], r2 = sd[11], n2 = sd[12], m_b = sd[13], m_h = sd[14], nh = sd[15];
+    const long long oC = sd[16], oD = sd[17], od = sd[18];
+    double *ext = T, *b = T + o_b, *q = T + o_q, *h = T + o_h;
+    if (sd[19]) memcpy(ext, res, sizeof(double) * (size_t)F);
+    for (long long i = 0; i < r1; ++i) T[reset_dst[i]] = reset_val[i];
+    for (long long i = 0; i < n1; ++i) T[dst[i]] += coef[i] * v[src[i]];
+    memcpy(ext + F, v, sizeof(double) * (size_t)nx);  /* v starts with x */
+    for (long long i = 0; i < m_b; ++i) b[i] = ext[b_src[i]];
+    for (long long i = 0; i < m_h; ++i) h[i] = ext[h_src[i]];
+    for (long long i = r1; i < r1 + r2; ++i) T[reset_dst[i]] = reset_val[i];
+    for (long long i = n1; i < n1 + n2; ++i) T[dst[i]] += coef[i] * v[src[i]];
     const double t1 = now_s();
     const int st = ltvmpc_riccati_qp(dims, p, ext, b, q, ext, h, opts, z, info);
     const double t2 = now_s();
@@ -819,9 +833,11 @@ int ltvmpc_affine_step(const unsigned long long *a, double accept_tol) {
             if (!(fabs(c - u0) <= accept_tol * (1.0 + fabs(c)))) out = 1;
             u[j] = c;
         }
-        for (long long r = 0; r < nh && out == 0; ++r) {  /* stage 0's hard rows at u_0 */
-            double s = -h0[r];
-            for (long long j = 0; j < nu; ++j) s += Gu0[r * nu + j] * z[iu0[j]];
+        for (long long r = 0; r < nh && out == 0; ++r) {  /* stage 0's hard rows at (x0, u_0) */
+            const long long g = hard[r];
+            double s = -ext[od + g];
+            for (long long i = 0; i < nx; ++i) s += ext[oC + g * nx + i] * v[i];
+            for (long long j = 0; j < nu; ++j) s += ext[oD + g * nu + j] * z[iu0[j]];
             if (!(s <= 0.0)) out = 1;
         }
     }

@@ -82,6 +82,9 @@ class Plan:
         and hard path rows (their units); computed for ``iterations > 1``.
     iteration_status : list of str
         The status of every QP of this step, in order.
+    solver_iterations : int or None
+        Iterations the solver took on the last QP of this step (all starts, for a backend that retries),
+        where the solver reports them; the main cause of a step's time varying from step to step.
     """
 
     u: np.ndarray
@@ -97,6 +100,7 @@ class Plan:
     step_norm: float = 0.0
     violation: float = 0.0
     iteration_status: list = field(default_factory=list)
+    solver_iterations: int | None = None
 
     @property
     def ok(self) -> bool:
@@ -652,6 +656,7 @@ class LTVMPC(ControllerBase):
         plan.iterations = it
         plan.step_norm = step_norm
         plan.iteration_status = statuses
+        plan.solver_iterations = sol.iterations if sol is not None else None
         plan.times = times
         plan.times["total"] = time.perf_counter() - t_start
         self._plan = plan
@@ -677,7 +682,7 @@ class LTVMPC(ControllerBase):
             return None
         X, U, S = self.qp.unpack(ns.z)
         plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max()) if S.size else 0.0,
-                    objective=float(ns.info[7]), iteration_status=["optimal"])
+                    objective=float(ns.info[7]), iteration_status=["optimal"], solver_iterations=int(ns.info[0]))
         plan.times = {"linearize": 0.0, "assemble": float(ns.times[0]), "solve": solve,
                       "total": time.perf_counter() - t_start}
         self._plan = plan

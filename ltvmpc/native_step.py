@@ -56,6 +56,29 @@ def native_step_unavailable(ctrl: Any) -> str | None:
     return None
 
 
+def _sparse_map(f: Any, base: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The affine map ``f(e) = base + S e`` of ``n`` inputs as its nonzero terms ``(dst, src, coef)`` (int64,
+    int64, float; sorted by ``dst``, then ``src``), from ``f`` at every unit vector; entries within rounding of
+    ``base`` count as zero. Column by column, so memory grows with the terms, not with ``base.size * n``."""
+    dst, src, coef = [], [], []
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = 1.0
+        col = f(e) - base
+        col[np.abs(col) <= 1e-15 * (1.0 + np.abs(base))] = 0.0
+        if not np.isfinite(col).all():
+            raise ConfigurationError("native step: a term of the QP's affine map is not finite")
+        nz = np.flatnonzero(col)
+        dst.append(nz)
+        src.append(np.full(nz.size, i))
+        coef.append(col[nz])
+    if not dst:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    d, s, c = np.concatenate(dst), np.concatenate(src), np.concatenate(coef)
+    order = np.lexsort((s, d))
+    return d[order].astype(np.int64), s[order].astype(np.int64), c[order]
+
+
 def _layout(sizes: dict[str, int]) -> dict[str, slice]:
     out, o = {}, 0
     for name, size in sizes.items():
@@ -101,19 +124,12 @@ class NativeStep:
         reset1 = (np.zeros(0, np.int64), np.zeros(0))
         self._fn = None
         if self.constant:  # the flat stage data: built once, plus the forecast's terms
-            D0 = np.zeros((N, nd))
-            flat0 = ctrl.stage_data(np.zeros(nx), None, None, D0).flat_values()
-            cols = []
-            for i in range(N * nd):
-                e = np.zeros(N * nd)
-                e[i] = 1.0
-                cols.append(ctrl.stage_data(np.zeros(nx), None, None, e.reshape(N, nd)).flat_values() - flat0)
-            S = np.array(cols).T if cols else np.zeros((F, 0))
-            S[np.abs(S) <= 1e-15 * (1.0 + np.abs(flat0[:, None]))] = 0.0
+            flat = lambda e: ctrl.stage_data(np.zeros(nx), None, None, e.reshape(N, nd)).flat_values()
+            flat0 = flat(np.zeros(N * nd))
+            dst, src, coef = _sparse_map(flat, flat0, N * nd)
             ext[:F] = flat0
-            dst, src = np.nonzero(S)
-            reset1 = (np.unique(dst).astype(np.int64), flat0[np.unique(dst)])
-            terms1 = (dst.astype(np.int64), (src + self.layout["D"].start).astype(np.int64), S[dst, src])
+            reset1 = (np.unique(dst), flat0[np.unique(dst)])
+            terms1 = (dst, src + self.layout["D"].start, coef)
             self._res = np.zeros(1)
         else:  # the compiled stage function writes [flat | Gu0 | h0] into its result buffer
             self._fn = ctrl._compiled._stage_fn
@@ -121,23 +137,14 @@ class NativeStep:
         # the references' terms on b, q, h: differences of the assembly at fixed stage data (zeros: the terms do
         # not depend on them, and a model's Jacobians may not exist at the origin, e.g. a distance's)
         data = L.zero_stage_data()
-        base = self._vectors(data, np.zeros(self.n_v))
         r0 = self.layout["x_ref"].start
-        cols = []
-        for i in range(r0, self.n_v):
-            e = np.zeros(self.n_v)
-            e[i] = 1.0
-            cols.append(self._vectors(data, e) - base)
-        S = np.array(cols).T if cols else np.zeros((base.size, 0))
-        S[np.abs(S) <= 1e-15 * (1.0 + np.abs(base[:, None]))] = 0.0
-        if not np.isfinite(S).all():
-            raise ConfigurationError("native step: the references' terms of the QP are not finite")
-        dst, src = np.nonzero(S)
+        refs_part = lambda e: self._vectors(data, np.concatenate([np.zeros(r0), e]))
+        dst, src, coef = _sparse_map(refs_part, refs_part(np.zeros(self.n_v - r0)), self.n_v - r0)
         q_const = L.cost_vector(L.zero_references)
         q_dst = np.unique(dst[(dst >= m_b) & (dst < m_b + L.n)])
         reset2 = (q_dst + o_b, q_const[q_dst - m_b])
         dst_T = np.where(dst < m_b, dst + o_b, np.where(dst < m_b + L.n, dst - m_b + o_q, dst - m_b - L.n + o_h))
-        terms2 = (dst_T.astype(np.int64), (src + r0).astype(np.int64), S[dst, src])
+        terms2 = (dst_T.astype(np.int64), src + r0, coef)
         self._T[o_q:o_q + L.n] = q_const
         self._reset_dst = np.concatenate([reset1[0], reset2[0]]).astype(np.int64)
         self._reset_val = np.concatenate([reset1[1], reset2[1]])

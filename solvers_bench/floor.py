@@ -207,3 +207,27 @@ def warm_start_markdown(study: dict, what: str) -> str:
         mx = "-" if r["max_iterations"] is None else f"{r['max_iterations']:.0f}"
         lines.append(f"| {label} | {mean} | {mx} | {r['failures']} |")
     return "\n".join(lines) + "\n"
+
+
+def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5) -> dict:
+    """Where the slow steps come from: ``ctrl`` steps through ``states (n, nx)`` alone (no other controller
+    between its steps, as in a control loop), and each step's time is set against its solver iterations
+    (:attr:`~ltvmpc.Plan.solver_iterations`). Returns ``{median_us, p99_us, p99_over_median,
+    iterations_median, iterations_p99, per_iteration_p99_over_median, slowest}`` (``slowest``: the 1 % slowest
+    steps as ``[step, us, iterations]``), the first ``warmup`` steps left out."""
+    t, its = [], []
+    for i, x in enumerate(states):
+        d = None if forecasts is None else forecasts[i]
+        t0 = time.perf_counter()
+        plan = ctrl.step(x, d)
+        t.append(time.perf_counter() - t0)
+        its.append(plan.solver_iterations if plan.solver_iterations is not None else np.nan)
+    ts, it = 1e6 * np.array(t[warmup:]), np.array(its[warmup:], float)
+    med, p99 = float(np.median(ts)), float(np.percentile(ts, 99))
+    per_it = ts / it
+    k = max(1, len(ts) // 100)
+    slow = np.argsort(-ts)[:k]
+    return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med,
+            "iterations_median": float(np.nanmedian(it)), "iterations_p99": float(np.nanpercentile(it, 99)),
+            "per_iteration_p99_over_median": float(np.nanpercentile(per_it, 99) / np.nanmedian(per_it)),
+            "slowest": [[int(i + warmup), float(ts[i]), float(it[i])] for i in slow]}

@@ -28,7 +28,9 @@ median), ``overhead_ratio`` (best backend step median / its solve median), ``hor
 ``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``,
 ``flop_floor: {N: ...}`` (riccati's interior point at N = 7 and 100 against the machine's flop floor, see
 :mod:`solvers_bench.floor`), ``jitter_floor`` (one recorded QP solved as often as the replay has steps by the
-interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``warm_start``
+interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``jitter_solo``
+(``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
+:func:`solvers_bench.floor.solo_jitter`), ``warm_start``
 (riccati's iterations from a cold start against warm starts on the same QPs, see
 :func:`solvers_bench.floor.warm_start_study`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.
@@ -197,9 +199,12 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         ctrl = uam_controller(2, solver="riccati", evaluation="jit")
         n = out["states"]
         out["jitter_floor"] = repeat_jitter(ctrl, trace.y[n // 2], trace.forecasts(7)[n // 2], n)
-        from .floor import warm_start_study
+        from .floor import solo_jitter, warm_start_study
         ctrl = uam_controller(2, solver="riccati", evaluation="jit")
         out["warm_start"] = warm_start_study(ctrl, trace.y[:n], trace.forecasts(7)[:n])
+        # the fastest path alone (no other controller between its steps): its slow steps against its iterations
+        ctrl = uam_controller(2, solver="riccati", evaluation="jit")
+        out["jitter_solo"] = solo_jitter(ctrl, trace.y[:n], trace.forecasts(7)[:n], warmup)
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
@@ -225,6 +230,10 @@ TARGETS = (
     ("jitter_p99_over_median", "best backend p99 step / median step over the replay",
      lambda r: r["backends"][r["best_backend"]]["step_time_p99_us"] / r["backends"][r["best_backend"]]["step_time_median_us"],
      "<=", 2.0),
+    # the same ratio with riccati+jit stepping alone: in the interleaved replay every block of states starts
+    # after 20 other controllers have run (their data evicted its caches), which a control loop never sees
+    ("jitter_solo_p99_over_median", "riccati+jit alone (a control loop): p99 step / median step",
+     lambda r: r["jitter_solo"]["p99_over_median"], "<=", 2.0),
 )
 
 
@@ -289,6 +298,14 @@ def speed_markdown(res: dict) -> str:
         lines += ["", f"The machine's jitter on this work: one recorded QP solved {res.get('states', '')} times by "
                       f"`riccati`'s interior point alone, the same data every time: median {j['median_us']:.1f} us, "
                       f"p99 {j['p99_us']:.1f} us, p99 / median **{j['p99_over_median']:.2f}**."]
+    if res.get("jitter_solo"):
+        j = res["jitter_solo"]
+        lines += ["", f"`riccati+jit` alone over the same states (no other controller between its steps, as in a "
+                      f"control loop): step median {j['median_us']:.1f} us, p99 {j['p99_us']:.1f} us, p99 / median "
+                      f"**{j['p99_over_median']:.2f}**; interior-point iterations median "
+                      f"{j['iterations_median']:.0f}, p99 {j['iterations_p99']:.0f}; time per iteration p99 / "
+                      f"median {j['per_iteration_p99_over_median']:.2f}. Slowest steps (step, us, iterations): "
+                      + ", ".join(f"({s}, {t:.0f}, {i:.0f})" for s, t, i in j["slowest"]) + "."]
     if res.get("warm_start"):
         from .floor import warm_start_markdown
         lines += ["", warm_start_markdown(res["warm_start"], f"case 2, N = 7, {res.get('states', '')} replayed states")]

@@ -242,3 +242,7 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
                              starts=((1.0, 0.01),))
     assert set(study) == {"cold", "warm mu0=1 t_min=0.01"}
     assert study["cold"]["failures"] == 0 and 1.0 <= study["cold"]["mean_iterations"] <= study["cold"]["max_iterations"]
+    from solvers_bench.floor import solo_jitter
+    solo = solo_jitter(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2)
+    assert solo["median_us"] <= solo["p99_us"] and solo["iterations_median"] >= 1.0
+    assert len(solo["slowest"]) == 1 and solo["slowest"][0][1] >= solo["p99_us"]  # (28 steps: the slowest one)

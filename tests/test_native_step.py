@@ -6,15 +6,8 @@ import numpy as np
 import pytest
 
 from ltvmpc import LTVMPC, ConfigurationError, LinearModel
+from test_linear_model import TS, A, B, C, D, E, F, H  # (the same linear model: one unstable mode, one row)
 
-TS = 0.05
-A = np.array([[1.0, TS, 0.0], [0.0, 1.0, TS], [0.2, 0.0, 0.98]])  # one unstable mode
-B = np.array([[0.0, 0.0], [TS, 0.0], [0.0, TS]])
-E = np.array([[0.0], [TS], [0.0]])
-C = np.array([[1.0, 0.5, 0.0]])
-D = np.array([[0.2, -0.1]])
-F = np.array([[0.3]])
-H = np.array([0.8])
 N = 12
 
 
@@ -35,6 +28,7 @@ def assert_same(a, b):
     """The same plan up to rounding: the affine map sums the QP's vectors in another order (1e-16 apart),
     which the solve turns into differences of about 1e-11."""
     assert a.status == b.status and a.fallback == b.fallback
+    assert a.solver_iterations == b.solver_iterations and a.solver_iterations is not None
     for name in ("u", "U", "X"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9, err_msg=name)
     assert abs(a.objective - b.objective) <= 1e-9 * (1.0 + abs(b.objective))

@@ -15,9 +15,10 @@ fastest backend for long horizons.
   :class:`~ltvmpc.exceptions.ConfigurationError` when it is created.
 * Takes the sparse formulation only (``formulation="sparse"``), the terminal ellipse as its inscribed
   polygon (``polygon_facets``), like the other QP-only backends. Its stage map and buffers are built once
-  per QP structure; every solve starts from ``z = 0``: warm starts from the shifted previous solution cut the
-  mean iteration count by at most 20 % and raised the worst case (``solvers_bench.floor.warm_start_study``,
-  run by ``python -m solvers_bench speed`` and ``peers``).
+  per QP structure; every solve starts from ``z = 0``: no warm start from the shifted previous solution
+  shortened the solves on every benchmark problem without lengthening the slowest ones
+  (``solvers_bench.floor.warm_start_study``, run by ``python -m solvers_bench speed`` and ``peers``; the
+  numbers are on the docs' solver page).
 * Settings: ``tol`` (1e-9, absolute on the primal and dual residuals), ``tol_gap`` (1e-9, on the
   complementarity gap ``t'lam``, which bounds the objective's distance from the optimum), ``max_iter`` (50 per
   start), ``reg`` (1e-12, added to each reduced input Hessian),

@@ -93,12 +93,23 @@ static int chol(int n, double *L, int ld) {
     return 0;
 }
 
-/* chol's result (reciprocal diagonal, upper triangle untouched) turned into the lower factor itself */
-static void lower_factor(int n, double *L) {
-    for (int i = 0; i < n; ++i) {
-        L[i * n + i] = 1.0 / L[i * n + i];
-        for (int j = i + 1; j < n; ++j) L[i * n + j] = 0.0;
+/* in-place Cholesky factor L of the n x n matrix in L (lower triangle read), with its own diagonal (chol keeps
+ * reciprocals for its solves; this one is for products) and the upper triangle zeroed */
+static int chol_lower(int n, double *L) {
+    for (int j = 0; j < n; ++j) {
+        double s = L[j * n + j];
+        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
+        if (!(s > 0.0)) return -1;
+        const double dj = sqrt(s), inv = 1.0 / dj;
+        L[j * n + j] = dj;
+        for (int i = j + 1; i < n; ++i) {
+            double v = L[i * n + j];
+            for (int k = 0; k < j; ++k) v -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = v * inv;
+            L[j * n + i] = 0.0;
+        }
     }
+    return 0;
 }
 
 /* solve L L' y = v in place (L from chol) */
@@ -260,8 +271,7 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
                 for (int a = 0; a < NU; ++a) s -= Lxu[i * NU + a] * Lxu[j * NU + a];
                 Lp[i * NX + j] = s;
             }
-        if (chol(NX, Lp, NX) == 0) {
-            lower_factor(NX, Lp);
+        if (chol_lower(NX, Lp) == 0) {
             for (int i = 0; i < NX; ++i)
                 for (int j = 0; j <= i; ++j) {
                     double s = 0.0;
@@ -280,9 +290,7 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
                 for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
                 P[i * NX + j] = P[j * NX + i] = Lp[i * NX + j] = s;
             }
-        if (chol(NX, Lp, NX) == 0)
-            lower_factor(NX, Lp);
-        else
+        if (chol_lower(NX, Lp) != 0)
             Lp[0] = -1.0;
     }
     return 0;

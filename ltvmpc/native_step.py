@@ -140,11 +140,11 @@ class NativeStep:
         r0 = self.layout["x_ref"].start
         refs_part = lambda e: self._vectors(data, np.concatenate([np.zeros(r0), e]))
         dst, src, coef = _sparse_map(refs_part, refs_part(np.zeros(self.n_v - r0)), self.n_v - r0)
+        # ([b | q | h] follows ext in T: an index of that vector is T's minus n_ext)
         q_const = L.cost_vector(L.zero_references)
         q_dst = np.unique(dst[(dst >= m_b) & (dst < m_b + L.n)])
-        reset2 = (q_dst + o_b, q_const[q_dst - m_b])
-        dst_T = np.where(dst < m_b, dst + o_b, np.where(dst < m_b + L.n, dst - m_b + o_q, dst - m_b - L.n + o_h))
-        terms2 = (dst_T.astype(np.int64), src + r0, coef)
+        reset2 = (q_dst + n_ext, q_const[q_dst - m_b])
+        terms2 = (dst + n_ext, src + r0, coef)
         self._T[o_q:o_q + L.n] = q_const
         self._reset_dst = np.concatenate([reset1[0], reset2[0]]).astype(np.int64)
         self._reset_val = np.concatenate([reset1[1], reset2[1]])

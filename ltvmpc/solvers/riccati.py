@@ -198,7 +198,8 @@ def _inaccurate_ok(info: list, M: int, qp: ConicQP, z: np.ndarray) -> bool:
     QP's variables) meets the reduced tolerances :data:`INACCURATE_TOL`. The gap is judged against the
     objective: with a soft terminal ellipse on a badly conditioned terminal weight the slack's gradient is
     1e6 and its multiplier with it, and the factorisation breaks down at an average complementarity of 1e-7
-    (a total gap of 4e-5 on an objective of 3e3) before it reaches an absolute 1e-6."""
+    (a total gap of 4e-5 on an objective of 3e3) before it reaches an absolute 1e-6 (random problem 115 of
+    ``solvers_bench.random_problems``, ``tests/test_random_problems.py``)."""
     if not (info[2] <= INACCURATE_TOL and info[3] <= INACCURATE_TOL * info[6]):
         return False
     objective = qp.objective(z)
@@ -664,8 +665,8 @@ class RiccatiBackend(Backend):
     def prepare(self, layout: Any) -> None:
         """Load the solver for the stage sizes of ``layout`` (``nx`` states, ``nu`` inputs plus the stage
         slack): compiled now (or loaded from the cache) when :attr:`specialize`, else the installed one; and
-        build the :class:`StageMap` of its structure with its buffers (3-6 ms for the paper's case, which would
-        otherwise be spent in the first step). Raises :class:`ConfigurationError`, with the compiler's message
+        build the :class:`StageMap` of its structure with its buffers (milliseconds, which would otherwise be
+        spent in the first step: ``tests/test_riccati.py::test_no_step_builds_the_stage_map``). Raises :class:`ConfigurationError`, with the compiler's message
         when it fails, or when the layout does not fit the stage-wise form."""
         self._lib = _library(*stage_sizes(layout), self.specialize)
         if hasattr(layout, "zero_stage_data"):

@@ -288,9 +288,9 @@ def test_riccati_solves_problems_without_inequality_rows():
 
 
 def test_no_step_builds_the_stage_map(monkeypatch):
-    """The stage map of the QP structure (3-6 ms for the paper's case) is built with the controller, not in
-    the first step, and a reset keeps it: before, the first step after construction and after every reset
-    took that time (3.5 ms against a 75 us median, in `solvers_bench speed`'s replay)."""
+    """The stage map of the QP structure (about 4.4 ms for the paper's case) is built with the controller, not
+    in the first step, and a reset keeps it: before, the first step after construction and after every reset
+    took that time on top of the solve."""
     ctrl = LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="riccati")
     built = []
     original = StageMap.__init__

@@ -108,8 +108,6 @@ class NativeStep:
         self.layout = _layout({"x": nx, "D": N * nd, "x_ref": (N + 1) * nx, "u_ref": N * nu, "u_prev": nu})
         self.n_v = self.layout["u_prev"].stop
         sm = ctrl.backend.stage_map(L.assemble(L.zero_stage_data()))
-        if not hasattr(sm, "_A"):
-            sm._buffers()
         if sm._fill is None:
             raise ConfigurationError("native step: the riccati stage map has no C gather for this structure")
         self._sm = sm

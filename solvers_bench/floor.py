@@ -95,8 +95,6 @@ def _timed_solve(backend: Any, sm: Any, qp: Any) -> tuple[float, int]:
     """Gather ``qp`` into the stage map's buffers and time the interior point alone (one ctypes call from the
     default start, z = 0): ``(seconds, status)``."""
     from ltvmpc.solvers.riccati import _opt_values
-    if not hasattr(sm, "_A"):
-        sm._buffers()
     if not sm._fill_c(qp):
         sm.stage_problem(qp)
     sm._opt[:] = _opt_values(backend.options, sm.M)

@@ -390,6 +390,7 @@ class StageMap:
         self._d_const = d_const
         self._nu0 = nu0
         self._stage_dummy = ~real
+        self._buffers()
 
     @staticmethod
     def _row_homes(rows: np.ndarray, cols: np.ndarray, m: int, stage_of: np.ndarray, is_w: np.ndarray,
@@ -404,7 +405,7 @@ class StageMap:
         return home
 
     def _buffers(self) -> None:
-        """Per-step arrays, allocated once (the solver reads them during the call only)."""
+        """Per-step arrays, allocated once, with the map (the solver reads them during the call only)."""
         N, nx, nu, nz = self.N, self.nx, self.nu, self.nz
         self._A = np.empty((N, nx, nx))
         self._B = np.zeros((N, nx, nu))  # the slack columns stay 0
@@ -472,8 +473,6 @@ class StageMap:
         C-contiguous), all in one C call (``ltvmpc_riccati_qp``); ``opts`` is the address of a solver opts array
         (:meth:`opts_address`). Returns the solver's status (``info (8,)`` in ``self._info``, the QP's objective
         in ``info[7]``), or None (nothing done) when this structure has no C map."""
-        if not hasattr(self, "_A"):
-            self._buffers()
         if self._fill is None:
             return None
         fn, dims, ptrs, info = self._qp_call
@@ -485,8 +484,6 @@ class StageMap:
         """:meth:`solve_into` reading the stage values from ``qp.stage_values`` (a horizon QP built by
         :meth:`~ltvmpc.problem.HorizonQP.assemble`) instead of the QP's CSC data, which is then never built.
         Returns None (nothing done) when this structure or QP has no such vector."""
-        if not hasattr(self, "_A"):
-            self._buffers()
         ext = qp.stage_values
         if self._fill is None or ext is None:
             return None
@@ -508,8 +505,6 @@ class StageMap:
 
     def _fill_c(self, qp: ConicQP) -> bool:
         """:meth:`stage_problem`'s gathers in C; False (nothing done) when this structure has no C map."""
-        if not hasattr(self, "_A"):
-            self._buffers()
         if self._fill is None:
             return False
         fn, dims, ptrs = self._fill
@@ -531,8 +526,6 @@ class StageMap:
         of buffers reused at the next call). The rows listed in ``_sub_rows`` still hold only their stage-k
         part: their ``x_{k+1}`` coefficients are in ``_C``, substituted by the solver (see
         :meth:`substituted`)."""
-        if not hasattr(self, "_A"):
-            self._buffers()
         N, nx, nu0 = self.N, self.nx, self._nu0
         Ad, bq = qp.A_data, qp.b
         A, B0 = self._A, self._B0
@@ -670,9 +663,7 @@ class RiccatiBackend(Backend):
         when it fails, or when the layout does not fit the stage-wise form."""
         self._lib = _library(*stage_sizes(layout), self.specialize)
         if hasattr(layout, "zero_stage_data"):
-            sm = self.stage_map(layout.assemble(layout.zero_stage_data()))
-            if not hasattr(sm, "_A"):
-                sm._buffers()
+            self.stage_map(layout.assemble(layout.zero_stage_data()))
 
     def reset(self) -> None:
         """Nothing to forget: every solve starts cold, and the stage map belongs to the QP structure (it is

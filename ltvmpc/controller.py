@@ -666,8 +666,9 @@ class LTVMPC(ControllerBase):
     def _native_plan(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
                      t_start: float) -> Plan | None:
         """The step as one native call (:mod:`ltvmpc.native_step`): the plan when the call solved the QP from
-        the default start and accepted its first input, else None (the Python step then takes it: retries,
-        the projection onto the hard rows, the fallback)."""
+        the default start and accepted its first input (the fallback when that solve took longer than
+        ``time_limit``), else None (the Python step then takes it: retries, the projection onto the hard rows,
+        the fallback)."""
         ns = self._native
         assert ns is not None
         if ns.constant:
@@ -678,11 +679,15 @@ class LTVMPC(ControllerBase):
         if ns.run() != 0:
             return None
         solve = float(ns.times[1])
-        if self.time_limit is not None and solve > self.time_limit:
-            return None
-        X, U, S = self.qp.unpack(ns.z)
-        plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max()) if S.size else 0.0,
-                    objective=float(ns.info[7]), iteration_status=["optimal"], solver_iterations=int(ns.info[0]))
+        if self.time_limit is not None and solve > self.time_limit:  # failed, as in the Python step: the fallback
+            status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
+            plan = self._fallback(x, D, status, 1, refs)
+            plan.iteration_status = [status]
+        else:
+            X, U, S = self.qp.unpack(ns.z)
+            plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max()) if S.size else 0.0,
+                        objective=float(ns.info[7]), iteration_status=["optimal"])
+        plan.solver_iterations = int(ns.info[0])
         plan.times = {"linearize": 0.0, "assemble": float(ns.times[0]), "solve": solve,
                       "total": time.perf_counter() - t_start}
         self._plan = plan

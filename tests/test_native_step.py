@@ -104,6 +104,21 @@ def test_a_first_input_above_a_hard_row_is_left_to_the_python_step():
     assert a.slack_max > 0.0
 
 
+def test_a_native_solve_over_the_time_limit_falls_back_without_solving_again():
+    """A solve longer than time_limit counts as failed, as in the Python step: the fallback is applied at
+    once, and the QP is not solved a second time in Python."""
+    native, python = pair(linear(), time_limit=1e-12)
+    python_solves = []
+    solve = native.backend.solve
+    native.backend.solve = lambda *a, **k: python_solves.append(1) or solve(*a, **k)
+    x = np.array([0.3, 0.0, -0.2])
+    a, b = native.step(x), python.step(x)
+    assert a.status.startswith("time_limit (") and b.status.startswith("time_limit (")
+    assert a.fallback.split(" (")[0] == b.fallback.split(" (")[0] == "LQR law"
+    np.testing.assert_array_equal(a.u, b.u)
+    assert python_solves == []
+
+
 def test_native_step_true_names_why_it_is_not_possible():
     with pytest.raises(ConfigurationError, match="evaluation='numpy'"):
         LTVMPC(linear(), horizon=5, solver="riccati", evaluation="numpy", native_step=True)

@@ -190,21 +190,20 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
-        from .floor import floor_of, repeat_jitter
+        from .floor import floor_of, repeat_jitter, solo_jitter, warm_start_study
+        n = out["states"]
+        fast = uam_controller(2, solver="riccati", evaluation="jit")  # (reset before each study below)
         out["flop_floor"] = {}
-        for N in (7, 100):
-            ctrl = uam_controller(2, solver="riccati", horizon=N, evaluation="jit")
+        for N, ctrl in ((7, fast), (100, uam_controller(2, solver="riccati", horizon=100, evaluation="jit"))):
             out["flop_floor"][str(N)] = floor_of(ctrl, trace.y[:scaling_steps], trace.forecasts(N)[:scaling_steps])
         # the machine's jitter on the same work: one recorded QP solved as often as the replay has steps
-        ctrl = uam_controller(2, solver="riccati", evaluation="jit")
-        n = out["states"]
-        out["jitter_floor"] = repeat_jitter(ctrl, trace.y[n // 2], trace.forecasts(7)[n // 2], n)
-        from .floor import solo_jitter, warm_start_study
-        ctrl = uam_controller(2, solver="riccati", evaluation="jit")
-        out["warm_start"] = warm_start_study(ctrl, trace.y[:n], trace.forecasts(7)[:n])
+        fast.reset()
+        out["jitter_floor"] = repeat_jitter(fast, trace.y[n // 2], trace.forecasts(7)[n // 2], n)
+        fast.reset()
+        out["warm_start"] = warm_start_study(fast, trace.y[:n], trace.forecasts(7)[:n])
         # the fastest path alone (no other controller between its steps): its slow steps against its iterations
-        ctrl = uam_controller(2, solver="riccati", evaluation="jit")
-        out["jitter_solo"] = solo_jitter(ctrl, trace.y[:n], trace.forecasts(7)[:n], warmup)
+        fast.reset()
+        out["jitter_solo"] = solo_jitter(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()

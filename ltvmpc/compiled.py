@@ -131,9 +131,13 @@ class _Buffered:
 
     def flat(self, *args: np.ndarray) -> np.ndarray:
         """Evaluate; the outputs concatenated in one new vector."""
+        self.evaluate(*args)
+        return self.res.copy()
+
+    def evaluate(self, *args: np.ndarray) -> None:
+        """Evaluate into the result buffer :attr:`res` (overwritten by the next call)."""
         np.concatenate([a.reshape(-1) for a in args], out=self.arg)
         self.eval()
-        return self.res.copy()
 
     def views(self, out: np.ndarray) -> list:
         """The outputs as views of :meth:`flat`'s vector, in their declared shapes."""

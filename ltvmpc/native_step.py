@@ -186,13 +186,6 @@ class NativeStep:
         X, U = v[lay["x_ref"]].reshape(N + 1, m.nx), v[lay["u_ref"]].reshape(N, m.nu)
         return References(X.copy(), U.copy(), v[lay["u_prev"]].copy(), not (X.any() or U.any()))
 
-    def _stage_data(self, v: np.ndarray, Xbar: np.ndarray | None = None, Ubar: np.ndarray | None = None) -> Any:
-        ctrl, N, m = self.ctrl, self.ctrl.N, self.ctrl.model
-        x, D = v[self.layout["x"]], v[self.layout["D"]].reshape(N, m.nd)
-        Xbar = np.tile(x, (N + 1, 1)) if Xbar is None else Xbar
-        Ubar = np.zeros((N, m.nu)) if Ubar is None else Ubar
-        return ctrl.stage_data(x, Xbar, Ubar, D)
-
     def _vectors(self, data: Any, v: np.ndarray) -> np.ndarray:
         """``[b, q, h]`` of the reference assembly of stage data ``data`` with the references in ``v``."""
         qp = self.ctrl.qp.assemble(data, self._refs(v))
@@ -200,19 +193,20 @@ class NativeStep:
 
     def _check(self) -> None:
         """Run the native maps at a random point (random state, forecast, references and, for a compiled model,
-        trajectory) and compare the QP's vectors and stage 0's hard rows with the reference assembly."""
+        trajectory) and compare the QP's vectors (from which the call also reads stage 0's hard rows) with the
+        reference assembly."""
         ctrl, L, N, m = self.ctrl, self.ctrl.qp, self.ctrl.N, self.ctrl.model
         rng = np.random.default_rng(0)
         v = 0.1 * rng.standard_normal(self.n_v)
-        Xbar = v[self.layout["x"]] + 0.05 * rng.standard_normal((N + 1, m.nx))
+        x, D = v[self.layout["x"]], v[self.layout["D"]].reshape(N, m.nd)
+        Xbar = x + 0.05 * rng.standard_normal((N + 1, m.nx))
         Ubar = 0.05 * rng.standard_normal((N, m.nu))
-        data = self._stage_data(v, Xbar, Ubar)
-        qp = L.assemble(data, self._refs(v))
+        qp = L.assemble(ctrl.stage_data(x, Xbar, Ubar, D), self._refs(v))
         want = np.concatenate([qp.stage_values, qp.b, qp.q, qp.h])
         self.v[:] = v
         self._zero_refs_written = False
         if self._fn is not None:
-            self._evaluate(v[self.layout["x"]], Xbar, Ubar, v[self.layout["D"]].reshape(N, m.nd))
+            self._evaluate(x, Xbar, Ubar, D)
         self._call(self._args[0], ctypes.c_double(-1.0))  # (a negative tolerance: the solve runs, nothing accepted)
         got = self._T
         scale = 1.0 + np.abs(want).max()
@@ -223,12 +217,8 @@ class NativeStep:
     # ------------------------------------------------------------------ per step
     def _evaluate(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> None:
         """The compiled stage function along ``Xbar``, ``Ubar`` into its result buffer (which the call reads)."""
-        fn = self._fn
-        assert fn is not None
-        if not D.shape[1]:
-            D = self.ctrl._no_disturbance
-        np.concatenate([x, Xbar.reshape(-1), Ubar.reshape(-1), D.reshape(-1)], out=fn.arg)
-        fn.eval()
+        assert self._fn is not None
+        self._fn.evaluate(x, Xbar, Ubar, D if D.shape[1] else self.ctrl._no_disturbance)
 
     def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
              trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> None:

@@ -37,8 +37,8 @@ def test_interior_points_solve_weak_unstable_problems_with_a_terminal_ellipse(se
     """Feasible, well-conditioned (cond(P) 1.8e5 to 3.2e7) problems of the weak-unstable family with a soft
     terminal ellipse: riccati reported "reduced Hessian not positive definite" on 145 and 153 (its
     cost-to-go lost definiteness to rounding; now computed in square-root form) and on 115 (the terminal
-    slack's gradient is 1.2e6, and the factorisation breaks down at a total gap of 4e-5 on an objective of
-    3e3; that point is now judged by a gap relative to the objective, and returned as optimal_inaccurate)
+    slack's gradient is 1.2e6, and the factorisation breaks down at a total gap above an absolute 1e-6; that
+    point is now judged by a gap relative to the objective, and returned as optimal_inaccurate)
     and PIQP "primal infeasible" on 169, 184 and 271 (the terminal rows had coefficients of sqrt(eig_max(P));
     now scaled to state units). Both now give the reference's first input."""
     from solvers_bench.random_problems import COND_LIMIT, draw, first_step

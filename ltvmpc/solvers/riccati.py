@@ -197,9 +197,9 @@ def _inaccurate_ok(info: list, M: int, qp: ConicQP, z: np.ndarray) -> bool:
     """Whether a solve that stopped short (``info`` as :func:`riccati_solve` returns it, ``M`` rows, ``z`` the
     QP's variables) meets the reduced tolerances :data:`INACCURATE_TOL`. The gap is judged against the
     objective: with a soft terminal ellipse on a badly conditioned terminal weight the slack's gradient is
-    1e6 and its multiplier with it, and the factorisation breaks down at an average complementarity of 1e-7
-    (a total gap of 4e-5 on an objective of 3e3) before it reaches an absolute 1e-6 (random problem 115 of
-    ``solvers_bench.random_problems``, ``tests/test_random_problems.py``)."""
+    1e6 and its multiplier with it, and the factorisation breaks down at a total gap above an absolute 1e-6
+    but far below the objective's scale (random problem 115; the docs' robustness page shows the command
+    that prints its figures)."""
     if not (info[2] <= INACCURATE_TOL and info[3] <= INACCURATE_TOL * info[6]):
         return False
     objective = qp.objective(z)

@@ -66,7 +66,7 @@ DIVERGED = -7
 
 def _bind(lib: ctypes.CDLL) -> Any:
     """The solver entry point of ``lib`` with its argument types, and the library's other entry points as its
-    attributes (``fill``, ``qp``, ``memsize``)."""
+    attributes (``fill``, ``qp``, ``memsize``, ``native_step``, ``condensed``)."""
     fn = lib.ltvmpc_riccati_ipm
     fn.restype = ctypes.c_int
     fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_void_p] * 12 + [ctypes.c_int] + [ctypes.c_void_p] * 6
@@ -88,6 +88,10 @@ def _bind(lib: ctypes.CDLL) -> Any:
     step.restype = ctypes.c_int
     step.argtypes = [ctypes.c_void_p, ctypes.c_double]
     fn.native_step = step  # type: ignore[attr-defined]  # a whole controller step (ltvmpc.native_step)
+    pre, post = lib.ltvmpc_condensed_pre, lib.ltvmpc_condensed_post
+    pre.restype, pre.argtypes = None, [ctypes.c_void_p] * 2
+    post.restype, post.argtypes = ctypes.c_int, [ctypes.c_void_p] * 2 + [ctypes.c_double] * 2
+    fn.condensed = (pre, post)  # type: ignore[attr-defined]  # products of ltvmpc.condensed_step
     return fn
 
 

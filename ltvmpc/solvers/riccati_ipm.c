@@ -23,6 +23,9 @@
  * (diverged: the multipliers grew without bound while the rows stayed violated, the sign of an infeasible
  * QP; the solve stops there instead of running to the iteration limit).
  *
+ * The same library holds the products of the condensed step (ltvmpc/condensed_step.py) around its DAQP solve,
+ * at the end of this file; they do not depend on the stage sizes.
+ *
  * Memory: the caller passes a workspace of ltvmpc_riccati_memsize(N, m) bytes, allocated once per problem
  * structure (HPIPM's memsize/create pattern); a solve allocates nothing.
  * info[0..6] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
@@ -852,6 +855,86 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
     times[0] = (t1 - t0) + (now_s() - t2);
     times[1] = t2 - t1;
     return out;
+}
+
+/* ---- the condensed step's products (ltvmpc/condensed_step.py), around its DAQP solve; no stage sizes ---- */
+
+/* y = M[:, :k] x for the row-major r x ld matrix M (its first k columns) */
+static void mv_lead(long long r, long long k, long long ld, const double *restrict M, const double *restrict x,
+                    double *restrict y) {
+    for (long long i = 0; i < r; ++i) {
+        const double *row = M + i * ld;
+        double s0 = 0.0, s1 = 0.0;
+        long long j = 0;
+        for (; j + 2 <= k; j += 2) { s0 += row[j] * x[j]; s1 += row[j + 1] * x[j + 1]; }
+        if (j < k) s0 += row[j] * x[j];
+        y[i] = s0 + s1;
+    }
+}
+
+/* Before the solve: the QP's vectors vec = Mv[:, :k] v[:k] (Mv rows x (1 + n_v)) and DAQP's lower bounds
+ * bl[:ny] = -vec[o3:o4]. d = ny, m, nh, nu, n, k, rows of Mv, columns of Mv (ld_v), rows of Z, columns of Z
+ * (ld_z), o3 (= 2 ny + m); p = addresses of Mv, v, vec, bl, IGI ((2 ny + m) x ny), Z, S (ld_z x ld_z), w, acc,
+ * box lo, box hi, u, info (8) [double]. */
+void ltvmpc_condensed_pre(const long long *d, const unsigned long long *p) {
+    const long long ny = d[0], k = d[5], r_v = d[6], ld_v = d[7], o3 = d[10];
+    const double *Mv = (const double *)(uintptr_t)p[0], *v = (const double *)(uintptr_t)p[1];
+    double *vec = (double *)(uintptr_t)p[2], *bl = (double *)(uintptr_t)p[3];
+    mv_lead(r_v, k, ld_v, Mv, v, vec);
+    for (long long i = 0; i < ny; ++i) bl[i] = -vec[o3 + i];
+}
+
+/* After the solve, with its solution y in w[:ny] (w = [y | v]): the feasibility check of Backend.solve
+ * ([I; G; -I] y <= [ub; h; -lb] = vec[ny:o3 + ny] within tol), the sparse QP's z and the rows of the acceptance
+ * za = Z[:, :K] w[:K] (K = ny + k; z = za[:n], then u_0, -u_0, the hard rows Gu0 u_0), the objective
+ * w' S w, and the acceptance of u_0 as the controller's check makes it: the box within accept_tol
+ * (acc = [hi; -lo; h0], h0 = vec[o3 + ny:o3 + ny + nh]), the hard rows at most zero; u = u_0 clipped onto the box.
+ * za (rows of Z) is p[13]. Returns 0 accepted, 1 the input needs the controller's check, 2 infeasible
+ * (or NaN). */
+int ltvmpc_condensed_post(const long long *d, const unsigned long long *p, double tol, double accept_tol) {
+    const long long ny = d[0], m = d[1], nh = d[2], nu = d[3], n = d[4], k = d[5], r_z = d[8], ld_z = d[9];
+    const long long o3 = d[10], K = ny + k;
+    const double *vec = (const double *)(uintptr_t)p[2], *IGI = (const double *)(uintptr_t)p[4];
+    const double *Z = (const double *)(uintptr_t)p[5], *S = (const double *)(uintptr_t)p[6];
+    const double *w = (const double *)(uintptr_t)p[7], *lo = (const double *)(uintptr_t)p[9];
+    const double *hi = (const double *)(uintptr_t)p[10];
+    double *acc = (double *)(uintptr_t)p[8], *u = (double *)(uintptr_t)p[11], *info = (double *)(uintptr_t)p[12];
+    double *za = (double *)(uintptr_t)p[13];
+    double viol = -1.0;  /* (rows [I; G; -I]: at least one, so viol is set; NaN makes it NaN) */
+    const long long m_all = 2 * ny + m;
+    for (long long i = 0; i < m_all; ++i) {
+        const double *row = IGI + i * ny;
+        double s = -vec[ny + i];
+        for (long long j = 0; j < ny; ++j) s += row[j] * w[j];
+        viol = (s > viol || s != s) ? s : viol;
+    }
+    if (!(viol <= tol)) return 2;
+    mv_lead(r_z, K, ld_z, Z, w, za);
+    double obj = 0.0;
+    for (long long i = 0; i < K; ++i) {
+        const double *row = S + i * ld_z;
+        double s = 0.0;
+        for (long long j = 0; j < K; ++j) s += row[j] * w[j];
+        obj += w[i] * s;
+    }
+    info[7] = obj;
+    for (long long i = 0; i < nh; ++i) acc[2 * nu + i] = vec[o3 + ny + i];
+    const double *ra = za + n;
+    double e = 0.0;
+    int bad = 0;
+    for (long long i = 0; i < 2 * nu; ++i) {
+        const double g = ra[i] - acc[i];
+        if (g != g) bad = 1;
+        e = g > e ? g : e;
+    }
+    if (bad || !(e <= accept_tol)) return 1;
+    for (long long i = 0; i < nh; ++i)
+        if (!(ra[2 * nu + i] - acc[2 * nu + i] <= 0.0)) return 1;
+    for (long long j = 0; j < nu; ++j) {
+        const double u0 = ra[j];
+        u[j] = u0 < lo[j] ? lo[j] : (u0 > hi[j] ? hi[j] : u0);
+    }
+    return 0;
 }
 
 #ifdef LTVMPC_EXTENSION

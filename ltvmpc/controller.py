@@ -419,12 +419,19 @@ class LTVMPC(ControllerBase):
     terminal_constraints : bool
         Also impose the path rows at the terminal state ``x_N`` (with ``u_{N-1}`` held).
     native_step : bool or None
-        Take each step in one native call (:mod:`ltvmpc.native_step`): with ``solver="riccati"``,
-        ``iterations=1`` and stage data from a :class:`~ltvmpc.LinearModel` or the compiled stage function
-        (``evaluation`` ``"constant"``, ``"compiled"`` or ``"jit"``), the QP's vectors, the solve and the check
-        of the first input are all in C; any step the call does not accept outright goes through the Python
-        step, so the plans are the same. Default None: when possible (:attr:`native_step` says whether it is
-        used); True: required (:class:`ConfigurationError` naming why not); False: never.
+        Take each step by a fast path instead of the general Python step, where one applies (with
+        ``iterations=1``):
+
+        * one native call (:mod:`ltvmpc.native_step`), with ``solver="riccati"`` and stage data from a
+          :class:`~ltvmpc.LinearModel` or the compiled stage function (``evaluation`` ``"constant"``,
+          ``"compiled"`` or ``"jit"``): the QP's vectors, the solve and the check of the first input in C;
+        * maps built once (:mod:`ltvmpc.condensed_step`), for a :class:`~ltvmpc.LinearModel` with
+          ``formulation="condensed"`` and ``solver="daqp"``: the condensed QP's vectors and the plan as
+          matrix-vector products around one DAQP solve.
+
+        Any step the fast path does not accept outright goes through the Python step, so the plans are the
+        same. Default None: when possible (:attr:`native_step` says whether it is used); True: required
+        (:class:`ConfigurationError` naming why not); False: never.
     """
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
@@ -500,14 +507,24 @@ class LTVMPC(ControllerBase):
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
         self.backend.set_time_budget(self.time_limit if self.time_limit is not None
                                      else DEFAULT_BUDGET_SAMPLES * model.ts)
+        from .condensed_step import CondensedStep, condensed_step_unavailable
         from .native_step import NativeStep, native_step_unavailable
         if native_step not in (None, True, False):
             raise ConfigurationError(f"native_step must be None, True or False, got {native_step!r}")
         reason = native_step_unavailable(self)
+        fast: type[NativeStep] | type[CondensedStep] = NativeStep
+        if reason is not None:
+            reason_c = condensed_step_unavailable(self)
+            if reason_c is None:
+                reason, fast = None, CondensedStep
+            else:
+                reason = f"{reason} for the native step, and {reason_c} for the condensed step"
         if native_step and reason is not None:
             raise ConfigurationError(f"native_step=True: {reason}")
-        self._native = NativeStep(self) if native_step is not False and reason is None else None
-        #: whether a step is one native call (solver 'riccati', see :mod:`ltvmpc.native_step`)
+        self._native: NativeStep | CondensedStep | None = (fast(self) if native_step is not False and reason is None
+                                                           else None)
+        #: whether steps take a fast path (one native call with solver 'riccati', see :mod:`ltvmpc.native_step`,
+        #: or the condensed maps with solver 'daqp', see :mod:`ltvmpc.condensed_step`)
         self.native_step = self._native is not None
 
     @property
@@ -520,6 +537,9 @@ class LTVMPC(ControllerBase):
         u_ref``)."""
         super().reset()
         self.backend.reset()
+        fast = getattr(self, "_native", None)  # (reset also runs during construction)
+        if fast is not None:
+            fast.reset()
 
     def next_qp(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
                 u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> ConicQP:

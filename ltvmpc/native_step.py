@@ -215,6 +215,9 @@ class NativeStep:
             raise ConfigurationError(f"native step: the native QP vectors disagree with the assembly (entry {bad})")
 
     # ------------------------------------------------------------------ per step
+    def reset(self) -> None:
+        """Nothing to forget: a native step keeps no state from one step to the next (it starts cold)."""
+
     def _evaluate(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> None:
         """The compiled stage function along ``Xbar``, ``Ubar`` into its result buffer (which the call reads)."""
         assert self._fn is not None

@@ -1,0 +1,304 @@
+"""The step of a :class:`~ltvmpc.LinearModel` controller with the condensed formulation and DAQP, from maps
+built once.
+
+For a linear model the condensed QP's Hessian ``H`` and rows ``G`` (states eliminated, see
+:class:`~ltvmpc.problem.Condensed`) never change; only its vectors do, and they are affine in this step's
+data ``v = [x, D, x_ref, u_ref, u_prev]``: the linear cost ``f``, the rows' right-hand side ``h`` (the
+terminal ellipse's inscribed polygon included), the variables' bounds, stage 0's path-row right-hand side
+``h0`` and the sparse QP's ``z`` (states and inputs) given the condensed solution ``y``. At construction these
+maps are derived from the controller's own Python pipeline (the stage data, :meth:`Condensed.build`,
+:meth:`~ltvmpc.qp.ConicQP.linear_part`, :meth:`Condensed.expand`), evaluated at zero and at every unit vector
+of the data they act on, and checked at a random point, so nothing here restates the formulation. A step is
+then a few matrix-vector products, one ``daqp.Model.update`` and one ``solve`` (the workspace and its working
+set kept from step to step, as :class:`~ltvmpc.solvers.daqp_backend.DAQPBackend` keeps them), the feasibility
+check of :meth:`Backend.solve <ltvmpc.solvers.base.Backend.solve>` and the acceptance of ``u_0``.
+
+It is an alternative to the riccati backend's native step (:mod:`ltvmpc.native_step`), with the same
+interface, and is taken by :class:`~ltvmpc.LTVMPC` in the same way (``native_step``): whatever it does not
+accept outright (a DAQP failure, an input to project onto the hard rows) goes through the Python step, which
+stays the reference (``tests/test_condensed_step.py``). An active-set solver on the condensed QP is the fastest
+tool for short horizons (``python -m solvers_bench peers``); its per-step cost grows like ``(N nu)^2`` and
+its worst steps with the number of active-set changes, so the sparse riccati path is the one for long
+horizons.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from typing import Any
+
+import numpy as np
+
+from .exceptions import ConfigurationError
+from .solvers.base import ACCEPT_TOL
+from .stages import References
+
+#: agreement (relative to the largest entry) of the derived maps with the Python pipeline at a random point
+AFFINE_CHECK_TOL = 1e-9
+#: DAQP's infinity (its bounds beyond this are treated as absent)
+_INF = 1e30
+
+
+def condensed_step_unavailable(ctrl: Any) -> str | None:
+    """Why ``ctrl`` (an :class:`~ltvmpc.LTVMPC`) cannot take its steps from precomputed condensed maps, or
+    None when it can."""
+    from .solvers.daqp_backend import DAQPBackend
+    if ctrl.evaluation != "constant":
+        return f"evaluation={ctrl.evaluation!r} (the condensed step needs a LinearModel's constant stage data)"
+    if type(ctrl.backend) is not DAQPBackend:
+        return f"solver {ctrl.backend.name!r} is not 'daqp'"
+    if ctrl.formulation != "condensed":
+        return f"formulation={ctrl.formulation!r} (the step from condensed maps needs 'condensed')"
+    if ctrl.iterations != 1:
+        return f"iterations={ctrl.iterations} (the condensed step solves one QP)"
+    return None
+
+
+def _library() -> Any:
+    """The native library's bound entry points (the generic build of ``pip install``, else the one compiled
+    for riccati's smallest sizes); :class:`~ltvmpc.ConfigurationError` when neither exists."""
+    from .solvers.riccati import _library as riccati_library, installed_library_path
+    return riccati_library(1, 1, specialize=installed_library_path() is None)
+
+
+def _affine(f: Any, n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(c, M)`` with ``f(e) = c + M e`` for the affine ``f`` of ``n_in`` inputs, from ``f`` at zero and at
+    every unit vector (``M (n_out, n_in)`` dense; entries within rounding of ``c`` count as zero)."""
+    c = f(np.zeros(n_in))
+    M = np.zeros((n_out, n_in))
+    for i in range(n_in):
+        e = np.zeros(n_in)
+        e[i] = 1.0
+        col = f(e) - c
+        col[np.abs(col) <= 1e-15 * (1.0 + np.abs(c))] = 0.0
+        M[:, i] = col
+    if not (np.isfinite(c).all() and np.isfinite(M).all()):
+        raise ConfigurationError("condensed step: a term of the QP's affine map is not finite")
+    return c, M
+
+
+class CondensedStep:
+    """The maps, the DAQP workspace and the buffers of one controller's condensed step (built once).
+
+    ``ctrl`` is an :class:`~ltvmpc.LTVMPC` for which :func:`condensed_step_unavailable` is None. Raises
+    :class:`~ltvmpc.ConfigurationError` when the condensed QP's matrices depend on the step data or a derived
+    map disagrees with the pipeline (guards on the derivation: neither happens for a LinearModel).
+
+    Interface (shared with :class:`~ltvmpc.native_step.NativeStep`): :meth:`load`, :meth:`run`, :attr:`z`,
+    :attr:`u`, :attr:`info` (``[0]`` DAQP's iterations, ``[7]`` the sparse QP's objective) and :attr:`times`
+    (seconds outside and inside the solver).
+    """
+
+    constant = True
+
+    def __init__(self, ctrl: Any) -> None:
+        reason = condensed_step_unavailable(ctrl)
+        if reason is not None:
+            raise ConfigurationError(f"condensed step: {reason}")
+        import daqp
+        self._daqp = daqp
+        self.ctrl = ctrl
+        L, m, N, C = ctrl.qp, ctrl.model, ctrl.N, ctrl._condensed
+        nx, nu, nd = m.nx, m.nu, m.nd
+        self._facets = ctrl.backend.polygon_facets
+        self._options = dict(ctrl.backend.options)
+        self._tol = ctrl.backend.feasibility_tol
+        self._n_x, self._n_d = nx, N * nd
+        self._n_r = (N + 1) * nx + N * nu + nu  # x_ref, u_ref, u_prev
+        self.n_v = self._n_x + self._n_d + self._n_r
+        qp0, basis0, _ = self._pipeline(np.zeros(self.n_v))
+        G0, _, _ = qp0.linear_part(self._facets)
+        self._H = np.ascontiguousarray(np.asarray(qp0.P, float))
+        self._G = np.ascontiguousarray(G0.toarray() if hasattr(G0, "toarray") else np.asarray(G0, float))
+        self.n_y, self.m = self._H.shape[0], self._G.shape[0]
+        self._hard = np.asarray(ctrl._hard_index, dtype=np.int64)
+        n, ny, nh = L.n, self.n_y, self._hard.size
+        # w = [y (n_y) | 1 | x | D | x_ref, u_ref, u_prev]: v = w[n_y:] is the step data with a leading 1, so that
+        # every map is one product with a leading block of w (the references' block left out when they are zero)
+        self._w = np.zeros(ny + 1 + self.n_v)
+        self._w[ny] = 1.0
+        self.v = self._w[ny:]
+        self._k0 = 1 + self._n_x + self._n_d  # the leading entries of v without the references
+        # the vectors [f (n_y) | ub (n_y) | h (m) | -lb (n_y) | h0 (nh) | h0 of every path row (ng, with hard
+        # rows)] = Mv v: DAQP's upper bounds [ub; h] are one slice, [ub; h; -lb] the right-hand side of the
+        # feasibility check, h0 that of stage 0's hard rows Gu0 u_0 <= h0 (all rows for the controller's
+        # projection onto them)
+        self._ng = m.ng if nh else 0
+        self._o = np.cumsum([0, ny, ny, self.m, ny, nh, self._ng])
+        c, M = _affine(self._vectors, self.n_v, int(self._o[-1]))
+        self._Mv = np.ascontiguousarray(np.column_stack([c, M]))
+        # the feasibility check of Backend.solve, [I; G; -I] y <= [ub; h; -lb], in one product
+        self._IGI = np.vstack([np.eye(ny), self._G, -np.eye(ny)])
+        # z = Z w (Condensed.expand: the states from the inputs and the step data), followed by the rows
+        # [u_0; -u_0; Gu0 u_0] of the acceptance, compared with [hi; -lo; h0]
+        ex = lambda y, v: C.expand(y, self._pipeline(v)[1], self._refs(v))
+        z0, Zy = _affine(lambda y: ex(y, np.zeros(self.n_v)), ny, n)
+        _, Zv = _affine(lambda v: ex(np.zeros(ny), v), self.n_v, n)
+        Z = np.column_stack([Zy, z0, Zv])
+        Zu = Z[np.asarray(L.iu[0], dtype=np.int64)]
+        self._Gu0 = np.zeros((0, nu))  # every path row's input matrix at stage 0 (constant), with hard rows
+        if nh:  # (hard rows are path rows: ng > 0)
+            rows = L.stage0_rows(ctrl.stage_data(np.zeros(nx), None, None, np.zeros((N, nd))), np.zeros(nx))
+            self._Gu0 = np.asarray(rows[0], float)
+        self._Z = np.ascontiguousarray(np.vstack([Z, Zu, -Zu, self._Gu0[self._hard] @ Zu]))
+        self._acc = np.zeros(2 * nu + nh)  # [hi; -lo; h0]
+        # the sparse QP's objective 1/2 z'Pz + q'z = w' S w, with z = Z w and q = Mq v (its linear cost)
+        cq, Mq = _affine(lambda v: L.cost_vector(self._refs(v)), self.n_v, n)
+        Qw = np.zeros((n, Z.shape[1]))
+        Qw[:, ny:] = np.column_stack([cq, Mq])
+        self._S = np.ascontiguousarray(0.5 * Z.T @ (L.P @ Z) + Qw.T @ Z)
+        self._n, self._nu = n, nu
+        self._refs_zero = True
+        # the buffers the C products read and write (ltvmpc_condensed_pre / _post), and the views DAQP reads
+        self._vec = np.zeros(self._Mv.shape[0])
+        self._f, self._bu = self._vec[:ny], self._vec[ny:self._o[3]]
+        self._bl = np.empty(ny + self.m)
+        self._bl[ny:] = -_INF
+        self._za = np.zeros(self._Z.shape[0])
+        self.z = self._za[:n]
+        self._lo, self._hi = np.zeros(nu), np.zeros(nu)
+        self._u = np.zeros(nu)
+        self.info = np.zeros(8)
+        self.times = np.zeros(2)
+        self._set_box(ctrl._input_box(L.zero_references.u_prev))
+        self._dims = np.array([ny, self.m, nh, nu, n, self._k0, self._Mv.shape[0], self._Mv.shape[1],
+                               self._Z.shape[0], self._Z.shape[1], self._o[3]], dtype=np.int64)
+        self._keep = [self._Mv, self.v, self._vec, self._bl, self._IGI, self._Z, self._S, self._w, self._acc,
+                      self._lo, self._hi, self._u, self.info, self._za]
+        self._ptrs = np.array([a.ctypes.data for a in self._keep], dtype=np.uint64)
+        pre, post = _library().condensed
+        a = (ctypes.c_void_p(self._dims.ctypes.data), ctypes.c_void_p(self._ptrs.ctypes.data))
+        self._pre = lambda: pre(*a)
+        tol = (ctypes.c_double(self._tol), ctypes.c_double(ACCEPT_TOL))
+        self._post = lambda: post(*a, *tol)
+        self._model: Any = None
+        self._check()
+
+    # ------------------------------------------------------------------ the reference pipeline
+    def _refs(self, v: np.ndarray) -> References:
+        """The references in the step data ``v`` (without the leading 1)."""
+        N, m = self.ctrl.N, self.ctrl.model
+        r = v[self._n_x + self._n_d:]
+        X, U = r[:(N + 1) * m.nx].reshape(N + 1, m.nx), r[(N + 1) * m.nx:-m.nu].reshape(N, m.nu)
+        return References(X.copy(), U.copy(), r[-m.nu:].copy(), not (X.any() or U.any()))
+
+    def _pipeline(self, v: np.ndarray) -> tuple[Any, Any, Any]:
+        """The controller's condensed QP, its basis and the stage data for the step data ``v`` (without the
+        leading 1)."""
+        ctrl, N, m = self.ctrl, self.ctrl.N, self.ctrl.model
+        x, D = v[:self._n_x], v[self._n_x:self._n_x + self._n_d].reshape(N, m.nd)
+        data = ctrl.stage_data(x, None, None, D)
+        qp, basis = ctrl._condensed.build(data, self._refs(v))
+        return qp, basis, data
+
+    def _vectors(self, v: np.ndarray) -> np.ndarray:
+        """``[f, ub, h, -lb, h0 (hard rows), h0 (all rows)]`` of the pipeline at ``v`` (bounds clipped to DAQP's
+        infinity; ``h0`` the right-hand side of stage 0's path rows, only with hard rows)."""
+        qp, _, data = self._pipeline(v)
+        _, h, _ = qp.linear_part(self._facets)
+        h0 = self.ctrl.qp.stage0_rows(data, v[:self._n_x])[1] if self._hard.size else np.zeros(0)
+        return np.concatenate([qp.q, np.minimum(qp.ub, _INF), h, -np.maximum(qp.lb, -_INF), h0[self._hard]
+                               if self._hard.size else h0, h0])
+
+    def _check(self) -> None:
+        """The condensed matrices at a random point equal those at zero, and the maps give the pipeline's
+        vectors, ``z`` and objective there."""
+        ctrl, L = self.ctrl, self.ctrl.qp
+        rng = np.random.default_rng(0)
+        v = 0.1 * rng.standard_normal(self.n_v)
+        qp, basis, _ = self._pipeline(v)
+        G, _, _ = qp.linear_part(self._facets)
+        G = G.toarray() if hasattr(G, "toarray") else np.asarray(G)
+        if not (np.allclose(qp.P, self._H, rtol=AFFINE_CHECK_TOL, atol=0.0)
+                and np.allclose(G, self._G, rtol=AFFINE_CHECK_TOL, atol=AFFINE_CHECK_TOL)):
+            raise ConfigurationError("condensed step: the condensed QP's matrices depend on the step data")
+        y = rng.standard_normal(self.n_y)
+        refs = self._refs(v)
+        z = ctrl._condensed.expand(y, basis, refs)
+        want = np.concatenate([self._vectors(v), z, [L.objective(z, refs)]])
+        w = np.concatenate([y, [1.0], v])
+        got = np.concatenate([self._Mv @ w[self.n_y:], (self._Z @ w)[:self._n], [w @ (self._S @ w)]])
+        scale = 1.0 + np.abs(want[np.abs(want) < _INF]).max()
+        if not np.allclose(got, want, rtol=AFFINE_CHECK_TOL, atol=AFFINE_CHECK_TOL * scale):
+            bad = int(np.argmax(np.abs(got - want)))
+            raise ConfigurationError(f"condensed step: the derived maps disagree with the pipeline (entry {bad})")
+
+    # ------------------------------------------------------------------ per step
+    def reset(self) -> None:
+        """Drop the DAQP workspace and its working set (the next step starts cold, as after construction)."""
+        self._model = None
+
+    def _set_box(self, box: tuple[np.ndarray, np.ndarray]) -> None:
+        nu = self._nu
+        self._lo[:], self._hi[:] = box
+        self._acc[:nu], self._acc[nu:2 * nu] = box[1], -box[0]
+
+    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
+             trajectory: Any = None) -> None:
+        """Write one step's validated data: ``x (nx,)``, ``D (N, nd)``, ``refs`` and the input box
+        ``(lo, hi)``."""
+        v, nx, nd = self.v, self._n_x, self._n_d
+        v[1:1 + nx] = x
+        if nd:
+            v[1 + nx:1 + nx + nd] = D.ravel()
+        zero = refs is self.ctrl.qp.zero_references
+        if not zero:
+            r = v[1 + nx + nd:]
+            r[:refs.x.size] = refs.x.ravel()
+            r[refs.x.size:refs.x.size + refs.u.size] = refs.u.ravel()
+            r[-refs.u_prev.size:] = refs.u_prev
+        if zero != self._refs_zero:
+            self._refs_zero = zero
+            self._dims[5] = self._k0 if zero else self.v.size
+        if self.ctrl.du_max is not None:
+            self._set_box(box)
+
+    def run(self) -> int:
+        """Solve the loaded step: 0 solved and accepted (:attr:`z` the sparse QP's solution, the applied input
+        in :attr:`u`), 1 solved but the input needs the controller's check (beyond the box's tolerance, or a
+        hard row of stage 0 above zero), 2 not solved (DAQP failed, or its solution violates the rows by more
+        than the backend's feasibility tolerance; after a failure the workspace is rebuilt at the next step)."""
+        t0 = time.perf_counter()
+        self._pre()
+        t1 = time.perf_counter()
+        if self._model is None:
+            self._model = self._daqp.Model()
+            self._model.setup(self._H, self._f, self._G, self._bu, self._bl)
+            if self._options:  # (the settings property returns a copy: assign the whole dict)
+                self._model.settings = {**self._model.settings, **self._options}
+        else:
+            self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
+        y, fval, flag, info = self._model.solve()
+        t2 = time.perf_counter()
+        self.info[0] = info["iterations"]
+        if flag < 1:
+            self._model = None  # (as the backend does after a failure)
+            out = 2
+        else:
+            self._w[:self.n_y] = y
+            out = int(self._post())
+            if out == 1:  # the controller's own check: the box within its scaled tolerance, the hard rows
+                out = self._projected()
+        self.times[0] = (t1 - t0) + (time.perf_counter() - t2)
+        self.times[1] = t2 - t1
+        return out
+
+    def _projected(self) -> int:
+        """The controller's check of ``u_0`` (:meth:`~ltvmpc.LTVMPC._checked_input`) where the product's check
+        did not pass it at once: an input within the scaled tolerance of the box and of stage 0's hard rows is
+        projected onto them (a row an active-set solution holds with equality is often 1e-15 above it); 0 with
+        that input, else 1 (the Python step then decides)."""
+        n, nu, o = self._n, self._nu, self._o
+        rows = (self._Gu0, self._vec[o[5]:o[6]]) if self._ng else None
+        u = self.ctrl._checked_input(self.v[1:1 + self._n_x], self._za[n:n + nu].copy(), None,
+                                     (self._lo, self._hi), rows)
+        if u is None:
+            return 1
+        self._u[:] = u  # (in place: the C product writes u there)
+        return 0
+
+    @property
+    def u(self) -> np.ndarray:
+        """The accepted first input (a copy), after :meth:`run` returned 0."""
+        return self._u.copy()

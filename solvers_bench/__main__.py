@@ -51,6 +51,7 @@ def _dispatch(argv: list[str]) -> int:
         print(f"wrote {a.json}")
         return 0
     if argv and argv[0] == "peers":
+        from . import peers
         p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole and the UAM "
                              "linearised at the origin, at N = 7, 25, 100: step time and first-input error "
                              "on the same states (see solvers_bench/peers.py for the conversions).")
@@ -59,8 +60,9 @@ def _dispatch(argv: list[str]) -> int:
                                                     "with .png)")
         p.add_argument("--states", type=int, default=200, help="replayed states per horizon")
         p.add_argument("--horizons", type=int, nargs="*", default=[7, 25, 100], help="horizons N")
-        p.add_argument("--backends", nargs="*", default=None, help="ltvmpc backends (default: riccati daqp piqp "
-                                                                  "clarabel osqp)")
+        p.add_argument("--backends", nargs="*", default=None,
+                       help="ltvmpc backends, NAME or NAME-condensed for the condensed formulation (default: "
+                            + " ".join(peers.LTVMPC_BACKENDS) + ")")
         p.add_argument("--problems", nargs="*", default=["cart-pole", "uam"], choices=["cart-pole", "uam"],
                        help="benchmark problems")
         p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -71,7 +73,6 @@ def _dispatch(argv: list[str]) -> int:
         plot = a.plot or str(Path(a.json).with_suffix(".png"))
         check_outputs(a.json, plot)
 
-        from . import peers
         from .system import write_result
         if "cart-pole" in a.problems and not peers.installed("tinympc"):
             from ltvmpc.exceptions import ConfigurationError

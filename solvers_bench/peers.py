@@ -70,7 +70,9 @@ from ltvmpc import LTVMPC, LinearModel
 #: TinyMPC's ADMM penalty (also sets the cart-pole's shared terminal weight, see the module docstring)
 RHO = 10.0
 HORIZONS = (7, 25, 100)
-LTVMPC_BACKENDS = ("riccati", "daqp", "piqp", "clarabel", "osqp")
+#: ltvmpc's configurations in the benchmark: a backend name (the sparse formulation), or "<backend>-condensed"
+#: (the condensed formulation: with daqp and a LinearModel, the step of ltvmpc.condensed_step)
+LTVMPC_BACKENDS = ("riccati", "daqp-condensed", "daqp", "piqp", "clarabel", "osqp")
 PEERS = ("qpmpc", "tinympc", "do-mpc")
 #: ltvmpc's first-input error allowed by the peer target (max abs, every state)
 ACCURACY = 1e-6
@@ -197,8 +199,13 @@ def linear_model(prob: PeerProblem) -> LinearModel:
 
 def controller(prob: PeerProblem, N: int, solver: Any) -> LTVMPC:
     """ltvmpc on a benchmark problem: hard state bounds and rows, terminal weight ``prob.P``, backend
-    ``solver``."""
-    return LTVMPC(linear_model(prob), horizon=N, Q=prob.Q, R=prob.R, P=prob.P, solver=solver)
+    ``solver`` (a :class:`~ltvmpc.solvers.base.Backend`, a backend name, or ``"<name>-condensed"`` for the
+    condensed formulation)."""
+    formulation = "sparse"
+    if isinstance(solver, str) and solver.endswith("-condensed"):
+        solver, formulation = solver[:-len("-condensed")], "condensed"
+    return LTVMPC(linear_model(prob), horizon=N, Q=prob.Q, R=prob.R, P=prob.P, solver=solver,
+                  formulation=formulation)
 
 
 class LTVMPCStep:

@@ -126,16 +126,17 @@ class CondensedStep:
         # projection onto them)
         self._ng = m.ng if nh else 0
         self._o = np.cumsum([0, ny, ny, self.m, ny, nh, self._ng])
-        c, M = _affine(self._vectors, self.n_v, int(self._o[-1]))
-        self._Mv = np.ascontiguousarray(np.column_stack([c, M]))
+        # one pass of the pipeline per entry of v gives the vectors, z at y = 0 (Condensed.expand: the states
+        # from the step data) and the sparse QP's linear cost q
+        nvec = int(self._o[-1])
+        c, M = _affine(self._probe, self.n_v, nvec + 2 * n)
+        self._Mv = np.ascontiguousarray(np.column_stack([c[:nvec], M[:nvec]]))
         # the feasibility check of Backend.solve, [I; G; -I] y <= [ub; h; -lb], in one product
         self._IGI = np.vstack([np.eye(ny), self._G, -np.eye(ny)])
-        # z = Z w (Condensed.expand: the states from the inputs and the step data), followed by the rows
-        # [u_0; -u_0; Gu0 u_0] of the acceptance, compared with [hi; -lo; h0]
-        ex = lambda y, v: C.expand(y, self._pipeline(v)[1], self._refs(v))
-        z0, Zy = _affine(lambda y: ex(y, np.zeros(self.n_v)), ny, n)
-        _, Zv = _affine(lambda v: ex(np.zeros(ny), v), self.n_v, n)
-        Z = np.column_stack([Zy, z0, Zv])
+        # z = Z w, followed by the rows [u_0; -u_0; Gu0 u_0] of the acceptance, compared with [hi; -lo; h0]
+        refs0 = self._refs(np.zeros(self.n_v))
+        _, Zy = _affine(lambda y: C.expand(y, basis0, refs0), ny, n)
+        Z = np.column_stack([Zy, c[nvec:nvec + n], M[nvec:nvec + n]])
         Zu = Z[np.asarray(L.iu[0], dtype=np.int64)]
         self._Gu0 = np.zeros((0, nu))  # every path row's input matrix at stage 0 (constant), with hard rows
         if nh:  # (hard rows are path rows: ng > 0)
@@ -144,9 +145,8 @@ class CondensedStep:
         self._Z = np.ascontiguousarray(np.vstack([Z, Zu, -Zu, self._Gu0[self._hard] @ Zu]))
         self._acc = np.zeros(2 * nu + nh)  # [hi; -lo; h0]
         # the sparse QP's objective 1/2 z'Pz + q'z = w' S w, with z = Z w and q = Mq v (its linear cost)
-        cq, Mq = _affine(lambda v: L.cost_vector(self._refs(v)), self.n_v, n)
         Qw = np.zeros((n, Z.shape[1]))
-        Qw[:, ny:] = np.column_stack([cq, Mq])
+        Qw[:, ny:] = np.column_stack([c[nvec + n:], M[nvec + n:]])
         self._S = np.ascontiguousarray(0.5 * Z.T @ (L.P @ Z) + Qw.T @ Z)
         self._n, self._nu = n, nu
         self._refs_zero = True
@@ -192,14 +192,22 @@ class CondensedStep:
         qp, basis = ctrl._condensed.build(data, self._refs(v))
         return qp, basis, data
 
-    def _vectors(self, v: np.ndarray) -> np.ndarray:
+    def _vectors(self, v: np.ndarray, built: tuple | None = None) -> np.ndarray:
         """``[f, ub, h, -lb, h0 (hard rows), h0 (all rows)]`` of the pipeline at ``v`` (bounds clipped to DAQP's
-        infinity; ``h0`` the right-hand side of stage 0's path rows, only with hard rows)."""
-        qp, _, data = self._pipeline(v)
+        infinity; ``h0`` the right-hand side of stage 0's path rows, only with hard rows); ``built`` the
+        pipeline's output at ``v`` if already computed."""
+        qp, _, data = self._pipeline(v) if built is None else built
         _, h, _ = qp.linear_part(self._facets)
         h0 = self.ctrl.qp.stage0_rows(data, v[:self._n_x])[1] if self._hard.size else np.zeros(0)
         return np.concatenate([qp.q, np.minimum(qp.ub, _INF), h, -np.maximum(qp.lb, -_INF), h0[self._hard]
                                if self._hard.size else h0, h0])
+
+    def _probe(self, v: np.ndarray) -> np.ndarray:
+        """``[_vectors(v), z at y = 0, q]`` from one pass of the pipeline at ``v``."""
+        qp, basis, data = self._pipeline(v)
+        refs = self._refs(v)
+        return np.concatenate([self._vectors(v, (qp, basis, data)), self.ctrl._condensed.expand(
+            np.zeros(self.n_y), basis, refs), self.ctrl.qp.cost_vector(refs)])
 
     def _check(self) -> None:
         """The condensed matrices at a random point equal those at zero, and the maps give the pipeline's

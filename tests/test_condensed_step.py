@@ -109,6 +109,21 @@ def test_a_step_the_condensed_path_does_not_solve_goes_through_the_python_step()
     assert_same(fast.step(x), python.step(x))
 
 
+def test_a_model_without_rows_or_state_bounds_steps_on_both_paths():
+    """The condensed QP has no rows, only the inputs' bounds: DAQP's workspace is updated without a
+    constraint matrix on the condensed step and in the backend (whose update with a 0-row matrix raised
+    IndexError inside daqp at the second step)."""
+    model = LinearModel(A, B, TS, [-2.0, -2.0], [2.0, 2.0])
+    fast, python = pair(model)
+    assert fast._native.m == 0
+    x = np.array([0.3, 0.0, -0.2])
+    for _ in range(5):
+        a, b = fast.step(x), python.step(x)
+        assert a.status == b.status == "optimal"
+        assert_same(a, b)
+        x = model.step(x, a.u, np.zeros(0))
+
+
 def test_a_reset_forgets_the_working_set():
     """DAQP starts each solve from the previous step's working set; after a reset the same steps give the
     same plans and iteration counts as from construction."""

@@ -86,7 +86,8 @@ class DAQPBackend(Backend):
             self._shape = shape
             x, fval, flag, info = self._model.solve()
         else:
-            self._model.update(H=H, f=qp.q, A=A, bupper=bu, blower=bl)
+            # (A without rows stays out: daqp 0.11's update indexes its first row, an IndexError)
+            self._model.update(H=H, f=qp.q, A=A if A.shape[0] else None, bupper=bu, blower=bl)
             x, fval, flag, info = self._model.solve()
         if flag < 1:
             self.reset()

@@ -15,8 +15,9 @@ check of :meth:`Backend.solve <ltvmpc.solvers.base.Backend.solve>` and the accep
 
 It is an alternative to the riccati backend's native step (:mod:`ltvmpc.native_step`), with the same
 interface, and is taken by :class:`~ltvmpc.LTVMPC` in the same way (``native_step``): whatever it does not
-accept outright (a DAQP failure, an input to project onto the hard rows) goes through the Python step, which
-stays the reference (``tests/test_condensed_step.py``). An active-set solver on the condensed QP is the fastest
+accept (a DAQP failure, a solution outside the backend's feasibility tolerance, a first input the
+controller's check rejects) goes through the Python step, which stays the reference
+(``tests/test_condensed_step.py``), and a solve over ``time_limit`` is a failed step there too. An active-set solver on the condensed QP is the fastest
 tool for short horizons (``python -m solvers_bench peers``); its per-step cost grows like ``(N nu)^2`` and
 its worst steps with the number of active-set changes, so the sparse riccati path is the one for long
 horizons.
@@ -31,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import ConfigurationError
-from .solvers.base import ACCEPT_TOL
+from .solvers.base import ACCEPT_TOL, with_time_limit
 from .stages import References
 
 #: agreement (relative to the largest entry) of the derived maps with the Python pipeline at a random point
@@ -238,6 +239,7 @@ class CondensedStep:
         self._model = None
 
     def _set_box(self, box: tuple[np.ndarray, np.ndarray]) -> None:
+        """The input box ``(lo, hi)`` of the acceptance, and its rows' right-hand side ``[hi; -lo]``."""
         nu = self._nu
         self._lo[:], self._hi[:] = box
         self._acc[:nu], self._acc[nu:2 * nu] = box[1], -box[0]
@@ -264,17 +266,19 @@ class CondensedStep:
 
     def run(self) -> int:
         """Solve the loaded step: 0 solved and accepted (:attr:`z` the sparse QP's solution, the applied input
-        in :attr:`u`), 1 solved but the input needs the controller's check (beyond the box's tolerance, or a
-        hard row of stage 0 above zero), 2 not solved (DAQP failed, or its solution violates the rows by more
-        than the backend's feasibility tolerance; after a failure the workspace is rebuilt at the next step)."""
+        in :attr:`u`), 1 solved but the controller's check rejects the first input, 2 not solved (DAQP failed,
+        or its solution violates the rows by more than the backend's feasibility tolerance; after a failure
+        the workspace is rebuilt at the next step). DAQP runs with the backend's settings and its time
+        budget, as in the backend."""
         t0 = time.perf_counter()
         self._pre()
         t1 = time.perf_counter()
         if self._model is None:
             self._model = self._daqp.Model()
             self._model.setup(self._H, self._f, self._G, self._bu, self._bl)
-            if self._options:  # (the settings property returns a copy: assign the whole dict)
-                self._model.settings = {**self._model.settings, **self._options}
+            opts = with_time_limit(self._options, "time_limit", self.ctrl.backend.time_budget)
+            if opts:  # (the settings property returns a copy: assign the whole dict)
+                self._model.settings = {**self._model.settings, **opts}
         else:
             self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
         y, fval, flag, info = self._model.solve()
@@ -293,10 +297,10 @@ class CondensedStep:
         return out
 
     def _projected(self) -> int:
-        """The controller's check of ``u_0`` (:meth:`~ltvmpc.LTVMPC._checked_input`) where the product's check
-        did not pass it at once: an input within the scaled tolerance of the box and of stage 0's hard rows is
-        projected onto them (a row an active-set solution holds with equality is often 1e-15 above it); 0 with
-        that input, else 1 (the Python step then decides)."""
+        """The controller's check of ``u_0`` (``_checked_input``) where the product's check did not pass it at
+        once: an input within the scaled tolerance of the box and of stage 0's hard rows is projected onto them
+        (a row an active-set solution holds with equality is often 1e-15 above it); 0 with that input, else 1
+        (the Python step then decides)."""
         n, nu, o = self._n, self._nu, self._o
         rows = (self._Gu0, self._vec[o[5]:o[6]]) if self._ng else None
         u = self.ctrl._checked_input(self.v[1:1 + self._n_x], self._za[n:n + nu].copy(), None,

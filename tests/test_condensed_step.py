@@ -138,6 +138,16 @@ def test_a_reset_forgets_the_working_set():
         np.testing.assert_array_equal(a.u, b.u)
 
 
+def test_daqp_runs_with_the_backends_settings_and_time_budget():
+    fast, python = pair(linear(), time_limit=0.004, solver_options={"iter_limit": 500})
+    x = np.array([0.3, 0.0, -0.2])
+    fast.step(x)
+    python.step(x)
+    got, want = fast._native._model.settings, python.backend._model.settings
+    assert got["time_limit"] == want["time_limit"] == pytest.approx(0.004)
+    assert got["iter_limit"] == want["iter_limit"] == 500
+
+
 def test_a_solve_over_the_time_limit_falls_back():
     fast, python = pair(linear(), time_limit=1e-12)
     x = np.array([0.3, 0.0, -0.2])

@@ -68,6 +68,15 @@ def test_the_condensed_step_gives_the_python_steps_plans(case):
         assert du.max() == pytest.approx(0.3, abs=1e-9)
 
 
+def test_rate_terms_without_references_read_the_applied_input():
+    """With R_delta and du_max and no references, u_prev (the input applied at the previous step) is the only
+    reference data of the step: the maps must carry it."""
+    model = linear()
+    fast, python = pair(model, du_max=0.3, R_delta=[0.5, 0.5])
+    plans = closed_loop(fast, python, model, moving_refs=False)
+    assert np.abs(np.diff([p.u for p in plans], axis=0)).max() == pytest.approx(0.3, abs=1e-9)
+
+
 def test_zero_references_after_moving_ones_are_zero_again():
     fast, python = pair(linear())
     x = np.array([0.3, 0.0, -0.2])

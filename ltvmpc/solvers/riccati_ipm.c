@@ -56,6 +56,9 @@ static _Thread_local int ltv_nx, ltv_nu;
 #define SET_SIZES(nx_, nu_) ((nx_) >= 1 && (nu_) >= 1 ? (ltv_nx = (nx_), ltv_nu = (nu_), 1) : 0)
 #endif
 #define NZ (NX + NU)
+/* the larger of a new value and an accumulator that is never NaN: as fmax there (a NaN value is ignored), but
+ * one maxsd instead of a library call at -O3, which also keeps the loops around it vectorisable */
+#define MAX_(v, acc) ((v) > (acc) ? (v) : (acc))
 
 /* y = M x (M r x c), or y += when acc */
 static void mv(int r, int c, const double *M, const double *x, double *y, int acc) {
@@ -206,7 +209,7 @@ static double stationarity(const Prob *pr, int k, const double *z, const double 
     if (k >= 1) for (int i = 0; i < NX; ++i) r[i] -= pi[(size_t)(k - 1) * NX + i];
     if (k == 0) for (int i = 0; i < NX; ++i) r[i] = 0.0; /* x_0 is fixed */
     double nrm = 0.0;
-    for (int i = 0; i < NZ; ++i) nrm = fmax(nrm, fabs(r[i]));
+    for (int i = 0; i < NZ; ++i) nrm = MAX_(fabs(r[i]), nrm);
     return nrm;
 }
 
@@ -218,19 +221,19 @@ static void residuals(const Prob *pr, const double *z, const double *pi, const d
     for (int k = 0; k <= N; ++k) {
         const int mk = pr->m[k];
         const double *zk = z + (size_t)k * NZ;
-        nd = fmax(nd, stationarity(pr, k, z, pi, lam, gk(pr, k), rd + (size_t)k * NZ));
+        nd = MAX_(stationarity(pr, k, z, pi, lam, gk(pr, k), rd + (size_t)k * NZ), nd);
         /* rows */
         double *rr = ri + pr->roff[k];
         rows_mv(pr, k, zk, rr);
         const double *dd = pr->d + pr->roff[k];
         const double *tt = t + pr->roff[k];
-        for (int i = 0; i < mk; ++i) { rr[i] += tt[i] - dd[i]; np_ = fmax(np_, fabs(rr[i])); }
+        for (int i = 0; i < mk; ++i) { rr[i] += tt[i] - dd[i]; np_ = MAX_(fabs(rr[i]), np_); }
         if (k < N) {
             double *e = re + (size_t)k * NX;
             mv(NX, NX, pr->A + (size_t)k * NX * NX, zk, e, 0);
             mv(NX, NU, pr->B + (size_t)k * NX * NU, zk + NX, e, 1);
             const double *zn = z + (size_t)(k + 1) * NZ;
-            for (int i = 0; i < NX; ++i) { e[i] += pr->b[(size_t)k * NX + i] - zn[i]; np_ = fmax(np_, fabs(e[i])); }
+            for (int i = 0; i < NX; ++i) { e[i] += pr->b[(size_t)k * NX + i] - zn[i]; np_ = MAX_(fabs(e[i]), np_); }
         }
     }
     *nrm_p = np_;
@@ -254,20 +257,26 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
         for (int j = 0; j < NU; ++j) Lu[i * NU + j] = 0.5 * (Mw[(NX + i) * NZ + NX + j] + Mw[(NX + j) * NZ + NX + i]);
     for (int i = 0; i < NU; ++i) Lu[i * NU + i] += pr->reg;
     if (chol(NU, Lu, NU)) return -1;
+    /* row i of Lxu: Luu^{-1} M_ux[:, i] (forward substitution; Lu's diagonal is reciprocal); then column c of
+     * K = -Luu^{-T} Lxu[c, :] (back substitution): the two halves of chol_solve on -M_ux[:, c], in the same
+     * operations, with the forward half shared with the cost-to-go below */
+    double Lxu[NX * NU];
+    for (int i = 0; i < NX; ++i)
+        for (int a = 0; a < NU; ++a) {
+            double s = Mw[(NX + a) * NZ + i];
+            for (int b = 0; b < a; ++b) s -= Lu[a * NU + b] * Lxu[i * NU + b];
+            Lxu[i * NU + a] = s * Lu[a * NU + a];
+        }
     for (int c = 0; c < NX; ++c) {
         double col[NU];
-        for (int i = 0; i < NU; ++i) col[i] = -Mw[(NX + i) * NZ + c];
-        chol_solve(NU, Lu, NU, col);
+        for (int i = NU - 1; i >= 0; --i) {
+            double s = -Lxu[c * NU + i];
+            for (int k = i + 1; k < NU; ++k) s -= Lu[k * NU + i] * col[k];
+            col[i] = s * Lu[i * NU + i];
+        }
         for (int i = 0; i < NU; ++i) K[i * NX + c] = col[i];
     }
     if (P) {
-        double Lxu[NX * NU];  /* row i: Luu^{-1} M_ux[:, i] (forward substitution; Lu's diagonal is reciprocal) */
-        for (int i = 0; i < NX; ++i)
-            for (int a = 0; a < NU; ++a) {
-                double s = Mw[(NX + a) * NZ + i];
-                for (int b = 0; b < a; ++b) s -= Lu[a * NU + b] * Lxu[i * NU + b];
-                Lxu[i * NU + a] = s * Lu[a * NU + a];
-            }
         for (int i = 0; i < NX; ++i)
             for (int j = 0; j <= i; ++j) {
                 double s = 0.5 * (Mw[i * NZ + j] + Mw[j * NZ + i]);
@@ -424,7 +433,7 @@ static double stationarity_defect(const Prob *pr, const double *dz, const double
                                   const double *rd, double *out) {
     double nrm = 0.0;
     for (int k = 0; k <= pr->N; ++k)
-        nrm = fmax(nrm, stationarity(pr, k, dz, dpi, dlam, rd + (size_t)k * NZ, out + (size_t)k * NZ));
+        nrm = MAX_(stationarity(pr, k, dz, dpi, dlam, rd + (size_t)k * NZ, out + (size_t)k * NZ), nrm);
     return nrm;
 }
 
@@ -542,8 +551,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     }
     /* the dual residual is measured against the size of the cost gradient (absolute tol for |g| <= 1) */
     double gmax = 1.0;
-    for (size_t i = 0; i < (size_t)N * NZ; ++i) gmax = fmax(gmax, fabs(g[i]));
-    for (int i = 0; i < NZ; ++i) gmax = fmax(gmax, fabs(gN[i]));
+    for (size_t i = 0; i < (size_t)N * NZ; ++i) gmax = MAX_(fabs(g[i]), gmax);
+    for (int i = 0; i < NZ; ++i) gmax = MAX_(fabs(gN[i]), gmax);
     const double tol_d = tol * gmax;
     int status = 1, it = 0;
     double mu = 0.0, rp = 0.0, rdn = 0.0;
@@ -568,7 +577,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             rc[i] = c;
             tmp[i] = ti;
             W[i] = lam[i] * ti;
-            wmax = fmax(wmax, W[i]);
+            wmax = MAX_(W[i], wmax);
         }
         mu = M > 0 ? mu / M : 0.0;
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
@@ -589,7 +598,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
          * infeasible one they grow geometrically and the primal residual stalls. */
         if (it >= 5 && rp > 1e3 * tol) {
             double lmax = 0.0;
-            for (int i = 0; i < M; ++i) lmax = fmax(lmax, lam[i]);
+            for (int i = 0; i < M; ++i) lmax = MAX_(lam[i], lmax);
             if (lmax > DIVERGE * gmax) { status = -7; break; }
         }
         if (it == max_iter) break;
@@ -639,11 +648,11 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     for (int k = 0; k <= N; ++k) {
         const int o = pr.roff[k];
         rows_mv(&pr, k, z + (size_t)k * nz, tmp + o);
-        for (int i = 0; i < m[k]; ++i) viol = fmax(viol, tmp[o + i] - d[o + i]);
+        for (int i = 0; i < m[k]; ++i) viol = MAX_(tmp[o + i] - d[o + i], viol);
         if (k < N) {
             mv(NX, NX, A + (size_t)k * NX * NX, z + (size_t)k * nz, pr.w1, 0);
             mv(NX, NU, B + (size_t)k * NX * NU, z + (size_t)k * nz + NX, pr.w1, 1);
-            for (int i = 0; i < NX; ++i) viol = fmax(viol, fabs(pr.w1[i] + b[(size_t)k * NX + i] - z[(size_t)(k + 1) * nz + i]));
+            for (int i = 0; i < NX; ++i) viol = MAX_(fabs(pr.w1[i] + b[(size_t)k * NX + i] - z[(size_t)(k + 1) * nz + i]), viol);
         }
     }
     memcpy(z_out, z, sizeof(double) * nv);

@@ -121,6 +121,15 @@ class _Buffered:
         self.buf.set_arg(0, memoryview(self.arg))  # type: ignore[arg-type]  # (an ndarray is a buffer)
         self.buf.set_res(0, memoryview(self.res))  # type: ignore[arg-type]
 
+    def arg_views(self, shapes: list[tuple[int, ...]]) -> list[np.ndarray]:
+        """Views of the argument buffer, one per input in the given shapes (their sizes checked), to write the
+        inputs in place and call :attr:`eval` without the concatenation of :meth:`evaluate`."""
+        if [int(np.prod(s)) for s in shapes] != self.in_sizes:
+            from .exceptions import ShapeError
+            raise ShapeError(f"compiled step inputs have sizes {self.in_sizes}, not those of {shapes}")
+        o = np.concatenate([[0], np.cumsum(self.in_sizes)]).astype(int)
+        return [self.arg[o[i]:o[i + 1]].reshape(s) for i, s in enumerate(shapes)]
+
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         sizes = self.in_sizes
         for i, a in enumerate(args):

@@ -553,16 +553,19 @@ class LTVMPC(ControllerBase):
         Xbar, Ubar, _ = self._trajectory(x, refs)
         return self.qp.assemble(self.stage_data(x, Xbar, Ubar, D), refs)
 
-    def _trajectory(self, x: np.ndarray, refs: References) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _trajectory(self, x: np.ndarray, refs: References,
+                    out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
         """``(Xbar (N+1, nx), Ubar (N, nu), warm)``: the previous plan shifted one stage (first step: ``x`` held,
-        ``u = u_ref``); ``warm`` is False on the first step."""
+        ``u = u_ref``); ``warm`` is False on the first step. Written into ``out = (Xbar, Ubar)`` when given
+        (the compiled stage function's argument buffer, for the native step), else into new arrays."""
         N = self.N
+        Xw, Ubar = (np.empty((N + 1, self.model.nx)), np.empty((N, self.model.nu))) if out is None else out
         if self._plan is None:
-            return np.tile(x, (N + 1, 1)), refs.u.copy(), False
+            Xw[:] = x
+            Ubar[:] = refs.u
+            return Xw, Ubar, False
         X, U = self._plan.X, self._plan.U
-        Xw = np.empty_like(X)  # [x, x_2, ..., x_N, x_N]: the previous prediction shifted one stage
-        Xw[0], Xw[1:N], Xw[N] = x, X[2:], X[N]
-        Ubar = np.empty_like(U)
+        Xw[0], Xw[1:N], Xw[N] = x, X[2:], X[N]  # [x, x_2, ..., x_N, x_N]: the previous prediction shifted
         Ubar[:-1], Ubar[-1] = U[1:], U[-1]
         return Xw, Ubar, True
 
@@ -691,11 +694,9 @@ class LTVMPC(ControllerBase):
         the fallback)."""
         ns = self._native
         assert ns is not None
-        if ns.constant:
-            ns.load(x, D, refs, box)
-        else:  # the compiled stage function linearises along the shifted plan
-            Xbar, Ubar, _ = self._trajectory(x, refs)
-            ns.load(x, D, refs, box, (Xbar, Ubar))
+        ns.load(x, D, refs, box)
+        if not ns.constant:  # the compiled stage function linearises along the shifted plan
+            ns.linearize(x, D, refs)
         if ns.run() != 0:
             return None
         solve = float(ns.times[1])

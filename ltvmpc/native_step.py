@@ -132,6 +132,8 @@ class NativeStep:
         else:  # the compiled stage function writes [flat | Gu0 | h0] into its result buffer
             self._fn = ctrl._compiled._stage_fn
             self._res = self._fn.res
+            #: its argument buffer as (x, Xbar, Ubar, D) views, written in place by linearize
+            self._args_in = self._fn.arg_views([(nx,), (N + 1, nx), (N, nu), (N, max(nd, 1))])
         # the references' terms on b, q, h: differences of the assembly at fixed stage data (zeros: the terms do
         # not depend on them, and a model's Jacobians may not exist at the origin, e.g. a distance's)
         data = L.zero_stage_data()
@@ -223,11 +225,24 @@ class NativeStep:
         assert self._fn is not None
         self._fn.evaluate(x, Xbar, Ubar, D if D.shape[1] else self.ctrl._no_disturbance)
 
+    def linearize(self, x: np.ndarray, D: np.ndarray, refs: References) -> None:
+        """For a compiled model: its stage function at ``x``, along the controller's previous plan shifted one
+        stage (``LTVMPC._trajectory``, written straight into the function's argument buffer) with the
+        forecast ``D (N, nd)``, into the result buffer the call reads."""
+        assert self._fn is not None
+        ax, aX, aU, aD = self._args_in
+        ax[:] = x
+        self.ctrl._trajectory(x, refs, out=(aX, aU))
+        if D.shape[1]:  # (without disturbances the buffer's D part stays zero: nothing writes it)
+            aD[:] = D
+        self._fn.eval()
+
     def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
              trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Write one step's validated data into the native buffers: ``x (nx,)``, ``D (N, nd)``, ``refs``, the
-        input box ``(lo, hi)`` and, for a compiled model, the trajectory ``(Xbar (N+1, nx), Ubar (N, nu))`` to
-        linearise along (its stage function is evaluated here)."""
+        input box ``(lo, hi)`` and, for a compiled model, optionally the trajectory ``(Xbar (N+1, nx),
+        Ubar (N, nu))`` to linearise along (its stage function is then evaluated here; the controller's step
+        uses :meth:`linearize` instead)."""
         v, lay = self.v, self.layout
         v[lay["x"]] = x
         if D.size:
@@ -243,8 +258,7 @@ class NativeStep:
             self._zero_refs_written = False
         if self.ctrl.du_max is not None:
             self._box[0], self._box[1] = box
-        if self._fn is not None:
-            assert trajectory is not None
+        if self._fn is not None and trajectory is not None:
             self._evaluate(x, trajectory[0], trajectory[1], D)
 
     def run(self) -> int:

@@ -695,8 +695,8 @@ class LTVMPC(ControllerBase):
         ns = self._native
         assert ns is not None
         ns.load(x, D, refs, box)
-        if not ns.constant:  # the compiled stage function linearises along the shifted plan
-            ns.linearize(x, D, refs)
+        if not ns.constant:  # the compiled stage function linearises along the shifted plan (a NativeStep:
+            ns.linearize(x, D, refs)  # type: ignore[union-attr]  # the condensed step's data are constant)
         if ns.run() != 0:
             return None
         solve = float(ns.times[1])

@@ -30,6 +30,7 @@ import time
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from .exceptions import ConfigurationError
 from .solvers.base import ACCEPT_TOL, with_time_limit
@@ -61,6 +62,16 @@ def _library() -> Any:
     for riccati's smallest sizes); :class:`~ltvmpc.ConfigurationError` when neither exists."""
     from .solvers.riccati import _library as riccati_library, installed_library_path
     return riccati_library(1, 1, specialize=installed_library_path() is None)
+
+
+def _csr(M: Any) -> sp.csr_matrix:
+    """``M`` as a CSR matrix with int64 indices, sorted in every row, and no stored zeros (the form the C
+    products read)."""
+    S = sp.csr_matrix(M, dtype=float)
+    S.eliminate_zeros()
+    S.sort_indices()
+    S.indptr, S.indices = S.indptr.astype(np.int64), S.indices.astype(np.int64)
+    return S
 
 
 def _affine(f: Any, n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
@@ -131,9 +142,10 @@ class CondensedStep:
         # from the step data) and the sparse QP's linear cost q
         nvec = int(self._o[-1])
         c, M = _affine(self._probe, self.n_v, nvec + 2 * n)
-        self._Mv = np.ascontiguousarray(np.column_stack([c[:nvec], M[:nvec]]))
+        # (every map is kept sparse: most rows do not depend on the references, nor the states on them)
+        self._Mv = _csr(np.column_stack([c[:nvec], M[:nvec]]))
         # the feasibility check of Backend.solve, [I; G; -I] y <= [ub; h; -lb], in one product
-        self._IGI = np.vstack([np.eye(ny), self._G, -np.eye(ny)])
+        self._IGI = _csr(np.vstack([np.eye(ny), self._G, -np.eye(ny)]))
         # z = Z w, followed by the rows [u_0; -u_0; Gu0 u_0] of the acceptance, compared with [hi; -lo; h0]
         refs0 = self._refs(np.zeros(self.n_v))
         _, Zy = _affine(lambda y: C.expand(y, basis0, refs0), ny, n)
@@ -143,12 +155,11 @@ class CondensedStep:
         if nh:  # (hard rows are path rows: ng > 0)
             rows = L.stage0_rows(ctrl.stage_data(np.zeros(nx), None, None, np.zeros((N, nd))), np.zeros(nx))
             self._Gu0 = np.asarray(rows[0], float)
-        self._Z = np.ascontiguousarray(np.vstack([Z, Zu, -Zu, self._Gu0[self._hard] @ Zu]))
+        self._Z = _csr(np.vstack([Z, Zu, -Zu, self._Gu0[self._hard] @ Zu]))
         self._acc = np.zeros(2 * nu + nh)  # [hi; -lo; h0]
-        # the sparse QP's objective 1/2 z'Pz + q'z = w' S w, with z = Z w and q = Mq v (its linear cost)
-        Qw = np.zeros((n, Z.shape[1]))
-        Qw[:, ny:] = np.column_stack([c[nvec + n:], M[nvec + n:]])
-        self._S = np.ascontiguousarray(0.5 * Z.T @ (L.P @ Z) + Qw.T @ Z)
+        # the sparse QP's objective 1/2 z'Pz + q'z, with its linear cost q = Mq v
+        self._P = _csr(L.P)
+        self._Mq = _csr(np.column_stack([c[nvec + n:], M[nvec + n:]]))
         self._n, self._nu = n, nu
         self._refs_zero = True
         # the buffers the C products read and write (ltvmpc_condensed_pre / _post), and the views DAQP reads
@@ -163,10 +174,12 @@ class CondensedStep:
         self.info = np.zeros(8)
         self.times = np.zeros(2)
         self._set_box(ctrl._input_box(L.zero_references.u_prev))
-        self._dims = np.array([ny, self.m, nh, nu, n, self._k0, self._Mv.shape[0], self._Mv.shape[1],
-                               self._Z.shape[0], self._Z.shape[1], self._o[3]], dtype=np.int64)
-        self._keep = [self._Mv, self.v, self._vec, self._bl, self._IGI, self._Z, self._S, self._w, self._acc,
-                      self._lo, self._hi, self._u, self.info, self._za]
+        self._dims = np.array([ny, self.m, nh, nu, n, self._k0, self._Mv.shape[0], self._o[3], self._Z.shape[0],
+                               self._IGI.shape[0]], dtype=np.int64)
+        parts = lambda S: [S.indptr, S.indices, S.data]
+        self._keep = (parts(self._Mv) + [self.v, self._vec, self._bl] + parts(self._IGI) + parts(self._Z)
+                      + parts(self._P) + parts(self._Mq)
+                      + [self._w, self._acc, self._lo, self._hi, self._u, self.info, self._za])
         self._ptrs = np.array([a.ctypes.data for a in self._keep], dtype=np.uint64)
         pre, post = _library().condensed
         a = (ctypes.c_void_p(self._dims.ctypes.data), ctypes.c_void_p(self._ptrs.ctypes.data))
@@ -227,7 +240,8 @@ class CondensedStep:
         z = ctrl._condensed.expand(y, basis, refs)
         want = np.concatenate([self._vectors(v), z, [L.objective(z, refs)]])
         w = np.concatenate([y, [1.0], v])
-        got = np.concatenate([self._Mv @ w[self.n_y:], (self._Z @ w)[:self._n], [w @ (self._S @ w)]])
+        zm, qm = (self._Z @ w)[:self._n], self._Mq @ w[self.n_y:]
+        got = np.concatenate([self._Mv @ w[self.n_y:], zm, [0.5 * zm @ (self._P @ zm) + qm @ zm]])
         scale = 1.0 + np.abs(want[np.abs(want) < _INF]).max()
         if not np.allclose(got, want, rtol=AFFINE_CHECK_TOL, atol=AFFINE_CHECK_TOL * scale):
             bad = int(np.argmax(np.abs(got - want)))

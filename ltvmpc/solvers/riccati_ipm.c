@@ -868,64 +868,60 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
 
 /* ---- the condensed step's products (ltvmpc/condensed_step.py), around its DAQP solve; no stage sizes ---- */
 
-/* y = M[:, :k] x for the row-major r x ld matrix M (its first k columns) */
-static void mv_lead(long long r, long long k, long long ld, const double *restrict M, const double *restrict x,
-                    double *restrict y) {
-    for (long long i = 0; i < r; ++i) {
-        const double *row = M + i * ld;
-        double s0 = 0.0, s1 = 0.0;
-        long long j = 0;
-        for (; j + 2 <= k; j += 2) { s0 += row[j] * x[j]; s1 += row[j + 1] * x[j + 1]; }
-        if (j < k) s0 += row[j] * x[j];
-        y[i] = s0 + s1;
-    }
+/* A sparse matrix in CSR form, its column indices ascending in every row. */
+typedef struct { const long long *ptr, *idx; const double *val; } Csr;
+
+static Csr csr_at(const unsigned long long *p, int i) {
+    Csr M = {(const long long *)(uintptr_t)p[i], (const long long *)(uintptr_t)p[i + 1],
+             (const double *)(uintptr_t)p[i + 2]};
+    return M;
 }
 
-/* Before the solve: the QP's vectors vec = Mv[:, :k] v[:k] (Mv rows x (1 + n_v)) and DAQP's lower bounds
- * bl[:ny] = -vec[o3:o4]. d = ny, m, nh, nu, n, k, rows of Mv, columns of Mv (ld_v), rows of Z, columns of Z
- * (ld_z), o3 (= 2 ny + m); p = addresses of Mv, v, vec, bl, IGI ((2 ny + m) x ny), Z, S (ld_z x ld_z), w, acc,
- * box lo, box hi, u, info (8) [double]. */
+/* M[i, :k] x: row i's entries in its first k columns (the leading block of x that is in use) */
+static double csr_row_lead(const Csr *M, long long i, long long k, const double *restrict x) {
+    double s = 0.0;
+    for (long long q = M->ptr[i]; q < M->ptr[i + 1] && M->idx[q] < k; ++q) s += M->val[q] * x[M->idx[q]];
+    return s;
+}
+
+/* Before the solve: the QP's vectors vec = Mv[:, :k] v[:k] and DAQP's lower bounds bl[:ny] = -vec[o3:o3 + ny].
+ * d = ny, m, nh, nu, n, k, rows of Mv, o3 (= 2 ny + m), rows of Z, rows of IGI; p = addresses of
+ * Mv (CSR: ptr, idx, val), v, vec, bl, IGI = [I; G; -I] (CSR), Z (CSR), P (CSR, the sparse QP's Hessian),
+ * Mq (CSR, its linear cost from v), w, acc, box lo, box hi, u, info (8), za. */
 void ltvmpc_condensed_pre(const long long *d, const unsigned long long *p) {
-    const long long ny = d[0], k = d[5], r_v = d[6], ld_v = d[7], o3 = d[10];
-    const double *Mv = (const double *)(uintptr_t)p[0], *v = (const double *)(uintptr_t)p[1];
-    double *vec = (double *)(uintptr_t)p[2], *bl = (double *)(uintptr_t)p[3];
-    mv_lead(r_v, k, ld_v, Mv, v, vec);
+    const long long ny = d[0], k = d[5], r_v = d[6], o3 = d[7];
+    const Csr Mv = csr_at(p, 0);
+    const double *v = (const double *)(uintptr_t)p[3];
+    double *vec = (double *)(uintptr_t)p[4], *bl = (double *)(uintptr_t)p[5];
+    for (long long i = 0; i < r_v; ++i) vec[i] = csr_row_lead(&Mv, i, k, v);
     for (long long i = 0; i < ny; ++i) bl[i] = -vec[o3 + i];
 }
 
 /* After the solve, with its solution y in w[:ny] (w = [y | v]): the feasibility check of Backend.solve
  * ([I; G; -I] y <= [ub; h; -lb] = vec[ny:o3 + ny] within tol), the sparse QP's z and the rows of the acceptance
  * za = Z[:, :K] w[:K] (K = ny + k; z = za[:n], then u_0, -u_0, the hard rows Gu0 u_0), the objective
- * w' S w, and the acceptance of u_0 as the controller's check makes it: the box within accept_tol
- * (acc = [hi; -lo; h0], h0 = vec[o3 + ny:o3 + ny + nh]), the hard rows at most zero; u = u_0 clipped onto the box.
- * za (rows of Z) is p[13]. Returns 0 accepted, 1 the input needs the controller's check, 2 infeasible
- * (or NaN). */
+ * 1/2 z'Pz + q'z (q = Mq[:, :k] v[:k]) into info[7], and the acceptance of u_0 as the controller's check makes
+ * it: the box within accept_tol (acc = [hi; -lo; h0], h0 = vec[o3 + ny:o3 + ny + nh]), the hard rows at most
+ * zero; u = u_0 clipped onto the box. Returns 0 accepted, 1 the input needs the controller's check, 2
+ * infeasible (or NaN). */
 int ltvmpc_condensed_post(const long long *d, const unsigned long long *p, double tol, double accept_tol) {
-    const long long ny = d[0], m = d[1], nh = d[2], nu = d[3], n = d[4], k = d[5], r_z = d[8], ld_z = d[9];
-    const long long o3 = d[10], K = ny + k;
-    const double *vec = (const double *)(uintptr_t)p[2], *IGI = (const double *)(uintptr_t)p[4];
-    const double *Z = (const double *)(uintptr_t)p[5], *S = (const double *)(uintptr_t)p[6];
-    const double *w = (const double *)(uintptr_t)p[7], *lo = (const double *)(uintptr_t)p[9];
-    const double *hi = (const double *)(uintptr_t)p[10];
-    double *acc = (double *)(uintptr_t)p[8], *u = (double *)(uintptr_t)p[11], *info = (double *)(uintptr_t)p[12];
-    double *za = (double *)(uintptr_t)p[13];
+    const long long ny = d[0], nh = d[2], nu = d[3], n = d[4], k = d[5], o3 = d[7], r_z = d[8], r_g = d[9];
+    const long long K = ny + k;
+    const Csr IGI = csr_at(p, 6), Z = csr_at(p, 9), P = csr_at(p, 12), Mq = csr_at(p, 15);
+    const double *vec = (const double *)(uintptr_t)p[4], *w = (const double *)(uintptr_t)p[18];
+    const double *lo = (const double *)(uintptr_t)p[20], *hi = (const double *)(uintptr_t)p[21];
+    double *acc = (double *)(uintptr_t)p[19], *u = (double *)(uintptr_t)p[22], *info = (double *)(uintptr_t)p[23];
+    double *za = (double *)(uintptr_t)p[24];
     double viol = -1.0;  /* (rows [I; G; -I]: at least one, so viol is set; NaN makes it NaN) */
-    const long long m_all = 2 * ny + m;
-    for (long long i = 0; i < m_all; ++i) {
-        const double *row = IGI + i * ny;
-        double s = -vec[ny + i];
-        for (long long j = 0; j < ny; ++j) s += row[j] * w[j];
+    for (long long i = 0; i < r_g; ++i) {
+        const double s = csr_row_lead(&IGI, i, ny, w) - vec[ny + i];
         viol = (s > viol || s != s) ? s : viol;
     }
     if (!(viol <= tol)) return 2;
-    mv_lead(r_z, K, ld_z, Z, w, za);
+    for (long long i = 0; i < r_z; ++i) za[i] = csr_row_lead(&Z, i, K, w);
     double obj = 0.0;
-    for (long long i = 0; i < K; ++i) {
-        const double *row = S + i * ld_z;
-        double s = 0.0;
-        for (long long j = 0; j < K; ++j) s += row[j] * w[j];
-        obj += w[i] * s;
-    }
+    for (long long i = 0; i < n; ++i)
+        obj += za[i] * (0.5 * csr_row_lead(&P, i, n, za) + csr_row_lead(&Mq, i, k, w + ny));
     info[7] = obj;
     for (long long i = 0; i < nh; ++i) acc[2 * nu + i] = vec[o3 + ny + i];
     const double *ra = za + n;

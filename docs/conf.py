@@ -64,6 +64,7 @@ GALLERY = {
     "quadrotor.py": ["--duration", "3"],
     "bicycle.py": ["--duration", "4"],
     "cartpole.py": ["--duration", "4"],
+    "linear_model.py": ["--duration", "6"],
 }
 GALLERY_PNG = DOCS / "_build" / "gallery-png"
 

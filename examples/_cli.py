@@ -9,10 +9,11 @@ import json
 from ltvmpc.plotting import plot_tracking
 
 
-def main(doc: str, run, default_duration: float, argv=None, units: dict | None = None) -> dict:
+def main(doc: str, run, default_duration: float, argv=None, units: dict | None = None,
+         default_solver: str = "clarabel") -> dict:
     """Parse ``argv``, call ``run(solver=..., duration=...)`` (a SimulationResult), report; returns the summary."""
     ap = argparse.ArgumentParser(description=(doc or "").strip().split("\n")[0] or None)  # __doc__ is empty under sphinx-gallery
-    ap.add_argument("--solver", default="clarabel", help="backend name (ltvmpc solvers lists them)")
+    ap.add_argument("--solver", default=default_solver, help="backend name (ltvmpc solvers lists them)")
     ap.add_argument("--duration", type=float, default=default_duration, help="simulated time (s)")
     ap.add_argument("--json", default=None, help="write the tracking summary as JSON to this path")
     ap.add_argument("--plot", default=None, help="write a PNG of states, references, inputs and bounds")

@@ -64,6 +64,19 @@ def test_cartpole_example_closes_the_loop(solver):
     assert np.all(np.abs(e) <= model.force_max + 1e-6)  # hard motor rows held on the true plant
 
 
+@pytest.mark.parametrize("solver", ["daqp", pytest.param("riccati", marks=pytest.mark.skipif(
+    _no_cc(), reason="riccati needs a C compiler"))])
+def test_linear_model_example_tracks_the_wave_it_sees_coming(solver):
+    import linear_model
+    res = linear_model.run(solver, duration=6.0)
+    assert res.metadata["fast_path"]  # (daqp: the condensed step; riccati: the native step)
+    assert all(not f for f in res.fallback)
+    assert np.abs(res.u).max() <= 1.5 + 1e-9 and np.abs(res.x[:, 3]).max() <= 0.6 + 1e-6  # hard, on the plant
+    assert np.abs(res.x[:, 3]).max() >= 0.6 - 1e-3  # (the speed limit is reached)
+    assert res.x[38, 2] < 0.3  # at t = 3.8 s, before the wave switches at 4 s, the cart is on its way (preview)
+    assert abs(res.x[-1, 2] + 0.5) < 0.15
+
+
 def test_paper_experiments_script_writes_a_png_and_a_csv_per_sweep(tmp_path, capsys):
     import matplotlib.image
     import paper_experiments  # examples/ is on sys.path (conftest)

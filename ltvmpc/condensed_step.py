@@ -258,8 +258,7 @@ class CondensedStep:
         self._lo[:], self._hi[:] = box
         self._acc[:nu], self._acc[nu:2 * nu] = box[1], -box[0]
 
-    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
-             trajectory: Any = None) -> None:
+    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray]) -> None:
         """Write one step's validated data: ``x (nx,)``, ``D (N, nd)``, ``refs`` and the input box
         ``(lo, hi)``."""
         v, nx, nd = self.v, self._n_x, self._n_d

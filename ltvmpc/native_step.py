@@ -237,12 +237,9 @@ class NativeStep:
             aD[:] = D
         self._fn.eval()
 
-    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
-             trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        """Write one step's validated data into the native buffers: ``x (nx,)``, ``D (N, nd)``, ``refs``, the
-        input box ``(lo, hi)`` and, for a compiled model, optionally the trajectory ``(Xbar (N+1, nx),
-        Ubar (N, nu))`` to linearise along (its stage function is then evaluated here; the controller's step
-        uses :meth:`linearize` instead)."""
+    def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray]) -> None:
+        """Write one step's validated data into the native buffers: ``x (nx,)``, ``D (N, nd)``, ``refs`` and
+        the input box ``(lo, hi)`` (a compiled model is then linearised by :meth:`linearize`)."""
         v, lay = self.v, self.layout
         v[lay["x"]] = x
         if D.size:
@@ -258,8 +255,6 @@ class NativeStep:
             self._zero_refs_written = False
         if self.ctrl.du_max is not None:
             self._box[0], self._box[1] = box
-        if self._fn is not None and trajectory is not None:
-            self._evaluate(x, trajectory[0], trajectory[1], D)
 
     def run(self) -> int:
         """The native call on the loaded data: 0 solved and accepted (``self.z`` the QP's solution, the

@@ -54,6 +54,10 @@ def condensed_step_unavailable(ctrl: Any) -> str | None:
         return f"formulation={ctrl.formulation!r} (the step from condensed maps needs 'condensed')"
     if ctrl.iterations != 1:
         return f"iterations={ctrl.iterations} (the condensed step solves one QP)"
+    from .native import c_compiler
+    from .solvers.riccati import installed_library_path
+    if installed_library_path() is None and c_compiler() is None:
+        return "no native library (this installation has none and there is no C compiler to build it)"
     return None
 
 

@@ -166,6 +166,21 @@ def test_a_solve_over_the_time_limit_falls_back():
     np.testing.assert_array_equal(a.u, b.u)
 
 
+def test_without_a_native_library_the_python_step_takes_every_step(monkeypatch):
+    """Neither the installed library nor a compiler: the default controller steps in Python (same plans),
+    and native_step=True names why it cannot."""
+    import ltvmpc.native
+    import ltvmpc.solvers.riccati
+    monkeypatch.setattr(ltvmpc.solvers.riccati, "installed_library_path", lambda: None)
+    monkeypatch.setattr(ltvmpc.native, "c_compiler", lambda: None)
+    kw = dict(horizon=N, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1], solver="daqp", formulation="condensed")
+    ctrl = LTVMPC(linear(), **kw)
+    assert not ctrl.native_step
+    assert ctrl.step(np.array([0.3, 0.0, -0.2])).status == "optimal"
+    with pytest.raises(ConfigurationError, match="no native library"):
+        LTVMPC(linear(), native_step=True, **kw)
+
+
 def test_the_fast_path_is_the_default_where_it_applies_and_errors_name_why_not():
     kw = dict(horizon=N, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1])
     assert LTVMPC(linear(), solver="daqp", formulation="condensed", **kw).native_step

@@ -17,10 +17,10 @@ It is an alternative to the riccati backend's native step (:mod:`ltvmpc.native_s
 interface, and is taken by :class:`~ltvmpc.LTVMPC` in the same way (``native_step``): whatever it does not
 accept (a DAQP failure, a solution outside the backend's feasibility tolerance, a first input the
 controller's check rejects) goes through the Python step, which stays the reference
-(``tests/test_condensed_step.py``), and a solve over ``time_limit`` is a failed step there too. An active-set solver on the condensed QP is the fastest
-tool for short horizons (``python -m solvers_bench peers``); its per-step cost grows like ``(N nu)^2`` and
-its worst steps with the number of active-set changes, so the sparse riccati path is the one for long
-horizons.
+(``tests/test_condensed_step.py``), and a solve over ``time_limit`` is a failed step there too. An
+active-set solver on the condensed QP is the fastest tool for short horizons (``python -m solvers_bench
+peers``); its per-step cost grows like ``(N nu)^2`` and its worst steps with the number of active-set
+changes, so the sparse riccati path is the one for long horizons.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .exceptions import ConfigurationError
+from .native_step import references_in, sparse_affine_map, step_data_layout, write_references
 from .solvers.base import ACCEPT_TOL, with_time_limit
 from .stages import References
 
@@ -78,20 +79,14 @@ def _csr(M: Any) -> sp.csr_matrix:
     return S
 
 
-def _affine(f: Any, n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(c, M)`` with ``f(e) = c + M e`` for the affine ``f`` of ``n_in`` inputs, from ``f`` at zero and at
-    every unit vector (``M (n_out, n_in)`` dense; entries within rounding of ``c`` count as zero)."""
-    c = f(np.zeros(n_in))
-    M = np.zeros((n_out, n_in))
-    for i in range(n_in):
-        e = np.zeros(n_in)
-        e[i] = 1.0
-        col = f(e) - c
-        col[np.abs(col) <= 1e-15 * (1.0 + np.abs(c))] = 0.0
-        M[:, i] = col
-    if not (np.isfinite(c).all() and np.isfinite(M).all()):
+def _affine(f: Any, n_in: int, c: np.ndarray | None = None) -> tuple[np.ndarray, sp.csr_matrix]:
+    """``(c, M)`` with ``f(e) = c + M e`` for the affine ``f`` of ``n_in`` inputs (``c = f(0)``, computed unless
+    given), ``M (c.size, n_in)`` sparse, from :func:`~ltvmpc.native_step.sparse_affine_map`."""
+    c = f(np.zeros(n_in)) if c is None else c
+    if not np.isfinite(c).all():
         raise ConfigurationError("condensed step: a term of the QP's affine map is not finite")
-    return c, M
+    dst, src, coef = sparse_affine_map(f, c, n_in, "condensed step")
+    return c, sp.csr_matrix((coef, (dst, src)), shape=(c.size, n_in))
 
 
 class CondensedStep:
@@ -120,10 +115,11 @@ class CondensedStep:
         self._facets = ctrl.backend.polygon_facets
         self._options = dict(ctrl.backend.options)
         self._tol = ctrl.backend.feasibility_tol
-        self._n_x, self._n_d = nx, N * nd
-        self._n_r = (N + 1) * nx + N * nu + nu  # x_ref, u_ref, u_prev
-        self.n_v = self._n_x + self._n_d + self._n_r
-        qp0, basis0, _ = self._pipeline(np.zeros(self.n_v))
+        #: ``{name: slice}`` of the step data ``[x, D, x_ref, u_ref, u_prev]`` (``v`` without its leading 1)
+        self.layout = lay = step_data_layout(N, nx, nu, nd)
+        self.n_v = lay["u_prev"].stop
+        built0 = self._pipeline(np.zeros(self.n_v))
+        qp0, basis0, _ = built0
         G0, _, _ = qp0.linear_part(self._facets)
         self._H = np.ascontiguousarray(np.asarray(qp0.P, float))
         self._G = np.ascontiguousarray(G0.toarray() if hasattr(G0, "toarray") else np.asarray(G0, float))
@@ -135,7 +131,8 @@ class CondensedStep:
         self._w = np.zeros(ny + 1 + self.n_v)
         self._w[ny] = 1.0
         self.v = self._w[ny:]
-        self._k0 = 1 + self._n_x + self._n_d  # the leading entries of v without the references
+        self._data = self.v[1:]  # the step data, in the layout
+        self._k0 = 1 + lay["D"].stop  # the leading entries of v without the references
         # the vectors [f (n_y) | ub (n_y) | h (m) | -lb (n_y) | h0 (nh) | h0 of every path row (ng, with hard
         # rows)] = Mv v: DAQP's upper bounds [ub; h] are one slice, [ub; h; -lb] the right-hand side of the
         # feasibility check, h0 that of stage 0's hard rows Gu0 u_0 <= h0 (all rows for the controller's
@@ -145,25 +142,26 @@ class CondensedStep:
         # one pass of the pipeline per entry of v gives the vectors, z at y = 0 (Condensed.expand: the states
         # from the step data) and the sparse QP's linear cost q
         nvec = int(self._o[-1])
-        c, M = _affine(self._probe, self.n_v, nvec + 2 * n)
+        c, M = _affine(self._probe, self.n_v, self._probe(np.zeros(self.n_v), built0))
         # (every map is kept sparse: most rows do not depend on the references, nor the states on them)
-        self._Mv = _csr(np.column_stack([c[:nvec], M[:nvec]]))
+        col = lambda a: sp.csr_matrix(a.reshape(-1, 1))
+        self._Mv = _csr(sp.hstack([col(c[:nvec]), M[:nvec]]))
         # the feasibility check of Backend.solve, [I; G; -I] y <= [ub; h; -lb], in one product
         self._IGI = _csr(np.vstack([np.eye(ny), self._G, -np.eye(ny)]))
         # z = Z w, followed by the rows [u_0; -u_0; Gu0 u_0] of the acceptance, compared with [hi; -lo; h0]
         refs0 = self._refs(np.zeros(self.n_v))
-        _, Zy = _affine(lambda y: C.expand(y, basis0, refs0), ny, n)
-        Z = np.column_stack([Zy, c[nvec:nvec + n], M[nvec:nvec + n]])
+        _, Zy = _affine(lambda y: C.expand(y, basis0, refs0), ny)
+        Z = sp.hstack([Zy, col(c[nvec:nvec + n]), M[nvec:nvec + n]], format="csr")
         Zu = Z[np.asarray(L.iu[0], dtype=np.int64)]
         self._Gu0 = np.zeros((0, nu))  # every path row's input matrix at stage 0 (constant), with hard rows
         if nh:  # (hard rows are path rows: ng > 0)
             rows = L.stage0_rows(ctrl.stage_data(np.zeros(nx), None, None, np.zeros((N, nd))), np.zeros(nx))
             self._Gu0 = np.asarray(rows[0], float)
-        self._Z = _csr(np.vstack([Z, Zu, -Zu, self._Gu0[self._hard] @ Zu]))
+        self._Z = _csr(sp.vstack([Z, Zu, -Zu, sp.csr_matrix(self._Gu0[self._hard]) @ Zu]))
         self._acc = np.zeros(2 * nu + nh)  # [hi; -lo; h0]
         # the sparse QP's objective 1/2 z'Pz + q'z, with its linear cost q = Mq v
         self._P = _csr(L.P)
-        self._Mq = _csr(np.column_stack([c[nvec + n:], M[nvec + n:]]))
+        self._Mq = _csr(sp.hstack([col(c[nvec + n:]), M[nvec + n:]]))
         self._n, self._nu = n, nu
         self._refs_zero = True
         # the buffers the C products read and write (ltvmpc_condensed_pre / _post), and the views DAQP reads
@@ -196,16 +194,14 @@ class CondensedStep:
     # ------------------------------------------------------------------ the reference pipeline
     def _refs(self, v: np.ndarray) -> References:
         """The references in the step data ``v`` (without the leading 1)."""
-        N, m = self.ctrl.N, self.ctrl.model
-        r = v[self._n_x + self._n_d:]
-        X, U = r[:(N + 1) * m.nx].reshape(N + 1, m.nx), r[(N + 1) * m.nx:-m.nu].reshape(N, m.nu)
-        return References(X.copy(), U.copy(), r[-m.nu:].copy(), not (X.any() or U.any()))
+        m = self.ctrl.model
+        return references_in(v, self.layout, self.ctrl.N, m.nx, m.nu)
 
     def _pipeline(self, v: np.ndarray) -> tuple[Any, Any, Any]:
         """The controller's condensed QP, its basis and the stage data for the step data ``v`` (without the
         leading 1)."""
-        ctrl, N, m = self.ctrl, self.ctrl.N, self.ctrl.model
-        x, D = v[:self._n_x], v[self._n_x:self._n_x + self._n_d].reshape(N, m.nd)
+        ctrl, lay = self.ctrl, self.layout
+        x, D = v[lay["x"]], v[lay["D"]].reshape(ctrl.N, ctrl.model.nd)
         data = ctrl.stage_data(x, None, None, D)
         qp, basis = ctrl._condensed.build(data, self._refs(v))
         return qp, basis, data
@@ -216,16 +212,17 @@ class CondensedStep:
         pipeline's output at ``v`` if already computed."""
         qp, _, data = self._pipeline(v) if built is None else built
         _, h, _ = qp.linear_part(self._facets)
-        h0 = self.ctrl.qp.stage0_rows(data, v[:self._n_x])[1] if self._hard.size else np.zeros(0)
+        h0 = self.ctrl.qp.stage0_rows(data, v[self.layout["x"]])[1] if self._hard.size else np.zeros(0)
         return np.concatenate([qp.q, np.minimum(qp.ub, _INF), h, -np.maximum(qp.lb, -_INF), h0[self._hard]
                                if self._hard.size else h0, h0])
 
-    def _probe(self, v: np.ndarray) -> np.ndarray:
-        """``[_vectors(v), z at y = 0, q]`` from one pass of the pipeline at ``v``."""
-        qp, basis, data = self._pipeline(v)
+    def _probe(self, v: np.ndarray, built: tuple | None = None) -> np.ndarray:
+        """``[_vectors(v), z at y = 0, q]`` from one pass of the pipeline at ``v`` (``built`` its output if
+        already computed)."""
+        built = self._pipeline(v) if built is None else built
         refs = self._refs(v)
-        return np.concatenate([self._vectors(v, (qp, basis, data)), self.ctrl._condensed.expand(
-            np.zeros(self.n_y), basis, refs), self.ctrl.qp.cost_vector(refs)])
+        z = self.ctrl._condensed.expand(np.zeros(self.n_y), built[1], refs)
+        return np.concatenate([self._vectors(v, built), z, self.ctrl.qp.cost_vector(refs)])
 
     def _check(self) -> None:
         """The condensed matrices at a random point equal those at zero, and the maps give the pipeline's
@@ -233,7 +230,8 @@ class CondensedStep:
         ctrl, L = self.ctrl, self.ctrl.qp
         rng = np.random.default_rng(0)
         v = 0.1 * rng.standard_normal(self.n_v)
-        qp, basis, _ = self._pipeline(v)
+        built = self._pipeline(v)
+        qp, basis, _ = built
         G, _, _ = qp.linear_part(self._facets)
         G = G.toarray() if hasattr(G, "toarray") else np.asarray(G)
         if not (np.allclose(qp.P, self._H, rtol=AFFINE_CHECK_TOL, atol=0.0)
@@ -242,7 +240,7 @@ class CondensedStep:
         y = rng.standard_normal(self.n_y)
         refs = self._refs(v)
         z = ctrl._condensed.expand(y, basis, refs)
-        want = np.concatenate([self._vectors(v), z, [L.objective(z, refs)]])
+        want = np.concatenate([self._vectors(v, built), z, [L.objective(z, refs)]])
         w = np.concatenate([y, [1.0], v])
         zm, qm = (self._Z @ w)[:self._n], self._Mq @ w[self.n_y:]
         got = np.concatenate([self._Mv @ w[self.n_y:], zm, [0.5 * zm @ (self._P @ zm) + qm @ zm]])
@@ -265,16 +263,13 @@ class CondensedStep:
     def load(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray]) -> None:
         """Write one step's validated data: ``x (nx,)``, ``D (N, nd)``, ``refs`` and the input box
         ``(lo, hi)``."""
-        v, nx, nd = self.v, self._n_x, self._n_d
-        v[1:1 + nx] = x
-        if nd:
-            v[1 + nx:1 + nx + nd] = D.ravel()
+        data, lay = self._data, self.layout
+        data[lay["x"]] = x
+        if D.size:
+            data[lay["D"]] = D.ravel()
         zero = refs is self.ctrl.qp.zero_references
         if not zero:
-            r = v[1 + nx + nd:]
-            r[:refs.x.size] = refs.x.ravel()
-            r[refs.x.size:refs.x.size + refs.u.size] = refs.u.ravel()
-            r[-refs.u_prev.size:] = refs.u_prev
+            write_references(data, lay, refs)
         if zero != self._refs_zero:
             self._refs_zero = zero
             self._dims[5] = self._k0 if zero else self.v.size
@@ -320,7 +315,7 @@ class CondensedStep:
         (the Python step then decides)."""
         n, nu, o = self._n, self._nu, self._o
         rows = (self._Gu0, self._vec[o[5]:o[6]]) if self._ng else None
-        u = self.ctrl._checked_input(self.v[1:1 + self._n_x], self._za[n:n + nu].copy(), None,
+        u = self.ctrl._checked_input(self._data[self.layout["x"]], self._za[n:n + nu].copy(), None,
                                      (self._lo, self._hi), rows)
         if u is None:
             return 1

@@ -56,10 +56,12 @@ def native_step_unavailable(ctrl: Any) -> str | None:
     return None
 
 
-def _sparse_map(f: Any, base: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sparse_affine_map(f: Any, base: np.ndarray, n: int,
+                      what: str = "native step") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The affine map ``f(e) = base + S e`` of ``n`` inputs as its nonzero terms ``(dst, src, coef)`` (int64,
     int64, float; sorted by ``dst``, then ``src``), from ``f`` at every unit vector; entries within rounding of
-    ``base`` count as zero. Column by column, so memory grows with the terms, not with ``base.size * n``."""
+    ``base`` count as zero. Column by column, so memory grows with the terms, not with ``base.size * n``.
+    ``what`` names the caller in the error a non-finite term raises."""
     dst, src, coef = [], [], []
     for i in range(n):
         e = np.zeros(n)
@@ -67,7 +69,7 @@ def _sparse_map(f: Any, base: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarra
         col = f(e) - base
         col[np.abs(col) <= 1e-15 * (1.0 + np.abs(base))] = 0.0
         if not np.isfinite(col).all():
-            raise ConfigurationError("native step: a term of the QP's affine map is not finite")
+            raise ConfigurationError(f"{what}: a term of the QP's affine map is not finite")
         nz = np.flatnonzero(col)
         dst.append(nz)
         src.append(np.full(nz.size, i))
@@ -79,12 +81,27 @@ def _sparse_map(f: Any, base: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarra
     return d[order].astype(np.int64), s[order].astype(np.int64), c[order]
 
 
-def _layout(sizes: dict[str, int]) -> dict[str, slice]:
+def step_data_layout(N: int, nx: int, nu: int, nd: int) -> dict[str, slice]:
+    """``{name: slice}`` of a fast step's data vector ``[x, D, x_ref, u_ref, u_prev]`` (``x (nx,)``, the
+    forecast ``D (N, nd)``, ``x_ref (N+1, nx)``, ``u_ref (N, nu)``, ``u_prev (nu,)``, each flattened)."""
     out, o = {}, 0
-    for name, size in sizes.items():
+    for name, size in (("x", nx), ("D", N * nd), ("x_ref", (N + 1) * nx), ("u_ref", N * nu), ("u_prev", nu)):
         out[name] = slice(o, o + size)
         o += size
     return out
+
+
+def references_in(v: np.ndarray, lay: dict[str, slice], N: int, nx: int, nu: int) -> References:
+    """The :class:`~ltvmpc.stages.References` held in the step data ``v`` (layout ``lay``), as copies."""
+    X, U = v[lay["x_ref"]].reshape(N + 1, nx), v[lay["u_ref"]].reshape(N, nu)
+    return References(X.copy(), U.copy(), v[lay["u_prev"]].copy(), not (X.any() or U.any()))
+
+
+def write_references(v: np.ndarray, lay: dict[str, slice], refs: References) -> None:
+    """Write ``refs`` into the step data ``v`` (layout ``lay``): the inverse of :func:`references_in`."""
+    v[lay["x_ref"]] = refs.x.ravel()
+    v[lay["u_ref"]] = refs.u.ravel()
+    v[lay["u_prev"]] = refs.u_prev
 
 
 class NativeStep:
@@ -105,7 +122,7 @@ class NativeStep:
         nx, nu, nd = m.nx, m.nu, m.nd
         self.constant = ctrl.evaluation == "constant"
         #: ``{name: slice}`` of the step data vector ``v``
-        self.layout = _layout({"x": nx, "D": N * nd, "x_ref": (N + 1) * nx, "u_ref": N * nu, "u_prev": nu})
+        self.layout = step_data_layout(N, nx, nu, nd)
         self.n_v = self.layout["u_prev"].stop
         sm = ctrl.backend.stage_map(L.assemble(L.zero_stage_data()))
         if sm._fill is None:
@@ -124,7 +141,7 @@ class NativeStep:
         if self.constant:  # the flat stage data: built once, plus the forecast's terms
             flat = lambda e: ctrl.stage_data(np.zeros(nx), None, None, e.reshape(N, nd)).flat_values()
             flat0 = flat(np.zeros(N * nd))
-            dst, src, coef = _sparse_map(flat, flat0, N * nd)
+            dst, src, coef = sparse_affine_map(flat, flat0, N * nd)
             ext[:F] = flat0
             reset1 = (np.unique(dst), flat0[np.unique(dst)])
             terms1 = (dst, src + self.layout["D"].start, coef)
@@ -139,7 +156,7 @@ class NativeStep:
         data = L.zero_stage_data()
         r0 = self.layout["x_ref"].start
         refs_part = lambda e: self._vectors(data, np.concatenate([np.zeros(r0), e]))
-        dst, src, coef = _sparse_map(refs_part, refs_part(np.zeros(self.n_v - r0)), self.n_v - r0)
+        dst, src, coef = sparse_affine_map(refs_part, refs_part(np.zeros(self.n_v - r0)), self.n_v - r0)
         # ([b | q | h] follows ext in T: an index of that vector is T's minus n_ext)
         q_const = L.cost_vector(L.zero_references)
         q_dst = np.unique(dst[(dst >= m_b) & (dst < m_b + L.n)])
@@ -183,10 +200,8 @@ class NativeStep:
 
     # ------------------------------------------------------------------ the reference assembly
     def _refs(self, v: np.ndarray) -> References:
-        N, m = self.ctrl.N, self.ctrl.model
-        lay = self.layout
-        X, U = v[lay["x_ref"]].reshape(N + 1, m.nx), v[lay["u_ref"]].reshape(N, m.nu)
-        return References(X.copy(), U.copy(), v[lay["u_prev"]].copy(), not (X.any() or U.any()))
+        m = self.ctrl.model
+        return references_in(v, self.layout, self.ctrl.N, m.nx, m.nu)
 
     def _vectors(self, data: Any, v: np.ndarray) -> np.ndarray:
         """``[b, q, h]`` of the reference assembly of stage data ``data`` with the references in ``v``."""
@@ -249,9 +264,7 @@ class NativeStep:
                 v[lay["D"].stop:] = 0.0
                 self._zero_refs_written = True
         else:
-            v[lay["x_ref"]] = refs.x.ravel()
-            v[lay["u_ref"]] = refs.u.ravel()
-            v[lay["u_prev"]] = refs.u_prev
+            write_references(v, lay, refs)
             self._zero_refs_written = False
         if self.ctrl.du_max is not None:
             self._box[0], self._box[1] = box

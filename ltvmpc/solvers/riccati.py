@@ -663,8 +663,9 @@ class RiccatiBackend(Backend):
         """Load the solver for the stage sizes of ``layout`` (``nx`` states, ``nu`` inputs plus the stage
         slack): compiled now (or loaded from the cache) when :attr:`specialize`, else the installed one; and
         build the :class:`StageMap` of its structure with its buffers (milliseconds, which would otherwise be
-        spent in the first step: ``tests/test_riccati.py::test_no_step_builds_the_stage_map``). Raises :class:`ConfigurationError`, with the compiler's message
-        when it fails, or when the layout does not fit the stage-wise form."""
+        spent in the first step: ``tests/test_riccati.py::test_no_step_builds_the_stage_map``). Raises
+        :class:`ConfigurationError`, with the compiler's message when it fails, or when the layout does not fit
+        the stage-wise form."""
         self._lib = _library(*stage_sizes(layout), self.specialize)
         if hasattr(layout, "zero_stage_data"):
             self.stage_map(layout.assemble(layout.zero_stage_data()))

@@ -518,9 +518,9 @@ def targets(res: dict) -> dict:
                         "note": f"{best} {ours[best]['median_ms']:.3f} ms / {fastest} "
                                 f"{peers[fastest]['median_ms']:.3f} ms"}
     seven = res["problems"].get("cart-pole", {}).get("horizons", {}).get("7", {})
-    fast = [r["step_minus_solve_us"] for n, r in seven.items() if "step_minus_solve_us" in r and n == "ltvmpc riccati"]
-    if fast:
-        out["LinearModel N=7 step - solve (us)"] = {"value": fast[0], "goal": "<= 8", "met": bool(fast[0] <= 8.0),
+    rest = seven.get("ltvmpc riccati", {}).get("step_minus_solve_us")
+    if rest is not None:
+        out["LinearModel N=7 step - solve (us)"] = {"value": rest, "goal": "<= 8", "met": bool(rest <= 8.0),
                                                     "note": "cart-pole, ltvmpc riccati, median over the replay"}
     return out
 

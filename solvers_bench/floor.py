@@ -28,8 +28,8 @@ def factorization_flops(nx: int, nu: int, dense_rows: np.ndarray, bound_rows: np
     per_stage = (nz * nx * (nx + 1)        # F = Lp1' [A B] (Lp1 lower triangular)
                  + nz * (nz + 1) * nx      # Mw += F' F (one triangle)
                  + nu ** 3 // 3 + nu ** 2  # Cholesky of the input block
-                 + 2 * nx * nu ** 2        # K = -Muu^{-1} Mux
-                 + nx * nu ** 2            # Lxu = Mxu Luu^{-T}
+                 + nx * nu ** 2            # Lxu = Mxu Luu^{-T} (forward substitution)
+                 + nx * nu ** 2            # K = -Luu^{-T} Lxu' (back substitution, from Lxu)
                  + nx * (nx + 1) * nu      # Schur complement Mxx - Lxu Lxu'
                  + 2 * (nx ** 3 // 3))     # its Cholesky factor, and P = Lp Lp'
     n_stages = len(dense_rows)

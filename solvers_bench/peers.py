@@ -381,7 +381,8 @@ def run(horizons: tuple[int, ...] = HORIZONS, states: int = 200, backends: tuple
         peers: tuple[str, ...] = PEERS, progress: bool = False, warmup: int = 2,
         problems: tuple[str, ...] = tuple(PROBLEMS)) -> dict:
     """The benchmark: ``{"problems": {name: {"problem", "states", "states_left_out", "not_expressible",
-    "horizons": {N: {tool: {median_ms, p99_ms, max_error, ...}}}, "warm_start_N7"}}, "missing", "targets"}``
+    "horizons": {N: {tool: {median_ms, p99_ms, max_error, ..., setup_s}}}, "warm_start_N7"}}, "missing",
+    "targets"}`` (``setup_s``: the seconds to build that tool for the problem and horizon)
     (``warm_start_N7``: :func:`~solvers_bench.floor.warm_start_study` of riccati at N = 7 on the same
     states)."""
     missing = [p for p in peers if not installed(p)]
@@ -461,9 +462,14 @@ def _horizon(prob: PeerProblem, N: int, X: np.ndarray, U_ref: np.ndarray, backen
              peers: list[str], warmup: int, bar: Any) -> dict:
     """One horizon of :func:`run`: every tool steps through ``X``, interleaved; ``U_ref (len(X), nu)`` the
     reference's inputs."""
-    tools: dict[str, Callable] = {f"ltvmpc {b}": LTVMPCStep(prob, N, b) for b in backends}
-    for p in peers:
-        tools[p] = PEER_BUILDERS[p](prob, N)
+    builders: dict[str, Callable] = {f"ltvmpc {b}": lambda b=b: LTVMPCStep(prob, N, b) for b in backends}
+    builders.update({p: lambda p=p: PEER_BUILDERS[p](prob, N) for p in peers})
+    tools: dict[str, Callable] = {}
+    setup: dict[str, float] = {}  # seconds to build each tool for this problem and horizon
+    for n, build in builders.items():
+        t0 = time.perf_counter()
+        tools[n] = build()
+        setup[n] = time.perf_counter() - t0
     names = list(tools)
     times: dict[str, list[float]] = {n: [] for n in names}
     solves: dict[str, list[float]] = {n: [] for n in names}
@@ -491,7 +497,7 @@ def _horizon(prob: PeerProblem, N: int, X: np.ndarray, U_ref: np.ndarray, backen
         e = np.array(errs[n])
         res[n] = {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
                   "max_error": float(e.max()), "errors_above_1e-3": int((e > 1e-3).sum()),
-                  "errors_above_1e-6": int((e > 1e-6).sum())}
+                  "errors_above_1e-6": int((e > 1e-6).sum()), "setup_s": setup[n]}
         if solves[n]:  # ltvmpc: the step's own work beyond the solver call (us, median over the replay)
             res[n]["step_minus_solve_us"] = float(np.median(t - np.array(solves[n])[keep] * 1e3) * 1e3)
     return res
@@ -531,12 +537,14 @@ def peers_markdown(res: dict) -> str:
     lines: list[str] = []
     for name, pr in res["problems"].items():
         lines += [f"**{pr['problem']['title']}** ({pr['states']} states per horizon):", "",
-                  "| N | tool | median step (ms) | p99 step (ms) | max first-input error | states off by > 1e-3 |",
-                  "|---|---|---|---|---|---|"]
+                  "| N | tool | median step (ms) | p99 step (ms) | max first-input error | states off by > 1e-3 | "
+                  "setup (s) |",
+                  "|---|---|---|---|---|---|---|"]
         for N, tools in pr["horizons"].items():
             for n, r in sorted(tools.items(), key=lambda kv: kv[1]["median_ms"]):
+                setup = f"{r['setup_s']:.3f}" if "setup_s" in r else "-"
                 lines.append(f"| {N} | {n} | {r['median_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_error']:.1e} | "
-                             f"{r['errors_above_1e-3']} of {pr['states']} |")
+                             f"{r['errors_above_1e-3']} of {pr['states']} | {setup} |")
         for peer, why in pr.get("not_expressible", {}).items():
             lines += ["", f"Not run on this problem: {peer} ({why})."]
         lines.append("")

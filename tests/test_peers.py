@@ -74,6 +74,7 @@ def test_a_small_run_reports_every_tool_and_judges_the_targets():
     assert set(uam["horizons"]["7"]) == {"ltvmpc riccati", "qpmpc"} and "tinympc" in uam["not_expressible"]
     for pr in (cp, uam):
         assert pr["horizons"]["7"]["ltvmpc riccati"]["max_error"] <= 1e-6
+        assert all(r["setup_s"] > 0.0 for r in pr["horizons"]["7"].values())  # (each tool's construction time)
     tools = cp["horizons"]["7"]
     t = res["targets"]["peers cart-pole N=7"]
     assert t["value"] == pytest.approx(tools["ltvmpc riccati"]["median_ms"]

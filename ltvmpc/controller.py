@@ -688,8 +688,8 @@ class LTVMPC(ControllerBase):
 
     def _native_plan(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
                      t_start: float) -> Plan | None:
-        """The step as one native call (:mod:`ltvmpc.native_step`): the plan when the call solved the QP from
-        the default start and accepted its first input (the fallback when that solve took longer than
+        """The step by the fast path (:mod:`ltvmpc.native_step` or :mod:`ltvmpc.condensed_step`): the plan when
+        it solved the QP and accepted its first input (the fallback when that solve took longer than
         ``time_limit``), else None (the Python step then takes it: retries, the projection onto the hard rows,
         the fallback)."""
         ns = self._native

@@ -3,8 +3,8 @@
 A lower bound on the time of one solve is its floating-point work divided by the core's peak rate. The work
 of one interior-point iteration (:func:`iteration_flops`) is counted from the operations of
 ``ltvmpc/solvers/riccati_ipm.c`` for the stage sizes: the Riccati factorisation (per stage: the reduced
-Hessian's row terms, ``F = Lp' [A B]`` and ``F' F``, the Cholesky factor of the input block, the gain ``K``,
-the square-root Schur complement and its factor, ``P = Lp Lp'``) and two Newton directions (predictor and
+Hessian's row terms, ``F = Lp' [A B]`` and ``F' Dp F``, the LDL' factor of the input block, the gain ``K``,
+the Schur complement and its LDL' factor, ``P = Lp Dp Lp'``) and two Newton directions (predictor and
 corrector: a backward and a forward sweep each). A multiply-add counts as two flops. The peak
 (:func:`peak_gflops`) is one core's clock times its double-precision flops per cycle with all SIMD lanes
 and two FMA units busy (32 with AVX-512, 16 with AVX2 and FMA, 8 with AVX, 4 with SSE2): no code runs
@@ -25,13 +25,13 @@ def factorization_flops(nx: int, nu: int, dense_rows: np.ndarray, bound_rows: np
     """Flops of one backward Riccati factorisation over ``N + 1`` stages (``dense_rows[k]``, ``bound_rows[k]``
     rows of each kind on stage ``k``; ``nu`` the stage's inputs, slack included)."""
     nz = nx + nu
-    per_stage = (nz * nx * (nx + 1)        # F = Lp1' [A B] (Lp1 lower triangular)
-                 + nz * (nz + 1) * nx      # Mw += F' F (one triangle)
-                 + nu ** 3 // 3 + nu ** 2  # Cholesky of the input block
-                 + nx * nu ** 2            # Lxu = Mxu Luu^{-T} (forward substitution)
-                 + nx * nu ** 2            # K = -Luu^{-T} Lxu' (back substitution, from Lxu)
-                 + nx * (nx + 1) * nu      # Schur complement Mxx - Lxu Lxu'
-                 + 2 * (nx ** 3 // 3))     # its Cholesky factor, and P = Lp Lp'
+    per_stage = (nz * nx * (nx - 1)        # F = Lp1' [A B] (Lp1 unit lower triangular)
+                 + 3 * nx * nz * (nz + 1) // 2  # Mw += F' Dp1 F (one triangle, a product and a multiply-add per term)
+                 + nu ** 3 // 3 + nu ** 2  # LDL' of the input block
+                 + nx * nu ** 2            # Y = Lu^{-1} Mux (unit forward substitution) and Ys = Y Du^{-1}
+                 + nx * nu * (nu - 1)      # K = -Lu^{-T} Ys' (unit back substitution)
+                 + nx * (nx + 1) * nu      # Schur complement Mxx - Y' Ys
+                 + 2 * (nx ** 3 // 3))     # its LDL' factor, and P = Lp Dp Lp'
     n_stages = len(dense_rows)
     rows = int(np.sum(dense_rows)) * (nz * nz + 2 * nz) + 3 * int(np.sum(bound_rows))
     return int(n_stages * per_stage + rows)

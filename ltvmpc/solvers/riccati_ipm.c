@@ -12,8 +12,11 @@
  *
  * Mehrotra predictor-corrector on the KKT system; every Newton system is solved by one backward Riccati
  * recursion (factorisation shared by predictor and corrector) and one forward pass, so the cost of an
- * iteration is linear in N. The recursion keeps the cost-to-go in square-root form, P_k = Lp_k Lp_k' (as
- * HPIPM does), so that it stays positive definite under rounding. All matrices are dense row-major; sizes
+ * iteration is linear in N. The recursion keeps the cost-to-go in factored form, P_k = Lp_k Dp_k Lp_k' with
+ * Dp_k > 0 (an LDL' factor: HPIPM's square-root form P_k = L_k L_k' scaled by sqrt(Dp_k), without the square
+ * roots), so that it stays positive semidefinite under rounding. The input blocks are factored the same way:
+ * a division per column instead of a square root and a division shortens the backward recursion, a chain of
+ * dependent operations from the last stage to the first. All matrices are dense row-major; sizes
  * are those of one stage. An iteration whose complementarity falls below rounding (MU_STALL) ends the solve
  * with status 1.
  *
@@ -60,6 +63,25 @@ static _Thread_local int ltv_nx, ltv_nu;
  * one maxsd instead of a library call at -O3, which also keeps the loops around it vectorisable */
 #define MAX_(v, acc) ((v) > (acc) ? (v) : (acc))
 
+/* sum of x[0..n-1] in four interleaved partial sums (one accumulator makes it a chain of n dependent adds,
+ * the cost of the loops over all rows of the horizon) */
+static double sum4(int n, const double *restrict x) {
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
+    int i = 0;
+    for (; i + 4 <= n; i += 4) for (int j = 0; j < 4; ++j) s[j] += x[i + j];
+    for (; i < n; ++i) s[0] += x[i];
+    return (s[0] + s[1]) + (s[2] + s[3]);
+}
+
+/* max(0, x[0..n-1]) in four partial maxima (as sum4; NaN entries are ignored, as MAX_ does) */
+static double max4(int n, const double *restrict x) {
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
+    int i = 0;
+    for (; i + 4 <= n; i += 4) for (int j = 0; j < 4; ++j) s[j] = MAX_(x[i + j], s[j]);
+    for (; i < n; ++i) s[0] = MAX_(x[i], s[0]);
+    return MAX_(MAX_(s[0], s[1]), MAX_(s[2], s[3]));
+}
+
 /* y = M x (M r x c), or y += when acc */
 static void mv(int r, int c, const double *M, const double *x, double *y, int acc) {
     for (int i = 0; i < r; ++i) {
@@ -81,36 +103,43 @@ static void mtv(int r, int c, const double *M, const double *x, double *y, int a
     }
 }
 
-/* in-place Cholesky of the leading n x n block (leading dimension ld) into its lower triangle; the diagonal
- * holds the reciprocals of the factor's diagonal (the solves multiply instead of dividing) */
-static int chol(int n, double *L, int ld) {
+/* in-place LDL' factorisation of the leading n x n block (leading dimension ld, lower triangle read): the
+ * strict lower triangle gets the unit factor L, the diagonal 1/D (the solves multiply instead of dividing).
+ * No square roots: each column costs one division on the recursion's critical path instead of a square root
+ * and a division. */
+static int ldl(int n, double *L, int ld) {
+    double dd[NZ];  /* D (n <= NZ); the diagonal of L holds 1/D */
     for (int j = 0; j < n; ++j) {
+        double w[NZ];  /* w_k = L_jk D_k */
         double s = L[j * ld + j];
-        for (int k = 0; k < j; ++k) s -= L[j * ld + k] * L[j * ld + k];
+        for (int k = 0; k < j; ++k) { w[k] = L[j * ld + k] * dd[k]; s -= L[j * ld + k] * w[k]; }
         if (!(s > 0.0)) return -1;
-        const double inv = 1.0 / sqrt(s);
+        const double inv = 1.0 / s;
+        dd[j] = s;
         L[j * ld + j] = inv;
         for (int i = j + 1; i < n; ++i) {
             double v = L[i * ld + j];
-            for (int k = 0; k < j; ++k) v -= L[i * ld + k] * L[j * ld + k];
+            for (int k = 0; k < j; ++k) v -= L[i * ld + k] * w[k];
             L[i * ld + j] = v * inv;
         }
     }
     return 0;
 }
 
-/* in-place Cholesky factor L of the n x n matrix in L (lower triangle read), with its own diagonal (chol keeps
- * reciprocals for its solves; this one is for products) and the upper triangle zeroed */
-static int chol_lower(int n, double *L) {
+/* in-place LDL' factorisation of the n x n matrix in L (lower triangle read) for products: the strict lower
+ * triangle gets the unit factor, the diagonal D itself (ldl keeps 1/D for its solves), the upper triangle is
+ * zeroed; -1 unless every D_j > 0 */
+static int ldl_lower(int n, double *L) {
     for (int j = 0; j < n; ++j) {
+        double w[NZ];  /* w_k = L_jk D_k (n <= NZ) */
         double s = L[j * n + j];
-        for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
+        for (int k = 0; k < j; ++k) { w[k] = L[j * n + k] * L[k * n + k]; s -= L[j * n + k] * w[k]; }
         if (!(s > 0.0)) return -1;
-        const double dj = sqrt(s), inv = 1.0 / dj;
-        L[j * n + j] = dj;
+        const double inv = 1.0 / s;
+        L[j * n + j] = s;
         for (int i = j + 1; i < n; ++i) {
             double v = L[i * n + j];
-            for (int k = 0; k < j; ++k) v -= L[i * n + k] * L[j * n + k];
+            for (int k = 0; k < j; ++k) v -= L[i * n + k] * w[k];
             L[i * n + j] = v * inv;
             L[j * n + i] = 0.0;
         }
@@ -118,17 +147,17 @@ static int chol_lower(int n, double *L) {
     return 0;
 }
 
-/* solve L L' y = v in place (L from chol) */
-static void chol_solve(int n, const double *L, int ld, double *v) {
+/* solve L D L' y = v in place (L, 1/D from ldl) */
+static void ldl_solve(int n, const double *L, int ld, double *v) {
     for (int i = 0; i < n; ++i) {
         double s = v[i];
         for (int k = 0; k < i; ++k) s -= L[i * ld + k] * v[k];
-        v[i] = s * L[i * ld + i];
+        v[i] = s;
     }
     for (int i = n - 1; i >= 0; --i) {
-        double s = v[i];
+        double s = v[i] * L[i * ld + i];
         for (int k = i + 1; k < n; ++k) s -= L[k * ld + i] * v[k];
-        v[i] = s * L[i * ld + i];
+        v[i] = s;
     }
 }
 
@@ -247,32 +276,34 @@ static void reduced_hessian(const Prob *pr, int k, const double *W, double *rest
     for (int i = 0; i < NZ; ++i) for (int j = 0; j < i; ++j) Ht[i * NZ + j] = Ht[j * NZ + i];
 }
 
-/* eliminate the inputs of a stage with Hessian Mw (NZ x NZ): Lu = chol(M_uu + reg I), K = -M_uu^{-1} M_ux,
- * and (when P is given) the cost-to-go in square-root form: Lxu = M_xu Luu^{-T}, Lp = chol(M_xx - Lxu Lxu'),
- * P = Lp Lp'. P is then positive semidefinite by construction (the explicit M_xx + M_xu K loses definiteness
- * to rounding when the terminal weight has eigenvalues far apart, and the next stage's M_uu with it). */
+/* eliminate the inputs of a stage with Hessian Mw (NZ x NZ): Lu Du Lu' = M_uu + reg I (ldl), K = -M_uu^{-1}
+ * M_ux, and (when P is given) the cost-to-go in factored form: Y = Lu^{-1} M_ux, Lp Dp Lp' = M_xx - Y' Du^{-1} Y
+ * (ldl_lower), P = Lp Dp Lp'. P is then positive semidefinite by construction (the explicit M_xx + M_xu K
+ * loses definiteness to rounding when the terminal weight has eigenvalues far apart, and the next stage's M_uu
+ * with it). */
 static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *restrict Lu, double *restrict K,
                             double *restrict P, double *restrict Lp) {
     for (int i = 0; i < NU; ++i)
         for (int j = 0; j < NU; ++j) Lu[i * NU + j] = 0.5 * (Mw[(NX + i) * NZ + NX + j] + Mw[(NX + j) * NZ + NX + i]);
     for (int i = 0; i < NU; ++i) Lu[i * NU + i] += pr->reg;
-    if (chol(NU, Lu, NU)) return -1;
-    /* row i of Lxu: Luu^{-1} M_ux[:, i] (forward substitution; Lu's diagonal is reciprocal); then column c of
-     * K = -Luu^{-T} Lxu[c, :] (back substitution): the two halves of chol_solve on -M_ux[:, c], in the same
-     * operations, with the forward half shared with the cost-to-go below */
-    double Lxu[NX * NU];
+    if (ldl(NU, Lu, NU)) return -1;
+    /* row i of Y: Lu^{-1} M_ux[:, i] (unit forward substitution), Ys = Y D^{-1}; then column c of
+     * K = -Lu^{-T} Ys[c, :] (unit back substitution): the two halves of ldl_solve on -M_ux[:, c], with the
+     * forward half shared with the cost-to-go below (M_xu M_uu^{-1} M_ux = Y D^{-1} Y') */
+    double Y[NX * NU], Ys[NX * NU];
     for (int i = 0; i < NX; ++i)
         for (int a = 0; a < NU; ++a) {
             double s = Mw[(NX + a) * NZ + i];
-            for (int b = 0; b < a; ++b) s -= Lu[a * NU + b] * Lxu[i * NU + b];
-            Lxu[i * NU + a] = s * Lu[a * NU + a];
+            for (int b = 0; b < a; ++b) s -= Lu[a * NU + b] * Y[i * NU + b];
+            Y[i * NU + a] = s;
+            Ys[i * NU + a] = s * Lu[a * NU + a];
         }
     for (int c = 0; c < NX; ++c) {
         double col[NU];
         for (int i = NU - 1; i >= 0; --i) {
-            double s = -Lxu[c * NU + i];
+            double s = -Ys[c * NU + i];
             for (int k = i + 1; k < NU; ++k) s -= Lu[k * NU + i] * col[k];
-            col[i] = s * Lu[i * NU + i];
+            col[i] = s;
         }
         for (int i = 0; i < NU; ++i) K[i * NX + c] = col[i];
     }
@@ -280,14 +311,14 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
         for (int i = 0; i < NX; ++i)
             for (int j = 0; j <= i; ++j) {
                 double s = 0.5 * (Mw[i * NZ + j] + Mw[j * NZ + i]);
-                for (int a = 0; a < NU; ++a) s -= Lxu[i * NU + a] * Lxu[j * NU + a];
+                for (int a = 0; a < NU; ++a) s -= Y[i * NU + a] * Ys[j * NU + a];
                 Lp[i * NX + j] = s;
             }
-        if (chol_lower(NX, Lp) == 0) {
-            for (int i = 0; i < NX; ++i)
+        if (ldl_lower(NX, Lp) == 0) {
+            for (int i = 0; i < NX; ++i)  /* P = Lp diag(Dp) Lp', Lp unit lower */
                 for (int j = 0; j <= i; ++j) {
-                    double s = 0.0;
-                    for (int l = 0; l <= j; ++l) s += Lp[i * NX + l] * Lp[j * NX + l];
+                    double s = Lp[j * NX + j] * (i == j ? 1.0 : Lp[i * NX + j]);
+                    for (int l = 0; l < j; ++l) s += Lp[i * NX + l] * Lp[l * NX + l] * Lp[j * NX + l];
                     P[i * NX + j] = P[j * NX + i] = s;
                 }
             return 0;
@@ -302,7 +333,7 @@ static int eliminate_inputs(const Prob *pr, const double *restrict Mw, double *r
                 for (int l = 0; l < NU; ++l) s += Mw[i * NZ + NX + l] * K[l * NX + j];
                 P[i * NX + j] = P[j * NX + i] = Lp[i * NX + j] = s;
             }
-        if (chol_lower(NX, Lp) != 0)
+        if (ldl_lower(NX, Lp) != 0)
             Lp[0] = -1.0;
     }
     return 0;
@@ -321,18 +352,19 @@ static int factor(Prob *pr, const double *W) {
         const double *L1 = pr->Lp + (size_t)(k + 1) * NX * NX, *P1 = pr->P + (size_t)(k + 1) * NX * NX;
         reduced_hessian(pr, k, W, Mw);
         if (L1[0] > 0.0) {
-            /* F = Lp1' [A B] (NX x NZ, Lp1 lower); Mw += F' F = [A B]' P1 [A B], positive semidefinite as computed */
+            /* F = Lp1' [A B] (NX x NZ, Lp1 unit lower); Mw += F' Dp1 F = [A B]' P1 [A B], positive
+             * semidefinite as computed (Dp1 > 0, on Lp1's diagonal) */
             for (int i = 0; i < NX; ++i)
                 for (int j = 0; j < NZ; ++j) {
-                    double s = 0.0;
-                    if (j < NX) for (int l = i; l < NX; ++l) s += L1[l * NX + i] * A[l * NX + j];
-                    else for (int l = i; l < NX; ++l) s += L1[l * NX + i] * B[l * NU + (j - NX)];
+                    double s = j < NX ? A[i * NX + j] : B[i * NU + (j - NX)];
+                    if (j < NX) for (int l = i + 1; l < NX; ++l) s += L1[l * NX + i] * A[l * NX + j];
+                    else for (int l = i + 1; l < NX; ++l) s += L1[l * NX + i] * B[l * NU + (j - NX)];
                     F[i * NZ + j] = s;
                 }
             for (int i = 0; i < NZ; ++i)
                 for (int j = 0; j <= i; ++j) {
                     double s = 0.0;
-                    for (int l = 0; l < NX; ++l) s += F[l * NZ + i] * F[l * NZ + j];
+                    for (int l = 0; l < NX; ++l) s += F[l * NZ + i] * L1[l * NX + l] * F[l * NZ + j];
                     Mw[i * NZ + j] += s;
                     if (j < i) Mw[j * NZ + i] += s;
                 }
@@ -386,7 +418,7 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
         }
         double *kf = pr->kf + (size_t)k * NU;
         for (int i = 0; i < NU; ++i) kf[i] = -mm[NX + i];
-        chol_solve(NU, pr->Lu + (size_t)k * NU * NU, NU, kf);
+        ldl_solve(NU, pr->Lu + (size_t)k * NU * NU, NU, kf);
         if (k >= 1) {
             double *pk = pr->p + (size_t)k * NX;
             memcpy(pk, mm, sizeof(double) * NX);
@@ -569,17 +601,14 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         }
         /* mu, and for the Newton system (unused once converged) 1/t, the barrier weights lam/t and the
          * predictor's complementarity t lam */
-        mu = 0.0;
-        double wmax = 0.0;
-        for (int i = 0; i < M; ++i) {
-            const double c = t[i] * lam[i], ti = 1.0 / t[i];
-            mu += c;
-            rc[i] = c;
+        for (int i = 0; i < M; ++i) {  /* (no reduction in this loop: it vectorises) */
+            const double ti = 1.0 / t[i];
+            rc[i] = t[i] * lam[i];
             tmp[i] = ti;
             W[i] = lam[i] * ti;
-            wmax = MAX_(W[i], wmax);
         }
-        mu = M > 0 ? mu / M : 0.0;
+        mu = M > 0 ? sum4(M, rc) / M : 0.0;
+        const double wmax = max4(M, W);
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
         if (rp <= tol && rdn <= tol_d && mu <= tol_mu) {
             if (fresh_at != it) {  /* confirm on the true residuals */
@@ -607,9 +636,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         double a_t, a_l;
         direction(&pr, lam, t, tmp, rd, re, ri, rc, dza, dpia, dlama, dta, &a_t, &a_l);
         double a_aff = fmin(a_t, a_l);
-        double mu_aff = 0.0;
-        for (int i = 0; i < M; ++i) mu_aff += (t[i] + a_aff * dta[i]) * (lam[i] + a_aff * dlama[i]);
-        mu_aff = M > 0 ? mu_aff / M : 0.0;
+        for (int i = 0; i < M; ++i) dlam[i] = (t[i] + a_aff * dta[i]) * (lam[i] + a_aff * dlama[i]);
+        const double mu_aff = M > 0 ? sum4(M, dlam) / M : 0.0;  /* (dlam: scratch until the corrector) */
         /* Mehrotra's centering (mu_aff / mu)^3, clamped to [0, 1]: rounding can give mu_aff slightly above mu */
         const double ratio = fmin(1.0, fmax(0.0, mu > 0.0 ? mu_aff / mu : 0.0));
         const double sigma = ratio * ratio * ratio;

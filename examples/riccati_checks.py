@@ -1,7 +1,7 @@
 """Reproduce the README's measurements of the ``riccati`` backend (section *Solvers*).
 
     python examples/riccati_checks.py            # ~10 s
-    python examples/riccati_checks.py --jit      # also the jit build times at N = 100 and 400 (~1 min more)
+    python examples/riccati_checks.py --jit      # also the jit stage function at N = 7, 100 and 400
 
 Prints:
 
@@ -16,8 +16,8 @@ Prints:
   rows on every step, on fresh QPs at N = 7 and 100;
 * the time to compile the solver into an empty cache, and the case-1 first-step QP solved by ProxQP,
   Clarabel, PIQP and riccati;
-* with ``--jit``: the build time of the jit step function at N = 100 with ``-O1`` and ``-O0`` and at N = 400
-  with ``-O0``, and the call time of each against CasADi's virtual machine.
+* with ``--jit``: the construction time of a controller with the jit stage function at N = 7, 100 and 400
+  (into an empty cache), and the function's call time against CasADi's virtual machine.
 """
 
 from __future__ import annotations
@@ -141,27 +141,24 @@ def violation_check():
 def jit_builds():
     import os
     import tempfile
-    import ltvmpc.compiled as comp
-    print("jit step function: build time (s) and call time (us, median)")
+    print("jit stage function (the one-stage function mapped over the horizon, -O3): construction time of a "
+          "controller into an empty cache (s) and call time (us, median), against CasADi's virtual machine on "
+          "the written-out graph (evaluation='compiled')")
     old_cache = os.environ.get("LTVMPC_CACHE")
-    for N, flags in ((100, "-O1"), (100, "-O0"), (400, "-O0")):
+    for N in (7, 100, 400):
         with tempfile.TemporaryDirectory() as cache:
             os.environ["LTVMPC_CACHE"] = cache
-            limit = comp.JIT_O1_LIMIT
-            comp.JIT_O1_LIMIT = 10 ** 9 if flags == "-O1" else 0
             try:
                 t0 = time.perf_counter()
                 c = uam_controller(2, solver="piqp", horizon=N, evaluation="jit")
                 build = time.perf_counter() - t0
             finally:
-                comp.JIT_O1_LIMIT = limit
-            vm = uam_controller(2, solver="piqp", horizon=N, evaluation="compiled")
-            f_jit, f_vm = c._compiled._sparse.fun, vm._compiled._sparse.fun
-            x = np.random.default_rng(0).normal(size=f_vm.size1_in(0)) * 0.1
-            call = lambda f: 1e6 * np.median(timeit.repeat(lambda: f(x), number=50, repeat=9)) / 50
-            _restore_cache(old_cache)
-            print(f"  N = {N:3d} {flags}: build {build:5.1f} s, call {call(f_jit):6.1f} us "
-                  f"(CasADi VM {call(f_vm):6.1f} us)")
+                _restore_cache(old_cache)
+        vm = uam_controller(2, solver="piqp", horizon=N, evaluation="compiled")
+        f_jit, f_vm = c._compiled._stage_fn, vm._compiled._stage_fn
+        call = lambda f: 1e6 * np.median(timeit.repeat(f.eval, number=200, repeat=9)) / 200
+        print(f"  N = {N:3d}: construction {build:5.2f} s, call {call(f_jit):6.1f} us "
+              f"(CasADi VM {call(f_vm):6.1f} us)")
 
 
 def first_step_qp():

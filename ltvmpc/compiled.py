@@ -10,8 +10,9 @@ zero-copy function buffer, which writes straight into NumPy arrays: about a micr
 instead of the 60-100 us that the same arithmetic costs as a few dozen small NumPy operations.
 
 With ``jit=True`` (``LTVMPC(evaluation="jit")``) the function is also generated as C code and compiled to a
-shared library with the system's C compiler (cached on disk by the hash of the code, see :func:`jit_compile`),
-which evaluates it about 15x faster than CasADi's virtual machine.
+shared library with the system's C compiler (cached on disk by the hash of the code, see :func:`jit_compile`);
+the stage function is then one stage's code in a loop over the horizon, which evaluates it about 10x faster
+than CasADi's virtual machine at N = 100 (``python examples/riccati_checks.py --jit``).
 
 The NumPy path (:func:`~ltvmpc.stages.linearize_stages` + :meth:`Condensed.build`) stays the
 reference: the compiled values are checked against it once at construction, at a random point (a model
@@ -58,22 +59,23 @@ def supports_compilation(model: Model) -> bool:
     return True
 
 
-#: Largest function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's optimiser is
-#: superlinear on the one long function body CasADi generates: for the UAM's sparse step at N = 100 (19.6k
-#: instructions) ``-O1`` took 24-27 s and ``-O0`` 1.5-2.5 s, and at N = 400 (78k) ``-O1`` was stopped after 12
-#: minutes and 11 GB of memory (a one-off run) while ``-O0`` takes 10-12 s. The ``-O0`` code is still faster
-#: than CasADi's virtual machine at N = 100 (71 us against 89 us; ``-O1``: 69 us) but not at N = 400 (630
-#: against 357 us); ``python examples/riccati_checks.py --jit`` measures these.
+#: Largest written-out function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's
+#: optimiser is superlinear on the one long function body CasADi generates for a graph with every stage
+#: written out: for the UAM's sparse stage function at N = 100 (19.6k instructions) ``-O1`` took 24-27 s and
+#: ``-O0`` 1.5-2.5 s, and at N = 400 (78k) ``-O1`` was stopped after 12 minutes and 11 GB of memory. The stage
+#: function is therefore compiled as one stage's code mapped over the horizon (``-O3``, see
+#: :meth:`CompiledStep._build_stages`); the limit still applies to the condensed QP's function.
 JIT_O1_LIMIT = 6000
 
 
-def jit_compile(fun: Any) -> Any:
+def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> Any:
     """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back.
 
     Needs a C compiler (``$CC``, else ``gcc`` or ``cc``); raises :class:`ConfigurationError` without one.
-    Functions up to :data:`JIT_O1_LIMIT` instructions are compiled with ``-O1`` (about a second at N = 7),
-    larger ones with ``-O0`` (a few seconds at N = 100, about 10 s at N = 400). Later controllers with the same
-    function (same model, horizon, weights and bounds) load the cached library.
+    Without ``flags``, functions up to :data:`JIT_O1_LIMIT` instructions are compiled with ``-O1`` (about a
+    second at N = 7), larger ones with ``-O0`` (a few seconds at N = 100, about 10 s at N = 400); a function
+    whose body does not grow with the horizon (the mapped stage function) is given ``("-O3",)``. Later
+    controllers with the same function (same model, horizon, weights and bounds) load the cached library.
     """
     import casadi as ca
 
@@ -86,7 +88,8 @@ def jit_compile(fun: Any) -> Any:
         gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         gen.add(fun)
         gen.generate(tmp + os.sep)
-        flags = ("-O1",) if fun.n_instructions() <= JIT_O1_LIMIT else ("-O0",)
+        if flags is None:
+            flags = ("-O1",) if fun.n_instructions() <= JIT_O1_LIMIT else ("-O0",)
         so = build_library(Path(tmp) / f"{fun.name()}.c", fun.name(), flags=flags)
     return ca.external(fun.name(), str(so))
 
@@ -101,14 +104,21 @@ class _Buffered:
     """
 
     def __init__(self, ca: Any, inputs: list, outputs: list, out_shapes: list[tuple[int, ...]], name: str,
-                 jit: bool = False) -> None:
+                 jit: bool = False, flags: tuple[str, ...] | None = None) -> None:
         self.in_sizes = [int(i.numel()) for i in inputs]
-        sx_in = [ca.vertcat(*inputs)]
+        if isinstance(outputs[0], ca.MX):  # an MX graph (calls of mapped functions): one symbolic input vector
+            arg = ca.MX.sym("arg", sum(self.in_sizes))
+            parts = ca.vertsplit(arg, np.concatenate([[0], np.cumsum(self.in_sizes)]).astype(int).tolist())
+            parts = [ca.reshape(p, i.shape) for p, i in zip(parts, inputs)]  # (column-major, as the SX inputs)
+            outputs = ca.Function(f"{name}_parts", inputs, outputs)(*parts)
+            sx_in = [arg]
+        else:
+            sx_in = [ca.vertcat(*inputs)]
         sx_out = [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1) for o in outputs])]
         self.fun = ca.Function(name, sx_in, sx_out)
         if jit:  # a name unique to this function, so that libraries of different controllers never clash
             digest = hashlib.sha256(self.fun.serialize().encode()).hexdigest()[:16]
-            self.fun = jit_compile(ca.Function(f"{name}_{digest}", sx_in, sx_out))
+            self.fun = jit_compile(ca.Function(f"{name}_{digest}", sx_in, sx_out), flags)
         sizes = [int(np.prod(s)) for s in out_shapes]
         if [int(o.numel()) for o in outputs] != sizes or self.fun.nnz_out(0) != sum(sizes):
             raise AssertionError("compiled step: output sizes do not match their declared shapes")
@@ -184,6 +194,11 @@ class CompiledStep:
         row_exprs = [Gx, Gu, ca.mtimes(Gx, x) + ca.mtimes(Gu, u) - g]
         stage = ca.Function("stage", [x, u, d], [Ax, Bu, F - ca.mtimes(Ax, x) - ca.mtimes(Bu, u)] + row_exprs)
         rows = ca.Function("rows", [x, u, d], row_exprs)
+        flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix
+        #: one stage's data (A, B, c, C, D, d), each flattened row-major, and the terminal rows likewise: the
+        #: functions the jit stage function maps over the horizon
+        self._stage_flat = ca.Function("stage_flat", [x, u, d], [flat(o) for o in stage(x, u, d)])
+        self._rows_flat = ca.Function("rows_flat", [x, u, d], [flat(o) for o in rows(x, u, d)])
         x0 = ca.SX.sym("x0", nx)
         xs = [ca.SX.sym(f"x_{j}", nx) for j in range(N + 1)]
         us = [ca.SX.sym(f"u_{j}", nu) for j in range(N)]
@@ -218,22 +233,52 @@ class CompiledStep:
         return [D.T, d - self.ca.mtimes(C, self._sym[0])]  # D (ng, nu) as row-major
 
     def _build_stages(self) -> _Buffered:
+        """The stage function: ``[x0, X, U, D]`` to ``[A, B, c, C, D, d, Gu0, h0]`` (each flattened row-major).
+
+        Evaluated by CasADi's virtual machine it is one ``SX`` graph, every stage written out. Compiled
+        (``jit``) it is an ``MX`` graph that maps the one-stage function :attr:`_stage_flat` over the horizon:
+        the generated C code is a loop around one stage's code, whose size does not grow with ``N``, so it is
+        compiled with ``-O3`` in a fraction of a second at any horizon (the written-out graph needs ``-O0``
+        beyond :data:`JIT_O1_LIMIT` instructions). At N = 100 for the paper's model that evaluates in about
+        4 us, against about 30 us for the ``-O0`` graph (``python examples/riccati_checks.py --jit``).
+        """
         ca, L = self.ca, self.layout
         flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix
         N, nx, nu, ng, nb = L.N, L.nx, L.nu, L.ng, L.n_blocks
+        shapes = [(N, nx, nx), (N, nx, nu), (N, nx), (nb, ng, nx), (nb, ng, nu), (nb, ng), (ng, nu), (ng,)]
+        self._flat_size = F = sum(int(np.prod(sh)) for sh in shapes[:6])
+        self._rows0_slices = (slice(F, F + ng * nu), slice(F + ng * nu, F + ng * nu + ng), (ng, nu))
+        if self.jit:
+            return self._build_stages_mapped(shapes)
         outs = [ca.vertcat(*[flat(s[i]) for s in self._stages]) for i in range(3)]
-        shapes = [(N, nx, nx), (N, nx, nu), (N, nx)]
         if ng:
             outs += [ca.vertcat(*[flat(b[i]) for b in self._blocks]) for i in range(3)]
         else:
             outs += [ca.SX(0, 1)] * 3
-        shapes += [(nb, ng, nx), (nb, ng, nu), (nb, ng)]
         # after the stage data: stage 0's rows at the measured state (Gu0 u <= h0), for the input check
         outs += self._row0() if ng else [ca.SX(0, 1)] * 2
-        shapes += [(ng, nu), (ng,)]
-        self._flat_size = F = sum(int(np.prod(sh)) for sh in shapes[:6])
-        self._rows0_slices = (slice(F, F + ng * nu), slice(F + ng * nu, F + ng * nu + ng), (ng, nu))
-        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step", self.jit)
+        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step")
+
+    def _build_stages_mapped(self, shapes: list[tuple[int, ...]]) -> _Buffered:
+        """:meth:`_build_stages` for ``jit``: :attr:`_stage_flat` mapped over the stages (see there)."""
+        ca, L = self.ca, self.layout
+        N, nx, nu, ng, nd = L.N, L.nx, L.nu, L.ng, self.nd
+        x0, X, U, D = ca.MX.sym("x0", nx), ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("D", nd, N)
+        # (column j of X is x_j: the argument vector holds the stages one after the other, as the SX inputs)
+        A, B, c, C, Dm, d = self._stage_flat.map(N)(X[:, :N], U, D)  # each (entries of one stage, N)
+        outs = [ca.vec(A), ca.vec(B), ca.vec(c)]  # column-major: stage after stage, as the SX graph's vertcat
+        if ng:
+            blocks = [[ca.vec(C)], [ca.vec(Dm)], [ca.vec(d)]]
+            if L.terminal_rows:  # the terminal block on x_N with u_{N-1} held, as in __init__
+                for part, t in zip(blocks, self._rows_flat(X[:, N], U[:, N - 1], D[:, N - 1])):
+                    part.append(t)
+            outs += [ca.vertcat(*b) for b in blocks]
+            # stage 0's rows at the measured state: Gu0 = D_0 (row-major, as _row0's D.T column-major) and
+            # h0 = d_0 - C_0 x0, with C_0 (ng, nx) from its row-major column of C
+            outs += [Dm[:, 0], d[:, 0] - ca.mtimes(ca.reshape(C[:, 0], nx, ng).T, x0)]
+        else:
+            outs += [ca.MX(0, 1)] * 5
+        return _Buffered(ca, [x0, X, U, D], outs, shapes, "ltvmpc_stage_step", jit=True, flags=("-O3",))
 
     def _build_condensed(self, C: Condensed, polygon_facets: int | None = None) -> _Buffered:
         ca, L = self.ca, self.layout

@@ -182,9 +182,10 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
 
 
 @pytest.mark.skipif(not _have_compiler(), reason="evaluation='jit' needs a C compiler")
-def test_jit_builds_large_functions_without_optimisation(tmp_path, monkeypatch):
-    """Above JIT_O1_LIMIT instructions the function is compiled with -O0 (gcc -O1 is superlinear on it), and
-    gives the same values."""
+def test_jit_optimisation_levels(tmp_path, monkeypatch):
+    """The stage function (one stage mapped over the horizon) is compiled with -O3 at any horizon; the
+    condensed function, written out, with -O1 up to JIT_O1_LIMIT instructions and -O0 above (gcc -O1 is
+    superlinear on it), with the same values."""
     import ltvmpc.compiled as comp
     import ltvmpc.native as native
     monkeypatch.setenv("LTVMPC_CACHE", str(tmp_path))
@@ -192,16 +193,75 @@ def test_jit_builds_large_functions_without_optimisation(tmp_path, monkeypatch):
     real = native.build_library
     monkeypatch.setattr(native, "build_library", lambda c, stem, flags=("-O1",), **kw: (seen.append(flags),
                                                                                           real(c, stem, flags, **kw))[1])
-    small = uam_controller(2, solver="osqp", evaluation="jit")
+    monkeypatch.setattr(comp, "JIT_O1_LIMIT", 10 ** 9)
+    small = uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")
     monkeypatch.setattr(comp, "JIT_O1_LIMIT", 100)
-    large = uam_controller(2, solver="piqp", evaluation="jit")
-    assert seen == [("-O1",), ("-O0",)]
-    ref = uam_controller(2, solver="piqp")
+    large = uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit", horizon=6)
+    long = uam_controller(2, solver="osqp", evaluation="jit", horizon=60)
+    assert seen == [("-O3",), ("-O1",), ("-O3",), ("-O0",), ("-O3",)]
+    ref = uam_controller(2, solver="daqp", formulation="condensed", horizon=6)
     x, Xb, Ub, D = _states(ref, 5)[-1]
-    for a, b, want in zip(_arrays(small._compiled.stages(x, Xb, Ub, D)), _arrays(large._compiled.stages(x, Xb, Ub, D)),
-                          _arrays(ref._compiled.stages(x, Xb, Ub, D))):
-        np.testing.assert_allclose(b, want, rtol=1e-12, atol=1e-12)
-        assert a.shape == want.shape
+    for got, want in zip(large._compiled.condensed(x, Xb, Ub, D, XR[:7]), ref._compiled.condensed(x, Xb, Ub, D, XR[:7])):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert small._compiled.condensed_compiled and long.step([0.3, 0.0], np.full((60, 1), 2.0)).ok
+
+
+class _Capped(Pendulum):
+    """The pendulum with a second path row on the state alone, kept on the terminal state too."""
+
+    def __init__(self):
+        Model.__init__(self, nx=2, nu=1, nd=0, ts=0.02, u_lb=[-5.0], u_ub=[5.0], x_lb=[-1.0, -np.inf],
+                       x_ub=[1.0, np.inf], constraint_names=["rate+", "angle"], soft_constraints=[False, True])
+        self.wrong = False
+
+    def constraints(self, x, u, d):
+        return np.array([x[1] + 0.5 * u[0] - 3.0, x[0] ** 2 - 0.5])
+
+    def constraints_symbolic(self, x, u, d, ops):
+        return [x[1] + 0.5 * u[0] - 3.0, x[0] ** 2 - 0.5]
+
+
+class _Free(Pendulum):
+    """The pendulum without path rows."""
+
+    def __init__(self):
+        Model.__init__(self, nx=2, nu=1, nd=0, ts=0.02, u_lb=[-5.0], u_ub=[5.0])
+        self.wrong = False
+
+    def constraints(self, x, u, d):
+        return np.zeros(0)
+
+    def constraints_symbolic(self, x, u, d, ops):
+        return []
+
+
+@pytest.mark.skipif(not _have_compiler(), reason="evaluation='jit' needs a C compiler")
+@pytest.mark.parametrize("case", ["uam-1", "uam-7", "uam-40", "pendulum", "terminal-rows", "no-rows"])
+def test_jit_stage_function_equals_the_written_out_graph(case, tmp_path, monkeypatch):
+    """The mapped jit stage function gives the written-out graph's values (CasADi's virtual machine), with
+    disturbances and without, with terminal rows and without rows, and stage 0's rows at the measured state."""
+    monkeypatch.setenv("LTVMPC_CACHE", str(tmp_path))
+    if case.startswith("uam"):
+        N = int(case.split("-")[1])
+        make = lambda ev: uam_controller(2, solver="piqp", horizon=N, evaluation=ev)
+    else:
+        model = {"pendulum": Pendulum, "terminal-rows": _Capped, "no-rows": _Free}[case]
+        make = lambda ev: LTVMPC(model(), 9, Q=np.diag([10.0, 1.0]), R=np.diag([0.1]), sigma=1.0, beta=None,
+                                 solver="piqp", evaluation=ev, terminal_constraints=case == "terminal-rows")
+    jit, vm = make("jit"), make("compiled")
+    assert jit.qp.terminal_rows == (case == "terminal-rows")
+    rng = np.random.default_rng(7)
+    nd = max(jit.model.nd, 1)
+    for _ in range(3):
+        x = rng.normal(0.0, 0.2, jit.model.nx)
+        Xb = rng.normal(0.0, 0.2, (jit.N + 1, jit.model.nx))
+        Ub = rng.normal(0.0, 0.5, (jit.N, jit.model.nu))
+        D = rng.uniform(0.0, 3.0, (jit.N, nd))
+        got, want = jit._compiled.stages(x, Xb, Ub, D), vm._compiled.stages(x, Xb, Ub, D)
+        np.testing.assert_allclose(got.flat, want.flat, rtol=1e-12, atol=1e-12)
+        for a, b in zip(got.rows0, want.rows0):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert jit.step(np.array([0.1, 0.0]), None if jit.model.nd == 0 else np.full((jit.N, 1), 2.0)).ok
 
 
 def test_jit_without_a_compiler_is_a_clear_error(monkeypatch):

@@ -11,8 +11,8 @@ instead of the 60-100 us that the same arithmetic costs as a few dozen small Num
 
 With ``jit=True`` (``LTVMPC(evaluation="jit")``) the function is also generated as C code and compiled to a
 shared library with the system's C compiler (cached on disk by the hash of the code, see :func:`jit_compile`);
-the stage function is then one stage's code in a loop over the horizon, which evaluates it about 10x faster
-than CasADi's virtual machine at N = 100 (``python examples/riccati_checks.py --jit``).
+the stage function is then one stage's code in a loop over the horizon, which evaluates it about 5x faster
+than CasADi's virtual machine (``python examples/riccati_checks.py --jit``).
 
 The NumPy path (:func:`~ltvmpc.stages.linearize_stages` + :meth:`Condensed.build`) stays the
 reference: the compiled values are checked against it once at construction, at a random point (a model
@@ -239,8 +239,9 @@ class CompiledStep:
         (``jit``) it is an ``MX`` graph that maps the one-stage function :attr:`_stage_flat` over the horizon:
         the generated C code is a loop around one stage's code, whose size does not grow with ``N``, so it is
         compiled with ``-O3`` in a fraction of a second at any horizon (the written-out graph needs ``-O0``
-        beyond :data:`JIT_O1_LIMIT` instructions). At N = 100 for the paper's model that evaluates in about
-        4 us, against about 30 us for the ``-O0`` graph (``python examples/riccati_checks.py --jit``).
+        beyond :data:`JIT_O1_LIMIT` instructions). For the paper's model at N = 100 it evaluates in about 6 us,
+        against about 34 us for the written-out graph in CasADi's virtual machine (``python
+        examples/riccati_checks.py --jit``).
         """
         ca, L = self.ca, self.layout
         flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix

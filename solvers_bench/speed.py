@@ -10,7 +10,9 @@ All numbers come from one run on this machine, measured side by side:
   turn, each with its own warm starts over all the states), so that slow periods of a shared machine affect
   all of them alike while each runs with its own data in cache; the first ``warmup`` steps are excluded;
 * the horizon scaling replays the first ``scaling_steps`` states with N in {7, 25, 100, 400} for every
-  persistent sparse backend, at each N all of them interleaved in blocks of ``min(block, scaling_steps / 4)``
+  persistent sparse backend, each with the fastest per-step evaluation (``"jit"`` when a C compiler exists,
+  else the default; ``horizon_scaling_evaluation`` in the JSON), at each N all of them interleaved in blocks
+  of ``min(block, scaling_steps / 4)``
   states (a larger N is not run for a backend when its previous median step, extrapolated as N^1.5, would
   exceed 50 ms: ``null`` in the JSON); ``scaling_slope`` is the least-squares slope of log(median step time) vs log(N)
   over N = 25..400 for the backend fastest at N = 400;
@@ -23,7 +25,7 @@ JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time
 linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
-(best backend), ``horizon_scaling_all``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
+(best backend), ``horizon_scaling_all``, ``horizon_scaling_evaluation``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
 ``STOP_FACTOR`` times the per-step budget), ``sparse_overtakes_condensed_at_N``, ``peak_rss_mb_N400``,
 ``flop_floor: {N: ...}`` (riccati's interior point at N = 7 and 100 against the machine's flop floor, see
@@ -132,6 +134,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
     scaling = {name: {} for name in PERSISTENT if name in names}
+    scaling_eval = "jit" if jit_available() else "auto"
+    out["horizon_scaling_evaluation"] = scaling_eval
     for N in horizons:  # at each N, every backend still within budget replays the same states, interleaved
         bar.set_postfix_str(f"sparse backends N={N}")
         run = []
@@ -143,7 +147,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
             else:
                 run.append(name)
         if run:
-            timed = replay_interleaved({name: uam_controller(2, solver=name, horizon=N) for name in run}, trace,
+            timed = replay_interleaved({name: uam_controller(2, solver=name, horizon=N, evaluation=scaling_eval)
+                                        for name in run}, trace,
                                        scaling_steps, block=max(1, min(block, scaling_steps // 4)))
             for name in run:
                 scaling[name][str(N)] = float(np.median(1e6 * timed[name][0][warmup:]))
@@ -272,7 +277,8 @@ def speed_markdown(res: dict) -> str:
         lines.append(f"| `{n}` | " + " | ".join(cell(v.get(N)) for N in Ns) + " |")
     for n, v in res.get("condensed", {}).items():
         lines.append(f"| `{n}` (condensed) | " + " | ".join(cell(v.get(N)) if N in v else "" for N in Ns) + " |")
-    lines += ["", f"Scaling slope (N = 25..400, `{res.get('horizon_scaling_backend')}`): "
+    lines += ["", f"Sparse backends with evaluation `{res.get('horizon_scaling_evaluation', 'auto')}`. "
+              f"Scaling slope (N = 25..400, `{res.get('horizon_scaling_backend')}`): "
               f"{res.get('scaling_slope', float('nan')):.2f}; sparse overtakes condensed at N = "
               f"{res.get('sparse_overtakes_condensed_at_N')}"
               + (f"; peak RSS at N = 400: {res['peak_rss_mb_N400']:.0f} MB." if "peak_rss_mb_N400" in res else ".")]

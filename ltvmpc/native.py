@@ -88,10 +88,39 @@ def compiler_identity(cc: str) -> str:
         return cc
 
 
+@functools.lru_cache(maxsize=None)
+def cpu_identity() -> str:
+    """The CPU's model and instruction-set flags (Linux: ``/proc/cpuinfo``; elsewhere what :mod:`platform`
+    knows): a library built for the CPU it runs on (:func:`arch_flags`) is never loaded on another one."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            keep = {}
+            for line in fh:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key in ("model name", "flags", "Features", "CPU part") and key not in keep:
+                    keep[key] = value.strip()
+            if keep:
+                return "|".join(f"{k}={v}" for k, v in sorted(keep.items()))
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def arch_flags() -> tuple[str, ...]:
+    """Compiler flags for the CPU this runs on, used for the solver library specialised to a controller's stage
+    sizes: on x86-64, ``-march=native`` with 128-bit vectors (wider ones are slower on blocks of 2-6 numbers:
+    masks and shuffles around short loops); elsewhere none."""
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        return ("-march=native", "-mprefer-vector-width=128")
+    return ()
+
+
 def machine_identity() -> str:
-    """Architecture, operating system, C library and host name: libraries are never shared across them."""
+    """Architecture, operating system, C library, host name and CPU (:func:`cpu_identity`): libraries are never
+    shared across them."""
     libc = " ".join(platform.libc_ver())
-    return f"{platform.machine()}|{platform.system()} {platform.release()}|{libc}|{platform.node()}"
+    return f"{platform.machine()}|{platform.system()} {platform.release()}|{libc}|{platform.node()}|{cpu_identity()}"
 
 
 def _digest(path: Path) -> str:

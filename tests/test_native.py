@@ -94,6 +94,12 @@ def test_the_cache_key_names_the_compiler_and_the_machine(cache, monkeypatch, tm
     monkeypatch.setattr(native, "machine_identity", lambda: "other-machine")
     assert library_path(RICCATI_C, "t", FLAGS, c_compiler()) != base
     monkeypatch.undo()
+    # a library built for this CPU (arch_flags) is never loaded on another CPU of the same host name
+    assert native.cpu_identity() in native.machine_identity()
+    native.cpu_identity.cache_clear()
+    monkeypatch.setattr(native, "cpu_identity", lambda: "model name=another CPU|flags=sse2")
+    assert library_path(RICCATI_C, "t", FLAGS, c_compiler()) != base
+    monkeypatch.undo()
     monkeypatch.setenv("LTVMPC_CACHE", str(cache))
     wrapper = tmp_path / "cc-wrapper"
     wrapper.write_text(f"#!/bin/sh\nif [ \"$1\" = --version ]; then echo 'othercc 9.9'; exit 0; fi\nexec {c_compiler()} \"$@\"\n")
@@ -188,3 +194,21 @@ def test_the_library_built_at_install_gives_the_specialised_solvers_closed_loop(
     generic = run_uam(ctrl, uam_scenario(2, duration=1.0))
     assert not any(generic.fallback)
     np.testing.assert_allclose(generic.u, fast.u, atol=1e-8)
+
+
+def test_the_specialised_solver_is_built_for_this_cpu(monkeypatch):
+    """The riccati library for a controller's stage sizes gets the flags for this CPU (on x86-64:
+    -march=native with 128-bit vectors), and so a cache key naming this CPU."""
+    import platform
+    import ltvmpc.native as native
+    from ltvmpc.solvers import riccati
+    if c_compiler() is None:
+        pytest.skip("needs a C compiler")
+    seen = []
+    real = native.load_library
+    monkeypatch.setattr(native, "load_library", lambda c, stem, flags, what: (seen.append(flags),
+                                                                               real(c, stem, flags, what))[1])
+    monkeypatch.setattr(riccati, "_LIBS", {})
+    riccati._library(3, 2, specialize=True)
+    x86 = platform.machine().lower() in ("x86_64", "amd64")
+    assert seen == [("-O3", *(("-march=native", "-mprefer-vector-width=128") if x86 else ()), "-DNX=3", "-DNU=2")]

@@ -115,8 +115,9 @@ def stage_sizes(layout: Any) -> tuple[int, int]:
 def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
     """The solver for stage sizes ``nx``, ``nu``: with ``specialize`` (default: when a C compiler is at hand)
     a library compiled for exactly these sizes, so that its small loops unroll (built once per size in the
-    cache, see :mod:`ltvmpc.native`), else the generic library built at install."""
-    from ..native import c_compiler
+    cache, see :mod:`ltvmpc.native`) for the CPU it runs on (:func:`~ltvmpc.native.arch_flags`), else the generic
+    library built at install."""
+    from ..native import arch_flags, c_compiler
     if specialize is None:
         specialize = c_compiler() is not None
     key: tuple = (int(nx), int(nu)) if specialize else ("generic",)
@@ -124,7 +125,8 @@ def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
         if specialize:
             from ..native import load_library
             lib = load_library(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
-                               ("-O3", f"-DNX={key[0]}", f"-DNU={key[1]}"), "solver 'riccati' (specialize=True)")
+                               ("-O3", *arch_flags(), f"-DNX={key[0]}", f"-DNU={key[1]}"),
+                               "solver 'riccati' (specialize=True)")
         else:
             path = installed_library_path()
             if path is None:

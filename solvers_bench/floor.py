@@ -207,20 +207,38 @@ def warm_start_markdown(study: dict, what: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5) -> dict:
+def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5,
+                repeats: int = 3) -> dict:
     """Where the slow steps come from: ``ctrl`` steps through ``states (n, nx)`` alone (no other controller
     between its steps, as in a control loop), and each step's time is set against its solver iterations
-    (:attr:`~ltvmpc.Plan.solver_iterations`). Returns ``{median_us, p99_us, p99_over_median,
-    iterations_median, iterations_p99, per_iteration_p99_over_median, slowest}`` (``slowest``: the 1 % slowest
-    steps as ``[step, us, iterations]``), the first ``warmup`` steps left out."""
-    t, its = [], []
-    for i, x in enumerate(states):
-        d = None if forecasts is None else forecasts[i]
-        t0 = time.perf_counter()
-        plan = ctrl.step(x, d)
-        t.append(time.perf_counter() - t0)
-        its.append(plan.solver_iterations if plan.solver_iterations is not None else np.nan)
-    ts, it = 1e6 * np.array(t[warmup:]), np.array(its[warmup:], float)
+    (:attr:`~ltvmpc.Plan.solver_iterations`).
+
+    The first pass is the measurement. It is then repeated ``repeats - 1`` times from a reset, with the same
+    work at every step (the same states, warm starts and iterations): a step that is slow in every pass is slow
+    by its own work, one that is fast in another pass was slowed by the machine (an interrupt, another
+    process). Returns ``{median_us, p99_us, p99_over_median, iterations_median, iterations_p99,
+    per_iteration_p99_over_median, slowest, own_p99_over_median, passes, same_work}`` of the first pass
+    (``slowest``: its 1 % slowest steps as ``[step, us, iterations, fastest us of that step over the passes]``;
+    ``own_p99_over_median``: p99 / median of each step's fastest time over the passes; ``same_work``: every pass
+    took the same iterations at every step), the first ``warmup`` steps left out."""
+    passes: list[np.ndarray] = []
+    its: list = []
+    same = True  # every pass took the same iterations at every step (the premise of the comparison)
+    for rep in range(max(1, int(repeats))):
+        ctrl.reset()
+        t, it_ = [], []
+        for i, x in enumerate(states):
+            d = None if forecasts is None else forecasts[i]
+            t0 = time.perf_counter()
+            plan = ctrl.step(x, d)
+            t.append(time.perf_counter() - t0)
+            it_.append(plan.solver_iterations if plan.solver_iterations is not None else np.nan)
+        passes.append(1e6 * np.array(t[warmup:]))
+        if rep == 0:
+            its = it_
+        same = same and np.array_equal(np.array(it_, float), np.array(its, float), equal_nan=True)
+    ts, it = passes[0], np.array(its[warmup:], float)
+    own = np.min(passes, axis=0)
     med, p99 = float(np.median(ts)), float(np.percentile(ts, 99))
     per_it = ts / it
     k = max(1, len(ts) // 100)
@@ -228,4 +246,6 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med,
             "iterations_median": float(np.nanmedian(it)), "iterations_p99": float(np.nanpercentile(it, 99)),
             "per_iteration_p99_over_median": float(np.nanpercentile(per_it, 99) / np.nanmedian(per_it)),
-            "slowest": [[int(i + warmup), float(ts[i]), float(it[i])] for i in slow]}
+            "slowest": [[int(i + warmup), float(ts[i]), float(it[i]), float(own[i])] for i in slow],
+            "own_p99_over_median": float(np.percentile(own, 99) / np.median(own)), "passes": len(passes),
+            "same_work": bool(same)}

@@ -23,7 +23,8 @@ All numbers come from one run on this machine, measured side by side:
 
 JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures,
 linearize_median_us, assemble_median_us}}``,
-``nmpc_step_time_median_us``, ``best_backend``, ``speed_ratio_vs_nmpc`` (NMPC median / best backend
+``nmpc_step_time_median_us``, ``best_backend``, ``block_starts`` (the best backend's steps that start a block of
+the interleaved replay against the others, see :func:`block_starts`), ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``horizon_scaling_evaluation``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
@@ -79,6 +80,24 @@ def _stats(total, solve, warmup):
             "solve_time_median_us": float(np.median(s))}
 
 
+def block_starts(total: np.ndarray, block: int, warmup: int) -> dict:
+    """The interleaved replay's steps (seconds per step, ``total (K,)``) split into the first step of each
+    block (it runs after every other controller has stepped through the block before) and the others:
+    ``{first_median_us, others_median_us, others_p99_over_median, first_share_of_slowest}`` (the last: the
+    fraction of the 1 % slowest steps that are first steps), the first ``warmup`` steps left out."""
+    t = 1e6 * np.asarray(total, float)
+    idx = np.arange(t.size)
+    keep = idx >= warmup
+    first = keep & (idx % block == 0)
+    others = keep & (idx % block != 0)
+    k = max(1, int(keep.sum()) // 100)
+    slow = idx[keep][np.argsort(-t[keep])[:k]]
+    return {"first_median_us": float(np.median(t[first])) if first.any() else None,
+            "others_median_us": float(np.median(t[others])),
+            "others_p99_over_median": float(np.percentile(t[others], 99) / np.median(t[others])),
+            "first_share_of_slowest": float(np.mean(slow % block == 0))}
+
+
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:
     """Peak resident memory (MB) of a fresh process running a case-2 simulation at ``horizon``."""
     code = ("import resource; from ltvmpc.simulation import run_uam, uam_controller, uam_scenario; "
@@ -131,6 +150,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     best = min(ok or out["backends"], key=lambda n: out["backends"][n]["step_time_median_us"])
     b = out["backends"][best]
     out["best_backend"] = best
+    out["block_starts"] = block_starts(timed[best][0], block, warmup)
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
     scaling = {name: {} for name in PERSISTENT if name in names}
@@ -270,6 +290,12 @@ def speed_markdown(res: dict) -> str:
                  f"{res.get('nmpc_failures', 0)} |")
     lines += ["", f"Best backend `{res['best_backend']}`: speed ratio vs NMPC **{res['speed_ratio_vs_nmpc']:.1f}**, "
               f"overhead ratio (step / solve) {res['overhead_ratio']:.2f}.", ""]
+    if res.get("block_starts") and res["block_starts"]["first_median_us"] is not None:
+        s = res["block_starts"]
+        lines[-1:] = [f"Its first step in each block of {res.get('interleave_block')} (after the other controllers): "
+                      f"median {s['first_median_us']:.0f} us, against {s['others_median_us']:.0f} us for the other "
+                      f"steps, whose p99 / median is {s['others_p99_over_median']:.2f}; first steps make "
+                      f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.", ""]
     Ns = [str(N) for N in HORIZONS]
     lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]
     cell = lambda t: "-" if t is None else f"{t / 1000:.2f}"
@@ -309,8 +335,15 @@ def speed_markdown(res: dict) -> str:
                       f"control loop): step median {j['median_us']:.1f} us, p99 {j['p99_us']:.1f} us, p99 / median "
                       f"**{j['p99_over_median']:.2f}**; interior-point iterations median "
                       f"{j['iterations_median']:.0f}, p99 {j['iterations_p99']:.0f}; time per iteration p99 / "
-                      f"median {j['per_iteration_p99_over_median']:.2f}. Slowest steps (step, us, iterations): "
-                      + ", ".join(f"({s}, {t:.0f}, {i:.0f})" for s, t, i in j["slowest"]) + "."]
+                      f"median {j['per_iteration_p99_over_median']:.2f}. Slowest steps (step, us, iterations"
+                      + (", fastest us of that step over the passes" if len(j["slowest"][0]) > 3 else "") + "): "
+                      + ", ".join("(" + ", ".join([str(s[0]), f"{s[1]:.0f}", f"{s[2]:.0f}"] + [f"{v:.0f}" for v in s[3:]])
+                                  + ")" for s in j["slowest"]) + "."]
+        if "own_p99_over_median" in j:
+            same = "the same" if j.get("same_work") else "**not** the same"
+            lines += ["", f"The same pass repeated {j['passes'] - 1} more times from a reset ({same} iterations at "
+                          f"every step): p99 / median of each step's fastest time **{j['own_p99_over_median']:.2f}**, "
+                          f"what the steps' own work varies by; the rest of the first pass's ratio is the machine."]
     if res.get("warm_start"):
         from .floor import warm_start_markdown
         lines += ["", warm_start_markdown(res["warm_start"], f"case 2, N = 7, {res.get('states', '')} replayed states")]

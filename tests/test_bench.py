@@ -246,3 +246,4 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
     solo = solo_jitter(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2)
     assert solo["median_us"] <= solo["p99_us"] and solo["iterations_median"] >= 1.0
     assert len(solo["slowest"]) == 1 and solo["slowest"][0][1] >= solo["p99_us"]  # (28 steps: the slowest one)
+    assert solo["passes"] == 3 and solo["same_work"]  # a reset replays the same work

@@ -40,7 +40,8 @@ from ltvmpc.solvers.riccati import RETRY_STARTS, riccati_solve  # noqa: E402
 
 def _recorded(case, N):
     """The substituted stage problems (and warm starts as stage vectors) of one riccati closed loop."""
-    c = uam_controller(case, solver="riccati", horizon=N)
+    # (the Python step: the native step solves without the backend's Python entry point that records here)
+    c = uam_controller(case, solver="riccati", horizon=N, native_step=False)
     be, out, orig = c.backend, [], c.backend._solve
     be.warm_start = True  # so that the controller passes the shifted plan it would give a warm-starting solver
 
@@ -116,12 +117,10 @@ def violation_check():
     print("feasibility check of a returned solution (median, us per QP, fresh QPs)")
     for N in (7, 100):
         c = uam_controller(2, solver="piqp", horizon=N)
-        be, qps, orig = c.backend, [], c.backend._solve
-        be._solve = lambda qp, iv: (qps.append(qp), orig(qp, iv))[1]
-        run_uam(c, uam_scenario(2, duration=0.3))
-        q0 = qps[-1]
-        z = get_backend("piqp").solve(q0).z
-        fresh = lambda: c.qp.from_values(q0.A_data, q0.b, q0.G_data, q0.h)
+        be = c.backend
+        x = run_uam(c, uam_scenario(2, duration=0.3)).x[-1]
+        fresh = lambda: c.next_qp(x, np.full((N, 1), 2.0))  # a new QP object each time (no cached rows)
+        z = get_backend("piqp").solve(fresh()).z
 
         def stacked(q):
             G, h, _ = q.linear_part(be.polygon_facets)

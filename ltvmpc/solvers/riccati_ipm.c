@@ -646,8 +646,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         direction(&pr, lam, t, tmp, rd, re, ri, rc, dz, dpi, dlam, dt, &a_t, &a_l);
         /* iterative refinement (up to `refine` corrections with the same factors) when rounding in the
          * factorisation left a visible defect in the stationarity rows; only checked once barrier weights
-         * have grown large (REFINE_W), where that rounding happens: without it, 2 of 250 steps of the
-         * cart-pole example stalled with the dual residual at 1e-4 */
+         * have grown large (REFINE_W), where that rounding happens: without it, steps of the cart-pole example
+         * fail (1 of 250 with the LDL' factors; python examples/riccati_checks.py prints the count) */
         for (int ref = 0; ref < refine && wmax > REFINE_W && stationarity_defect(&pr, dz, dpi, dlam, rd, dza) > 0.1 * tol_d; ++ref) {
             double *zero_e = re_zero, *zero_m = ri_zero;
             direction(&pr, lam, t, tmp, dza, zero_e, zero_m, zero_m, rcorr_z, rcorr_pi, rcorr_l, rcorr_t, &a_t, &a_l);

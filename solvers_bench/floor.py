@@ -117,6 +117,37 @@ def repeat_jitter(ctrl: Any, x: np.ndarray, forecast: np.ndarray | None = None, 
     return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med}
 
 
+def cold_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5,
+               sweep_mb: int = 64) -> dict:
+    """What a step costs with cold caches: ``ctrl`` steps through ``states (n, nx)``, and before every second
+    step writes a ``sweep_mb`` MB array (every cache level evicted, as when a loop does other work between its
+    steps). Returns ``{cold, warm}``, each ``{step_us, solve_us, assemble_us, python_us}`` (medians: the whole
+    step, :attr:`~ltvmpc.Plan.times`' ``solve`` and ``assemble`` (for a native step: the interior point and the
+    rest of the native call), and the step's remainder, its Python part), the first ``warmup`` steps left
+    out."""
+    big = np.ones(max(1, int(sweep_mb)) * (1 << 20) // 8)
+    ctrl.reset()
+    rows = []
+    for i, x in enumerate(states):
+        cold = i % 2 == 1
+        if cold:
+            big += 1.0
+        d = None if forecasts is None else forecasts[i]
+        t0 = time.perf_counter()
+        plan = ctrl.step(x, d)
+        t = time.perf_counter() - t0
+        if i >= warmup:
+            rows.append((cold, t, plan.times.get("solve", 0.0), plan.times.get("assemble", 0.0)))
+    a = np.array(rows, float)
+    out = {}
+    for key, flag in (("cold", 1.0), ("warm", 0.0)):
+        s = 1e6 * a[a[:, 0] == flag][:, 1:]
+        out[key] = {"step_us": float(np.median(s[:, 0])), "solve_us": float(np.median(s[:, 1])),
+                    "assemble_us": float(np.median(s[:, 2])),
+                    "python_us": float(np.median(s[:, 0] - s[:, 1] - s[:, 2]))}
+    return out
+
+
 def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = None) -> dict:
     """The flop floor of ``ctrl`` (an :class:`~ltvmpc.LTVMPC` with solver ``riccati``) on the QPs of a closed
     loop through ``states (n, nx)`` with disturbance forecasts ``forecasts (n, N, nd)``: each step's QP (:meth:`~ltvmpc.LTVMPC.next_qp`) is gathered into the

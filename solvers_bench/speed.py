@@ -33,7 +33,9 @@ median), ``overhead_ratio`` (best backend step median / its solve median), ``hor
 :mod:`solvers_bench.floor`), ``jitter_floor`` (one recorded QP solved as often as the replay has steps by the
 interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``jitter_solo``
 (``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
-:func:`solvers_bench.floor.solo_jitter`), ``warm_start``
+:func:`solvers_bench.floor.solo_jitter`), ``cold_steps`` (the same with every cache level evicted before every
+second step: cold against warm steps, split into the interior point, the rest of the native call and Python,
+see :func:`solvers_bench.floor.cold_steps`), ``warm_start``
 (riccati's iterations from a cold start against warm starts on the same QPs, see
 :func:`solvers_bench.floor.warm_start_study`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.
@@ -215,7 +217,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
-        from .floor import floor_of, repeat_jitter, solo_jitter, warm_start_study
+        from .floor import cold_steps, floor_of, repeat_jitter, solo_jitter, warm_start_study
         n = out["states"]
         fast = uam_controller(2, solver="riccati", evaluation="jit")  # (reset before each study below)
         out["flop_floor"] = {}
@@ -229,6 +231,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         # the fastest path alone (no other controller between its steps): its slow steps against its iterations
         fast.reset()
         out["jitter_solo"] = solo_jitter(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
+        # the same steps with every cache level evicted before every second one
+        out["cold_steps"] = cold_steps(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
@@ -344,6 +348,12 @@ def speed_markdown(res: dict) -> str:
             lines += ["", f"The same pass repeated {j['passes'] - 1} more times from a reset ({same} iterations at "
                           f"every step): p99 / median of each step's fastest time **{j['own_p99_over_median']:.2f}**, "
                           f"what the steps' own work varies by; the rest of the first pass's ratio is the machine."]
+    if res.get("cold_steps"):
+        c, w = res["cold_steps"]["cold"], res["cold_steps"]["warm"]
+        lines += ["", f"The same steps with every cache level evicted (a 64 MB write) before every second one: "
+                      f"cold steps {c['step_us']:.0f} us (interior point {c['solve_us']:.0f}, rest of the native "
+                      f"call {c['assemble_us']:.0f}, Python {c['python_us']:.0f}) against warm steps "
+                      f"{w['step_us']:.0f} us ({w['solve_us']:.0f}, {w['assemble_us']:.0f}, {w['python_us']:.0f})."]
     if res.get("warm_start"):
         from .floor import warm_start_markdown
         lines += ["", warm_start_markdown(res["warm_start"], f"case 2, N = 7, {res.get('states', '')} replayed states")]

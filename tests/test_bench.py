@@ -247,3 +247,9 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
     assert solo["median_us"] <= solo["p99_us"] and solo["iterations_median"] >= 1.0
     assert len(solo["slowest"]) == 1 and solo["slowest"][0][1] >= solo["p99_us"]  # (28 steps: the slowest one)
     assert solo["passes"] == 3 and solo["same_work"]  # a reset replays the same work
+    from solvers_bench.floor import cold_steps
+    cs = cold_steps(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2,
+                    sweep_mb=8)
+    for part in ("cold", "warm"):  # the parts add up to the step: the Python part is what the others leave
+        assert cs[part]["solve_us"] > 0.0 and cs[part]["python_us"] > 0.0
+        assert cs[part]["solve_us"] + cs[part]["assemble_us"] < cs[part]["step_us"]

@@ -222,8 +222,8 @@ class NativeStep:
         want = np.concatenate([qp.stage_values, qp.b, qp.q, qp.h])
         self.v[:] = v
         self._zero_refs_written = False
-        if self._fn is not None:
-            self._evaluate(x, Xbar, Ubar, D)
+        if self._fn is not None:  # (the stage function along Xbar, Ubar, into the result buffer the call reads)
+            self._fn.evaluate(x, Xbar, Ubar, D if D.shape[1] else self.ctrl._no_disturbance)
         self._call(self._args[0], ctypes.c_double(-1.0))  # (a negative tolerance: the solve runs, nothing accepted)
         got = self._T
         scale = 1.0 + np.abs(want).max()
@@ -234,11 +234,6 @@ class NativeStep:
     # ------------------------------------------------------------------ per step
     def reset(self) -> None:
         """Nothing to forget: a native step keeps no state from one step to the next (it starts cold)."""
-
-    def _evaluate(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> None:
-        """The compiled stage function along ``Xbar``, ``Ubar`` into its result buffer (which the call reads)."""
-        assert self._fn is not None
-        self._fn.evaluate(x, Xbar, Ubar, D if D.shape[1] else self.ctrl._no_disturbance)
 
     def linearize(self, x: np.ndarray, D: np.ndarray, refs: References) -> None:
         """For a compiled model: its stage function at ``x``, along the controller's previous plan shifted one

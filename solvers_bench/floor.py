@@ -238,6 +238,11 @@ def warm_start_markdown(study: dict, what: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def slowest(t: np.ndarray) -> np.ndarray:
+    """Indices of the 1 % largest entries of ``t`` (at least one), largest first."""
+    return np.argsort(-np.asarray(t))[:max(1, len(t) // 100)]
+
+
 def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5,
                 repeats: int = 3) -> dict:
     """Where the slow steps come from: ``ctrl`` steps through ``states (n, nx)`` alone (no other controller
@@ -272,8 +277,7 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     own = np.min(passes, axis=0)
     med, p99 = float(np.median(ts)), float(np.percentile(ts, 99))
     per_it = ts / it
-    k = max(1, len(ts) // 100)
-    slow = np.argsort(-ts)[:k]
+    slow = slowest(ts)
     return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med,
             "iterations_median": float(np.nanmedian(it)), "iterations_p99": float(np.nanpercentile(it, 99)),
             "per_iteration_p99_over_median": float(np.nanpercentile(per_it, 99) / np.nanmedian(per_it)),

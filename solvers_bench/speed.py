@@ -92,8 +92,8 @@ def block_starts(total: np.ndarray, block: int, warmup: int) -> dict:
     keep = idx >= warmup
     first = keep & (idx % block == 0)
     others = keep & (idx % block != 0)
-    k = max(1, int(keep.sum()) // 100)
-    slow = idx[keep][np.argsort(-t[keep])[:k]]
+    from .floor import slowest
+    slow = idx[keep][slowest(t[keep])]
     return {"first_median_us": float(np.median(t[first])) if first.any() else None,
             "others_median_us": float(np.median(t[others])),
             "others_p99_over_median": float(np.percentile(t[others], 99) / np.median(t[others])),

@@ -68,8 +68,9 @@ def supports_compilation(model: Model) -> bool:
 JIT_O1_LIMIT = 6000
 
 
-def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> Any:
-    """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back.
+def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> tuple[Any, Path]:
+    """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back:
+    ``(function, library path)``; the library exports the generated C entry point under ``fun.name()``.
 
     Needs a C compiler (``$CC``, else ``gcc`` or ``cc``); raises :class:`ConfigurationError` without one.
     Without ``flags``, functions up to :data:`JIT_O1_LIMIT` instructions are compiled with ``-O1`` (about a
@@ -91,7 +92,7 @@ def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> Any:
         if flags is None:
             flags = ("-O1",) if fun.n_instructions() <= JIT_O1_LIMIT else ("-O0",)
         so = build_library(Path(tmp) / f"{fun.name()}.c", fun.name(), flags=flags)
-    return ca.external(fun.name(), str(so))
+    return ca.external(fun.name(), str(so)), so
 
 
 class _Buffered:
@@ -116,9 +117,11 @@ class _Buffered:
             sx_in = [ca.vertcat(*inputs)]
         sx_out = [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1) for o in outputs])]
         self.fun = ca.Function(name, sx_in, sx_out)
+        #: the compiled library (``jit``), which exports the function's C entry point under ``fun.name()``
+        self.library: Path | None = None
         if jit:  # a name unique to this function, so that libraries of different controllers never clash
             digest = hashlib.sha256(self.fun.serialize().encode()).hexdigest()[:16]
-            self.fun = jit_compile(ca.Function(f"{name}_{digest}", sx_in, sx_out), flags)
+            self.fun, self.library = jit_compile(ca.Function(f"{name}_{digest}", sx_in, sx_out), flags)
         sizes = [int(np.prod(s)) for s in out_shapes]
         if [int(o.numel()) for o in outputs] != sizes or self.fun.nnz_out(0) != sum(sizes):
             raise AssertionError("compiled step: output sizes do not match their declared shapes")

@@ -276,6 +276,17 @@ class CondensedStep:
         if self.ctrl.du_max is not None:
             self._set_box(box)
 
+    #: the condensed step's data are constant: nothing to shift or linearise
+    shifts = False
+
+    def plan_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(X (N+1, nx), U (N, nu), largest slack)`` of the plan after :meth:`run` returned 0."""
+        X, U, S = self.ctrl.qp.unpack(self.z)
+        return X, U, float(S.max()) if S.size else 0.0
+
+    def accepted(self, plan: Any) -> None:
+        """Nothing to keep of an accepted plan (the next step does not shift it)."""
+
     def run(self) -> int:
         """Solve the loaded step: 0 solved and accepted (:attr:`z` the sparse QP's solution, the applied input
         in :attr:`u`), 1 solved but the controller's check rejects the first input, 2 not solved (DAQP failed,

@@ -38,6 +38,8 @@ from .validation import all_finite, as_vector, as_weight, positive, positive_int
 if TYPE_CHECKING:
     from .models.base import Model
 
+#: the default of ``LTVMPC._trajectory``'s ``previous``: the controller's own last plan
+_OWN_PLAN = object()
 MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iterations > 1)
 
 
@@ -553,18 +555,21 @@ class LTVMPC(ControllerBase):
         Xbar, Ubar, _ = self._trajectory(x, refs)
         return self.qp.assemble(self.stage_data(x, Xbar, Ubar, D), refs)
 
-    def _trajectory(self, x: np.ndarray, refs: References,
-                    out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _trajectory(self, x: np.ndarray, refs: References, out: tuple[np.ndarray, np.ndarray] | None = None,
+                    previous: Any = _OWN_PLAN) -> tuple[np.ndarray, np.ndarray, bool]:
         """``(Xbar (N+1, nx), Ubar (N, nu), warm)``: the previous plan shifted one stage (first step: ``x`` held,
         ``u = u_ref``); ``warm`` is False on the first step. Written into ``out = (Xbar, Ubar)`` when given
-        (the compiled stage function's argument buffer, for the native step), else into new arrays."""
+        (the compiled stage function's argument buffer, for the native step), else into new arrays.
+        ``previous`` (anything with ``X (N+1, nx)``, ``U (N, nu)``, or None for none) stands in for the
+        controller's own last plan, for the native step's check of its own shift."""
         N = self.N
         Xw, Ubar = (np.empty((N + 1, self.model.nx)), np.empty((N, self.model.nu))) if out is None else out
-        if self._plan is None:
+        plan = self._plan if previous is _OWN_PLAN else previous
+        if plan is None:
             Xw[:] = x
             Ubar[:] = refs.u
             return Xw, Ubar, False
-        X, U = self._plan.X, self._plan.U
+        X, U = plan.X, plan.U
         Xw[0], Xw[1:N], Xw[N] = x, X[2:], X[N]  # [x, x_2, ..., x_N, x_N]: the previous prediction shifted
         Ubar[:-1], Ubar[-1] = U[1:], U[-1]
         return Xw, Ubar, True
@@ -695,8 +700,10 @@ class LTVMPC(ControllerBase):
         ns = self._native
         assert ns is not None
         ns.load(x, D, refs, box)
-        if not ns.constant:  # the compiled stage function linearises along the shifted plan (a NativeStep:
-            ns.linearize(x, D, refs)  # type: ignore[union-attr]  # the condensed step's data are constant)
+        if ns.shifts:  # the call shifts the last plan and evaluates the stage function itself
+            ns.follow(self._plan)  # type: ignore[union-attr]  # (a NativeStep: the condensed step never shifts)
+        elif not ns.constant:  # CasADi's virtual machine linearises along the shifted plan first
+            ns.linearize(x, D, refs)  # type: ignore[union-attr]
         if ns.run() != 0:
             return None
         solve = float(ns.times[1])
@@ -705,9 +712,10 @@ class LTVMPC(ControllerBase):
             plan = self._fallback(x, D, status, 1, refs)
             plan.iteration_status = [status]
         else:
-            X, U, S = self.qp.unpack(ns.z)
-            plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=float(S.max()) if S.size else 0.0,
-                        objective=float(ns.info[7]), iteration_status=["optimal"])
+            X, U, slack_max = ns.plan_parts()
+            plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=slack_max, objective=float(ns.info[7]),
+                        iteration_status=["optimal"])
+            ns.accepted(plan)
         plan.solver_iterations = int(ns.info[0])
         plan.times = {"linearize": 0.0, "assemble": float(ns.times[0]), "solve": solve,
                       "total": time.perf_counter() - t_start}

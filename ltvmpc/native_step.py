@@ -3,9 +3,12 @@
 A step of :class:`~ltvmpc.LTVMPC` builds the horizon QP from this step's stage data (the model linearised
 along the shifted plan), solves it and checks the first input. With ``solver="riccati"``, ``iterations=1``
 and stage data that come either from a :class:`~ltvmpc.LinearModel` (built once) or from the compiled stage
-function (``evaluation="compiled"`` or ``"jit"``), all of that after the stage function is one C call,
-``ltvmpc_native_step`` in ``solvers/riccati_ipm.c``:
+function (``evaluation="compiled"`` or ``"jit"``), all of that is one C call, ``ltvmpc_native_step`` in
+``solvers/riccati_ipm.c`` (with ``"compiled"``, CasADi's virtual machine evaluates the stage function just
+before it):
 
+* with ``evaluation="jit"``, the previous plan shifted one stage (as ``LTVMPC._trajectory``) into the stage
+  function's argument vector and the function's generated C entry point on it;
 * the QP's stage-value vector ``ext = [flat stage data | x0 | constants]``
   (:meth:`~ltvmpc.problem.HorizonQP.assemble`): the flat data copied from the compiled function's result,
   or for a LinearModel kept as built, with its disturbance terms ``E_k d_k``, ``-F d_k`` applied as an affine
@@ -13,12 +16,15 @@ function (``evaluation="compiled"`` or ``"jit"``), all of that after the stage f
 * ``b`` and ``h`` gathered from ``ext`` with the assembly's own index (``HorizonQP._bh_src``), and the
   references' terms on ``b``, ``q``, ``h`` as an affine map of ``x_ref``, ``u_ref``, ``u_prev``;
 * the solve from the default start, and the acceptance of ``u_0`` (the input box within the shared
-  tolerance, stage 0's hard rows at the measured state).
+  tolerance, stage 0's hard rows at the measured state);
+* the accepted plan's states and inputs (``HorizonQP.unpack``), kept for the next step's shift, and its
+  largest slack.
 
 The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
 the data they act on) and checked at a random point at construction, so the C code never restates the
-problem's formulation. Python validates the arguments, shifts the plan, evaluates the compiled stage
-function and builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the reference: whatever the
+problem's formulation; the shift and the stage function's result are checked there too. Python validates
+the arguments, writes them into the call's buffers (and the previous plan, when it came from elsewhere: the
+Python step or a fallback) and builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the reference: whatever the
 native call does not accept outright (no convergence from the default start, an input to project onto the
 hard rows, a time limit exceeded) is handed to it, so the plan is the reference path's in every case
 (``tests/test_native_step.py``).
@@ -27,6 +33,7 @@ hard rows, a time limit exceeded) is handed to it, so the plan is the reference 
 from __future__ import annotations
 
 import ctypes
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -39,6 +46,43 @@ from .stages import References
 AFFINE_CHECK_TOL = 1e-9
 #: the evaluations whose stage data the native step takes
 EVALUATIONS = ("constant", "compiled", "jit")
+#: sdims entry: 1 when NativeStep.X, U hold the previous plan
+_HAS_PLAN = 24
+_NOTHING_SEEN = object()
+
+
+class CEntry:
+    """The generated C entry point of a jit-compiled :class:`~ltvmpc.compiled._Buffered` function, with the
+    pointer and work arrays a C caller passes it (``int f(const double **arg, double **res, long long *iw,
+    double *w, int mem)``, CasADi's code-generation interface; its sizes from the library's ``_work``
+    function). The argument and result pointers are those of the function's own buffers ``fn.arg``, ``fn.res``.
+    Raises :class:`~ltvmpc.ConfigurationError` when the library does not export it as expected."""
+
+    def __init__(self, fn: Any) -> None:
+        if fn.library is None:
+            raise ConfigurationError("native step: the stage function has no compiled library")
+        name = fn.fun.name()
+        self.lib = ctypes.CDLL(str(fn.library))  # (the library CasADi loaded: the same handle)
+        try:
+            entry, work = getattr(self.lib, name), getattr(self.lib, f"{name}_work")
+            int_size = getattr(self.lib, f"{name}_casadi_int_size")
+        except AttributeError as exc:
+            raise ConfigurationError(f"native step: {fn.library} does not export {name}'s entry points") from exc
+        int_size.restype = ctypes.c_int
+        if int_size() != 8:
+            raise ConfigurationError(f"native step: {name} uses a {int_size()}-byte casadi_int, not 8 bytes")
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        work.restype = ctypes.c_int
+        if work(*[ctypes.byref(s) for s in sz]) != 0 or fn.fun.n_in() != 1 or fn.fun.n_out() != 1:
+            raise ConfigurationError(f"native step: {name} is not a function of one input and one output")
+        n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
+        self.address = int(ctypes.cast(entry, ctypes.c_void_p).value or 0)
+        #: pointer arrays (first entry: the function's buffer; the rest scratch for the generated code)
+        self.argp = np.zeros(n_arg, np.uint64)
+        self.resp = np.zeros(n_res, np.uint64)
+        self.argp[0], self.resp[0] = fn.arg.ctypes.data, fn.res.ctypes.data
+        self.iw = np.zeros(n_iw, np.int64)
+        self.w = np.zeros(n_w)
 
 
 def native_step_unavailable(ctrl: Any) -> str | None:
@@ -138,6 +182,7 @@ class NativeStep:
         terms1: tuple = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         reset1 = (np.zeros(0, np.int64), np.zeros(0))
         self._fn = None
+        self._entry: CEntry | None = None
         if self.constant:  # the flat stage data: built once, plus the forecast's terms
             flat = lambda e: ctrl.stage_data(np.zeros(nx), None, None, e.reshape(N, nd)).flat_values()
             flat0 = flat(np.zeros(N * nd))
@@ -151,6 +196,8 @@ class NativeStep:
             self._res = self._fn.res
             #: its argument buffer as (x, Xbar, Ubar, D) views, written in place by linearize
             self._args_in = self._fn.arg_views([(nx,), (N + 1, nx), (N, nu), (N, max(nd, 1))])
+            if ctrl.evaluation == "jit":  # the call itself shifts the plan and evaluates the stage function
+                self._entry = CEntry(self._fn)
         # the references' terms on b, q, h: differences of the assembly at fixed stage data (zeros: the terms do
         # not depend on them, and a model's Jacobians may not exist at the origin, e.g. a distance's)
         data = L.zero_stage_data()
@@ -180,15 +227,29 @@ class NativeStep:
         self._u = np.zeros(nu)
         self._info = sm._info
         self.times = np.zeros(2)
+        #: the plan's states and inputs (written by an accepted call; by :meth:`follow` for any other plan)
+        self.X, self.U = np.zeros((N + 1, nx)), np.zeros((N, nu))
+        #: ``[largest slack]`` of the accepted plan, in row units
+        self.stats = np.zeros(1)
+        self._seen: Any = _NOTHING_SEEN  # the plan X, U hold (the first follow writes them)
+        self._ix, self._iu = (np.ascontiguousarray(a, dtype=np.int64).ravel() for a in (L.ix, L.iu))
+        self._is = np.arange(L.slacks.start, L.slacks.stop, dtype=np.int64)
+        self._slack_scales = np.ascontiguousarray(L.slack_scales, dtype=float)
         ng, nb = L.ng, L.n_blocks
         oC = N * nx * nx + N * nx * nu + N * nx  # stage 0's C, D, d in the flat data [A, B, c, C, D, d]
         oD, od = oC + nb * ng * nx, oC + nb * ng * nx + nb * ng * nu
         self._sdims = np.array([self.n_v, F, nx, nu, L.n, ng, o_b, o_q, o_h, reset1[0].size, terms1[0].size,
                                 reset2[0].size, terms2[0].size, m_b, m_h, self._hard.size, oC, oD, od,
-                                0 if self.constant else 1], dtype=np.int64)
+                                0 if self.constant else 1, 0 if self._entry is None else 1, N, nd, max(nd, 1),
+                                0, self.layout["D"].start, self.layout["u_ref"].start, self._is.size],
+                               dtype=np.int64)
+        e = self._entry
+        ew = (e.argp, e.resp, e.iw, e.w, self._fn.arg) if e is not None and self._fn is not None else (np.zeros(1),) * 5
         self._keep = [self._reset_dst, self._dst, self._src, self._b_src, self._h_src, self._hard, self._iu0,
-                      self._reset_val, self._coef, self._T, self._res, self._box[0], self._box[1], self.z, self._u]
+                      self._reset_val, self._coef, self._T, self._res, self._box[0], self._box[1], self.z, self._u,
+                      *ew, self.X, self.U, self._ix, self._iu, self._is, self._slack_scales, self.stats]
         self._sp = np.array([a.ctypes.data for a in self._keep], dtype=np.uint64)
+        self._sp = np.insert(self._sp, 15, 0 if e is None else e.address)  # (sp[15]: the entry point)
         _, dims, ptrs, info = sm._ext_call
         self._call = sm._lib.native_step
         self._addresses = np.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
@@ -211,29 +272,73 @@ class NativeStep:
     def _check(self) -> None:
         """Run the native maps at a random point (random state, forecast, references and, for a compiled model,
         trajectory) and compare the QP's vectors (from which the call also reads stage 0's hard rows) with the
-        reference assembly."""
+        reference assembly. With the stage function called by the call itself, twice: without a previous plan
+        and with a random one, whose shift must be ``LTVMPC._trajectory``'s."""
         ctrl, L, N, m = self.ctrl, self.ctrl.qp, self.ctrl.N, self.ctrl.model
         rng = np.random.default_rng(0)
         v = 0.1 * rng.standard_normal(self.n_v)
         x, D = v[self.layout["x"]], v[self.layout["D"]].reshape(N, m.nd)
-        Xbar = x + 0.05 * rng.standard_normal((N + 1, m.nx))
-        Ubar = 0.05 * rng.standard_normal((N, m.nu))
-        qp = L.assemble(ctrl.stage_data(x, Xbar, Ubar, D), self._refs(v))
-        want = np.concatenate([qp.stage_values, qp.b, qp.q, qp.h])
+        refs = self._refs(v)
+        previous = SimpleNamespace(X=x + 0.05 * rng.standard_normal((N + 1, m.nx)),
+                                   U=0.05 * rng.standard_normal((N, m.nu)))
         self.v[:] = v
         self._zero_refs_written = False
-        if self._fn is not None:  # (the stage function along Xbar, Ubar, into the result buffer the call reads)
-            self._fn.evaluate(x, Xbar, Ubar, D if D.shape[1] else self.ctrl._no_disturbance)
-        self._call(self._args[0], ctypes.c_double(-1.0))  # (a negative tolerance: the solve runs, nothing accepted)
-        got = self._T
-        scale = 1.0 + np.abs(want).max()
-        if got.shape != want.shape or not np.allclose(got, want, rtol=AFFINE_CHECK_TOL, atol=AFFINE_CHECK_TOL * scale):
-            bad = int(np.argmax(np.abs(got - want))) if got.shape == want.shape else -1
-            raise ConfigurationError(f"native step: the native QP vectors disagree with the assembly (entry {bad})")
+        for prev in ((None, previous) if self._entry is not None else (previous,)):
+            Xbar, Ubar, _ = ctrl._trajectory(x, refs, previous=prev)
+            qp = L.assemble(ctrl.stage_data(x, Xbar, Ubar, D), refs)
+            want = np.concatenate([qp.stage_values, qp.b, qp.q, qp.h])
+            Dc = D if D.shape[1] else self.ctrl._no_disturbance
+            if self._entry is not None:  # (the call shifts prev and evaluates the stage function)
+                self.follow(prev)
+            elif self._fn is not None:  # (the stage function along Xbar, Ubar, into the result buffer the call reads)
+                self._fn.evaluate(x, Xbar, Ubar, Dc)
+            # (a negative tolerance: the solve runs, nothing is accepted)
+            if self._call(self._args[0], ctypes.c_double(-1.0)) == 3:
+                raise ConfigurationError("native step: the stage function's C entry point failed")
+            got = self._T
+            scale = 1.0 + np.abs(want).max()
+            if got.shape != want.shape or not np.allclose(got, want, rtol=AFFINE_CHECK_TOL,
+                                                          atol=AFFINE_CHECK_TOL * scale):
+                bad = int(np.argmax(np.abs(got - want))) if got.shape == want.shape else -1
+                raise ConfigurationError(f"native step: the native QP vectors disagree with the assembly (entry {bad})")
+            if self._entry is not None and self._fn is not None:
+                arg = np.concatenate([x, Xbar.ravel(), Ubar.ravel(), Dc.ravel()])
+                if not np.array_equal(self._fn.arg, arg):
+                    raise ConfigurationError("native step: the shifted trajectory disagrees with LTVMPC._trajectory")
+        self._seen = _NOTHING_SEEN
 
     # ------------------------------------------------------------------ per step
     def reset(self) -> None:
         """Nothing to forget: a native step keeps no state from one step to the next (it starts cold)."""
+
+    @property
+    def shifts(self) -> bool:
+        """True when the call itself shifts the plan and evaluates the stage function (``evaluation="jit"``):
+        :meth:`follow` then replaces :meth:`linearize`."""
+        return self._entry is not None
+
+    def follow(self, plan: Any) -> None:
+        """Make the call shift ``plan`` (the controller's last plan: ``X (N+1, nx)``, ``U (N, nu)``, or None
+        before the first step): nothing to do when it is the plan of the last accepted call, else its states and
+        inputs are copied in."""
+        if plan is self._seen:
+            return
+        self._seen = plan
+        if plan is None:
+            self._sdims[_HAS_PLAN] = 0
+        else:
+            self.X[:], self.U[:] = plan.X, plan.U
+            self._sdims[_HAS_PLAN] = 1
+
+    def accepted(self, plan: Any) -> None:
+        """Record that ``plan`` is the one the last accepted call wrote into :attr:`X`, :attr:`U`."""
+        self._seen = plan
+        self._sdims[_HAS_PLAN] = 1
+
+    def plan_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(X (N+1, nx), U (N, nu), largest slack)`` of the plan after :meth:`run` returned 0 (copies: the
+        next call overwrites the buffers)."""
+        return self.X.copy(), self.U.copy(), float(self.stats[0])
 
     def linearize(self, x: np.ndarray, D: np.ndarray, refs: References) -> None:
         """For a compiled model: its stage function at ``x``, along the controller's previous plan shifted one
@@ -266,8 +371,9 @@ class NativeStep:
 
     def run(self) -> int:
         """The native call on the loaded data: 0 solved and accepted (``self.z`` the QP's solution, the
-        applied input in :attr:`u`), 1 solved but the input needs the controller's check, 2 not solved by the
-        default start. :attr:`times` holds the seconds outside and inside the interior point."""
+        applied input in :attr:`u`, the plan's states and inputs in :attr:`X`, :attr:`U`, its largest slack in
+        :attr:`stats`), 1 solved but the input needs the controller's check, 2 not solved by the default start,
+        3 the stage function failed. :attr:`times` holds the seconds outside and inside the interior point."""
         return int(self._call(*self._args))
 
     @property

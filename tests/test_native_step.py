@@ -158,3 +158,32 @@ def test_the_native_step_of_a_compiled_model_gives_the_python_steps_plans(evalua
         a, b = native.step(x, d, x_ref=x_ref), python.step(x, d, x_ref=x_ref)
         assert_same(a, b)
         x = model.step(x, a.u, d[0])
+
+
+def test_the_native_step_shifts_the_python_steps_plans_and_starts_again_after_a_reset():
+    """With evaluation='jit' the call shifts the last plan itself. A plan made in Python (here the fallback of
+    a solve over the time limit, whose trajectory the next steps linearise along) and a reset must reach it:
+    the plans stay the Python step's."""
+    from ltvmpc.simulation import uam_controller
+    if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
+        pytest.skip("evaluation='jit' needs a C compiler")
+    native = uam_controller(2, solver="riccati", evaluation="jit")
+    python = uam_controller(2, solver="riccati", evaluation="jit", native_step=False)
+    assert native._native.shifts
+    model = native.model
+    x = np.array([np.deg2rad(15.0), 0.0])
+    fallbacks = 0
+    for k in range(14):
+        for ctrl in (native, python):
+            ctrl.time_limit = 1e-12 if k in (3, 4, 9) else None
+            if k == 7:
+                ctrl.reset()
+        d = np.full((native.N, 1), 2.0)
+        a, b = native.step(x, d), python.step(x, d)
+        assert bool(a.fallback) == bool(b.fallback) == (k in (3, 4, 9))
+        fallbacks += bool(a.fallback)
+        for name in ("u", "U", "X"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9,
+                                       err_msg=f"{name} at step {k}")
+        x = model.step(x, a.u, d[0])
+    assert fallbacks == 3

@@ -818,31 +818,47 @@ static double now_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* A CasADi-generated function (CodeGenerator, casadi_int = long long): arguments, results, integer and real
+ * work vectors of the sizes its _work function reports, and a memory index (0: the generated stage function
+ * has no memory objects). Returns nonzero on failure. */
+typedef int (*casadi_fn)(const double **arg, double **res, long long *iw, double *w, int mem);
+
 /* One controller step in one call (ltvmpc/native_step.py sets it up and is checked against the Python step,
- * which stays the reference): this step's stage values, the QP's vectors, the solve (ltvmpc_riccati_qp,
- * reading the stage values as solve_from_stages does) and the acceptance of the first input.
+ * which stays the reference): the trajectory to linearise along and the stage function on it, this step's
+ * stage values, the QP's vectors, the solve (ltvmpc_riccati_qp, reading the stage values as
+ * solve_from_stages does), the acceptance of the first input and the plan it gives.
  *
  * T holds [ext | b | q | h]: ext the horizon QP's stage-value vector [flat stage data (F) | x0 (nx) | consts]
  * (HorizonQP.assemble), b, q, h its vectors. v is the step data [x (nx), D, x_ref, u_ref, u_prev]
  * (NativeStep.layout). In order:
- *   1. the flat stage data: copied from the compiled stage function's result `res` (evaluated by the caller
- *      just before, for a model linearised every step), or for a LinearModel left as built, its disturbance
- *      terms applied by the first affine phase (T[rd] = rv, then T[dst] += coef v[src], rd, dst in ext);
+ *   0. with the stage function's C entry point (sdims[20] = 1, `evaluation="jit"`): its argument vector
+ *      arg = [x (nx) | Xbar ((N+1) nx) | Ubar (N nu) | D (N nd_arg)] from v and the previous plan (PX, PU), as
+ *      LTVMPC._trajectory shifts it: Xbar = [x, x_2, ..., x_N, x_N], Ubar = [u_1, ..., u_{N-1}, u_{N-1}]
+ *      (sdims[24] = 0: no previous plan, x held and Ubar = u_ref), then the function into `res`. Without it
+ *      the caller has evaluated the function into `res` just before (or the data are constant);
+ *   1. the flat stage data: copied from the stage function's result `res` (for a model linearised every
+ *      step), or for a LinearModel left as built, its disturbance terms applied by the first affine phase
+ *      (T[rd] = rv, then T[dst] += coef v[src], rd, dst in ext);
  *   2. x0 into ext; b and h gathered from ext (b_src, h_src: HorizonQP._bh_src);
  *   3. the second affine phase (q reset to its constant part, then the references' terms on b, q and h);
  *   4. stage 0's hard rows at x0 from the flat data: Gu0 = D_0[hard], h0 = d_0[hard] - C_0[hard] x0;
- *   5. the solve from the default start; 6. the acceptance of u_0.
+ *   5. the solve from the default start; 6. the acceptance of u_0; 7. when accepted, the plan: PX = z[ix],
+ *      PU = z[iu] (HorizonQP.unpack) and stats[0] the largest slack in row units (0 without slacks).
  * sdims = n_v, F, nx, nu, n (QP variables), ng, o_b, o_q, o_h (offsets in T), n_reset1, n_terms1, n_reset2,
  *   n_terms2, m_b, m_h (sizes of b, h), nh (hard rows), oC, oD, od (stage 0's C, D, d in the flat data),
- *   has_res (1: step 1 copies res).
+ *   has_res (1: step 1 copies res), [20] calls the stage function (step 0), N, nd (the model's disturbances,
+ *   in v), nd_arg (their columns in arg: max(nd, 1)), [24] has_plan (PX, PU hold the previous plan), the
+ *   offsets of D and u_ref in v, n_slack.
  * sp = addresses of reset_dst, dst, src, b_src, h_src, hard, iu0 [int64], reset_val, coef, T, res, lo, hi
- *   (the input box), z (n), u (nu, out) [double]; reset and term arrays hold phase 1 then phase 2.
+ *   (the input box), z (n), u (nu, out) [double]; reset and term arrays hold phase 1 then phase 2; then
+ *   [15] the stage function (casadi_fn, or 0), its argument and result pointer arrays, iw [int64], w, arg
+ *   [double], PX ((N+1) nx), PU (N nu) [double], ix, iu, i_slack [int64], slack_scales, stats [double].
  * a = addresses of sdims, sp, v, dims, p (StageMap's ext call), opts, info (8), times (2: seconds outside
  *   and inside the interior point); one argument, since each ctypes argument costs.
  * Returns 0: solved and accepted (u = u_0 clipped onto the box, within accept_tol of it, and the hard rows
  * hold at u_0); 1: solved, but the input needs the caller's check (beyond the box's tolerance, or a hard row
  * above 0: the caller projects or rejects); 2: not solved by the default start (info[4] the status: the
- * caller's general path retries). */
+ * caller's general path retries); 3: the stage function failed (nothing solved). */
 int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
     const double t0 = now_s();
     const long long *sd = (const long long *)(uintptr_t)a[0], *dims = (const long long *)(uintptr_t)a[3];
@@ -861,7 +877,33 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
     const long long F = sd[1], nx = sd[2], nu = sd[3], o_b = sd[6], o_q = sd[7], o_h = sd[8];
     const long long r1 = sd[9], n1 = sd[10], r2 = sd[11], n2 = sd[12], m_b = sd[13], m_h = sd[14], nh = sd[15];
     const long long oC = sd[16], oD = sd[17], od = sd[18];
+    const long long N = sd[21], nd = sd[22], nd_arg = sd[23], o_D = sd[25], o_uref = sd[26], n_slack = sd[27];
     double *ext = T, *b = T + o_b, *q = T + o_q, *h = T + o_h;
+    if (sd[20]) {  /* 0. the trajectory (LTVMPC._trajectory) and the stage function along it */
+        const double *PX = (const double *)(uintptr_t)sp[21], *PU = (const double *)(uintptr_t)sp[22];
+        double *arg = (double *)(uintptr_t)sp[20];
+        double *X = arg + nx, *U = X + (N + 1) * nx, *Dd = U + N * nu;
+        memcpy(arg, v, sizeof(double) * (size_t)nx);
+        memcpy(X, v, sizeof(double) * (size_t)nx);
+        if (sd[24]) {
+            memcpy(X + nx, PX + 2 * nx, sizeof(double) * (size_t)((N - 1) * nx));
+            memcpy(X + N * nx, PX + N * nx, sizeof(double) * (size_t)nx);
+            memcpy(U, PU + nu, sizeof(double) * (size_t)((N - 1) * nu));
+            memcpy(U + (N - 1) * nu, PU + (N - 1) * nu, sizeof(double) * (size_t)nu);
+        } else {
+            for (long long k = 1; k <= N; ++k) memcpy(X + k * nx, v, sizeof(double) * (size_t)nx);
+            memcpy(U, v + o_uref, sizeof(double) * (size_t)(N * nu));
+        }
+        if (nd) memcpy(Dd, v + o_D, sizeof(double) * (size_t)(N * nd));  /* (nd_arg = nd: one row per stage) */
+        else memset(Dd, 0, sizeof(double) * (size_t)(N * nd_arg));
+        const casadi_fn fn = (casadi_fn)(uintptr_t)sp[15];
+        if (fn((const double **)(uintptr_t)sp[16], (double **)(uintptr_t)sp[17], (long long *)(uintptr_t)sp[18],
+               (double *)(uintptr_t)sp[19], 0)) {
+            times[0] = now_s() - t0;
+            times[1] = 0.0;
+            return 3;
+        }
+    }
     if (sd[19]) memcpy(ext, res, sizeof(double) * (size_t)F);
     for (long long i = 0; i < r1; ++i) T[reset_dst[i]] = reset_val[i];
     for (long long i = 0; i < n1; ++i) T[dst[i]] += coef[i] * v[src[i]];
@@ -888,6 +930,18 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
             for (long long j = 0; j < nu; ++j) s += ext[oD + g * nu + j] * z[iu0[j]];
             if (!(s <= 0.0)) out = 1;
         }
+    }
+    if (out == 0) {  /* 7. the plan (HorizonQP.unpack): the next step's trajectory, and its largest slack */
+        const long long *ix = (const long long *)(uintptr_t)sp[23], *iu = (const long long *)(uintptr_t)sp[24];
+        const long long *is = (const long long *)(uintptr_t)sp[25];
+        const double *sc = (const double *)(uintptr_t)sp[26];
+        double *px = (double *)(uintptr_t)sp[21], *pu = (double *)(uintptr_t)sp[22];
+        double *stats = (double *)(uintptr_t)sp[27];
+        for (long long i = 0; i < (N + 1) * nx; ++i) px[i] = z[ix[i]];
+        for (long long i = 0; i < N * nu; ++i) pu[i] = z[iu[i]];
+        double smax = n_slack ? -INFINITY : 0.0;
+        for (long long i = 0; i < n_slack; ++i) { const double s = sc[i] * z[is[i]]; smax = s > smax ? s : smax; }
+        stats[0] = smax;
     }
     times[0] = (t1 - t0) + (now_s() - t2);
     times[1] = t2 - t1;

@@ -166,8 +166,9 @@ typedef struct {
     const int *m;
     int *roff;    /* row offset of stage k in the row arrays (N + 2 entries) */
     const double *x0, *A, *B, *b, *H, *g, *HN, *gN, *D, *d;
-    /* the rows of D: rcnt[r] = 1 a bound (column rcol[r], value rval[r NZ]), 0 dense (rval[r NZ ..]) */
-    int *rcnt, *rcol;
+    /* the rows of D, reordered within each stage: its nden[k] dense rows first (NZ values in rval[r NZ ..]),
+     * then its bounds (column rcol[r], value rval[r NZ]); d in the same order */
+    int *nden, *rcol;
     double *rval;
     double reg;
     /* Riccati storage: P_k and its Cholesky factor Lp_k (lower, P_k = Lp_k Lp_k') */
@@ -179,44 +180,57 @@ typedef struct {
 static const double *Hk(const Prob *pr, int k) { return k < pr->N ? pr->H + (size_t)k * NZ * NZ : pr->HN; }
 static const double *gk(const Prob *pr, int k) { return k < pr->N ? pr->g + (size_t)k * NZ : pr->gN; }
 
-/* Rows are kept in one of two forms (chosen per row from D): a row with one nonzero is a bound
- * (rcnt = 1: column rcol, value rval), any other row is dense (rcnt = 0: NZ values in rval). The dense loops
- * have the compile-time length NZ, so they unroll and vectorise. */
+/* Rows are kept in one of two forms (chosen per row from D): a row with one nonzero is a bound (column rcol,
+ * value rval), any other row is dense (NZ values in rval). Each stage's dense rows come first, then its
+ * bounds (the solver's own order: the caller's order only matters through d, permuted with them), so that
+ * the loops over them have no branch, and the dense rows' sums into the same NZ entries accumulate in
+ * locals (registers) instead of through memory, where every row waited for the previous row's store. The
+ * dense loops have the compile-time length NZ, so they unroll and vectorise. */
 
 /* y[r] = D_r z_k for the rows of stage k (y indexed from the stage's first row) */
 static void rows_mv(const Prob *pr, int k, const double *restrict zk, double *restrict y) {
-    const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
-    for (int r = r0; r < r1; ++r) {
+    const int r0 = pr->roff[k], r1 = pr->roff[k + 1], rb = r0 + pr->nden[k];
+    for (int r = r0; r < rb; ++r) {
         const double *restrict val = pr->rval + (size_t)r * NZ;
-        if (pr->rcnt[r]) { y[r - r0] = val[0] * zk[pr->rcol[r]]; continue; }
         double s = 0.0;
         for (int j = 0; j < NZ; ++j) s += val[j] * zk[j];
         y[r - r0] = s;
     }
+    for (int r = rb; r < r1; ++r) y[r - r0] = pr->rval[(size_t)r * NZ] * zk[pr->rcol[r]];
 }
 
 /* y += D_k' w for the rows of stage k (w indexed from the stage's first row) */
 static void rows_mtv(const Prob *pr, int k, const double *restrict w, double *restrict y) {
-    const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
-    for (int r = r0; r < r1; ++r) {
+    const int r0 = pr->roff[k], r1 = pr->roff[k + 1], rb = r0 + pr->nden[k];
+    double acc[NZ];
+    for (int j = 0; j < NZ; ++j) acc[j] = 0.0;
+    for (int r = r0; r < rb; ++r) {
         const double *restrict val = pr->rval + (size_t)r * NZ;
         const double wr = w[r - r0];
-        if (pr->rcnt[r]) { y[pr->rcol[r]] += val[0] * wr; continue; }
-        for (int j = 0; j < NZ; ++j) y[j] += val[j] * wr;
+        for (int j = 0; j < NZ; ++j) acc[j] += val[j] * wr;
     }
+    for (int j = 0; j < NZ; ++j) y[j] += acc[j];
+    for (int r = rb; r < r1; ++r) y[pr->rcol[r]] += pr->rval[(size_t)r * NZ] * w[r - r0];
 }
 
 /* upper triangle of Ht += D_k' diag(w) D_k (Ht NZ x NZ) */
 static void rows_dwd(const Prob *pr, int k, const double *restrict w, double *restrict Ht) {
-    const int r0 = pr->roff[k], r1 = pr->roff[k + 1];
-    for (int r = r0; r < r1; ++r) {
+    const int r0 = pr->roff[k], r1 = pr->roff[k + 1], rb = r0 + pr->nden[k];
+    double acc[NZ * NZ];
+    for (int i = 0; i < NZ * NZ; ++i) acc[i] = 0.0;
+    for (int r = r0; r < rb; ++r) {
         const double *restrict val = pr->rval + (size_t)r * NZ;
         const double wr = w[r - r0];
-        if (pr->rcnt[r]) { const int c = pr->rcol[r]; Ht[c * NZ + c] += wr * val[0] * val[0]; continue; }
         for (int i = 0; i < NZ; ++i) {  /* upper triangle; the caller mirrors it */
             const double a = wr * val[i];
-            for (int j = i; j < NZ; ++j) Ht[i * NZ + j] += a * val[j];
+            for (int j = i; j < NZ; ++j) acc[i * NZ + j] += a * val[j];
         }
+    }
+    for (int i = 0; i < NZ; ++i) for (int j = i; j < NZ; ++j) Ht[i * NZ + j] += acc[i * NZ + j];
+    for (int r = rb; r < r1; ++r) {
+        const int c = pr->rcol[r];
+        const double v = pr->rval[(size_t)r * NZ];
+        Ht[c * NZ + c] += w[r - r0] * v * v;
     }
 }
 
@@ -398,15 +412,17 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
                       double *dt, double *amax_t, double *amax_l) {
     const int N = pr->N;
     for (int k = N; k >= 0; --k) {
-        const int mk = pr->m[k], o = pr->roff[k];
+        const int mk = pr->m[k], o = pr->roff[k], ob = o + pr->nden[k];
         double mm[NZ];
-        memcpy(mm, rd + (size_t)k * NZ, sizeof(double) * NZ);
-        for (int r = o; r < o + mk; ++r) {  /* mm += D_k' w, w = (lam ri - rc) / t (rows_mtv, fused) */
+        for (int j = 0; j < NZ; ++j) mm[j] = 0.0;
+        for (int r = o; r < ob; ++r) {  /* mm = rd + D_k' w, w = (lam ri - rc) / t (rows_mtv, fused) */
             const double wr = (lam[r] * ri[r] - rc[r]) * tinv[r];
             const double *restrict val = pr->rval + (size_t)r * NZ;
-            if (pr->rcnt[r]) { mm[pr->rcol[r]] += val[0] * wr; continue; }
             for (int j = 0; j < NZ; ++j) mm[j] += val[j] * wr;
         }
+        for (int j = 0; j < NZ; ++j) mm[j] += rd[(size_t)k * NZ + j];
+        for (int r = ob; r < o + mk; ++r)
+            mm[pr->rcol[r]] += pr->rval[(size_t)r * NZ] * ((lam[r] * ri[r] - rc[r]) * tinv[r]);
         if (k < N) {
             const double *A = pr->A + (size_t)k * NX * NX, *B = pr->B + (size_t)k * NX * NU;
             const double *P1 = pr->P + (size_t)(k + 1) * NX * NX, *p1 = pr->p + (size_t)(k + 1) * NX;
@@ -441,11 +457,11 @@ static void direction(Prob *pr, const double *lam, const double *t, const double
             for (int i = 0; i < NX; ++i) dp[i] += pr->p[(size_t)(k + 1) * NX + i];
         }
         /* rows: dt = -ri - D dz; dlam = -(lam dt + rc) / t */
-        const int mk = pr->m[k], o = pr->roff[k];
+        const int mk = pr->m[k], o = pr->roff[k], ob = o + pr->nden[k];
         for (int r = o; r < o + mk; ++r) {  /* dt = -ri - D dz (rows_mv, fused) */
             const double *restrict val = pr->rval + (size_t)r * NZ;
             double dd;
-            if (pr->rcnt[r]) dd = val[0] * zk[pr->rcol[r]];
+            if (r >= ob) dd = val[0] * zk[pr->rcol[r]];  /* (the bounds after the dense rows) */
             else { dd = 0.0; for (int j = 0; j < NZ; ++j) dd += val[j] * zk[j]; }
             const double d_t = -ri[r] - dd;
             const double d_l = -(lam[r] * d_t + rc[r]) * tinv[r];
@@ -485,8 +501,8 @@ static size_t workspace_counts(int N, const int *m, size_t *n_int) {
     total += (size_t)(N + 1) * nu * nx + (size_t)(N + 1) * nu; /* K kf */
     total += (size_t)(N + 1) * nu * nu;                       /* Lu */
     total += (size_t)nz * nz + (size_t)nx * nz + (size_t)(nz + mmax + nx); /* Mw F w1 */
-    total += Ms * NZ;                                         /* rval */
-    *n_int = (size_t)(N + 2) + 2 * Ms;                        /* roff | rcnt rcol */
+    total += Ms * NZ + Ms;                                    /* rval, d (reordered) */
+    *n_int = (size_t)(N + 2) + (size_t)(N + 1) + Ms;          /* roff | nden | rcol */
     return total;
 }
 
@@ -557,17 +573,32 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     TAKE(pr.Mw, (size_t)nz * nz); TAKE(pr.F, (size_t)nx * nz);
     TAKE(pr.w1, (size_t)(nz + mmax + nx));
     TAKE(pr.rval, Ms * NZ);
+    double *d_rows;  /* d in the solver's row order */
+    TAKE(d_rows, Ms);
 #undef TAKE
-    pr.rcnt = pr.roff + (N + 2);
-    pr.rcol = pr.rcnt + Ms;
-    for (int r = 0; r < M; ++r) {  /* a row with one nonzero is a bound, any other row is kept dense */
-        const double *row = D + (size_t)r * NZ;
-        int c = 0, col = 0;
-        for (int j = 0; j < NZ; ++j) if (row[j] != 0.0) { ++c; col = j; }
-        double *val = pr.rval + (size_t)r * NZ;
-        if (c == 1) { pr.rcnt[r] = 1; pr.rcol[r] = col; val[0] = row[col]; }
-        else { pr.rcnt[r] = 0; pr.rcol[r] = 0; memcpy(val, row, sizeof(double) * NZ); }
+    pr.nden = pr.roff + (N + 2);
+    pr.rcol = pr.nden + (N + 1);
+    for (int k = 0; k <= N; ++k) {  /* a row with one nonzero is a bound, any other row is kept dense: */
+        int r = pr.roff[k];         /* the stage's dense rows first, then its bounds */
+        for (int pass = 0; pass < 2; ++pass)
+            for (int i = pr.roff[k]; i < pr.roff[k + 1]; ++i) {
+                const double *row = D + (size_t)i * NZ;
+                int c = 0, col = 0;
+                for (int j = 0; j < NZ; ++j) if (row[j] != 0.0) { ++c; col = j; }
+                if ((c == 1) != (pass == 1)) continue;
+                double *val = pr.rval + (size_t)r * NZ;
+                if (c == 1) { pr.rcol[r] = col; val[0] = row[col]; }
+                else { pr.rcol[r] = 0; memcpy(val, row, sizeof(double) * NZ); }
+                d_rows[r++] = d[i];
+            }
+        pr.nden[k] = 0;
+        for (int i = pr.roff[k]; i < pr.roff[k + 1]; ++i) {
+            int c = 0;
+            for (int j = 0; j < NZ; ++j) c += D[(size_t)i * NZ + j] != 0.0;
+            pr.nden[k] += c != 1;
+        }
     }
+    pr.d = d_rows;
     /* start: the given z_out (a primal guess, x_0 replaced by x0), t = max(d - D z, t_min), lam = mu0 / t */
     memcpy(z, z_out, sizeof(double) * nv);
     memcpy(z, x0, sizeof(double) * nx);
@@ -576,7 +607,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         const int mk = m[k], o = pr.roff[k];
         rows_mv(&pr, k, z + (size_t)k * nz, tmp + o);
         for (int i = 0; i < mk; ++i) {
-            const double s = d[o + i] - tmp[o + i];
+            const double s = pr.d[o + i] - tmp[o + i];
             t[o + i] = s > t_min ? s : t_min;
             lam[o + i] = mu0 > 0.0 ? mu0 / t[o + i] : 1.0;
         }
@@ -676,7 +707,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     for (int k = 0; k <= N; ++k) {
         const int o = pr.roff[k];
         rows_mv(&pr, k, z + (size_t)k * nz, tmp + o);
-        for (int i = 0; i < m[k]; ++i) viol = MAX_(tmp[o + i] - d[o + i], viol);
+        for (int i = 0; i < m[k]; ++i) viol = MAX_(tmp[o + i] - pr.d[o + i], viol);
         if (k < N) {
             mv(NX, NX, A + (size_t)k * NX * NX, z + (size_t)k * nz, pr.w1, 0);
             mv(NX, NU, B + (size_t)k * NX * NU, z + (size_t)k * nz + NX, pr.w1, 1);

@@ -24,8 +24,8 @@ The affine maps are derived from the Python assembly itself (evaluated at zero a
 the data they act on) and checked at a random point at construction, so the C code never restates the
 problem's formulation; the shift and the stage function's result are checked there too. Python validates
 the arguments, writes them into the call's buffers (and the previous plan, when it came from elsewhere: the
-Python step or a fallback) and builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the reference: whatever the
-native call does not accept outright (no convergence from the default start, an input to project onto the
+Python step or a fallback) and builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the
+reference: whatever the native call does not accept outright (no convergence from the default start, an input to project onto the
 hard rows, a time limit exceeded) is handed to it, so the plan is the reference path's in every case
 (``tests/test_native_step.py``).
 """
@@ -244,12 +244,13 @@ class NativeStep:
                                 0, self.layout["D"].start, self.layout["u_ref"].start, self._is.size],
                                dtype=np.int64)
         e = self._entry
+        # (without an entry point the call never reads its arrays: placeholders)
         ew = (e.argp, e.resp, e.iw, e.w, self._fn.arg) if e is not None and self._fn is not None else (np.zeros(1),) * 5
         self._keep = [self._reset_dst, self._dst, self._src, self._b_src, self._h_src, self._hard, self._iu0,
                       self._reset_val, self._coef, self._T, self._res, self._box[0], self._box[1], self.z, self._u,
                       *ew, self.X, self.U, self._ix, self._iu, self._is, self._slack_scales, self.stats]
-        self._sp = np.array([a.ctypes.data for a in self._keep], dtype=np.uint64)
-        self._sp = np.insert(self._sp, 15, 0 if e is None else e.address)  # (sp[15]: the entry point)
+        addr = [a.ctypes.data for a in self._keep]
+        self._sp = np.array(addr[:15] + [0 if e is None else e.address] + addr[15:], dtype=np.uint64)
         _, dims, ptrs, info = sm._ext_call
         self._call = sm._lib.native_step
         self._addresses = np.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
@@ -309,7 +310,9 @@ class NativeStep:
 
     # ------------------------------------------------------------------ per step
     def reset(self) -> None:
-        """Nothing to forget: a native step keeps no state from one step to the next (it starts cold)."""
+        """Forget the plan the call last wrote (every solve starts cold; the only state kept between steps is
+        the plan to shift, which :meth:`follow` takes from the controller, None after its reset)."""
+        self._seen = _NOTHING_SEEN
 
     @property
     def shifts(self) -> bool:

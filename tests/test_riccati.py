@@ -302,3 +302,23 @@ def test_no_step_builds_the_stage_map(monkeypatch):
         plan = ctrl.step([np.deg2rad(10.0 - k), 0.0], D)
         assert plan.ok
     assert built == []
+
+
+def test_interior_point_iterations_on_a_closed_loop():
+    """The fraction-to-the-boundary rule (max(0.995, 1 - mu)) lets the last iterations take nearly full steps:
+    on case 2 at N = 7 (2 s) the default start takes 5.8 iterations on average; with a fixed 0.995 it took 7.1
+    (the worst step 14 either way). Iteration counts do not depend on the machine's speed."""
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    ctrl = uam_controller(2, solver="riccati")
+    its = []
+    step = ctrl.step
+
+    def counted(*args, **kw):
+        plan = step(*args, **kw)
+        its.append(plan.solver_iterations)
+        return plan
+
+    ctrl.step = counted
+    res = run_uam(ctrl, uam_scenario(2, duration=2.0))
+    assert res.summary()["solver_failures"] == 0
+    assert len(its) == 100 and np.mean(its) <= 6.0 and max(its) <= 14

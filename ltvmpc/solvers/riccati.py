@@ -50,7 +50,7 @@ _DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 
 #: Starting points ``(mu0, t_min)`` tried in turn when a solve does not converge (plain Mehrotra steps can
 #: stall from an unlucky start: from ``lam = 1``, ``t_min = 1``, 8 of 250 recorded QPs did not converge in 50
 #: iterations). On those 250 QPs, recorded from cases 1 and 2 at N = 7, 25 and 100, the default start
-#: converged every time (7.2 iterations on average, at most 13), and so did each of these alone (9.8 and 8.1
+#: converged every time (5.5 iterations on average, at most 13), and so did each of these alone (8.3 and 6.6
 #: on average); ``python examples/riccati_checks.py`` reproduces these counts.
 RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
 #: Reduced tolerances (primal residual; dual residual relative to the gradient scale ``max(1, |g|)``;
@@ -701,7 +701,7 @@ class RiccatiBackend(Backend):
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         sm = self.stage_map(qp)
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
-        # took 6.8 iterations on average (at most 12) against 7.2 (at most 13) from z = 0
+        # took 5.3 iterations on average (at most 11) against 5.5 (at most 13) from z = 0
         # (examples/riccati_checks.py)
         z = np.empty(sm.n)
         # a solve that stopped short (e.g. the barrier weights grew too large for the factorisation just before

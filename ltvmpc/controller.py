@@ -33,7 +33,7 @@ from .solvers import Backend, QPSolution, get_backend
 from .solvers.base import ACCEPT_TOL, DEFAULT_BUDGET_SAMPLES
 from .stages import References, StageData, linearize_stages
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
-from .validation import all_finite, as_vector, as_weight, positive, positive_int
+from .validation import _F64, all_finite, as_vector, as_weight, positive, positive_int
 
 if TYPE_CHECKING:
     from .models.base import Model
@@ -229,7 +229,7 @@ class ControllerBase:
         nd, N = self.model.nd, self.N
         if d is None:
             return np.zeros((N, nd))
-        D = np.asarray(d, float)
+        D = d if type(d) is np.ndarray and d.dtype is _F64 else np.asarray(d, float)
         if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
             D = np.tile(D.reshape(1, nd), (N, 1))
         if D.shape != (N, nd):

@@ -43,7 +43,10 @@ def test_bad_sample_time():
 
 
 @pytest.mark.parametrize("x,exc", [([np.nan, 0.0], NonFiniteError), ([0.1, np.inf], NonFiniteError),
-                                   ([0.1, 0.0, 0.0], ShapeError), ([[0.1, 0.0]], ShapeError)])
+                                   ([0.1, 0.0, 0.0], ShapeError), ([[0.1, 0.0]], ShapeError),
+                                   # (float64 arrays of the right shape take the checks' shortcut)
+                                   (np.array([np.nan, 0.0]), NonFiniteError), (np.array([0.1, -np.inf]), NonFiniteError),
+                                   (np.zeros(3), ShapeError), (np.zeros((1, 2)), ShapeError)])
 def test_bad_state_rejected(x, exc):
     with pytest.raises(exc, match="state x"):
         ctrl().step(x)
@@ -52,6 +55,12 @@ def test_bad_state_rejected(x, exc):
 def test_bad_disturbance_shape():
     with pytest.raises(ShapeError, match=r"\(7, 1\)"):
         ctrl().step([0.1, 0.0], np.zeros((3, 1)))
+
+
+@pytest.mark.parametrize("d", [np.full((7, 1), np.nan), np.array([np.inf]), [[np.nan]] * 7])
+def test_non_finite_forecast_rejected(d):
+    with pytest.raises(NonFiniteError, match="disturbance d"):
+        ctrl().step(np.array([0.1, 0.0]), d)
 
 
 @pytest.mark.parametrize("kw,match", [(dict(theta0_deg=31.0), r"\[-30, 30\] deg"),

@@ -279,10 +279,12 @@ class CondensedStep:
     #: the condensed step's data are constant: nothing to shift or linearise
     shifts = False
 
-    def plan_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """``(X (N+1, nx), U (N, nu), largest slack)`` of the plan after :meth:`run` returned 0."""
+    def plan_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
+        """``(u (nu,), X (N+1, nx), U (N, nu), largest slack, QP objective, solver iterations)`` of the plan
+        after :meth:`run` returned 0."""
         X, U, S = self.ctrl.qp.unpack(self.z)
-        return X, U, float(S.max()) if S.size else 0.0
+        return (self._u.copy(), X, U, float(S.max()) if S.size else 0.0, float(self.info[7]),
+                int(self.info[0]))
 
     def accepted(self, plan: Any) -> None:
         """Nothing to keep of an accepted plan (the next step does not shift it)."""

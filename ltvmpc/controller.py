@@ -706,19 +706,19 @@ class LTVMPC(ControllerBase):
             ns.linearize(x, D, refs)  # type: ignore[union-attr]
         if ns.run() != 0:
             return None
-        solve = float(ns.times[1])
+        assemble, solve = ns.times.tolist()
         if self.time_limit is not None and solve > self.time_limit:  # failed, as in the Python step: the fallback
             status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
             plan = self._fallback(x, D, status, 1, refs)
             plan.iteration_status = [status]
+            plan.solver_iterations = int(ns.info[0])
+            plan.times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
         else:
-            X, U, slack_max = ns.plan_parts()
-            plan = Plan(u=ns.u, X=X, U=U, status="optimal", slack_max=slack_max, objective=float(ns.info[7]),
-                        iteration_status=["optimal"])
+            u, X, U, slack_max, objective, iterations = ns.plan_parts()
+            plan = Plan(u, X, U, "optimal", slack_max=slack_max, objective=objective, iteration_status=["optimal"],
+                        solver_iterations=iterations, times={"linearize": 0.0, "assemble": assemble, "solve": solve})
             ns.accepted(plan)
-        plan.solver_iterations = int(ns.info[0])
-        plan.times = {"linearize": 0.0, "assemble": float(ns.times[0]), "solve": solve,
-                      "total": time.perf_counter() - t_start}
+        plan.times["total"] = time.perf_counter() - t_start
         self._plan = plan
         self._u_applied = plan.u
         return plan

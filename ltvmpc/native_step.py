@@ -338,10 +338,11 @@ class NativeStep:
         self._seen = plan
         self._sdims[_HAS_PLAN] = 1
 
-    def plan_parts(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """``(X (N+1, nx), U (N, nu), largest slack)`` of the plan after :meth:`run` returned 0 (copies: the
-        next call overwrites the buffers)."""
-        return self.X.copy(), self.U.copy(), float(self.stats[0])
+    def plan_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
+        """``(u (nu,), X (N+1, nx), U (N, nu), largest slack, QP objective, solver iterations)`` of the plan
+        after :meth:`run` returned 0 (arrays copied: the next call overwrites the buffers)."""
+        info = self._info.tolist()  # (one conversion for both numbers)
+        return self._u.copy(), self.X.copy(), self.U.copy(), float(self.stats[0]), info[7], int(info[0])
 
     def linearize(self, x: np.ndarray, D: np.ndarray, refs: References) -> None:
         """For a compiled model: its stage function at ``x``, along the controller's previous plan shifted one

@@ -124,7 +124,8 @@ def cold_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = Non
     steps). Returns ``{cold, warm}``, each ``{step_us, solve_us, assemble_us, python_us}`` (medians: the whole
     step, :attr:`~ltvmpc.Plan.times`' ``solve`` and ``assemble`` (for a native step: the interior point and the
     rest of the native call), and the step's remainder, its Python part), the first ``warmup`` steps left
-    out."""
+    out; and ``call_floor``, :func:`cold_call_floor`: the least a step driven from Python costs, cold and
+    warm."""
     big = np.ones(max(1, int(sweep_mb)) * (1 << 20) // 8)
     ctrl.reset()
     rows = []
@@ -145,7 +146,34 @@ def cold_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = Non
         out[key] = {"step_us": float(np.median(s[:, 0])), "solve_us": float(np.median(s[:, 1])),
                     "assemble_us": float(np.median(s[:, 2])),
                     "python_us": float(np.median(s[:, 0] - s[:, 1] - s[:, 2]))}
+    out["call_floor"] = cold_call_floor(sweep_mb=sweep_mb)
     return out
+
+
+def cold_call_floor(calls: int = 200, sweep_mb: int = 64) -> dict:
+    """The least any controller step driven from Python costs with cold caches: a Python function that makes
+    one ctypes call to a C function doing nothing (``PyGILState_Check``) and returns a copy of a 2-vector,
+    timed ``calls`` times with every cache level evicted before every second call (as :func:`cold_steps`).
+    Returns ``{cold_us, warm_us}`` (medians): the interpreter's own code and data, reloaded, cost ``cold_us``
+    before a step does any work of its own."""
+    import ctypes
+    noop = ctypes.pythonapi.PyGILState_Check
+    big = np.ones(max(1, int(sweep_mb)) * (1 << 20) // 8)
+    u = np.zeros(2)
+
+    def least_step(v: np.ndarray) -> np.ndarray:
+        noop()
+        return v.copy()
+
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for i in range(int(calls)):
+        cold = i % 2 == 1
+        if cold:
+            big += 1.0
+        t0 = time.perf_counter()
+        least_step(u)
+        times[cold].append(time.perf_counter() - t0)
+    return {"cold_us": float(1e6 * np.median(times[True])), "warm_us": float(1e6 * np.median(times[False]))}
 
 
 def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = None) -> dict:

@@ -35,7 +35,7 @@ interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's ow
 (``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
 :func:`solvers_bench.floor.solo_jitter`), ``cold_steps`` (the same with every cache level evicted before every
 second step: cold against warm steps, split into the interior point, the rest of the native call and Python,
-see :func:`solvers_bench.floor.cold_steps`), ``warm_start``
+and ``call_floor``, the least a step driven from Python costs cold, see :func:`solvers_bench.floor.cold_steps`), ``warm_start``
 (riccati's iterations from a cold start against warm starts on the same QPs, see
 :func:`solvers_bench.floor.warm_start_study`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.
@@ -354,6 +354,20 @@ def speed_markdown(res: dict) -> str:
                       f"cold steps {c['step_us']:.0f} us (interior point {c['solve_us']:.0f}, rest of the native "
                       f"call {c['assemble_us']:.0f}, Python {c['python_us']:.0f}) against warm steps "
                       f"{w['step_us']:.0f} us ({w['solve_us']:.0f}, {w['assemble_us']:.0f}, {w['python_us']:.0f})."]
+        f = res["cold_steps"].get("call_floor")
+        if f:
+            least = f["cold_us"] + c["solve_us"] + c["assemble_us"]
+            med = res["backends"][res["best_backend"]]["step_time_median_us"]
+            lines += ["", f"The least a step driven from Python costs, cold: a Python function making one ctypes call "
+                          f"to a C function that does nothing and returning a copy of a 2-vector takes "
+                          f"{f['cold_us']:.0f} us cold ({f['warm_us']:.1f} us warm). With the native call's cold "
+                          f"time, a step that starts with every cache level cold takes at least {least:.0f} us, "
+                          f"{least / med:.1f} x the replay's median step ({med:.0f} us): where more than 1 % of a "
+                          f"replay's steps start that cold, its p99 / median cannot be 2 or less."]
+            s = res.get("block_starts") or {}
+            if s.get("first_median_us") is not None:
+                lines[-1] += (f" The first steps of the interleaved replay's blocks, after the other controllers, "
+                              f"take {s['first_median_us']:.0f} us (median), {s['first_median_us'] / med:.1f} x.")
     if res.get("warm_start"):
         from .floor import warm_start_markdown
         lines += ["", warm_start_markdown(res["warm_start"], f"case 2, N = 7, {res.get('states', '')} replayed states")]

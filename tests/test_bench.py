@@ -253,3 +253,4 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
     for part in ("cold", "warm"):  # the parts add up to the step: the Python part is what the others leave
         assert cs[part]["solve_us"] > 0.0 and cs[part]["python_us"] > 0.0
         assert cs[part]["solve_us"] + cs[part]["assemble_us"] < cs[part]["step_us"]
+    assert 0.0 < cs["call_floor"]["warm_us"] and 0.0 < cs["call_floor"]["cold_us"]

@@ -305,9 +305,10 @@ def test_no_step_builds_the_stage_map(monkeypatch):
 
 
 def test_interior_point_iterations_on_a_closed_loop():
-    """The fraction-to-the-boundary rule (max(0.995, 1 - mu)) lets the last iterations take nearly full steps:
-    on case 2 at N = 7 (2 s) the default start takes 5.8 iterations on average; with a fixed 0.995 it took 7.1
-    (the worst step 14 either way). Iteration counts do not depend on the machine's speed."""
+    """The fraction-to-the-boundary rule (max(0.995, 1 - mu / mu_start)) lets the last iterations take nearly
+    full steps: on case 2 at N = 7 (2 s) the default start takes 5.1 iterations on average, 4 on most steps;
+    with max(0.995, 1 - mu) it took 5.8 (5 on most steps), with a fixed 0.995 7.1 (the worst step 14 with
+    each). Iteration counts do not depend on the machine's speed."""
     from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati")
     its = []
@@ -321,4 +322,4 @@ def test_interior_point_iterations_on_a_closed_loop():
     ctrl.step = counted
     res = run_uam(ctrl, uam_scenario(2, duration=2.0))
     assert res.summary()["solver_failures"] == 0
-    assert len(its) == 100 and np.mean(its) <= 6.0 and max(its) <= 14
+    assert len(its) == 100 and np.mean(its) <= 5.4 and np.median(its) <= 4 and max(its) <= 14

@@ -48,9 +48,9 @@ _SOURCE = Path(__file__).with_name("riccati_ipm.c")
 _LIBS: dict = {}
 _DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 100.0, "t_min": 0.1, "refine": 3}
 #: Starting points ``(mu0, t_min)`` tried in turn when a solve does not converge (plain Mehrotra steps can
-#: stall from an unlucky start: from ``lam = 1``, ``t_min = 1``, 8 of 250 recorded QPs did not converge in 50
+#: stall from an unlucky start: from ``lam = 1``, ``t_min = 1``, 1 of 250 recorded QPs did not converge in 50
 #: iterations). On those 250 QPs, recorded from cases 1 and 2 at N = 7, 25 and 100, the default start
-#: converged every time (5.5 iterations on average, at most 13), and so did each of these alone (8.3 and 6.6
+#: converged every time (4.8 iterations on average, at most 12), and so did each of these alone (7.6 and 5.8
 #: on average); ``python examples/riccati_checks.py`` reproduces these counts.
 RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
 #: Reduced tolerances (primal residual; dual residual relative to the gradient scale ``max(1, |g|)``;

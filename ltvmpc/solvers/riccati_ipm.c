@@ -625,6 +625,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     enum { RECOMPUTE = 4 };
     const double REFINE_W = 1e8, DIVERGE = 1e10, MU_STALL = 1e-16, TAU_MIN = 0.995;
     int fresh_at = -1;
+    double mu_start = -1.0;  /* the start's complementarity (set at it = 0; 1 when it is 0) */
     for (it = 0; it <= max_iter; ++it) {
         if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
             residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
@@ -639,6 +640,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             W[i] = lam[i] * ti;
         }
         mu = M > 0 ? sum4(M, rc) / M : 0.0;
+        if (mu_start < 0.0) mu_start = mu > 0.0 ? mu : 1.0;
         const double wmax = max4(M, W);
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
         if (rp <= tol && rdn <= tol_d && mu <= tol_mu) {
@@ -692,12 +694,15 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             }
         }
         double a = fmin(a_t, a_l);
-        /* fraction to the boundary: IPOPT's tau = max(tau_min, 1 - mu), tau_min = 0.995 (mu starts at mu0 =
-         * 100 from the default start). A fixed 0.995 shrinks the linear residuals and the complementarity of
-         * the rows that block the step by at most 200x per iteration, also near the solution where the Newton
-         * step is nearly exact: on the 250 recorded QPs of python examples/riccati_checks.py the default start
-         * took 7.2 iterations on average with it, and takes 5.5 with this rule (at most 13 either way). */
-        a = fmin(1.0, fmax(TAU_MIN, 1.0 - mu) * a);
+        /* fraction to the boundary tau = max(tau_min, 1 - mu / mu_start), tau_min = 0.995, mu_start the
+         * complementarity of the start (mu0 from the default start): IPOPT's max(tau_min, 1 - mu) measured
+         * against the start, so that it does not depend on the units of mu. A fixed 0.995 shrinks the linear
+         * residuals and the complementarity of the rows that block the step by at most 200x per iteration, also
+         * near the solution where the Newton step is nearly exact. On the 250 recorded QPs of
+         * python examples/riccati_checks.py the default start takes 4.8 iterations on average with this rule,
+         * 5.5 with 1 - mu (which keeps 0.995 until mu < 0.005, two iterations more from mu0 = 100) and 7.2 with
+         * a fixed 0.995 (at most 12, 13 and 13). */
+        a = fmin(1.0, fmax(TAU_MIN, 1.0 - mu / mu_start) * a);
         const double shrink = 1.0 - a;
         for (size_t i = 0; i < nv; ++i) { z[i] += a * dz[i]; rd[i] *= shrink; }
         for (size_t i = 0; i < npi; ++i) { pi[i] += a * dpi[i]; re[i] *= shrink; }

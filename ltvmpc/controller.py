@@ -707,16 +707,17 @@ class LTVMPC(ControllerBase):
         if ns.run() != 0:
             return None
         assemble, solve = ns.times.tolist()
+        times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
         if self.time_limit is not None and solve > self.time_limit:  # failed, as in the Python step: the fallback
             status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
             plan = self._fallback(x, D, status, 1, refs)
             plan.iteration_status = [status]
             plan.solver_iterations = int(ns.info[0])
-            plan.times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
+            plan.times = times
         else:
             u, X, U, slack_max, objective, iterations = ns.plan_parts()
             plan = Plan(u, X, U, "optimal", slack_max=slack_max, objective=objective, iteration_status=["optimal"],
-                        solver_iterations=iterations, times={"linearize": 0.0, "assemble": assemble, "solve": solve})
+                        solver_iterations=iterations, times=times)
             ns.accepted(plan)
         plan.times["total"] = time.perf_counter() - t_start
         self._plan = plan

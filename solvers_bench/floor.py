@@ -117,6 +117,17 @@ def repeat_jitter(ctrl: Any, x: np.ndarray, forecast: np.ndarray | None = None, 
     return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med}
 
 
+def _alternately_cold(n: int, sweep_mb: int):
+    """Yield ``(i, cold)`` for ``i = 0..n-1``, ``cold`` on every second ``i``, after writing a ``sweep_mb`` MB
+    array (every cache level evicted) just before each cold one."""
+    big = np.ones(max(1, int(sweep_mb)) * (1 << 20) // 8)
+    for i in range(int(n)):
+        cold = i % 2 == 1
+        if cold:
+            big += 1.0
+        yield i, cold
+
+
 def cold_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5,
                sweep_mb: int = 64) -> dict:
     """What a step costs with cold caches: ``ctrl`` steps through ``states (n, nx)``, and before every second
@@ -126,13 +137,10 @@ def cold_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = Non
     rest of the native call), and the step's remainder, its Python part), the first ``warmup`` steps left
     out; and ``call_floor``, :func:`cold_call_floor`: the least a step driven from Python costs, cold and
     warm."""
-    big = np.ones(max(1, int(sweep_mb)) * (1 << 20) // 8)
     ctrl.reset()
     rows = []
-    for i, x in enumerate(states):
-        cold = i % 2 == 1
-        if cold:
-            big += 1.0
+    for i, cold in _alternately_cold(len(states), sweep_mb):
+        x = states[i]
         d = None if forecasts is None else forecasts[i]
         t0 = time.perf_counter()
         plan = ctrl.step(x, d)
@@ -158,7 +166,6 @@ def cold_call_floor(calls: int = 200, sweep_mb: int = 64) -> dict:
     before a step does any work of its own."""
     import ctypes
     noop = ctypes.pythonapi.PyGILState_Check
-    big = np.ones(max(1, int(sweep_mb)) * (1 << 20) // 8)
     u = np.zeros(2)
 
     def least_step(v: np.ndarray) -> np.ndarray:
@@ -166,10 +173,7 @@ def cold_call_floor(calls: int = 200, sweep_mb: int = 64) -> dict:
         return v.copy()
 
     times: dict[bool, list[float]] = {True: [], False: []}
-    for i in range(int(calls)):
-        cold = i % 2 == 1
-        if cold:
-            big += 1.0
+    for _, cold in _alternately_cold(calls, sweep_mb):
         t0 = time.perf_counter()
         least_step(u)
         times[cold].append(time.perf_counter() - t0)

@@ -625,7 +625,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     enum { RECOMPUTE = 4 };
     const double REFINE_W = 1e8, DIVERGE = 1e10, MU_STALL = 1e-16, TAU_MIN = 0.995;
     int fresh_at = -1;
-    double mu_start = -1.0;  /* the start's complementarity (set at it = 0; 1 when it is 0) */
+    double mu_start = 1.0;  /* the start's complementarity (set at it = 0; stays 1 when that is 0) */
     for (it = 0; it <= max_iter; ++it) {
         if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
             residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
@@ -640,7 +640,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             W[i] = lam[i] * ti;
         }
         mu = M > 0 ? sum4(M, rc) / M : 0.0;
-        if (mu_start < 0.0) mu_start = mu > 0.0 ? mu : 1.0;
+        if (it == 0 && mu > 0.0) mu_start = mu;
         const double wmax = max4(M, W);
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
         if (rp <= tol && rdn <= tol_d && mu <= tol_mu) {

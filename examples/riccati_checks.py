@@ -8,8 +8,9 @@ Prints:
 * iterations on the QPs of closed loops of cases 1 and 2 at N = 7, 25 and 100 (every third step of 3 s
   runs, 1.5 s at N = 100), from the default start, from each retry start alone, from ``lam = 1, t >= 1``,
   and with the shifted previous solution as primal start;
-* the cart-pole example (``examples/cartpole.py``) with ``refine=0`` and with the default refinement:
-  failed steps, and the dual residual on the steps that failed without refinement;
+* the cart-pole example (``examples/cartpole.py``) with ``refine=0`` and with the default refinement, both with
+  ``polish=0`` (the interior point alone), then with the defaults: failed steps, and the dual residual on the
+  steps that failed without refinement;
 * the time of one call of the compiled solver at N = 7 and 100 (median over repeats, including the
   ctypes call) with and without refinement;
 * the generic feasibility check (``Backend.violation``) against stacking the polygon rows under the QP's
@@ -76,8 +77,10 @@ def cartpole():
     import cartpole as cp
     print("cart-pole example (N = 20, 4-D terminal box)")
     hard = []
-    for refine in (0, 3):
-        ctrl = cp.make_controller(get_backend("riccati", refine=refine))
+    # the refinement serves the interior point's last iterations, which the polish (default) mostly skips: it is
+    # compared with polish=0, then the defaults run
+    for refine, polish in ((0, 0), (3, 0), (3, 1)):
+        ctrl = cp.make_controller(get_backend("riccati", refine=refine, polish=polish))
         be, orig, bad = ctrl.backend, ctrl.backend.solve, []
 
         def spy(qp, iv=None, be=be, orig=orig, bad=bad):
@@ -88,13 +91,14 @@ def cartpole():
         be.solve = spy
         res = simulate(ctrl, Plant(cp.CartPole(), substeps=10), [0.0, 0.0, 0.4, 0.0], 250)
         fails = sum(bool(f) for f in res.fallback)
-        print(f"  refine={refine}: failed steps {fails} of {len(res.fallback)}, final |phi| {abs(res.x[-1, 2]):.2e} rad")
+        label = f"refine={refine}" if not polish else f"defaults (refine={refine}, polish=1)"
+        print(f"  {label}: failed steps {fails} of {len(res.fallback)}, final |phi| {abs(res.x[-1, 2]):.2e} rad")
         if refine == 0:
             hard = bad
     for qp in hard:
         line = []
         for refine in (0, 3):
-            b = get_backend("riccati", refine=refine)
+            b = get_backend("riccati", refine=refine, polish=0)
             sol = b.solve(qp)
             line.append(f"refine={refine}: {sol.status.split(';')[0]}"
                         + (f", dual residual {sol.info['dual_residual']:.1e}" if sol.ok else ""))

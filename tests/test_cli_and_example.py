@@ -106,7 +106,7 @@ def test_paper_table_script_prints_the_readme_table(capsys):
 
 def test_riccati_checks_script_runs(capsys):
     """examples/riccati_checks.py (the README's riccati numbers): its cart-pole part shows the failed steps
-    without refinement and none with it."""
+    of the interior point alone without refinement, none with it, and none with the defaults."""
     from ltvmpc.compiled import c_compiler
     if c_compiler() is None:
         pytest.skip("riccati needs a C compiler")
@@ -115,6 +115,7 @@ def test_riccati_checks_script_runs(capsys):
     out = capsys.readouterr().out
     assert "refine=3: failed steps 0 of 250" in out
     assert "refine=0: failed steps 0 of" not in out
+    assert "defaults (refine=3, polish=1): failed steps 0 of 250" in out
 
 
 def test_sqp_convergence_script_prints_both_globalisations(capsys):

@@ -305,10 +305,11 @@ def test_no_step_builds_the_stage_map(monkeypatch):
 
 
 def test_interior_point_iterations_on_a_closed_loop():
-    """The fraction-to-the-boundary rule (max(0.995, 1 - mu / mu_start)) lets the last iterations take nearly
-    full steps: on case 2 at N = 7 (2 s) the default start takes 5.1 iterations on average, 4 on most steps;
-    with max(0.995, 1 - mu) it took 5.8 (5 on most steps), with a fixed 0.995 7.1 (the worst step 14 with
-    each). Iteration counts do not depend on the machine's speed."""
+    """Case 2 at N = 7 (2 s) from the default start: 3.6 factorisations per step on average, 3 on most steps,
+    with the active-set polish; the interior point alone (polish=0) takes 5.1 (4 on most steps; with the
+    fraction to the boundary max(0.995, 1 - mu) it took 5.8, with a fixed 0.995 7.1). The worst step, the third
+    of the transient from 25 deg, takes 16 with the polish against 14 without it: two polishes there fail.
+    Iteration counts do not depend on the machine's speed."""
     from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati")
     its = []
@@ -322,4 +323,47 @@ def test_interior_point_iterations_on_a_closed_loop():
     ctrl.step = counted
     res = run_uam(ctrl, uam_scenario(2, duration=2.0))
     assert res.summary()["solver_failures"] == 0
-    assert len(its) == 100 and np.mean(its) <= 5.4 and np.median(its) <= 4 and max(its) <= 14
+    assert len(its) == 100 and np.mean(its) <= 3.8 and np.median(its) <= 3 and max(its) <= 16
+
+
+@pytest.mark.parametrize("horizon", [7, 25])
+def test_polish_gives_the_interior_points_solution_in_fewer_iterations(horizon):
+    """The active-set polish (default) against the interior point alone (polish=0) and a tight solve on the
+    same QPs: the same solution, within the tolerances, in fewer factorisations in total."""
+    ctrl, problems = qps(horizon)
+    its, its0 = 0, 0
+    for qp in problems:
+        a, b = RiccatiBackend().solve(qp), RiccatiBackend(polish=0).solve(qp)
+        tight = RiccatiBackend(polish=0, tol=1e-12, tol_gap=1e-15).solve(qp)
+        assert a.ok and b.ok and tight.ok
+        np.testing.assert_allclose(a.z, tight.z, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(ctrl.qp.unpack(a.z)[1][0], ctrl.qp.unpack(tight.z)[1][0], atol=1e-7, rtol=0)
+        assert abs(qp.objective(a.z) - qp.objective(tight.z)) <= 1e-8 * (1.0 + abs(qp.objective(tight.z)))
+        its, its0 = its + a.iterations, its0 + b.iterations
+    assert its < its0
+
+
+def test_polish_setting_is_checked_and_passed_to_the_solver():
+    with pytest.raises(ConfigurationError, match=r"polish must be an integer in \[0, 1\], got 2"):
+        RiccatiBackend(polish=2)
+    assert RiccatiBackend().options["polish"] == 1 and RiccatiBackend(polish=0).options["polish"] == 0
+
+
+def test_the_native_step_accepts_every_polished_transient_step():
+    """Case 2 from 25 deg with the whole step in C: every step's first input is accepted by the C call (return
+    code 0), none needs the Python step. The polish ends each active row strictly inside (1e-11 relative), as an
+    interior point does, so that the check of stage 0's hard rows (at most 0) holds; polished onto the rows
+    themselves, steps 5-7 went back to Python for the projection onto the hard rows."""
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    ctrl = uam_controller(2, solver="riccati", evaluation="jit")
+    assert ctrl.native_step
+    ns, codes = ctrl._native, []
+    run = ns.run
+
+    def counted():
+        codes.append(run())
+        return codes[-1]
+    ns.run = counted
+    res = run_uam(ctrl, uam_scenario(2, duration=0.6))
+    assert res.summary()["solver_failures"] == 0
+    assert len(codes) == 30 and codes == [0] * 30

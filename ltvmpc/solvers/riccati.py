@@ -24,6 +24,12 @@ fastest backend for long horizons.
   start), ``reg`` (1e-12, added to each reduced input Hessian),
   ``mu0`` (100) and ``t_min`` (0.1) for the starting point ``t = max(d - D z, t_min)``, ``lam = mu0 / t``; a
   start that does not converge is retried from :data:`RETRY_STARTS` (counted in ``info["retries"]``).
+* ``polish`` (1): once the complementarity has fallen 100x from the start, guess the active rows, solve the
+  equality-constrained QP they give with the same Riccati recursion and stop there if that point passes the
+  convergence test (strictly inside the active rows, so the controller's check of stage 0's hard rows holds);
+  otherwise the interior point goes on. ``QPSolution.iterations`` counts its factorisations too. On the recorded
+  QPs of ``python examples/riccati_checks.py`` it takes 3.3 iterations on average instead of 4.8 (at most 10
+  instead of 12); ``polish=0`` is the interior point alone.
 * Once barrier weights exceed 1e8, each Newton direction gets up to ``refine`` (3) steps of iterative
   refinement with the same factors (``riccati_ipm.c``): with ``refine=0``, rounding keeps the dual residual
   at 1e-4 on two cart-pole steps until the factorisation fails (``examples/riccati_checks.py``).
@@ -46,12 +52,13 @@ from .base import Backend, QPSolution
 
 _SOURCE = Path(__file__).with_name("riccati_ipm.c")
 _LIBS: dict = {}
-_DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 100.0, "t_min": 0.1, "refine": 3}
+_DEFAULTS = {"tol": 1e-9, "tol_gap": 1e-9, "max_iter": 50, "reg": 1e-12, "mu0": 100.0, "t_min": 0.1, "refine": 3,
+             "polish": 1}
 #: Starting points ``(mu0, t_min)`` tried in turn when a solve does not converge (plain Mehrotra steps can
-#: stall from an unlucky start: from ``lam = 1``, ``t_min = 1``, 1 of 250 recorded QPs did not converge in 50
-#: iterations). On those 250 QPs, recorded from cases 1 and 2 at N = 7, 25 and 100, the default start
-#: converged every time (4.8 iterations on average, at most 12), and so did each of these alone (7.6 and 5.8
-#: on average); ``python examples/riccati_checks.py`` reproduces these counts.
+#: stall from an unlucky start: from ``lam = 1``, ``t_min = 1`` with ``polish=0``, 1 of 250 recorded QPs did not
+#: converge in 50 iterations). On those 250 QPs, recorded from cases 1 and 2 at N = 7, 25 and 100, the default
+#: start converged every time (3.3 iterations on average, at most 10), and so did each of these alone (6.4 and
+#: 3.5 on average); ``python examples/riccati_checks.py`` reproduces these counts.
 RETRY_STARTS = ((10.0, 1.0), (1000.0, 1.0))
 #: Reduced tolerances (primal residual; dual residual relative to the gradient scale ``max(1, |g|)``;
 #: complementarity gap relative to ``max(1, |objective|)``, as Clarabel's relative gap) under which a solve
@@ -141,7 +148,7 @@ def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
 #: valid range of each setting: (lower, upper, lower bound inclusive, integer)
 _RANGES = {"tol": (0.0, 1.0, False, False), "tol_gap": (0.0, 1.0, False, False), "max_iter": (1, 10_000, True, True),
            "reg": (0.0, 1.0, True, False), "mu0": (0.0, 1e12, True, False), "t_min": (0.0, 1e12, False, False),
-           "refine": (0, 20, True, True)}
+           "refine": (0, 20, True, True), "polish": (0, 1, True, True)}
 
 
 def _checked_options(options: dict) -> dict:
@@ -175,7 +182,7 @@ def workspace(lib: Any, nx: int, nu: int, N: int, m: np.ndarray) -> tuple[np.nda
 def _opt_values(options: dict, M: int) -> tuple:
     """The solver's ``opts`` array (see ``riccati_ipm.c``) for ``options`` and ``M`` rows."""
     o = options
-    return (o["tol"], o["tol_gap"] / max(M, 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"], o["refine"])
+    return (o["tol"], o["tol_gap"] / max(M, 1), o["max_iter"], o["reg"], o["mu0"], o["t_min"], o["refine"], o["polish"])
 
 
 _F64 = np.dtype(np.float64)
@@ -423,7 +430,7 @@ class StageMap:
         self._c = np.empty((N, nx))
         self._Z = np.zeros((N + 1, nz))
         self._info = np.zeros(8)
-        self._opt = np.zeros(7)
+        self._opt = np.zeros(len(_opt_values(_DEFAULTS, 1)))  # (the solver's opts array, see riccati_ipm.c)
         self.H = np.ascontiguousarray(self.H)
         self._C = np.zeros((self._n_sub, nx))
         self._sub_row32 = self._sub_rows.astype(np.int32)
@@ -701,8 +708,8 @@ class RiccatiBackend(Backend):
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         sm = self.stage_map(qp)
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start
-        # took 5.3 iterations on average (at most 11) against 5.5 (at most 13) from z = 0
-        # (examples/riccati_checks.py)
+        # took 3.2 iterations on average (at most 9) against 3.3 (at most 10) from z = 0
+        # (examples/riccati_checks.py; the speed benchmark's warm_start_study measures more starts)
         z = np.empty(sm.n)
         # a solve that stopped short (e.g. the barrier weights grew too large for the factorisation just before
         # the last digits of the dual residual) is returned as "optimal_inaccurate" when it meets reduced

@@ -20,6 +20,12 @@
  * are those of one stage. An iteration whose complementarity falls below rounding (MU_STALL) ends the solve
  * with status 1.
  *
+ * Once the complementarity has fallen by 100x from the start, the solver guesses the active rows and solves
+ * the equality-constrained QP they give with the same recursion (polish_step); a polished point that passes
+ * the interior point's own convergence test ends the solve there, else the interior point goes on. Near the
+ * solution Mehrotra's method converges only linearly on weakly active rows (a small multiplier and a small
+ * slack), which is where the transient QPs of the UAM spent their last 3-5 iterations.
+ *
  * Returns 0 (converged), 1 (iteration limit, see info), -1 (a reduced Hessian block not positive
  * definite), -2 (workspace smaller than ltvmpc_riccati_memsize), -3 (non-finite iterate), -4 (sizes differ
  * from the compiled NX, NU), -5 (a substituted row on a stage without dynamics), -6 (invalid opts), -7
@@ -31,12 +37,12 @@
  *
  * Memory: the caller passes a workspace of ltvmpc_riccati_memsize(N, m) bytes, allocated once per problem
  * structure (HPIPM's memsize/create pattern); a solve allocates nothing.
- * info[0..6] = iterations, mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
+ * info[0..6] = iterations (factorisations: interior-point iterations plus the polish's), mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
  * violation of the returned point (rows and dynamics, in row units), and the gradient scale max(1, |g|).
  * opts[0..6] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average
  * complementarity), max_iter, reg (added to each reduced input Hessian), mu0 and t_min (start:
  * t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1), refine (iterative-refinement steps
- * allowed per Newton direction).
+ * allowed per Newton direction); opts[7] = polish (1: try polish_step, 0: the interior point alone).
  */
 #define _POSIX_C_SOURCE 200809L /* clock_gettime under -std=c11 */
 #include <math.h>
@@ -485,6 +491,92 @@ static double stationarity_defect(const Prob *pr, const double *dz, const double
     return nrm;
 }
 
+/* Scratch of polish_step (arrays of the solver's workspace that are free at the top of an iteration):
+ * W, tinv (M, overwritten: the caller restores them), base (M), rc, lam_hat (M), the candidate z, pi, lam,
+ * t (written), and the residuals' scratch rz (nv), rpi (npi), rrow (M). */
+typedef struct {
+    double *W, *tinv, *base, *rc, *lam_hat,  /* rc, lam_hat: the last step's dlam, dt on entry */ *z, *pi, *lam, *t, *rz, *rpi, *rrow;
+} PolishWork;
+
+/* Active-set polish: guess the rows active at the solution (Tapia's indicators from the last step of length
+ * a_last: a row is active when its slack t shrank by a larger factor than its multiplier; without a step,
+ * lam > t), then solve the equality-constrained QP those rows give with the same Riccati recursion: each
+ * active row's barrier weight replaced by rho (an augmented Lagrangian on the row, lam+ = lam_hat + rho (D z+
+ * - d + delta)), every other row's by 0 (lam+ = 0). One factorisation gives a Newton step that lands on that
+ * QP's solution in one step (it is quadratic); further steps with the same factors update lam_hat (the method
+ * of multipliers: the rows' error shrinks by about |H| / rho per step), and a guess that the step shows wrong
+ * (an active row with lam+ < 0, an inactive one violated beyond tol) is flipped and refactored, while at
+ * most POL_FLIPS rows flip (more: the guess was far off, the interior point goes on). Each active row's
+ * target is a slack delta = POL_IN tol_mu / max(lam_hat, 1) inside it, a complementarity below the interior
+ * point's tolerance: the rows hold at the returned point as they do at a converged interior point (the
+ * controller's check of stage 0's hard rows wants them at most 0), and the objective stays within the gap.
+ * A candidate is accepted under the interior point's own test (primal residual, complementarity t'lam with
+ * t = max(d - D z+, 0), and the dual residual within POL_RD of its tolerance: a weaker one let the rounding of
+ * rho into the badly conditioned random problems through), once every active row is inside (or at the last
+ * step); then 1 is returned with the point in w->z, pi, lam, t and out = (rp, rd, mu). Each factorisation is
+ * counted in *n_fact. */
+static int polish_step(Prob *pr, const PolishWork *w, const double *z, const double *pi, const double *lam,
+                       const double *t, double a_last, const double *rd, const double *re, double rho,
+                       double tol, double tol_d, double tol_mu, double *out, int *n_fact) {
+    enum { POL_STEPS = 6, POL_FLIPS = 5 };
+    const double POL_IN = 0.5, POL_RD = 1e-2;
+    const int N = pr->N, M = pr->M;
+    const size_t nv = (size_t)(N + 1) * NZ, npi = (size_t)N * NX;
+    const double *dlam = w->rc, *dt = w->lam_hat;  /* (the last step's direction, read before overwritten) */
+    for (int i = 0; i < M; ++i) {
+        int act = lam[i] > t[i];
+        if (a_last > 0.0) {  /* t / t_prev < lam / lam_prev */
+            const double tp = t[i] - a_last * dt[i], lp = lam[i] - a_last * dlam[i];
+            act = t[i] * lp < lam[i] * tp;
+        }
+        w->W[i] = act ? rho : 0.0;
+        w->tinv[i] = 1.0;
+    }
+    for (int k = 0; k <= N; ++k) {  /* base = D z - d */
+        const int o = pr->roff[k];
+        rows_mv(pr, k, z + (size_t)k * NZ, w->base + o);
+        for (int i = 0; i < pr->m[k]; ++i) w->base[o + i] -= pr->d[o + i];
+    }
+    memcpy(w->lam_hat, lam, sizeof(double) * M);
+    int refactor = 1;
+    for (int step = 0; step < POL_STEPS; ++step) {
+        if (refactor) {
+            ++*n_fact;
+            if (factor(pr, w->W) != 0) return 0;
+        }
+        /* direction's rows with lam' = W, 1/t' = 1: lam+ = lam + W (base + D dz) - rc */
+        for (int i = 0; i < M; ++i)
+            w->rc[i] = w->W[i] > 0.0 ? lam[i] - w->lam_hat[i] - w->W[i] * POL_IN * tol_mu / fmax(w->lam_hat[i], 1.0)
+                                     : lam[i];
+        double a1, a2;
+        direction(pr, w->W, t, w->tinv, rd, re, w->base, w->rc, w->z, w->pi, w->lam, w->t, &a1, &a2);
+        double gap = 0.0;
+        int flips = 0, inside = 1;
+        for (size_t i = 0; i < nv; ++i) w->z[i] += z[i];
+        for (size_t i = 0; i < npi; ++i) w->pi[i] += pi[i];
+        for (int i = 0; i < M; ++i) {
+            const double l = lam[i] + w->lam[i], s = w->t[i];  /* direction's dt here is d - D z+ */
+            const int act = w->W[i] > 0.0;
+            if (act && !(s > 0.5 * POL_IN * tol_mu / fmax(w->lam_hat[i], 1.0))) inside = 0;
+            w->lam_hat[i] = l;
+            if (act && l < 0.0) { w->W[i] = 0.0; ++flips; }
+            else if (!act && s < -tol) { w->W[i] = rho; ++flips; }
+            w->lam[i] = l > 0.0 ? l : 0.0;
+            w->t[i] = s > 0.0 ? s : 0.0;
+            gap += w->lam[i] * w->t[i];
+        }
+        double rp, rdn;
+        residuals(pr, w->z, w->pi, w->lam, w->t, w->rz, w->rpi, w->rrow, &rp, &rdn);
+        if (rp <= tol && rdn <= POL_RD * tol_d && gap <= tol_mu * M && (inside || step == POL_STEPS - 1)) {
+            out[0] = rp; out[1] = rdn; out[2] = gap / M;
+            return 1;
+        }
+        if (flips > POL_FLIPS) return 0;
+        refactor = flips > 0;
+    }
+    return 0;
+}
+
 /* Doubles and ints of the workspace for N stages with m[k] rows each (one definition, used by both the
  * memsize query and the solver). */
 static size_t workspace_counts(int N, const int *m, size_t *n_int) {
@@ -522,12 +614,12 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
                        const int *sub_stage, const double *sub_coef, double *z_out, double *info,
                        void *work, long long work_bytes) {
     const double tol = opts[0], tol_mu = opts[1], reg = opts[3], mu0 = opts[4], t_min = opts[5];
-    const int max_iter = (int)opts[2], refine = (int)opts[6];
+    const int max_iter = (int)opts[2], refine = (int)opts[6], polish = (int)opts[7];
     Prob pr;
     if (!SET_SIZES(nx, nu) || nt != nu) return -4;
     /* (riccati.py validates the options; these checks keep a direct caller from infinities and NaN) */
     if (!(tol > 0.0) || !(tol_mu >= 0.0) || !(max_iter >= 1) || !(reg >= 0.0) || !(mu0 >= 0.0) || !(t_min > 0.0)
-        || !(refine >= 0) || !isfinite(tol + tol_mu + reg + mu0 + t_min)) return -6;
+        || !(refine >= 0) || !(polish >= 0) || !isfinite(tol + tol_mu + reg + mu0 + t_min)) return -6;
     if (!work || work_bytes < ltvmpc_riccati_memsize(N, m, nx, nu)) return -2;
     /* rows given on stage k's variables and x_{k+1} (coefficients sub_coef, NX per row): substitute the
      * dynamics x_{k+1} = A_k x_k + B_k u_k + b_k into them (D and d are modified in place) */
@@ -625,7 +717,22 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     enum { RECOMPUTE = 4 };
     const double REFINE_W = 1e8, DIVERGE = 1e10, MU_STALL = 1e-16, TAU_MIN = 0.995;
     int fresh_at = -1;
+    double a_last = 0.0;
+    int n_pol = 0, n_fail = 0;  /* factorisations spent on polishing, polishes that failed */
+    /* polish (polish_step) once mu <= POL_MU mu_start after a step of at least POL_A, again after another
+     * POL_AGAIN decrease of mu when it fails, at most POL_FAILS failures per solve; its rho is POL_RHO times the
+     * largest diagonal entry of the cost Hessian. Chosen on the recorded QPs of examples/riccati_checks.py and the
+     * seeded random problems (solvers_bench.random_problems); a larger rho left a dual residual of rounding
+     * size (relative 1e-10) on the badly conditioned ones, a smaller one took more multiplier steps. */
+    enum { POL_FAILS = 2 };
+    const double POL_MU = 1e-2, POL_A = 0.8, POL_AGAIN = 1e-2, POL_RHO = 1e2;
     double mu_start = 1.0;  /* the start's complementarity (set at it = 0; stays 1 when that is 0) */
+    double pol_mu = -1.0;   /* polish once mu <= pol_mu (set at it = 0) */
+    double hmax = 1.0;      /* the largest diagonal entry of the cost Hessian (at least 1): polish_step's rho */
+    for (int k = 0; k <= N; ++k) {
+        const double *Hk_ = k < N ? H + (size_t)k * NZ * NZ : HN;
+        for (int i = 0; i < NZ; ++i) hmax = MAX_(fabs(Hk_[i * NZ + i]), hmax);
+    }
     for (it = 0; it <= max_iter; ++it) {
         if (fresh_at < 0 || it - fresh_at >= RECOMPUTE) {
             residuals(&pr, z, pi, lam, t, rd, re, ri, &rp, &rdn);
@@ -641,6 +748,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         }
         mu = M > 0 ? sum4(M, rc) / M : 0.0;
         if (it == 0 && mu > 0.0) mu_start = mu;
+        if (it == 0) pol_mu = POL_MU * mu_start;
         const double wmax = max4(M, W);
         if (!isfinite(mu) || !isfinite(rp) || !isfinite(rdn)) { status = -3; break; }
         if (rp <= tol && rdn <= tol_d && mu <= tol_mu) {
@@ -664,6 +772,23 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             if (lmax > DIVERGE * gmax) { status = -7; break; }
         }
         if (it == max_iter) break;
+        if (polish && M > 0 && mu <= pol_mu && a_last >= POL_A && n_fail < POL_FAILS) {
+            pol_mu = mu * POL_AGAIN;
+            const PolishWork pw = {W, tmp, rcorr_l, dlam, dt, dza, dpia, dlama, dta, rcorr_z, rcorr_pi, rcorr_t};
+            double pm[3];  /* rp, rd, mu of the polished point */
+            const int ok = polish_step(&pr, &pw, z, pi, lam, t, it > 0 ? a_last : -1.0, rd, re,
+                                       POL_RHO * hmax, tol, tol_d, tol_mu, pm, &n_pol);
+            if (ok) {
+                memcpy(z, dza, sizeof(double) * nv);
+                memcpy(pi, dpia, sizeof(double) * npi);
+                memcpy(lam, dlama, sizeof(double) * M);
+                memcpy(t, dta, sizeof(double) * M);
+                rp = pm[0]; rdn = pm[1]; mu = pm[2]; status = 0; fresh_at = it;
+                break;
+            }
+            ++n_fail;
+            for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; }  /* (as above) */
+        }
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */
         double a_t, a_l;
@@ -704,6 +829,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
          * a fixed 0.995 (at most 12, 13 and 13). */
         a = fmin(1.0, fmax(TAU_MIN, 1.0 - mu / mu_start) * a);
         const double shrink = 1.0 - a;
+        a_last = a;
         for (size_t i = 0; i < nv; ++i) { z[i] += a * dz[i]; rd[i] *= shrink; }
         for (size_t i = 0; i < npi; ++i) { pi[i] += a * dpi[i]; re[i] *= shrink; }
         for (int i = 0; i < M; ++i) { t[i] += a * dt[i]; lam[i] += a * dlam[i]; ri[i] *= shrink; }
@@ -725,7 +851,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         }
     }
     memcpy(z_out, z, sizeof(double) * nv);
-    info[0] = it; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol; info[6] = gmax;
+    info[0] = it + n_pol; info[1] = mu; info[2] = rp; info[3] = rdn; info[4] = status; info[5] = viol; info[6] = gmax;
     return status;
 }
 
@@ -1070,3 +1196,4 @@ int ltvmpc_condensed_post(const long long *d, const unsigned long long *p, doubl
  * riccati.py loads it with ctypes and never imports it. */
 void *PyInit__riccati_generic(void) { return 0; }
 #endif
+

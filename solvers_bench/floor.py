@@ -284,22 +284,49 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     The first pass is the measurement. It is then repeated ``repeats - 1`` times from a reset, with the same
     work at every step (the same states, warm starts and iterations): a step that is slow in every pass is slow
     by its own work, one that is fast in another pass was slowed by the machine (an interrupt, another
-    process). Returns ``{median_us, p99_us, p99_over_median, iterations_median, iterations_p99,
-    per_iteration_p99_over_median, slowest, own_p99_over_median, passes, same_work}`` of the first pass
-    (``slowest``: its 1 % slowest steps as ``[step, us, iterations, fastest us of that step over the passes]``;
+    process). Each step of the first pass also records whether the kernel preempted the thread during it (its
+    involuntary context switches) and whether it faulted a page in (``getrusage(RUSAGE_THREAD)``, read outside
+    the timed interval; Linux). A slow step with neither was held up below the kernel's view: an interrupt, or
+    on a virtual machine the host.
+    Returns ``{median_us, p99_us, p99_over_median, iterations_median, iterations_p99,
+    per_iteration_p99_over_median, slowest, own_p99_over_median, passes, same_work, preempted_steps,
+    preempted_of_slowest, faulted_steps, p99_over_median_unpreempted}`` of the first pass (``slowest``: its
+    1 % slowest steps as ``[step, us, iterations, fastest us of that step over the passes, preempted (0/1)]``;
     ``own_p99_over_median``: p99 / median of each step's fastest time over the passes; ``same_work``: every pass
-    took the same iterations at every step), the first ``warmup`` steps left out."""
+    took the same iterations at every step; ``preempted_steps``: steps during which another thread ran on the
+    core; ``faulted_steps``: steps with a page fault (the thread's minor faults);
+    ``p99_over_median_unpreempted``: the ratio over the steps not preempted; the last four None where the
+    kernel does not count per thread), the first ``warmup`` steps left out."""
+    try:
+        import resource
+        who = getattr(resource, "RUSAGE_THREAD", None)
+    except ImportError:  # (not on Windows)
+        who = None
+
+    def usage() -> tuple[int, int]:  # (involuntary context switches, minor page faults) of this thread
+        if who is None:
+            return 0, 0
+        r = resource.getrusage(who)
+        return r.ru_nivcsw, r.ru_minflt
+
     passes: list[np.ndarray] = []
     its: list = []
+    pre: list = []
+    flt: list = []
     same = True  # every pass took the same iterations at every step (the premise of the comparison)
     for rep in range(max(1, int(repeats))):
         ctrl.reset()
         t, it_ = [], []
         for i, x in enumerate(states):
             d = None if forecasts is None else forecasts[i]
+            c0 = usage()
             t0 = time.perf_counter()
             plan = ctrl.step(x, d)
             t.append(time.perf_counter() - t0)
+            if rep == 0:
+                c1 = usage()
+                pre.append(c1[0] > c0[0])
+                flt.append(c1[1] > c0[1])
             it_.append(plan.solver_iterations if plan.solver_iterations is not None else np.nan)
         passes.append(1e6 * np.array(t[warmup:]))
         if rep == 0:
@@ -310,9 +337,16 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     med, p99 = float(np.median(ts)), float(np.percentile(ts, 99))
     per_it = ts / it
     slow = slowest(ts)
+    pre_ = np.array(pre[warmup:], bool)
+    calm = ts[~pre_]
     return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med,
             "iterations_median": float(np.nanmedian(it)), "iterations_p99": float(np.nanpercentile(it, 99)),
             "per_iteration_p99_over_median": float(np.nanpercentile(per_it, 99) / np.nanmedian(per_it)),
-            "slowest": [[int(i + warmup), float(ts[i]), float(it[i]), float(own[i])] for i in slow],
+            "slowest": [[int(i + warmup), float(ts[i]), float(it[i]), float(own[i]), int(pre_[i])] for i in slow],
             "own_p99_over_median": float(np.percentile(own, 99) / np.median(own)), "passes": len(passes),
-            "same_work": bool(same)}
+            "same_work": bool(same),
+            "preempted_steps": int(pre_.sum()) if who is not None else None,
+            "preempted_of_slowest": int(pre_[slow].sum()) if who is not None else None,
+            "faulted_steps": int(np.sum(flt[warmup:])) if who is not None else None,
+            "p99_over_median_unpreempted": (float(np.percentile(calm, 99) / np.median(calm))
+                                            if who is not None and calm.size else None)}

@@ -340,9 +340,17 @@ def speed_markdown(res: dict) -> str:
                       f"**{j['p99_over_median']:.2f}**; interior-point iterations median "
                       f"{j['iterations_median']:.0f}, p99 {j['iterations_p99']:.0f}; time per iteration p99 / "
                       f"median {j['per_iteration_p99_over_median']:.2f}. Slowest steps (step, us, iterations"
-                      + (", fastest us of that step over the passes" if len(j["slowest"][0]) > 3 else "") + "): "
+                      + (", fastest us of that step over the passes" if len(j["slowest"][0]) > 3 else "")
+                      + (", preempted" if len(j["slowest"][0]) > 4 else "") + "): "
                       + ", ".join("(" + ", ".join([str(s[0]), f"{s[1]:.0f}", f"{s[2]:.0f}"] + [f"{v:.0f}" for v in s[3:]])
                                   + ")" for s in j["slowest"]) + "."]
+        if j.get("preempted_steps") is not None:
+            lines += ["", f"The kernel preempted the controller's thread during {j['preempted_steps']} of the pass's "
+                          f"steps (involuntary context switches), {j['preempted_of_slowest']} of the "
+                          f"{len(j['slowest'])} slowest; over the steps it did not preempt, p99 / median is "
+                          f"**{j['p99_over_median_unpreempted']:.2f}**. {j.get('faulted_steps', 0)} steps faulted a "
+                          f"page in. A slow step with neither was held up below the kernel's view (an interrupt, "
+                          f"or the host of a virtual machine)."]
         if "own_p99_over_median" in j:
             same = "the same" if j.get("same_work") else "**not** the same"
             lines += ["", f"The same pass repeated {j['passes'] - 1} more times from a reset ({same} iterations at "

@@ -247,6 +247,10 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
     assert solo["median_us"] <= solo["p99_us"] and solo["iterations_median"] >= 1.0
     assert len(solo["slowest"]) == 1 and solo["slowest"][0][1] >= solo["p99_us"]  # (28 steps: the slowest one)
     assert solo["passes"] == 3 and solo["same_work"]  # a reset replays the same work
+    assert len(solo["slowest"][0]) == 5 and solo["slowest"][0][4] in (0, 1)
+    if solo["preempted_steps"] is not None:  # (Linux: the thread's involuntary context switches)
+        assert 0 <= solo["preempted_of_slowest"] <= min(solo["preempted_steps"], len(solo["slowest"]))
+        assert solo["preempted_steps"] == 26 or solo["p99_over_median_unpreempted"] >= 1.0
     from solvers_bench.floor import cold_steps
     cs = cold_steps(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2,
                     sweep_mb=8)

@@ -37,8 +37,9 @@
  *
  * Memory: the caller passes a workspace of ltvmpc_riccati_memsize(N, m) bytes, allocated once per problem
  * structure (HPIPM's memsize/create pattern); a solve allocates nothing.
- * info[0..6] = iterations (factorisations: interior-point iterations plus the polish's), mu, primal residual (inf-norm), dual residual (inf-norm), status, the largest
- * violation of the returned point (rows and dynamics, in row units), and the gradient scale max(1, |g|).
+ * info[0..6] = iterations (factorisations: the interior point's plus the polish's), mu, primal residual
+ * (inf-norm), dual residual (inf-norm), status, the largest violation of the returned point (rows and
+ * dynamics, in row units), and the gradient scale max(1, |g|).
  * opts[0..6] = tol (primal residual; dual residual relative to max(1, |g|)), tol_mu (average
  * complementarity), max_iter, reg (added to each reduced input Hessian), mu0 and t_min (start:
  * t = max(d - D z, t_min), lam = mu0 / t; mu0 = 0 gives lam = 1), refine (iterative-refinement steps
@@ -492,10 +493,11 @@ static double stationarity_defect(const Prob *pr, const double *dz, const double
 }
 
 /* Scratch of polish_step (arrays of the solver's workspace that are free at the top of an iteration):
- * W, tinv (M, overwritten: the caller restores them), base (M), rc, lam_hat (M), the candidate z, pi, lam,
- * t (written), and the residuals' scratch rz (nv), rpi (npi), rrow (M). */
+ * W, tinv (M, overwritten: the caller restores them), base (M), rc, lam_hat (M; on entry the last step's
+ * dlam and dt), the candidate z, pi, lam, t (written), and the residuals' scratch rz (nv), rpi (npi),
+ * rrow (M). */
 typedef struct {
-    double *W, *tinv, *base, *rc, *lam_hat,  /* rc, lam_hat: the last step's dlam, dt on entry */ *z, *pi, *lam, *t, *rz, *rpi, *rrow;
+    double *W, *tinv, *base, *rc, *lam_hat, *z, *pi, *lam, *t, *rz, *rpi, *rrow;
 } PolishWork;
 
 /* Active-set polish: guess the rows active at the solution (Tapia's indicators from the last step of length

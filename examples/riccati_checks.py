@@ -1,13 +1,18 @@
 """Reproduce the README's measurements of the ``riccati`` backend (section *Solvers*).
 
-    python examples/riccati_checks.py            # ~10 s
+    python examples/riccati_checks.py            # ~15 s
     python examples/riccati_checks.py --jit      # also the jit stage function at N = 7, 100 and 400
+    python examples/riccati_checks.py --random   # also the polish on seeded random problems
 
 Prints:
 
 * iterations on the QPs of closed loops of cases 1 and 2 at N = 7, 25 and 100 (every third step of 3 s
-  runs, 1.5 s at N = 100), from the default start, from each retry start alone, from ``lam = 1, t >= 1``,
-  and with the shifted previous solution as primal start;
+  runs, 1.5 s at N = 100), from the default start with and without the polish, from each retry start
+  alone, from ``lam = 1, t >= 1``, and with the shifted previous solution as primal start; and the first
+  input's distance to a tight solve with and without the polish;
+* factorisations per step on a case-2 closed loop (N = 7, 2 s) with and without the polish;
+* with ``--random``: the polish against ``polish=0`` on the QPs of 60 seeded random problems' closed loops
+  (iterations, failures from the default start alone, the first input against a tight solve);
 * the cart-pole example (``examples/cartpole.py``) with ``refine=0`` and with the default refinement, both with
   ``polish=0`` (the interior point alone), then with the defaults: failed steps, and the dual residual on the
   steps that failed without refinement;
@@ -58,7 +63,7 @@ def _recorded(case, N):
 def iterations():
     print("iterations on recorded QPs (mean / max, failures)")
     data = {(case, N): _recorded(case, N) for case in (1, 2) for N in (7, 25, 100)}
-    runs = ([("default start", {}, False)]
+    runs = ([("default start", {}, False), ("default start, polish=0", {"polish": 0}, False)]
             + [(f"start mu0={m:g}, t_min={t:g}", {"mu0": m, "t_min": t}, False) for m, t in RETRY_STARTS]
             + [("start lam=1, t_min=1", {"mu0": 0.0, "t_min": 1.0}, False), ("default start, warm primal", {}, True)])
     n = sum(len(v) for v in data.values())
@@ -70,7 +75,84 @@ def iterations():
                 its.append(info[0])
                 fails += st != 0
         print(f"  {label:<32} {np.mean(its):5.2f} / {max(its):3.0f}   failures {fails} of {n}")
+    tight = {"tol": 1e-12, "tol_gap": 1e-15, "polish": 0}
+    for label, opts in (("default", {}), ("polish=0", {"polish": 0})):
+        err = 0.0
+        for lst in data.values():
+            for args, _ in lst:
+                nx, nu = args[1].shape[1], args[2].shape[2]
+                z, st, _ = riccati_solve(*args, opts)
+                zt, st_t, _ = riccati_solve(*args, tight)
+                if st == 0 and st_t == 0:
+                    err = max(err, float(np.abs(z.reshape(-1)[nx:nx + nu] - zt.reshape(-1)[nx:nx + nu]).max()))
+        print(f"  first input against a tight solve (tol 1e-12, polish=0), {label:<8}: max |du| {err:.1e}")
     return data
+
+
+def closed_loop():
+    """Factorisations per step on a case-2 closed loop (N = 7, 2 s), with the polish and without."""
+    print("case-2 closed loop, N = 7, 2 s: factorisations per step (mean / median / max)")
+    for polish in (1, 0):
+        ctrl = uam_controller(2, solver="riccati", solver_options={"polish": polish})
+        its = []
+        step = ctrl.step
+
+        def counted(*args, step=step, its=its, **kw):
+            plan = step(*args, **kw)
+            its.append(plan.solver_iterations)
+            return plan
+        ctrl.step = counted
+        run_uam(ctrl, uam_scenario(2, duration=2.0))
+        print(f"  polish={polish}: {np.mean(its):.2f} / {np.median(its):.0f} / {max(its)}")
+
+
+def random_problems(seeds: int = 60, steps: int = 20):
+    """The polish on the QPs of seeded random problems (solvers_bench.random_problems, ``steps``
+    closed-loop steps each): iterations, failures (from the default start alone, no retries) and the first
+    input's distance to a tight solve, relative to the input's size."""
+    import warnings
+
+    from ltvmpc.exceptions import LTVMPCError
+    from solvers_bench.random_problems import controller, draw
+    qps = []
+    for seed in range(seeds):
+        p = draw(seed)
+        try:
+            c = controller(p, "riccati")
+        except LTVMPCError:
+            continue
+        be, orig = c.backend, c.backend._solve
+
+        def spy(qp, iv, be=be, orig=orig):
+            sol = orig(qp, iv)
+            qps.append(be._map.substituted(qp))
+            return sol
+        be._solve = spy
+        x = p.x0.copy()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(steps):
+                x = p.model.step(x, c.step(x).u, np.zeros(0))
+                if not np.isfinite(x).all() or np.abs(x).max() > 1e6:
+                    break
+    tight = [riccati_solve(*a, {"tol": 1e-12, "tol_gap": 1e-15, "polish": 0}) for a in qps]
+    print(f"random problems ({seeds} seeds x {steps} steps, {len(qps)} QPs): iterations mean / max, failures, "
+          "max relative |du| against a tight solve")
+    ok = {}
+    for polish in (1, 0):
+        its, err, ok[polish] = [], 0.0, []
+        for a, (zt, st_t, _) in zip(qps, tight):
+            z, st, info = riccati_solve(*a, {"polish": polish})
+            its.append(info[0])
+            ok[polish].append(st == 0)
+            nx, nu = a[1].shape[1], a[2].shape[2]
+            if st == 0 and st_t == 0 and nu:
+                u, ut = z.reshape(-1)[nx:nx + nu], zt.reshape(-1)[nx:nx + nu]
+                err = max(err, float(np.abs(u - ut).max() / (1.0 + np.abs(ut).max())))
+        print(f"  polish={polish}: {np.mean(its):5.2f} / {max(its):3.0f}   failures {len(qps) - sum(ok[polish])}   "
+              f"|du| {err:.1e}")
+    lost = sum(b and not a for a, b in zip(ok[1], ok[0]))
+    print(f"  QPs that converge with polish=0 and fail with the polish: {lost}")
 
 
 def cartpole():
@@ -208,10 +290,14 @@ def compile_time():
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jit", action="store_true", help="also time the jit builds at N = 100 and 400")
+    ap.add_argument("--random", action="store_true", help="also the polish on 60 seeded random problems")
     a = ap.parse_args(argv)
     compile_time()
     first_step_qp()
     data = iterations()
+    closed_loop()
+    if a.random:
+        random_problems()
     cartpole()
     solve_times(data)
     violation_check()

@@ -116,6 +116,10 @@ def test_riccati_checks_script_runs(capsys):
     assert "refine=3: failed steps 0 of 250" in out
     assert "refine=0: failed steps 0 of" not in out
     assert "defaults (refine=3, polish=1): failed steps 0 of 250" in out
+    riccati_checks.random_problems(seeds=6, steps=5)  # (the documented run: 60 seeds, 20 steps)
+    out = capsys.readouterr().out
+    assert "random problems (6 seeds x 5 steps" in out
+    assert "QPs that converge with polish=0 and fail with the polish: 0" in out
 
 
 def test_sqp_convergence_script_prints_both_globalisations(capsys):

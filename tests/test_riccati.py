@@ -308,7 +308,8 @@ def test_interior_point_iterations_on_a_closed_loop():
     """Case 2 at N = 7 (2 s) from the default start: 3.6 factorisations per step on average, 3 on most steps,
     with the active-set polish; the interior point alone (polish=0) takes 5.1 (4 on most steps; with the
     fraction to the boundary max(0.995, 1 - mu) it took 5.8, with a fixed 0.995 7.1). The worst step, the third
-    of the transient from 25 deg, takes 16 with the polish against 14 without it: two polishes there fail.
+    of the transient from 25 deg, takes 13 with the polish against 14 without it (two polishes fail there before
+    the third holds; without the refinement of the polished point's stationarity rows it took 16).
     Iteration counts do not depend on the machine's speed."""
     from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati")
@@ -323,7 +324,7 @@ def test_interior_point_iterations_on_a_closed_loop():
     ctrl.step = counted
     res = run_uam(ctrl, uam_scenario(2, duration=2.0))
     assert res.summary()["solver_failures"] == 0
-    assert len(its) == 100 and np.mean(its) <= 3.8 and np.median(its) <= 3 and max(its) <= 16
+    assert len(its) == 100 and np.mean(its) <= 3.8 and np.median(its) <= 3 and max(its) <= 13
 
 
 @pytest.mark.parametrize("horizon", [7, 25])

@@ -494,10 +494,13 @@ static double stationarity_defect(const Prob *pr, const double *dz, const double
 
 /* Scratch of polish_step (arrays of the solver's workspace that are free at the top of an iteration):
  * W, tinv (M, overwritten: the caller restores them), base (M), rc, lam_hat (M; on entry the last step's
- * dlam and dt), the candidate z, pi, lam, t (written), and the residuals' scratch rz (nv), rpi (npi),
- * rrow (M). */
+ * dlam and dt), the candidate z, pi, lam, t (written), the residuals' scratch rz (nv), rpi (npi), rrow (M),
+ * and for the refinement zeros (npi, M: read only) and a direction dz (nv), dpi (npi), dlam (M, the caller's
+ * rc: restored by the caller). */
 typedef struct {
     double *W, *tinv, *base, *rc, *lam_hat, *z, *pi, *lam, *t, *rz, *rpi, *rrow;
+    const double *zero_npi, *zero_m;
+    double *rdz, *rdpi, *rdlam;
 } PolishWork;
 
 /* Active-set polish: guess the rows active at the solution (Tapia's indicators from the last step of length
@@ -520,7 +523,7 @@ typedef struct {
 static int polish_step(Prob *pr, const PolishWork *w, const double *z, const double *pi, const double *lam,
                        const double *t, double a_last, const double *rd, const double *re, double rho,
                        double tol, double tol_d, double tol_mu, double *out, int *n_fact) {
-    enum { POL_STEPS = 6, POL_FLIPS = 5 };
+    enum { POL_STEPS = 6, POL_FLIPS = 5, POL_REFINE = 2 };
     const double POL_IN = 0.5, POL_RD = 1e-2;
     const int N = pr->N, M = pr->M;
     const size_t nv = (size_t)(N + 1) * NZ, npi = (size_t)N * NX;
@@ -569,6 +572,26 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
         }
         double rp, rdn;
         residuals(pr, w->z, w->pi, w->lam, w->t, w->rz, w->rpi, w->rrow, &rp, &rdn);
+        /* iterative refinement of the stationarity rows with the same factors: the rounding of rho stays in
+         * the dual residual, which the multiplier steps above do not touch (up to POL_REFINE steps, once the
+         * rows and the gap are within their tolerances) */
+        for (int r = 0; r < POL_REFINE && !flips && inside && rp <= tol && gap <= tol_mu * M
+                        && !(rdn <= POL_RD * tol_d); ++r) {
+            double b1, b2;
+            direction(pr, w->W, t, w->tinv, w->rz, w->zero_npi, w->zero_m, w->zero_m, w->rdz, w->rdpi, w->rdlam,
+                      w->rrow, &b1, &b2);
+            for (size_t i = 0; i < nv; ++i) w->z[i] += w->rdz[i];
+            for (size_t i = 0; i < npi; ++i) w->pi[i] += w->rdpi[i];
+            gap = 0.0;
+            for (int i = 0; i < M; ++i) {  /* (rrow: the direction's dt = -D dz) */
+                const double l = w->lam[i] + w->rdlam[i], s = w->t[i] + w->rrow[i];
+                w->lam[i] = l > 0.0 ? l : 0.0;
+                w->t[i] = s > 0.0 ? s : 0.0;
+                if (w->W[i] > 0.0 && !(s > 0.5 * POL_IN * tol_mu / fmax(w->lam_hat[i], 1.0))) inside = 0;
+                gap += w->lam[i] * w->t[i];
+            }
+            residuals(pr, w->z, w->pi, w->lam, w->t, w->rz, w->rpi, w->rrow, &rp, &rdn);
+        }
         if (rp <= tol && rdn <= POL_RD * tol_d && gap <= tol_mu * M && (inside || step == POL_STEPS - 1)) {
             out[0] = rp; out[1] = rdn; out[2] = gap / M;
             return 1;
@@ -726,7 +749,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
      * largest diagonal entry of the cost Hessian. Chosen on the recorded QPs of examples/riccati_checks.py and the
      * seeded random problems (solvers_bench.random_problems); a larger rho left a dual residual of rounding
      * size (relative 1e-10) on the badly conditioned ones, a smaller one took more multiplier steps. */
-    enum { POL_FAILS = 2 };
+    enum { POL_FAILS = 3 };
     const double POL_MU = 1e-2, POL_A = 0.8, POL_AGAIN = 1e-2, POL_RHO = 1e2;
     double mu_start = 1.0;  /* the start's complementarity (set at it = 0; stays 1 when that is 0) */
     double pol_mu = -1.0;   /* polish once mu <= pol_mu (set at it = 0) */
@@ -776,7 +799,8 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         if (it == max_iter) break;
         if (polish && M > 0 && mu <= pol_mu && a_last >= POL_A && n_fail < POL_FAILS) {
             pol_mu = mu * POL_AGAIN;
-            const PolishWork pw = {W, tmp, rcorr_l, dlam, dt, dza, dpia, dlama, dta, rcorr_z, rcorr_pi, rcorr_t};
+            const PolishWork pw = {W, tmp, rcorr_l, dlam, dt, dza, dpia, dlama, dta, rcorr_z, rcorr_pi, rcorr_t,
+                                   re_zero, ri_zero, dz, dpi, rc};
             double pm[3];  /* rp, rd, mu of the polished point */
             const int ok = polish_step(&pr, &pw, z, pi, lam, t, it > 0 ? a_last : -1.0, rd, re,
                                        POL_RHO * hmax, tol, tol_d, tol_mu, pm, &n_pol);
@@ -789,7 +813,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
                 break;
             }
             ++n_fail;
-            for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; }  /* (as above) */
+            for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; rc[i] = t[i] * lam[i]; }
         }
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */

@@ -44,6 +44,16 @@ from ltvmpc.simulation import run_uam, simulate, uam_controller, uam_scenario  #
 from ltvmpc.solvers.riccati import RETRY_STARTS, riccati_solve  # noqa: E402
 
 
+#: a tight solve of the interior point alone, the reference for the first inputs
+TIGHT = {"tol": 1e-12, "tol_gap": 1e-15, "polish": 0}
+
+
+def _first_input(args, z):
+    """Stage 0's inputs ``u_0`` of a stage solution ``z`` of the stage problem ``args`` (x0, A, B, ...)."""
+    nx, nu = args[1].shape[1], args[2].shape[2]
+    return z.reshape(-1)[nx:nx + nu]
+
+
 def _recorded(case, N):
     """The substituted stage problems (and warm starts as stage vectors) of one riccati closed loop."""
     # (the Python step: the native step solves without the backend's Python entry point that records here)
@@ -75,16 +85,14 @@ def iterations():
                 its.append(info[0])
                 fails += st != 0
         print(f"  {label:<32} {np.mean(its):5.2f} / {max(its):3.0f}   failures {fails} of {n}")
-    tight = {"tol": 1e-12, "tol_gap": 1e-15, "polish": 0}
+    recorded = [args for lst in data.values() for args, _ in lst]
+    tight = [riccati_solve(*args, TIGHT) for args in recorded]
     for label, opts in (("default", {}), ("polish=0", {"polish": 0})):
         err = 0.0
-        for lst in data.values():
-            for args, _ in lst:
-                nx, nu = args[1].shape[1], args[2].shape[2]
-                z, st, _ = riccati_solve(*args, opts)
-                zt, st_t, _ = riccati_solve(*args, tight)
-                if st == 0 and st_t == 0:
-                    err = max(err, float(np.abs(z.reshape(-1)[nx:nx + nu] - zt.reshape(-1)[nx:nx + nu]).max()))
+        for args, (zt, st_t, _) in zip(recorded, tight):
+            z, st, _ = riccati_solve(*args, opts)
+            if st == 0 and st_t == 0:
+                err = max(err, float(np.abs(_first_input(args, z) - _first_input(args, zt)).max()))
         print(f"  first input against a tight solve (tol 1e-12, polish=0), {label:<8}: max |du| {err:.1e}")
     return data
 
@@ -135,7 +143,7 @@ def random_problems(seeds: int = 60, steps: int = 20):
                 x = p.model.step(x, c.step(x).u, np.zeros(0))
                 if not np.isfinite(x).all() or np.abs(x).max() > 1e6:
                     break
-    tight = [riccati_solve(*a, {"tol": 1e-12, "tol_gap": 1e-15, "polish": 0}) for a in qps]
+    tight = [riccati_solve(*a, TIGHT) for a in qps]
     print(f"random problems ({seeds} seeds x {steps} steps, {len(qps)} QPs): iterations mean / max, failures, "
           "max relative |du| against a tight solve")
     ok = {}
@@ -145,9 +153,8 @@ def random_problems(seeds: int = 60, steps: int = 20):
             z, st, info = riccati_solve(*a, {"polish": polish})
             its.append(info[0])
             ok[polish].append(st == 0)
-            nx, nu = a[1].shape[1], a[2].shape[2]
-            if st == 0 and st_t == 0 and nu:
-                u, ut = z.reshape(-1)[nx:nx + nu], zt.reshape(-1)[nx:nx + nu]
+            if st == 0 and st_t == 0:
+                u, ut = _first_input(a, z), _first_input(a, zt)
                 err = max(err, float(np.abs(u - ut).max() / (1.0 + np.abs(ut).max())))
         print(f"  polish={polish}: {np.mean(its):5.2f} / {max(its):3.0f}   failures {len(qps) - sum(ok[polish])}   "
               f"|du| {err:.1e}")

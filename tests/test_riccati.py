@@ -352,8 +352,8 @@ def test_polish_setting_is_checked_and_passed_to_the_solver():
 
 def test_the_native_step_accepts_every_polished_transient_step():
     """Case 2 from 25 deg with the whole step in C: every step's first input is accepted by the C call (return
-    code 0), none needs the Python step. The polish ends each active row strictly inside (1e-11 relative), as an
-    interior point does, so that the check of stage 0's hard rows (at most 0) holds; polished onto the rows
+    code 0), none needs the Python step. The polish ends each active row strictly inside (by a slack whose
+    complementarity is half the tolerance), as an interior point does, so that the check of stage 0's hard rows (at most 0) holds; polished onto the rows
     themselves, steps 3-5 of this run went back to Python for the projection onto the hard rows."""
     from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati", evaluation="jit")

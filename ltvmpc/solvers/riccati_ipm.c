@@ -503,16 +503,19 @@ typedef struct {
     double *rdz, *rdpi, *rdlam;
 } PolishWork;
 
-/* Active-set polish: guess the rows active at the solution (Tapia's indicators from the last step of length
- * a_last: a row is active when its slack t shrank by a larger factor than its multiplier; without a step,
- * lam > t), then solve the equality-constrained QP those rows give with the same Riccati recursion: each
+/* an active row's target slack in polish_step: a complementarity of half of tol_mu (with the multiplier
+ * taken as at least 1) */
+static double polish_delta(double tol_mu, double lam_hat) { return 0.5 * tol_mu / fmax(lam_hat, 1.0); }
+
+/* Active-set polish: guess the rows active at the solution (Tapia's indicators from the last step, of length
+ * a_last > 0: a row is active when its slack t shrank by a larger factor than its multiplier), then solve the equality-constrained QP those rows give with the same Riccati recursion: each
  * active row's barrier weight replaced by rho (an augmented Lagrangian on the row, lam+ = lam_hat + rho (D z+
  * - d + delta)), every other row's by 0 (lam+ = 0). One factorisation gives a Newton step that lands on that
  * QP's solution in one step (it is quadratic); further steps with the same factors update lam_hat (the method
  * of multipliers: the rows' error shrinks by about |H| / rho per step), and a guess that the step shows wrong
  * (an active row with lam+ < 0, an inactive one violated beyond tol) is flipped and refactored, while at
  * most POL_FLIPS rows flip (more: the guess was far off, the interior point goes on). Each active row's
- * target is a slack delta = POL_IN tol_mu / max(lam_hat, 1) inside it, a complementarity below the interior
+ * target is a slack delta = polish_delta(tol_mu, lam_hat) inside it, a complementarity below the interior
  * point's tolerance: the rows hold at the returned point as they do at a converged interior point (the
  * controller's check of stage 0's hard rows wants them at most 0), and the objective stays within the gap.
  * A candidate is accepted under the interior point's own test (primal residual, complementarity t'lam with
@@ -524,17 +527,13 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
                        const double *t, double a_last, const double *rd, const double *re, double rho,
                        double tol, double tol_d, double tol_mu, double *out, int *n_fact) {
     enum { POL_STEPS = 6, POL_FLIPS = 5, POL_REFINE = 2 };
-    const double POL_IN = 0.5, POL_RD = 1e-2;
+    const double POL_RD = 1e-2;
     const int N = pr->N, M = pr->M;
     const size_t nv = (size_t)(N + 1) * NZ, npi = (size_t)N * NX;
     const double *dlam = w->rc, *dt = w->lam_hat;  /* (the last step's direction, read before overwritten) */
     for (int i = 0; i < M; ++i) {
-        int act = lam[i] > t[i];
-        if (a_last > 0.0) {  /* t / t_prev < lam / lam_prev */
-            const double tp = t[i] - a_last * dt[i], lp = lam[i] - a_last * dlam[i];
-            act = t[i] * lp < lam[i] * tp;
-        }
-        w->W[i] = act ? rho : 0.0;
+        const double tp = t[i] - a_last * dt[i], lp = lam[i] - a_last * dlam[i];  /* the previous iterate */
+        w->W[i] = t[i] * lp < lam[i] * tp ? rho : 0.0;  /* t / t_prev < lam / lam_prev */
         w->tinv[i] = 1.0;
     }
     for (int k = 0; k <= N; ++k) {  /* base = D z - d */
@@ -551,8 +550,7 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
         }
         /* direction's rows with lam' = W, 1/t' = 1: lam+ = lam + W (base + D dz) - rc */
         for (int i = 0; i < M; ++i)
-            w->rc[i] = w->W[i] > 0.0 ? lam[i] - w->lam_hat[i] - w->W[i] * POL_IN * tol_mu / fmax(w->lam_hat[i], 1.0)
-                                     : lam[i];
+            w->rc[i] = w->W[i] > 0.0 ? lam[i] - w->lam_hat[i] - w->W[i] * polish_delta(tol_mu, w->lam_hat[i]) : lam[i];
         double a1, a2;
         direction(pr, w->W, t, w->tinv, rd, re, w->base, w->rc, w->z, w->pi, w->lam, w->t, &a1, &a2);
         double gap = 0.0;
@@ -562,7 +560,7 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
         for (int i = 0; i < M; ++i) {
             const double l = lam[i] + w->lam[i], s = w->t[i];  /* direction's dt here is d - D z+ */
             const int act = w->W[i] > 0.0;
-            if (act && !(s > 0.5 * POL_IN * tol_mu / fmax(w->lam_hat[i], 1.0))) inside = 0;
+            if (act && !(s > 0.5 * polish_delta(tol_mu, w->lam_hat[i]))) inside = 0;
             w->lam_hat[i] = l;
             if (act && l < 0.0) { w->W[i] = 0.0; ++flips; }
             else if (!act && s < -tol) { w->W[i] = rho; ++flips; }
@@ -587,7 +585,7 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
                 const double l = w->lam[i] + w->rdlam[i], s = w->t[i] + w->rrow[i];
                 w->lam[i] = l > 0.0 ? l : 0.0;
                 w->t[i] = s > 0.0 ? s : 0.0;
-                if (w->W[i] > 0.0 && !(s > 0.5 * POL_IN * tol_mu / fmax(w->lam_hat[i], 1.0))) inside = 0;
+                if (w->W[i] > 0.0 && !(s > 0.5 * polish_delta(tol_mu, w->lam_hat[i]))) inside = 0;
                 gap += w->lam[i] * w->t[i];
             }
             residuals(pr, w->z, w->pi, w->lam, w->t, w->rz, w->rpi, w->rrow, &rp, &rdn);
@@ -754,7 +752,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
     double mu_start = 1.0;  /* the start's complementarity (set at it = 0; stays 1 when that is 0) */
     double pol_mu = -1.0;   /* polish once mu <= pol_mu (set at it = 0) */
     double hmax = 1.0;      /* the largest diagonal entry of the cost Hessian (at least 1): polish_step's rho */
-    for (int k = 0; k <= N; ++k) {
+    for (int k = 0; polish && k <= N; ++k) {
         const double *Hk_ = k < N ? H + (size_t)k * NZ * NZ : HN;
         for (int i = 0; i < NZ; ++i) hmax = MAX_(fabs(Hk_[i * NZ + i]), hmax);
     }
@@ -802,7 +800,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
             const PolishWork pw = {W, tmp, rcorr_l, dlam, dt, dza, dpia, dlama, dta, rcorr_z, rcorr_pi, rcorr_t,
                                    re_zero, ri_zero, dz, dpi, rc};
             double pm[3];  /* rp, rd, mu of the polished point */
-            const int ok = polish_step(&pr, &pw, z, pi, lam, t, it > 0 ? a_last : -1.0, rd, re,
+            const int ok = polish_step(&pr, &pw, z, pi, lam, t, a_last, rd, re,
                                        POL_RHO * hmax, tol, tol_d, tol_mu, pm, &n_pol);
             if (ok) {
                 memcpy(z, dza, sizeof(double) * nv);

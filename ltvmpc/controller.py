@@ -528,6 +528,9 @@ class LTVMPC(ControllerBase):
         #: whether steps take a fast path (one native call with solver 'riccati', see :mod:`ltvmpc.native_step`,
         #: or the condensed maps with solver 'daqp', see :mod:`ltvmpc.condensed_step`)
         self.native_step = self._native is not None
+        # a step without references as one call of the extension (ltvmpc.native_step, StepCall); its references
+        # are the shared zero ones (riccati takes no rate terms, which would read the previous input)
+        self._step_call = getattr(self._native, "call", None)
 
     @property
     def solver_name(self) -> str:
@@ -597,11 +600,23 @@ class LTVMPC(ControllerBase):
         argument.
         """
         t_start = time.perf_counter()
+        native = self._native is not None
+        call = self._step_call
+        if call is not None and x_ref is None and u_ref is None and u_prev is None:
+            ns: Any = self._native  # (a NativeStep: only it has the one call)
+            if ns.shifts and self._plan is not ns._seen:  # the call shifts another plan than its own last one
+                ns.follow(self._plan)
+            if not ns._zero_refs_written:
+                ns.clear_references()
+            parts = call(x, d)  # None: x or d not in the call's form (validated below); int: not accepted
+            if type(parts) is tuple:
+                return self._native_accepted(parts, x, d, self._layout.zero_references, t_start)
+            native = parts is None  # (a return code: the native call ran on these data, the Python step follows)
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)
         box = self._input_box(refs.u_prev)
-        if self._native is not None:
+        if native:
             plan = self._native_plan(x, D, refs, box, t_start)
             if plan is not None:
                 return plan
@@ -706,20 +721,28 @@ class LTVMPC(ControllerBase):
             ns.linearize(x, D, refs)  # type: ignore[union-attr]
         if ns.run() != 0:
             return None
-        assemble, solve = ns.times.tolist()
+        return self._native_accepted((*ns.plan_parts(), *ns.times.tolist()), x, D, refs, t_start)
+
+    def _native_accepted(self, parts: tuple, x: ArrayLike, d: ArrayLike | None, refs: References,
+                         t_start: float) -> Plan:
+        """The plan of a native call that accepted its step: ``parts = (u, X, U, largest slack, objective,
+        solver iterations, assemble seconds, solve seconds)``; the fallback instead when the solve took longer
+        than ``time_limit`` (failed, as in the Python step). ``x``, ``d`` as the step was given them."""
+        u, X, U, slack_max, objective, iterations, assemble, solve = parts
         times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
-        if self.time_limit is not None and solve > self.time_limit:  # failed, as in the Python step: the fallback
+        ns = self._native
+        assert ns is not None
+        if self.time_limit is not None and solve > self.time_limit:
             status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
-            plan = self._fallback(x, D, status, 1, refs)
+            plan = self._fallback(as_vector(x, "state x", self.model.nx), self.disturbance_stack(d), status, 1, refs)
             plan.iteration_status = [status]
-            plan.solver_iterations = int(ns.info[0])
+            plan.solver_iterations = int(iterations)
             plan.times = times
         else:
-            u, X, U, slack_max, objective, iterations = ns.plan_parts()
             plan = Plan(u, X, U, "optimal", slack_max=slack_max, objective=objective, iteration_status=["optimal"],
                         solver_iterations=iterations, times=times)
             ns.accepted(plan)
-        plan.times["total"] = time.perf_counter() - t_start
+        times["total"] = time.perf_counter() - t_start
         self._plan = plan
         self._u_applied = plan.u
         return plan

@@ -20,6 +20,15 @@ before it):
 * the accepted plan's states and inputs (``HorizonQP.unpack``), kept for the next step's shift, and its
   largest slack.
 
+Python's part of a step is one call too, where it can be: ``StepCall`` (the CPython extension
+``ltvmpc/_stepcall.c``) takes ``(x, d)`` for a step without references, checks that they are finite float64
+arrays of the controller's shapes, writes them into the call's buffers, makes the native call and returns
+copies of the plan's arrays, instead of NumPy slicing, a ``ctypes`` call and three array copies in Python.
+That is where a step spends the most time when it starts with cold caches, as a control loop's step does
+after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
+another dtype, a non-finite entry, references, rate terms that read the previous input) goes through
+:meth:`NativeStep.load` and :meth:`NativeStep.run`, with the same native call.
+
 The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
 the data they act on) and checked at a random point at construction, so the C code never restates the
 problem's formulation; the shift and the stage function's result are checked there too. Python validates
@@ -88,6 +97,10 @@ class CEntry:
 def native_step_unavailable(ctrl: Any) -> str | None:
     """Why ``ctrl`` (an :class:`~ltvmpc.LTVMPC`) cannot take its steps in one native call, or None when it can."""
     from .solvers.riccati import RiccatiBackend
+    try:
+        from . import _stepcall  # noqa: F401  (built by pip install, as the riccati library)
+    except ImportError:
+        return "the extension ltvmpc._stepcall is not built (pip install -e . builds it)"
     if ctrl.evaluation not in EVALUATIONS:
         return (f"evaluation={ctrl.evaluation!r} (the native step takes a LinearModel's stage data or the compiled "
                 f"stage function's: 'constant', 'compiled' or 'jit')")
@@ -258,7 +271,19 @@ class NativeStep:
                                     self.times.ctypes.data], dtype=np.uint64)
         self._args = (ctypes.c_void_p(self._addresses.ctypes.data), ctypes.c_double(ctrl.backend.feasibility_tol))
         self._zero_refs_written = True  # v holds zero references
+        #: True when the call itself shifts the plan and evaluates the stage function (``evaluation="jit"``):
+        #: :meth:`follow` then replaces :meth:`linearize`
+        self.shifts = self._entry is not None
         self._check()
+        #: the step without references as one call (``StepCall``), or None for a compiled model, whose
+        #: stage function CasADi's virtual machine evaluates in Python before the call
+        self.call: Any = None
+        if self.constant or self._entry is not None:
+            from ._stepcall import StepCall
+            lay = self.layout
+            fn = int(ctypes.cast(self._call, ctypes.c_void_p).value or 0)
+            self.call = StepCall(fn, int(self._addresses.ctypes.data), float(ctrl.backend.feasibility_tol), nx, nd, N, lay["x"].start, lay["D"].start,
+                                 self.v, self.stats, self._info, self.times, self._u, self.X, self.U)
 
     # ------------------------------------------------------------------ the reference assembly
     def _refs(self, v: np.ndarray) -> References:
@@ -314,12 +339,6 @@ class NativeStep:
         the plan to shift, which :meth:`follow` takes from the controller, None after its reset)."""
         self._seen = _NOTHING_SEEN
 
-    @property
-    def shifts(self) -> bool:
-        """True when the call itself shifts the plan and evaluates the stage function (``evaluation="jit"``):
-        :meth:`follow` then replaces :meth:`linearize`."""
-        return self._entry is not None
-
     def follow(self, plan: Any) -> None:
         """Make the call shift ``plan`` (the controller's last plan: ``X (N+1, nx)``, ``U (N, nu)``, or None
         before the first step): nothing to do when it is the plan of the last accepted call, else its states and
@@ -365,13 +384,18 @@ class NativeStep:
             v[lay["D"]] = D.ravel()
         if refs is self.ctrl.qp.zero_references:  # the shared zero references: written once
             if not self._zero_refs_written:
-                v[lay["D"].stop:] = 0.0
-                self._zero_refs_written = True
+                self.clear_references()
         else:
             write_references(v, lay, refs)
             self._zero_refs_written = False
         if self.ctrl.du_max is not None:
             self._box[0], self._box[1] = box
+
+    def clear_references(self) -> None:
+        """Write zero references into the step data (once after a step with references: ``StepCall``
+        writes only ``x`` and the forecast)."""
+        self.v[self.layout["D"].stop:] = 0.0
+        self._zero_refs_written = True
 
     def run(self) -> int:
         """The native call on the loaded data: 0 solved and accepted (``self.z`` the QP's solution, the

@@ -187,3 +187,58 @@ def test_the_native_step_shifts_the_python_steps_plans_and_starts_again_after_a_
                                        err_msg=f"{name} at step {k}")
         x = model.step(x, a.u, d[0])
     assert fallbacks == 3
+
+
+class CountingCall:
+    """Stands in for a controller's ``StepCall`` and records what it returned."""
+
+    def __init__(self, call):
+        self.call, self.returned = call, []
+
+    def __call__(self, x, d=None):
+        out = self.call(x, d)
+        self.returned.append("plan" if type(out) is tuple else out)
+        return out
+
+
+def test_a_step_without_references_is_one_call_for_every_form_of_its_arguments():
+    """x and the forecast as float64 arrays take the one-call step; any other form (a list, a scalar, another
+    dtype, a strided view) is left to the Python validation. Every plan is the Python step's."""
+    native, python = pair(linear())
+    counting = native._step_call = CountingCall(native._step_call)
+    x = np.array([0.3, 0.0, -0.2])
+    d_held, d_stages = np.array([0.4]), np.linspace(-0.5, 0.5, N)[:, None]
+    one_call = [(x, None), (x, d_held), (x, d_stages), (x.copy(), d_stages.copy())]
+    other = [(x.tolist(), None), (x, 0.4), (x, [0.4]), (x.astype(np.float32), None), (x, d_stages.tolist()),
+             (np.array([[0.3, 9.0], [0.0, 9.0], [-0.2, 9.0]])[:, 0], None), (x, np.repeat(d_stages, 2, 1)[:, :1])]
+    for xi, di in one_call + other:
+        assert_same(native.step(xi, di), python.step(xi, di))
+    assert counting.returned == ["plan"] * len(one_call) + [None] * len(other)
+
+
+def test_bad_arguments_raise_the_same_errors_and_leave_the_next_step_as_the_python_steps():
+    from ltvmpc import NonFiniteError, ShapeError
+    native, python = pair(linear())
+    x = np.array([0.3, 0.0, -0.2])
+    for bad_x, bad_d, error in ((np.array([np.nan, 0.0, 0.0]), None, NonFiniteError),
+                                (x, np.full(N, np.inf)[:, None], NonFiniteError),
+                                (x, np.array([np.inf]), NonFiniteError),
+                                (np.zeros(4), None, ShapeError), (x, np.zeros((N + 1, 1)), ShapeError),
+                                (x, np.zeros((N, 2)), ShapeError)):
+        for ctrl in (native, python):
+            with pytest.raises(error):
+                ctrl.step(bad_x, bad_d)
+        assert_same(native.step(x, np.array([0.2])), python.step(x, np.array([0.2])))
+
+
+def test_a_step_the_one_call_does_not_accept_is_not_solved_natively_twice():
+    native, python = pair(linear(), solver_options={"max_iter": 1})
+    counting = native._step_call = CountingCall(native._step_call)
+    runs = []
+    run = native._native.run
+    native._native.run = lambda: runs.append(1) or run()
+    x = np.array([0.3, 0.0, -0.2])
+    a, b = native.step(x), python.step(x)
+    assert a.fallback and a.fallback == b.fallback
+    assert counting.returned == [2] and runs == []  # (2: not solved from the default start)
+

@@ -359,12 +359,18 @@ def test_the_native_step_accepts_every_polished_transient_step():
     ctrl = uam_controller(2, solver="riccati", evaluation="jit")
     assert ctrl.native_step
     ns, codes = ctrl._native, []
-    run = ns.run
+    run, call = ns.run, ctrl._step_call
 
-    def counted():
+    def counted():  # (a step given arguments of another form: the same native call)
         codes.append(run())
         return codes[-1]
-    ns.run = counted
+
+    def counted_call(x, d=None):  # (the step without references as one call: a tuple when accepted)
+        out = call(x, d)
+        if out is not None:
+            codes.append(0 if type(out) is tuple else out)
+        return out
+    ns.run, ctrl._step_call = counted, counted_call
     res = run_uam(ctrl, uam_scenario(2, duration=0.6))
     assert res.summary()["solver_failures"] == 0
     assert len(codes) == 30 and codes == [0] * 30

@@ -1,0 +1,184 @@
+/* ltvmpc._stepcall: the Python side of the native controller step (ltvmpc/native_step.py) as one call of a
+ * CPython extension function instead of NumPy slicing, a ctypes call and three array copies.
+ *
+ * A StepCall holds the buffers of one controller's NativeStep (the step data vector v, the plan buffers the
+ * native call writes) and the address of ltvmpc_native_step in the controller's solver library. Calling it
+ * with (x, d) for the common case -- x a float64 vector of nx entries, d None, a float64 vector of nd entries
+ * (held over the horizon) or an (N, nd) float64 array, all finite, C-contiguous -- writes x and the
+ * forecast into v, makes the native call and returns
+ *   (u, X, U, largest slack, objective, solver iterations, assemble seconds, solve seconds)
+ * when it accepted the step (u, X, U fresh copies of the plan buffers), or the call's nonzero return code
+ * (1: the input needs the controller's check, 2: not solved by the default start, 3: the stage function
+ * failed). Any other argument (a list, another dtype or shape, a non-finite entry) returns None before
+ * anything is written: the Python step then validates it (and raises the project's own error for a bad
+ * one) as for every other controller. The C code never restates the problem: it only moves numbers.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+typedef int (*native_step_fn)(const void *addresses, double tol);
+
+typedef struct {
+    PyObject_HEAD
+    native_step_fn fn;
+    const void *addresses; /* the native call's address table (NativeStep._addresses) */
+    double tol;
+    Py_ssize_t nx, nd, N, x_off, d_off;
+    PyObject *owners;      /* tuple of the arrays below, kept alive */
+    double *xs;            /* (nx,) staging of x */
+    double *v;             /* step data [x, D, x_ref, u_ref, u_prev] */
+    const double *stats;   /* [largest slack] */
+    const double *info;    /* solver info: [0] iterations, [7] objective */
+    const double *times;   /* [assemble, solve] seconds */
+    PyObject *u, *X, *U;   /* plan buffers (NumPy arrays), copied into the result */
+} StepCall;
+
+static PyObject *copy_name;
+
+static void StepCall_dealloc(StepCall *self) {
+    PyMem_Free(self->xs);
+    Py_XDECREF(self->owners);
+    Py_XDECREF(self->u);
+    Py_XDECREF(self->X);
+    Py_XDECREF(self->U);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* The data pointer of a writable C-contiguous float64 buffer of at least n entries, or NULL (error set). */
+static double *buffer_of(PyObject *obj, Py_ssize_t n, const char *what) {
+    Py_buffer b;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_WRITABLE | PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    double *p = (double *)b.buf;
+    int ok = b.itemsize == 8 && b.format && (strcmp(b.format, "d") == 0 || strcmp(b.format, "<d") == 0)
+             && b.len >= n * 8;
+    PyBuffer_Release(&b); /* (the owners tuple keeps the array, and so its memory, alive) */
+    if (!ok) {
+        PyErr_Format(PyExc_ValueError, "StepCall: %s must be a C-contiguous float64 array of at least %zd entries",
+                     what, n);
+        return NULL;
+    }
+    return p;
+}
+
+static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
+    (void)kwds;
+    unsigned long long fn, addresses;
+    PyObject *v, *stats, *info, *times, *u, *X, *U;
+    if (!PyArg_ParseTuple(args, "KKdnnnnnOOOOOOO", &fn, &addresses, &self->tol, &self->nx, &self->nd, &self->N,
+                          &self->x_off, &self->d_off, &v, &stats, &info, &times, &u, &X, &U))
+        return -1;
+    if (!fn || !addresses) {
+        PyErr_SetString(PyExc_ValueError, "StepCall: null function or address table");
+        return -1;
+    }
+    if (self->nx < 1 || self->nd < 0 || self->N < 1 || self->x_off < 0 || self->d_off < self->x_off + self->nx) {
+        PyErr_SetString(PyExc_ValueError, "StepCall: inconsistent sizes");
+        return -1;
+    }
+    self->fn = (native_step_fn)(uintptr_t)fn;
+    self->addresses = (const void *)(uintptr_t)addresses;
+    if (!(self->v = buffer_of(v, self->d_off + self->N * self->nd, "v"))
+        || !(self->stats = buffer_of(stats, 1, "stats")) || !(self->info = buffer_of(info, 8, "info"))
+        || !(self->times = buffer_of(times, 2, "times")))
+        return -1;
+    PyMem_Free(self->xs);
+    if (!(self->xs = PyMem_Malloc((size_t)self->nx * sizeof(double)))) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    Py_XDECREF(self->owners);
+    self->owners = PyTuple_Pack(4, v, stats, info, times);
+    if (!self->owners) return -1;
+    Py_INCREF(u); Py_XSETREF(self->u, u);
+    Py_INCREF(X); Py_XSETREF(self->X, X);
+    Py_INCREF(U); Py_XSETREF(self->U, U);
+    return 0;
+}
+
+/* Copy a finite float64 C-contiguous buffer of exactly the given shape (ndim 1: (n0,), ndim 2: (n0, n1))
+ * into dst. Returns 1 when copied, 0 when the object is not of that form (nothing written), -1 on error. */
+static int take(PyObject *obj, int ndim, Py_ssize_t n0, Py_ssize_t n1, double *dst) {
+    Py_buffer b;
+    if (PyObject_CheckBuffer(obj) == 0) return 0;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) != 0) {
+        PyErr_Clear(); /* (not contiguous, or no buffer: the Python step handles it) */
+        return 0;
+    }
+    int ok = b.itemsize == 8 && b.format && (strcmp(b.format, "d") == 0 || strcmp(b.format, "<d") == 0)
+             && b.ndim == ndim && b.shape && b.shape[0] == n0 && (ndim == 1 || b.shape[1] == n1);
+    Py_ssize_t n = ndim == 1 ? n0 : n0 * n1;
+    const double *src = (const double *)b.buf;
+    for (Py_ssize_t i = 0; ok && i < n; i++) ok = isfinite(src[i]);
+    if (ok) memcpy(dst, src, (size_t)n * sizeof(double));
+    PyBuffer_Release(&b);
+    return ok;
+}
+
+static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
+    PyObject *x, *d = Py_None;
+    if (kwds && PyDict_GET_SIZE(kwds)) {
+        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) positionally");
+        return NULL;
+    }
+    if (!PyArg_UnpackTuple(args, "StepCall", 1, 2, &x, &d)) return NULL;
+    const Py_ssize_t nx = self->nx, nd = self->nd, N = self->N;
+    if (take(x, 1, nx, 0, self->xs) != 1) Py_RETURN_NONE; /* (staged: v is written only once d is taken too) */
+    double *Dv = self->v + self->d_off;
+    if (d == Py_None) {
+        memset(Dv, 0, (size_t)(N * nd) * sizeof(double));
+    } else if (nd == 0) {
+        Py_RETURN_NONE; /* (the Python step checks the shape of a forecast for a model without disturbances) */
+    } else if (take(d, 2, N, nd, Dv) != 1) {
+        if (take(d, 1, nd, 0, Dv) != 1) Py_RETURN_NONE; /* (Dv's first nd entries written at most: reloaded by any step) */
+        for (Py_ssize_t k = 1; k < N; k++) memcpy(Dv + k * nd, Dv, (size_t)nd * sizeof(double));
+    }
+    memcpy(self->v + self->x_off, self->xs, (size_t)nx * sizeof(double));
+    /* (with the GIL held: released, another Python thread could take the interpreter and keep the step waiting
+     * for it up to the switch interval, 5 ms, a hundred times the call) */
+    int rc = self->fn(self->addresses, self->tol);
+    if (rc != 0) return PyLong_FromLong(rc);
+    PyObject *u = PyObject_CallMethodNoArgs(self->u, copy_name);
+    PyObject *X = u ? PyObject_CallMethodNoArgs(self->X, copy_name) : NULL;
+    PyObject *U = X ? PyObject_CallMethodNoArgs(self->U, copy_name) : NULL;
+    if (!U) {
+        Py_XDECREF(u);
+        Py_XDECREF(X);
+        return NULL;
+    }
+    return Py_BuildValue("(NNNddndd)", u, X, U, self->stats[0], self->info[7], (Py_ssize_t)self->info[0],
+                         self->times[0], self->times[1]);
+}
+
+static PyTypeObject StepCallType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "ltvmpc._stepcall.StepCall",
+    .tp_doc = PyDoc_STR("StepCall(fn, addresses, tol, nx, nd, N, x_off, d_off, v, stats, info, times, u, X, U): "
+                        "one controller's native step as a call (x, d) -> plan parts, a return code, or None"),
+    .tp_basicsize = sizeof(StepCall),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)StepCall_init,
+    .tp_dealloc = (destructor)StepCall_dealloc,
+    .tp_call = (ternaryfunc)StepCall_call,
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepcall",
+                                    "The native controller step's Python side as one call (ltvmpc.native_step).",
+                                    -1, NULL, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__stepcall(void) {
+    if (PyType_Ready(&StepCallType) < 0) return NULL;
+    copy_name = PyUnicode_InternFromString("copy");
+    if (!copy_name) return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (!m) return NULL;
+    Py_INCREF(&StepCallType);
+    if (PyModule_AddObject(m, "StepCall", (PyObject *)&StepCallType) < 0) {
+        Py_DECREF(&StepCallType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

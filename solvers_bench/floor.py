@@ -180,6 +180,33 @@ def cold_call_floor(calls: int = 200, sweep_mb: int = 64) -> dict:
     return {"cold_us": float(1e6 * np.median(times[True])), "warm_us": float(1e6 * np.median(times[False]))}
 
 
+class CodeWarmed:
+    """A controller (``ctrl``) for the interleaved replay whose first step in each block of ``block`` steps is
+    preceded, untimed, by a step of ``twin`` (an identical controller) from the same state: the code both run
+    (the interpreter's paths, the extension, the solver library, the stage function) is then warm, while
+    ``ctrl``'s own data (its objects, buffers and workspace) are as cold as the other controllers left them.
+    Its first steps against its other steps split a cold step into what reloading the code costs and what
+    reloading its own data costs."""
+
+    def __init__(self, ctrl: Any, twin: Any, block: int) -> None:
+        self.ctrl, self.twin, self.block, self._k = ctrl, twin, int(block), 0
+
+    @property
+    def horizon(self) -> int:
+        return int(self.ctrl.horizon)
+
+    def reset(self) -> None:
+        self._k = 0
+        self.ctrl.reset()
+        self.twin.reset()
+
+    def step(self, x: np.ndarray, d: np.ndarray | None = None, **references: Any) -> Any:
+        if self._k % self.block == 0:
+            self.twin.step(x, d, **references)
+        self._k += 1
+        return self.ctrl.step(x, d, **references)  # (its plan's times are its own step's)
+
+
 def floor_of(ctrl: object, states: np.ndarray, forecasts: np.ndarray | None = None) -> dict:
     """The flop floor of ``ctrl`` (an :class:`~ltvmpc.LTVMPC` with solver ``riccati``) on the QPs of a closed
     loop through ``states (n, nx)`` with disturbance forecasts ``forecasts (n, N, nd)``: each step's QP (:meth:`~ltvmpc.LTVMPC.next_qp`) is gathered into the

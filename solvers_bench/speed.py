@@ -24,7 +24,9 @@ All numbers come from one run on this machine, measured side by side:
 JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures,
 linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``block_starts`` (the best backend's steps that start a block of
-the interleaved replay against the others, see :func:`block_starts`), ``speed_ratio_vs_nmpc`` (NMPC median / best backend
+the interleaved replay against the others, see :func:`block_starts`), ``block_starts_code_warmed`` (the same for
+``riccati+jit`` with its code warmed by a twin's step before each block, :class:`solvers_bench.floor.CodeWarmed`:
+what is left of a cold first step is reloading the controller's own data), ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``horizon_scaling_evaluation``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
@@ -67,6 +69,9 @@ HORIZONS = (7, 25, 100, 400)
 STOP_FACTOR = 20
 #: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
 CONDENSED_SUFFIX = "+condensed"
+#: the interleaved replay's ``riccati+jit`` with its code warmed before each block (``floor.CodeWarmed``): not
+#: a backend, reported as ``block_starts_code_warmed``
+CODE_WARMED = "riccati+jit, code warmed"
 
 
 def jit_available() -> bool:
@@ -136,9 +141,16 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         ctrls[key(name, form, JIT_SUFFIX)] = uam_controller(2, solver=name, formulation=form, evaluation="jit")
     for name, form in pairs:
         ctrls[key(name, form, NUMPY_SUFFIX)] = uam_controller(2, solver=name, formulation=form, evaluation="numpy")
+    if ("riccati", "sparse") in jit:  # the fastest path again, its code warmed before each block (floor.CodeWarmed)
+        from .floor import CodeWarmed
+        ctrls[CODE_WARMED] = CodeWarmed(uam_controller(2, solver="riccati", evaluation="jit"),
+                                        uam_controller(2, solver="riccati", evaluation="jit"), block)
     ctrls["nmpc"] = uam_nmpc(2)
     parts: dict = {}
     timed = replay_interleaved(ctrls, trace, steps, block=block, breakdown=parts)
+    if CODE_WARMED in timed:
+        out["block_starts_code_warmed"] = block_starts(timed.pop(CODE_WARMED)[0], block, warmup)
+        ctrls.pop(CODE_WARMED)
     for name in [n for n in ctrls if n != "nmpc"]:
         total, solve, fails = timed[name]
         out["backends"][name] = {**_stats(total, solve, warmup), "failures": fails,
@@ -300,6 +312,12 @@ def speed_markdown(res: dict) -> str:
                       f"median {s['first_median_us']:.0f} us, against {s['others_median_us']:.0f} us for the other "
                       f"steps, whose p99 / median is {s['others_p99_over_median']:.2f}; first steps make "
                       f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.", ""]
+        w = res.get("block_starts_code_warmed")
+        if w and w["first_median_us"] is not None:
+            lines[-2] += (f" With the code warmed before each block by an identical controller's step (untimed), "
+                          f"`riccati+jit`'s first steps take {w['first_median_us']:.0f} us against "
+                          f"{w['others_median_us']:.0f} us ({w['first_median_us'] / w['others_median_us']:.2f} x): "
+                          f"the rest of a cold first step is reloading the controller's own data.")
     Ns = [str(N) for N in HORIZONS]
     lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]
     cell = lambda t: "-" if t is None else f"{t / 1000:.2f}"

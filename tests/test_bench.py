@@ -133,6 +133,43 @@ def test_block_interleaved_replay_keeps_each_controllers_own_sequence():
     np.testing.assert_allclose(ctrls["a"]._plan.U, alone._plan.U, atol=1e-9)
 
 
+def test_code_warmed_replay_steps_its_twin_before_each_block_and_times_its_own_plans():
+    """floor.CodeWarmed: the twin steps (untimed) before the first step of every block, from the same state;
+    the timed controller's plans are those it makes alone, and the benchmark page reports its first steps."""
+    from solvers_bench.floor import CodeWarmed
+    from solvers_bench.replay import record, replay, replay_interleaved
+    from solvers_bench.speed import speed_markdown
+    from ltvmpc.simulation import uam_controller
+    trace = record(case=2, solver="piqp", duration=0.3)
+    twin_states = []
+
+    class Twin:
+        def reset(self):
+            twin_states.clear()
+
+        def step(self, x, d=None):
+            twin_states.append(np.array(x))
+
+    alone = uam_controller(2, solver="osqp")
+    replay(alone, trace)
+    warmed = CodeWarmed(uam_controller(2, solver="osqp"), Twin(), block=4)
+    assert warmed.horizon == alone.horizon
+    out = replay_interleaved({"w": warmed, "other": uam_controller(2, solver="piqp")}, trace, block=4)
+    K = trace.y.shape[0]
+    np.testing.assert_array_equal(np.array(twin_states), trace.y[::4])
+    assert out["w"][0].shape == (K,) and np.all(out["w"][0] > 0)
+    np.testing.assert_allclose(warmed.ctrl._plan.U, alone._plan.U, atol=1e-9)
+    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
+    res = {"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0, "best_backend": "riccati+jit",
+           "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, "interleave_block": 25,
+           "block_starts": {"first_median_us": 66.0, "others_median_us": 22.0, "others_p99_over_median": 1.8,
+                            "first_share_of_slowest": 0.5},
+           "block_starts_code_warmed": {"first_median_us": 46.0, "others_median_us": 23.0,
+                                        "others_p99_over_median": 1.9, "first_share_of_slowest": 0.0}}
+    md = speed_markdown(res)
+    assert "first steps take 46 us against 23 us (2.00 x)" in md and "median 66 us" in md
+
+
 @pytest.mark.slow
 def test_speed_benchmark_json(tmp_path):
     from solvers_bench.speed import run_speed

@@ -9,9 +9,10 @@
  *   (u, X, U, largest slack, objective, solver iterations, assemble seconds, solve seconds)
  * when it accepted the step (u, X, U fresh copies of the plan buffers), or the call's nonzero return code
  * (1: the input needs the controller's check, 2: not solved by the default start, 3: the stage function
- * failed). Any other argument (a list, another dtype or shape, a non-finite entry) returns None before
- * anything is written: the Python step then validates it (and raises the project's own error for a bad
- * one) as for every other controller. The C code never restates the problem: it only moves numbers.
+ * failed). Any other argument (a list, another dtype or shape, a non-finite entry) returns None before the
+ * call, with at most x written into v (every step writes it again): the Python step then validates it (and
+ * raises the project's own error for a bad one) as for every other controller. The C code never restates
+ * the problem: it only moves numbers.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -27,7 +28,6 @@ typedef struct {
     double tol;
     Py_ssize_t nx, nd, N, x_off, d_off;
     PyObject *owners;      /* tuple of the arrays below, kept alive */
-    double *xs;            /* (nx,) staging of x */
     double *v;             /* step data [x, D, x_ref, u_ref, u_prev] */
     const double *stats;   /* [largest slack] */
     const double *info;    /* solver info: [0] iterations, [7] objective */
@@ -38,7 +38,6 @@ typedef struct {
 static PyObject *copy_name;
 
 static void StepCall_dealloc(StepCall *self) {
-    PyMem_Free(self->xs);
     Py_XDECREF(self->owners);
     Py_XDECREF(self->u);
     Py_XDECREF(self->X);
@@ -46,13 +45,15 @@ static void StepCall_dealloc(StepCall *self) {
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
+/* True when a buffer holds doubles in this machine's byte order (NumPy's float64: format "d"). */
+static int is_f64(const Py_buffer *b) { return b->itemsize == 8 && b->format && strcmp(b->format, "d") == 0; }
+
 /* The data pointer of a writable C-contiguous float64 buffer of at least n entries, or NULL (error set). */
 static double *buffer_of(PyObject *obj, Py_ssize_t n, const char *what) {
     Py_buffer b;
     if (PyObject_GetBuffer(obj, &b, PyBUF_WRITABLE | PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) != 0) return NULL;
     double *p = (double *)b.buf;
-    int ok = b.itemsize == 8 && b.format && (strcmp(b.format, "d") == 0 || strcmp(b.format, "<d") == 0)
-             && b.len >= n * 8;
+    int ok = is_f64(&b) && b.len >= n * 8;
     PyBuffer_Release(&b); /* (the owners tuple keeps the array, and so its memory, alive) */
     if (!ok) {
         PyErr_Format(PyExc_ValueError, "StepCall: %s must be a C-contiguous float64 array of at least %zd entries",
@@ -83,11 +84,6 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
         || !(self->stats = buffer_of(stats, 1, "stats")) || !(self->info = buffer_of(info, 8, "info"))
         || !(self->times = buffer_of(times, 2, "times")))
         return -1;
-    PyMem_Free(self->xs);
-    if (!(self->xs = PyMem_Malloc((size_t)self->nx * sizeof(double)))) {
-        PyErr_NoMemory();
-        return -1;
-    }
     Py_XDECREF(self->owners);
     self->owners = PyTuple_Pack(4, v, stats, info, times);
     if (!self->owners) return -1;
@@ -98,7 +94,7 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
 }
 
 /* Copy a finite float64 C-contiguous buffer of exactly the given shape (ndim 1: (n0,), ndim 2: (n0, n1))
- * into dst. Returns 1 when copied, 0 when the object is not of that form (nothing written), -1 on error. */
+ * into dst. Returns 1 when copied, 0 when the object is not of that form (nothing written). */
 static int take(PyObject *obj, int ndim, Py_ssize_t n0, Py_ssize_t n1, double *dst) {
     Py_buffer b;
     if (PyObject_CheckBuffer(obj) == 0) return 0;
@@ -106,8 +102,7 @@ static int take(PyObject *obj, int ndim, Py_ssize_t n0, Py_ssize_t n1, double *d
         PyErr_Clear(); /* (not contiguous, or no buffer: the Python step handles it) */
         return 0;
     }
-    int ok = b.itemsize == 8 && b.format && (strcmp(b.format, "d") == 0 || strcmp(b.format, "<d") == 0)
-             && b.ndim == ndim && b.shape && b.shape[0] == n0 && (ndim == 1 || b.shape[1] == n1);
+    int ok = is_f64(&b) && b.ndim == ndim && b.shape && b.shape[0] == n0 && (ndim == 1 || b.shape[1] == n1);
     Py_ssize_t n = ndim == 1 ? n0 : n0 * n1;
     const double *src = (const double *)b.buf;
     for (Py_ssize_t i = 0; ok && i < n; i++) ok = isfinite(src[i]);
@@ -124,17 +119,16 @@ static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
     }
     if (!PyArg_UnpackTuple(args, "StepCall", 1, 2, &x, &d)) return NULL;
     const Py_ssize_t nx = self->nx, nd = self->nd, N = self->N;
-    if (take(x, 1, nx, 0, self->xs) != 1) Py_RETURN_NONE; /* (staged: v is written only once d is taken too) */
+    if (take(x, 1, nx, 0, self->v + self->x_off) != 1) Py_RETURN_NONE;
     double *Dv = self->v + self->d_off;
     if (d == Py_None) {
         memset(Dv, 0, (size_t)(N * nd) * sizeof(double));
     } else if (nd == 0) {
         Py_RETURN_NONE; /* (the Python step checks the shape of a forecast for a model without disturbances) */
     } else if (take(d, 2, N, nd, Dv) != 1) {
-        if (take(d, 1, nd, 0, Dv) != 1) Py_RETURN_NONE; /* (Dv's first nd entries written at most: reloaded by any step) */
+        if (take(d, 1, nd, 0, Dv) != 1) Py_RETURN_NONE;
         for (Py_ssize_t k = 1; k < N; k++) memcpy(Dv + k * nd, Dv, (size_t)nd * sizeof(double));
     }
-    memcpy(self->v + self->x_off, self->xs, (size_t)nx * sizeof(double));
     /* (with the GIL held: released, another Python thread could take the interpreter and keep the step waiting
      * for it up to the switch interval, 5 ms, a hundred times the call) */
     int rc = self->fn(self->addresses, self->tol);

@@ -26,8 +26,8 @@ arrays of the controller's shapes, writes them into the call's buffers, makes th
 copies of the plan's arrays, instead of NumPy slicing, a ``ctypes`` call and three array copies in Python.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
 after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
-another dtype, a non-finite entry, references, rate terms that read the previous input) goes through
-:meth:`NativeStep.load` and :meth:`NativeStep.run`, with the same native call.
+another dtype, a non-finite entry, references) goes through :meth:`NativeStep.load` and
+:meth:`NativeStep.run`, with the same native call.
 
 The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
 the data they act on) and checked at a random point at construction, so the C code never restates the
@@ -97,10 +97,6 @@ class CEntry:
 def native_step_unavailable(ctrl: Any) -> str | None:
     """Why ``ctrl`` (an :class:`~ltvmpc.LTVMPC`) cannot take its steps in one native call, or None when it can."""
     from .solvers.riccati import RiccatiBackend
-    try:
-        from . import _stepcall  # noqa: F401  (built by pip install, as the riccati library)
-    except ImportError:
-        return "the extension ltvmpc._stepcall is not built (pip install -e . builds it)"
     if ctrl.evaluation not in EVALUATIONS:
         return (f"evaluation={ctrl.evaluation!r} (the native step takes a LinearModel's stage data or the compiled "
                 f"stage function's: 'constant', 'compiled' or 'jit')")
@@ -110,6 +106,10 @@ def native_step_unavailable(ctrl: Any) -> str | None:
         return f"iterations={ctrl.iterations} (the native step solves one QP)"
     if ctrl.formulation != "sparse":
         return f"formulation={ctrl.formulation!r} (riccati's is 'sparse')"
+    try:
+        from . import _stepcall  # noqa: F401  (built by pip install, as the riccati library)
+    except ImportError:
+        return "the extension ltvmpc._stepcall is not built (pip install -e . builds it)"
     return None
 
 
@@ -282,8 +282,10 @@ class NativeStep:
             from ._stepcall import StepCall
             lay = self.layout
             fn = int(ctypes.cast(self._call, ctypes.c_void_p).value or 0)
-            self.call = StepCall(fn, int(self._addresses.ctypes.data), float(ctrl.backend.feasibility_tol), nx, nd, N, lay["x"].start, lay["D"].start,
-                                 self.v, self.stats, self._info, self.times, self._u, self.X, self.U)
+            # (the address table and the acceptance tolerance of the ctypes call's arguments)
+            self.call = StepCall(fn, int(self._addresses.ctypes.data), self._args[1].value, nx, nd, N,
+                                 lay["x"].start, lay["D"].start, self.v, self.stats, self._info, self.times, self._u,
+                                 self.X, self.U)
 
     # ------------------------------------------------------------------ the reference assembly
     def _refs(self, v: np.ndarray) -> References:

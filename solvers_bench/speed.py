@@ -308,16 +308,17 @@ def speed_markdown(res: dict) -> str:
               f"overhead ratio (step / solve) {res['overhead_ratio']:.2f}.", ""]
     if res.get("block_starts") and res["block_starts"]["first_median_us"] is not None:
         s = res["block_starts"]
-        lines[-1:] = [f"Its first step in each block of {res.get('interleave_block')} (after the other controllers): "
-                      f"median {s['first_median_us']:.0f} us, against {s['others_median_us']:.0f} us for the other "
-                      f"steps, whose p99 / median is {s['others_p99_over_median']:.2f}; first steps make "
-                      f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.", ""]
+        text = (f"Its first step in each block of {res.get('interleave_block')} (after the other controllers): "
+                f"median {s['first_median_us']:.0f} us, against {s['others_median_us']:.0f} us for the other "
+                f"steps, whose p99 / median is {s['others_p99_over_median']:.2f}; first steps make "
+                f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.")
         w = res.get("block_starts_code_warmed")
         if w and w["first_median_us"] is not None:
-            lines[-2] += (f" With the code warmed before each block by an identical controller's step (untimed), "
-                          f"`riccati+jit`'s first steps take {w['first_median_us']:.0f} us against "
-                          f"{w['others_median_us']:.0f} us ({w['first_median_us'] / w['others_median_us']:.2f} x): "
-                          f"the rest of a cold first step is reloading the controller's own data.")
+            text += (f" With the code warmed before each block by an identical controller's step (untimed), "
+                     f"`riccati+jit`'s first steps take {w['first_median_us']:.0f} us against "
+                     f"{w['others_median_us']:.0f} us ({w['first_median_us'] / w['others_median_us']:.2f} x): "
+                     f"the rest of a cold first step is reloading the controller's own data.")
+        lines[-1:] = [text, ""]
     Ns = [str(N) for N in HORIZONS]
     lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]
     cell = lambda t: "-" if t is None else f"{t / 1000:.2f}"

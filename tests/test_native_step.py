@@ -241,4 +241,3 @@ def test_a_step_the_one_call_does_not_accept_is_not_solved_natively_twice():
     a, b = native.step(x), python.step(x)
     assert a.fallback and a.fallback == b.fallback
     assert counting.returned == [2] and runs == []  # (2: not solved from the default start)
-

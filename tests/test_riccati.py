@@ -353,24 +353,22 @@ def test_polish_setting_is_checked_and_passed_to_the_solver():
 def test_the_native_step_accepts_every_polished_transient_step():
     """Case 2 from 25 deg with the whole step in C: every step's first input is accepted by the C call (return
     code 0), none needs the Python step. The polish ends each active row strictly inside (by a slack whose
-    complementarity is half the tolerance), as an interior point does, so that the check of stage 0's hard rows (at most 0) holds; polished onto the rows
-    themselves, steps 3-5 of this run went back to Python for the projection onto the hard rows."""
+    complementarity is half the tolerance), as an interior point does, so that the check of stage 0's hard
+    rows (at most 0) holds; polished onto the rows themselves, steps 3-5 of this run went back to Python for
+    the projection onto the hard rows."""
     from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from test_native_step import CountingCall
     ctrl = uam_controller(2, solver="riccati", evaluation="jit")
     assert ctrl.native_step
     ns, codes = ctrl._native, []
-    run, call = ns.run, ctrl._step_call
+    run = ns.run
 
     def counted():  # (a step given arguments of another form: the same native call)
         codes.append(run())
         return codes[-1]
-
-    def counted_call(x, d=None):  # (the step without references as one call: a tuple when accepted)
-        out = call(x, d)
-        if out is not None:
-            codes.append(0 if type(out) is tuple else out)
-        return out
-    ns.run, ctrl._step_call = counted, counted_call
+    ns.run = counted
+    counting = ctrl._step_call = CountingCall(ctrl._step_call)  # (the step without references as one call)
     res = run_uam(ctrl, uam_scenario(2, duration=0.6))
     assert res.summary()["solver_failures"] == 0
+    codes += [0 if out == "plan" else out for out in counting.returned if out is not None]
     assert len(codes) == 30 and codes == [0] * 30

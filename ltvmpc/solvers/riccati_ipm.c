@@ -492,6 +492,16 @@ static double stationarity_defect(const Prob *pr, const double *dz, const double
     return nrm;
 }
 
+/* For the Newton system at (t, lam): the complementarity rc = t lam, 1/t and the barrier weights lam/t. */
+static void barrier_terms(int M, const double *t, const double *lam, double *rc, double *tinv, double *W) {
+    for (int i = 0; i < M; ++i) {  /* (no reduction in this loop: it vectorises) */
+        const double ti = 1.0 / t[i];
+        rc[i] = t[i] * lam[i];
+        tinv[i] = ti;
+        W[i] = lam[i] * ti;
+    }
+}
+
 /* Scratch of polish_step (arrays of the solver's workspace that are free at the top of an iteration):
  * W, tinv (M, overwritten: the caller restores them), base (M), rc, lam_hat (M; on entry the last step's
  * dlam and dt), the candidate z, pi, lam, t (written), the residuals' scratch rz (nv), rpi (npi), rrow (M),
@@ -763,12 +773,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
         }
         /* mu, and for the Newton system (unused once converged) 1/t, the barrier weights lam/t and the
          * predictor's complementarity t lam */
-        for (int i = 0; i < M; ++i) {  /* (no reduction in this loop: it vectorises) */
-            const double ti = 1.0 / t[i];
-            rc[i] = t[i] * lam[i];
-            tmp[i] = ti;
-            W[i] = lam[i] * ti;
-        }
+        barrier_terms(M, t, lam, rc, tmp, W);
         mu = M > 0 ? sum4(M, rc) / M : 0.0;
         if (it == 0 && mu > 0.0) mu_start = mu;
         if (it == 0) pol_mu = POL_MU * mu_start;
@@ -811,7 +816,7 @@ int ltvmpc_riccati_ipm(int N, int nx, int nu, int nt, const int *m,
                 break;
             }
             ++n_fail;
-            for (int i = 0; i < M; ++i) { tmp[i] = 1.0 / t[i]; W[i] = lam[i] * tmp[i]; rc[i] = t[i] * lam[i]; }
+            barrier_terms(M, t, lam, rc, tmp, W);  /* (polish_step used them as scratch) */
         }
         if (factor(&pr, W)) { status = -1; break; }
         /* predictor (affine scaling) */
@@ -1220,4 +1225,3 @@ int ltvmpc_condensed_post(const long long *d, const unsigned long long *p, doubl
  * riccati.py loads it with ctypes and never imports it. */
 void *PyInit__riccati_generic(void) { return 0; }
 #endif
-

@@ -355,9 +355,10 @@ class NativeStep:
             self._sdims[_HAS_PLAN] = 1
 
     def accepted(self, plan: Any) -> None:
-        """Record that ``plan`` is the one the last accepted call wrote into :attr:`X`, :attr:`U`."""
+        """Record that ``plan`` is the one the last accepted call wrote into :attr:`X`, :attr:`U` (the call
+        itself marked them as a plan to shift: no NumPy write here, which costs several microseconds when the
+        step starts with cold caches)."""
         self._seen = plan
-        self._sdims[_HAS_PLAN] = 1
 
     def plan_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
         """``(u (nu,), X (N+1, nx), U (N, nu), largest slack, QP objective, solver iterations)`` of the plan

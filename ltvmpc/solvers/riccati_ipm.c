@@ -1039,7 +1039,8 @@ typedef int (*casadi_fn)(const double **arg, double **res, long long *iw, double
  *   3. the second affine phase (q reset to its constant part, then the references' terms on b, q and h);
  *   4. stage 0's hard rows at x0 from the flat data: Gu0 = D_0[hard], h0 = d_0[hard] - C_0[hard] x0;
  *   5. the solve from the default start; 6. the acceptance of u_0; 7. when accepted, the plan: PX = z[ix],
- *      PU = z[iu] (HorizonQP.unpack) and stats[0] the largest slack in row units (0 without slacks).
+ *      PU = z[iu] (HorizonQP.unpack), stats[0] the largest slack in row units (0 without slacks) and
+ *      sdims[24] = 1 (PX, PU hold the plan the next call shifts: NativeStep.accepted has nothing to write).
  * sdims = n_v, F, nx, nu, n (QP variables), ng, o_b, o_q, o_h (offsets in T), n_reset1, n_terms1, n_reset2,
  *   n_terms2, m_b, m_h (sizes of b, h), nh (hard rows), oC, oD, od (stage 0's C, D, d in the flat data),
  *   has_res (1: step 1 copies res), [20] calls the stage function (step 0), N, nd (the model's disturbances,
@@ -1138,6 +1139,7 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
         double smax = n_slack ? -INFINITY : 0.0;
         for (long long i = 0; i < n_slack; ++i) { const double s = sc[i] * z[is[i]]; smax = s > smax ? s : smax; }
         stats[0] = smax;
+        ((long long *)(uintptr_t)a[0])[24] = 1;
     }
     times[0] = (t1 - t0) + (now_s() - t2);
     times[1] = t2 - t1;

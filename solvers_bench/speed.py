@@ -24,7 +24,7 @@ All numbers come from one run on this machine, measured side by side:
 JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures,
 linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``block_starts`` (the best backend's steps that start a block of
-the interleaved replay against the others, see :func:`block_starts`), ``block_starts_code_warmed`` (the same for
+the interleaved replay against the others, and both split into their parts, see :func:`block_starts`), ``block_starts_code_warmed`` (the same for
 ``riccati+jit`` with its code warmed by a twin's step before each block, :class:`solvers_bench.floor.CodeWarmed`:
 what is left of a cold first step is reloading the controller's own data), ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
@@ -87,11 +87,15 @@ def _stats(total, solve, warmup):
             "solve_time_median_us": float(np.median(s))}
 
 
-def block_starts(total: np.ndarray, block: int, warmup: int) -> dict:
+def block_starts(total: np.ndarray, block: int, warmup: int, solve: np.ndarray | None = None,
+                 assemble: np.ndarray | None = None) -> dict:
     """The interleaved replay's steps (seconds per step, ``total (K,)``) split into the first step of each
     block (it runs after every other controller has stepped through the block before) and the others:
     ``{first_median_us, others_median_us, others_p99_over_median, first_share_of_slowest}`` (the last: the
-    fraction of the 1 % slowest steps that are first steps), the first ``warmup`` steps left out."""
+    fraction of the 1 % slowest steps that are first steps), the first ``warmup`` steps left out. With the
+    steps' ``solve`` and ``assemble`` times (``(K,)`` seconds, as :attr:`~ltvmpc.Plan.times`), also
+    ``first_parts`` and ``others_parts``: ``{solve_us, assemble_us, python_us}`` medians (for a native step the
+    interior point, the rest of the native call, and the remainder of the step, its Python part)."""
     t = 1e6 * np.asarray(total, float)
     idx = np.arange(t.size)
     keep = idx >= warmup
@@ -99,10 +103,16 @@ def block_starts(total: np.ndarray, block: int, warmup: int) -> dict:
     others = keep & (idx % block != 0)
     from .floor import slowest
     slow = idx[keep][slowest(t[keep])]
-    return {"first_median_us": float(np.median(t[first])) if first.any() else None,
-            "others_median_us": float(np.median(t[others])),
-            "others_p99_over_median": float(np.percentile(t[others], 99) / np.median(t[others])),
-            "first_share_of_slowest": float(np.mean(slow % block == 0))}
+    out: dict = {"first_median_us": float(np.median(t[first])) if first.any() else None,
+                 "others_median_us": float(np.median(t[others])),
+                 "others_p99_over_median": float(np.percentile(t[others], 99) / np.median(t[others])),
+                 "first_share_of_slowest": float(np.mean(slow % block == 0))}
+    if solve is not None and assemble is not None and first.any():
+        s, a = 1e6 * np.asarray(solve, float), 1e6 * np.asarray(assemble, float)
+        for key, m in (("first_parts", first), ("others_parts", others)):
+            out[key] = {"solve_us": float(np.median(s[m])), "assemble_us": float(np.median(a[m])),
+                        "python_us": float(np.median((t - s - a)[m]))}
+    return out
 
 
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:
@@ -149,7 +159,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     parts: dict = {}
     timed = replay_interleaved(ctrls, trace, steps, block=block, breakdown=parts)
     if CODE_WARMED in timed:
-        out["block_starts_code_warmed"] = block_starts(timed.pop(CODE_WARMED)[0], block, warmup)
+        t_w, s_w, _ = timed.pop(CODE_WARMED)
+        out["block_starts_code_warmed"] = block_starts(t_w, block, warmup, s_w, parts[CODE_WARMED]["assemble"])
         ctrls.pop(CODE_WARMED)
     for name in [n for n in ctrls if n != "nmpc"]:
         total, solve, fails = timed[name]
@@ -164,7 +175,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     best = min(ok or out["backends"], key=lambda n: out["backends"][n]["step_time_median_us"])
     b = out["backends"][best]
     out["best_backend"] = best
-    out["block_starts"] = block_starts(timed[best][0], block, warmup)
+    out["block_starts"] = block_starts(timed[best][0], block, warmup, timed[best][1], parts[best]["assemble"])
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
     scaling = {name: {} for name in PERSISTENT if name in names}
@@ -293,6 +304,16 @@ def targets(res: dict) -> dict:
     return out
 
 
+def _split(s: dict) -> str:
+    """A block-start result's first and other steps split into their parts (a sentence; empty without)."""
+    f, o = s.get("first_parts"), s.get("others_parts")
+    if not f or not o:
+        return ""
+    return (f" Split into the interior point, the rest of the native call and Python: first steps "
+            f"{f['solve_us']:.0f} / {f['assemble_us']:.0f} / {f['python_us']:.0f} us, the others "
+            f"{o['solve_us']:.0f} / {o['assemble_us']:.1f} / {o['python_us']:.1f} us.")
+
+
 def speed_markdown(res: dict) -> str:
     """The speed result as Markdown tables (what the README's *Speed* section shows)."""
     b = res["backends"]
@@ -311,13 +332,13 @@ def speed_markdown(res: dict) -> str:
         text = (f"Its first step in each block of {res.get('interleave_block')} (after the other controllers): "
                 f"median {s['first_median_us']:.0f} us, against {s['others_median_us']:.0f} us for the other "
                 f"steps, whose p99 / median is {s['others_p99_over_median']:.2f}; first steps make "
-                f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.")
+                f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.{_split(s)}")
         w = res.get("block_starts_code_warmed")
         if w and w["first_median_us"] is not None:
             text += (f" With the code warmed before each block by an identical controller's step (untimed), "
                      f"`riccati+jit`'s first steps take {w['first_median_us']:.0f} us against "
                      f"{w['others_median_us']:.0f} us ({w['first_median_us'] / w['others_median_us']:.2f} x): "
-                     f"the rest of a cold first step is reloading the controller's own data.")
+                     f"the rest of a cold first step is reloading the controller's own data.{_split(w)}")
         lines[-1:] = [text, ""]
     Ns = [str(N) for N in HORIZONS]
     lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]

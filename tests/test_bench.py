@@ -295,3 +295,22 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
         assert cs[part]["solve_us"] > 0.0 and cs[part]["python_us"] > 0.0
         assert cs[part]["solve_us"] + cs[part]["assemble_us"] < cs[part]["step_us"]
     assert 0.0 < cs["call_floor"]["warm_us"] and 0.0 < cs["call_floor"]["cold_us"]
+
+
+def test_block_starts_split_the_first_and_other_steps_into_their_parts():
+    from solvers_bench.speed import block_starts, speed_markdown
+    K, block = 50, 10
+    first = np.arange(K) % block == 0
+    total = np.where(first, 60e-6, 20e-6)
+    solve, assemble = np.where(first, 30e-6, 15e-6), np.where(first, 5e-6, 1e-6)
+    total[17] = 90e-6  # one slow step that is not a first step
+    s = block_starts(total, block, 0, solve, assemble)
+    assert s["first_median_us"] == pytest.approx(60.0) and s["others_median_us"] == pytest.approx(20.0)
+    assert s["first_parts"] == pytest.approx({"solve_us": 30.0, "assemble_us": 5.0, "python_us": 25.0})
+    assert s["others_parts"] == pytest.approx({"solve_us": 15.0, "assemble_us": 1.0, "python_us": 4.0})
+    assert "first_parts" not in block_starts(total, block, 0)
+    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
+    md = speed_markdown({"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0,
+                         "best_backend": "riccati+jit", "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3,
+                         "interleave_block": block, "block_starts": s})
+    assert "first steps 30 / 5 / 25 us, the others 15 / 1.0 / 4.0 us" in md

@@ -304,12 +304,15 @@ def targets(res: dict) -> dict:
     return out
 
 
-def _split(s: dict) -> str:
-    """A block-start result's first and other steps split into their parts (a sentence; empty without)."""
+def _split(s: dict, native: bool) -> str:
+    """A block-start result's first and other steps split into their parts (a sentence; empty without);
+    ``native``: the steps are one native call (``riccati`` with a compiled stage function)."""
     f, o = s.get("first_parts"), s.get("others_parts")
     if not f or not o:
         return ""
-    return (f" Split into the interior point, the rest of the native call and Python: first steps "
+    parts = ("the interior point, the rest of the native call and Python" if native
+             else "the solve, the assembly and the rest (linearisation and Python)")
+    return (f" Split into {parts}: first steps "
             f"{f['solve_us']:.0f} / {f['assemble_us']:.0f} / {f['python_us']:.0f} us, the others "
             f"{o['solve_us']:.0f} / {o['assemble_us']:.1f} / {o['python_us']:.1f} us.")
 
@@ -332,13 +335,14 @@ def speed_markdown(res: dict) -> str:
         text = (f"Its first step in each block of {res.get('interleave_block')} (after the other controllers): "
                 f"median {s['first_median_us']:.0f} us, against {s['others_median_us']:.0f} us for the other "
                 f"steps, whose p99 / median is {s['others_p99_over_median']:.2f}; first steps make "
-                f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps.{_split(s)}")
+                f"{100 * s['first_share_of_slowest']:.0f} % of the 1 % slowest steps."
+                f"{_split(s, res['best_backend'] in ('riccati', 'riccati' + JIT_SUFFIX))}")
         w = res.get("block_starts_code_warmed")
         if w and w["first_median_us"] is not None:
             text += (f" With the code warmed before each block by an identical controller's step (untimed), "
                      f"`riccati+jit`'s first steps take {w['first_median_us']:.0f} us against "
                      f"{w['others_median_us']:.0f} us ({w['first_median_us'] / w['others_median_us']:.2f} x): "
-                     f"the rest of a cold first step is reloading the controller's own data.{_split(w)}")
+                     f"the rest of a cold first step is reloading the controller's own data.{_split(w, True)}")
         lines[-1:] = [text, ""]
     Ns = [str(N) for N in HORIZONS]
     lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]

@@ -313,4 +313,9 @@ def test_block_starts_split_the_first_and_other_steps_into_their_parts():
     md = speed_markdown({"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0,
                          "best_backend": "riccati+jit", "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3,
                          "interleave_block": block, "block_starts": s})
-    assert "first steps 30 / 5 / 25 us, the others 15 / 1.0 / 4.0 us" in md
+    assert "interior point, the rest of the native call and Python: first steps 30 / 5 / 25 us, the others 15 / 1.0 / " \
+        "4.0 us" in md
+    md = speed_markdown({"backends": {"osqp": row}, "nmpc_step_time_median_us": 3000.0, "best_backend": "osqp",
+                         "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, "interleave_block": block,
+                         "block_starts": s})
+    assert "Split into the solve, the assembly and the rest (linearisation and Python): first steps 30 / 5" in md

@@ -3,16 +3,20 @@
  *
  * A StepCall holds the buffers of one controller's NativeStep (the step data vector v, the plan buffers the
  * native call writes) and the address of ltvmpc_native_step in the controller's solver library. Calling it
- * with (x, d) for the common case -- x a float64 vector of nx entries, d None, a float64 vector of nd entries
- * (held over the horizon) or an (N, nd) float64 array, all finite, C-contiguous -- writes x and the
- * forecast into v, makes the native call and returns
+ * with (x, d) or (x, d, x_ref, u_ref) for the common case -- x a float64 vector of nx entries, d None, a
+ * float64 vector of nd entries (held over the horizon) or an (N, nd) float64 array, x_ref None, (nx,)
+ * (held) or (N+1, nx), u_ref None, (nu,) (held) or (N, nu), all finite, C-contiguous, None meaning zero --
+ * writes x, the forecast and (with four arguments) the references into v, makes the native call and
+ * returns
  *   (u, X, U, largest slack, objective, solver iterations, assemble seconds, solve seconds)
  * when it accepted the step (u, X, U fresh copies of the plan buffers), or the call's nonzero return code
  * (1: the input needs the controller's check, 2: not solved by the default start, 3: the stage function
  * failed). Any other argument (a list, another dtype or shape, a non-finite entry) returns None before the
- * call, with at most x written into v (every step writes it again): the Python step then validates it (and
- * raises the project's own error for a bad one) as for every other controller. The C code never restates
- * the problem: it only moves numbers.
+ * call, with the arguments before it possibly written into v (the Python step writes all of them again,
+ * and the caller marks the references in v as not zero before a call with references): the Python step then
+ * validates it (and raises the project's own error for a bad one) as for every other controller. The C code
+ * never restates the problem: it only moves numbers. The references' u_prev part of v is never written:
+ * the riccati step has no rate terms, so no term of the QP reads it.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -26,7 +30,7 @@ typedef struct {
     native_step_fn fn;
     const void *addresses; /* the native call's address table (NativeStep._addresses) */
     double tol;
-    Py_ssize_t nx, nd, N, x_off, d_off;
+    Py_ssize_t nx, nd, N, x_off, d_off, nu, xr_off, ur_off; /* (sizes; offsets of x, D, x_ref, u_ref in v) */
     PyObject *owners;      /* tuple of the arrays below, kept alive */
     double *v;             /* step data [x, D, x_ref, u_ref, u_prev] */
     const double *stats;   /* [largest slack] */
@@ -67,20 +71,23 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
     (void)kwds;
     unsigned long long fn, addresses;
     PyObject *v, *stats, *info, *times, *u, *X, *U;
-    if (!PyArg_ParseTuple(args, "KKdnnnnnOOOOOOO", &fn, &addresses, &self->tol, &self->nx, &self->nd, &self->N,
-                          &self->x_off, &self->d_off, &v, &stats, &info, &times, &u, &X, &U))
+    if (!PyArg_ParseTuple(args, "KKdnnnnnnnnOOOOOOO", &fn, &addresses, &self->tol, &self->nx, &self->nd, &self->N,
+                          &self->x_off, &self->d_off, &self->nu, &self->xr_off, &self->ur_off, &v, &stats, &info,
+                          &times, &u, &X, &U))
         return -1;
     if (!fn || !addresses) {
         PyErr_SetString(PyExc_ValueError, "StepCall: null function or address table");
         return -1;
     }
-    if (self->nx < 1 || self->nd < 0 || self->N < 1 || self->x_off < 0 || self->d_off < self->x_off + self->nx) {
+    if (self->nx < 1 || self->nd < 0 || self->N < 1 || self->nu < 1 || self->x_off < 0
+        || self->d_off < self->x_off + self->nx || self->xr_off < self->d_off + self->N * self->nd
+        || self->ur_off < self->xr_off + (self->N + 1) * self->nx) {
         PyErr_SetString(PyExc_ValueError, "StepCall: inconsistent sizes");
         return -1;
     }
     self->fn = (native_step_fn)(uintptr_t)fn;
     self->addresses = (const void *)(uintptr_t)addresses;
-    if (!(self->v = buffer_of(v, self->d_off + self->N * self->nd, "v"))
+    if (!(self->v = buffer_of(v, self->ur_off + self->N * self->nu, "v"))
         || !(self->stats = buffer_of(stats, 1, "stats")) || !(self->info = buffer_of(info, 8, "info"))
         || !(self->times = buffer_of(times, 2, "times")))
         return -1;
@@ -111,24 +118,37 @@ static int take(PyObject *obj, int ndim, Py_ssize_t n0, Py_ssize_t n1, double *d
     return ok;
 }
 
+/* Copy rows x size values into dst from None (zeros), a (size,) buffer (held: every row the same) or a
+ * (rows, size) buffer, as take() accepts them. Returns 1 when written, 0 when the object is of neither form. */
+static int take_rows(PyObject *obj, Py_ssize_t rows, Py_ssize_t size, double *dst) {
+    if (obj == Py_None) {
+        memset(dst, 0, (size_t)(rows * size) * sizeof(double));
+        return 1;
+    }
+    if (take(obj, 2, rows, size, dst) == 1) return 1;
+    if (take(obj, 1, size, 0, dst) != 1) return 0;
+    for (Py_ssize_t k = 1; k < rows; k++) memcpy(dst + k * size, dst, (size_t)size * sizeof(double));
+    return 1;
+}
+
 static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
-    PyObject *x, *d = Py_None;
+    PyObject *x, *d = Py_None, *x_ref = NULL, *u_ref = NULL;
     if (kwds && PyDict_GET_SIZE(kwds)) {
-        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) positionally");
+        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) or (x, d, x_ref, u_ref) positionally");
         return NULL;
     }
-    if (!PyArg_UnpackTuple(args, "StepCall", 1, 2, &x, &d)) return NULL;
+    if (!PyArg_UnpackTuple(args, "StepCall", 1, 4, &x, &d, &x_ref, &u_ref)) return NULL;
+    if ((x_ref == NULL) != (u_ref == NULL)) {
+        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) or (x, d, x_ref, u_ref) positionally");
+        return NULL;
+    }
     const Py_ssize_t nx = self->nx, nd = self->nd, N = self->N;
     if (take(x, 1, nx, 0, self->v + self->x_off) != 1) Py_RETURN_NONE;
-    double *Dv = self->v + self->d_off;
-    if (d == Py_None) {
-        memset(Dv, 0, (size_t)(N * nd) * sizeof(double));
-    } else if (nd == 0) {
-        Py_RETURN_NONE; /* (the Python step checks the shape of a forecast for a model without disturbances) */
-    } else if (take(d, 2, N, nd, Dv) != 1) {
-        if (take(d, 1, nd, 0, Dv) != 1) Py_RETURN_NONE;
-        for (Py_ssize_t k = 1; k < N; k++) memcpy(Dv + k * nd, Dv, (size_t)nd * sizeof(double));
-    }
+    /* (a forecast for a model without disturbances: the Python step checks its shape) */
+    if (nd == 0 ? d != Py_None : take_rows(d, N, nd, self->v + self->d_off) != 1) Py_RETURN_NONE;
+    if (x_ref && (take_rows(x_ref, N + 1, nx, self->v + self->xr_off) != 1
+                  || take_rows(u_ref, N, self->nu, self->v + self->ur_off) != 1))
+        Py_RETURN_NONE;
     /* (with the GIL held: released, another Python thread could take the interpreter and keep the step waiting
      * for it up to the switch interval, 5 ms, a hundred times the call) */
     int rc = self->fn(self->addresses, self->tol);
@@ -148,8 +168,9 @@ static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
 static PyTypeObject StepCallType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "ltvmpc._stepcall.StepCall",
-    .tp_doc = PyDoc_STR("StepCall(fn, addresses, tol, nx, nd, N, x_off, d_off, v, stats, info, times, u, X, U): "
-                        "one controller's native step as a call (x, d) -> plan parts, a return code, or None"),
+    .tp_doc = PyDoc_STR("StepCall(fn, addresses, tol, nx, nd, N, x_off, d_off, nu, xr_off, ur_off, v, stats, info, "
+                        "times, u, X, U): one controller's native step as a call (x, d) or (x, d, x_ref, u_ref) "
+                        "-> plan parts, a return code, or None"),
     .tp_basicsize = sizeof(StepCall),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_new = PyType_GenericNew,

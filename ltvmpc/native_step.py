@@ -21,12 +21,13 @@ before it):
   largest slack.
 
 Python's part of a step is one call too, where it can be: ``StepCall`` (the CPython extension
-``ltvmpc/_stepcall.c``) takes ``(x, d)`` for a step without references, checks that they are finite float64
-arrays of the controller's shapes, writes them into the call's buffers, makes the native call and returns
+``ltvmpc/_stepcall.c``) takes ``(x, d)``, or ``(x, d, x_ref, u_ref)`` for a step with references (not
+``u_prev``, which no term of a riccati QP reads), checks that they are finite float64 arrays of the shapes
+:meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's buffers, makes the native call and returns
 copies of the plan's arrays, instead of NumPy slicing, a ``ctypes`` call and three array copies in Python.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
 after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
-another dtype, a non-finite entry, references) goes through :meth:`NativeStep.load` and
+another dtype, a non-finite entry, ``u_prev``) goes through :meth:`NativeStep.load` and
 :meth:`NativeStep.run`, with the same native call.
 
 The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
@@ -275,8 +276,8 @@ class NativeStep:
         #: :meth:`follow` then replaces :meth:`linearize`
         self.shifts = self._entry is not None
         self._check()
-        #: the step without references as one call (``StepCall``), or None for a compiled model, whose
-        #: stage function CasADi's virtual machine evaluates in Python before the call
+        #: the step as one call (``StepCall``: ``(x, d)``, or ``(x, d, x_ref, u_ref)`` with references), or None
+        #: for a compiled model, whose stage function CasADi's virtual machine evaluates in Python before the call
         self.call: Any = None
         if self.constant or self._entry is not None:
             from ._stepcall import StepCall
@@ -284,8 +285,8 @@ class NativeStep:
             fn = int(ctypes.cast(self._call, ctypes.c_void_p).value or 0)
             # (the address table and the acceptance tolerance of the ctypes call's arguments)
             self.call = StepCall(fn, int(self._addresses.ctypes.data), self._args[1].value, nx, nd, N,
-                                 lay["x"].start, lay["D"].start, self.v, self.stats, self._info, self.times, self._u,
-                                 self.X, self.U)
+                                 lay["x"].start, lay["D"].start, nu, lay["x_ref"].start, lay["u_ref"].start, self.v,
+                                 self.stats, self._info, self.times, self._u, self.X, self.U)
 
     # ------------------------------------------------------------------ the reference assembly
     def _refs(self, v: np.ndarray) -> References:
@@ -395,8 +396,8 @@ class NativeStep:
             self._box[0], self._box[1] = box
 
     def clear_references(self) -> None:
-        """Write zero references into the step data (once after a step with references: ``StepCall``
-        writes only ``x`` and the forecast)."""
+        """Write zero references into the step data (once after a step with references: ``StepCall`` called
+        with ``(x, d)`` writes only ``x`` and the forecast)."""
         self.v[self.layout["D"].stop:] = 0.0
         self._zero_refs_written = True
 

@@ -195,8 +195,8 @@ class CountingCall:
     def __init__(self, call):
         self.call, self.returned = call, []
 
-    def __call__(self, x, d=None):
-        out = self.call(x, d)
+    def __call__(self, x, d=None, *refs):
+        out = self.call(x, d, *refs)
         self.returned.append("plan" if type(out) is tuple else out)
         return out
 
@@ -216,6 +216,53 @@ def test_a_step_without_references_is_one_call_for_every_form_of_its_arguments()
     assert counting.returned == ["plan"] * len(one_call) + [None] * len(other)
 
 
+def test_a_step_with_references_is_one_call_for_every_form_they_take():
+    """x_ref held or per stage and u_ref held or per stage (float64 arrays), with or without a forecast, take
+    the one call too; a list, another dtype or u_prev (which the call does not take) go through the Python
+    validation. The references change at every step, and a step without them afterwards has zero references
+    again. Every plan is the Python step's."""
+    native, python = pair(linear())
+    counting = native._step_call = CountingCall(native._step_call)
+    x = np.array([0.3, 0.0, -0.2])
+    d = np.linspace(-0.5, 0.5, N)[:, None]
+    xr, ur = np.array([0.4, 0.1, 0.0]), np.array([0.05, -0.02])
+    XR = np.outer(np.linspace(0.0, 1.0, N + 1), xr)
+    UR = np.outer(np.linspace(1.0, 0.0, N), ur)
+    one_call = [dict(x_ref=xr), dict(x_ref=XR), dict(u_ref=ur), dict(u_ref=UR), dict(x_ref=XR, u_ref=ur),
+                dict(x_ref=-xr, u_ref=UR), {}]
+    other = [dict(x_ref=xr.tolist()), dict(u_ref=ur.astype(np.float32)), dict(x_ref=np.repeat(XR, 2, axis=1)[:, ::2]),
+             dict(x_ref=xr, u_prev=ur)]
+    for k, kw in enumerate(one_call + other):
+        di = d * (1.0 + 0.1 * k) if k % 2 else None
+        assert_same(native.step(x, di, **kw), python.step(x, di, **kw))
+        x = native.model.step(x, native._plan.u, np.zeros(1) if di is None else di[0])
+    # (a list, float32, a strided view: the call hands them back; with u_prev the call is not made)
+    assert counting.returned == ["plan"] * len(one_call) + [None, None, None]
+
+
+def test_the_first_step_with_an_input_reference_shifts_it_as_the_python_step():
+    """With evaluation='jit' and no previous plan, the call linearises along x held and u_ref: the one call
+    writes u_ref before it (a reset, then steps with references that change)."""
+    from ltvmpc.simulation import uam_controller
+    if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
+        pytest.skip("evaluation='jit' needs a C compiler")
+    native = uam_controller(2, solver="riccati", evaluation="jit")
+    python = uam_controller(2, solver="riccati", evaluation="jit", native_step=False)
+    counting = native._step_call = CountingCall(native._step_call)
+    x = np.array([np.deg2rad(10.0), 0.0])
+    d = np.full((native.N, 1), 2.0)
+    for k in range(6):
+        if k == 3:
+            native.reset()
+            python.reset()
+        u_ref = np.array([0.2 + 0.05 * k, 0.0, -0.1]) if k % 3 == 0 else np.tile([0.1, 0.0, 0.0], (native.N, 1))
+        x_ref = np.array([np.deg2rad(1.0) * k, 0.0])
+        a, b = native.step(x, d, x_ref=x_ref, u_ref=u_ref), python.step(x, d, x_ref=x_ref, u_ref=u_ref)
+        assert_same(a, b)
+        x = native.model.step(x, a.u, d[0])
+    assert counting.returned == ["plan"] * 6
+
+
 def test_bad_arguments_raise_the_same_errors_and_leave_the_next_step_as_the_python_steps():
     from ltvmpc import NonFiniteError, ShapeError
     native, python = pair(linear())
@@ -229,6 +276,16 @@ def test_bad_arguments_raise_the_same_errors_and_leave_the_next_step_as_the_pyth
             with pytest.raises(error):
                 ctrl.step(bad_x, bad_d)
         assert_same(native.step(x, np.array([0.2])), python.step(x, np.array([0.2])))
+    # bad references, after a step with good ones: the error names them, and the next step has none
+    for refs, error, name in ((dict(x_ref=np.array([np.nan, 0.0, 0.0])), NonFiniteError, "x_ref"),
+                              (dict(u_ref=np.full((N, 2), np.inf)), NonFiniteError, "u_ref"),
+                              (dict(x_ref=np.zeros((N, 3))), ShapeError, "x_ref"),
+                              (dict(u_ref=np.zeros(3)), ShapeError, "u_ref")):
+        assert_same(native.step(x, x_ref=np.ones(3)), python.step(x, x_ref=np.ones(3)))
+        for ctrl in (native, python):
+            with pytest.raises(error, match=name):
+                ctrl.step(x, np.array([0.2]), **refs)
+        assert_same(native.step(x), python.step(x))
 
 
 def test_a_step_the_one_call_does_not_accept_is_not_solved_natively_twice():

@@ -37,7 +37,8 @@ interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's ow
 (``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
 :func:`solvers_bench.floor.solo_jitter`), ``cold_steps`` (the same with every cache level evicted before every
 second step: cold against warm steps, split into the interior point, the rest of the native call and Python,
-and ``call_floor``, the least a step driven from Python costs cold, see :func:`solvers_bench.floor.cold_steps`), ``warm_start``
+and ``call_floor``, the least a step driven from Python costs cold, see :func:`solvers_bench.floor.cold_steps`), ``reference_steps`` (the same states with references that move at
+every step: ``{form: median_us}``, see :func:`reference_steps`), ``warm_start``
 (riccati's iterations from a cold start against warm starts on the same QPs, see
 :func:`solvers_bench.floor.warm_start_study`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.
@@ -113,6 +114,39 @@ def block_starts(total: np.ndarray, block: int, warmup: int, solve: np.ndarray |
             out[key] = {"solve_us": float(np.median(s[m])), "assemble_us": float(np.median(a[m])),
                         "python_us": float(np.median((t - s - a)[m]))}
     return out
+
+
+#: the forms of :func:`reference_steps`, in the order the steps take them
+REFERENCE_FORMS = ("none", "x_ref held", "x_ref per stage", "x_ref and u_ref")
+
+
+def reference_steps(ctrl, states: np.ndarray, forecasts: np.ndarray, warmup: int = 5) -> dict:
+    """Median step time (us) of ``ctrl`` (an :class:`~ltvmpc.LTVMPC`) stepping through ``states (n, nx)``
+    with ``forecasts (n, N, nd)``, the steps taking the forms of :data:`REFERENCE_FORMS` in turn: no
+    references, a state reference held over the horizon, one per stage (a ramp), and the held one with an input
+    reference per stage. The references move at every step (a small sine on the first state), as a tracking
+    loop's do. Returns ``{form: median_us}``, the first ``warmup`` steps left out."""
+    import time
+    m, N = ctrl.model, ctrl.N
+    rows: dict = {f: [] for f in REFERENCE_FORMS}
+    ctrl.reset()
+    for i in range(len(states)):
+        form = REFERENCE_FORMS[i % len(REFERENCE_FORMS)]
+        held = np.zeros(m.nx)
+        held[0] = 0.01 * np.sin(0.1 * i)
+        kw: dict = {}
+        if form == "x_ref held":
+            kw = {"x_ref": held}
+        elif form == "x_ref per stage":
+            kw = {"x_ref": np.outer(np.linspace(1.0, 0.0, N + 1), held)}
+        elif form == "x_ref and u_ref":
+            kw = {"x_ref": held, "u_ref": np.tile(ctrl.operating_point[1], (N, 1))}
+        t0 = time.perf_counter()
+        ctrl.step(states[i], forecasts[i], **kw)
+        t = time.perf_counter() - t0
+        if i >= warmup:
+            rows[form].append(t)
+    return {f: float(1e6 * np.median(v)) for f, v in rows.items()}
 
 
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:
@@ -256,6 +290,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         out["jitter_solo"] = solo_jitter(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
         # the same steps with every cache level evicted before every second one
         out["cold_steps"] = cold_steps(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
+        # the same steps with references that move at every step, in their forms in turn
+        out["reference_steps"] = reference_steps(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
     out["targets"] = targets(out)
     out["machine"] = machine_info()
     out["versions"] = versions()
@@ -420,6 +456,12 @@ def speed_markdown(res: dict) -> str:
             if s.get("first_median_us") is not None:
                 lines[-1] += (f" The first steps of the interleaved replay's blocks, after the other controllers, "
                               f"take {s['first_median_us']:.0f} us (median), {s['first_median_us'] / med:.1f} x.")
+    if res.get("reference_steps"):
+        r = res["reference_steps"]
+        lines += ["", f"The same controller with references that move at every step (the forms in turn): "
+                      f"{r['x_ref held']:.1f} us with a state reference held over the horizon, "
+                      f"{r['x_ref per stage']:.1f} us with one per stage, {r['x_ref and u_ref']:.1f} us with an "
+                      f"input reference per stage as well, against {r['none']:.1f} us without."]
     if res.get("warm_start"):
         from .floor import warm_start_markdown
         lines += ["", warm_start_markdown(res["warm_start"], f"case 2, N = 7, {res.get('states', '')} replayed states")]

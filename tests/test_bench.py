@@ -319,3 +319,25 @@ def test_block_starts_split_the_first_and_other_steps_into_their_parts():
                          "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, "interleave_block": block,
                          "block_starts": s})
     assert "Split into the solve, the assembly and the rest (linearisation and Python): first steps 30 / 5" in md
+
+
+def test_reference_steps_time_every_form_of_references_on_the_same_controller():
+    from ltvmpc import LTVMPC, LinearModel
+    from solvers_bench.speed import REFERENCE_FORMS, reference_steps, speed_markdown
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    model = LinearModel(A, B, 0.1, [-1.0], [1.0], x_lb=[-5.0, -1.0], x_ub=[5.0, 1.0])
+    ctrl = LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati")
+    seen = []
+    step = ctrl.step
+    ctrl.step = lambda x, d=None, **kw: (seen.append(sorted(kw)), step(x, d, **kw))[1]
+    states = np.array([[3.0 - 0.1 * k, 0.5] for k in range(14)])
+    r = reference_steps(ctrl, states, np.zeros((14, 20, 0)), warmup=2)
+    assert seen[:4] == [[], ["x_ref"], ["x_ref"], ["u_ref", "x_ref"]] and len(seen) == 14
+    assert set(r) == set(REFERENCE_FORMS) and all(v > 0.0 for v in r.values())
+    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
+    md = speed_markdown({"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0,
+                         "best_backend": "riccati+jit", "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3,
+                         "reference_steps": {"none": 18.0, "x_ref held": 18.4, "x_ref per stage": 18.6,
+                                             "x_ref and u_ref": 18.9}})
+    assert "18.4 us with a state reference held over the horizon, 18.6 us with one per stage, 18.9 us" in md

@@ -117,6 +117,15 @@ def test_a_native_solve_over_the_time_limit_falls_back_without_solving_again():
     assert a.fallback.split(" (")[0] == b.fallback.split(" (")[0] == "LQR law"
     np.testing.assert_array_equal(a.u, b.u)
     assert python_solves == []
+    # with references (the one call takes them, the fallback's LQR law is around them): the same input
+    u_plain = a.u
+    for ctrl in (native, python):
+        ctrl.reset()
+    kw = dict(x_ref=np.array([0.5, 0.1, 0.0]), u_ref=np.array([0.3, -0.2]))
+    a, b = native.step(x, **kw), python.step(x, **kw)
+    assert a.fallback.split(" (")[0] == b.fallback.split(" (")[0] == "LQR law"
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+    assert not np.allclose(a.u, u_plain) and python_solves == []
 
 
 def test_native_step_true_names_why_it_is_not_possible():

@@ -3,11 +3,11 @@
  *
  * A StepCall holds the buffers of one controller's NativeStep (the step data vector v, the plan buffers the
  * native call writes) and the address of ltvmpc_native_step in the controller's solver library. Calling it
- * with (x, d) or (x, d, x_ref, u_ref) for the common case -- x a float64 vector of nx entries, d None, a
- * float64 vector of nd entries (held over the horizon) or an (N, nd) float64 array, x_ref None, (nx,)
- * (held) or (N+1, nx), u_ref None, (nu,) (held) or (N, nu), all finite, C-contiguous, None meaning zero --
- * writes x, the forecast and (with four arguments) the references into v, makes the native call and
- * returns
+ * with (x, d) or (x, d, x_ref, u_ref, u_prev) for the common case -- x a float64 vector of nx entries, d
+ * None, a float64 vector of nd entries (held over the horizon) or an (N, nd) float64 array, x_ref None,
+ * (nx,) (held) or (N+1, nx), u_ref None, (nu,) (held) or (N, nu), u_prev None or (nu,), all finite,
+ * C-contiguous, None meaning zero -- writes x, the forecast and (with five arguments) the references into v,
+ * makes the native call and returns
  *   (u, X, U, largest slack, objective, solver iterations, assemble seconds, solve seconds)
  * when it accepted the step (u, X, U fresh copies of the plan buffers), or the call's nonzero return code
  * (1: the input needs the controller's check, 2: not solved by the default start, 3: the stage function
@@ -15,8 +15,8 @@
  * call, with the arguments before it possibly written into v (the Python step writes all of them again,
  * and the caller marks the references in v as not zero before a call with references): the Python step then
  * validates it (and raises the project's own error for a bad one) as for every other controller. The C code
- * never restates the problem: it only moves numbers. The references' u_prev part of v is never written:
- * the riccati step has no rate terms, so no term of the QP reads it.
+ * never restates the problem: it only moves numbers. The riccati step has no rate terms, so no term of its
+ * QP reads u_prev: it is checked and written like the others.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -30,7 +30,8 @@ typedef struct {
     native_step_fn fn;
     const void *addresses; /* the native call's address table (NativeStep._addresses) */
     double tol;
-    Py_ssize_t nx, nd, N, x_off, d_off, nu, xr_off, ur_off; /* (sizes; offsets of x, D, x_ref, u_ref in v) */
+    Py_ssize_t nx, nd, N, x_off, d_off, nu, xr_off, ur_off; /* (sizes; offsets of x, D, x_ref, u_ref in v;
+                                                             * u_prev follows u_ref) */
     PyObject *owners;      /* tuple of the arrays below, kept alive */
     double *v;             /* step data [x, D, x_ref, u_ref, u_prev] */
     const double *stats;   /* [largest slack] */
@@ -87,7 +88,7 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
     }
     self->fn = (native_step_fn)(uintptr_t)fn;
     self->addresses = (const void *)(uintptr_t)addresses;
-    if (!(self->v = buffer_of(v, self->ur_off + self->N * self->nu, "v"))
+    if (!(self->v = buffer_of(v, self->ur_off + (self->N + 1) * self->nu, "v"))
         || !(self->stats = buffer_of(stats, 1, "stats")) || !(self->info = buffer_of(info, 8, "info"))
         || !(self->times = buffer_of(times, 2, "times")))
         return -1;
@@ -132,22 +133,21 @@ static int take_rows(PyObject *obj, Py_ssize_t rows, Py_ssize_t size, double *ds
 }
 
 static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
-    PyObject *x, *d = Py_None, *x_ref = NULL, *u_ref = NULL;
-    if (kwds && PyDict_GET_SIZE(kwds)) {
-        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) or (x, d, x_ref, u_ref) positionally");
-        return NULL;
-    }
-    if (!PyArg_UnpackTuple(args, "StepCall", 1, 4, &x, &d, &x_ref, &u_ref)) return NULL;
-    if ((x_ref == NULL) != (u_ref == NULL)) {
-        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) or (x, d, x_ref, u_ref) positionally");
+    PyObject *x, *d = Py_None, *x_ref = NULL, *u_ref = NULL, *u_prev = NULL;
+    if ((kwds && PyDict_GET_SIZE(kwds))
+        || !PyArg_UnpackTuple(args, "StepCall", 1, 5, &x, &d, &x_ref, &u_ref, &u_prev) || (x_ref && !u_prev)) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) or (x, d, x_ref, u_ref, u_prev) positionally");
         return NULL;
     }
     const Py_ssize_t nx = self->nx, nd = self->nd, N = self->N;
     if (take(x, 1, nx, 0, self->v + self->x_off) != 1) Py_RETURN_NONE;
     /* (a forecast for a model without disturbances: the Python step checks its shape) */
     if (nd == 0 ? d != Py_None : take_rows(d, N, nd, self->v + self->d_off) != 1) Py_RETURN_NONE;
+    /* (u_prev: checked and kept in v, though no term of a riccati QP reads it: the solver has no rate terms) */
     if (x_ref && (take_rows(x_ref, N + 1, nx, self->v + self->xr_off) != 1
-                  || take_rows(u_ref, N, self->nu, self->v + self->ur_off) != 1))
+                  || take_rows(u_ref, N, self->nu, self->v + self->ur_off) != 1
+                  || (u_prev != Py_None && take(u_prev, 1, self->nu, 0, self->v + self->ur_off + N * self->nu) != 1)))
         Py_RETURN_NONE;
     /* (with the GIL held: released, another Python thread could take the interpreter and keep the step waiting
      * for it up to the switch interval, 5 ms, a hundred times the call) */
@@ -169,7 +169,7 @@ static PyTypeObject StepCallType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "ltvmpc._stepcall.StepCall",
     .tp_doc = PyDoc_STR("StepCall(fn, addresses, tol, nx, nd, N, x_off, d_off, nu, xr_off, ur_off, v, stats, info, "
-                        "times, u, X, U): one controller's native step as a call (x, d) or (x, d, x_ref, u_ref) "
+                        "times, u, X, U): one controller's native step as a call (x, d) or (x, d, x_ref, u_ref, u_prev) "
                         "-> plan parts, a return code, or None"),
     .tp_basicsize = sizeof(StepCall),
     .tp_flags = Py_TPFLAGS_DEFAULT,

@@ -528,7 +528,7 @@ class LTVMPC(ControllerBase):
         #: whether steps take a fast path (one native call with solver 'riccati', see :mod:`ltvmpc.native_step`,
         #: or the condensed maps with solver 'daqp', see :mod:`ltvmpc.condensed_step`)
         self.native_step = self._native is not None
-        # a step as one call of the extension (ltvmpc.native_step, StepCall), with or without x_ref and u_ref;
+        # a step as one call of the extension (ltvmpc.native_step, StepCall), with or without references;
         # without them the shared zero references (riccati takes no rate terms, which would read the previous
         # input)
         self._step_call = getattr(self._native, "call", None)
@@ -603,21 +603,21 @@ class LTVMPC(ControllerBase):
         t_start = time.perf_counter()
         native = self._native is not None
         call = self._step_call
-        if call is not None and u_prev is None:  # (riccati: no rate terms, nothing reads u_prev but its checks)
+        if call is not None:
             ns: Any = self._native  # (a NativeStep: only it has the one call)
             if ns.shifts and self._plan is not ns._seen:  # the call shifts another plan than its own last one
                 ns.follow(self._plan)
-            if x_ref is None and u_ref is None:
+            if x_ref is None and u_ref is None and u_prev is None:
                 if not ns._zero_refs_written:
                     ns.clear_references()
                 parts = call(x, d)  # None: an argument not in the call's form (validated below); int: not accepted
                 refs: References | None = self._layout.zero_references
             else:
                 ns._zero_refs_written = False  # (the call writes them, or leaves them to the Python step)
-                parts = call(x, d, x_ref, u_ref)
+                parts = call(x, d, x_ref, u_ref, u_prev)  # (riccati has no rate terms: no QP term reads u_prev)
                 refs = None  # (validated below, only for a plan that needs them: the time limit's fallback)
             if type(parts) is tuple:
-                return self._native_accepted(parts, x, d, refs, t_start, x_ref, u_ref)
+                return self._native_accepted(parts, x, d, refs, t_start, x_ref, u_ref, u_prev)
             native = parts is None  # (a return code: the native call ran on these data, the Python step follows)
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
@@ -731,11 +731,13 @@ class LTVMPC(ControllerBase):
         return self._native_accepted((*ns.plan_parts(), *ns.times.tolist()), x, D, refs, t_start)
 
     def _native_accepted(self, parts: tuple, x: ArrayLike, d: ArrayLike | None, refs: References | None,
-                         t_start: float, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None) -> Plan:
+                         t_start: float, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
+                         u_prev: ArrayLike | None = None) -> Plan:
         """The plan of a native call that accepted its step: ``parts = (u, X, U, largest slack, objective,
         solver iterations, assemble seconds, solve seconds)``; the fallback instead when the solve took longer
         than ``time_limit`` (failed, as in the Python step). ``x``, ``d`` as the step was given them; ``refs``
-        its validated references, or None for those of ``x_ref``, ``u_ref`` (validated only for the fallback)."""
+        its validated references, or None for those of ``x_ref``, ``u_ref``, ``u_prev`` (validated only for the
+        fallback)."""
         u, X, U, slack_max, objective, iterations, assemble, solve = parts
         times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
         ns = self._native
@@ -743,7 +745,7 @@ class LTVMPC(ControllerBase):
         if self.time_limit is not None and solve > self.time_limit:
             status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
             if refs is None:
-                refs = self.references(x_ref, u_ref)
+                refs = self.references(x_ref, u_ref, u_prev)
             plan = self._fallback(as_vector(x, "state x", self.model.nx), self.disturbance_stack(d), status, 1, refs)
             plan.iteration_status = [status]
             plan.solver_iterations = int(iterations)

@@ -21,13 +21,13 @@ before it):
   largest slack.
 
 Python's part of a step is one call too, where it can be: ``StepCall`` (the CPython extension
-``ltvmpc/_stepcall.c``) takes ``(x, d)``, or ``(x, d, x_ref, u_ref)`` for a step with references (not
-``u_prev``, which no term of a riccati QP reads), checks that they are finite float64 arrays of the shapes
-:meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's buffers, makes the native call and returns
+``ltvmpc/_stepcall.c``) takes ``(x, d)``, or ``(x, d, x_ref, u_ref, u_prev)`` for a step with references
+(no term of a riccati QP reads ``u_prev``, but it is checked as in the Python step), checks that they are
+finite float64 arrays of the shapes :meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's buffers, makes the native call and returns
 copies of the plan's arrays, instead of NumPy slicing, a ``ctypes`` call and three array copies in Python.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
 after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
-another dtype, a non-finite entry, ``u_prev``) goes through :meth:`NativeStep.load` and
+another dtype, a non-finite entry) goes through :meth:`NativeStep.load` and
 :meth:`NativeStep.run`, with the same native call.
 
 The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
@@ -276,7 +276,7 @@ class NativeStep:
         #: :meth:`follow` then replaces :meth:`linearize`
         self.shifts = self._entry is not None
         self._check()
-        #: the step as one call (``StepCall``: ``(x, d)``, or ``(x, d, x_ref, u_ref)`` with references), or None
+        #: the step as one call (``StepCall``: ``(x, d)``, or ``(x, d, x_ref, u_ref, u_prev)``), or None
         #: for a compiled model, whose stage function CasADi's virtual machine evaluates in Python before the call
         self.call: Any = None
         if self.constant or self._entry is not None:

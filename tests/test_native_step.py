@@ -204,7 +204,7 @@ class CountingCall:
     def __init__(self, call):
         self.call, self.returned = call, []
 
-    def __call__(self, x, d=None, *refs):
+    def __call__(self, x, d=None, *refs):  # (refs: x_ref, u_ref, u_prev)
         out = self.call(x, d, *refs)
         self.returned.append("plan" if type(out) is tuple else out)
         return out
@@ -226,8 +226,8 @@ def test_a_step_without_references_is_one_call_for_every_form_of_its_arguments()
 
 
 def test_a_step_with_references_is_one_call_for_every_form_they_take():
-    """x_ref held or per stage and u_ref held or per stage (float64 arrays), with or without a forecast, take
-    the one call too; a list, another dtype or u_prev (which the call does not take) go through the Python
+    """x_ref held or per stage, u_ref held or per stage and u_prev (float64 arrays), with or without a
+    forecast, take the one call too; a list, another dtype or a strided view go through the Python
     validation. The references change at every step, and a step without them afterwards has zero references
     again. Every plan is the Python step's."""
     native, python = pair(linear())
@@ -238,15 +238,15 @@ def test_a_step_with_references_is_one_call_for_every_form_they_take():
     XR = np.outer(np.linspace(0.0, 1.0, N + 1), xr)
     UR = np.outer(np.linspace(1.0, 0.0, N), ur)
     one_call = [dict(x_ref=xr), dict(x_ref=XR), dict(u_ref=ur), dict(u_ref=UR), dict(x_ref=XR, u_ref=ur),
-                dict(x_ref=-xr, u_ref=UR), {}]
+                dict(x_ref=-xr, u_ref=UR), dict(x_ref=xr, u_prev=ur), dict(u_prev=-ur), {}]
     other = [dict(x_ref=xr.tolist()), dict(u_ref=ur.astype(np.float32)), dict(x_ref=np.repeat(XR, 2, axis=1)[:, ::2]),
-             dict(x_ref=xr, u_prev=ur)]
+             dict(u_prev=ur.tolist())]
     for k, kw in enumerate(one_call + other):
         di = d * (1.0 + 0.1 * k) if k % 2 else None
         assert_same(native.step(x, di, **kw), python.step(x, di, **kw))
         x = native.model.step(x, native._plan.u, np.zeros(1) if di is None else di[0])
-    # (a list, float32, a strided view: the call hands them back; with u_prev the call is not made)
-    assert counting.returned == ["plan"] * len(one_call) + [None, None, None]
+    # (a list, float32, a strided view: the call hands them back)
+    assert counting.returned == ["plan"] * len(one_call) + [None] * len(other)
 
 
 def test_the_first_step_with_an_input_reference_shifts_it_as_the_python_step():
@@ -289,7 +289,9 @@ def test_bad_arguments_raise_the_same_errors_and_leave_the_next_step_as_the_pyth
     for refs, error, name in ((dict(x_ref=np.array([np.nan, 0.0, 0.0])), NonFiniteError, "x_ref"),
                               (dict(u_ref=np.full((N, 2), np.inf)), NonFiniteError, "u_ref"),
                               (dict(x_ref=np.zeros((N, 3))), ShapeError, "x_ref"),
-                              (dict(u_ref=np.zeros(3)), ShapeError, "u_ref")):
+                              (dict(u_ref=np.zeros(3)), ShapeError, "u_ref"),
+                              (dict(u_prev=np.zeros((1, 2))), ShapeError, "u_prev"),
+                              (dict(x_ref=np.ones(3), u_prev=np.array([0.0, np.nan])), NonFiniteError, "u_prev")):
         assert_same(native.step(x, x_ref=np.ones(3)), python.step(x, x_ref=np.ones(3)))
         for ctrl in (native, python):
             with pytest.raises(error, match=name):

@@ -15,7 +15,9 @@ All numbers come from one run on this machine, measured side by side:
   of ``min(block, scaling_steps / 4)``
   states (a larger N is not run for a backend when its previous median step, extrapolated as N^1.5, would
   exceed 50 ms: ``null`` in the JSON); ``scaling_slope`` is the least-squares slope of log(median step time) vs log(N)
-  over N = 25..400 for the backend fastest at N = 400;
+  over N = 25..400 for the backend fastest at N = 400, from a second replay of that backend at those horizons
+  side by side (interleaved, ``scaling_slope_replay: {N: median_us}``), so that a slow period of the machine
+  falls on every horizon alike;
 * the condensed formulation (states eliminated, dense QP) with daqp, quadprog and ProxQP dense at
   N in {7, 25, 100} on the same states; ``sparse_overtakes_condensed_at_N`` is the smallest N where the
   best sparse backend beats the best condensed one;
@@ -239,9 +241,14 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     out["horizon_scaling_all"] = scaling
     big = [N for N in horizons if N >= 25]
     if sparse_best and len(big) >= 2:
-        x = np.log(big)
-        y = np.log([scaling[sparse_best][str(N)] for N in big])
-        out["scaling_slope"] = float(np.polyfit(x, y, 1)[0])
+        # the slope from that backend at these horizons replaying the same states side by side (interleaved),
+        # so that a slow period of the machine slows every horizon alike, not the one it falls in
+        bar.set_postfix_str(f"{sparse_best} N={'/'.join(map(str, big))} interleaved")
+        timed = replay_interleaved({str(N): uam_controller(2, solver=sparse_best, horizon=N, evaluation=scaling_eval)
+                                    for N in big}, trace, scaling_steps, block=max(1, min(block, scaling_steps // 4)))
+        side = {str(N): float(np.median(1e6 * timed[str(N)][0][warmup:])) for N in big}
+        out["scaling_slope_replay"] = side
+        out["scaling_slope"] = float(np.polyfit(np.log(big), np.log([side[str(N)] for N in big]), 1)[0])
     # condensed (states eliminated, dense QP) with dense solvers vs the best sparse backend, same states; a
     # replay is stopped at the first step over STOP_FACTOR times the budget (e.g. ProxQP on the condensed
     # N = 100 QP runs to its iteration limit, about 15-60 s per step here)
@@ -388,7 +395,8 @@ def speed_markdown(res: dict) -> str:
     for n, v in res.get("condensed", {}).items():
         lines.append(f"| `{n}` (condensed) | " + " | ".join(cell(v.get(N)) if N in v else "" for N in Ns) + " |")
     lines += ["", f"Sparse backends with evaluation `{res.get('horizon_scaling_evaluation', 'auto')}`. "
-              f"Scaling slope (N = 25..400, `{res.get('horizon_scaling_backend')}`): "
+              f"Scaling slope (N = 25..400, `{res.get('horizon_scaling_backend')}`"
+              f"{', its horizons replayed side by side' if res.get('scaling_slope_replay') else ''}): "
               f"{res.get('scaling_slope', float('nan')):.2f}; sparse overtakes condensed at N = "
               f"{res.get('sparse_overtakes_condensed_at_N')}"
               + (f"; peak RSS at N = 400: {res['peak_rss_mb_N400']:.0f} MB." if "peak_rss_mb_N400" in res else ".")]

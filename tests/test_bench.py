@@ -341,3 +341,25 @@ def test_reference_steps_time_every_form_of_references_on_the_same_controller():
                          "reference_steps": {"none": 18.0, "x_ref held": 18.4, "x_ref per stage": 18.6,
                                              "x_ref and u_ref": 18.9}})
     assert "18.4 us with a state reference held over the horizon, 18.6 us with one per stage, 18.9 us" in md
+
+
+def test_the_scaling_slope_comes_from_its_horizons_replayed_side_by_side(monkeypatch):
+    """run_speed fits the slope to a second replay of the backend fastest at the largest N, at every N >= 25
+    interleaved in one replay (the same states), not to the horizon table's replays at different times."""
+    import solvers_bench.speed as speed
+    calls = []
+    real = speed.replay_interleaved
+
+    def recording(ctrls, trace, steps, block=25, breakdown=None):
+        calls.append(sorted(ctrls))
+        return real(ctrls, trace, steps, block=block, breakdown=breakdown)
+
+    monkeypatch.setattr(speed, "replay_interleaved", recording)
+    res = speed.run_speed(backends=["piqp"], steps=12, scaling_steps=8, horizons=(7, 25, 100), rss=False,
+                          progress=False)
+    assert calls[-1] == ["100", "25"]  # (the slope replay: one controller per horizon, side by side)
+    side = res["scaling_slope_replay"]
+    assert set(side) == {"25", "100"}
+    want = np.polyfit(np.log([25, 100]), np.log([side["25"], side["100"]]), 1)[0]
+    assert res["scaling_slope"] == pytest.approx(want)
+    assert "its horizons replayed side by side" in speed.speed_markdown(res)

@@ -169,8 +169,8 @@ static PyTypeObject StepCallType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "ltvmpc._stepcall.StepCall",
     .tp_doc = PyDoc_STR("StepCall(fn, addresses, tol, nx, nd, N, x_off, d_off, nu, xr_off, ur_off, v, stats, info, "
-                        "times, u, X, U): one controller's native step as a call (x, d) or (x, d, x_ref, u_ref, u_prev) "
-                        "-> plan parts, a return code, or None"),
+                        "times, u, X, U): one controller's native step as a call (x, d) or "
+                        "(x, d, x_ref, u_ref, u_prev) -> plan parts, a return code, or None"),
     .tp_basicsize = sizeof(StepCall),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_new = PyType_GenericNew,

@@ -23,8 +23,9 @@ before it):
 Python's part of a step is one call too, where it can be: ``StepCall`` (the CPython extension
 ``ltvmpc/_stepcall.c``) takes ``(x, d)``, or ``(x, d, x_ref, u_ref, u_prev)`` for a step with references
 (no term of a riccati QP reads ``u_prev``, but it is checked as in the Python step), checks that they are
-finite float64 arrays of the shapes :meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's buffers, makes the native call and returns
-copies of the plan's arrays, instead of NumPy slicing, a ``ctypes`` call and three array copies in Python.
+finite float64 arrays of the shapes :meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's
+buffers, makes the native call and returns copies of the plan's arrays, instead of NumPy slicing, a
+``ctypes`` call and three array copies in Python.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
 after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
 another dtype, a non-finite entry) goes through :meth:`NativeStep.load` and

@@ -26,7 +26,8 @@ All numbers come from one run on this machine, measured side by side:
 JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time_median_us, failures,
 linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``block_starts`` (the best backend's steps that start a block of
-the interleaved replay against the others, and both split into their parts, see :func:`block_starts`), ``block_starts_code_warmed`` (the same for
+the interleaved replay against the others, and both split into their parts, see :func:`block_starts`),
+``block_starts_code_warmed`` (the same for
 ``riccati+jit`` with its code warmed by a twin's step before each block, :class:`solvers_bench.floor.CodeWarmed`:
 what is left of a cold first step is reloading the controller's own data), ``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
@@ -39,8 +40,9 @@ interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's ow
 (``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
 :func:`solvers_bench.floor.solo_jitter`), ``cold_steps`` (the same with every cache level evicted before every
 second step: cold against warm steps, split into the interior point, the rest of the native call and Python,
-and ``call_floor``, the least a step driven from Python costs cold, see :func:`solvers_bench.floor.cold_steps`), ``reference_steps`` (the same states with references that move at
-every step: ``{form: median_us}``, see :func:`reference_steps`), ``warm_start``
+and ``call_floor``, the least a step driven from Python costs cold, see :func:`solvers_bench.floor.cold_steps`),
+``reference_steps`` (the same states with references that move at every step: ``{form: median_us}``, see
+:func:`reference_steps`), ``warm_start``
 (riccati's iterations from a cold start against warm starts on the same QPs, see
 :func:`solvers_bench.floor.warm_start_study`), ``targets`` (the speed benchmark's targets: ``{key: {description, value,
 target, met}}``), ``machine``, ``versions``.

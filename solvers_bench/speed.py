@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -130,7 +131,6 @@ def reference_steps(ctrl, states: np.ndarray, forecasts: np.ndarray, warmup: int
     references, a state reference held over the horizon, one per stage (a ramp), and the held one with an input
     reference per stage. The references move at every step (a small sine on the first state), as a tracking
     loop's do. Returns ``{form: median_us}``, the first ``warmup`` steps left out."""
-    import time
     m, N = ctrl.model, ctrl.N
     rows: dict = {f: [] for f in REFERENCE_FORMS}
     ctrl.reset()
@@ -217,6 +217,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
     scaling = {name: {} for name in PERSISTENT if name in names}
+    scaling_block = max(1, min(block, scaling_steps // 4))  # (the horizon replays' blocks of states)
     scaling_eval = "jit" if jit_available() else "auto"
     out["horizon_scaling_evaluation"] = scaling_eval
     for N in horizons:  # at each N, every backend still within budget replays the same states, interleaved
@@ -232,7 +233,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         if run:
             timed = replay_interleaved({name: uam_controller(2, solver=name, horizon=N, evaluation=scaling_eval)
                                         for name in run}, trace,
-                                       scaling_steps, block=max(1, min(block, scaling_steps // 4)))
+                                       scaling_steps, block=scaling_block)
             for name in run:
                 scaling[name][str(N)] = float(np.median(1e6 * timed[name][0][warmup:]))
         bar.update(len(scaling))
@@ -247,7 +248,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         # so that a slow period of the machine slows every horizon alike, not the one it falls in
         bar.set_postfix_str(f"{sparse_best} N={'/'.join(map(str, big))} interleaved")
         timed = replay_interleaved({str(N): uam_controller(2, solver=sparse_best, horizon=N, evaluation=scaling_eval)
-                                    for N in big}, trace, scaling_steps, block=max(1, min(block, scaling_steps // 4)))
+                                    for N in big}, trace, scaling_steps, block=scaling_block)
         side = {str(N): float(np.median(1e6 * timed[str(N)][0][warmup:])) for N in big}
         out["scaling_slope_replay"] = side
         out["scaling_slope"] = float(np.polyfit(np.log(big), np.log([side[str(N)] for N in big]), 1)[0])

@@ -133,6 +133,14 @@ def test_block_interleaved_replay_keeps_each_controllers_own_sequence():
     np.testing.assert_allclose(ctrls["a"]._plan.U, alone._plan.U, atol=1e-9)
 
 
+def _speed_result(best="riccati+jit", **extra):
+    """The least speed result ``speed_markdown`` prints: one backend ``best`` (20 us steps) and the NMPC, with
+    the keys in ``extra`` added."""
+    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
+    return {"backends": {best: row}, "nmpc_step_time_median_us": 3000.0, "best_backend": best,
+            "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, **extra}
+
+
 def test_code_warmed_replay_steps_its_twin_before_each_block_and_times_its_own_plans():
     """floor.CodeWarmed: the twin steps (untimed) before the first step of every block, from the same state;
     the timed controller's plans are those it makes alone, and the benchmark page reports its first steps."""
@@ -159,13 +167,11 @@ def test_code_warmed_replay_steps_its_twin_before_each_block_and_times_its_own_p
     np.testing.assert_array_equal(np.array(twin_states), trace.y[::4])
     assert out["w"][0].shape == (K,) and np.all(out["w"][0] > 0)
     np.testing.assert_allclose(warmed.ctrl._plan.U, alone._plan.U, atol=1e-9)
-    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
-    res = {"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0, "best_backend": "riccati+jit",
-           "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, "interleave_block": 25,
-           "block_starts": {"first_median_us": 66.0, "others_median_us": 22.0, "others_p99_over_median": 1.8,
-                            "first_share_of_slowest": 0.5},
-           "block_starts_code_warmed": {"first_median_us": 46.0, "others_median_us": 23.0,
-                                        "others_p99_over_median": 1.9, "first_share_of_slowest": 0.0}}
+    res = _speed_result(interleave_block=25,
+                        block_starts={"first_median_us": 66.0, "others_median_us": 22.0,
+                                      "others_p99_over_median": 1.8, "first_share_of_slowest": 0.5},
+                        block_starts_code_warmed={"first_median_us": 46.0, "others_median_us": 23.0,
+                                                  "others_p99_over_median": 1.9, "first_share_of_slowest": 0.0})
     md = speed_markdown(res)
     assert "first steps take 46 us against 23 us (2.00 x)" in md and "median 66 us" in md
 
@@ -309,15 +315,10 @@ def test_block_starts_split_the_first_and_other_steps_into_their_parts():
     assert s["first_parts"] == pytest.approx({"solve_us": 30.0, "assemble_us": 5.0, "python_us": 25.0})
     assert s["others_parts"] == pytest.approx({"solve_us": 15.0, "assemble_us": 1.0, "python_us": 4.0})
     assert "first_parts" not in block_starts(total, block, 0)
-    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
-    md = speed_markdown({"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0,
-                         "best_backend": "riccati+jit", "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3,
-                         "interleave_block": block, "block_starts": s})
+    md = speed_markdown(_speed_result(interleave_block=block, block_starts=s))
     assert "interior point, the rest of the native call and Python: first steps 30 / 5 / 25 us, the others 15 / 1.0 / " \
         "4.0 us" in md
-    md = speed_markdown({"backends": {"osqp": row}, "nmpc_step_time_median_us": 3000.0, "best_backend": "osqp",
-                         "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, "interleave_block": block,
-                         "block_starts": s})
+    md = speed_markdown(_speed_result("osqp", interleave_block=block, block_starts=s))
     assert "Split into the solve, the assembly and the rest (linearisation and Python): first steps 30 / 5" in md
 
 
@@ -335,11 +336,8 @@ def test_reference_steps_time_every_form_of_references_on_the_same_controller():
     r = reference_steps(ctrl, states, np.zeros((14, 20, 0)), warmup=2)
     assert seen[:4] == [[], ["x_ref"], ["x_ref"], ["u_ref", "x_ref"]] and len(seen) == 14
     assert set(r) == set(REFERENCE_FORMS) and all(v > 0.0 for v in r.values())
-    row = {"step_time_median_us": 20.0, "step_time_p99_us": 70.0, "solve_time_median_us": 15.0, "failures": 0}
-    md = speed_markdown({"backends": {"riccati+jit": row}, "nmpc_step_time_median_us": 3000.0,
-                         "best_backend": "riccati+jit", "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3,
-                         "reference_steps": {"none": 18.0, "x_ref held": 18.4, "x_ref per stage": 18.6,
-                                             "x_ref and u_ref": 18.9}})
+    md = speed_markdown(_speed_result(reference_steps={"none": 18.0, "x_ref held": 18.4, "x_ref per stage": 18.6,
+                                                       "x_ref and u_ref": 18.9}))
     assert "18.4 us with a state reference held over the horizon, 18.6 us with one per stage, 18.9 us" in md
 
 

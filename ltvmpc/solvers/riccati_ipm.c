@@ -517,6 +517,9 @@ typedef struct {
  * taken as at least 1) */
 static double polish_delta(double tol_mu, double lam_hat) { return 0.5 * tol_mu / fmax(lam_hat, 1.0); }
 
+/* an active row of polish_step stays inside: its slack s above half its target slack (NaN fails) */
+static int polish_inside(double s, double tol_mu, double lam_hat) { return s > 0.5 * polish_delta(tol_mu, lam_hat); }
+
 /* Active-set polish: guess the rows active at the solution (Tapia's indicators from the last step, of length
  * a_last > 0: a row is active when its slack t shrank by a larger factor than its multiplier), then solve the equality-constrained QP those rows give with the same Riccati recursion: each
  * active row's barrier weight replaced by rho (an augmented Lagrangian on the row, lam+ = lam_hat + rho (D z+
@@ -570,7 +573,7 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
         for (int i = 0; i < M; ++i) {
             const double l = lam[i] + w->lam[i], s = w->t[i];  /* direction's dt here is d - D z+ */
             const int act = w->W[i] > 0.0;
-            if (act && !(s > 0.5 * polish_delta(tol_mu, w->lam_hat[i]))) inside = 0;
+            if (act && !polish_inside(s, tol_mu, w->lam_hat[i])) inside = 0;
             w->lam_hat[i] = l;
             if (act && l < 0.0) { w->W[i] = 0.0; ++flips; }
             else if (!act && s < -tol) { w->W[i] = rho; ++flips; }
@@ -595,7 +598,7 @@ static int polish_step(Prob *pr, const PolishWork *w, const double *z, const dou
                 const double l = w->lam[i] + w->rdlam[i], s = w->t[i] + w->rrow[i];
                 w->lam[i] = l > 0.0 ? l : 0.0;
                 w->t[i] = s > 0.0 ? s : 0.0;
-                if (w->W[i] > 0.0 && !(s > 0.5 * polish_delta(tol_mu, w->lam_hat[i]))) inside = 0;
+                if (w->W[i] > 0.0 && !polish_inside(s, tol_mu, w->lam_hat[i])) inside = 0;
                 gap += w->lam[i] * w->t[i];
             }
             residuals(pr, w->z, w->pi, w->lam, w->t, w->rz, w->rpi, w->rrow, &rp, &rdn);

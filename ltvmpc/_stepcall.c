@@ -3,15 +3,22 @@
  *
  * A StepCall holds the buffers of one controller's NativeStep (the step data vector v, the plan buffers the
  * native call writes) and the address of ltvmpc_native_step in the controller's solver library. Calling it
- * with (x, d) or (x, d, x_ref, u_ref, u_prev) for the common case -- x a float64 vector of nx entries, d
- * None, a float64 vector of nd entries (held over the horizon) or an (N, nd) float64 array, x_ref None,
- * (nx,) (held) or (N+1, nx), u_ref None, (nu,) (held) or (N, nu), u_prev None or (nu,), all finite,
- * C-contiguous, None meaning zero -- writes x, the forecast and (with five arguments) the references into v,
- * makes the native call and returns
- *   (u, X, U, largest slack, objective, solver iterations, assemble seconds, solve seconds)
- * when it accepted the step (u, X, U fresh copies of the plan buffers), or the call's nonzero return code
- * (1: the input needs the controller's check, 2: not solved by the default start, 3: the stage function
- * failed). Any other argument (a list, another dtype or shape, a non-finite entry) returns None before the
+ * with (t0, x, d) or (t0, x, d, x_ref, u_ref, u_prev) for the common case -- t0 the step's start
+ * (time.perf_counter(), seconds), x a float64 vector of nx entries, d None, a float64 vector of nd entries
+ * (held over the horizon) or an (N, nd) float64 array, x_ref None, (nx,) (held) or (N+1, nx), u_ref None,
+ * (nu,) (held) or (N, nu), u_prev None or (nu,), all finite, C-contiguous, None meaning zero -- writes x, the
+ * forecast and (with six arguments) the references into v, makes the native call and returns
+ *   - when it accepted the step: the controller's Plan (the class given at construction), its attributes
+ *     the template dict's with u, X, U (fresh copies of the plan buffers), the largest slack, the objective,
+ *     the solver's iterations, iteration_status ["optimal"] and the times dict (linearize 0, assemble, solve,
+ *     total = perf_counter() - t0) of this step: built here rather than by the dataclass's __init__, which
+ *     is a Python function (frames and bytecode that a step starting with cold caches reloads);
+ *   - when it accepted the step but the solve took longer than time_limit (an attribute, seconds; inf for
+ *     none): (u, X, U, largest slack, objective, solver iterations, assemble seconds, solve seconds), for the
+ *     controller's fallback;
+ *   - the call's nonzero return code (1: the input needs the controller's check, 2: not solved by the default
+ *     start, 3: the stage function failed).
+ * Any other argument (a list, another dtype or shape, a non-finite entry) returns None before the
  * call, with the arguments before it possibly written into v (the Python step writes all of them again,
  * and the caller marks the references in v as not zero before a call with references): the Python step then
  * validates it (and raises the project's own error for a bad one) as for every other controller. The C code
@@ -20,6 +27,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <structmember.h>
 #include <math.h>
 #include <string.h>
 
@@ -38,15 +46,23 @@ typedef struct {
     const double *info;    /* solver info: [0] iterations, [7] objective */
     const double *times;   /* [assemble, solve] seconds */
     PyObject *u, *X, *U;   /* plan buffers (NumPy arrays), copied into the result */
+    PyObject *plan_type;   /* the Plan class */
+    PyObject *plan_template; /* dict: every attribute of an accepted plan, in the class's field order */
+    double time_limit;     /* seconds (inf: none): a longer solve returns the parts for the fallback */
 } StepCall;
 
-static PyObject *copy_name;
+static PyObject *copy_name, *perf_counter, *empty_tuple, *optimal;
+/* the Plan attributes and times keys a step writes (the rest are the template's) */
+static PyObject *k_u, *k_X, *k_U, *k_slack_max, *k_objective, *k_solver_iterations, *k_iteration_status, *k_times,
+    *k_linearize, *k_assemble, *k_solve, *k_total;
 
 static void StepCall_dealloc(StepCall *self) {
     Py_XDECREF(self->owners);
     Py_XDECREF(self->u);
     Py_XDECREF(self->X);
     Py_XDECREF(self->U);
+    Py_XDECREF(self->plan_type);
+    Py_XDECREF(self->plan_template);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -71,10 +87,11 @@ static double *buffer_of(PyObject *obj, Py_ssize_t n, const char *what) {
 static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
     (void)kwds;
     unsigned long long fn, addresses;
-    PyObject *v, *stats, *info, *times, *u, *X, *U;
-    if (!PyArg_ParseTuple(args, "KKdnnnnnnnnOOOOOOO", &fn, &addresses, &self->tol, &self->nx, &self->nd, &self->N,
-                          &self->x_off, &self->d_off, &self->nu, &self->xr_off, &self->ur_off, &v, &stats, &info,
-                          &times, &u, &X, &U))
+    PyObject *v, *stats, *info, *times, *u, *X, *U, *plan_type, *plan_template;
+    if (!PyArg_ParseTuple(args, "KKdnnnnnnnnOOOOOOOO!O!d", &fn, &addresses, &self->tol, &self->nx, &self->nd,
+                          &self->N, &self->x_off, &self->d_off, &self->nu, &self->xr_off, &self->ur_off, &v, &stats,
+                          &info, &times, &u, &X, &U, &PyType_Type, &plan_type, &PyDict_Type, &plan_template,
+                          &self->time_limit))
         return -1;
     if (!fn || !addresses) {
         PyErr_SetString(PyExc_ValueError, "StepCall: null function or address table");
@@ -98,7 +115,57 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
     Py_INCREF(u); Py_XSETREF(self->u, u);
     Py_INCREF(X); Py_XSETREF(self->X, X);
     Py_INCREF(U); Py_XSETREF(self->U, U);
+    Py_INCREF(plan_type); Py_XSETREF(self->plan_type, plan_type);
+    Py_INCREF(plan_template); Py_XSETREF(self->plan_template, plan_template);
     return 0;
+}
+
+/* Set d[key] = value and drop the reference to value (NULL: an error already set). Returns 0 or -1. */
+static int put(PyObject *d, PyObject *key, PyObject *value) {
+    if (!value) return -1;
+    int rc = PyDict_SetItem(d, key, value);
+    Py_DECREF(value);
+    return rc;
+}
+
+/* The accepted step's Plan: the template's attributes with this step's (the references to u, X, U are
+ * taken over, also on error), its __dict__ set at once instead of running the dataclass's __init__. NULL on error. */
+static PyObject *accepted_plan(StepCall *self, PyObject *u, PyObject *X, PyObject *U, double t0) {
+    PyObject *plan = NULL, *times = NULL, *status = NULL;
+    PyObject *d = PyDict_Copy(self->plan_template);
+    int bad = !d || PyDict_SetItem(d, k_u, u) || PyDict_SetItem(d, k_X, X) || PyDict_SetItem(d, k_U, U);
+    Py_DECREF(u);
+    Py_DECREF(X);
+    Py_DECREF(U);
+    if (bad || put(d, k_slack_max, PyFloat_FromDouble(self->stats[0]))
+        || put(d, k_objective, PyFloat_FromDouble(self->info[7]))
+        || put(d, k_solver_iterations, PyLong_FromSsize_t((Py_ssize_t)self->info[0])))
+        goto fail;
+    if (!(status = PyList_New(1))) goto fail;
+    Py_INCREF(optimal);
+    PyList_SET_ITEM(status, 0, optimal);
+    if (put(d, k_iteration_status, status)) goto fail;
+    if (!(times = PyDict_New()) || put(times, k_linearize, PyFloat_FromDouble(0.0))
+        || put(times, k_assemble, PyFloat_FromDouble(self->times[0]))
+        || put(times, k_solve, PyFloat_FromDouble(self->times[1])))
+        goto fail;
+    if (!(plan = ((PyTypeObject *)self->plan_type)->tp_new((PyTypeObject *)self->plan_type, empty_tuple, NULL)))
+        goto fail;
+    PyObject *now = PyObject_CallNoArgs(perf_counter); /* (the same clock as the step's t0) */
+    if (!now) goto fail;
+    double total = PyFloat_AsDouble(now) - t0;
+    Py_DECREF(now);
+    if (put(times, k_total, PyFloat_FromDouble(total)) || PyDict_SetItem(d, k_times, times)
+        || PyObject_GenericSetDict(plan, d, NULL))
+        goto fail;
+    Py_DECREF(times);
+    Py_DECREF(d);
+    return plan;
+fail:
+    Py_XDECREF(plan);
+    Py_XDECREF(times);
+    Py_XDECREF(d);
+    return NULL;
 }
 
 /* Copy a finite float64 C-contiguous buffer of exactly the given shape (ndim 1: (n0,), ndim 2: (n0, n1))
@@ -133,11 +200,13 @@ static int take_rows(PyObject *obj, Py_ssize_t rows, Py_ssize_t size, double *ds
 }
 
 static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
-    PyObject *x, *d = Py_None, *x_ref = NULL, *u_ref = NULL, *u_prev = NULL;
+    PyObject *start, *x, *d = Py_None, *x_ref = NULL, *u_ref = NULL, *u_prev = NULL;
     if ((kwds && PyDict_GET_SIZE(kwds))
-        || !PyArg_UnpackTuple(args, "StepCall", 1, 5, &x, &d, &x_ref, &u_ref, &u_prev) || (x_ref && !u_prev)) {
+        || !PyArg_UnpackTuple(args, "StepCall", 2, 6, &start, &x, &d, &x_ref, &u_ref, &u_prev) || (x_ref && !u_prev)
+        || !PyFloat_Check(start)) {
         PyErr_Clear();
-        PyErr_SetString(PyExc_TypeError, "StepCall takes (x, d) or (x, d, x_ref, u_ref, u_prev) positionally");
+        PyErr_SetString(PyExc_TypeError,
+                        "StepCall takes (t0, x, d) or (t0, x, d, x_ref, u_ref, u_prev) positionally, t0 a float");
         return NULL;
     }
     const Py_ssize_t nx = self->nx, nd = self->nd, N = self->N;
@@ -161,16 +230,27 @@ static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
         Py_XDECREF(X);
         return NULL;
     }
-    return Py_BuildValue("(NNNddndd)", u, X, U, self->stats[0], self->info[7], (Py_ssize_t)self->info[0],
-                         self->times[0], self->times[1]);
+    if (!(self->times[1] <= self->time_limit)) /* (the controller's fallback: a solve over the time limit) */
+        return Py_BuildValue("(NNNddndd)", u, X, U, self->stats[0], self->info[7], (Py_ssize_t)self->info[0],
+                             self->times[0], self->times[1]);
+    return accepted_plan(self, u, X, U, PyFloat_AS_DOUBLE(start));
 }
+
+static PyMemberDef StepCall_members[] = {
+    {"time_limit", T_DOUBLE, offsetof(StepCall, time_limit), 0,
+     "solve time (s) over which an accepted step is returned as its parts, for the controller's fallback (inf: "
+     "none)"},
+    {NULL, 0, 0, 0, NULL},
+};
 
 static PyTypeObject StepCallType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "ltvmpc._stepcall.StepCall",
     .tp_doc = PyDoc_STR("StepCall(fn, addresses, tol, nx, nd, N, x_off, d_off, nu, xr_off, ur_off, v, stats, info, "
-                        "times, u, X, U): one controller's native step as a call (x, d) or "
-                        "(x, d, x_ref, u_ref, u_prev) -> plan parts, a return code, or None"),
+                        "times, u, X, U, plan_type, plan_template, time_limit): one controller's native step as a "
+                        "call (t0, x, d) or (t0, x, d, x_ref, u_ref, u_prev) -> a Plan, the plan's parts (over "
+                        "the time limit), a return code, or None"),
+    .tp_members = StepCall_members,
     .tp_basicsize = sizeof(StepCall),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_new = PyType_GenericNew,
@@ -186,7 +266,20 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepcall",
 PyMODINIT_FUNC PyInit__stepcall(void) {
     if (PyType_Ready(&StepCallType) < 0) return NULL;
     copy_name = PyUnicode_InternFromString("copy");
-    if (!copy_name) return NULL;
+    optimal = PyUnicode_InternFromString("optimal");
+    empty_tuple = PyTuple_New(0);
+    if (!copy_name || !optimal || !empty_tuple) return NULL;
+    PyObject **keys[] = {&k_u, &k_X, &k_U, &k_slack_max, &k_objective, &k_solver_iterations, &k_iteration_status,
+                         &k_times, &k_linearize, &k_assemble, &k_solve, &k_total};
+    const char *names[] = {"u", "X", "U", "slack_max", "objective", "solver_iterations", "iteration_status",
+                           "times", "linearize", "assemble", "solve", "total"};
+    for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++)
+        if (!(*keys[i] = PyUnicode_InternFromString(names[i]))) return NULL;
+    PyObject *time_module = PyImport_ImportModule("time");
+    if (!time_module) return NULL;
+    perf_counter = PyObject_GetAttrString(time_module, "perf_counter");
+    Py_DECREF(time_module);
+    if (!perf_counter) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (!m) return NULL;
     Py_INCREF(&StepCallType);

@@ -453,7 +453,9 @@ class LTVMPC(ControllerBase):
             raise ConfigurationError(f"globalization must be 'line_search' or 'none', got {globalization!r}")
         self.globalization = globalization
         self.tol = positive(tol, "tol")
-        self.time_limit = None if time_limit is None else positive(time_limit, "time_limit (s)")
+        # (the fast path, set below; the time limit's setter writes through to its one call)
+        self._native: NativeStep | CondensedStep | None = None
+        self.time_limit = time_limit
         if isinstance(solver, Backend):
             self.backend = solver
         elif isinstance(solver, str):
@@ -523,8 +525,7 @@ class LTVMPC(ControllerBase):
                 reason = f"{reason} for the native step, and {reason_c} for the condensed step"
         if native_step and reason is not None:
             raise ConfigurationError(f"native_step=True: {reason}")
-        self._native: NativeStep | CondensedStep | None = (fast(self) if native_step is not False and reason is None
-                                                           else None)
+        self._native = fast(self) if native_step is not False and reason is None else None
         #: whether steps take a fast path (one native call with solver 'riccati', see :mod:`ltvmpc.native_step`,
         #: or the condensed maps with solver 'daqp', see :mod:`ltvmpc.condensed_step`)
         self.native_step = self._native is not None
@@ -532,6 +533,18 @@ class LTVMPC(ControllerBase):
         # without them the shared zero references (riccati takes no rate terms, which would read the previous
         # input)
         self._step_call = getattr(self._native, "call", None)
+
+    @property
+    def time_limit(self) -> float | None:
+        """Per-step solver time limit (s), or None (see the class's parameters); settable between steps."""
+        return self._time_limit
+
+    @time_limit.setter
+    def time_limit(self, value: float | None) -> None:
+        self._time_limit = None if value is None else positive(value, "time_limit (s)")
+        call = getattr(self._native, "call", None)
+        if call is not None:  # (the one call returns a step over the limit as its parts, for the fallback)
+            call.time_limit = np.inf if self._time_limit is None else self._time_limit
 
     @property
     def solver_name(self) -> str:
@@ -610,15 +623,20 @@ class LTVMPC(ControllerBase):
             if x_ref is None and u_ref is None and u_prev is None:
                 if not ns._zero_refs_written:
                     ns.clear_references()
-                parts = call(x, d)  # None: an argument not in the call's form (validated below); int: not accepted
+                # a Plan: accepted; None: an argument not in the call's form (validated below); int: not accepted
+                out = call(t_start, x, d)
                 refs: References | None = self._layout.zero_references
             else:
                 ns._zero_refs_written = False  # (the call writes them, or leaves them to the Python step)
-                parts = call(x, d, x_ref, u_ref, u_prev)  # (riccati has no rate terms: no QP term reads u_prev)
+                out = call(t_start, x, d, x_ref, u_ref, u_prev)  # (riccati has no rate terms: no term reads u_prev)
                 refs = None  # (validated below, only for a plan that needs them: the time limit's fallback)
-            if type(parts) is tuple:
-                return self._native_accepted(parts, x, d, refs, t_start, x_ref, u_ref, u_prev)
-            native = parts is None  # (a return code: the native call ran on these data, the Python step follows)
+            if type(out) is Plan:  # (built by the call, its times included)
+                ns._seen = self._plan = out  # (the plan the call wrote into its buffers, to shift next)
+                self._u_applied = out.u
+                return out
+            if type(out) is tuple:  # accepted, but the solve took longer than time_limit: the fallback
+                return self._native_accepted(out, x, d, refs, t_start, x_ref, u_ref, u_prev)
+            native = out is None  # (a return code: the native call ran on these data, the Python step follows)
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)

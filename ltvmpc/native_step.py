@@ -24,8 +24,10 @@ Python's part of a step is one call too, where it can be: ``StepCall`` (the CPyt
 ``ltvmpc/_stepcall.c``) takes ``(x, d)``, or ``(x, d, x_ref, u_ref, u_prev)`` for a step with references
 (no term of a riccati QP reads ``u_prev``, but it is checked as in the Python step), checks that they are
 finite float64 arrays of the shapes :meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's
-buffers, makes the native call and returns copies of the plan's arrays, instead of NumPy slicing, a
-``ctypes`` call and three array copies in Python.
+buffers, makes the native call and returns the accepted step's :class:`~ltvmpc.controller.Plan` (copies of
+the plan's arrays, its numbers and times, with the other attributes of :func:`plan_template`), instead of
+NumPy slicing, a ``ctypes`` call, three array copies and the dataclass's ``__init__`` in Python; a step
+whose solve took longer than the controller's ``time_limit`` comes back as its parts, for the fallback.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
 after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
 another dtype, a non-finite entry) goes through :meth:`NativeStep.load` and
@@ -163,6 +165,17 @@ def write_references(v: np.ndarray, lay: dict[str, slice], refs: References) -> 
     v[lay["u_prev"]] = refs.u_prev
 
 
+def plan_template() -> dict[str, Any]:
+    """The attributes of an accepted native step's :class:`~ltvmpc.controller.Plan`, in the class's field order:
+    status ``"optimal"``, every other field's default, None for those ``StepCall`` writes at every step (``u``,
+    ``X``, ``U``, and the fields made by a factory: ``times``, ``iteration_status``)."""
+    from dataclasses import MISSING, fields
+
+    from .controller import Plan
+    return {f.name: "optimal" if f.name == "status" else None if f.default is MISSING else f.default
+            for f in fields(Plan)}
+
+
 class NativeStep:
     """The maps and buffers of one controller's native step (built once, at construction).
 
@@ -277,17 +290,21 @@ class NativeStep:
         #: :meth:`follow` then replaces :meth:`linearize`
         self.shifts = self._entry is not None
         self._check()
-        #: the step as one call (``StepCall``: ``(x, d)``, or ``(x, d, x_ref, u_ref, u_prev)``), or None
-        #: for a compiled model, whose stage function CasADi's virtual machine evaluates in Python before the call
+        #: the step as one call (``StepCall``: ``(t0, x, d)``, or ``(t0, x, d, x_ref, u_ref, u_prev)``, returning
+        #: the accepted step's :class:`~ltvmpc.controller.Plan`), or None for a compiled model, whose stage
+        #: function CasADi's virtual machine evaluates in Python before the call. Its ``time_limit`` is the
+        #: controller's (:attr:`~ltvmpc.LTVMPC.time_limit` sets it).
         self.call: Any = None
         if self.constant or self._entry is not None:
             from ._stepcall import StepCall
+            from .controller import Plan
             lay = self.layout
             fn = int(ctypes.cast(self._call, ctypes.c_void_p).value or 0)
             # (the address table and the acceptance tolerance of the ctypes call's arguments)
             self.call = StepCall(fn, int(self._addresses.ctypes.data), self._args[1].value, nx, nd, N,
                                  lay["x"].start, lay["D"].start, nu, lay["x_ref"].start, lay["u_ref"].start, self.v,
-                                 self.stats, self._info, self.times, self._u, self.X, self.U)
+                                 self.stats, self._info, self.times, self._u, self.X, self.U, Plan, plan_template(),
+                                 np.inf if ctrl.time_limit is None else float(ctrl.time_limit))
 
     # ------------------------------------------------------------------ the reference assembly
     def _refs(self, v: np.ndarray) -> References:

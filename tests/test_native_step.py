@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ltvmpc import LTVMPC, ConfigurationError, LinearModel
+from ltvmpc.controller import Plan
 from test_linear_model import TS, A, B, C, D, E, F, H  # (the same linear model: one unstable mode, one row)
 
 N = 12
@@ -26,13 +27,23 @@ def pair(model, **kw):
 
 def assert_same(a, b):
     """The same plan up to rounding: the affine map sums the QP's vectors in another order (1e-16 apart),
-    which the solve turns into differences of about 1e-11."""
-    assert a.status == b.status and a.fallback == b.fallback
+    which the solve turns into differences of about 1e-11. Every other attribute is the same, of the same
+    type, in the same order (the one call builds its Plan without the dataclass's __init__), and the times
+    have the same keys, the total at least the parts."""
     assert a.solver_iterations == b.solver_iterations and a.solver_iterations is not None
     for name in ("u", "U", "X"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9, err_msg=name)
     assert abs(a.objective - b.objective) <= 1e-9 * (1.0 + abs(b.objective))
     assert abs(a.slack_max - b.slack_max) <= 1e-9
+    va, vb = vars(a), vars(b)
+    assert list(va) == list(vb)
+    for name in set(va) - {"u", "U", "X", "objective", "slack_max", "times"}:
+        assert va[name] == vb[name] and type(va[name]) is type(vb[name]), name
+    for name in ("u", "U", "X"):
+        assert type(va[name]) is np.ndarray and va[name].flags.owndata, name  # (a copy of no buffer)
+    assert list(a.times) == list(b.times) == ["linearize", "assemble", "solve", "total"]
+    assert all(type(t) is float and t >= 0.0 for t in a.times.values())
+    assert a.times["total"] >= a.times["assemble"] + a.times["solve"]
 
 
 @pytest.mark.parametrize("case", ["hard rows", "soft rows", "terminal ellipse", "per-stage matrices",
@@ -128,6 +139,26 @@ def test_a_native_solve_over_the_time_limit_falls_back_without_solving_again():
     assert not np.allclose(a.u, u_plain) and python_solves == []
 
 
+def test_a_time_limit_set_between_steps_is_validated_and_taken_by_the_one_call():
+    """``time_limit`` is checked when set (the error names it; the limit stays as it was), and the one call
+    (which builds the accepted step's Plan itself) hands a step over the new limit back for the fallback."""
+    native, python = pair(linear())
+    counting = native._step_call = CountingCall(native._step_call)
+    for bad in (-1.0, 0.0, float("nan"), "fast"):
+        with pytest.raises(ConfigurationError, match="time_limit"):
+            native.time_limit = bad
+        assert native.time_limit is None
+    x = np.array([0.3, 0.0, -0.2])
+    for limit in (1e-12, None, 1e-12):
+        native.time_limit = python.time_limit = limit
+        a, b = native.step(x), python.step(x)
+        assert bool(a.fallback) == bool(b.fallback) == (limit is not None)
+        if limit is None:
+            assert_same(a, b)
+        x = native.model.step(x, a.u, np.zeros(1))
+    assert counting.returned == ["parts", "plan", "parts"]
+
+
 def test_native_step_true_names_why_it_is_not_possible():
     with pytest.raises(ConfigurationError, match="evaluation='numpy'"):
         LTVMPC(linear(), horizon=5, solver="riccati", evaluation="numpy", native_step=True)
@@ -199,14 +230,15 @@ def test_the_native_step_shifts_the_python_steps_plans_and_starts_again_after_a_
 
 
 class CountingCall:
-    """Stands in for a controller's ``StepCall`` and records what it returned."""
+    """Stands in for a controller's ``StepCall`` and records what it returned: "plan" for a Plan, "parts" for
+    an accepted step over the time limit, else the return code or None."""
 
     def __init__(self, call):
         self.call, self.returned = call, []
 
-    def __call__(self, x, d=None, *refs):  # (refs: x_ref, u_ref, u_prev)
-        out = self.call(x, d, *refs)
-        self.returned.append("plan" if type(out) is tuple else out)
+    def __call__(self, t0, x, d=None, *refs):  # (refs: x_ref, u_ref, u_prev)
+        out = self.call(t0, x, d, *refs)
+        self.returned.append("plan" if type(out) is Plan else "parts" if type(out) is tuple else out)
         return out
 
 

@@ -625,17 +625,18 @@ class LTVMPC(ControllerBase):
                     ns.clear_references()
                 # a Plan: accepted; None: an argument not in the call's form (validated below); int: not accepted
                 out = call(t_start, x, d)
-                refs: References | None = self._layout.zero_references
             else:
                 ns._zero_refs_written = False  # (the call writes them, or leaves them to the Python step)
                 out = call(t_start, x, d, x_ref, u_ref, u_prev)  # (riccati has no rate terms: no term reads u_prev)
-                refs = None  # (validated below, only for a plan that needs them: the time limit's fallback)
             if type(out) is Plan:  # (built by the call, its times included)
                 ns._seen = self._plan = out  # (the plan the call wrote into its buffers, to shift next)
                 self._u_applied = out.u
                 return out
             if type(out) is tuple:  # accepted, but the solve took longer than time_limit: the fallback
-                return self._native_accepted(out, x, d, refs, t_start, x_ref, u_ref, u_prev)
+                # (references validated there, only for a step with them: the fallback's LQR law is around them)
+                zero = x_ref is None and u_ref is None and u_prev is None
+                return self._native_accepted(out, x, d, self._layout.zero_references if zero else None, t_start,
+                                             x_ref, u_ref, u_prev)
             native = out is None  # (a return code: the native call ran on these data, the Python step follows)
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)

@@ -35,12 +35,13 @@ another dtype, a non-finite entry) goes through :meth:`NativeStep.load` and
 
 The affine maps are derived from the Python assembly itself (evaluated at zero and at every unit vector of
 the data they act on) and checked at a random point at construction, so the C code never restates the
-problem's formulation; the shift and the stage function's result are checked there too. Python validates
-the arguments, writes them into the call's buffers (and the previous plan, when it came from elsewhere: the
-Python step or a fallback) and builds the :class:`~ltvmpc.controller.Plan`. The Python step stays the
-reference: whatever the native call does not accept outright (no convergence from the default start, an input to project onto the
-hard rows, a time limit exceeded) is handed to it, so the plan is the reference path's in every case
-(``tests/test_native_step.py``).
+problem's formulation; the shift and the stage function's result are checked there too. Without
+``StepCall`` (a compiled model, or arguments of another form), Python validates the arguments, writes them
+into the call's buffers and builds the :class:`~ltvmpc.controller.Plan`; on both paths it writes the
+previous plan in when that came from elsewhere (the Python step or a fallback). The Python step stays the
+reference: whatever the native call does not accept outright (no convergence from the default start, an
+input to project onto the hard rows, a time limit exceeded) is handed to it, so the plan is the reference
+path's in every case (``tests/test_native_step.py``).
 """
 
 from __future__ import annotations

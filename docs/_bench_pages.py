@@ -2,7 +2,9 @@
 
 ``speed.json`` is written by ``python -m solvers_bench speed --json docs/_data/speed.json``; the page
 ``_generated/speed.md`` shows its tables (rendered by the benchmark's own ``speed_markdown``) under the
-date, CPU, Python and package versions recorded in the same file. Called by ``conf.py`` at every build.
+date, CPU, Python and package versions recorded in the same file, and ``_generated/loop.md`` (on the
+control-loop page) what the fastest step costs in the situations a loop meets. Called by ``conf.py`` at
+every build.
 """
 
 from __future__ import annotations
@@ -42,6 +44,39 @@ def speed_page(res: dict) -> str:
         "",
     ]
     return "\n".join(head) + "\n" + speed_markdown(res)
+
+
+def loop_page(res: dict) -> str:
+    """What the fastest path's step costs in the situations a control loop meets, from the speed benchmark's
+    result: the controller stepping alone, the interleaved replay's blocks (the first step of each after every
+    other controller, the others), every cache level evicted before the step, and the NMPC reference; each
+    also as a share of the sample time."""
+    ts_us = 1e6 * res["ts"]
+    best, solo, cold = res["best_backend"], res.get("jitter_solo"), res.get("cold_steps")
+    b, s = res["backends"][best], res.get("block_starts") or {}
+    others = len(res["backends"])  # (the other backends, and the NMPC)
+    rows = []
+    if solo:
+        rows.append(("`riccati+jit` stepping alone, one step after another", solo["median_us"], solo["p99_us"]))
+    if s.get("first_median_us") is not None:
+        rows.append((f"`{best}`, the steps after the first of each block of {res['interleave_block']} states "
+                     "in the interleaved replay", s["others_median_us"],
+                     s["others_median_us"] * s["others_p99_over_median"]))
+        rows.append((f"`{best}`, the first step of each block, after the {others} other controllers stepped "
+                     "through it", s["first_median_us"], None))
+    if cold:
+        rows.append(("`riccati+jit` with every cache level evicted just before the step (a 64 MB write)",
+                     cold["cold"]["step_us"], None))
+    rows.append(("the NMPC reference (IPOPT), interleaved", res["nmpc_step_time_median_us"], None))
+    lines = ["<!-- generated from docs/_data/speed.json by docs/_bench_pages.py; do not edit -->", "",
+             f"Measured by `{SPEED_COMMAND}` on {res.get('machine', {}).get('date', '?')} "
+             f"({res.get('machine', {}).get('cpu', '?')}): the paper's case 2, N = 7, {res['states']} replayed "
+             f"states, sample time {1e3 * res['ts']:g} ms. Medians and 99th percentiles of the whole step "
+             "(`plan.times[\"total\"]`), in microseconds and as a share of the sample time.", "",
+             "| situation | median (us) | p99 (us) | median / sample time |", "|---|---|---|---|"]
+    for what, med, p99 in rows:
+        lines.append(f"| {what} | {med:.1f} | {'-' if p99 is None else f'{p99:.1f}'} | {100 * med / ts_us:.2f} % |")
+    return "\n".join(lines) + "\n"
 
 
 def random_page(res: dict) -> str:
@@ -85,10 +120,12 @@ def write_pages(data: Path, out: Path) -> list[Path]:
     whose JSON is missing says which command writes it)."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, render, what, command in (("speed", speed_page, "speed", SPEED_COMMAND),
-                                        ("random", random_page, "random-problem", RANDOM_COMMAND),
-                                        ("peers", peers_page, "peer", PEERS_COMMAND)):
-        source, page = data / f"{name}.json", out / f"{name}.md"
+    for name, data_name, render, what, command in (
+            ("speed", "speed", speed_page, "speed", SPEED_COMMAND),
+            ("loop", "speed", loop_page, "speed", SPEED_COMMAND),
+            ("random", "random", random_page, "random-problem", RANDOM_COMMAND),
+            ("peers", "peers", peers_page, "peer", PEERS_COMMAND)):
+        source, page = data / f"{data_name}.json", out / f"{name}.md"
         if source.exists():
             page.write_text(render(json.loads(source.read_text())))
         else:

@@ -50,6 +50,32 @@ def test_benchmark_page_is_generated_from_the_json(tmp_path):
         assert t["description"] in page
 
 
+def test_the_control_loop_table_is_generated_from_the_json(tmp_path):
+    """Every row of the control-loop page's table comes from the speed JSON: changed figures there appear in
+    the page (with their share of the sample time)."""
+    from _bench_pages import write_pages
+    res = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
+    res["jitter_solo"]["median_us"], res["jitter_solo"]["p99_us"] = 11.2, 33.7
+    res["block_starts"]["first_median_us"] = 77.7
+    res["cold_steps"]["cold"]["step_us"] = 123.4
+    res["nmpc_step_time_median_us"] = 4000.0
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "speed.json").write_text(json.dumps(res))
+    page = write_pages(tmp_path / "data", tmp_path / "out")[1].read_text()
+    assert "| 11.2 | 33.7 | 0.06 % |" in page
+    assert "| 77.7 | - | 0.39 % |" in page and "| 123.4 | - | 0.62 % |" in page
+    assert "| 4000.0 | - | 20.00 % |" in page
+    assert res["machine"]["date"] in page
+
+
+def test_the_control_loop_page_runs_as_written():
+    if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
+        pytest.skip("evaluation='jit' needs a C compiler")
+    from _tutorial import run_page
+    ns = run_page(ROOT / "docs" / "realtime.md")
+    assert ns["ctrl"].native_step and ns["ctrl"].time_limit == 0.005
+
+
 def test_the_committed_benchmark_json_names_its_machine_and_versions():
     res = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
     assert {"date", "cpu", "cores", "python", "platform"} <= set(res["machine"])
@@ -66,8 +92,8 @@ def test_readme_is_a_newcomers_page():
     assert not re.search(r"\d+(\.\d+)?x faster", text)
 
 
-@pytest.mark.parametrize("page", ["index", "getting_started", "tutorial", "solvers", "nmpc", "robustness", "uam",
-                                  "benchmarks", "cli"])
+@pytest.mark.parametrize("page", ["index", "getting_started", "tutorial", "solvers", "realtime", "nmpc", "robustness",
+                                  "uam", "benchmarks", "cli"])
 def test_docs_pages_exist_and_link_only_to_existing_pages(page):
     docs = ROOT / "docs"
     text = (docs / f"{page}.md").read_text()

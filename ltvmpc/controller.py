@@ -536,7 +536,9 @@ class LTVMPC(ControllerBase):
 
     @property
     def time_limit(self) -> float | None:
-        """Per-step solver time limit (s), or None (see the class's parameters); settable between steps."""
+        """Per-step solver time limit (s), or None (see the class's parameters). Set between steps, it changes
+        which solves count as failed (validated: a positive number or None); the backend's time budget for
+        its retries stays the one the constructor gave it."""
         return self._time_limit
 
     @time_limit.setter

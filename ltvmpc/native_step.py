@@ -21,13 +21,14 @@ before it):
   largest slack.
 
 Python's part of a step is one call too, where it can be: ``StepCall`` (the CPython extension
-``ltvmpc/_stepcall.c``) takes ``(x, d)``, or ``(x, d, x_ref, u_ref, u_prev)`` for a step with references
-(no term of a riccati QP reads ``u_prev``, but it is checked as in the Python step), checks that they are
-finite float64 arrays of the shapes :meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's
-buffers, makes the native call and returns the accepted step's :class:`~ltvmpc.controller.Plan` (copies of
-the plan's arrays, its numbers and times, with the other attributes of :func:`plan_template`), instead of
-NumPy slicing, a ``ctypes`` call, three array copies and the dataclass's ``__init__`` in Python; a step
-whose solve took longer than the controller's ``time_limit`` comes back as its parts, for the fallback.
+``ltvmpc/_stepcall.c``) takes ``(t0, x, d)``, or ``(t0, x, d, x_ref, u_ref, u_prev)`` for a step with
+references (``t0`` the step's start on ``time.perf_counter``'s clock; no term of a riccati QP reads
+``u_prev``, but it is checked as in the Python step), checks that they are finite float64 arrays of the
+shapes :meth:`~ltvmpc.LTVMPC.step` accepts, writes them into the call's buffers, makes the native call
+and returns the accepted step's :class:`~ltvmpc.controller.Plan` (copies of the plan's arrays, its numbers
+and times, with the other attributes of :func:`plan_template`), instead of NumPy slicing, a ``ctypes``
+call, three array copies and the dataclass's ``__init__`` in Python; a step whose solve took longer than
+the controller's ``time_limit`` comes back as its parts, for the fallback.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
 after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
 another dtype, a non-finite entry) goes through :meth:`NativeStep.load` and

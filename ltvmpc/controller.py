@@ -620,18 +620,18 @@ class LTVMPC(ControllerBase):
         call = self._step_call
         if call is not None:
             ns: Any = self._native  # (a NativeStep: only it has the one call)
-            if ns.shifts and self._plan is not ns._seen:  # the call shifts another plan than its own last one
+            if ns.shifts and self._plan is not ns.seen:  # the call shifts another plan than its own last one
                 ns.follow(self._plan)
             if x_ref is None and u_ref is None and u_prev is None:
-                if not ns._zero_refs_written:
+                if not ns.zero_refs_written:
                     ns.clear_references()
                 # a Plan: accepted; None: an argument not in the call's form (validated below); int: not accepted
                 out = call(t_start, x, d)
             else:
-                ns._zero_refs_written = False  # (the call writes them, or leaves them to the Python step)
+                ns.zero_refs_written = False  # (the call writes them, or leaves them to the Python step)
                 out = call(t_start, x, d, x_ref, u_ref, u_prev)  # (riccati has no rate terms: no term reads u_prev)
             if type(out) is Plan:  # (built by the call, its times included)
-                ns._seen = self._plan = out  # (the plan the call wrote into its buffers, to shift next)
+                ns.seen = self._plan = out  # (the plan the call wrote into its buffers, to shift next)
                 self._u_applied = out.u
                 return out
             if type(out) is tuple:  # accepted, but the solve took longer than time_limit: the fallback

@@ -261,7 +261,9 @@ class NativeStep:
         self.X, self.U = np.zeros((N + 1, nx)), np.zeros((N, nu))
         #: ``[largest slack]`` of the accepted plan, in row units
         self.stats = np.zeros(1)
-        self._seen: Any = _NOTHING_SEEN  # the plan X, U hold (the first follow writes them)
+        #: the plan :attr:`X`, :attr:`U` hold (:meth:`follow` writes another one in; the controller sets it to
+        #: the plan its one call returned, which the call wrote there)
+        self.seen: Any = _NOTHING_SEEN
         self._ix, self._iu = (np.ascontiguousarray(a, dtype=np.int64).ravel() for a in (L.ix, L.iu))
         self._is = np.arange(L.slacks.start, L.slacks.stop, dtype=np.int64)
         self._slack_scales = np.ascontiguousarray(L.slack_scales, dtype=float)
@@ -287,7 +289,9 @@ class NativeStep:
                                     ptrs.value, ctrl.backend.start_addresses[0].value, info.value,
                                     self.times.ctypes.data], dtype=np.uint64)
         self._args = (ctypes.c_void_p(self._addresses.ctypes.data), ctypes.c_double(ctrl.backend.feasibility_tol))
-        self._zero_refs_written = True  # v holds zero references
+        #: True when the step data hold zero references (a step without references then writes none; the
+        #: controller clears it before a call that writes references)
+        self.zero_refs_written = True
         #: True when the call itself shifts the plan and evaluates the stage function (``evaluation="jit"``):
         #: :meth:`follow` then replaces :meth:`linearize`
         self.shifts = self._entry is not None
@@ -331,7 +335,7 @@ class NativeStep:
         previous = SimpleNamespace(X=x + 0.05 * rng.standard_normal((N + 1, m.nx)),
                                    U=0.05 * rng.standard_normal((N, m.nu)))
         self.v[:] = v
-        self._zero_refs_written = False
+        self.zero_refs_written = False
         for prev in ((None, previous) if self._entry is not None else (previous,)):
             Xbar, Ubar, _ = ctrl._trajectory(x, refs, previous=prev)
             qp = L.assemble(ctrl.stage_data(x, Xbar, Ubar, D), refs)
@@ -354,21 +358,21 @@ class NativeStep:
                 arg = np.concatenate([x, Xbar.ravel(), Ubar.ravel(), Dc.ravel()])
                 if not np.array_equal(self._fn.arg, arg):
                     raise ConfigurationError("native step: the shifted trajectory disagrees with LTVMPC._trajectory")
-        self._seen = _NOTHING_SEEN
+        self.seen = _NOTHING_SEEN
 
     # ------------------------------------------------------------------ per step
     def reset(self) -> None:
         """Forget the plan the call last wrote (every solve starts cold; the only state kept between steps is
         the plan to shift, which :meth:`follow` takes from the controller, None after its reset)."""
-        self._seen = _NOTHING_SEEN
+        self.seen = _NOTHING_SEEN
 
     def follow(self, plan: Any) -> None:
         """Make the call shift ``plan`` (the controller's last plan: ``X (N+1, nx)``, ``U (N, nu)``, or None
         before the first step): nothing to do when it is the plan of the last accepted call, else its states and
         inputs are copied in."""
-        if plan is self._seen:
+        if plan is self.seen:
             return
-        self._seen = plan
+        self.seen = plan
         if plan is None:
             self._sdims[_HAS_PLAN] = 0
         else:
@@ -379,7 +383,7 @@ class NativeStep:
         """Record that ``plan`` is the one the last accepted call wrote into :attr:`X`, :attr:`U` (the call
         itself marked them as a plan to shift: no NumPy write here, which costs several microseconds when the
         step starts with cold caches)."""
-        self._seen = plan
+        self.seen = plan
 
     def plan_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
         """``(u (nu,), X (N+1, nx), U (N, nu), largest slack, QP objective, solver iterations)`` of the plan
@@ -407,11 +411,11 @@ class NativeStep:
         if D.size:
             v[lay["D"]] = D.ravel()
         if refs is self.ctrl.qp.zero_references:  # the shared zero references: written once
-            if not self._zero_refs_written:
+            if not self.zero_refs_written:
                 self.clear_references()
         else:
             write_references(v, lay, refs)
-            self._zero_refs_written = False
+            self.zero_refs_written = False
         if self.ctrl.du_max is not None:
             self._box[0], self._box[1] = box
 
@@ -419,7 +423,7 @@ class NativeStep:
         """Write zero references into the step data (once after a step with references: ``StepCall`` called
         with ``(x, d)`` writes only ``x`` and the forecast)."""
         self.v[self.layout["D"].stop:] = 0.0
-        self._zero_refs_written = True
+        self.zero_refs_written = True
 
     def run(self) -> int:
         """The native call on the loaded data: 0 solved and accepted (``self.z`` the QP's solution, the

@@ -622,7 +622,8 @@ class LTVMPC(ControllerBase):
             ns: Any = self._native  # (a NativeStep: only it has the one call)
             if ns.shifts and self._plan is not ns.seen:  # the call shifts another plan than its own last one
                 ns.follow(self._plan)
-            if x_ref is None and u_ref is None and u_prev is None:
+            no_refs = x_ref is None and u_ref is None and u_prev is None
+            if no_refs:
                 if not ns.zero_refs_written:
                     ns.clear_references()
                 # a Plan: accepted; None: an argument not in the call's form (validated below); int: not accepted
@@ -636,8 +637,7 @@ class LTVMPC(ControllerBase):
                 return out
             if type(out) is tuple:  # accepted, but the solve took longer than time_limit: the fallback
                 # (references validated there, only for a step with them: the fallback's LQR law is around them)
-                zero = x_ref is None and u_ref is None and u_prev is None
-                return self._native_accepted(out, x, d, self._layout.zero_references if zero else None, t_start,
+                return self._native_accepted(out, x, d, self._layout.zero_references if no_refs else None, t_start,
                                              x_ref, u_ref, u_prev)
             native = out is None  # (a return code: the native call ran on these data, the Python step follows)
         x = as_vector(x, "state x", self.model.nx)

@@ -1059,9 +1059,13 @@ typedef int (*casadi_fn)(const double **arg, double **res, long long *iw, double
  * hold at u_0); 1: solved, but the input needs the caller's check (beyond the box's tolerance, or a hard row
  * above 0: the caller projects or rejects); 2: not solved by the default start (info[4] the status: the
  * caller's general path retries); 3: the stage function failed (nothing solved). */
+/* sdims entry: 1 when PX, PU hold the previous plan (native_step.py's _HAS_PLAN) */
+#define SD_HAS_PLAN 24
+
 int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
     const double t0 = now_s();
-    const long long *sd = (const long long *)(uintptr_t)a[0], *dims = (const long long *)(uintptr_t)a[3];
+    long long *sd = (long long *)(uintptr_t)a[0];  /* (written: sd[SD_HAS_PLAN] once a plan is accepted) */
+    const long long *dims = (const long long *)(uintptr_t)a[3];
     const unsigned long long *sp = (const unsigned long long *)(uintptr_t)a[1];
     const unsigned long long *p = (const unsigned long long *)(uintptr_t)a[4];
     const double *v = (const double *)(uintptr_t)a[2], *opts = (const double *)(uintptr_t)a[5];
@@ -1085,7 +1089,7 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
         double *X = arg + nx, *U = X + (N + 1) * nx, *Dd = U + N * nu;
         memcpy(arg, v, sizeof(double) * (size_t)nx);
         memcpy(X, v, sizeof(double) * (size_t)nx);
-        if (sd[24]) {
+        if (sd[SD_HAS_PLAN]) {
             memcpy(X + nx, PX + 2 * nx, sizeof(double) * (size_t)((N - 1) * nx));
             memcpy(X + N * nx, PX + N * nx, sizeof(double) * (size_t)nx);
             memcpy(U, PU + nu, sizeof(double) * (size_t)((N - 1) * nu));
@@ -1142,7 +1146,7 @@ int ltvmpc_native_step(const unsigned long long *a, double accept_tol) {
         double smax = n_slack ? -INFINITY : 0.0;
         for (long long i = 0; i < n_slack; ++i) { const double s = sc[i] * z[is[i]]; smax = s > smax ? s : smax; }
         stats[0] = smax;
-        ((long long *)(uintptr_t)a[0])[24] = 1;
+        sd[SD_HAS_PLAN] = 1;
     }
     times[0] = (t1 - t0) + (now_s() - t2);
     times[1] = t2 - t1;

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from .arena import Arena
 from .exceptions import ConfigurationError
 from .stages import References
 
@@ -73,7 +74,7 @@ class CEntry:
     function). The argument and result pointers are those of the function's own buffers ``fn.arg``, ``fn.res``.
     Raises :class:`~ltvmpc.ConfigurationError` when the library does not export it as expected."""
 
-    def __init__(self, fn: Any) -> None:
+    def __init__(self, fn: Any, arena: Arena | None = None) -> None:
         if fn.library is None:
             raise ConfigurationError("native step: the stage function has no compiled library")
         name = fn.fun.name()
@@ -93,11 +94,12 @@ class CEntry:
         n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
         self.address = int(ctypes.cast(entry, ctypes.c_void_p).value or 0)
         #: pointer arrays (first entry: the function's buffer; the rest scratch for the generated code)
-        self.argp = np.zeros(n_arg, np.uint64)
-        self.resp = np.zeros(n_res, np.uint64)
+        ar = arena if arena is not None else Arena()
+        self.argp = ar.zeros(n_arg, np.uint64)
+        self.resp = ar.zeros(n_res, np.uint64)
         self.argp[0], self.resp[0] = fn.arg.ctypes.data, fn.res.ctypes.data
-        self.iw = np.zeros(n_iw, np.int64)
-        self.w = np.zeros(n_w)
+        self.iw = ar.zeros(n_iw, np.int64)
+        self.w = ar.zeros(n_w)
 
 
 def native_step_unavailable(ctrl: Any) -> str | None:
@@ -206,7 +208,8 @@ class NativeStep:
         n_ext = F + nx + L._consts.size
         m_b, m_h = L.m_eq, L.m_in
         o_b, o_q, o_h = n_ext, n_ext + m_b, n_ext + m_b + L.n
-        self._T = np.zeros(o_h + m_h)
+        ar = sm.arena  # (the stage map's: the call's whole working set side by side)
+        self._T = ar.zeros(o_h + m_h)
         ext = self._T[:n_ext]
         ext[F + nx:] = L._consts
         terms1: tuple = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
@@ -220,14 +223,14 @@ class NativeStep:
             ext[:F] = flat0
             reset1 = (np.unique(dst), flat0[np.unique(dst)])
             terms1 = (dst, src + self.layout["D"].start, coef)
-            self._res = np.zeros(1)
+            self._res = ar.zeros(1)
         else:  # the compiled stage function writes [flat | Gu0 | h0] into its result buffer
             self._fn = ctrl._compiled._stage_fn
             self._res = self._fn.res
             #: its argument buffer as (x, Xbar, Ubar, D) views, written in place by linearize
             self._args_in = self._fn.arg_views([(nx,), (N + 1, nx), (N, nu), (N, max(nd, 1))])
             if ctrl.evaluation == "jit":  # the call itself shifts the plan and evaluates the stage function
-                self._entry = CEntry(self._fn)
+                self._entry = CEntry(self._fn, ar)
         # the references' terms on b, q, h: differences of the assembly at fixed stage data (zeros: the terms do
         # not depend on them, and a model's Jacobians may not exist at the origin, e.g. a distance's)
         data = L.zero_stage_data()
@@ -240,54 +243,54 @@ class NativeStep:
         reset2 = (q_dst + n_ext, q_const[q_dst - m_b])
         terms2 = (dst + n_ext, src + r0, coef)
         self._T[o_q:o_q + L.n] = q_const
-        self._reset_dst = np.concatenate([reset1[0], reset2[0]]).astype(np.int64)
-        self._reset_val = np.concatenate([reset1[1], reset2[1]])
-        self._dst = np.concatenate([terms1[0], terms2[0]]).astype(np.int64)
-        self._src = np.concatenate([terms1[1], terms2[1]]).astype(np.int64)
-        self._coef = np.concatenate([terms1[2], terms2[2]])
+        self._reset_dst = ar.array(np.concatenate([reset1[0], reset2[0]]), np.int64)
+        self._reset_val = ar.array(np.concatenate([reset1[1], reset2[1]]), np.float64)
+        self._dst = ar.array(np.concatenate([terms1[0], terms2[0]]), np.int64)
+        self._src = ar.array(np.concatenate([terms1[1], terms2[1]]), np.int64)
+        self._coef = ar.array(np.concatenate([terms1[2], terms2[2]]), np.float64)
         # (copies: the C code holds their addresses, and nothing else may change them)
-        self._b_src = np.array(L._bh_src[:m_b], dtype=np.int64)
-        self._h_src = np.array(L._bh_src[m_b:], dtype=np.int64)
-        self._hard = np.array(ctrl._hard_index, dtype=np.int64)
-        self.v = np.zeros(self.n_v)
-        self._box = np.empty((2, nu))
+        self._b_src = ar.array(L._bh_src[:m_b], np.int64)
+        self._h_src = ar.array(L._bh_src[m_b:], np.int64)
+        self._hard = ar.array(ctrl._hard_index, np.int64)
+        self.v = ar.zeros(self.n_v)
+        self._box = ar.empty((2, nu))
         self._box[0], self._box[1] = ctrl._input_box(L.zero_references.u_prev)
-        self._iu0 = np.array(L.iu[0], dtype=np.int64)
-        self.z = np.zeros(L.n)
-        self._u = np.zeros(nu)
+        self._iu0 = ar.array(L.iu[0], np.int64)
+        self.z = ar.zeros(L.n)
+        self._u = ar.zeros(nu)
         self._info = sm._info
-        self.times = np.zeros(2)
+        self.times = ar.zeros(2)
         #: the plan's states and inputs (written by an accepted call; by :meth:`follow` for any other plan)
-        self.X, self.U = np.zeros((N + 1, nx)), np.zeros((N, nu))
+        self.X, self.U = ar.zeros((N + 1, nx)), ar.zeros((N, nu))
         #: ``[largest slack]`` of the accepted plan, in row units
-        self.stats = np.zeros(1)
+        self.stats = ar.zeros(1)
         #: the plan :attr:`X`, :attr:`U` hold (:meth:`follow` writes another one in; the controller sets it to
         #: the plan its one call returned, which the call wrote there)
         self.seen: Any = _NOTHING_SEEN
-        self._ix, self._iu = (np.ascontiguousarray(a, dtype=np.int64).ravel() for a in (L.ix, L.iu))
-        self._is = np.arange(L.slacks.start, L.slacks.stop, dtype=np.int64)
-        self._slack_scales = np.ascontiguousarray(L.slack_scales, dtype=float)
+        self._ix, self._iu = (ar.array(np.ravel(a), np.int64) for a in (L.ix, L.iu))
+        self._is = ar.array(np.arange(L.slacks.start, L.slacks.stop), np.int64)
+        self._slack_scales = ar.array(L.slack_scales, np.float64)
         ng, nb = L.ng, L.n_blocks
         oC = N * nx * nx + N * nx * nu + N * nx  # stage 0's C, D, d in the flat data [A, B, c, C, D, d]
         oD, od = oC + nb * ng * nx, oC + nb * ng * nx + nb * ng * nu
-        self._sdims = np.array([self.n_v, F, nx, nu, L.n, ng, o_b, o_q, o_h, reset1[0].size, terms1[0].size,
+        self._sdims = ar.array([self.n_v, F, nx, nu, L.n, ng, o_b, o_q, o_h, reset1[0].size, terms1[0].size,
                                 reset2[0].size, terms2[0].size, m_b, m_h, self._hard.size, oC, oD, od,
                                 0 if self.constant else 1, 0 if self._entry is None else 1, N, nd, max(nd, 1),
                                 0, self.layout["D"].start, self.layout["u_ref"].start, self._is.size],
-                               dtype=np.int64)
+                               np.int64)
         e = self._entry
         # (without an entry point the call never reads its arrays: placeholders)
-        ew = (e.argp, e.resp, e.iw, e.w, self._fn.arg) if e is not None and self._fn is not None else (np.zeros(1),) * 5
+        ew = (e.argp, e.resp, e.iw, e.w, self._fn.arg) if e is not None and self._fn is not None else (ar.zeros(1),) * 5
         self._keep = [self._reset_dst, self._dst, self._src, self._b_src, self._h_src, self._hard, self._iu0,
                       self._reset_val, self._coef, self._T, self._res, self._box[0], self._box[1], self.z, self._u,
                       *ew, self.X, self.U, self._ix, self._iu, self._is, self._slack_scales, self.stats]
         addr = [a.ctypes.data for a in self._keep]
-        self._sp = np.array(addr[:15] + [0 if e is None else e.address] + addr[15:], dtype=np.uint64)
+        self._sp = ar.array(addr[:15] + [0 if e is None else e.address] + addr[15:], np.uint64)
         _, dims, ptrs, info = sm._ext_call
         self._call = sm._lib.native_step
-        self._addresses = np.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
+        self._addresses = ar.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
                                     ptrs.value, ctrl.backend.start_addresses[0].value, info.value,
-                                    self.times.ctypes.data], dtype=np.uint64)
+                                    self.times.ctypes.data], np.uint64)
         self._args = (ctypes.c_void_p(self._addresses.ctypes.data), ctypes.c_double(ctrl.backend.feasibility_tol))
         #: True when the step data hold zero references (a step without references then writes none; the
         #: controller clears it before a call that writes references)
@@ -311,6 +314,20 @@ class NativeStep:
                                  lay["x"].start, lay["D"].start, nu, lay["x_ref"].start, lay["u_ref"].start, self.v,
                                  self.stats, self._info, self.times, self._u, self.X, self.U, Plan, plan_template(),
                                  np.inf if ctrl.time_limit is None else float(ctrl.time_limit))
+
+    def working_set(self) -> list[np.ndarray]:
+        """Every array the native call reads or writes (each once): this step's maps and buffers, the address
+        tables, and the stage map's (:meth:`~ltvmpc.solvers.riccati.StageMap.native_arrays`). All of them lie
+        in the stage map's :class:`~ltvmpc.arena.Arena` except the stage function's own argument and result
+        buffers (``evaluation="jit"`` or ``"compiled"``)."""
+        seen: set = set()
+        out = []
+        for a in [*self._keep, self._sdims, self._sp, self._addresses, self.v, self.times, *self._sm.native_arrays()]:
+            key = (a.__array_interface__["data"][0], a.nbytes)
+            if key not in seen:
+                seen.add(key)
+                out.append(a)
+        return out
 
     # ------------------------------------------------------------------ the reference assembly
     def _refs(self, v: np.ndarray) -> References:

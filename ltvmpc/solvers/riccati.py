@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ..arena import Arena
 from ..qp import ConicQP
 from ..exceptions import ConfigurationError
 from .base import Backend, QPSolution
@@ -170,13 +171,15 @@ def _checked_options(options: dict) -> dict:
     return out
 
 
-def workspace(lib: Any, nx: int, nu: int, N: int, m: np.ndarray) -> tuple[np.ndarray, int]:
+def workspace(lib: Any, nx: int, nu: int, N: int, m: np.ndarray,
+              arena: Arena | None = None) -> tuple[np.ndarray, int]:
     """The workspace of solver library ``lib`` for ``N`` stages with ``m (N + 1,)`` rows each: ``(buffer,
-    bytes)``, allocated once per problem structure (a solve allocates nothing)."""
+    bytes)``, allocated once per problem structure (a solve allocates nothing), in ``arena`` when given."""
     nbytes = int(lib.memsize(int(N), np.ascontiguousarray(m, dtype=np.int32).ctypes.data, int(nx), int(nu)))
     if nbytes < 0:
         raise ConfigurationError(f"solver 'riccati': the library takes no stages of {nx} states and {nu} inputs")
-    return np.zeros(max(1, -(-nbytes // 8))), nbytes
+    size = max(1, -(-nbytes // 8))
+    return (np.zeros(size) if arena is None else arena.zeros(size)), nbytes
 
 
 def _opt_values(options: dict, M: int) -> tuple:
@@ -420,22 +423,25 @@ class StageMap:
     def _buffers(self) -> None:
         """Per-step arrays, allocated once, with the map (the solver reads them during the call only)."""
         N, nx, nu, nz = self.N, self.nx, self.nu, self.nz
-        self._A = np.empty((N, nx, nx))
-        self._B = np.zeros((N, nx, nu))  # the slack columns stay 0
-        self._B0 = np.empty((N, nx, self._nu0))
-        self._g = np.empty((N + 1, nz))
-        self._D = np.empty((self.M, nz))
-        self._d = np.empty(self.M)
-        self._x0 = np.empty(nx)
-        self._c = np.empty((N, nx))
-        self._Z = np.zeros((N + 1, nz))
-        self._info = np.zeros(8)
-        self._opt = np.zeros(len(_opt_values(_DEFAULTS, 1)))  # (the solver's opts array, see riccati_ipm.c)
-        self.H = np.ascontiguousarray(self.H)
-        self._C = np.zeros((self._n_sub, nx))
-        self._sub_row32 = self._sub_rows.astype(np.int32)
-        self._sub_stage32 = self._sub_stage.astype(np.int32)
-        self._work, self._work_bytes = workspace(self._lib, nx, nu, N, self.m)
+        #: every array the C calls read or write, side by side (see :mod:`ltvmpc.arena`)
+        self.arena = ar = Arena()
+        self._A = ar.empty((N, nx, nx))
+        self._B = ar.zeros((N, nx, nu))  # the slack columns stay 0
+        self._B0 = ar.empty((N, nx, self._nu0))
+        self._g = ar.empty((N + 1, nz))
+        self._D = ar.empty((self.M, nz))
+        self._d = ar.empty(self.M)
+        self._x0 = ar.empty(nx)
+        self._c = ar.empty((N, nx))
+        self._Z = ar.zeros((N + 1, nz))
+        self._info = ar.zeros(8)
+        self._opt = ar.zeros(len(_opt_values(_DEFAULTS, 1)))  # (the solver's opts array, see riccati_ipm.c)
+        self.H = ar.array(self.H)
+        self.m = ar.array(self.m, np.int32)
+        self._C = ar.zeros((self._n_sub, nx))
+        self._sub_row32 = ar.array(self._sub_rows, np.int32)
+        self._sub_stage32 = ar.array(self._sub_stage, np.int32)
+        self._work, self._work_bytes = workspace(self._lib, nx, nu, N, self.m, ar)
         p = lambda a: a.ctypes.data  # the buffers never move: their addresses are taken once
         self._ptrs = tuple(p(a) for a in (self.m, self._x0, self._A, self._B, self._c)) + (
             p(self.H), p(self._g), p(self.H[N]), p(self._g[N]), p(self._D), p(self._d), p(self._opt), self._n_sub,
@@ -447,23 +453,23 @@ class StageMap:
         # the same gathers in C (ltvmpc_stage_fill), with the index maps' addresses taken once
         self._fill = None
         if self._A_take is not None and self._B_take is not None and self._iw.size <= 64:
-            i64 = lambda a: np.ascontiguousarray(a, dtype=np.int64)
-            f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)
+            i64 = lambda a: ar.array(a, np.int64)
+            f64 = lambda a: ar.array(a, np.float64)
             keep = [i64(self._A_take), i64(self._B_take), i64(np.where(self._real, self.idx, -1)), i64(self._iw),
                     i64(self._Gd_src), i64(self._Gd_dst), i64(self._rowG), i64(self._poly_rows), i64(self._Gs_src),
                     i64(self._Gs_dst), f64(self._D_const), f64(self._d_const), f64(self._h_poly),
                     f64(self._poly_w), f64(self._Lt), f64(self._Pww), self._x0, self._A, self._B, self._c,
                     self._g, self._D, self._d, self._C]
             self._fill_keep = keep  # (the C code holds their addresses)
-            self._fill_ptrs = np.array([a.ctypes.data for a in keep], dtype=np.uint64)
-            self._fill_dims = np.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
+            self._fill_ptrs = ar.array([a.ctypes.data for a in keep], np.uint64)
+            self._fill_dims = ar.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
                                         self._Gd_src.size, self._Gs_src.size, self._n_sub, self.n, 1,
-                                        self._work_bytes, nx, nu], dtype=np.int64)
+                                        self._work_bytes, nx, nu], np.int64)
             self._fill = (self._lib.fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
             # the whole solve in one call (ltvmpc_riccati_qp): the gather's maps and buffers, then the solver's
             extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z, self._work]
             self._qp_keep = keep + extra
-            self._qp_ptrs = np.array([a.ctypes.data for a in self._qp_keep], dtype=np.uint64)
+            self._qp_ptrs = ar.array([a.ctypes.data for a in self._qp_keep], np.uint64)
             vp = ctypes.c_void_p
             self._qp_call = (self._lib.qp, vp(self._fill_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
                              vp(self._info.ctypes.data))
@@ -474,8 +480,8 @@ class StageMap:
             ext_keep[0], ext_keep[1] = i64(L._eq_take[self._A_take]), i64(L._eq_take[self._B_take])
             ext_keep[4], ext_keep[8] = i64(L._in_take[self._Gd_src]), i64(L._in_take[self._Gs_src])
             self._ext_keep = ext_keep + extra
-            self._ext_ptrs = np.array([a.ctypes.data for a in self._ext_keep], dtype=np.uint64)
-            self._ext_dims = self._fill_dims.copy()
+            self._ext_ptrs = ar.array([a.ctypes.data for a in self._ext_keep], np.uint64)
+            self._ext_dims = ar.array(self._fill_dims)
             self._ext_dims[10] = 0
             self._ext_size = L._flat_size + nx + L._consts.size
             self._ext_call = (self._lib.qp, vp(self._ext_dims.ctypes.data),
@@ -506,13 +512,22 @@ class StageMap:
         return fn(dims, ptrs, buf, _buffer(qp.b, sb), _buffer(qp.q, sq), buf, _buffer(qp.h, sh), opts,
                   _buffer(z, self.n, out=True), info)
 
+    def native_arrays(self) -> list[np.ndarray]:
+        """Every array :meth:`solve_from_stages`'s C call reads or writes besides the QP's own vectors: its
+        index maps, buffers and workspace, the address and size tables, ``info`` and the opts arrays handed out
+        by :meth:`opts_address` (all in :attr:`arena`); empty when this structure has no C map."""
+        if self._fill is None:
+            return []
+        opts = [a for a, _ in self.__dict__.get("_opt_arrays", {}).values()]
+        return [*self._ext_keep, self._ext_dims, self._ext_ptrs, self._info, *opts]
+
     def opts_address(self, options: dict) -> Any:
         """A ``ctypes.c_void_p`` to the solver's opts array for ``options`` (arrays kept per distinct
         settings; a backend uses a handful)."""
         key = _opt_values(options, self.M)
         cache = self.__dict__.setdefault("_opt_arrays", {})
         if key not in cache:
-            arr = np.array(key, dtype=np.float64)
+            arr = self.arena.array(key, np.float64)
             cache[key] = (arr, ctypes.c_void_p(arr.ctypes.data))
         return cache[key][1]
 

@@ -548,6 +548,14 @@ class LTVMPC(ControllerBase):
         if call is not None:  # (the one call returns a step over the limit as its parts, for the fallback)
             call.time_limit = np.inf if self._time_limit is None else self._time_limit
 
+    def working_set(self) -> list[np.ndarray]:
+        """The arrays the one native call of a step reads and writes (``solver="riccati"`` with
+        ``native_step``; see :meth:`ltvmpc.native_step.NativeStep.working_set`), side by side in memory but for
+        the stage function's own buffers: for a real-time loop that locks or touches them ahead of a step, or
+        to measure their footprint. Empty for any other controller."""
+        ws = getattr(self._native, "working_set", None)  # (the condensed step has none)
+        return ws() if ws is not None else []
+
     @property
     def solver_name(self) -> str:
         """Name of the backend in use."""

@@ -29,7 +29,9 @@ linearize_median_us, assemble_median_us}}``,
 the interleaved replay against the others, and both split into their parts, see :func:`block_starts`),
 ``block_starts_code_warmed`` (the same for
 ``riccati+jit`` with its code warmed by a twin's step before each block, :class:`solvers_bench.floor.CodeWarmed`:
-what is left of a cold first step is reloading the controller's own data), ``speed_ratio_vs_nmpc`` (NMPC median / best backend
+what is left of a cold first step is reloading the controller's own data), ``working_set`` (the best
+backend's native call: ``{arrays, bytes, pages}``, see :func:`working_set`; null without one),
+``speed_ratio_vs_nmpc`` (NMPC median / best backend
 median), ``overhead_ratio`` (best backend step median / its solve median), ``horizon_scaling: {N: median_us}``
 (best backend), ``horizon_scaling_all``, ``horizon_scaling_evaluation``, ``scaling_slope``, ``condensed: {solver: {N: median_us}}``,
 ``condensed_best``, ``condensed_stopped: {solver: {N: reason}}`` (replays stopped at a step over
@@ -91,6 +93,19 @@ def _stats(total, solve, warmup):
     t, s = 1e6 * total[warmup:], 1e6 * solve[warmup:]
     return {"step_time_median_us": float(np.median(t)), "step_time_p99_us": float(np.percentile(t, 99)),
             "solve_time_median_us": float(np.median(s))}
+
+
+def working_set(ctrl) -> dict | None:
+    """The footprint of ``ctrl``'s native call (:meth:`~ltvmpc.LTVMPC.working_set`): ``{arrays, bytes, pages}``
+    (``pages``: the distinct 4 KiB pages the arrays span), or None for a controller without one."""
+    arrays = ctrl.working_set() if hasattr(ctrl, "working_set") else []
+    if not arrays:
+        return None
+    pages: set = set()
+    for a in arrays:
+        lo = a.__array_interface__["data"][0]
+        pages.update(range(lo >> 12, ((lo + max(a.nbytes, 1) - 1) >> 12) + 1))
+    return {"arrays": len(arrays), "bytes": int(sum(a.nbytes for a in arrays)), "pages": len(pages)}
 
 
 def block_starts(total: np.ndarray, block: int, warmup: int, solve: np.ndarray | None = None,
@@ -214,6 +229,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     b = out["backends"][best]
     out["best_backend"] = best
     out["block_starts"] = block_starts(timed[best][0], block, warmup, timed[best][1], parts[best]["assemble"])
+    out["working_set"] = working_set(ctrls[best])
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
     scaling = {name: {} for name in PERSISTENT if name in names}
@@ -389,6 +405,10 @@ def speed_markdown(res: dict) -> str:
                      f"`riccati+jit`'s first steps take {w['first_median_us']:.0f} us against "
                      f"{w['others_median_us']:.0f} us ({w['first_median_us'] / w['others_median_us']:.2f} x): "
                      f"the rest of a cold first step is reloading the controller's own data.{_split(w, True)}")
+        ws = res.get("working_set")
+        if ws:
+            text += (f" Its native call reads and writes {ws['arrays']} arrays, {ws['bytes'] / 1024:.0f} KiB on "
+                     f"{ws['pages']} pages of 4 KiB: what such a step reloads.")
         lines[-1:] = [text, ""]
     Ns = [str(N) for N in HORIZONS]
     lines += ["| backend | " + " | ".join(f"N = {N}" for N in Ns) + " |", "|---" * (len(Ns) + 1) + "|"]

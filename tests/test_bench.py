@@ -361,3 +361,26 @@ def test_the_scaling_slope_comes_from_its_horizons_replayed_side_by_side(monkeyp
     want = np.polyfit(np.log([25, 100]), np.log([side["25"], side["100"]]), 1)[0]
     assert res["scaling_slope"] == pytest.approx(want)
     assert "its horizons replayed side by side" in speed.speed_markdown(res)
+
+
+def test_the_working_set_counts_the_native_calls_arrays_bytes_and_pages():
+    """speed.working_set: the arrays of LTVMPC.working_set(), their bytes and the 4 KiB pages they span
+    (counted from the arrays' addresses); None for a controller without a native call; on the page."""
+    from solvers_bench.speed import speed_markdown, working_set
+    from ltvmpc.native_step import native_step_unavailable
+    from ltvmpc.simulation import uam_controller
+    ctrl = uam_controller(2, solver="riccati")
+    if not ctrl.native_step:
+        pytest.skip(f"no native step here: {native_step_unavailable(ctrl)}")
+    arrays = ctrl.working_set()
+    ws = working_set(ctrl)
+    assert arrays and ws["arrays"] == len(arrays) and ws["bytes"] == sum(a.nbytes for a in arrays)
+    spans = [(a.__array_interface__["data"][0], a.nbytes) for a in arrays]
+    pages = {p for lo, n in spans for p in range(lo // 4096, (lo + max(n, 1) - 1) // 4096 + 1)}
+    assert ws["pages"] == len(pages) and -(-ws["bytes"] // 4096) <= ws["pages"]
+    assert working_set(uam_controller(2, solver="osqp")) is None
+    block = {"first_median_us": 60.0, "others_median_us": 20.0, "others_p99_over_median": 1.8,
+             "first_share_of_slowest": 0.5}
+    md = speed_markdown(_speed_result(interleave_block=25, block_starts=block,
+                                      working_set={"arrays": 90, "bytes": 75 * 1024, "pages": 21}))
+    assert "reads and writes 90 arrays, 75 KiB on 21 pages of 4 KiB" in md

@@ -341,3 +341,36 @@ def test_a_step_the_one_call_does_not_accept_is_not_solved_natively_twice():
     a, b = native.step(x), python.step(x)
     assert a.fallback and a.fallback == b.fallback
     assert counting.returned == [2] and runs == []  # (2: not solved from the default start)
+
+
+@pytest.mark.parametrize("evaluation", ["constant", "jit"])
+def test_the_native_calls_working_set_is_every_array_it_addresses_and_lies_in_one_arena(evaluation):
+    """Every address the native call is given (its address tables, the stage map's pointer table, the stage
+    function's argument and result pointers) points into an array of ``working_set()``, and every one of
+    those arrays but the stage function's own buffers lies in the stage map's arena: a step that starts with
+    cold caches reads consecutive memory. The plans stay the Python step's."""
+    from ltvmpc.simulation import uam_controller
+    if evaluation == "jit":
+        if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
+            pytest.skip("evaluation='jit' needs a C compiler")
+        native = uam_controller(2, solver="riccati", evaluation="jit")
+        python = uam_controller(2, solver="riccati", evaluation="jit", native_step=False)
+        x, d = np.array([np.deg2rad(20.0), 0.0]), np.full((native.N, 1), 2.0)
+    else:
+        native, python = pair(linear())
+        x, d = np.array([0.3, 0.0, -0.2]), np.zeros((N, 1))
+    ns, sm = native._native, native.backend.stage_map(native.qp.assemble(native.qp.zero_stage_data()))
+    arrays = ns.working_set()
+    spans = [(a.__array_interface__["data"][0], a.nbytes) for a in arrays]
+    inside = lambda p: any(lo <= p < lo + n for lo, n in spans)
+    table = [int(p) for p in ns._addresses] + [int(p) for i, p in enumerate(ns._sp) if i != 15]
+    table += [int(p) for p in sm._ext_ptrs]
+    if ns._entry is not None:
+        table += [int(ns._entry.argp[0]), int(ns._entry.resp[0])]
+    assert table and all(inside(p) for p in table)
+    own = {(b.__array_interface__["data"][0], b.nbytes) for b in ([ns._fn.arg, ns._fn.res] if ns._fn else [])}
+    assert all(sm.arena.owns(a) for a in arrays if (a.__array_interface__["data"][0], a.nbytes) not in own)
+    for _ in range(3):
+        a, b = native.step(x, d), python.step(x, d)
+        assert_same(a, b)
+        x = native.model.step(x, a.u, d[0])

@@ -302,6 +302,79 @@ def slowest(t: np.ndarray) -> np.ndarray:
     return np.argsort(-np.asarray(t))[:max(1, len(t) // 100)]
 
 
+def cpu_interrupts(text: str, cpu: int) -> dict[str, tuple[int, str]]:
+    """The interrupt counts of CPU ``cpu`` (0-based) in ``text``, the contents of Linux's ``/proc/interrupts``:
+    ``{source: (count, description)}``, the source the first column without its colon (``"LOC"``, ``"36"``)
+    and the description what follows the counts (``"Local timer interrupts"``, a device's chip and name).
+    Lines without a column for that CPU (``ERR``, ``MIS``) are left out."""
+    out: dict[str, tuple[int, str]] = {}
+    for line in text.splitlines()[1:]:
+        f = line.split()
+        if len(f) > cpu + 1 and f[0].endswith(":") and f[cpu + 1].isdigit():
+            k = 1
+            while k < len(f) and f[k].isdigit():
+                k += 1
+            out[f[0][:-1]] = (int(f[cpu + 1]), " ".join(f[k:]))
+    return out
+
+
+def interrupted_pass(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None,
+                     warmup: int = 5) -> dict | None:
+    """One pass of ``ctrl`` through ``states (n, nx)`` (from a reset) with the thread held on one CPU and that
+    CPU's interrupt counts read before and after every step, outside the timed interval (reading
+    ``/proc/interrupts`` costs more than a step): whether the guest kernel took an interrupt during each step.
+    Returns ``{steps, interrupted_steps, slowest, interrupted_of_slowest, kinds_of_slowest: {description:
+    steps}, p99_over_median, p99_over_median_uninterrupted}`` (the 1 % slowest steps of this pass, the first
+    ``warmup`` steps left out), or None where the counts or the CPU affinity are not available (not Linux).
+    A slow step without an interrupt was held up where the guest does not see it: on a virtual machine, the
+    host."""
+    import os
+    try:
+        fd = os.open("/proc/interrupts", os.O_RDONLY)
+    except OSError:
+        return None
+    if not hasattr(os, "sched_setaffinity"):
+        os.close(fd)
+        return None
+
+    def read() -> str:
+        os.lseek(fd, 0, os.SEEK_SET)
+        chunks = []
+        while chunk := os.read(fd, 1 << 16):
+            chunks.append(chunk)
+        return b"".join(chunks).decode(errors="replace")
+
+    allowed = os.sched_getaffinity(0)
+    cpu = min(allowed)
+    t, kinds = [], []
+    try:
+        os.sched_setaffinity(0, {cpu})
+        ctrl.reset()
+        for i, x in enumerate(states):
+            d = None if forecasts is None else forecasts[i]
+            c0 = cpu_interrupts(read(), cpu)
+            t0 = time.perf_counter()
+            ctrl.step(x, d)
+            t.append(time.perf_counter() - t0)
+            c1 = cpu_interrupts(read(), cpu)
+            kinds.append([c1[k][1] or k for k in c1 if c1[k][0] != c0.get(k, (c1[k][0], ""))[0]])
+    finally:
+        os.sched_setaffinity(0, allowed)
+        os.close(fd)
+    ts, kinds = 1e6 * np.array(t[warmup:]), kinds[warmup:]
+    hit = np.array([bool(k) for k in kinds], bool)
+    slow = slowest(ts)
+    of_slowest: dict[str, int] = {}
+    for i in slow:
+        for k in kinds[i]:
+            of_slowest[k] = of_slowest.get(k, 0) + 1
+    calm = ts[~hit]
+    return {"steps": int(ts.size), "interrupted_steps": int(hit.sum()), "slowest": int(slow.size),
+            "interrupted_of_slowest": int(hit[slow].sum()), "kinds_of_slowest": of_slowest,
+            "p99_over_median": float(np.percentile(ts, 99) / np.median(ts)),
+            "p99_over_median_uninterrupted": float(np.percentile(calm, 99) / np.median(calm)) if calm.size else None}
+
+
 def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, warmup: int = 5,
                 repeats: int = 3) -> dict:
     """Where the slow steps come from: ``ctrl`` steps through ``states (n, nx)`` alone (no other controller
@@ -323,7 +396,9 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     took the same iterations at every step; ``preempted_steps``: steps during which another thread ran on the
     core; ``faulted_steps``: steps with a page fault (the thread's minor faults);
     ``p99_over_median_unpreempted``: the ratio over the steps not preempted; the last four None where the
-    kernel does not count per thread), the first ``warmup`` steps left out."""
+    kernel does not count per thread), the first ``warmup`` steps left out, and ``interrupts``: one pass more,
+    the interrupts the guest kernel took during each step (:func:`interrupted_pass`; None where it cannot
+    tell)."""
     try:
         import resource
         who = getattr(resource, "RUSAGE_THREAD", None)
@@ -376,4 +451,5 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
             "preempted_of_slowest": int(pre_[slow].sum()) if who is not None else None,
             "faulted_steps": int(np.sum(flt[warmup:])) if who is not None else None,
             "p99_over_median_unpreempted": (float(np.percentile(calm, 99) / np.median(calm))
-                                            if who is not None and calm.size else None)}
+                                            if who is not None and calm.size else None),
+            "interrupts": interrupted_pass(ctrl, states, forecasts, warmup)}

@@ -462,6 +462,17 @@ def speed_markdown(res: dict) -> str:
                           f"**{j['p99_over_median_unpreempted']:.2f}**. {j.get('faulted_steps', 0)} steps faulted a "
                           f"page in. A slow step with neither was held up below the kernel's view (an interrupt, "
                           f"or the host of a virtual machine)."]
+        q = j.get("interrupts")
+        if q:
+            kinds = ", ".join(f"{k}: {n}" for k, n in sorted(q["kinds_of_slowest"].items(), key=lambda kv: -kv[1]))
+            lines += ["", f"One pass more with the thread held on one CPU and that CPU's interrupt counts read around "
+                          f"every step: the guest kernel took an interrupt during {q['interrupted_steps']} of "
+                          f"{q['steps']} steps and during {q['interrupted_of_slowest']} of the {q['slowest']} "
+                          f"slowest" + (f" ({kinds})" if kinds else "") + f"; that pass's p99 / median "
+                          f"{q['p99_over_median']:.2f}, over the steps without an interrupt "
+                          + (f"**{q['p99_over_median_uninterrupted']:.2f}**" if q["p99_over_median_uninterrupted"]
+                             is not None else "-")
+                          + ". The other slow steps were held up where the guest does not see it: the host."]
         if "own_p99_over_median" in j:
             same = "the same" if j.get("same_work") else "**not** the same"
             lines += ["", f"The same pass repeated {j['passes'] - 1} more times from a reset ({same} iterations at "

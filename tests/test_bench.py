@@ -384,3 +384,53 @@ def test_the_working_set_counts_the_native_calls_arrays_bytes_and_pages():
     md = speed_markdown(_speed_result(interleave_block=25, block_starts=block,
                                       working_set={"arrays": 90, "bytes": 75 * 1024, "pages": 21}))
     assert "reads and writes 90 arrays, 75 KiB on 21 pages of 4 KiB" in md
+
+
+INTERRUPTS = """           CPU0       CPU1
+ 24:          2          0  IO-APIC   5-edge      ACPI:Ged
+ 36:          0     857285 PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0
+NMI:          0          3   Non-maskable interrupts
+LOC:    2607089    5200000   Local timer interrupts
+ERR:          0
+MIS:          0
+"""
+
+
+def test_the_interrupt_counts_of_one_cpu_are_read_from_proc_interrupts():
+    from solvers_bench.floor import cpu_interrupts
+    assert cpu_interrupts(INTERRUPTS, 1) == {
+        "24": (0, "IO-APIC 5-edge ACPI:Ged"), "36": (857285, "PCI-MSIX-0000:00:02.0 1-edge virtio1-req.0"),
+        "NMI": (3, "Non-maskable interrupts"), "LOC": (5200000, "Local timer interrupts")}
+    assert cpu_interrupts(INTERRUPTS, 0)["LOC"] == (2607089, "Local timer interrupts")
+    assert cpu_interrupts(INTERRUPTS, 2) == {}  # (no such CPU)
+
+
+def test_the_interrupted_pass_counts_the_steps_the_guest_kernel_interrupted():
+    """floor.interrupted_pass: one pass with the thread on one CPU and its interrupt counts read around each
+    step; counts that fit together, the thread's CPUs as they were afterwards, and the line on the page."""
+    import os
+    from ltvmpc import LTVMPC, LinearModel
+    from solvers_bench.floor import interrupted_pass
+    from solvers_bench.speed import speed_markdown
+    model = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1, [-1.0], [1.0])
+    ctrl = LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati")
+    states = np.array([[3.0 - 0.01 * k, 0.5] for k in range(300)])
+    before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    q = interrupted_pass(ctrl, states, warmup=5)
+    if not os.access("/proc/interrupts", os.R_OK) or before is None:
+        assert q is None
+        return
+    assert os.sched_getaffinity(0) == before
+    assert q["steps"] == 295 and q["slowest"] == 2 and 0 <= q["interrupted_steps"] <= q["steps"]
+    assert 0 <= q["interrupted_of_slowest"] <= min(q["slowest"], q["interrupted_steps"])
+    assert sum(q["kinds_of_slowest"].values()) >= q["interrupted_of_slowest"]
+    assert q["p99_over_median"] >= 1.0
+    assert q["p99_over_median_uninterrupted"] is None or q["p99_over_median_uninterrupted"] >= 1.0
+    solo = {"median_us": 17.0, "p99_us": 36.0, "p99_over_median": 2.1, "iterations_median": 3.0,
+            "iterations_p99": 4.0, "per_iteration_p99_over_median": 2.0, "slowest": [[9, 90.0, 3.0, 17.0, 0]],
+            "interrupts": {"steps": 495, "interrupted_steps": 8, "slowest": 4, "interrupted_of_slowest": 1,
+                           "kinds_of_slowest": {"Local timer interrupts": 1}, "p99_over_median": 2.3,
+                           "p99_over_median_uninterrupted": 2.2}}
+    md = speed_markdown(_speed_result(jitter_solo=solo))
+    assert ("took an interrupt during 8 of 495 steps and during 1 of the 4 slowest (Local timer interrupts: 1); "
+            "that pass's p99 / median 2.30, over the steps without an interrupt **2.20**") in md

@@ -327,7 +327,8 @@ def interrupted_pass(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None
     steps}, p99_over_median, p99_over_median_uninterrupted}`` (the 1 % slowest steps of this pass, the first
     ``warmup`` steps left out), or None where the counts or the CPU affinity are not available (not Linux).
     A slow step without an interrupt was held up where the guest does not see it: on a virtual machine, the
-    host."""
+    host. (The reads between the steps leave each step's caches colder than in :func:`solo_jitter`'s passes:
+    this pass's ratios are its own, not theirs.)"""
     import os
     try:
         fd = os.open("/proc/interrupts", os.O_RDONLY)

@@ -468,7 +468,8 @@ def speed_markdown(res: dict) -> str:
             lines += ["", f"One pass more with the thread held on one CPU and that CPU's interrupt counts read around "
                           f"every step: the guest kernel took an interrupt during {q['interrupted_steps']} of "
                           f"{q['steps']} steps and during {q['interrupted_of_slowest']} of the {q['slowest']} "
-                          f"slowest" + (f" ({kinds})" if kinds else "") + f"; that pass's p99 / median "
+                          f"slowest" + (f" ({kinds})" if kinds else "") + f"; that pass's p99 / median (its steps "
+                          f"start after the reads, colder than above) "
                           f"{q['p99_over_median']:.2f}, over the steps without an interrupt "
                           + (f"**{q['p99_over_median_uninterrupted']:.2f}**" if q["p99_over_median_uninterrupted"]
                              is not None else "-")

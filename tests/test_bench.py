@@ -433,4 +433,5 @@ def test_the_interrupted_pass_counts_the_steps_the_guest_kernel_interrupted():
                            "p99_over_median_uninterrupted": 2.2}}
     md = speed_markdown(_speed_result(jitter_solo=solo))
     assert ("took an interrupt during 8 of 495 steps and during 1 of the 4 slowest (Local timer interrupts: 1); "
-            "that pass's p99 / median 2.30, over the steps without an interrupt **2.20**") in md
+            "that pass's p99 / median (its steps start after the reads, colder than above) 2.30, over the steps without an "
+            "interrupt **2.20**") in md

@@ -68,6 +68,6 @@ class Arena:
 
     def owns(self, a: np.ndarray) -> bool:
         """True when the memory of array ``a`` lies in one of the arena's buffers."""
-        lo = a.__array_interface__["data"][0]
+        lo = a.ctypes.data
         hi = lo + a.nbytes
         return any(b.ctypes.data <= lo and hi <= b.ctypes.data + b.size for b in self.buffers)

@@ -74,7 +74,7 @@ class CEntry:
     function). The argument and result pointers are those of the function's own buffers ``fn.arg``, ``fn.res``.
     Raises :class:`~ltvmpc.ConfigurationError` when the library does not export it as expected."""
 
-    def __init__(self, fn: Any, arena: Arena | None = None) -> None:
+    def __init__(self, fn: Any, arena: Arena) -> None:
         if fn.library is None:
             raise ConfigurationError("native step: the stage function has no compiled library")
         name = fn.fun.name()
@@ -93,13 +93,13 @@ class CEntry:
             raise ConfigurationError(f"native step: {name} is not a function of one input and one output")
         n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
         self.address = int(ctypes.cast(entry, ctypes.c_void_p).value or 0)
-        #: pointer arrays (first entry: the function's buffer; the rest scratch for the generated code)
-        ar = arena if arena is not None else Arena()
-        self.argp = ar.zeros(n_arg, np.uint64)
-        self.resp = ar.zeros(n_res, np.uint64)
+        #: pointer arrays (first entry: the function's buffer; the rest scratch for the generated code), in
+        #: ``arena`` with the rest of the native call's arrays
+        self.argp = arena.zeros(n_arg, np.uint64)
+        self.resp = arena.zeros(n_res, np.uint64)
         self.argp[0], self.resp[0] = fn.arg.ctypes.data, fn.res.ctypes.data
-        self.iw = ar.zeros(n_iw, np.int64)
-        self.w = ar.zeros(n_w)
+        self.iw = arena.zeros(n_iw, np.int64)
+        self.w = arena.zeros(n_w)
 
 
 def native_step_unavailable(ctrl: Any) -> str | None:
@@ -323,7 +323,7 @@ class NativeStep:
         seen: set = set()
         out = []
         for a in [*self._keep, self._sdims, self._sp, self._addresses, self.v, self.times, *self._sm.native_arrays()]:
-            key = (a.__array_interface__["data"][0], a.nbytes)
+            key = (a.ctypes.data, a.nbytes)
             if key not in seen:
                 seen.add(key)
                 out.append(a)

@@ -358,7 +358,7 @@ def interrupted_pass(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None
             ctrl.step(x, d)
             t.append(time.perf_counter() - t0)
             c1 = cpu_interrupts(read(), cpu)
-            kinds.append([c1[k][1] or k for k in c1 if c1[k][0] != c0.get(k, (c1[k][0], ""))[0]])
+            kinds.append([c1[k][1] or k for k in c1 if k in c0 and c1[k][0] != c0[k][0]])
     finally:
         os.sched_setaffinity(0, allowed)
         os.close(fd)

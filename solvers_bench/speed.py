@@ -98,12 +98,12 @@ def _stats(total, solve, warmup):
 def working_set(ctrl) -> dict | None:
     """The footprint of ``ctrl``'s native call (:meth:`~ltvmpc.LTVMPC.working_set`): ``{arrays, bytes, pages}``
     (``pages``: the distinct 4 KiB pages the arrays span), or None for a controller without one."""
-    arrays = ctrl.working_set() if hasattr(ctrl, "working_set") else []
+    arrays = ctrl.working_set()
     if not arrays:
         return None
     pages: set = set()
     for a in arrays:
-        lo = a.__array_interface__["data"][0]
+        lo = a.ctypes.data
         pages.update(range(lo >> 12, ((lo + max(a.nbytes, 1) - 1) >> 12) + 1))
     return {"arrays": len(arrays), "bytes": int(sum(a.nbytes for a in arrays)), "pages": len(pages)}
 

@@ -49,8 +49,8 @@ def speed_page(res: dict) -> str:
 def loop_page(res: dict) -> str:
     """What the fastest path's step costs in the situations a control loop meets, from the speed benchmark's
     result: the controller stepping alone, the interleaved replay's blocks (the first step of each after every
-    other controller, the others), every cache level evicted before the step, and the NMPC reference; each
-    also as a share of the sample time."""
+    other controller, the others), every cache level evicted before the step, the NMPC reference, and a task of
+    the same work lengthened only by the machine's stalls; each also as a share of the sample time."""
     ts_us = 1e6 * res["ts"]
     best, solo, cold = res["best_backend"], res.get("jitter_solo"), res.get("cold_steps")
     b, s = res["backends"][best], res.get("block_starts") or {}
@@ -68,6 +68,10 @@ def loop_page(res: dict) -> str:
         rows.append(("`riccati+jit` with every cache level evicted just before the step (a 64 MB write)",
                      cold["cold"]["step_us"], None))
     rows.append(("the NMPC reference (IPOPT), interleaved", res["nmpc_step_time_median_us"], None))
+    m = res.get("machine_stalls")
+    if m:
+        rows.append(("a task of exactly the first row's median work, lengthened only by the machine's own stalls "
+                     "(a lower bound for any code)", m["task_us"], m["task_us"] * m["task_p99_over_median"]))
     lines = ["<!-- generated from docs/_data/speed.json by docs/_bench_pages.py; do not edit -->", "",
              f"Measured by `{SPEED_COMMAND}` on {res.get('machine', {}).get('date', '?')} "
              f"({res.get('machine', {}).get('cpu', '?')}): the paper's case 2, N = 7, {res['states']} replayed "

@@ -454,3 +454,72 @@ def solo_jitter(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
             "p99_over_median_unpreempted": (float(np.percentile(calm, 99) / np.median(calm))
                                             if who is not None and calm.size else None),
             "interrupts": interrupted_pass(ctrl, states, forecasts, warmup)}
+
+
+def clock_gaps(seconds: float = 2.0, threshold_us: float = 3.0) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The machine's stalls as one thread sees them: the thread reads the clock (``time.perf_counter_ns``) in a
+    tight loop for ``seconds``, and every gap between two consecutive reads longer than ``threshold_us`` is
+    time it did not run (an interrupt, another process, or on a virtual machine the host; a loop iteration
+    takes well under a microsecond). Returns ``(starts (n,), lengths (n,), t0, t1)``: the gaps' start times
+    and lengths and the span of the loop, all in nanoseconds of that clock."""
+    pc = time.perf_counter_ns
+    limit = int(threshold_us * 1e3)
+    starts: list[int] = []
+    lengths: list[int] = []
+    t0 = prev = pc()
+    end = t0 + int(seconds * 1e9)
+    while prev < end:
+        now = pc()
+        if now - prev > limit:
+            starts.append(prev)
+            lengths.append(now - prev)
+        prev = now
+    return np.array(starts, np.int64), np.array(lengths, np.int64), t0, prev
+
+
+def task_floor(starts: np.ndarray, lengths: np.ndarray, t0: int, t1: int, task_us: float,
+               samples: int = 100_000, seed: int = 0, begin: np.ndarray | None = None) -> np.ndarray:
+    """Wall-clock lengths (us) of a task of exactly ``task_us`` of work started at ``samples`` uniformly drawn
+    times of the span ``[t0, t1)`` of :func:`clock_gaps` (``starts``, ``lengths``: its gaps, ns; or started at
+    the times ``begin`` (ns) when given): the task takes ``task_us`` plus every gap that begins while it runs,
+    the gaps lengthening the time it runs. A gap under way when the task starts is not counted, so these
+    lengths are a lower bound: no computation of that much work, whatever its code, could have run faster on
+    the machine in that span. ``(samples,)`` or the shape of ``begin``."""
+    s_ns = np.asarray(starts, np.int64)
+    g_ns = np.asarray(lengths, np.int64)
+    w = float(task_us) * 1e3
+    if begin is None:
+        rng = np.random.default_rng(seed)
+        begin = rng.uniform(t0, max(t0 + 1.0, t1 - 1e3 * w), int(samples))
+    begin = np.asarray(begin, float)
+    extra = np.zeros(begin.size)
+    nxt = np.searchsorted(s_ns, begin)  # the first gap that begins after the task does
+    live = nxt < s_ns.size
+    while live.any():
+        k = nxt[live]
+        hit = s_ns[k] < begin[live] + w + extra[live]
+        idx = np.flatnonzero(live)[hit]
+        extra[idx] += g_ns[nxt[idx]]
+        nxt[idx] += 1
+        live[:] = False
+        live[idx] = nxt[idx] < s_ns.size
+    return (w + extra) / 1e3
+
+
+def machine_stalls(task_us: float, seconds: float = 2.0, threshold_us: float = 3.0) -> dict:
+    """How often the machine stops a running thread, and what that alone does to a task of ``task_us``:
+    :func:`clock_gaps` for ``seconds``, then :func:`task_floor`. Returns ``{seconds, threshold_us,
+    stalls_per_s, stalled_fraction, per_s_over_us: {us: gaps per second longer than that}, task_us,
+    task_p99_over_median, task_doubled_fraction}``: the p99 / median of the task's wall-clock lengths (a
+    lower bound on the p99 / median step time of any code whose every step does ``task_us`` of work, here and
+    now) and the fraction of its runs that took at least twice ``task_us``. Above 1 %, no such computation
+    can have p99 / median <= 2."""
+    starts, lengths, t0, t1 = clock_gaps(seconds, threshold_us)
+    span = max(t1 - t0, 1) / 1e9
+    g_us = lengths / 1e3
+    t = task_floor(starts, lengths, t0, t1, task_us)
+    return {"seconds": span, "threshold_us": float(threshold_us), "stalls_per_s": float(g_us.size / span),
+            "stalled_fraction": float(g_us.sum() * 1e-6 / span),
+            "per_s_over_us": {str(u): float(np.sum(g_us > u) / span) for u in (10, 20, 50, 100, 1000)},
+            "task_us": float(task_us), "task_p99_over_median": float(np.percentile(t, 99) / np.median(t)),
+            "task_doubled_fraction": float(np.mean(t >= 2.0 * task_us))}

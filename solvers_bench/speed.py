@@ -40,9 +40,12 @@ median), ``overhead_ratio`` (best backend step median / its solve median), ``hor
 :mod:`solvers_bench.floor`), ``jitter_floor`` (one recorded QP solved as often as the replay has steps by the
 interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's own jitter), ``jitter_solo``
 (``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
-:func:`solvers_bench.floor.solo_jitter`), ``cold_steps`` (the same with every cache level evicted before every
-second step: cold against warm steps, split into the interior point, the rest of the native call and Python,
-and ``call_floor``, the least a step driven from Python costs cold, see :func:`solvers_bench.floor.cold_steps`),
+:func:`solvers_bench.floor.solo_jitter`), ``machine_stalls`` (how often the machine stops a running thread,
+and the p99 / median a task of exactly ``jitter_solo``'s median work would show from those stalls alone, a
+lower bound for any code, see :func:`solvers_bench.floor.machine_stalls`), ``cold_steps`` (the same with every
+cache level evicted before every second step: cold against warm steps, split into the interior point, the rest
+of the native call and Python, and ``call_floor``, the least a step driven from Python costs cold, see
+:func:`solvers_bench.floor.cold_steps`),
 ``reference_steps`` (the same states with references that move at every step: ``{form: median_us}``, see
 :func:`reference_steps`), ``warm_start``
 (riccati's iterations from a cold start against warm starts on the same QPs, see
@@ -300,7 +303,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
-        from .floor import cold_steps, floor_of, repeat_jitter, solo_jitter, warm_start_study
+        from .floor import cold_steps, floor_of, machine_stalls, repeat_jitter, solo_jitter, warm_start_study
         n = out["states"]
         fast = uam_controller(2, solver="riccati", evaluation="jit")  # (reset before each study below)
         out["flop_floor"] = {}
@@ -314,6 +317,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         # the fastest path alone (no other controller between its steps): its slow steps against its iterations
         fast.reset()
         out["jitter_solo"] = solo_jitter(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
+        # what the machine's own stalls alone do to a task of exactly that median's work (a lower bound)
+        out["machine_stalls"] = machine_stalls(out["jitter_solo"]["median_us"])
         # the same steps with every cache level evicted before every second one
         out["cold_steps"] = cold_steps(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
         # the same steps with references that move at every step, in their forms in turn
@@ -479,6 +484,18 @@ def speed_markdown(res: dict) -> str:
             lines += ["", f"The same pass repeated {j['passes'] - 1} more times from a reset ({same} iterations at "
                           f"every step): p99 / median of each step's fastest time **{j['own_p99_over_median']:.2f}**, "
                           f"what the steps' own work varies by; the rest of the first pass's ratio is the machine."]
+    if res.get("machine_stalls"):
+        m = res["machine_stalls"]
+        over = m["per_s_over_us"]
+        lines += ["", f"The machine's own stalls: a thread reading the clock in a tight loop for {m['seconds']:.1f} s "
+                      f"found {m['stalls_per_s']:.0f} gaps per second longer than {m['threshold_us']:g} us "
+                      f"({over['20']:.0f} per second longer than 20 us, {over['100']:.0f} longer than 100 us), "
+                      f"{100 * m['stalled_fraction']:.1f} % of the time. A task of exactly {m['task_us']:.1f} us of "
+                      f"work, started at random times of that span, would take twice as long or more "
+                      f"{100 * m['task_doubled_fraction']:.2f} % of the time and show p99 / median "
+                      f"**{m['task_p99_over_median']:.2f}** from those stalls alone: a lower bound for any code "
+                      f"whose steps do that much work" + (", so p99 / median <= 2 is out of reach of every "
+                      f"implementation here." if m["task_doubled_fraction"] > 0.01 else ".")]
     if res.get("cold_steps"):
         c, w = res["cold_steps"]["cold"], res["cold_steps"]["warm"]
         lines += ["", f"The same steps with every cache level evicted (a 64 MB write) before every second one: "

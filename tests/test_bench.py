@@ -3,6 +3,7 @@
 import csv
 import importlib.util
 import json
+import time
 
 import numpy as np
 import pytest
@@ -435,3 +436,76 @@ def test_the_interrupted_pass_counts_the_steps_the_guest_kernel_interrupted():
     assert ("took an interrupt during 8 of 495 steps and during 1 of the 4 slowest (Local timer interrupts: 1); "
             "that pass's p99 / median (its steps start after the reads, colder than above) 2.30, over the steps without an "
             "interrupt **2.20**") in md
+
+
+def _task_lengths_by_hand(starts_ns, lengths_ns, begin_ns, task_us):
+    """Reference for floor.task_floor: each task's end moved on by every gap that begins before it ends."""
+    out = []
+    for b in begin_ns:
+        end = b + 1e3 * task_us
+        for s, g in sorted(zip(starts_ns, lengths_ns)):
+            if b <= s < end:
+                end += g
+        out.append((end - b) / 1e3)
+    return np.array(out)
+
+
+def test_a_task_is_lengthened_by_every_stall_that_begins_while_it_runs():
+    """floor.task_floor: hand-worked cases (a stall under way at the start is not counted; one stall that
+    lengthens the task into the next), a direct loop on random stalls, and periodic stalls whose share of
+    doubled tasks is the task's length over the period."""
+    from solvers_bench.floor import task_floor
+    us = 1000
+    starts, lengths = np.array([100 * us, 115 * us]), np.array([10 * us, 10 * us])
+    got = task_floor(starts, lengths, 0, 200 * us, 10.0, begin=np.array([95, 96, 101, 50, 116]) * us)
+    assert np.allclose(got, [20.0, 30.0, 10.0, 10.0, 10.0])
+    assert np.all(task_floor(np.array([], np.int64), np.array([], np.int64), 0, 10**9, 17.0, samples=50) == 17.0)
+    rng = np.random.default_rng(3)
+    s = np.sort(rng.integers(0, 10**7, 400))
+    g = rng.integers(3 * us, 60 * us, 400)
+    b = rng.uniform(0, 9 * 10**6, 300)
+    assert np.allclose(task_floor(s, g, 0, 10**7, 25.0, begin=b), _task_lengths_by_hand(s, g, b, 25.0))
+    period = np.arange(0, 10**9, 1000 * us)  # a 50 us stall every 1000 us over 1 s; tasks of 20 us
+    t = task_floor(period, np.full(period.size, 50 * us), 0, 10**9, 20.0)
+    assert abs(np.mean(t >= 40.0) - 0.02) < 0.003 and set(np.unique(t)) <= {20.0, 70.0}
+    assert np.percentile(t, 99) / np.median(t) == pytest.approx(3.5)
+
+
+def test_the_machine_stalls_are_counted_and_reported_on_the_page():
+    """floor.machine_stalls on this machine for a moment: counts that fit together; and the page's line,
+    which says the target is out of reach only when more than 1 % of the tasks doubled."""
+    from solvers_bench.floor import clock_gaps, machine_stalls
+    from solvers_bench.speed import speed_markdown
+    import sys
+    import threading
+    starts, lengths, t0, t1 = clock_gaps(0.05, 3.0)
+    assert t1 - t0 >= 5 * 10**7 and np.all(lengths > 3000) and np.all(np.diff(starts) > 0)
+    assert np.all((starts >= t0) & (starts + lengths <= t1))
+    # stalls of our own making: a thread that spins holding the GIL takes it for a switch interval (2 ms) at a
+    # time, during which the clock loop does not run
+    switch = sys.getswitchinterval()
+    stop = time.perf_counter() + 0.15
+    hog = threading.Thread(target=lambda: [None for _ in iter(lambda: time.perf_counter() > stop, True)])
+    try:
+        sys.setswitchinterval(0.002)
+        hog.start()
+        _, lengths, _, _ = clock_gaps(0.1, 1000.0)
+    finally:
+        hog.join()
+        sys.setswitchinterval(switch)
+    assert lengths.size >= 5 and np.all(lengths > 10**6) and np.median(lengths) < 2 * 10**7
+    m = machine_stalls(17.0, seconds=0.05)
+    over = [m["per_s_over_us"][k] for k in ("10", "20", "50", "100", "1000")]
+    assert m["stalls_per_s"] >= over[0] and all(a >= b for a, b in zip(over, over[1:]))
+    assert 0.0 <= m["stalled_fraction"] < 1.0 and 0.0 <= m["task_doubled_fraction"] <= 1.0
+    assert m["task_p99_over_median"] >= 1.0 and m["task_us"] == 17.0
+    row = {"seconds": 2.0, "threshold_us": 3.0, "stalls_per_s": 4000.0, "stalled_fraction": 0.05,
+           "per_s_over_us": {"10": 570.0, "20": 460.0, "50": 180.0, "100": 95.0, "1000": 0.0}, "task_us": 17.5,
+           "task_p99_over_median": 1.72, "task_doubled_fraction": 0.009}
+    md = speed_markdown(_speed_result(machine_stalls=row))
+    assert ("found 4000 gaps per second longer than 3 us (460 per second longer than 20 us, 95 longer than 100 us), "
+            "5.0 % of the time") in md
+    assert "twice as long or more 0.90 % of the time and show p99 / median **1.72**" in md
+    assert "out of reach of every implementation" not in md
+    md = speed_markdown(_speed_result(machine_stalls={**row, "task_doubled_fraction": 0.02}))
+    assert "so p99 / median <= 2 is out of reach of every implementation here." in md

@@ -523,3 +523,33 @@ def machine_stalls(task_us: float, seconds: float = 2.0, threshold_us: float = 3
             "per_s_over_us": {str(u): float(np.sum(g_us > u) / span) for u in (10, 20, 50, 100, 1000)},
             "task_us": float(task_us), "task_p99_over_median": float(np.percentile(t, 99) / np.median(t)),
             "task_doubled_fraction": float(np.mean(t >= 2.0 * task_us))}
+
+
+def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, ts: float = 0.02,
+                warmup: int = 5) -> dict:
+    """``ctrl`` stepping through ``states (n, nx)`` (from a reset) as a control loop with sample time ``ts``
+    (seconds) does: each step starts at the next tick of a ``ts`` clock, the thread sleeping in between. On a
+    shared or virtual machine the caches are not the controller's while it sleeps, so every step starts cold,
+    and its time here is what the loop's budget has to cover. Returns ``{median_us, p99_us, max_us,
+    p99_over_median, parts: {solve_us, assemble_us, python_us}, period_s}`` (``parts``: medians of the
+    interior point, the rest of the native call and the remainder of the step as in :func:`cold_steps`;
+    ``period_s``: the mean time between the starts of consecutive steps), the first ``warmup`` steps left
+    out."""
+    ctrl.reset()
+    t, s, a, starts = [], [], [], []
+    tick = time.perf_counter()
+    for i, x in enumerate(states):
+        tick += ts
+        while (left := tick - time.perf_counter()) > 0:
+            time.sleep(left)
+        starts.append(time.perf_counter())
+        plan = ctrl.step(x, None if forecasts is None else forecasts[i])
+        t.append(plan.times["total"])
+        s.append(plan.times.get("solve", 0.0))
+        a.append(plan.times.get("assemble", 0.0))
+    tt, ss, aa = (1e6 * np.array(v[warmup:]) for v in (t, s, a))
+    med, p99 = float(np.median(tt)), float(np.percentile(tt, 99))
+    return {"median_us": med, "p99_us": p99, "max_us": float(tt.max()), "p99_over_median": p99 / med,
+            "parts": {"solve_us": float(np.median(ss)), "assemble_us": float(np.median(aa)),
+                      "python_us": float(np.median(tt - ss - aa))},
+            "period_s": float(np.mean(np.diff(starts))) if len(starts) > 1 else ts}

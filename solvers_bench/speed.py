@@ -42,7 +42,9 @@ interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's ow
 (``riccati+jit`` stepping through the states alone, its slow steps against its iterations, see
 :func:`solvers_bench.floor.solo_jitter`), ``machine_stalls`` (how often the machine stops a running thread,
 and the p99 / median a task of exactly ``jitter_solo``'s median work would show from those stalls alone, a
-lower bound for any code, see :func:`solvers_bench.floor.machine_stalls`), ``cold_steps`` (the same with every
+lower bound for any code, see :func:`solvers_bench.floor.machine_stalls`), ``paced_steps`` (the same steps at
+the sample time, the thread sleeping between them as in a control loop, see
+:func:`solvers_bench.floor.paced_steps`), ``cold_steps`` (the same with every
 cache level evicted before every second step: cold against warm steps, split into the interior point, the rest
 of the native call and Python, and ``call_floor``, the least a step driven from Python costs cold, see
 :func:`solvers_bench.floor.cold_steps`),
@@ -303,7 +305,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
-        from .floor import cold_steps, floor_of, machine_stalls, repeat_jitter, solo_jitter, warm_start_study
+        from .floor import (cold_steps, floor_of, machine_stalls, paced_steps, repeat_jitter, solo_jitter,
+                            warm_start_study)
         n = out["states"]
         fast = uam_controller(2, solver="riccati", evaluation="jit")  # (reset before each study below)
         out["flop_floor"] = {}
@@ -319,6 +322,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         out["jitter_solo"] = solo_jitter(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
         # what the machine's own stalls alone do to a task of exactly that median's work (a lower bound)
         out["machine_stalls"] = machine_stalls(out["jitter_solo"]["median_us"])
+        # the same steps at the sample time, sleeping in between as a control loop does (ts x states seconds)
+        out["paced_steps"] = paced_steps(fast, trace.y[:n], trace.forecasts(7)[:n], trace.ts, warmup)
         # the same steps with every cache level evicted before every second one
         out["cold_steps"] = cold_steps(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
         # the same steps with references that move at every step, in their forms in turn
@@ -496,6 +501,18 @@ def speed_markdown(res: dict) -> str:
                       f"**{m['task_p99_over_median']:.2f}** from those stalls alone: a lower bound for any code "
                       f"whose steps do that much work" + (", so p99 / median <= 2 is out of reach of every "
                       f"implementation here." if m["task_doubled_fraction"] > 0.01 else ".")]
+    if res.get("paced_steps"):
+        q, pp = res["paced_steps"], res["paced_steps"]["parts"]
+        solo = res.get("jitter_solo") or {}
+        times = (f", {q['median_us'] / solo['median_us']:.1f} x the median of the same steps back to back"
+                 if solo.get("median_us") else "")
+        lines += ["", f"`riccati+jit` over the same states at the sample time, the thread sleeping until each tick "
+                      f"as a control loop's does (one step every {1e3 * q['period_s']:.1f} ms): step median "
+                      f"{q['median_us']:.1f} us{times} (interior point {pp['solve_us']:.0f}, rest of the native call "
+                      f"{pp['assemble_us']:.0f}, Python {pp['python_us']:.0f}), p99 {q['p99_us']:.0f} us, max "
+                      f"{q['max_us']:.0f} us, p99 / median **{q['p99_over_median']:.2f}**. While the thread "
+                      f"sleeps, the caches serve other work, so every step reloads the controller's code and "
+                      f"data."]
     if res.get("cold_steps"):
         c, w = res["cold_steps"]["cold"], res["cold_steps"]["warm"]
         lines += ["", f"The same steps with every cache level evicted (a 64 MB write) before every second one: "

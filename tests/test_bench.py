@@ -509,3 +509,28 @@ def test_the_machine_stalls_are_counted_and_reported_on_the_page():
     assert "out of reach of every implementation" not in md
     md = speed_markdown(_speed_result(machine_stalls={**row, "task_doubled_fraction": 0.02}))
     assert "so p99 / median <= 2 is out of reach of every implementation here." in md
+
+
+def test_paced_steps_start_one_sample_time_apart_and_are_reported():
+    """floor.paced_steps: the steps start at the ticks of the sample-time clock (the thread sleeps between
+    them), every step's time is counted, and the page and the control-loop table report the pass."""
+    from ltvmpc import LTVMPC, LinearModel
+    from solvers_bench.floor import paced_steps
+    from solvers_bench.speed import speed_markdown
+    model = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1, [-1.0], [1.0])
+    ctrl = LTVMPC(model, horizon=10, Q=[1.0, 0.1], R=[0.1], solver="riccati")
+    states = np.array([[1.0 - 0.01 * k, 0.0] for k in range(40)])
+    t0 = time.perf_counter()
+    q = paced_steps(ctrl, states, ts=0.004, warmup=5)
+    assert time.perf_counter() - t0 >= 40 * 0.004
+    assert 0.004 * 0.98 <= q["period_s"] <= 0.004 * 1.5
+    assert q["max_us"] >= q["p99_us"] >= q["median_us"] > 0.0 and q["p99_over_median"] >= 1.0
+    assert sum(q["parts"].values()) == pytest.approx(q["median_us"], rel=0.5)
+    row = {"median_us": 130.0, "p99_us": 450.0, "max_us": 900.0, "p99_over_median": 3.46,
+           "parts": {"solve_us": 33.0, "assemble_us": 11.0, "python_us": 73.0}, "period_s": 0.02}
+    md = speed_markdown(_speed_result(paced_steps=row, jitter_solo={
+        "median_us": 17.0, "p99_us": 36.0, "p99_over_median": 2.1, "iterations_median": 3.0, "iterations_p99": 4.0,
+        "per_iteration_p99_over_median": 2.0, "slowest": [[9, 90.0, 3.0]]}))
+    assert ("(one step every 20.0 ms): step median 130.0 us, 7.6 x the median of the same steps back to back "
+            "(interior point 33, rest of the native call 11, Python 73), p99 450 us, max 900 us, p99 / median "
+            "**3.46**") in md

@@ -1,6 +1,14 @@
 /* ltvmpc._stepcall: the Python side of the native controller step (ltvmpc/native_step.py) as one call of a
  * CPython extension function instead of NumPy slicing, a ctypes call and three array copies.
  *
+ * NumPy arrays are read and made through NumPy's C API: an argument that is a NumPy array (not a subclass)
+ * is read from the array's own fields (data, dims, flags, dtype), and the plan's arrays are new arrays
+ * filled by memcpy. Both run a small part of the code that the buffer protocol and ndarray.copy() run (which
+ * look up and format the buffer's description, parse the copy's arguments and pick a dtype transfer
+ * function), and a step that starts with cold caches reloads all of the code it runs (`python -m
+ * solvers_bench speed` reports the Python part of such steps in paced_steps and block_starts). Any other
+ * object goes through the buffer protocol.
+ *
  * A StepCall holds the buffers of one controller's NativeStep (the step data vector v, the plan buffers the
  * native call writes) and the address of ltvmpc_native_step in the controller's solver library. Calling it
  * with (t0, x, d) or (t0, x, d, x_ref, u_ref, u_prev) for the common case -- t0 the step's start
@@ -30,6 +38,8 @@
 #include <structmember.h>
 #include <math.h>
 #include <string.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
 
 typedef int (*native_step_fn)(const void *addresses, double tol);
 
@@ -45,13 +55,13 @@ typedef struct {
     const double *stats;   /* [largest slack] */
     const double *info;    /* solver info: [0] iterations, [7] objective */
     const double *times;   /* [assemble, solve] seconds */
-    PyObject *u, *X, *U;   /* plan buffers (NumPy arrays), copied into the result */
+    PyObject *u, *X, *U;   /* plan buffers (C-contiguous float64 NumPy arrays), copied into the result */
     PyObject *plan_type;   /* the Plan class */
     PyObject *plan_template; /* dict: every attribute of an accepted plan, in the class's field order */
     double time_limit;     /* seconds (inf: none): a longer solve returns the parts for the fallback */
 } StepCall;
 
-static PyObject *copy_name, *perf_counter, *empty_tuple, *optimal;
+static PyObject *perf_counter, *empty_tuple, *optimal;
 /* the Plan attributes and times keys a step writes (the rest are the template's) */
 static PyObject *k_u, *k_X, *k_U, *k_slack_max, *k_objective, *k_solver_iterations, *k_iteration_status, *k_times,
     *k_linearize, *k_assemble, *k_solve, *k_total;
@@ -105,6 +115,16 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
     }
     self->fn = (native_step_fn)(uintptr_t)fn;
     self->addresses = (const void *)(uintptr_t)addresses;
+    PyObject *plan_buffers[3] = {u, X, U};
+    for (int j = 0; j < 3; j++) {
+        PyObject *a = plan_buffers[j];
+        if (!PyArray_CheckExact(a) || PyArray_TYPE((PyArrayObject *)a) != NPY_DOUBLE
+            || !PyArray_ISNBO(PyArray_DESCR((PyArrayObject *)a)->byteorder)
+            || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)a)) {
+            PyErr_SetString(PyExc_ValueError, "StepCall: u, X and U must be C-contiguous float64 NumPy arrays");
+            return -1;
+        }
+    }
     if (!(self->v = buffer_of(v, self->ur_off + (self->N + 1) * self->nu, "v"))
         || !(self->stats = buffer_of(stats, 1, "stats")) || !(self->info = buffer_of(info, 8, "info"))
         || !(self->times = buffer_of(times, 2, "times")))
@@ -168,20 +188,35 @@ fail:
     return NULL;
 }
 
+/* Copy n finite doubles from src to dst; 1 when copied, 0 (nothing written) when one is not finite. */
+static int take_finite(const double *src, Py_ssize_t n, double *dst) {
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!isfinite(src[i])) return 0;
+    memcpy(dst, src, (size_t)n * sizeof(double));
+    return 1;
+}
+
 /* Copy a finite float64 C-contiguous buffer of exactly the given shape (ndim 1: (n0,), ndim 2: (n0, n1))
- * into dst. Returns 1 when copied, 0 when the object is not of that form (nothing written). */
+ * into dst. Returns 1 when copied, 0 when the object is not of that form (nothing written). An aligned NumPy
+ * array is read from its fields; anything else through the buffer protocol, which accepts the same arrays. */
 static int take(PyObject *obj, int ndim, Py_ssize_t n0, Py_ssize_t n1, double *dst) {
+    Py_ssize_t n = ndim == 1 ? n0 : n0 * n1;
+    if (PyArray_CheckExact(obj) && PyArray_ISALIGNED((PyArrayObject *)obj)) {
+        PyArrayObject *a = (PyArrayObject *)obj;
+        const npy_intp *dims = PyArray_DIMS(a);
+        if (PyArray_TYPE(a) != NPY_DOUBLE || !PyArray_ISNBO(PyArray_DESCR(a)->byteorder) || !PyArray_IS_C_CONTIGUOUS(a)
+            || PyArray_NDIM(a) != ndim || dims[0] != n0 || (ndim == 2 && dims[1] != n1))
+            return 0;
+        return take_finite((const double *)PyArray_DATA(a), n, dst);
+    }
     Py_buffer b;
     if (PyObject_CheckBuffer(obj) == 0) return 0;
     if (PyObject_GetBuffer(obj, &b, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) != 0) {
         PyErr_Clear(); /* (not contiguous, or no buffer: the Python step handles it) */
         return 0;
     }
-    int ok = is_f64(&b) && b.ndim == ndim && b.shape && b.shape[0] == n0 && (ndim == 1 || b.shape[1] == n1);
-    Py_ssize_t n = ndim == 1 ? n0 : n0 * n1;
-    const double *src = (const double *)b.buf;
-    for (Py_ssize_t i = 0; ok && i < n; i++) ok = isfinite(src[i]);
-    if (ok) memcpy(dst, src, (size_t)n * sizeof(double));
+    int ok = is_f64(&b) && b.ndim == ndim && b.shape && b.shape[0] == n0 && (ndim == 1 || b.shape[1] == n1)
+             && take_finite((const double *)b.buf, n, dst);
     PyBuffer_Release(&b);
     return ok;
 }
@@ -197,6 +232,15 @@ static int take_rows(PyObject *obj, Py_ssize_t rows, Py_ssize_t size, double *ds
     if (take(obj, 1, size, 0, dst) != 1) return 0;
     for (Py_ssize_t k = 1; k < rows; k++) memcpy(dst + k * size, dst, (size_t)size * sizeof(double));
     return 1;
+}
+
+/* A new C-contiguous float64 array of the shape of plan buffer a (checked at construction) holding a copy of
+ * its values, as a.copy() makes it. NULL on error (memory). */
+static PyObject *copy_of(PyObject *a) {
+    PyArrayObject *src = (PyArrayObject *)a;
+    PyObject *out = PyArray_SimpleNew(PyArray_NDIM(src), PyArray_DIMS(src), NPY_DOUBLE);
+    if (out) memcpy(PyArray_DATA((PyArrayObject *)out), PyArray_DATA(src), (size_t)PyArray_NBYTES(src));
+    return out;
 }
 
 static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
@@ -222,9 +266,9 @@ static PyObject *StepCall_call(StepCall *self, PyObject *args, PyObject *kwds) {
      * for it up to the switch interval, 5 ms, a hundred times the call) */
     int rc = self->fn(self->addresses, self->tol);
     if (rc != 0) return PyLong_FromLong(rc);
-    PyObject *u = PyObject_CallMethodNoArgs(self->u, copy_name);
-    PyObject *X = u ? PyObject_CallMethodNoArgs(self->X, copy_name) : NULL;
-    PyObject *U = X ? PyObject_CallMethodNoArgs(self->U, copy_name) : NULL;
+    PyObject *u = copy_of(self->u);
+    PyObject *X = u ? copy_of(self->X) : NULL;
+    PyObject *U = X ? copy_of(self->U) : NULL;
     if (!U) {
         Py_XDECREF(u);
         Py_XDECREF(X);
@@ -264,11 +308,11 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stepcall",
                                     -1, NULL, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__stepcall(void) {
+    import_array(); /* (NumPy's C API; returns NULL with ImportError when NumPy cannot be imported) */
     if (PyType_Ready(&StepCallType) < 0) return NULL;
-    copy_name = PyUnicode_InternFromString("copy");
     optimal = PyUnicode_InternFromString("optimal");
     empty_tuple = PyTuple_New(0);
-    if (!copy_name || !optimal || !empty_tuple) return NULL;
+    if (!optimal || !empty_tuple) return NULL;
     PyObject **keys[] = {&k_u, &k_X, &k_U, &k_slack_max, &k_objective, &k_solver_iterations, &k_iteration_status,
                          &k_times, &k_linearize, &k_assemble, &k_solve, &k_total};
     const char *names[] = {"u", "X", "U", "slack_max", "objective", "solver_iterations", "iteration_status",

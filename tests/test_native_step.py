@@ -242,19 +242,38 @@ class CountingCall:
         return out
 
 
+class _Sub(np.ndarray):
+    """A NumPy array subclass (the one call reads it through the buffer protocol)."""
+
+
 def test_a_step_without_references_is_one_call_for_every_form_of_its_arguments():
-    """x and the forecast as float64 arrays take the one-call step; any other form (a list, a scalar, another
-    dtype, a strided view) is left to the Python validation. Every plan is the Python step's."""
+    """x and the forecast as float64 arrays take the one-call step (NumPy arrays read from their fields,
+    read-only ones too, and subclasses through the buffer protocol); any other form (a list, a scalar, another
+    dtype or byte order, an unaligned array, a strided view) is left to the Python validation. Every plan is the Python
+    step's, and its arrays are its own: the next steps leave them as they were."""
     native, python = pair(linear())
     counting = native._step_call = CountingCall(native._step_call)
     x = np.array([0.3, 0.0, -0.2])
     d_held, d_stages = np.array([0.4]), np.linspace(-0.5, 0.5, N)[:, None]
-    one_call = [(x, None), (x, d_held), (x, d_stages), (x.copy(), d_stages.copy())]
+    frozen = x.copy()
+    frozen.flags.writeable = False
+    unaligned = np.frombuffer(b"\0" + x.tobytes(), dtype=np.float64, offset=1)
+    assert not unaligned.flags.aligned
+    one_call = [(x, None), (x, d_held), (x, d_stages), (x.copy(), d_stages.copy()), (frozen, d_held),
+                (x.view(_Sub), d_stages.view(_Sub))]
     other = [(x.tolist(), None), (x, 0.4), (x, [0.4]), (x.astype(np.float32), None), (x, d_stages.tolist()),
-             (np.array([[0.3, 9.0], [0.0, 9.0], [-0.2, 9.0]])[:, 0], None), (x, np.repeat(d_stages, 2, 1)[:, :1])]
+             (np.array([[0.3, 9.0], [0.0, 9.0], [-0.2, 9.0]])[:, 0], None), (x, np.repeat(d_stages, 2, 1)[:, :1]),
+             (x.astype(">f8"), None), (x, d_stages.astype(">f8")), (unaligned, None)]
+    plans = []
     for xi, di in one_call + other:
-        assert_same(native.step(xi, di), python.step(xi, di))
+        plans.append(native.step(xi, di))
+        assert_same(plans[-1], python.step(xi, di))
     assert counting.returned == ["plan"] * len(one_call) + [None] * len(other)
+    first = native.step(x, d_stages)
+    kept = first.u.copy(), first.X.copy(), first.U.copy()
+    native.step(-x, -d_stages)
+    for a, b in zip((first.u, first.X, first.U), kept):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_a_step_with_references_is_one_call_for_every_form_they_take():

@@ -490,7 +490,7 @@ def task_floor(starts: np.ndarray, lengths: np.ndarray, t0: int, t1: int, task_u
     w = float(task_us) * 1e3
     if begin is None:
         rng = np.random.default_rng(seed)
-        begin = rng.uniform(t0, max(t0 + 1.0, t1 - 1e3 * w), int(samples))
+        begin = rng.uniform(t0, max(t0 + 1.0, t1 - w), int(samples))  # (tasks that end within the span)
     begin = np.asarray(begin, float)
     extra = np.zeros(begin.size)
     nxt = np.searchsorted(s_ns, begin)  # the first gap that begins after the task does

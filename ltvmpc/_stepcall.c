@@ -79,6 +79,11 @@ static void StepCall_dealloc(StepCall *self) {
 /* True when a buffer holds doubles in this machine's byte order (NumPy's float64: format "d"). */
 static int is_f64(const Py_buffer *b) { return b->itemsize == 8 && b->format && strcmp(b->format, "d") == 0; }
 
+/* True when a NumPy array is C-contiguous float64 in this machine's byte order. */
+static int is_f64_array(PyArrayObject *a) {
+    return PyArray_TYPE(a) == NPY_DOUBLE && PyArray_ISNBO(PyArray_DESCR(a)->byteorder) && PyArray_IS_C_CONTIGUOUS(a);
+}
+
 /* The data pointer of a writable C-contiguous float64 buffer of at least n entries, or NULL (error set). */
 static double *buffer_of(PyObject *obj, Py_ssize_t n, const char *what) {
     Py_buffer b;
@@ -118,9 +123,7 @@ static int StepCall_init(StepCall *self, PyObject *args, PyObject *kwds) {
     PyObject *plan_buffers[3] = {u, X, U};
     for (int j = 0; j < 3; j++) {
         PyObject *a = plan_buffers[j];
-        if (!PyArray_CheckExact(a) || PyArray_TYPE((PyArrayObject *)a) != NPY_DOUBLE
-            || !PyArray_ISNBO(PyArray_DESCR((PyArrayObject *)a)->byteorder)
-            || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)a)) {
+        if (!PyArray_CheckExact(a) || !is_f64_array((PyArrayObject *)a)) {
             PyErr_SetString(PyExc_ValueError, "StepCall: u, X and U must be C-contiguous float64 NumPy arrays");
             return -1;
         }
@@ -204,8 +207,7 @@ static int take(PyObject *obj, int ndim, Py_ssize_t n0, Py_ssize_t n1, double *d
     if (PyArray_CheckExact(obj) && PyArray_ISALIGNED((PyArrayObject *)obj)) {
         PyArrayObject *a = (PyArrayObject *)obj;
         const npy_intp *dims = PyArray_DIMS(a);
-        if (PyArray_TYPE(a) != NPY_DOUBLE || !PyArray_ISNBO(PyArray_DESCR(a)->byteorder) || !PyArray_IS_C_CONTIGUOUS(a)
-            || PyArray_NDIM(a) != ndim || dims[0] != n0 || (ndim == 2 && dims[1] != n1))
+        if (!is_f64_array(a) || PyArray_NDIM(a) != ndim || dims[0] != n0 || (ndim == 2 && dims[1] != n1))
             return 0;
         return take_finite((const double *)PyArray_DATA(a), n, dst);
     }

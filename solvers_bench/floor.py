@@ -117,6 +117,15 @@ def repeat_jitter(ctrl: Any, x: np.ndarray, forecast: np.ndarray | None = None, 
     return {"median_us": med, "p99_us": p99, "p99_over_median": p99 / med}
 
 
+def step_parts(total_us: np.ndarray, solve_us: np.ndarray, assemble_us: np.ndarray) -> dict:
+    """Medians of the parts of steps whose times (us, equal shapes) are ``total_us``, and of it
+    :attr:`~ltvmpc.Plan.times`' ``solve`` and ``assemble``: ``{solve_us, assemble_us, python_us}`` (for a
+    native step the interior point, the rest of the native call, and the step's remainder, its Python part)."""
+    t, s, a = (np.asarray(v, float) for v in (total_us, solve_us, assemble_us))
+    return {"solve_us": float(np.median(s)), "assemble_us": float(np.median(a)),
+            "python_us": float(np.median(t - s - a))}
+
+
 def _alternately_cold(n: int, sweep_mb: int):
     """Yield ``(i, cold)`` for ``i = 0..n-1``, ``cold`` on every second ``i``, after writing a ``sweep_mb`` MB
     array (every cache level evicted) just before each cold one."""
@@ -151,9 +160,7 @@ def cold_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = Non
     out = {}
     for key, flag in (("cold", 1.0), ("warm", 0.0)):
         s = 1e6 * a[a[:, 0] == flag][:, 1:]
-        out[key] = {"step_us": float(np.median(s[:, 0])), "solve_us": float(np.median(s[:, 1])),
-                    "assemble_us": float(np.median(s[:, 2])),
-                    "python_us": float(np.median(s[:, 0] - s[:, 1] - s[:, 2]))}
+        out[key] = {"step_us": float(np.median(s[:, 0])), **step_parts(s[:, 0], s[:, 1], s[:, 2])}
     out["call_floor"] = cold_call_floor(sweep_mb=sweep_mb)
     return out
 
@@ -550,6 +557,5 @@ def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     tt, ss, aa = (1e6 * np.array(v[warmup:]) for v in (t, s, a))
     med, p99 = float(np.median(tt)), float(np.percentile(tt, 99))
     return {"median_us": med, "p99_us": p99, "max_us": float(tt.max()), "p99_over_median": p99 / med,
-            "parts": {"solve_us": float(np.median(ss)), "assemble_us": float(np.median(aa)),
-                      "python_us": float(np.median(tt - ss - aa))},
+            "parts": step_parts(tt, ss, aa),
             "period_s": float(np.mean(np.diff(starts))) if len(starts) > 1 else ts}

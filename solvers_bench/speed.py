@@ -127,7 +127,7 @@ def block_starts(total: np.ndarray, block: int, warmup: int, solve: np.ndarray |
     keep = idx >= warmup
     first = keep & (idx % block == 0)
     others = keep & (idx % block != 0)
-    from .floor import slowest
+    from .floor import slowest, step_parts
     slow = idx[keep][slowest(t[keep])]
     out: dict = {"first_median_us": float(np.median(t[first])) if first.any() else None,
                  "others_median_us": float(np.median(t[others])),
@@ -136,8 +136,7 @@ def block_starts(total: np.ndarray, block: int, warmup: int, solve: np.ndarray |
     if solve is not None and assemble is not None and first.any():
         s, a = 1e6 * np.asarray(solve, float), 1e6 * np.asarray(assemble, float)
         for key, m in (("first_parts", first), ("others_parts", others)):
-            out[key] = {"solve_us": float(np.median(s[m])), "assemble_us": float(np.median(a[m])),
-                        "python_us": float(np.median((t - s - a)[m]))}
+            out[key] = step_parts(t[m], s[m], a[m])
     return out
 
 

@@ -48,10 +48,10 @@ def speed_page(res: dict) -> str:
 
 def loop_page(res: dict) -> str:
     """What the fastest path's step costs in the situations a control loop meets, from the speed benchmark's
-    result: the controller stepping alone (back to back, and at the sample time), the interleaved replay's
-    blocks (the first step of each after every other controller, the others), every cache level evicted
-    before the step, the NMPC reference, and a task of the same work lengthened only by the machine's stalls;
-    each also as a share of the sample time."""
+    result: the controller stepping alone (back to back, at the sample time, and after its thread spun without
+    touching its memory), the interleaved replay's blocks (the first step of each after every other
+    controller, the others), every cache level evicted before the step, the NMPC reference, and a task of
+    the same work lengthened only by the machine's stalls; each also as a share of the sample time."""
     ts_us = 1e6 * res["ts"]
     best, solo, cold = res["best_backend"], res.get("jitter_solo"), res.get("cold_steps")
     b, s = res["backends"][best], res.get("block_starts") or {}
@@ -63,6 +63,11 @@ def loop_page(res: dict) -> str:
     if paced:
         rows.append(("`riccati+jit` at the sample time, the thread sleeping until each tick (a control loop)",
                      paced["median_us"], paced["p99_us"]))
+    idle = res.get("idle_steps")
+    if idle and idle["median_us"][-1] is not None:
+        rows.append((f"`riccati+jit` after its thread spun {idle['idle_ms'][-1]:g} ms without touching the "
+                     "controller's memory (what other work sharing the core evicts meanwhile)",
+                     idle["median_us"][-1], None))
     if s.get("first_median_us") is not None:
         rows.append((f"`{best}`, the steps after the first of each block of {res['interleave_block']} states "
                      "in the interleaved replay", s["others_median_us"],

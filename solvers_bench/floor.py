@@ -559,3 +559,51 @@ def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     return {"median_us": med, "p99_us": p99, "max_us": float(tt.max()), "p99_over_median": p99 / med,
             "parts": step_parts(tt, ss, aa),
             "period_s": float(np.mean(np.diff(starts))) if len(starts) > 1 else ts}
+
+
+#: the lengths (ms) the thread spins for before a step in :func:`idle_steps`, 0 being back to back
+IDLE_MS = (0.0, 1.0, 5.0, 20.0, 100.0)
+
+
+def _spin(seconds: float) -> float:
+    """Read the clock in a tight loop for ``seconds``; return the time it took (s). The loop touches a few
+    cache lines of its own and none of a controller's, so on a core that nothing else uses it evicts
+    nothing a step needs."""
+    t0 = time.perf_counter()
+    end = t0 + seconds
+    while time.perf_counter() < end:
+        pass
+    return time.perf_counter() - t0
+
+
+def idle_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None,
+               idle_ms: tuple[float, ...] = IDLE_MS, warmup: int = 5) -> dict:
+    """``ctrl`` stepping through ``states (n, nx)`` (from a reset), each step after its thread spun for the
+    next of ``idle_ms`` (milliseconds, in turn; 0: straight after the previous step) without touching the
+    controller's memory (:func:`_spin`). Where the caches are the thread's own, every length gives the
+    back-to-back step. Where another virtual machine or the host shares the core's caches, their work evicts
+    the controller's code and data while the thread spins, and the step grows with the idle time whatever
+    the controller. Returns ``{idle_ms: [...], steps: [...], spun_ms: [...], median_us: [...], parts: [...]}``,
+    one entry per length: the steps timed after it, the median time actually spun (ms), the median step (us)
+    and its parts (:func:`step_parts`; None where no step was timed), the first ``warmup`` steps left out."""
+    lengths = [float(v) for v in idle_ms]
+    if not lengths or any(not np.isfinite(v) or v < 0.0 for v in lengths):
+        from ltvmpc.exceptions import ConfigurationError
+        raise ConfigurationError(f"idle_steps: idle_ms must be non-negative finite lengths (ms), got {idle_ms!r}")
+    ctrl.reset()
+    rows: list[list[tuple[float, float, float, float]]] = [[] for _ in lengths]
+    for i, x in enumerate(states):
+        j = i % len(lengths)
+        spun = _spin(1e-3 * lengths[j]) if lengths[j] > 0.0 else 0.0
+        plan = ctrl.step(x, None if forecasts is None else forecasts[i])
+        if i >= warmup:
+            rows[j].append((1e3 * spun, 1e6 * plan.times["total"], 1e6 * plan.times.get("solve", 0.0),
+                            1e6 * plan.times.get("assemble", 0.0)))
+    out: dict = {"idle_ms": lengths, "steps": [], "spun_ms": [], "median_us": [], "parts": []}
+    for r in rows:
+        a = np.array(r, float).reshape(-1, 4)
+        out["steps"].append(len(a))
+        out["spun_ms"].append(float(np.median(a[:, 0])) if len(a) else None)
+        out["median_us"].append(float(np.median(a[:, 1])) if len(a) else None)
+        out["parts"].append(step_parts(a[:, 1], a[:, 2], a[:, 3]) if len(a) else None)
+    return out

@@ -27,7 +27,8 @@ JSON keys: ``backends: {name: {step_time_median_us, step_time_p99_us, solve_time
 linearize_median_us, assemble_median_us}}``,
 ``nmpc_step_time_median_us``, ``best_backend``, ``block_starts`` (the best backend's steps that start a block of
 the interleaved replay against the others, and both split into their parts, see :func:`block_starts`),
-``block_starts_code_warmed`` (the same for
+``block_gap_ms`` (how long the other controllers ran between two of the best backend's blocks: the median
+over the blocks of the sum of their step times), ``block_starts_code_warmed`` (the same for
 ``riccati+jit`` with its code warmed by a twin's step before each block, :class:`solvers_bench.floor.CodeWarmed`:
 what is left of a cold first step is reloading the controller's own data), ``working_set`` (the best
 backend's native call: ``{arrays, bytes, pages}``, see :func:`working_set`; null without one),
@@ -44,7 +45,9 @@ interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's ow
 and the p99 / median a task of exactly ``jitter_solo``'s median work would show from those stalls alone, a
 lower bound for any code, see :func:`solvers_bench.floor.machine_stalls`), ``paced_steps`` (the same steps at
 the sample time, the thread sleeping between them as in a control loop, see
-:func:`solvers_bench.floor.paced_steps`), ``cold_steps`` (the same with every
+:func:`solvers_bench.floor.paced_steps`), ``idle_steps`` (the same steps, each after the thread spun for
+0, 1, 5, 20 or 100 ms without touching the controller's memory: what other work sharing the core's caches
+evicts meanwhile, see :func:`solvers_bench.floor.idle_steps`), ``cold_steps`` (the same with every
 cache level evicted before every second step: cold against warm steps, split into the interior point, the rest
 of the native call and Python, and ``call_floor``, the least a step driven from Python costs cold, see
 :func:`solvers_bench.floor.cold_steps`),
@@ -82,6 +85,9 @@ HORIZONS = (7, 25, 100, 400)
 STOP_FACTOR = 20
 #: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
 CONDENSED_SUFFIX = "+condensed"
+#: the replayed states of ``idle_steps`` (floor.idle_steps: about 60 steps after each idle length of
+#: floor.IDLE_MS, 8 s in all)
+IDLE_STATES = 300
 #: the interleaved replay's ``riccati+jit`` with its code warmed before each block (``floor.CodeWarmed``): not
 #: a backend, reported as ``block_starts_code_warmed``
 CODE_WARMED = "riccati+jit, code warmed"
@@ -142,6 +148,17 @@ def block_starts(total: np.ndarray, block: int, warmup: int, solve: np.ndarray |
 
 #: the forms of :func:`reference_steps`, in the order the steps take them
 REFERENCE_FORMS = ("none", "x_ref held", "x_ref per stage", "x_ref and u_ref")
+
+
+def block_gap_ms(timed: dict, name: str, block: int) -> float | None:
+    """How long the other controllers of an interleaved replay ran between two blocks of controller ``name``:
+    the median over its blocks after the first of the other controllers' step times (``timed``: as
+    :func:`~ltvmpc.timing.replay_interleaved` returns them, seconds) in that block, in ms; None with one block.
+    (Their steps between the two blocks are the end of the previous block's and the start of this one's: the
+    same count of steps, of a similar time.)"""
+    K = len(timed[name][0])
+    gaps = [sum(float(np.sum(timed[n][0][s:s + block])) for n in timed if n != name) for s in range(block, K, block)]
+    return 1e3 * float(np.median(gaps)) if gaps else None
 
 
 def reference_steps(ctrl, states: np.ndarray, forecasts: np.ndarray, warmup: int = 5) -> dict:
@@ -233,6 +250,7 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     b = out["backends"][best]
     out["best_backend"] = best
     out["block_starts"] = block_starts(timed[best][0], block, warmup, timed[best][1], parts[best]["assemble"])
+    out["block_gap_ms"] = block_gap_ms(timed, best, block)
     out["working_set"] = working_set(ctrls[best])
     out["speed_ratio_vs_nmpc"] = out["nmpc_step_time_median_us"] / b["step_time_median_us"]
     out["overhead_ratio"] = b["step_time_median_us"] / b["solve_time_median_us"]
@@ -304,8 +322,8 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
     if rss:
         out["peak_rss_mb_N400"] = peak_rss_mb(400)
     if "riccati" in names:  # the interior point against the machine's flop floor (solvers_bench.floor)
-        from .floor import (cold_steps, floor_of, machine_stalls, paced_steps, repeat_jitter, solo_jitter,
-                            warm_start_study)
+        from .floor import (cold_steps, floor_of, idle_steps, machine_stalls, paced_steps, repeat_jitter,
+                            solo_jitter, warm_start_study)
         n = out["states"]
         fast = uam_controller(2, solver="riccati", evaluation="jit")  # (reset before each study below)
         out["flop_floor"] = {}
@@ -323,6 +341,9 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         out["machine_stalls"] = machine_stalls(out["jitter_solo"]["median_us"])
         # the same steps at the sample time, sleeping in between as a control loop does (ts x states seconds)
         out["paced_steps"] = paced_steps(fast, trace.y[:n], trace.forecasts(7)[:n], trace.ts, warmup)
+        # the same steps after the thread spun (touching none of the controller's memory) for 0..100 ms
+        m = min(n, IDLE_STATES)
+        out["idle_steps"] = idle_steps(fast, trace.y[:m], trace.forecasts(7)[:m], warmup=warmup)
         # the same steps with every cache level evicted before every second one
         out["cold_steps"] = cold_steps(fast, trace.y[:n], trace.forecasts(7)[:n], warmup)
         # the same steps with references that move at every step, in their forms in turn
@@ -386,6 +407,33 @@ def _split(s: dict, native: bool) -> str:
     return (f" Split into {parts}: first steps "
             f"{f['solve_us']:.0f} / {f['assemble_us']:.0f} / {f['python_us']:.0f} us, the others "
             f"{o['solve_us']:.0f} / {o['assemble_us']:.1f} / {o['python_us']:.1f} us.")
+
+
+def idle_markdown(idle: dict, gap_ms: float | None = None) -> str:
+    """The page's line of :func:`solvers_bench.floor.idle_steps`' result ``idle``; ``gap_ms``: how long the
+    interleaved replay's other controllers ran between two blocks (``block_gap_ms``), when known."""
+    ok = [(ms, t, p) for ms, t, p in zip(idle["idle_ms"], idle["median_us"], idle["parts"]) if t is not None]
+    if not ok:
+        return ""
+    base = ok[0][1]
+    lengths = " / ".join(f"{ms:g}" for ms, _, _ in ok)
+    steps = " / ".join(f"{t:.1f}" for _, t, _ in ok)
+    times = " / ".join(f"{t / base:.1f}" for _, t, _ in ok)
+    python = " / ".join(f"{p['python_us']:.0f}" for _, _, p in ok)
+    line = (f"`riccati+jit` over the same states, each step after its thread spun for {lengths} ms (a loop "
+            f"reading the clock, which touches none of the controller's memory): step median {steps} us "
+            f"({times} x; Python part {python} us). On a core whose caches are the thread's own, spinning "
+            f"evicts nothing and every length gives the first.")
+    if ok[-1][1] > 1.2 * base:
+        line += (f" Here the step grows with the idle time, to {ok[-1][1] / base:.1f} x after {ok[-1][0]:g} ms: "
+                 f"other work sharing the core's caches (other processes, another virtual machine, or the host) "
+                 f"evicts the controller's code and data while the thread spins.")
+    else:
+        line += f" Here it stays within 20 % of it: nothing evicts the controller's caches in {ok[-1][0]:g} ms."
+    if gap_ms is not None:
+        line += (f" The interleaved replay's first steps come after {gap_ms:.0f} ms of the other controllers' "
+                 f"steps.")
+    return line
 
 
 def speed_markdown(res: dict) -> str:
@@ -512,6 +560,8 @@ def speed_markdown(res: dict) -> str:
                       f"{q['max_us']:.0f} us, p99 / median **{q['p99_over_median']:.2f}**. While the thread "
                       f"sleeps, the caches serve other work, so every step reloads the controller's code and "
                       f"data."]
+    if res.get("idle_steps"):
+        lines += ["", idle_markdown(res["idle_steps"], res.get("block_gap_ms"))]
     if res.get("cold_steps"):
         c, w = res["cold_steps"]["cold"], res["cold_steps"]["warm"]
         lines += ["", f"The same steps with every cache level evicted (a 64 MB write) before every second one: "

@@ -511,6 +511,53 @@ def test_the_machine_stalls_are_counted_and_reported_on_the_page():
     assert "so p99 / median <= 2 is out of reach of every implementation here." in md
 
 
+def test_block_gap_is_the_other_controllers_time_per_block():
+    """speed.block_gap_ms: the median over the blocks after the first of the other controllers' step times in
+    that block (ms); None when the replay has one block."""
+    from solvers_bench.speed import block_gap_ms
+    t = lambda v: (np.array(v, float), np.array(v, float), 0)
+    timed = {"a": t([1e-6] * 7), "b": t([1e-3, 1e-3, 1e-3, 2e-3, 2e-3, 2e-3, 5e-3]),
+             "c": t([0.0, 0.0, 0.0, 1e-3, 1e-3, 1e-3, 4e-3])}
+    # blocks of 3: the second block has b + c = 6 + 3 ms, the third (one step) 5 + 4 ms; the first is left out
+    assert block_gap_ms(timed, "a", 3) == pytest.approx(9.0)
+    assert block_gap_ms(timed, "b", 3) == pytest.approx(0.5 * (3.003 + 4.001))
+    assert block_gap_ms(timed, "a", 7) is None
+
+
+def test_idle_steps_spin_before_each_step_and_are_reported():
+    """floor.idle_steps: every step follows a spin of its idle length (in turn), every timed step is counted
+    once under its length, bad lengths are refused before any step, and the page reports the pass (the step
+    against the idle time, and how long the interleaved replay's blocks wait)."""
+    from ltvmpc import LTVMPC, LinearModel
+    from ltvmpc.exceptions import ConfigurationError
+    from solvers_bench.floor import idle_steps
+    from solvers_bench.speed import idle_markdown, speed_markdown
+    model = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1, [-1.0], [1.0])
+    ctrl = LTVMPC(model, horizon=10, Q=[1.0, 0.1], R=[0.1], solver="riccati")
+    states = np.array([[1.0 - 0.01 * k, 0.0] for k in range(32)])
+    t0 = time.perf_counter()
+    q = idle_steps(ctrl, states, idle_ms=(0.0, 2.0, 4.0), warmup=5)
+    assert time.perf_counter() - t0 >= (11 * 0 + 11 * 2 + 10 * 4) * 1e-3  # (steps 0, 3, ... after 0 ms, ...)
+    assert q["idle_ms"] == [0.0, 2.0, 4.0] and q["steps"] == [9, 9, 9]  # (steps 5..31, the first 5 left out)
+    assert q["spun_ms"][0] == 0.0 and 2.0 <= q["spun_ms"][1] < 4.0 and q["spun_ms"][2] >= 4.0
+    assert all(t > 0.0 for t in q["median_us"])
+    assert all(sum(p.values()) == pytest.approx(t, rel=0.5) for p, t in zip(q["parts"], q["median_us"]))
+    for bad in ((), (1.0, -1.0), (float("nan"),)):
+        with pytest.raises(ConfigurationError, match="idle_ms"):
+            idle_steps(ctrl, states, idle_ms=bad)
+    parts = [{"solve_us": 15.0, "assemble_us": 1.0, "python_us": v} for v in (2.0, 3.0, 30.0)]
+    row = {"idle_ms": [0.0, 1.0, 100.0], "steps": [59, 59, 59], "spun_ms": [0.0, 1.0, 100.0],
+           "median_us": [20.0, 21.0, 70.0], "parts": parts}
+    md = speed_markdown(_speed_result(idle_steps=row, block_gap_ms=371.4))
+    assert ("each step after its thread spun for 0 / 1 / 100 ms (a loop reading the clock, which touches none of "
+            "the controller's memory): step median 20.0 / 21.0 / 70.0 us (1.0 / 1.1 / 3.5 x; Python part 2 / 3 / "
+            "30 us)") in md
+    assert "Here the step grows with the idle time, to 3.5 x after 100 ms" in md
+    assert "first steps come after 371 ms of the other controllers' steps." in md
+    quiet = idle_markdown({**row, "median_us": [20.0, 21.0, 23.0]})
+    assert "Here it stays within 20 % of it" in quiet and "grows" not in quiet and "replay" not in quiet
+
+
 def test_paced_steps_start_one_sample_time_apart_and_are_reported():
     """floor.paced_steps: the steps start at the ticks of the sample-time clock (the thread sleeps between
     them), every step's time is counted, and the page and the control-loop table report the pass."""

@@ -48,8 +48,8 @@ def speed_page(res: dict) -> str:
 
 def loop_page(res: dict) -> str:
     """What the fastest path's step costs in the situations a control loop meets, from the speed benchmark's
-    result: the controller stepping alone (back to back, at the sample time, and after its thread spun without
-    touching its memory), the interleaved replay's blocks (the first step of each after every other
+    result: the controller stepping alone (back to back, at the sample time with and without ``ctrl.warm()``
+    before each tick, and after its thread spun without touching its memory), the interleaved replay's blocks (the first step of each after every other
     controller, the others), every cache level evicted before the step, the NMPC reference, and a task of
     the same work lengthened only by the machine's stalls; each also as a share of the sample time."""
     ts_us = 1e6 * res["ts"]
@@ -63,6 +63,10 @@ def loop_page(res: dict) -> str:
     if paced:
         rows.append(("`riccati+jit` at the sample time, the thread sleeping until each tick (a control loop)",
                      paced["median_us"], paced["p99_us"]))
+    warmed = res.get("paced_steps_warmed")
+    if warmed:
+        rows.append((f"the same loop calling `ctrl.warm()` {warmed['warm_lead_ms']:g} ms before each tick",
+                     warmed["median_us"], warmed["p99_us"]))
     idle = res.get("idle_steps")
     if idle and idle["median_us"][-1] is not None:
         rows.append((f"`riccati+jit` after its thread spun {idle['idle_ms'][-1]:g} ms without touching the "

@@ -557,6 +557,30 @@ class LTVMPC(ControllerBase):
         return ws() if ws is not None else []
 
     @property
+    def can_warm(self) -> bool:
+        """Whether :meth:`warm` is available: the step is one native call (``solver="riccati"`` with
+        ``native_step`` and a :class:`~ltvmpc.LinearModel`, or ``evaluation="jit"``)."""
+        return self._step_call is not None
+
+    def warm(self) -> None:
+        """Run the step once more on the data of the last step, without changing anything the next step
+        reads or returns, so that the next step finds the controller's code and data in the CPU's caches.
+
+        A control loop that sleeps between its steps returns to caches that served other work in the meantime
+        (on a shared or virtual machine, within milliseconds), and its step then takes several times as long
+        as back to back. Calling ``warm()`` shortly before the tick (a fraction of a millisecond: the caches
+        are lost again over longer waits) takes that reload off the path from the measurement to the input.
+        Costs one step; the next step's plan is exactly the one it would have been without the call
+        (``tests/test_native_step.py``). Raises :class:`~ltvmpc.ConfigurationError` for a controller whose
+        step is not one native call (see :attr:`can_warm`)."""
+        if self._step_call is None:
+            raise ConfigurationError(
+                "warm() needs a step that is one native call: solver='riccati' with native_step, on a "
+                f"LinearModel or with evaluation='jit'; this controller has solver={self.solver_name!r}, "
+                f"evaluation={self.evaluation!r}, native_step={self.native_step}")
+        self._native.warm()  # type: ignore[union-attr]  # (a NativeStep: only it has the one call)
+
+    @property
     def solver_name(self) -> str:
         """Name of the backend in use."""
         return self.backend.name

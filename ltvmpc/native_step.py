@@ -48,6 +48,7 @@ path's in every case (``tests/test_native_step.py``).
 from __future__ import annotations
 
 import ctypes
+import time
 from types import SimpleNamespace
 from typing import Any
 
@@ -267,6 +268,8 @@ class NativeStep:
         #: the plan :attr:`X`, :attr:`U` hold (:meth:`follow` writes another one in; the controller sets it to
         #: the plan its one call returned, which the call wrote there)
         self.seen: Any = _NOTHING_SEEN
+        #: (warm's copies of the plan to shift, x and the forecast, made at its first call)
+        self._warm: tuple | None = None
         self._ix, self._iu = (ar.array(np.ravel(a), np.int64) for a in (L.ix, L.iu))
         self._is = ar.array(np.arange(L.slacks.start, L.slacks.stop), np.int64)
         self._slack_scales = ar.array(L.slack_scales, np.float64)
@@ -401,6 +404,33 @@ class NativeStep:
         itself marked them as a plan to shift: no NumPy write here, which costs several microseconds when the
         step starts with cold caches)."""
         self.seen = plan
+
+    def warm(self) -> None:
+        """Make the one call (:attr:`call`) once more on the data of the last step, then put back what the
+        next step reads: the plan to shift (:attr:`X`, :attr:`U` and the call's flag that they hold one). Every
+        solve starts cold and every other buffer is written afresh by each call, so the next step's plan is the
+        one it would have been without this call; its code and data are then in the caches. Before the first
+        step the data are zeros (a failed call is ignored: nothing is kept from it)."""
+        if self.call is None:
+            raise ConfigurationError("native step: warm() needs the one-call step (StepCall), which this "
+                                     "controller's stage function does not take")
+        if self._warm is None:  # (copies outside the arena: no step reads them)
+            self._warm = (np.empty_like(self.X), np.empty_like(self.U), np.empty(self.ctrl.model.nx),
+                          np.empty((self.ctrl.N, self.ctrl.model.nd)) if self.ctrl.model.nd else None)
+        X, U, x, D = self._warm
+        X[...] = self.X
+        U[...] = self.U
+        has = int(self._sdims[_HAS_PLAN])
+        lay = self.layout
+        x[...] = self.v[lay["x"]]
+        if D is not None:
+            D.ravel()[...] = self.v[lay["D"]]
+        try:  # (the call writes x, D back unchanged and keeps the references the last step left in the data)
+            self.call(time.perf_counter(), x, D)
+        finally:
+            self.X[...] = X
+            self.U[...] = U
+            self._sdims[_HAS_PLAN] = has
 
     def plan_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
         """``(u (nu,), X (N+1, nx), U (N, nu), largest slack, QP objective, solver iterations)`` of the plan

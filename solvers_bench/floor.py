@@ -533,7 +533,7 @@ def machine_stalls(task_us: float, seconds: float = 2.0, threshold_us: float = 3
 
 
 def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, ts: float = 0.02,
-                warmup: int = 5) -> dict:
+                warmup: int = 5, warm_lead: float | None = None) -> dict:
     """``ctrl`` stepping through ``states (n, nx)`` (from a reset) as a control loop with sample time ``ts``
     (seconds) does: each step starts at the next tick of a ``ts`` clock, the thread sleeping in between. On a
     shared or virtual machine the caches are not the controller's while it sleeps, so every step starts cold,
@@ -541,12 +541,24 @@ def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     p99_over_median, parts: {solve_us, assemble_us, python_us}, period_s}`` (``parts``: medians of the
     interior point, the rest of the native call and the remainder of the step as in :func:`cold_steps`;
     ``period_s``: the mean time between the starts of consecutive steps), the first ``warmup`` steps left
-    out."""
+    out. With ``warm_lead`` (seconds), the loop wakes that long before each tick, calls ``ctrl.warm()``
+    (:meth:`ltvmpc.LTVMPC.warm`) and sleeps again until the tick; the result then also holds ``warm_lead_ms``
+    and ``warm_median_us``, the median time of those calls."""
+    if warm_lead is not None and not 0.0 <= warm_lead < ts:
+        from ltvmpc.exceptions import ConfigurationError
+        raise ConfigurationError(f"paced_steps: warm_lead must be at least 0 and below the sample time {ts:g} s, "
+                                 f"got {warm_lead!r}")
     ctrl.reset()
-    t, s, a, starts = [], [], [], []
+    t, s, a, starts, warms = [], [], [], [], []
     tick = time.perf_counter()
     for i, x in enumerate(states):
         tick += ts
+        if warm_lead is not None:
+            while (left := tick - warm_lead - time.perf_counter()) > 0:
+                time.sleep(left)
+            w0 = time.perf_counter()
+            ctrl.warm()
+            warms.append(time.perf_counter() - w0)
         while (left := tick - time.perf_counter()) > 0:
             time.sleep(left)
         starts.append(time.perf_counter())
@@ -556,9 +568,12 @@ def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
         a.append(plan.times.get("assemble", 0.0))
     tt, ss, aa = (1e6 * np.array(v[warmup:]) for v in (t, s, a))
     med, p99 = float(np.median(tt)), float(np.percentile(tt, 99))
-    return {"median_us": med, "p99_us": p99, "max_us": float(tt.max()), "p99_over_median": p99 / med,
-            "parts": step_parts(tt, ss, aa),
-            "period_s": float(np.mean(np.diff(starts))) if len(starts) > 1 else ts}
+    out = {"median_us": med, "p99_us": p99, "max_us": float(tt.max()), "p99_over_median": p99 / med,
+           "parts": step_parts(tt, ss, aa), "period_s": float(np.mean(np.diff(starts))) if len(starts) > 1 else ts}
+    if warm_lead is not None:
+        out["warm_lead_ms"] = 1e3 * float(warm_lead)
+        out["warm_median_us"] = float(np.median(1e6 * np.array(warms[warmup:])))
+    return out
 
 
 #: the lengths (ms) the thread spins for before a step in :func:`idle_steps`, 0 being back to back

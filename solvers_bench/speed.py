@@ -45,7 +45,8 @@ interior point alone: ``{median_us, p99_us, p99_over_median}``, the machine's ow
 and the p99 / median a task of exactly ``jitter_solo``'s median work would show from those stalls alone, a
 lower bound for any code, see :func:`solvers_bench.floor.machine_stalls`), ``paced_steps`` (the same steps at
 the sample time, the thread sleeping between them as in a control loop, see
-:func:`solvers_bench.floor.paced_steps`), ``idle_steps`` (the same steps, each after the thread spun for
+:func:`solvers_bench.floor.paced_steps`), ``paced_steps_warmed`` (the same loop calling ``ctrl.warm()``
+``WARM_LEAD_S`` before each tick, :meth:`ltvmpc.LTVMPC.warm`), ``idle_steps`` (the same steps, each after the thread spun for
 0, 1, 5, 20 or 100 ms without touching the controller's memory: what other work sharing the core's caches
 evicts meanwhile, see :func:`solvers_bench.floor.idle_steps`), ``cold_steps`` (the same with every
 cache level evicted before every second step: cold against warm steps, split into the interior point, the rest
@@ -85,6 +86,9 @@ HORIZONS = (7, 25, 100, 400)
 STOP_FACTOR = 20
 #: Key suffix of the condensed-formulation runs in ``backends`` (e.g. ``qpsolvers:daqp+condensed``).
 CONDENSED_SUFFIX = "+condensed"
+#: how long before each tick ``paced_steps_warmed`` calls ``ctrl.warm()`` (s): a fraction of a millisecond,
+#: since on a shared machine the caches are lost again within milliseconds (``idle_steps``)
+WARM_LEAD_S = 3e-4
 #: the replayed states of ``idle_steps`` (floor.idle_steps: about 60 steps after each idle length of
 #: floor.IDLE_MS, 8 s in all)
 IDLE_STATES = 300
@@ -341,6 +345,9 @@ def run_speed(backends=None, steps: int = 500, warmup: int = 5, scaling_steps: i
         out["machine_stalls"] = machine_stalls(out["jitter_solo"]["median_us"])
         # the same steps at the sample time, sleeping in between as a control loop does (ts x states seconds)
         out["paced_steps"] = paced_steps(fast, trace.y[:n], trace.forecasts(7)[:n], trace.ts, warmup)
+        # the same loop calling ctrl.warm() shortly before each tick
+        out["paced_steps_warmed"] = paced_steps(fast, trace.y[:n], trace.forecasts(7)[:n], trace.ts, warmup,
+                                                warm_lead=WARM_LEAD_S)
         # the same steps after the thread spun (touching none of the controller's memory) for 0..100 ms
         m = min(n, IDLE_STATES)
         out["idle_steps"] = idle_steps(fast, trace.y[:m], trace.forecasts(7)[:m], warmup=warmup)
@@ -560,6 +567,16 @@ def speed_markdown(res: dict) -> str:
                       f"{q['max_us']:.0f} us, p99 / median **{q['p99_over_median']:.2f}**. While the thread "
                       f"sleeps, the caches serve other work, so every step reloads the controller's code and "
                       f"data."]
+    if res.get("paced_steps_warmed"):
+        w, wp = res["paced_steps_warmed"], res["paced_steps_warmed"]["parts"]
+        q = res.get("paced_steps") or {}
+        against = (f", against {q['median_us']:.1f} us without ({q['median_us'] / w['median_us']:.1f} x)"
+                   if q.get("median_us") else "")
+        lines += ["", f"The same loop calling `ctrl.warm()` {w['warm_lead_ms']:g} ms before each tick (the call "
+                      f"itself: median {w['warm_median_us']:.0f} us, off the path from the measurement to the "
+                      f"input): step at the tick median {w['median_us']:.1f} us{against} (interior point "
+                      f"{wp['solve_us']:.0f}, rest of the native call {wp['assemble_us']:.0f}, Python "
+                      f"{wp['python_us']:.0f}), p99 {w['p99_us']:.0f} us, max {w['max_us']:.0f} us."]
     if res.get("idle_steps"):
         lines += ["", idle_markdown(res["idle_steps"], res.get("block_gap_ms"))]
     if res.get("cold_steps"):

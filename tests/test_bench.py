@@ -524,6 +524,42 @@ def test_block_gap_is_the_other_controllers_time_per_block():
     assert block_gap_ms(timed, "a", 7) is None
 
 
+def test_paced_steps_warm_the_controller_the_lead_before_each_tick_and_are_reported():
+    """floor.paced_steps with warm_lead: ctrl.warm() runs once per tick, that long before the step (within
+    the sample time), its time is reported, a lead outside [0, ts) is refused, and the page and the
+    control-loop table report the pass against the loop without it."""
+    from ltvmpc import LTVMPC, LinearModel
+    from ltvmpc.exceptions import ConfigurationError
+    from solvers_bench.floor import paced_steps
+    from solvers_bench.speed import speed_markdown
+    model = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1, [-1.0], [1.0])
+    ctrl = LTVMPC(model, horizon=10, Q=[1.0, 0.1], R=[0.1], solver="riccati")
+    assert ctrl.can_warm
+    events = []
+    warm, step = ctrl.warm, ctrl.step
+    ctrl.warm = lambda: (events.append(("warm", time.perf_counter())), warm())[1]
+    ctrl.step = lambda *a, **k: (events.append(("step", time.perf_counter())), step(*a, **k))[1]
+    states = np.array([[1.0 - 0.01 * k, 0.0] for k in range(30)])
+    q = paced_steps(ctrl, states, ts=0.006, warmup=5, warm_lead=0.002)
+    kinds = [e[0] for e in events]
+    assert kinds == ["warm", "step"] * 30
+    leads = [events[i + 1][1] - events[i][1] for i in range(0, 60, 2)]
+    # (the wake-up for the warm call may come late, as any sleep's: the lead is 2 ms at most, and on the median)
+    assert all(0.0 < lead < 0.006 for lead in leads) and 0.0015 <= float(np.median(leads)) <= 0.0025
+    assert q["warm_lead_ms"] == 2.0 and q["warm_median_us"] > 0.0 and q["median_us"] > 0.0
+    for bad in (-1e-3, 0.006, float("nan")):
+        with pytest.raises(ConfigurationError, match="warm_lead"):
+            paced_steps(ctrl, states[:3], ts=0.006, warm_lead=bad)
+    row = {"median_us": 22.0, "p99_us": 90.0, "max_us": 400.0, "p99_over_median": 4.1,
+           "parts": {"solve_us": 16.0, "assemble_us": 1.5, "python_us": 4.5}, "period_s": 0.02,
+           "warm_lead_ms": 0.3, "warm_median_us": 80.0}
+    cold = {**row, "median_us": 77.0}
+    md = speed_markdown(_speed_result(paced_steps=cold, paced_steps_warmed=row))
+    assert ("The same loop calling `ctrl.warm()` 0.3 ms before each tick (the call itself: median 80 us, off the "
+            "path from the measurement to the input): step at the tick median 22.0 us, against 77.0 us without "
+            "(3.5 x) (interior point 16, rest of the native call 2, Python 4), p99 90 us, max 400 us.") in md
+
+
 def test_idle_steps_spin_before_each_step_and_are_reported():
     """floor.idle_steps: every step follows a spin of its idle length (in turn), every timed step is counted
     once under its length, bad lengths are refused before any step, and the page reports the pass (the step

@@ -61,6 +61,8 @@ def test_the_control_loop_table_is_generated_from_the_json(tmp_path):
     res["nmpc_step_time_median_us"] = 4000.0
     res["paced_steps"] = {"median_us": 130.5, "p99_us": 450.5, "max_us": 900.0, "p99_over_median": 3.45,
                           "parts": {"solve_us": 33.0, "assemble_us": 11.0, "python_us": 73.0}, "period_s": 0.02}
+    res["paced_steps_warmed"] = {**res["paced_steps"], "median_us": 44.4, "p99_us": 99.9, "warm_lead_ms": 0.3,
+                                 "warm_median_us": 80.0}
     res["idle_steps"] = {"idle_ms": [0.0, 100.0], "steps": [59, 59], "spun_ms": [0.0, 100.0],
                          "median_us": [17.0, 66.6],
                          "parts": [{"solve_us": 15.0, "assemble_us": 1.0, "python_us": 1.0}] * 2}
@@ -72,6 +74,7 @@ def test_the_control_loop_table_is_generated_from_the_json(tmp_path):
     page = write_pages(tmp_path / "data", tmp_path / "out")[1].read_text()
     assert "| 11.2 | 33.7 | 0.06 % |" in page
     assert "sleeping until each tick (a control loop) | 130.5 | 450.5 | 0.65 % |" in page
+    assert "the same loop calling `ctrl.warm()` 0.3 ms before each tick | 44.4 | 99.9 | 0.22 % |" in page
     assert "machine's own stalls (a lower bound for any code) | 11.2 | 16.8 | 0.06 % |" in page
     assert "spun 100 ms without touching the controller's memory (what other work sharing the core evicts " \
         "meanwhile) | 66.6 | - | 0.33 % |" in page

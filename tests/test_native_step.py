@@ -393,3 +393,57 @@ def test_the_native_calls_working_set_is_every_array_it_addresses_and_lies_in_on
         a, b = native.step(x, d), python.step(x, d)
         assert_same(a, b)
         x = native.model.step(x, a.u, d[0])
+
+
+def test_warm_leaves_every_later_plan_as_it_would_have_been():
+    """LTVMPC.warm() runs the one call on the last step's data and puts back the plan to shift: with warm()
+    before the first step, between steps with and without moving references, after a fallback (a solve over
+    the time limit, also during warm() itself) and after a reset, every plan is exactly that of an identical
+    controller that is never warmed."""
+    from ltvmpc.simulation import uam_controller
+    if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
+        pytest.skip("evaluation='jit' needs a C compiler")
+    warmed = uam_controller(2, solver="riccati", evaluation="jit")
+    plain = uam_controller(2, solver="riccati", evaluation="jit")
+    assert warmed.can_warm and warmed._native.shifts
+    model = warmed.model
+    x = np.array([np.deg2rad(18.0), 0.0])
+    warmed.warm()  # (before any step: the data are zeros)
+    fallbacks = 0
+    for k in range(30):
+        for ctrl in (warmed, plain):
+            ctrl.time_limit = 1e-12 if k in (6, 7) else None
+            if k == 15:
+                ctrl.reset()
+        if k % 3 != 2 or k in (6, 7, 15):
+            warmed.warm()
+        d = np.full((warmed.N, 1), 2.0 + 0.3 * np.sin(0.2 * k))
+        refs = {"x_ref": np.array([np.deg2rad(3.0) * np.sin(0.4 * k), 0.0])} if 10 <= k < 22 else {}
+        a, b = warmed.step(x, d, **refs), plain.step(x, d, **refs)
+        fallbacks += bool(a.fallback)
+        same = lambda s, t: s.split(" (")[0] == t.split(" (")[0]  # (a fallback's text holds the solve's time)
+        assert same(a.fallback, b.fallback) and same(a.status, b.status), k
+        for name in ("u", "U", "X"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), f"{name} at step {k}"
+        assert np.array_equal([a.objective], [b.objective], equal_nan=True), k  # (a fallback's: NaN)
+        assert a.solver_iterations == b.solver_iterations, k
+        x = model.step(x, a.u, d[0])
+    assert fallbacks == 2
+
+
+def test_warm_on_a_linear_model_and_where_it_is_not_available():
+    """A LinearModel's one-call step warms too (its plans unchanged); a controller whose step is not one
+    native call says so in can_warm, and warm() raises ConfigurationError naming its settings."""
+    native, _ = pair(linear())
+    twin, _ = pair(linear())
+    x = np.array([0.5, -0.2, 0.1])
+    for k in range(8):
+        native.warm()
+        a, b = native.step(x, x_ref=[0.1 * k, 0.0, 0.0]), twin.step(x, x_ref=[0.1 * k, 0.0, 0.0])
+        assert np.array_equal(a.u, b.u) and np.array_equal(a.X, b.X)
+        x = 0.9 * a.X[1]
+    for ctrl in (LTVMPC(linear(), horizon=N, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1], solver="clarabel"),
+                 LTVMPC(linear(), horizon=N, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1], solver="riccati", native_step=False)):
+        assert not ctrl.can_warm
+        with pytest.raises(ConfigurationError, match=r"warm\(\) needs a step that is one native call.*solver="):
+            ctrl.warm()

@@ -65,6 +65,7 @@ GALLERY = {
     "bicycle.py": ["--duration", "4"],
     "cartpole.py": ["--duration", "4"],
     "linear_model.py": ["--duration", "6"],
+    "control_loop.py": ["--duration", "2"],
 }
 GALLERY_PNG = DOCS / "_build" / "gallery-png"
 

@@ -154,3 +154,29 @@ def test_campaign_with_json_only_writes_both_outputs(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "camp.json").read_text())["runs"] == 2
     import matplotlib.image
     assert matplotlib.image.imread(tmp_path / "ltvmpc-out" / "campaign.png").ndim == 3
+
+
+@pytest.mark.skipif(_no_cc(), reason="evaluation='jit' needs a C compiler")
+def test_control_loop_example_runs_both_loops_at_the_ticks_with_the_same_inputs(tmp_path, capsys):
+    """examples/control_loop.py: both loops step once per tick of the real clock, the warmed one calls
+    warm() before each step, both apply exactly the same inputs and swing the pendulum towards 0.8 rad; the
+    summary, the JSON and the plot are written; a lead outside [0, ts) is exit code 2 before any loop."""
+    import control_loop
+    t0 = __import__("time").perf_counter()
+    res = control_loop.run(duration=0.6, lead_ms=0.3)
+    assert __import__("time").perf_counter() - t0 >= 2 * 30 * 0.02 * 0.98  # (two loops of 30 real ticks)
+    assert res["same_inputs"] and len(res["plain"]["u"]) == len(res["warmed"]["u"]) == 30
+    assert len(res["warmed"]["warm_us"]) == 30 and len(res["plain"]["warm_us"]) == 0
+    assert res["warmed"]["phi"][-1] > 0.2  # (rising from 0 towards the reference)
+    assert np.all(np.abs(res["warmed"]["u"]) <= 4.0 + 1e-9)
+    out = control_loop.main(["--duration", "0.3", "--json", str(tmp_path / "l.json"), "--plot",
+                             str(tmp_path / "l.png")])
+    text = capsys.readouterr().out
+    assert "same inputs in both loops: True" in text and "warm() itself" in text
+    assert json.loads((tmp_path / "l.json").read_text()) == out and out["same_inputs"]
+    assert (tmp_path / "l.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for bad in (["--lead-ms", "20"], ["--lead-ms", "-1"], ["--duration", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            control_loop.main(bad)
+        assert exc.value.code == 2
+        assert ("--lead-ms" if "--lead-ms" in bad else "--duration") in capsys.readouterr().err

@@ -416,6 +416,14 @@ def _split(s: dict, native: bool) -> str:
             f"{o['solve_us']:.0f} / {o['assemble_us']:.1f} / {o['python_us']:.1f} us.")
 
 
+def _paced_split(q: dict) -> str:
+    """``(interior point .., rest of the native call .., Python ..), p99 .. us, max .. us`` of a
+    :func:`solvers_bench.floor.paced_steps` result."""
+    pp = q["parts"]
+    return (f"(interior point {pp['solve_us']:.0f}, rest of the native call {pp['assemble_us']:.0f}, Python "
+            f"{pp['python_us']:.0f}), p99 {q['p99_us']:.0f} us, max {q['max_us']:.0f} us")
+
+
 def idle_markdown(idle: dict, gap_ms: float | None = None) -> str:
     """The page's line of :func:`solvers_bench.floor.idle_steps`' result ``idle``; ``gap_ms``: how long the
     interleaved replay's other controllers ran between two blocks (``block_gap_ms``), when known."""
@@ -562,21 +570,16 @@ def speed_markdown(res: dict) -> str:
                  if solo.get("median_us") else "")
         lines += ["", f"`riccati+jit` over the same states at the sample time, the thread sleeping until each tick "
                       f"as a control loop's does (one step every {1e3 * q['period_s']:.1f} ms): step median "
-                      f"{q['median_us']:.1f} us{times} (interior point {pp['solve_us']:.0f}, rest of the native call "
-                      f"{pp['assemble_us']:.0f}, Python {pp['python_us']:.0f}), p99 {q['p99_us']:.0f} us, max "
-                      f"{q['max_us']:.0f} us, p99 / median **{q['p99_over_median']:.2f}**. While the thread "
-                      f"sleeps, the caches serve other work, so every step reloads the controller's code and "
-                      f"data."]
+                      f"{q['median_us']:.1f} us{times} {_paced_split(q)}, p99 / median "
+                      f"**{q['p99_over_median']:.2f}**. While the thread sleeps, the caches serve other work, so "
+                      f"every step reloads the controller's code and data."]
     if res.get("paced_steps_warmed"):
-        w, wp = res["paced_steps_warmed"], res["paced_steps_warmed"]["parts"]
-        q = res.get("paced_steps") or {}
+        w, q = res["paced_steps_warmed"], res.get("paced_steps") or {}
         against = (f", against {q['median_us']:.1f} us without ({q['median_us'] / w['median_us']:.1f} x)"
                    if q.get("median_us") else "")
         lines += ["", f"The same loop calling `ctrl.warm()` {w['warm_lead_ms']:g} ms before each tick (the call "
                       f"itself: median {w['warm_median_us']:.0f} us, off the path from the measurement to the "
-                      f"input): step at the tick median {w['median_us']:.1f} us{against} (interior point "
-                      f"{wp['solve_us']:.0f}, rest of the native call {wp['assemble_us']:.0f}, Python "
-                      f"{wp['python_us']:.0f}), p99 {w['p99_us']:.0f} us, max {w['max_us']:.0f} us."]
+                      f"input): step at the tick median {w['median_us']:.1f} us{against} {_paced_split(w)}."]
     if res.get("idle_steps"):
         lines += ["", idle_markdown(res["idle_steps"], res.get("block_gap_ms"))]
     if res.get("cold_steps"):

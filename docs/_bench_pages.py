@@ -49,8 +49,9 @@ def speed_page(res: dict) -> str:
 def loop_page(res: dict) -> str:
     """What the fastest path's step costs in the situations a control loop meets, from the speed benchmark's
     result: the controller stepping alone (back to back, at the sample time with and without ``ctrl.warm()``
-    before each tick, and after its thread spun without touching its memory), the interleaved replay's blocks (the first step of each after every other
-    controller, the others), every cache level evicted before the step, the NMPC reference, and a task of
+    before each tick, and after its thread spun without touching its memory), the interleaved replay's
+    blocks (the first step of each after every other controller, the others), every cache level evicted
+    before the step, the NMPC reference, and a task of
     the same work lengthened only by the machine's stalls; each also as a share of the sample time."""
     ts_us = 1e6 * res["ts"]
     best, solo, cold = res["best_backend"], res.get("jitter_solo"), res.get("cold_steps")

@@ -268,8 +268,9 @@ class NativeStep:
         #: the plan :attr:`X`, :attr:`U` hold (:meth:`follow` writes another one in; the controller sets it to
         #: the plan its one call returned, which the call wrote there)
         self.seen: Any = _NOTHING_SEEN
-        #: (warm's copies of the plan to shift, x and the forecast, made at its first call)
-        self._warm: tuple | None = None
+        #: warm's copies of the plan to shift, x and the forecast (outside the arena: no step reads them)
+        self._warm = (np.empty_like(self.X), np.empty_like(self.U), np.empty(nx),
+                      np.empty((N, nd)) if nd else None)
         self._ix, self._iu = (ar.array(np.ravel(a), np.int64) for a in (L.ix, L.iu))
         self._is = ar.array(np.arange(L.slacks.start, L.slacks.stop), np.int64)
         self._slack_scales = ar.array(L.slack_scales, np.float64)
@@ -414,9 +415,6 @@ class NativeStep:
         if self.call is None:
             raise ConfigurationError("native step: warm() needs the one-call step (StepCall), which this "
                                      "controller's stage function does not take")
-        if self._warm is None:  # (copies outside the arena: no step reads them)
-            self._warm = (np.empty_like(self.X), np.empty_like(self.U), np.empty(self.ctrl.model.nx),
-                          np.empty((self.ctrl.N, self.ctrl.model.nd)) if self.ctrl.model.nd else None)
         X, U, x, D = self._warm
         X[...] = self.X
         U[...] = self.U

@@ -532,6 +532,12 @@ def machine_stalls(task_us: float, seconds: float = 2.0, threshold_us: float = 3
             "task_doubled_fraction": float(np.mean(t >= 2.0 * task_us))}
 
 
+def _sleep_until(when: float) -> None:
+    """Sleep until ``time.perf_counter()`` reaches ``when`` (s), however often the sleep wakes early."""
+    while (left := when - time.perf_counter()) > 0:
+        time.sleep(left)
+
+
 def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None, ts: float = 0.02,
                 warmup: int = 5, warm_lead: float | None = None) -> dict:
     """``ctrl`` stepping through ``states (n, nx)`` (from a reset) as a control loop with sample time ``ts``
@@ -554,13 +560,11 @@ def paced_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = No
     for i, x in enumerate(states):
         tick += ts
         if warm_lead is not None:
-            while (left := tick - warm_lead - time.perf_counter()) > 0:
-                time.sleep(left)
+            _sleep_until(tick - warm_lead)
             w0 = time.perf_counter()
             ctrl.warm()
             warms.append(time.perf_counter() - w0)
-        while (left := tick - time.perf_counter()) > 0:
-            time.sleep(left)
+        _sleep_until(tick)
         starts.append(time.perf_counter())
         plan = ctrl.step(x, None if forecasts is None else forecasts[i])
         t.append(plan.times["total"])

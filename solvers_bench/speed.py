@@ -46,8 +46,8 @@ and the p99 / median a task of exactly ``jitter_solo``'s median work would show 
 lower bound for any code, see :func:`solvers_bench.floor.machine_stalls`), ``paced_steps`` (the same steps at
 the sample time, the thread sleeping between them as in a control loop, see
 :func:`solvers_bench.floor.paced_steps`), ``paced_steps_warmed`` (the same loop calling ``ctrl.warm()``
-``WARM_LEAD_S`` before each tick, :meth:`ltvmpc.LTVMPC.warm`), ``idle_steps`` (the same steps, each after the thread spun for
-0, 1, 5, 20 or 100 ms without touching the controller's memory: what other work sharing the core's caches
+``WARM_LEAD_S`` before each tick, :meth:`ltvmpc.LTVMPC.warm`), ``idle_steps`` (the same steps, each after the
+thread spun for 0, 1, 5, 20 or 100 ms without touching the controller's memory: what other work sharing the core's caches
 evicts meanwhile, see :func:`solvers_bench.floor.idle_steps`), ``cold_steps`` (the same with every
 cache level evicted before every second step: cold against warm steps, split into the interior point, the rest
 of the native call and Python, and ``call_floor``, the least a step driven from Python costs cold, see
@@ -564,7 +564,7 @@ def speed_markdown(res: dict) -> str:
                       f"whose steps do that much work" + (", so p99 / median <= 2 is out of reach of every "
                       f"implementation here." if m["task_doubled_fraction"] > 0.01 else ".")]
     if res.get("paced_steps"):
-        q, pp = res["paced_steps"], res["paced_steps"]["parts"]
+        q = res["paced_steps"]
         solo = res.get("jitter_solo") or {}
         times = (f", {q['median_us'] / solo['median_us']:.1f} x the median of the same steps back to back"
                  if solo.get("median_us") else "")

@@ -91,7 +91,8 @@ def compiler_identity(cc: str) -> str:
 @functools.lru_cache(maxsize=None)
 def cpu_identity() -> str:
     """The CPU's model and instruction-set flags (Linux: ``/proc/cpuinfo``; elsewhere what :mod:`platform`
-    knows): a library built for the CPU it runs on (:func:`arch_flags`) is never loaded on another one."""
+    knows): part of every library's cache key, so a cache folder shared between machines keeps one library per
+    CPU."""
     try:
         with open("/proc/cpuinfo") as fh:
             keep = {}
@@ -108,12 +109,14 @@ def cpu_identity() -> str:
 
 
 def arch_flags() -> tuple[str, ...]:
-    """Compiler flags for the CPU this runs on, used for the solver library specialised to a controller's stage
-    sizes: on x86-64, ``-march=native`` with 128-bit vectors (wider ones are slower on blocks of 2-6 numbers:
-    masks and shuffles around short loops); elsewhere none."""
-    if platform.machine().lower() in ("x86_64", "amd64"):
-        return ("-march=native", "-mprefer-vector-width=128")
-    return ()
+    """Code-generation flags of the solver library specialised to a controller's stage sizes: the same
+    instructions on every CPU of an architecture, so that results do not depend on the host.
+
+    No ``-march=native``: it lets the compiler use the host's fused multiply-add and vector width, which round
+    differently (an interior point's iterates, and so which steps converge, then differ between an AMD and an
+    Intel machine, or with and without AVX-512). ``-ffp-contract=off`` keeps ``a * b + c`` two roundings also
+    where the architecture's baseline has a fused multiply-add (aarch64), as ISO C specifies."""
+    return ("-ffp-contract=off",)
 
 
 def machine_identity() -> str:

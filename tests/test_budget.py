@@ -4,11 +4,19 @@ one a few sample times (DEFAULT_BUDGET_SAMPLES)."""
 import numpy as np
 import pytest
 
-from conftest import step_qp
 from ltvmpc import Plant, simulate
 from ltvmpc.simulation import uam_controller
 from ltvmpc.solvers import get_backend
-from ltvmpc.solvers.base import DEFAULT_BUDGET_SAMPLES
+from conftest import PRODUCT_BUDGET_SAMPLES as DEFAULT_BUDGET_SAMPLES
+from conftest import step_qp
+from ltvmpc.solvers import base
+
+
+@pytest.fixture(autouse=True)
+def default_budget(monkeypatch):
+    """The controllers here get the product's default budget back (tests/conftest.py turns it off for the
+    other tests)."""
+    monkeypatch.setattr(base, "DEFAULT_BUDGET_SAMPLES", DEFAULT_BUDGET_SAMPLES)
 
 
 def test_controllers_give_their_backend_a_budget():

@@ -196,10 +196,10 @@ def test_the_library_built_at_install_gives_the_specialised_solvers_closed_loop(
     np.testing.assert_allclose(generic.u, fast.u, atol=1e-8)
 
 
-def test_the_specialised_solver_is_built_for_this_cpu(monkeypatch):
-    """The riccati library for a controller's stage sizes gets the flags for this CPU (on x86-64:
-    -march=native with 128-bit vectors), and so a cache key naming this CPU."""
-    import platform
+def test_the_specialised_solver_is_built_with_flags_that_round_alike_on_every_cpu(monkeypatch):
+    """The riccati library for a controller's stage sizes is compiled for the architecture, not the host CPU:
+    no -march=native (the host's fused multiply-add and vector width changed which interior-point steps
+    converged between an AMD and an Intel machine), and no contraction of a * b + c into one rounding."""
     import ltvmpc.native as native
     from ltvmpc.solvers import riccati
     if c_compiler() is None:
@@ -210,5 +210,5 @@ def test_the_specialised_solver_is_built_for_this_cpu(monkeypatch):
                                                                                real(c, stem, flags, what))[1])
     monkeypatch.setattr(riccati, "_LIBS", {})
     riccati._library(3, 2, specialize=True)
-    x86 = platform.machine().lower() in ("x86_64", "amd64")
-    assert seen == [("-O3", *(("-march=native", "-mprefer-vector-width=128") if x86 else ()), "-DNX=3", "-DNU=2")]
+    assert seen == [("-O3", "-ffp-contract=off", "-DNX=3", "-DNU=2")]
+    assert not any("native" in f or f.startswith(("-mavx", "-mfma", "-mtune")) for f in seen[0])

@@ -25,8 +25,10 @@ OK_STATUSES = ("optimal", "optimal_inaccurate")
 ACCEPT_TOL = 1e-5
 
 #: Without a ``time_limit``, a controller gives each step's solve (with its retries) this many sample times:
-#: enough for any solve of a well-posed step, and a bound on a solver or retry chain that runs away.
-DEFAULT_BUDGET_SAMPLES = 10
+#: enough for any solve of a well-posed step, and a bound on a solver or retry chain that runs away. Read when
+#: a controller is built; None gives controllers built after that no default budget (the test suite does
+#: so, in ``tests/conftest.py``, so that no count of fallbacks depends on the machine's speed or load).
+DEFAULT_BUDGET_SAMPLES: float | None = 10
 
 
 def with_time_limit(options: dict, key: str | None, seconds: float | None) -> dict:

@@ -123,7 +123,7 @@ def stage_sizes(layout: Any) -> tuple[int, int]:
 def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
     """The solver for stage sizes ``nx``, ``nu``: with ``specialize`` (default: when a C compiler is at hand)
     a library compiled for exactly these sizes, so that its small loops unroll (built once per size in the
-    cache, see :mod:`ltvmpc.native`) for the CPU it runs on (:func:`~ltvmpc.native.arch_flags`), else the generic
+    cache, see :mod:`ltvmpc.native`, with the portable :func:`~ltvmpc.native.arch_flags`), else the generic
     library built at install."""
     from ..native import arch_flags, c_compiler
     if specialize is None:

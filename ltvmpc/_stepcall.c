@@ -237,11 +237,15 @@ static int take_rows(PyObject *obj, Py_ssize_t rows, Py_ssize_t size, double *ds
 }
 
 /* A new C-contiguous float64 array of the shape of plan buffer a (checked at construction) holding a copy of
- * its values, as a.copy() makes it. NULL on error (memory). */
+ * its values, as a.copy() makes it, and read-only: a Plan's arrays are the plan the controller shifts and falls
+ * back on, so the caller may read them but not change them (as on the Python step). NULL on error (memory). */
 static PyObject *copy_of(PyObject *a) {
     PyArrayObject *src = (PyArrayObject *)a;
     PyObject *out = PyArray_SimpleNew(PyArray_NDIM(src), PyArray_DIMS(src), NPY_DOUBLE);
-    if (out) memcpy(PyArray_DATA((PyArrayObject *)out), PyArray_DATA(src), (size_t)PyArray_NBYTES(src));
+    if (out) {
+        memcpy(PyArray_DATA((PyArrayObject *)out), PyArray_DATA(src), (size_t)PyArray_NBYTES(src));
+        PyArray_CLEARFLAGS((PyArrayObject *)out, NPY_ARRAY_WRITEABLE);
+    }
     return out;
 }
 

@@ -15,7 +15,9 @@ constraints at the measured state.
 
 from __future__ import annotations
 
+import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 
 from typing import TYPE_CHECKING, Any, Protocol
@@ -23,20 +25,40 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .exceptions import ConditioningWarning, ConfigurationError, NonFiniteError, ShapeError
+from .exceptions import ConditioningWarning, ConfigurationError, ModelFaultWarning, NonFiniteError, ShapeError
 from .models.base import state_bound_flags
 from .models.checks import check_model
 from .problem import HorizonQP
 from .safety import project_input, safe_input
 from .qp import ConicQP
 from .solvers import Backend, QPSolution, get_backend
-from .solvers.base import ACCEPT_TOL, DEFAULT_BUDGET_SAMPLES
+from .solvers import base as _solver_base
+from .solvers.base import ACCEPT_TOL
 from .stages import References, StageData, linearize_stages
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
 from .validation import _F64, all_finite, as_vector, as_weight, positive, positive_int
 
 if TYPE_CHECKING:
     from .models.base import Model
+
+class _Exclusive:
+    """Holds a controller's lock for one call, non-blocking (see :meth:`ControllerBase.exclusive`)."""
+
+    __slots__ = ("lock", "who", "what")
+
+    def __init__(self, lock: threading.Lock, who: str, what: str) -> None:
+        self.lock, self.who, self.what = lock, who, what
+
+    def __enter__(self) -> None:
+        if not self.lock.acquire(blocking=False):
+            raise ConfigurationError(
+                f"{self.who}.{self.what} was called while another call of this controller is running (from "
+                f"another thread, or from inside its own model): a controller keeps one plan and one solver "
+                f"workspace, so it cannot serve two threads; build one controller per thread")
+
+    def __exit__(self, *exc: object) -> None:
+        self.lock.release()
+
 
 #: the default of ``LTVMPC._trajectory``'s ``previous``: the controller's own last plan
 _OWN_PLAN = object()
@@ -52,6 +74,10 @@ COND_LIMIT = 1e8
 @dataclass
 class Plan:
     """What one controller step returns.
+
+    Its arrays are read-only (``plan.u.flags.writeable`` is False) on every path: they are also the plan the
+    controller shifts at its next step and falls back on, so changing them would change later inputs. Take
+    ``plan.u.copy()`` to get an array of your own.
 
     Attributes
     ----------
@@ -175,6 +201,47 @@ class ControllerBase:
         self._plan: Plan | None = None
         self._u_applied: np.ndarray | None = None
         self._hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
+        #: held while a step (or reset, warm) runs: a second thread entering raises instead of corrupting
+        #: the plan, the solver's workspace or the native buffers (see :meth:`exclusive`)
+        self._busy = threading.Lock()
+        self._fault_warned = False
+
+    def exclusive(self, what: str = "step()") -> _Exclusive:
+        """A context manager that holds this controller for one call of ``what``; a second thread that enters
+        while it is held gets a :class:`~ltvmpc.ConfigurationError` at once (nothing is changed). A controller
+        keeps one plan, one solver workspace and one set of native buffers, so two threads stepping it
+        would mix their states; give each thread a controller of its own."""
+        return _Exclusive(self._busy, type(self).__name__, what)
+
+    def _keep(self, plan: Plan) -> Plan:
+        """Make ``plan`` the controller's last plan (shifted at the next step) with read-only arrays of its
+        own, and its input the applied one; returns it."""
+        for name in ("u", "X", "U"):
+            a = getattr(plan, name)
+            if a.flags.writeable:  # (the one native call already returns read-only copies)
+                a = np.array(a, dtype=float)
+                a.flags.writeable = False
+                setattr(plan, name, a)
+        self._plan = plan
+        self._u_applied = plan.u
+        return plan
+
+    def _fault_plan(self, exc: Exception, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None,
+                    u_ref: ArrayLike | None, u_prev: ArrayLike | None) -> Plan:
+        """The safe fallback of a step in which the model (or anything else after the arguments were checked)
+        raised ``exc``: the exception in ``plan.status`` and ``plan.fallback``, one
+        :class:`~ltvmpc.exceptions.ModelFaultWarning` per controller until :meth:`reset`. The arguments are
+        validated again (a bad one raises as usual)."""
+        xv = as_vector(x, "state x", self.model.nx)
+        D = self.disturbance_stack(d)
+        refs = self.references(x_ref, u_ref, u_prev)
+        status = f"exception in the step ({type(exc).__name__}: {exc})"
+        if not self._fault_warned:
+            self._fault_warned = True
+            warnings.warn(f"{type(self).__name__}.step: {status}; the safe fallback input was applied (pass "
+                          f"on_model_error='raise' to debug); later ones are reported in plan.status only",
+                          ModelFaultWarning, stacklevel=3)
+        return self._keep(self._fallback(xv, D, status, 0, refs))
 
     def _check_terminal_weight(self, given: bool) -> None:
         """Refuse a singular terminal weight under a terminal ellipse, naming what the user passed; warn (a
@@ -219,6 +286,7 @@ class ControllerBase:
         """Forget the previous plan and the previously applied input."""
         self._plan = None
         self._u_applied = None
+        self._fault_warned = False
 
     def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
              u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:  # pragma: no cover - interface
@@ -323,12 +391,20 @@ class ControllerBase:
         else:
             U = np.tile(refs.u[0] - self.K @ (x - refs.x[0]), (N, 1))
             cause = "LQR law"
-        Gu, h = self._hard_rows(x, U[0], D[0])
-        u0, feasible = safe_input(U[0], *self._input_box(refs.u_prev), Gu, h)
+        box = self._input_box(refs.u_prev)
+        try:  # (the model's own code: if it raises here too, the input is held to the box alone)
+            Gu, h = self._hard_rows(x, U[0], D[0])
+        except Exception:
+            Gu, h = np.zeros((0, self.model.nu)), np.zeros(0)
+            cause += ", the model's rows failed: input clipped to its box"
+        u0, feasible = safe_input(U[0], *box, Gu, h)
         if not feasible:  # no input meets the hard rows here: the least-violating one, and the plan says so
             cause += ", no input meets the hard rows: least-violating input"
         U[0] = u0
-        X = self._rollout(x, U, D)
+        try:
+            X = self._rollout(x, U, D)
+        except Exception:
+            X = np.tile(x, (N + 1, 1))
         if not np.isfinite(X).all():
             X = np.tile(x, (N + 1, 1))
         return Plan(u=u0, X=X, U=U, status=status, fallback=f"{cause} ({status})", iterations=it)
@@ -434,6 +510,16 @@ class LTVMPC(ControllerBase):
         Any step the fast path does not accept outright goes through the Python step, so the plans are the
         same. Default None: when possible (:attr:`native_step` says whether it is used); True: required
         (:class:`ConfigurationError` naming why not); False: never.
+    on_model_error : str
+        ``"fallback"`` (default): an exception raised inside :meth:`step` by the model's own code (or by
+        anything else once the arguments are checked), or a wrong shape it returns, gives the safe fallback
+        input, with the exception in ``plan.status`` and ``plan.fallback`` and one
+        :class:`~ltvmpc.exceptions.ModelFaultWarning` per controller; ``"raise"``: the exception propagates,
+        for debugging a model. Bad arguments to :meth:`step` always raise.
+
+    A controller serves one thread: :meth:`step`, :meth:`warm` and :meth:`reset` entered from a second thread
+    while one runs raise :class:`ConfigurationError` (one controller per thread). It cannot be copied or
+    pickled (it holds compiled code and solver workspaces): build another with the same arguments.
     """
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
@@ -445,10 +531,15 @@ class LTVMPC(ControllerBase):
                  operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
                  du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
                  terminal_constraints: bool = False, globalization: str = "line_search",
-                 native_step: bool | None = None) -> None:
+                 native_step: bool | None = None, on_model_error: str = "fallback") -> None:
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
+        if on_model_error not in ("fallback", "raise"):
+            raise ConfigurationError(f"on_model_error must be 'fallback' or 'raise', got {on_model_error!r}")
+        #: what a step does when the model raises (or returns a wrong shape) inside it: ``"fallback"`` applies
+        #: the safe input (the exception in ``plan.status``, one ModelFaultWarning), ``"raise"`` re-raises
+        self.on_model_error = on_model_error
         if globalization not in ("line_search", "none"):
             raise ConfigurationError(f"globalization must be 'line_search' or 'none', got {globalization!r}")
         self.globalization = globalization
@@ -509,8 +600,9 @@ class LTVMPC(ControllerBase):
         self._no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
+        samples = _solver_base.DEFAULT_BUDGET_SAMPLES  # (read now: None turns the default budget off)
         self.backend.set_time_budget(self.time_limit if self.time_limit is not None
-                                     else DEFAULT_BUDGET_SAMPLES * model.ts)
+                                     else None if samples is None else samples * model.ts)
         from .condensed_step import CondensedStep, condensed_step_unavailable
         from .native_step import NativeStep, native_step_unavailable
         if native_step not in (None, True, False):
@@ -578,7 +670,8 @@ class LTVMPC(ControllerBase):
                 "warm() needs a step that is one native call: solver='riccati' with native_step, on a "
                 f"LinearModel or with evaluation='jit'; this controller has solver={self.solver_name!r}, "
                 f"evaluation={self.evaluation!r}, native_step={self.native_step}")
-        self._native.warm()  # type: ignore[union-attr]  # (a NativeStep: only it has the one call)
+        with self.exclusive("warm()"):
+            self._native.warm()  # type: ignore[union-attr]  # (a NativeStep: only it has the one call)
 
     @property
     def solver_name(self) -> str:
@@ -588,11 +681,21 @@ class LTVMPC(ControllerBase):
     def reset(self) -> None:
         """Forget the previous plan and applied input (the next step linearises around ``x`` held, ``u =
         u_ref``)."""
-        super().reset()
-        self.backend.reset()
-        fast = getattr(self, "_native", None)  # (reset also runs during construction)
-        if fast is not None:
-            fast.reset()
+        with self.exclusive("reset()"):
+            super().reset()
+            self.backend.reset()
+            fast = getattr(self, "_native", None)  # (reset also runs during construction)
+            if fast is not None:
+                fast.reset()
+
+    def __deepcopy__(self, memo: dict) -> LTVMPC:
+        raise ConfigurationError("an LTVMPC cannot be copied (it holds compiled code, native buffers and solver "
+                                 "workspaces): build another with the same arguments")
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        raise ConfigurationError("an LTVMPC cannot be pickled (it holds compiled code, native buffers and "
+                                 "solver workspaces): pickle the arguments you built it with, and build it "
+                                 "again where it is needed")
 
     def next_qp(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
                 u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> ConicQP:
@@ -641,13 +744,28 @@ class LTVMPC(ControllerBase):
             Input reference (held, or one per stage); default zero.
         u_prev : array (nu,), optional
             Input applied before this step, for ``R_delta`` and ``du_max``; default the input this controller
-            applied at its previous step (first step: ``u_ref[0]``, else the operating point's input).
+            applied at its previous step (first step: ``u_ref[0]``, else the operating point's input, each
+            clipped to the input box).
 
-        Returns a :class:`Plan`; ``plan.u`` is safe to apply whatever the solver did. Raises
-        :class:`~ltvmpc.exceptions.ShapeError` / :class:`~ltvmpc.exceptions.NonFiniteError` naming a bad
-        argument.
+        Returns a :class:`Plan` (read-only arrays); ``plan.u`` is safe to apply whatever the solver, or the
+        model (see ``on_model_error``), did. Raises :class:`~ltvmpc.exceptions.ShapeError` /
+        :class:`~ltvmpc.exceptions.NonFiniteError` naming a bad argument, and
+        :class:`~ltvmpc.ConfigurationError` when another thread is inside this controller.
         """
         t_start = time.perf_counter()
+        with self.exclusive():
+            try:
+                return self._step(t_start, x, d, x_ref, u_ref, u_prev)
+            except ConfigurationError:  # (a bad argument: ShapeError, NonFiniteError, ...)
+                raise
+            except Exception as exc:  # the model's own fault: the safe input, not a crashed loop
+                if self.on_model_error == "raise":
+                    raise
+                return self._fault_plan(exc, x, d, x_ref, u_ref, u_prev)
+
+    def _step(self, t_start: float, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None,
+              u_ref: ArrayLike | None, u_prev: ArrayLike | None) -> Plan:
+        """:meth:`step` once the controller is held: the fast path's one call, else the Python step."""
         native = self._native is not None
         call = self._step_call
         if call is not None:
@@ -663,7 +781,7 @@ class LTVMPC(ControllerBase):
             else:
                 ns.zero_refs_written = False  # (the call writes them, or leaves them to the Python step)
                 out = call(t_start, x, d, x_ref, u_ref, u_prev)  # (riccati has no rate terms: no term reads u_prev)
-            if type(out) is Plan:  # (built by the call, its times included)
+            if type(out) is Plan:  # (built by the call, its times included, its arrays read-only copies)
                 ns.seen = self._plan = out  # (the plan the call wrote into its buffers, to shift next)
                 self._u_applied = out.u
                 return out
@@ -762,9 +880,7 @@ class LTVMPC(ControllerBase):
         plan.solver_iterations = sol.iterations if sol is not None else None
         plan.times = times
         plan.times["total"] = time.perf_counter() - t_start
-        self._plan = plan
-        self._u_applied = plan.u
-        return plan
+        return self._keep(plan)
 
     def _native_plan(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
                      t_start: float) -> Plan | None:
@@ -808,9 +924,7 @@ class LTVMPC(ControllerBase):
                         solver_iterations=iterations, times=times)
             ns.accepted(plan)
         times["total"] = time.perf_counter() - t_start
-        self._plan = plan
-        self._u_applied = plan.u
-        return plan
+        return self._keep(plan)
 
     def _merit(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
         """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.

@@ -37,5 +37,11 @@ class ConditioningWarning(UserWarning):
     and the likely cause); solvers may then report failures on feasible QPs."""
 
 
+class ModelFaultWarning(UserWarning):
+    """A controller's step caught an exception (or a wrong shape) from the user's model and applied its safe
+    fallback input instead of crashing the loop; the exception is in ``plan.status`` (shown once per controller
+    until ``reset()``; ``on_model_error="raise"`` raises it instead)."""
+
+
 class SolverError(LTVMPCError):
     """A backend failed in a way that could not be reported as a failed solve status."""

@@ -180,7 +180,12 @@ class NMPC(ControllerBase):
     def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
              u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
         """One NMPC step; the arguments and the returned :class:`~ltvmpc.Plan` are those of
-        :meth:`LTVMPC.step`."""
+        :meth:`LTVMPC.step` (one thread at a time, as there)."""
+        with self.exclusive():
+            return self._step(x, d, x_ref, u_ref, u_prev)
+
+    def _step(self, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None, u_ref: ArrayLike | None,
+              u_prev: ArrayLike | None) -> Plan:
         t0 = time.perf_counter()
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
@@ -208,6 +213,4 @@ class NMPC(ControllerBase):
             plan = self._fallback(x, D, status, int(stats.get("iter_count", 0)) if stats else 0, refs)
             self._last_w = None
         plan.times = {"linearize": 0.0, "assemble": t1 - t0, "solve": t2 - t1, "total": time.perf_counter() - t0}
-        self._plan = plan
-        self._u_applied = plan.u
-        return plan
+        return self._keep(plan)

@@ -1,413 +1,48 @@
 """LTV-MPC: relinearise along the shifted previous plan, solve one sparse conic QP, apply the first input.
 
-Data flow of :meth:`LTVMPC.step` (one control step)::
+Data flow of :meth:`LTVMPC.step` (one control step), with the module that owns each part::
 
     x, D, references -> trajectory (previous plan shifted one stage; first step: x held, u = u_ref)
-         -> StageData (A_k, B_k, c_k and the path rows C_k x + D_k u <= d_k, by NumPy or one compiled call)
-         -> HorizonQP.assemble / Condensed.build (values into a fixed sparsity pattern; references change
-            only vectors)
-         -> backend.solve -> Plan (first input checked against the hard constraints on the true model)
+         -> StageData (stages.py; NumPy, or one compiled call: compiled.py)
+         -> HorizonQP.assemble / Condensed.build (problem.py: values into a fixed sparsity pattern)
+         -> backend.solve (solvers/) -> acceptance of the first input or the safe fallback
+            (controller_base.py) -> Plan (plan.py); with iterations > 1 the line search of sqp.py
 
-A failed, NaN or hard-constraint-violating solve never reaches the plant: the step is marked failed and a
-safe input is applied instead (the shifted previous plan, else the LQR law), projected onto the hard
-constraints at the measured state.
+A fast path chosen at construction (fast_path.py) takes the whole step in one native call (native_step.py)
+or in the condensed maps of a LinearModel (condensed_step.py); any step it does not accept goes through the
+Python step, so the plans are the same.
 """
 
 from __future__ import annotations
 
-import threading
 import time
-import warnings
-from dataclasses import dataclass, field
 
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .exceptions import ConditioningWarning, ConfigurationError, ModelFaultWarning, NonFiniteError, ShapeError
-from .models.base import state_bound_flags
-from .models.checks import check_model
+from .controller_base import COND_LIMIT, ControllerBase
+from .exceptions import ConfigurationError
+from .fast_path import fast_path
+from .plan import Controller, Plan
 from .problem import HorizonQP
-from .safety import project_input, safe_input
 from .qp import ConicQP
 from .solvers import Backend, QPSolution, get_backend
 from .solvers import base as _solver_base
-from .solvers.base import ACCEPT_TOL
-from .stages import References, StageData, linearize_stages
-from .terminal import lqr_gain, lqr_terminal, operating_point_of
-from .validation import _F64, all_finite, as_vector, as_weight, positive, positive_int
+from .sqp import backtrack, merit_of
+from .stages import References, StageData, constant_stages, linearize_stages
+from .validation import as_vector, positive, positive_int
 
 if TYPE_CHECKING:
+    from .condensed_step import CondensedStep
     from .models.base import Model
+    from .native_step import NativeStep
 
-class _Exclusive:
-    """Holds a controller's lock for one call, non-blocking (see :meth:`ControllerBase.exclusive`)."""
-
-    __slots__ = ("lock", "who", "what")
-
-    def __init__(self, lock: threading.Lock, who: str, what: str) -> None:
-        self.lock, self.who, self.what = lock, who, what
-
-    def __enter__(self) -> None:
-        if not self.lock.acquire(blocking=False):
-            raise ConfigurationError(
-                f"{self.who}.{self.what} was called while another call of this controller is running (from "
-                f"another thread, or from inside its own model): a controller keeps one plan and one solver "
-                f"workspace, so it cannot serve two threads; build one controller per thread")
-
-    def __exit__(self, *exc: object) -> None:
-        self.lock.release()
-
+__all__ = ["LTVMPC", "Plan", "Controller", "ControllerBase", "COND_LIMIT"]
 
 #: the default of ``LTVMPC._trajectory``'s ``previous``: the controller's own last plan
 _OWN_PLAN = object()
-MIN_STEP = 1.0 / 64  # smallest line-search step of the sequential QP (iterations > 1)
-
-
-#: Condition number of the terminal weight above which a controller warns (ConditioningWarning): beyond it
-#: backends start to fail on feasible QPs (``python -m solvers_bench random``, shown on the docs' robustness
-#: page, splits its counts at this limit).
-COND_LIMIT = 1e8
-
-
-@dataclass
-class Plan:
-    """What one controller step returns.
-
-    Its arrays are read-only (``plan.u.flags.writeable`` is False) on every path: they are also the plan the
-    controller shifts at its next step and falls back on, so changing them would change later inputs. Take
-    ``plan.u.copy()`` to get an array of your own.
-
-    Attributes
-    ----------
-    u : array (nu,)
-        Input to apply now (always finite and within the hard bounds).
-    X : array (N+1, nx)
-        Predicted states (for a fallback step: the shifted previous prediction).
-    U : array (N, nu)
-        Predicted inputs.
-    status : str
-        ``"optimal"`` or the failure cause of the solve.
-    fallback : str
-        ``""`` when the QP solution was applied, else which safe input was used and why.
-    slack_max : float
-        Largest slack of the soft constraints (0 when the hard problem was feasible).
-    objective : float
-        QP objective value (NaN on failure).
-    iterations : int
-        QPs solved this step (1 = real-time iteration), including a failed last one.
-    times : dict
-        Wall times in seconds: ``linearize``, ``assemble``, ``solve``, ``total``.
-    converged : bool
-        For ``iterations > 1``: the iteration stopped at a stationary point (last step below ``tol``, or no
-        merit decrease with the step below ``sqrt(tol)``) and the plan meets the nonlinear model
-        (``violation <= sqrt(tol)``). Always True for the real-time iteration.
-    step_norm : float
-        Largest change of the predicted inputs and states in the last iteration (max norm).
-    violation : float
-        Largest violation of the nonlinear model by the plan: dynamics defect ``|x_{k+1} - F(x_k, u_k, d_k)|``
-        and hard path rows (their units); computed for ``iterations > 1``.
-    iteration_status : list of str
-        The status of every QP of this step, in order.
-    solver_iterations : int or None
-        Iterations the solver took on the last QP of this step (all starts, for a backend that retries),
-        where the solver reports them; the main cause of a step's time varying from step to step.
-    """
-
-    u: np.ndarray
-    X: np.ndarray
-    U: np.ndarray
-    status: str
-    fallback: str = ""
-    slack_max: float = 0.0
-    objective: float = float("nan")
-    iterations: int = 1
-    times: dict = field(default_factory=dict)
-    converged: bool = True
-    step_norm: float = 0.0
-    violation: float = 0.0
-    iteration_status: list = field(default_factory=list)
-    solver_iterations: int | None = None
-
-    @property
-    def ok(self) -> bool:
-        """True when the applied input is the QP solution."""
-        return not self.fallback
-
-
-class Controller(Protocol):
-    """What :func:`~ltvmpc.simulate` needs of a controller: :class:`LTVMPC`, :class:`~ltvmpc.NMPC` and the
-    wrappers (offset-free observer, call recorder) all have it."""
-
-    @property
-    def model(self) -> Model: ...
-
-    @property
-    def horizon(self) -> int: ...
-
-    def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
-             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan: ...
-
-    def reset(self) -> None: ...
-
-
-class ControllerBase:
-    """What every controller in ltvmpc shares: weights, terminal ingredients, references, disturbance handling,
-    the hard check of the applied input and the safe fallback. Subclasses implement :meth:`step`.
-
-    Attributes: ``model``, ``N`` (horizon), ``Q``, ``R``, ``P``, ``K`` (LQR gain at the operating point),
-    ``sigma``, ``beta``, ``slack_weight``, ``slack_quadratic``, ``operating_point`` ``(x, u, d)``, ``R_delta``,
-    ``du_max``, ``soft_state_bounds`` (nx,), ``terminal_constraints``.
-    """
-
-    #: the horizon problem's layout (shapes, slacks, references), set by the subclass's constructor
-    _layout: HorizonQP
-
-    def _setup_common(self, model: Model, horizon: int, Q: ArrayLike | None, R: ArrayLike | None, sigma: float,
-                      beta: float | None, P: ArrayLike | None, slack_weight: float, slack_quadratic: float,
-                      operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
-                      du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
-                      terminal_constraints: bool = False) -> None:
-        self.model = model
-        nx, nu = model.nx, model.nu
-        self.N = positive_int(horizon, "horizon")
-        self.Q = as_weight(np.eye(nx) if Q is None else Q, "Q", nx, definite=False)
-        self.R = as_weight(np.eye(nu) if R is None else R, "R", nu, definite=True)
-        self.sigma = positive(sigma, "sigma", strict=False)
-        self.beta = None if beta is None else positive(beta, "beta")
-        self.slack_weight = positive(slack_weight, "slack_weight")
-        self.slack_quadratic = positive(slack_quadratic, "slack_quadratic", strict=False)
-        self.operating_point = operating_point_of(model, operating_point)
-        check_model(model, self.operating_point)
-        if P is None:
-            self.P, self.K = lqr_terminal(model, self.Q, self.R, *self.operating_point)
-        else:  # given: no DARE; the fallback's gain from one Riccati step with this P
-            self.P = as_weight(P, "P", nx, definite=False)
-            self.K = lqr_gain(model, self.P, self.R, *self.operating_point)
-        self._check_terminal_weight(given=P is not None)
-        self.R_delta = None if R_delta is None else as_weight(R_delta, "R_delta", nu, definite=False)
-        self.du_max = None
-        if du_max is not None:
-            du = as_vector(np.broadcast_to(np.asarray(du_max, float), (nu,)) if np.ndim(du_max) == 0 else du_max,
-                           "du_max", nu, allow_inf=True)
-            if np.any(du <= 0):
-                raise ConfigurationError(f"du_max (largest input change per step) must be > 0 (inf: no bound), "
-                                         f"got {du.tolist()}")
-            self.du_max = du
-        self.soft_state_bounds = (np.asarray(model.soft_state_bounds, bool) if soft_state_bounds is None
-                                  else state_bound_flags(soft_state_bounds, nx))
-        self.terminal_constraints = bool(terminal_constraints)
-        self._plan: Plan | None = None
-        self._u_applied: np.ndarray | None = None
-        self._hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
-        #: held while a step (or reset, warm) runs: a second thread entering raises instead of corrupting
-        #: the plan, the solver's workspace or the native buffers (see :meth:`exclusive`)
-        self._busy = threading.Lock()
-        self._fault_warned = False
-
-    def exclusive(self, what: str = "step()") -> _Exclusive:
-        """A context manager that holds this controller for one call of ``what``; a second thread that enters
-        while it is held gets a :class:`~ltvmpc.ConfigurationError` at once (nothing is changed). A controller
-        keeps one plan, one solver workspace and one set of native buffers, so two threads stepping it
-        would mix their states; give each thread a controller of its own."""
-        return _Exclusive(self._busy, type(self).__name__, what)
-
-    def _keep(self, plan: Plan) -> Plan:
-        """Make ``plan`` the controller's last plan (shifted at the next step) with read-only arrays of its
-        own, and its input the applied one; returns it."""
-        for name in ("u", "X", "U"):
-            a = getattr(plan, name)
-            if a.flags.writeable:  # (the one native call already returns read-only copies)
-                a = np.array(a, dtype=float)
-                a.flags.writeable = False
-                setattr(plan, name, a)
-        self._plan = plan
-        self._u_applied = plan.u
-        return plan
-
-    def _fault_plan(self, exc: Exception, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None,
-                    u_ref: ArrayLike | None, u_prev: ArrayLike | None) -> Plan:
-        """The safe fallback of a step in which the model (or anything else after the arguments were checked)
-        raised ``exc``: the exception in ``plan.status`` and ``plan.fallback``, one
-        :class:`~ltvmpc.exceptions.ModelFaultWarning` per controller until :meth:`reset`. The arguments are
-        validated again (a bad one raises as usual)."""
-        xv = as_vector(x, "state x", self.model.nx)
-        D = self.disturbance_stack(d)
-        refs = self.references(x_ref, u_ref, u_prev)
-        status = f"exception in the step ({type(exc).__name__}: {exc})"
-        if not self._fault_warned:
-            self._fault_warned = True
-            warnings.warn(f"{type(self).__name__}.step: {status}; the safe fallback input was applied (pass "
-                          f"on_model_error='raise' to debug); later ones are reported in plan.status only",
-                          ModelFaultWarning, stacklevel=3)
-        return self._keep(self._fallback(xv, D, status, 0, refs))
-
-    def _check_terminal_weight(self, given: bool) -> None:
-        """Refuse a singular terminal weight under a terminal ellipse, naming what the user passed; warn (a
-        :class:`~ltvmpc.exceptions.ConditioningWarning`) when its condition number exceeds
-        :data:`COND_LIMIT`."""
-        w = np.linalg.eigvalsh(self.P)
-        names = self.model.state_names
-        scale = max(float(w.max()), 1e-300)
-        singular = float(w.min()) <= 1e-12 * scale
-        if singular and self.beta is not None:
-            if given:
-                raise ConfigurationError(
-                    f"the terminal ellipse (beta={self.beta:g}) needs a positive definite terminal weight, but the P "
-                    f"you passed has eigenvalues {np.round(w, 12).tolist()}; pass a positive definite P, or "
-                    f"beta=None for no terminal ellipse")
-            qw = np.diag(self.Q)
-            zero = [names[i] for i in np.flatnonzero(qw <= 1e-12 * max(float(qw.max()), 1e-300))]
-            why = (f"Q gives no weight to {', '.join(zero)}" if zero else
-                   f"Q is singular (eigenvalues {np.round(np.linalg.eigvalsh(self.Q), 12).tolist()})")
-            raise ConfigurationError(
-                f"the terminal ellipse (beta={self.beta:g}) needs a positive definite terminal weight, but the DARE "
-                f"solution for your Q is singular ({why}); give Q positive weight on every state, pass P=, or "
-                f"beta=None for no terminal ellipse")
-        if not singular:
-            cond = scale / float(w.min())
-            if cond > COND_LIMIT:
-                import warnings
-                source = "the P you passed" if given else (
-                    "the DARE solution at the operating point (the model linearised there is weakly "
-                    "controllable, or Q nearly singular)")
-                warnings.warn(
-                    f"terminal weight P has condition number {cond:.1e} (> {COND_LIMIT:.0e}), from {source}: "
-                    f"solvers may fail on feasible QPs; scale the states, give Q more weight, or pass a better-"
-                    f"conditioned P", ConditioningWarning, stacklevel=4)
-
-    @property
-    def horizon(self) -> int:
-        """Prediction horizon N."""
-        return self.N
-
-    def reset(self) -> None:
-        """Forget the previous plan and the previously applied input."""
-        self._plan = None
-        self._u_applied = None
-        self._fault_warned = False
-
-    def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
-             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def disturbance_stack(self, d: ArrayLike | None) -> np.ndarray:
-        """Disturbance over the horizon as ``(N, nd)`` from ``None`` (zeros), ``(nd,)`` (held) or ``(N, nd)``."""
-        nd, N = self.model.nd, self.N
-        if d is None:
-            return np.zeros((N, nd))
-        D = d if type(d) is np.ndarray and d.dtype is _F64 else np.asarray(d, float)
-        if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
-            D = np.tile(D.reshape(1, nd), (N, 1))
-        if D.shape != (N, nd):
-            raise ShapeError(f"disturbance d must have shape ({nd},) or ({N}, {nd}), got {D.shape}")
-        if not all_finite(D):
-            raise NonFiniteError(f"disturbance d must be finite, got {D.tolist()}")
-        return D
-
-    def _rollout(self, x: np.ndarray, U: np.ndarray, D: np.ndarray) -> np.ndarray:
-        """States ``(N+1, nx)`` of the model simulated from ``x`` along ``U (N, nu)``."""
-        m = self.model
-        X = np.empty((self.N + 1, m.nx))
-        X[0] = x
-        for j in range(self.N):
-            X[j + 1] = m.step(X[j], U[j], D[j])
-        return X
-
-    def references(self, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
-                   u_prev: ArrayLike | None = None) -> References:
-        """The validated references of one step (see :meth:`LTVMPC.step`); ``u_prev`` defaults as described
-        there. ``self._layout`` is the controller's :class:`~ltvmpc.problem.HorizonQP` (its shapes and slacks)."""
-        if x_ref is None and u_ref is None and u_prev is None and self.R_delta is None and self.du_max is None:
-            return self._layout.zero_references  # shared and never modified: no rate term reads u_prev
-        refs = self._layout.references(x_ref, u_ref)
-        refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
-        return refs
-
-    def _previous_input(self, u_prev: ArrayLike | None, U_ref: np.ndarray | None) -> np.ndarray:
-        """``u_{-1}`` of the rate terms: ``u_prev`` if given, else the input applied at the previous step, else
-        (first step) ``u_ref[0]`` or the operating point's input, clipped to the input box."""
-        m = self.model
-        if u_prev is not None:
-            return as_vector(u_prev, "u_prev", m.nu)
-        if self._u_applied is not None:
-            return self._u_applied
-        u = U_ref[0] if U_ref is not None else self.operating_point[1]
-        return np.clip(u, m.u_lb, m.u_ub)
-
-    def _input_box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The hard box of the applied input: the input bounds, within ``du_max`` of ``u_prev``."""
-        m = self.model
-        if self.du_max is None:
-            return m.u_lb, m.u_ub
-        return np.maximum(m.u_lb, u_prev - self.du_max), np.minimum(m.u_ub, u_prev + self.du_max)
-
-    def _hard_rows(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
-        hard = self._hard_index
-        g, _, Gu = self.model.constraint_jacobians(x, u, d)
-        return Gu[hard], (Gu[hard] @ u - g[hard])
-
-    def _checked_input(self, x: np.ndarray, u0: np.ndarray, d: np.ndarray, box: tuple[np.ndarray, np.ndarray],
-                       rows: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
-        """``u0`` projected within tolerance onto the hard constraints, or None if it violates them.
-
-        ``box = (lo, hi)`` the input's hard box; ``rows = (Gu (ng, nu), h (ng,))`` all path rows at stage 0 as
-        ``Gu u <= h`` (from the stage data), else they are evaluated with the model at ``(x, u0, d)``."""
-        lo, hi = box
-        # the box within ACCEPT_TOL scaled to the bound (a NaN fails the comparison); clipped onto it, the input
-        # to return if the hard rows hold
-        clipped = np.minimum(np.maximum(u0, lo), hi)
-        gap = np.abs(clipped - u0)
-        g = float(gap.max(initial=0.0))
-        if not g <= ACCEPT_TOL:  # (NaN fails) beyond the unscaled tolerance: each input against its bound's scale
-            if g != g or not bool(np.all(gap <= ACCEPT_TOL * (1.0 + np.abs(clipped)))):
-                return None
-        hard = self._hard_index
-        if not hard.size:
-            return clipped
-        if rows is None:
-            Gu, h = self._hard_rows(x, u0, d)
-            r = Gu @ u0 - h
-        else:  # every row's value first, then the hard ones (one selection instead of two)
-            r = rows[0] @ u0 - rows[1]
-            if hard.size < r.size:
-                r = r[hard]
-        worst = float(r.max())
-        if worst <= 0.0:  # inside the hard rows: only the box clip (within ACCEPT_TOL) is left to do
-            return clipped
-        if rows is not None:
-            Gu, h = rows[0][hard], rows[1][hard]
-        if not bool(np.all(r <= ACCEPT_TOL * (1.0 + np.abs(h)))):  # NaN fails too
-            return None
-        return project_input(u0, lo, hi, Gu, h)  # (exactly onto the hard constraints)
-
-    def _fallback(self, x: np.ndarray, D: np.ndarray, status: str, it: int, refs: References) -> Plan:
-        N = self.N
-        if self._plan is not None:
-            U = np.vstack([self._plan.U[1:], self._plan.U[-1:]])
-            cause = "shifted previous plan"
-        else:
-            U = np.tile(refs.u[0] - self.K @ (x - refs.x[0]), (N, 1))
-            cause = "LQR law"
-        box = self._input_box(refs.u_prev)
-        try:  # (the model's own code: if it raises here too, the input is held to the box alone)
-            Gu, h = self._hard_rows(x, U[0], D[0])
-        except Exception:
-            Gu, h = np.zeros((0, self.model.nu)), np.zeros(0)
-            cause += ", the model's rows failed: input clipped to its box"
-        u0, feasible = safe_input(U[0], *box, Gu, h)
-        if not feasible:  # no input meets the hard rows here: the least-violating one, and the plan says so
-            cause += ", no input meets the hard rows: least-violating input"
-        U[0] = u0
-        try:
-            X = self._rollout(x, U, D)
-        except Exception:
-            X = np.tile(x, (N + 1, 1))
-        if not np.isfinite(X).all():
-            X = np.tile(x, (N + 1, 1))
-        return Plan(u=u0, X=X, U=U, status=status, fallback=f"{cause} ({status})", iterations=it)
 
 
 class LTVMPC(ControllerBase):
@@ -580,9 +215,9 @@ class LTVMPC(ControllerBase):
         self._compiled = None
         #: a LinearModel's stage data, built once (``evaluation="constant"``): no relinearisation per step
         self._constant: StageData | None = None
-        self._constant_E: tuple[np.ndarray, np.ndarray] | None = None
+        self._constant_E: tuple[np.ndarray, np.ndarray] | None = None  # (its disturbance terms E_k, F, if nd > 0)
         if isinstance(model, LinearModel) and evaluation == "auto":
-            self._constant = self._constant_stages(model)
+            self._constant, self._constant_E = constant_stages(model, self.N, self.qp.terminal_rows)
         elif evaluation != "numpy":
             if supports_compilation(model):
                 facets = None if getattr(self.backend, "native_cones", True) else self.backend.polygon_facets
@@ -603,21 +238,7 @@ class LTVMPC(ControllerBase):
         samples = _solver_base.DEFAULT_BUDGET_SAMPLES  # (read now: None turns the default budget off)
         self.backend.set_time_budget(self.time_limit if self.time_limit is not None
                                      else None if samples is None else samples * model.ts)
-        from .condensed_step import CondensedStep, condensed_step_unavailable
-        from .native_step import NativeStep, native_step_unavailable
-        if native_step not in (None, True, False):
-            raise ConfigurationError(f"native_step must be None, True or False, got {native_step!r}")
-        reason = native_step_unavailable(self)
-        fast: type[NativeStep] | type[CondensedStep] = NativeStep
-        if reason is not None:
-            reason_c = condensed_step_unavailable(self)
-            if reason_c is None:
-                reason, fast = None, CondensedStep
-            else:
-                reason = f"{reason} for the native step, and {reason_c} for the condensed step"
-        if native_step and reason is not None:
-            raise ConfigurationError(f"native_step=True: {reason}")
-        self._native = fast(self) if native_step is not False and reason is None else None
+        self._native = fast_path(self, native_step)
         #: whether steps take a fast path (one native call with solver 'riccati', see :mod:`ltvmpc.native_step`,
         #: or the condensed maps with solver 'daqp', see :mod:`ltvmpc.condensed_step`)
         self.native_step = self._native is not None
@@ -848,22 +469,14 @@ class LTVMPC(ControllerBase):
                 # second-order defect (the Maratos effect); from the second QP on, backtrack along the input
                 # step until the merit decreases
                 if it == 1:
-                    Xbar, Ubar = self._rollout(x, U, D), U
-                    merit = self._merit(Xbar, Ubar, D, refs)[0]
+                    Xbar, Ubar = self.rollout(x, U, D), U
+                    merit = merit_of(self, Xbar, Ubar, D, refs)[0]
                 else:
-                    alpha, accepted = 1.0, False
-                    while alpha >= MIN_STEP:
-                        Ua = Ubar + alpha * (U - Ubar)
-                        Xa = self._rollout(x, Ua, D)
-                        trial = self._merit(Xa, Ua, D, refs)[0]
-                        if trial <= merit:
-                            accepted = True
-                            break
-                        alpha *= 0.5
-                    if not accepted:  # no decrease along this step: stationary to rounding when the step is small
+                    found = backtrack(self, x, D, refs, Ubar, U, merit)
+                    if found is None:  # no decrease along this step: stationary to rounding when the step is small
                         converged = step_norm <= np.sqrt(self.tol)
                         break
-                    Xbar, Ubar, merit = Xa, Ua, trial
+                    Xbar, Ubar, merit = found
             else:
                 Xbar, Ubar = np.vstack([x[None], X[1:]]), U
             warm = sol.z
@@ -872,7 +485,7 @@ class LTVMPC(ControllerBase):
         if plan is None:
             plan = self._fallback(x, D, sol.status if sol is not None else "not solved", it, refs)
         elif self.iterations > 1:
-            plan.violation = self._merit(plan.X, plan.U, D, refs)[1]
+            plan.violation = merit_of(self, plan.X, plan.U, D, refs)[1]
             plan.converged = converged and plan.violation <= np.sqrt(self.tol)
         plan.iterations = it
         plan.step_norm = step_norm
@@ -925,69 +538,6 @@ class LTVMPC(ControllerBase):
             ns.accepted(plan)
         times["total"] = time.perf_counter() - t_start
         return self._keep(plan)
-
-    def _merit(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
-        """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
-
-        ``merit`` is the exact-penalty function of the optimal control problem: the cost (tracking, rate and
-        terminal terms), the soft rows' penalty with each stage's optimal slack (as in the QP: one slack per
-        stage, and one for the terminal ellipse), and ``slack_weight`` times the L1 norm of the dynamics
-        defect and of the hard rows' and hard bounds' violations. ``violation`` is the largest of those
-        defects and violations (their own units)."""
-        m, N, L = self.model, self.N, self.qp
-        e, eu = X[:N] - refs.x[:N], U - refs.u
-        cost = float(np.einsum("ki,ij,kj->", e, self.Q, e) + np.einsum("ki,ij,kj->", eu, self.R, eu))
-        if self.R_delta is not None:
-            dU = np.diff(np.vstack([refs.u_prev, U]), axis=0)
-            cost += float(np.einsum("ki,ij,kj->", dU, self.R_delta, dU))
-        eN = X[N] - refs.x[N]
-        cost += self.sigma * float(eN @ self.P @ eN)
-        soft = np.asarray(m.soft_constraints, bool)
-        stage_s = np.zeros(N)
-        hard_v: list[np.ndarray] = []
-        defect = 0.0
-        worst = 0.0
-        for j in range(N):
-            dyn = np.abs(X[j + 1] - m.step(X[j], U[j], D[j]))
-            defect += float(dyn.sum())
-            worst = max(worst, float(dyn.max(initial=0.0)))
-            if m.ng:
-                g = np.asarray(m.constraints(X[j], U[j], D[j]), float)
-                stage_s[j] = max(stage_s[j], float(g[soft].max(initial=0.0)))
-                hard_v.append(np.maximum(g[~soft], 0.0))
-        if L.terminal_rows:
-            g = np.asarray(m.constraints(X[N], U[N - 1], D[N - 1]), float)
-            stage_s[N - 1] = max(stage_s[N - 1], float(g[soft].max(initial=0.0)))
-            hard_v.append(np.maximum(g[~soft], 0.0))
-        for jj, i, sign, bound, is_soft in L.state_rows:
-            v = max(0.0, sign * X[jj, i] - bound)
-            if is_soft:
-                stage_s[jj - 1] = max(stage_s[jj - 1], v)
-            else:
-                hard_v.append(np.array([v]))
-        slacks: list[float] = stage_s.tolist() if L.i_sstage.size else []
-        if self.beta is not None:
-            # (in sqrt(P) units, as the QP's unpack: ||L' e|| = ell ||L_terminal_t e||)
-            slacks.append(max(0.0, L.terminal_norm * float(np.linalg.norm(L.L_terminal_t @ eN))
-                              - float(np.sqrt(self.beta))))
-        s = np.asarray(slacks, float)
-        hv = np.concatenate(hard_v) if hard_v else np.zeros(0)
-        worst = max(worst, float(hv.max(initial=0.0)))
-        merit = (cost + self.slack_weight * float(s.sum()) + 0.5 * self.slack_quadratic * float(s @ s)
-                 + self.slack_weight * (defect + float(hv.sum())))
-        return merit, worst
-
-    def _constant_stages(self, model: Any) -> StageData:
-        """A :class:`~ltvmpc.models.LinearModel`'s stage data with zero disturbance (its arrays do not depend on
-        the trajectory); with ``nd > 0`` the disturbance terms ``E_k d_k`` and ``-F d_k`` are added per step."""
-        N, nx, nu = self.N, model.nx, model.nu
-        E = model.stacked(N)[3]  # (raises for per-stage matrices of another length)
-        data = linearize_stages(model, np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)),
-                                np.zeros((N, model.nd)), self.qp.terminal_rows)
-        if model.nd:
-            self._constant_E = (E, model.F)
-        data.flat_values()
-        return data
 
     def stage_data(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:
         """The :class:`~ltvmpc.stages.StageData` of one iteration along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``

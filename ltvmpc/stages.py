@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -117,6 +117,19 @@ def linearize_stages(model: Model, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.nd
         Gu = np.concatenate([Gu, GuN[None]])
         d = np.concatenate([d, (GxN @ Xbar[N] + GuN @ Ubar[N - 1] - gN)[None]])
     return StageData(np.asarray(x0, float), A, B, c, Gx, Gu, d)
+
+
+def constant_stages(model: Any, N: int, terminal_rows: bool) -> tuple[StageData, tuple[np.ndarray,
+                                                                                    np.ndarray] | None]:
+    """A :class:`~ltvmpc.models.LinearModel`'s stage data over ``N`` stages with zero disturbance (its arrays do
+    not depend on the trajectory, so they are built once), and its disturbance terms ``(E (N, nx, nd), F (ng,
+    nd))`` when ``nd > 0`` (else None): ``E_k d_k`` and ``-F d_k`` are added per step."""
+    nx, nu = model.nx, model.nu
+    E = model.stacked(N)[3]  # (raises for per-stage matrices of another length)
+    data = linearize_stages(model, np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)), np.zeros((N, model.nd)),
+                            terminal_rows)
+    data.flat_values()
+    return data, ((E, model.F) if model.nd else None)
 
 
 @dataclass

@@ -1,0 +1,84 @@
+"""The sequential QP of ``LTVMPC(iterations > 1)``: the optimal control problem's exact-penalty merit
+function on the nonlinear model (:func:`merit_of`) and the backtracking line search along a QP's input step
+(:func:`backtrack`), which keeps the iterates dynamically feasible (the model simulated along the inputs)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .controller import LTVMPC
+    from .stages import References
+
+#: smallest line-search step of the sequential QP (iterations > 1)
+MIN_STEP = 1.0 / 64
+
+
+def merit_of(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
+    """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
+
+    ``merit`` is the exact-penalty function of the optimal control problem: the cost (tracking, rate and
+    terminal terms), the soft rows' penalty with each stage's optimal slack (as in the QP: one slack per
+    stage, and one for the terminal ellipse), and ``slack_weight`` times the L1 norm of the dynamics
+    defect and of the hard rows' and hard bounds' violations. ``violation`` is the largest of those
+    defects and violations (their own units)."""
+    m, N, L = ctrl.model, ctrl.N, ctrl.qp
+    e, eu = X[:N] - refs.x[:N], U - refs.u
+    cost = float(np.einsum("ki,ij,kj->", e, ctrl.Q, e) + np.einsum("ki,ij,kj->", eu, ctrl.R, eu))
+    if ctrl.R_delta is not None:
+        dU = np.diff(np.vstack([refs.u_prev, U]), axis=0)
+        cost += float(np.einsum("ki,ij,kj->", dU, ctrl.R_delta, dU))
+    eN = X[N] - refs.x[N]
+    cost += ctrl.sigma * float(eN @ ctrl.P @ eN)
+    soft = np.asarray(m.soft_constraints, bool)
+    stage_s = np.zeros(N)
+    hard_v: list[np.ndarray] = []
+    defect = 0.0
+    worst = 0.0
+    for j in range(N):
+        dyn = np.abs(X[j + 1] - m.step(X[j], U[j], D[j]))
+        defect += float(dyn.sum())
+        worst = max(worst, float(dyn.max(initial=0.0)))
+        if m.ng:
+            g = np.asarray(m.constraints(X[j], U[j], D[j]), float)
+            stage_s[j] = max(stage_s[j], float(g[soft].max(initial=0.0)))
+            hard_v.append(np.maximum(g[~soft], 0.0))
+    if L.terminal_rows:
+        g = np.asarray(m.constraints(X[N], U[N - 1], D[N - 1]), float)
+        stage_s[N - 1] = max(stage_s[N - 1], float(g[soft].max(initial=0.0)))
+        hard_v.append(np.maximum(g[~soft], 0.0))
+    for jj, i, sign, bound, is_soft in L.state_rows:
+        v = max(0.0, sign * X[jj, i] - bound)
+        if is_soft:
+            stage_s[jj - 1] = max(stage_s[jj - 1], v)
+        else:
+            hard_v.append(np.array([v]))
+    slacks: list[float] = stage_s.tolist() if L.i_sstage.size else []
+    if ctrl.beta is not None:
+        # (in sqrt(P) units, as the QP's unpack: ||L' e|| = ell ||L_terminal_t e||)
+        slacks.append(max(0.0, L.terminal_norm * float(np.linalg.norm(L.L_terminal_t @ eN))
+                          - float(np.sqrt(ctrl.beta))))
+    s = np.asarray(slacks, float)
+    hv = np.concatenate(hard_v) if hard_v else np.zeros(0)
+    worst = max(worst, float(hv.max(initial=0.0)))
+    merit = (cost + ctrl.slack_weight * float(s.sum()) + 0.5 * ctrl.slack_quadratic * float(s @ s)
+             + ctrl.slack_weight * (defect + float(hv.sum())))
+    return merit, worst
+
+
+def backtrack(ctrl: LTVMPC, x: np.ndarray, D: np.ndarray, refs: References, Ubar: np.ndarray, U: np.ndarray,
+              merit: float) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """``(X, U, merit)`` of the first step ``alpha = 1, 1/2, ..., MIN_STEP`` along the input step ``U - Ubar``
+    (``(N, nu)``) from the current iterate whose merit does not exceed ``merit``, with ``X (N+1, nx)`` the model
+    simulated from ``x``; None when no such step decreases the merit."""
+    alpha = 1.0
+    while alpha >= MIN_STEP:
+        Ua = Ubar + alpha * (U - Ubar)
+        Xa = ctrl.rollout(x, Ua, D)
+        trial = merit_of(ctrl, Xa, Ua, D, refs)[0]
+        if trial <= merit:
+            return Xa, Ua, trial
+        alpha *= 0.5
+    return None

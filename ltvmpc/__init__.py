@@ -14,8 +14,8 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from .exceptions import (ConditioningWarning, ConfigurationError, LTVMPCError, ModelError, NonFiniteError, ShapeError,
-                         SolverError, SolverNotFoundError)
+from .exceptions import (ConditioningWarning, ConfigurationError, LTVMPCError, ModelError, ModelFaultWarning,
+                         NonFiniteError, ShapeError, SolverError, SolverNotFoundError)
 
 __version__ = "0.1.0"
 
@@ -56,4 +56,4 @@ def __dir__() -> list[str]:
 __all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
            "LinearModel", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
            "ConfigurationError", "ConditioningWarning", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
-           "SolverError", "__version__"]
+           "SolverError", "ModelFaultWarning", "__version__"]

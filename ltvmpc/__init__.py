@@ -23,14 +23,14 @@ __version__ = "0.1.0"
 _LAZY = {
     "LTVMPC": "controller", "Plan": "controller", "NMPC": "nmpc", "Plant": "plant", "simulate": "simulation",
     "SimulationResult": "result", "References": "stages", "StageData": "stages", "Model": "models",
-    "LinearModel": "models",
+    "LinearModel": "models", "CasadiModel": "models", "to_iosystem": "models",
     "UAMParams": "models", "UAMPipeModel": "models", "available_backends": "solvers",
     "get_backend": "solvers", "Wind": "wind", "WindParams": "wind",
 }
 
 if TYPE_CHECKING:  # the same names, for type checkers and IDEs
     from .controller import LTVMPC, Plan
-    from .models import LinearModel, Model, UAMParams, UAMPipeModel
+    from .models import CasadiModel, LinearModel, Model, UAMParams, UAMPipeModel, to_iosystem
     from .nmpc import NMPC
     from .plant import Plant
     from .result import SimulationResult
@@ -54,6 +54,6 @@ def __dir__() -> list[str]:
 
 
 __all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
-           "LinearModel", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
+           "LinearModel", "CasadiModel", "to_iosystem", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
            "ConfigurationError", "ConditioningWarning", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
            "SolverError", "__version__"]

@@ -146,6 +146,24 @@ class Model:
         self.operating_point = (None if operating_point is None
                                 else check_operating_point(operating_point, self.nx, self.nu, self.nd))
 
+    # ----------------------------------------------------------------------------- other tools' models
+    @classmethod
+    def from_iosys(cls, sys: Any, ts: float | None = None, *, u_lb: ArrayLike, u_ub: ArrayLike,
+                   **kwargs: Any) -> Model:
+        """A model from a ``control.NonlinearIOSystem`` (its update function and params); see
+        :func:`ltvmpc.models.interop.from_iosys` for the arguments."""
+        from .interop import from_iosys
+        return from_iosys(sys, ts, u_lb=u_lb, u_ub=u_ub, **kwargs)
+
+    @classmethod
+    def from_casadi(cls, f: Any, *, nx: int, nu: int, nd: int = 0, ts: float, u_lb: ArrayLike, u_ub: ArrayLike,
+                    g: Any = None, h: Any = None, discrete: bool = False, **kwargs: Any) -> Model:
+        """A model from ``casadi.Function`` objects for the dynamics ``f``, the path rows ``g`` and the
+        outputs ``h``; see :func:`ltvmpc.models.casadi_model.from_casadi` for the arguments."""
+        from .casadi_model import from_casadi
+        return from_casadi(f, nx=nx, nu=nu, nd=nd, ts=ts, u_lb=u_lb, u_ub=u_ub, g=g, h=h, discrete=discrete,
+                           **kwargs)
+
     # ----------------------------------------------------------------------------- sizes
     @property
     def ng(self) -> int:

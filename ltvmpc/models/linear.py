@@ -130,6 +130,14 @@ class LinearModel(Model):
             raise ShapeError(f"constraint_names must have {ng} entries (one per row of h), got {len(names)}")
         super().__init__(nx=nx, nu=nu, nd=nd, ts=ts, u_lb=u_lb, u_ub=u_ub, constraint_names=names, **kwargs)
 
+    @classmethod
+    def from_statespace(cls, sys: Any, ts: float | None = None, *, u_lb: ArrayLike, u_ub: ArrayLike,
+                        **kwargs: Any) -> LinearModel:
+        """A model from a ``control.StateSpace``: a continuous one discretised at ``ts`` by zero-order hold, a
+        discrete one at its ``dt``; see :func:`ltvmpc.models.interop.from_statespace` for the arguments."""
+        from .interop import from_statespace
+        return from_statespace(sys, ts, u_lb=u_lb, u_ub=u_ub, **kwargs)
+
     def stage(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(A_k, B_k, c_k, E_k)`` of stage ``k`` (the same for every ``k`` of an LTI model)."""
         pick = lambda a, nd: a[k] if a.ndim == nd else a

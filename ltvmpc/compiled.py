@@ -59,6 +59,63 @@ def supports_compilation(model: Model) -> bool:
     return True
 
 
+class FiniteDifferenceWarning(UserWarning):
+    """``evaluation="auto"`` fell back to finite-difference Jacobians (see :func:`warn_auto_evaluation`)."""
+
+
+#: model classes already warned about by :func:`warn_auto_evaluation` (one warning per class and process)
+_WARNED: set[type] = set()
+
+
+def finite_difference_fallback(model: Model) -> str | None:
+    """Why ``evaluation="auto"`` linearises ``model`` by finite differences, naming what to add; None when it
+    does not (the model compiles, or its Jacobians are its own: an overridden ``linearize``,
+    ``linearize_batch`` or ``linearize_all``, and ``constraint_jacobians`` for its path rows)."""
+    from .models.base import Model, has_own_step
+    from .models.linear import LinearModel
+    if isinstance(model, LinearModel) or supports_compilation(model):
+        return None
+    cls = type(model)
+    own_dynamics = any(getattr(cls, k) is not getattr(Model, k)
+                       for k in ("linearize", "linearize_batch", "linearize_all"))
+    own_rows = (not model.ng or cls.linearize_all is not Model.linearize_all
+                or any(getattr(cls, k) is not getattr(Model, k)
+                       for k in ("constraint_jacobians", "constraint_jacobians_batch")))
+    if own_dynamics and own_rows:
+        return None
+    import casadi as ca
+    x, u, d = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("d", max(model.nd, 1))
+    missing = []
+    try:
+        model.step_symbolic(x, u, d, ca)
+    except Exception:  # (whatever the model raises: the method is missing or does not work on symbols)
+        missing.append("step_symbolic(x, u, d, ops) (the same discrete step as its step())" if has_own_step(model)
+                       else "f_symbolic(x, u, d, ops)")
+    try:
+        model.constraints_symbolic(x, u, d, ca)
+    except Exception:
+        missing.append("constraints_symbolic(x, u, d, ops)")
+    what = " and ".join(missing) if missing else "symbolic forms that casadi can differentiate"
+    return (f"{cls.__name__} is linearised by central finite differences (evaluation='auto' found no symbolic "
+            f"model to compile): give it {what}, or build it with Model.from_casadi, for exact Jacobians and the "
+            f"compiled evaluation; pass evaluation='numpy' to keep finite differences without this warning")
+
+
+def warn_auto_evaluation(model: Model, requested: str, resolved: str, stacklevel: int = 3) -> bool:
+    """Warn (a :class:`FiniteDifferenceWarning`, once per model class) when ``evaluation=requested`` was
+    ``"auto"`` and resolved to ``"numpy"`` with finite-difference Jacobians (:func:`finite_difference_fallback`).
+    Returns whether it warned. ``stacklevel`` 3 points at the caller of the controller's constructor."""
+    if requested != "auto" or resolved != "numpy" or type(model) in _WARNED:
+        return False
+    message = finite_difference_fallback(model)
+    if message is None:
+        return False
+    import warnings
+    _WARNED.add(type(model))
+    warnings.warn(message, FiniteDifferenceWarning, stacklevel=stacklevel)
+    return True
+
+
 #: Largest written-out function (CasADi instructions) compiled with ``-O1``; larger ones get ``-O0``. gcc's
 #: optimiser is superlinear on the one long function body CasADi generates for a graph with every stage
 #: written out: for the UAM's sparse stage function at N = 100 (19.6k instructions) ``-O1`` took 24-27 s and

@@ -20,12 +20,43 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .exceptions import ConfigurationError, ShapeError
 from .stages import first_stage
 from .validation import as_vector
 
 if TYPE_CHECKING:
     from .controller import ControllerBase, Plan
     from .models.base import Model
+
+
+def _per_entry(value: float | ArrayLike, n: int, name: str, size_name: str) -> np.ndarray:
+    """``value`` (one number or ``n``) as ``n`` finite numbers >= 0, or a clear error naming ``name``."""
+    a = np.asarray(value, float)
+    if a.ndim > 1 or a.size not in (1, n):
+        raise ShapeError(f"{name} must be one number or {size_name} = {n} numbers, got shape {a.shape}")
+    a = np.broadcast_to(a.reshape(-1), (n,)).copy()
+    if not np.isfinite(a).all() or (a < 0).any():
+        raise ConfigurationError(f"{name} must be finite and >= 0, got {a.tolist()}")
+    return a
+
+
+def default_process_std(model: Model, driven: float = 1e-4, other: float = 1e-6) -> np.ndarray:
+    """The default process noise std of :class:`DisturbanceEKF` for ``model``, ``(nx,)``: ``driven`` on each
+    state that an input or a disturbance drives directly (a row of ``[B, dF/dd]`` of the step linearised at
+    the model's operating point that is not zero, relative to the largest), ``other`` on the rest."""
+    from .terminal import operating_point_of
+    x, u, d = operating_point_of(model, None)
+    _, B, _ = model.linearize(x, u, d)
+    cols = [np.asarray(B, float)]
+    for i in range(model.nd):  # dF/dd by central differences (the model may give no Jacobian in d)
+        h = 1e-4 * max(1.0, abs(d[i]))
+        dp, dm = d.copy(), d.copy()
+        dp[i] += h
+        dm[i] -= h
+        cols.append(((np.asarray(model.step(x, u, dp), float) - np.asarray(model.step(x, u, dm), float))
+                     / (2 * h)).reshape(-1, 1))
+    row = np.abs(np.hstack(cols)).max(axis=1)
+    return np.where(row > 1e-9 * max(float(row.max(initial=0.0)), 1e-300), driven, other)
 
 
 class DisturbanceEKF:
@@ -37,8 +68,11 @@ class DisturbanceEKF:
         Prediction model (its ``step`` and ``linearize``).
     meas_std : float or array (nx,)
         Measurement noise std (state units); floored at 1e-6.
-    process_std : float or array (nx,)
-        Process noise std of the state per step (model error not explained by ``d``).
+    process_std : float or array (nx,), optional
+        Process noise std of the state per step (model error not explained by ``d``), state units. Default
+        (sized by the model, :func:`default_process_std`): ``1e-4`` on the states an input or a disturbance
+        drives directly (the rows of ``[B, dF/dd]`` of the step linearised at the operating point that are
+        not zero, e.g. rates), ``1e-6`` on the others (e.g. angles and positions that integrate them).
     disturbance_std : float or array (nd,)
         Random-walk std of ``d`` per step (how fast the estimate may move), disturbance units.
     d0 : array (nd,), optional
@@ -46,14 +80,14 @@ class DisturbanceEKF:
     """
 
     def __init__(self, model: Model, meas_std: float | ArrayLike = 1e-4,
-                 process_std: float | ArrayLike = (1e-6, 1e-4), disturbance_std: float | ArrayLike = 0.05,
+                 process_std: float | ArrayLike | None = None, disturbance_std: float | ArrayLike = 0.05,
                  d0: ArrayLike | None = None,
                  d0_std: float = 5.0) -> None:
         self.model = model
         nx, nd = model.nx, model.nd
-        self.Rv = np.diag(np.maximum(np.broadcast_to(np.asarray(meas_std, float), (nx,)), 1e-6) ** 2)
-        self.Qw = np.diag(np.concatenate([np.broadcast_to(np.asarray(process_std, float), (nx,)),
-                                          np.broadcast_to(np.asarray(disturbance_std, float), (nd,))]) ** 2)
+        self.Rv = np.diag(np.maximum(_per_entry(meas_std, nx, "meas_std", "nx"), 1e-6) ** 2)
+        ps = default_process_std(model) if process_std is None else _per_entry(process_std, nx, "process_std", "nx")
+        self.Qw = np.diag(np.concatenate([ps, _per_entry(disturbance_std, nd, "disturbance_std", "nd")]) ** 2)
         self.d0 = np.zeros(nd) if d0 is None else as_vector(d0, "d0", nd)
         self.d0_std = float(d0_std)
         self.reset()

@@ -110,7 +110,8 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
              reference: ArrayLike | Callable | None = None, disturbance: str | Callable | None = None,
              noise_std: float | ArrayLike = 0.0, seed: int = 0, margins: Callable | None = None,
              margin_violation: Callable | None = None, metadata: dict | None = None,
-             progress: bool = False, shadow: Controller | None = None) -> SimulationResult:
+             progress: bool = False, shadow: Controller | None = None,
+             u_prev: ArrayLike | None = None) -> SimulationResult:
     """Run ``controller`` against ``plant`` from ``x0`` for ``steps`` control steps.
 
     Parameters
@@ -149,6 +150,10 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
     shadow : controller, optional
         Solved on every measurement the loop sees, never applied; its inputs and step times are stored in
         ``result.u_shadow`` and ``result.shadow_times`` (open-loop comparison on the same states).
+    u_prev : array (nu,), optional
+        The input applied before the first step (for the controller's ``R_delta`` and ``du_max``, and the
+        shadow's), e.g. the input the plant is running on when the loop starts. Default the controller's
+        own (``u_ref[0]``, else the operating point's input). Later steps use the input applied before them.
 
     Returns a :class:`~ltvmpc.result.SimulationResult` with the references recorded next to the states and
     inputs and ``hard_violation`` measured on the true plant.
@@ -162,6 +167,7 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
     std = np.broadcast_to(np.asarray(noise_std, float), (nx,)).copy()
     if np.any(~np.isfinite(std)) or np.any(std < 0):
         raise ConfigurationError(f"noise_std must be finite and >= 0, got {noise_std!r}")
+    u_first = None if u_prev is None else as_vector(u_prev, "u_prev", model.nu)
     ref_at = _reference_source(reference, N, nx)
     fc = _forecaster(disturbance, plant, N, ts, model.nd)
     rng = np.random.default_rng(seed)
@@ -182,9 +188,10 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
         y = x + std * rng.standard_normal(nx)
         D = fc(t)
         x_ref, u_ref = ref_at(k, t)
-        plan = controller.step(y, D, x_ref=x_ref, u_ref=u_ref)
+        first = {"u_prev": u_first} if k == 0 and u_first is not None else {}  # (only when given: the call as before)
+        plan = controller.step(y, D, x_ref=x_ref, u_ref=u_ref, **first)
         if shadow is not None:
-            sp = shadow.step(y, D, x_ref=x_ref, u_ref=u_ref)
+            sp = shadow.step(y, D, x_ref=x_ref, u_ref=u_ref, **first)
             u_shadow[k], shadow_times[k] = sp.u, sp.times.get("total", 0.0)
         d_true = plant.d(t)
         res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)

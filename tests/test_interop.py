@@ -372,3 +372,19 @@ def test_auto_evaluation_warns_once_when_it_falls_back_to_finite_differences():
     assert finite_difference_fallback(HandCartPole()) is None  # compiles
     assert finite_difference_fallback(casadi_cartpole()) is None
     assert finite_difference_fallback(three_state_model()) is None  # constant stage data
+
+
+def test_the_interop_page_runs_as_written():
+    import sys
+    from pathlib import Path
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    sys.path.insert(0, str(docs))
+    from _tutorial import run_page
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FiniteDifferenceWarning)  # the page asks for numpy where it means it
+        ns = run_page(docs / "interop.md")
+    assert np.abs(ns["res"].x[-1, 2:]).max() < 0.05 and ns["ctrl"].evaluation == "compiled"
+    assert np.abs(ns["resp"].outputs[4] - ns["ref"].u[:, 0]).max() < 1e-9
+    assert ns["model"].nd == 1 and ns["pend"].input_names == ["torque"]
+    index = (docs / "index.md").read_text()
+    assert "\ninterop\n" in index  # in the user guide's toctree

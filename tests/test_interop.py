@@ -272,6 +272,21 @@ def test_to_iosystem_closes_a_loop_that_equals_simulate():
     np.testing.assert_allclose(Z[0, 1:], ref.u[:-1, 0], atol=1e-9, rtol=0)
     np.testing.assert_allclose(Z[1:5, 1:].T, ref.x[:K - 1], atol=1e-9, rtol=0)  # X[0]: the state it started from
     assert np.abs(ref.x[:, 0]).max() > 0.25 and np.abs(ref.x[-1, 2:]).max() < 0.05
+    from ltvmpc.observer import OffsetFreeController
+    with pytest.raises(ConfigurationError, match="LTVMPC or NMPC, got OffsetFreeController"):
+        to_iosystem(OffsetFreeController(ctrl))
+
+
+def test_to_iosystem_of_the_nmpc_equals_simulate():
+    cm = casadi_cartpole()
+    ctrl = NMPC(cm, horizon=10, Q=Q_CP, R=R_CP)
+    plant = Plant(cm)
+    csys = to_iosystem(ctrl)
+    loop = control.interconnect([plant_system(plant, cm), csys], inputs=[], outputs=cm.state_names + cm.input_names)
+    K = 15
+    resp = control.input_output_response(loop, TS * np.arange(K), 0, np.concatenate([X0_CP, np.zeros(csys.nstates)]))
+    ref = simulate(ctrl, plant, X0_CP, K)
+    np.testing.assert_allclose(np.asarray(resp.outputs)[4:].T, ref.u, atol=1e-9, rtol=0)
 
 
 def test_to_iosystem_with_a_disturbance_input_and_rate_terms():

@@ -314,7 +314,8 @@ def to_iosystem(ctrl: Controller, *, x_ref: ArrayLike | None = None, u_ref: Arra
     Parameters
     ----------
     ctrl : LTVMPC or NMPC
-        The controller (``model``, ``horizon``, ``reset()``, ``step()``).
+        The controller (a wrapper such as :class:`~ltvmpc.observer.OffsetFreeController` is refused: its
+        copies would share the observer's estimate).
     x_ref, u_ref : array, optional
         References passed to every step (held or per stage, as for :meth:`LTVMPC.step`); default zero.
     name : str, optional
@@ -324,7 +325,10 @@ def to_iosystem(ctrl: Controller, *, x_ref: ArrayLike | None = None, u_ref: Arra
     """
     import control
 
+    from ..controller import ControllerBase
     from ..validation import positive_int
+    if not isinstance(ctrl, ControllerBase):  # (a wrapper's own state, e.g. an observer's, would be shared)
+        raise ConfigurationError(f"to_iosystem takes an LTVMPC or NMPC, got {type(ctrl).__name__}")
     m = ctrl.model
     nx, nu, nd, N = m.nx, m.nu, m.nd, ctrl.horizon
     cache = positive_int(cache, "cache", minimum=2)

@@ -210,7 +210,7 @@ class LTVMPC(ControllerBase):
             self._condensed = Condensed(self.qp)
         if evaluation not in ("auto", "compiled", "jit", "numpy"):
             raise ConfigurationError(f"evaluation must be 'auto', 'compiled', 'jit' or 'numpy', got {evaluation!r}")
-        from .compiled import CompiledStep, supports_compilation
+        from .compiled import CompiledStep, supports_compilation, warn_auto_evaluation
         from .models.linear import LinearModel
         self._compiled = None
         #: a LinearModel's stage data, built once (``evaluation="constant"``): no relinearisation per step
@@ -232,6 +232,7 @@ class LTVMPC(ControllerBase):
         #: ``"jit"`` or ``"numpy"``
         self.evaluation = ("constant" if self._constant is not None else "numpy" if self._compiled is None
                            else "jit" if self._compiled.jit else "compiled")
+        warn_auto_evaluation(model, evaluation, self.evaluation)  # (auto fell back to finite differences: say so)
         self._no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
@@ -308,6 +309,13 @@ class LTVMPC(ControllerBase):
             fast = getattr(self, "_native", None)  # (reset also runs during construction)
             if fast is not None:
                 fast.reset()
+
+    def __copy__(self) -> LTVMPC:
+        """A shallow twin (``copy.copy``): its own last plan, but the same backend, native buffers and lock as
+        this controller, so the two never run at once (``to_iosystem`` solves from saved plans this way)."""
+        twin = object.__new__(type(self))
+        twin.__dict__.update(self.__dict__)
+        return twin
 
     def __deepcopy__(self, memo: dict) -> LTVMPC:
         raise ConfigurationError("an LTVMPC cannot be copied (it holds compiled code, native buffers and solver "

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 import warnings
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -178,6 +178,15 @@ class ControllerBase:
                     f"terminal weight P has condition number {cond:.1e} (> {COND_LIMIT:.0e}), from {source}: "
                     f"solvers may fail on feasible QPs; scale the states, give Q more weight, or pass a better-"
                     f"conditioned P", ConditioningWarning, stacklevel=4)
+
+    def to_iosystem(self, *, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
+                    name: str | None = None, cache: int = 8) -> Any:
+        """This controller as a discrete-time ``control.NonlinearIOSystem`` (``dt = model.ts``), for
+        ``control.interconnect`` and ``control.input_output_response``: see
+        :func:`ltvmpc.models.interop.to_iosystem` (its state is the last plan, its input the measured state,
+        its output the input to apply)."""
+        from .models.interop import to_iosystem
+        return to_iosystem(self, x_ref=x_ref, u_ref=u_ref, name=name, cache=cache)
 
     @property
     def horizon(self) -> int:

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..exceptions import ConfigurationError, ModelError, NonFiniteError, ShapeError
-from ..validation import positive
+from ..validation import positive, positive_int
 
 _FD_STEP = 1e-6
 
@@ -54,14 +54,42 @@ def has_own_step(model: Model) -> bool:
 
 
 def _sized(value: ArrayLike, n: int, name: str, size_name: str, dtype: type = float) -> np.ndarray:
-    """``value`` as a vector of ``n`` entries, or a :class:`ShapeError` naming ``name`` and the size."""
-    a: np.ndarray = np.asarray(value, dtype=dtype)
+    """``value`` as a new vector of ``n`` entries (a copy: the caller may reuse its buffer), or a
+    :class:`ShapeError` naming ``name`` and the size."""
+    a: np.ndarray = np.array(value, dtype=dtype)
     if a.size != n or a.ndim > 1:
         raise ShapeError(f"{name} must have {size_name} = {n} entries, got shape {a.shape}")
     a = a.reshape(n)
     if dtype is float and np.isnan(a).any():
         raise NonFiniteError(f"{name} contains NaN: {a.tolist()}")
     return a
+
+
+def _names(value: Sequence[str] | None, n: int, name: str, size_name: str, default: str) -> list[str]:
+    """``value`` as a list of ``n`` strings (default ``default0, default1, ...``), or an error naming ``name``
+    and the expected length (a name list of another length would label the wrong columns of logs and plots)."""
+    if value is None:
+        return [f"{default}{i}" for i in range(n)]
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise ConfigurationError(f"{name} must be a sequence of {n} strings ({size_name} = {n}), got {value!r}")
+    names = list(value)
+    if len(names) != n:
+        raise ShapeError(f"{name} must have {size_name} = {n} entries, got {len(names)}: {names!r}")
+    bad = [v for v in names if not isinstance(v, str)]
+    if bad:
+        raise ConfigurationError(f"{name} must be strings, got {bad[0]!r} in {names!r}")
+    return names
+
+
+def _bounds(lb: np.ndarray, ub: np.ndarray, names: Sequence[str], what: str, lb_name: str, ub_name: str) -> None:
+    """Refuse bounds that no finite value meets: ``lb > ub``, ``lb = +inf`` or ``ub = -inf`` (both bounds
+    infinite on the same side), naming the entry and both values."""
+    for i in np.flatnonzero((lb > ub) | (lb == np.inf) | (ub == -np.inf)).tolist():
+        why = (f"{what} bounds must satisfy {lb_name} <= {ub_name}" if lb[i] > ub[i] else
+               f"no finite value lies between them (use {lb_name} = -inf for no lower bound and {ub_name} = +inf "
+               f"for no upper bound)")
+        raise ConfigurationError(f"{what} {i} ({names[i]!r}) has {lb_name}[{i}] = {float(lb[i]):g} and {ub_name}[{i}] = "
+                                 f"{float(ub[i]):g}: {why}")
 
 
 def state_bound_flags(value: bool | ArrayLike | None, nx: int, name: str = "soft_state_bounds") -> np.ndarray:
@@ -81,9 +109,9 @@ def check_operating_point(point: Sequence[ArrayLike], nx: int, nu: int,
     """``(x (nx,), u (nu,), d (nd,))`` from ``(x, u)`` or ``(x, u, d)``, finite, or a clear error."""
     if not isinstance(point, (tuple, list)) or len(point) not in (2, 3):
         raise ConfigurationError(f"operating_point must be a tuple (x, u) or (x, u, d), got {point!r}")
-    x = np.asarray(point[0], float).reshape(-1)
-    u = np.asarray(point[1], float).reshape(-1)
-    d = np.zeros(nd) if len(point) == 2 else np.asarray(point[2], float).reshape(-1)
+    x = np.array(point[0], float).reshape(-1)  # (copies: the caller may reuse its buffers)
+    u = np.array(point[1], float).reshape(-1)
+    d = np.zeros(nd) if len(point) == 2 else np.array(point[2], float).reshape(-1)
     for name, v, n in (("x", x, nx), ("u", u, nu), ("d", d, nd)):
         if v.shape != (n,):
             raise ShapeError(f"operating_point {name} must have {n} entries, got {v.size}")
@@ -98,15 +126,19 @@ class Model:
     Parameters
     ----------
     nx, nu, nd : int
-        Numbers of states, inputs and disturbances (``nd`` may be 0).
+        Numbers of states, inputs and disturbances: Python or NumPy integers (not bools, floats or strings),
+        ``nx >= 1``, ``nu >= 1`` (a model without inputs has nothing to control), ``nd >= 0``.
     ts : float
         Sample time of the discrete model (s), > 0.
     u_lb, u_ub : array (nu,)
-        Hard input bounds (finite or +-inf).
+        Hard input bounds (finite or +-inf), ``u_lb <= u_ub``. ``-inf`` means no lower bound, ``+inf`` no upper
+        bound; ``u_lb = +inf`` or ``u_ub = -inf`` (both bounds infinite on the same side) admits no finite
+        input and is refused.
     x_lb, x_ub : array (nx,), optional
-        State bounds; default unbounded.
+        State bounds, checked like the input bounds; default unbounded.
     state_names, input_names, constraint_names : sequence of str, optional
-        Labels used in logs, CSV columns and plots. ``constraint_names`` also fixes the number of path rows
+        Labels used in logs, CSV columns and plots: ``nx`` and ``nu`` of them (another length is refused);
+        default ``x0, x1, ...`` and ``u0, u1, ...``. ``constraint_names`` also fixes the number of path rows
         ``ng`` that :meth:`constraints` returns.
     soft_constraints : sequence of bool (ng,), optional
         Which path-constraint rows are soft. Default: all hard.
@@ -116,6 +148,9 @@ class Model:
     operating_point : tuple, optional
         ``(x (nx,), u (nu,))`` or ``(x, u, d (nd,))``: an equilibrium of the model (``F(x, u, d) = x``)
         where controllers solve the DARE for their terminal weight; default the origin.
+
+    Every argument is checked here (a bad one raises :class:`~ltvmpc.exceptions.ConfigurationError` or a
+    subclass naming it), and every array is copied: changing a buffer passed in afterwards changes nothing.
     """
 
     def __init__(self, nx: int, nu: int, nd: int, ts: float, u_lb: ArrayLike, u_ub: ArrayLike,
@@ -124,18 +159,23 @@ class Model:
                  constraint_names: Sequence[str] = (), soft_constraints: Sequence[bool] | None = None,
                  soft_state_bounds: bool | ArrayLike | None = None,
                  operating_point: Sequence[ArrayLike] | None = None) -> None:
-        self.nx, self.nu, self.nd = int(nx), int(nu), int(nd)
+        # (every array kept is a copy: the caller may reuse the buffers it passed)
+        nx, nu, nd = (positive_int(v, name, minimum) for v, name, minimum in (
+            (nx, "nx (number of states)", 1), (nu, "nu (number of inputs)", 1),
+            (nd, "nd (number of disturbances)", 0)))
+        self.nx, self.nu, self.nd = nx, nu, nd
         self.ts = positive(ts, "ts (sample time, s)")
-        self.u_lb = _sized(u_lb, self.nu, "u_lb", "nu")
-        self.u_ub = _sized(u_ub, self.nu, "u_ub", "nu")
-        if np.any(self.u_lb > self.u_ub):
-            raise ConfigurationError(f"input bounds must satisfy u_lb <= u_ub, got {self.u_lb} > {self.u_ub}")
-        self.x_lb = np.full(self.nx, -np.inf) if x_lb is None else _sized(x_lb, self.nx, "x_lb", "nx")
-        self.x_ub = np.full(self.nx, np.inf) if x_ub is None else _sized(x_ub, self.nx, "x_ub", "nx")
-        if np.any(self.x_lb > self.x_ub):
-            raise ConfigurationError(f"state bounds must satisfy x_lb <= x_ub, got {self.x_lb} > {self.x_ub}")
-        self.state_names = list(state_names) if state_names else [f"x{i}" for i in range(self.nx)]
-        self.input_names = list(input_names) if input_names else [f"u{i}" for i in range(self.nu)]
+        self.state_names = _names(state_names, nx, "state_names", "nx", "x")
+        self.input_names = _names(input_names, nu, "input_names", "nu", "u")
+        self.u_lb = _sized(u_lb, nu, "u_lb", "nu")
+        self.u_ub = _sized(u_ub, nu, "u_ub", "nu")
+        _bounds(self.u_lb, self.u_ub, self.input_names, "input", "u_lb", "u_ub")
+        self.x_lb = np.full(nx, -np.inf) if x_lb is None else _sized(x_lb, nx, "x_lb", "nx")
+        self.x_ub = np.full(nx, np.inf) if x_ub is None else _sized(x_ub, nx, "x_ub", "nx")
+        _bounds(self.x_lb, self.x_ub, self.state_names, "state", "x_lb", "x_ub")
+        if isinstance(constraint_names, (str, bytes)):
+            raise ConfigurationError(f"constraint_names must be a sequence of strings (one per path row), got "
+                                     f"{constraint_names!r}")
         self.constraint_names = list(constraint_names)
         ng = len(self.constraint_names)
         self.soft_constraints = (np.zeros(ng, bool) if soft_constraints is None

@@ -25,8 +25,9 @@ from .base import Model
 
 
 def _matrix(value: ArrayLike, name: str, rows: int, cols: int, stages: int | None) -> np.ndarray:
-    """``value`` as ``(rows, cols)`` or ``(stages, rows, cols)`` (``stages`` None: either, any length)."""
-    a = np.asarray(value, float)
+    """``value`` as a new array (a copy: the caller may reuse its buffer) of shape ``(rows, cols)`` or
+    ``(stages, rows, cols)`` (``stages`` None: either, any length)."""
+    a = np.array(value, float)
     if a.ndim == 1 and cols == 1:
         a = a.reshape(rows, 1) if a.size == rows else a
     ok = (a.ndim == 2 and a.shape == (rows, cols)) or (a.ndim == 3 and a.shape[1:] == (rows, cols)
@@ -66,6 +67,8 @@ class LinearModel(Model):
     **kwargs
         ``x_lb``, ``x_ub``, names, ``soft_constraints``, ``soft_state_bounds``, ``operating_point``: as for
         :class:`~ltvmpc.models.Model`. ``constraint_names`` defaults to ``row0, row1, ...``.
+
+    Every matrix is copied at construction: changing an array passed in afterwards changes nothing.
     """
 
     def __init__(self, A: ArrayLike, B: ArrayLike, ts: float, u_lb: ArrayLike, u_ub: ArrayLike, *,
@@ -102,7 +105,7 @@ class LinearModel(Model):
                 raise ShapeError(f"c must have shape ({nx},) or (N, {nx}), got {c0.shape}")
             if not all_finite(c0):
                 raise ConfigurationError("c must be finite, got non-finite entries")
-            self.c = c0
+            self.c = c0.copy()
             if c0.ndim == 2:
                 stages.add(c0.shape[0])
         if len(stages) > 1:
@@ -119,7 +122,7 @@ class LinearModel(Model):
                 raise ConfigurationError("path rows C x + D u <= h need h (ng,)")
             h0 = np.asarray(h, float).reshape(-1)
             ng = h0.size
-            self.h = h0
+            self.h = h0.copy()
             self.C = np.zeros((ng, nx)) if C is None else _matrix(C, "C", ng, nx, 0)
             self.D = np.zeros((ng, nu)) if D is None else _matrix(D, "D", ng, nu, 0)
             self.F = np.zeros((ng, nd)) if F is None else _matrix(F, "F", ng, nd, 0)

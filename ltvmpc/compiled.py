@@ -72,7 +72,8 @@ def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> tuple[Any, Pa
     """``fun`` as C code compiled to a shared library (cached by the hash of its code) and loaded back:
     ``(function, library path)``; the library exports the generated C entry point under ``fun.name()``.
 
-    Needs a C compiler (``$CC``, else ``gcc`` or ``cc``); raises :class:`ConfigurationError` without one.
+    Needs a C compiler (``$CC``, split as a shell would, else ``gcc`` or ``cc``: :func:`~ltvmpc.native.c_compiler`);
+    raises :class:`ConfigurationError` without one, saying why (e.g. a ``$CC`` naming no program).
     Without ``flags``, functions up to :data:`JIT_O1_LIMIT` instructions are compiled with ``-O1`` (about a
     second at N = 7), larger ones with ``-O0`` (a few seconds at N = 100, about 10 s at N = 400); a function
     whose body does not grow with the horizon (the mapped stage function) is given ``("-O3",)``. Later
@@ -81,10 +82,10 @@ def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> tuple[Any, Pa
     import casadi as ca
 
     from .exceptions import ConfigurationError
-    from .native import build_library
+    from .native import build_library, compiler_problem
     if not c_compiler():
-        raise ConfigurationError("evaluation='jit' needs a C compiler (set CC, or install gcc); "
-                                 "use evaluation='compiled' instead")
+        raise ConfigurationError(f"evaluation='jit' needs a C compiler: {compiler_problem()}; or use "
+                                 f"evaluation='compiled' instead")
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         gen.add(fun)
@@ -369,14 +370,14 @@ class CompiledStep:
     def _check(self, condensed: Condensed | None) -> None:
         """Compare with the NumPy path at one random point; refuse a model whose numeric and symbolic
         forms disagree (the LTV controller would otherwise silently solve a different problem)."""
+        from .models.checks import sample_box
         from .stages import References, linearize_stages
         L = self.layout
         m = L.model
         rng = np.random.default_rng(12345)
-        span = lambda lo, hi, n: rng.uniform(np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0),
-                                             (n, lo.size))
-        X = 0.5 * span(m.x_lb, m.x_ub, L.N + 1)
-        U = 0.5 * span(m.u_lb, m.u_ub, L.N)
+        # (inside the bounds, one-sided ones too: the middle half of each interval around the origin)
+        X = sample_box(rng, m.x_lb, m.x_ub, np.zeros(m.nx), count=L.N + 1)
+        U = sample_box(rng, m.u_lb, m.u_ub, np.zeros(m.nu), count=L.N)
         D = rng.uniform(0.0, 1.0, (L.N, self.nd))[:, :m.nd] if m.nd else np.zeros((L.N, 0))
         Dc = D if m.nd else np.zeros((L.N, 1))
         ref = linearize_stages(m, X[0], X, U, D, L.terminal_rows)

@@ -1,6 +1,7 @@
 """Checks of a user's model, run when a controller is built (before any long work).
 
-:func:`check_model` evaluates the model at a few seeded sample points and raises
+:func:`check_model` evaluates the model at a few seeded sample points inside its state and input bounds
+(:func:`sample_box`, also for one-sided bounds such as ``x >= 2``) and raises
 :class:`~ltvmpc.exceptions.ModelError` with a message that says what to pass when
 
 * ``step`` (or ``f``) returns the wrong number of values, or a non-finite one at a sample point;
@@ -28,13 +29,21 @@ SAMPLES = 4
 LINEAR_TOL = 1e-5
 
 
-def _box_sample(rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, center: np.ndarray,
-                scale: float = 0.5) -> np.ndarray:
-    """Points within finite bounds (around ``center`` where a bound is infinite)."""
-    lo_f = np.where(np.isfinite(lo), lo, center - 1.0)
-    hi_f = np.where(np.isfinite(hi), hi, center + 1.0)
+def sample_box(rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, center: np.ndarray,
+               scale: float = 0.5, count: int | None = None) -> np.ndarray:
+    """Random points inside the bounds ``lo <= v <= hi`` (each ``(n,)``, ``+-inf`` = none), for self-checks.
+
+    ``center`` is first clipped into the bounds; each entry is then drawn uniformly from the middle ``scale``
+    of its interval, ``[lo, hi]`` where both bounds are finite, ``[c - 1, c + 1]`` around the clipped centre
+    ``c`` where neither is, and ``[lo, c + 1]`` or ``[c - 1, hi]`` where only one is (e.g. ``x >= 2``: the
+    interval ``[2, 3]`` for a centre at 0). The interval therefore never has negative length and lies inside
+    the bounds. Returns ``(n,)``, or ``(count, n)`` points with ``count``.
+    """
+    c = np.minimum(np.maximum(np.asarray(center, float), lo), hi)
+    lo_f = np.where(np.isfinite(lo), lo, c - 1.0)
+    hi_f = np.where(np.isfinite(hi), hi, c + 1.0)
     mid = 0.5 * (lo_f + hi_f)
-    return mid + scale * (hi_f - lo_f) * rng.uniform(-0.5, 0.5, lo.size)
+    return mid + scale * (hi_f - lo_f) * rng.uniform(-0.5, 0.5, lo.size if count is None else (count, lo.size))
 
 
 def _vector(value: ArrayLike, n: int, what: str, model: Model) -> np.ndarray:
@@ -51,12 +60,11 @@ def check_model(model: Model, operating_point: Sequence[ArrayLike] | None = None
     rng = np.random.default_rng(seed)
     x_c, u_c, d_c = (np.asarray(v, float) for v in (operating_point if operating_point is not None
                                                     else (np.zeros(nx), np.zeros(nu), np.zeros(nd))))
-    x_c = np.clip(x_c, model.x_lb, model.x_ub)
     hard = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
     has_f = has_continuous_dynamics(model)
     for _ in range(SAMPLES):
-        x = _box_sample(rng, model.x_lb, model.x_ub, x_c)
-        u1, u2 = (_box_sample(rng, model.u_lb, model.u_ub, u_c) for _ in range(2))
+        x = sample_box(rng, model.x_lb, model.x_ub, x_c)
+        u1, u2 = (sample_box(rng, model.u_lb, model.u_ub, u_c) for _ in range(2))
         d = d_c + 0.1 * rng.standard_normal(nd)
         if has_f:
             _vector(model.f(x, u1, d), nx, "f(x, u, d)", model)

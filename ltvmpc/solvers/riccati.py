@@ -10,9 +10,11 @@ recursion and one forward pass (``riccati_ipm.c``; the method of HPIPM, in plain
 this problem). The cost per iteration is linear in the horizon ``N`` with small dense blocks, so it is the
 fastest backend for long horizons.
 
-* Needs a C compiler (``$CC``, else ``gcc``/``cc``): the C source shipped with ltvmpc is compiled when a
-  controller is built (never in a step) and cached (see :mod:`ltvmpc.native`); without one the backend raises
-  :class:`~ltvmpc.exceptions.ConfigurationError` when it is created.
+* With a C compiler (``$CC``, else ``gcc``/``cc``: :func:`~ltvmpc.native.c_compiler`) the C source shipped with
+  ltvmpc is compiled for the controller's stage sizes when it is built (never in a step) and cached (see
+  :mod:`ltvmpc.native`). Without one (a ``$CC`` naming no program counts as none) it uses the generic library
+  built at install, and raises :class:`~ltvmpc.exceptions.ConfigurationError` when it is created only if the
+  installation has none or ``specialize=True`` was asked for.
 * Takes the sparse formulation only (``formulation="sparse"``), the terminal ellipse as its inscribed
   polygon (``polygon_facets``), like the other QP-only backends. Its stage map and buffers are built once
   per QP structure; every solve starts from ``z = 0``: no warm start from the shifted previous solution
@@ -659,12 +661,12 @@ class RiccatiBackend(Backend):
                                      f"{sorted([*_DEFAULTS, 'specialize'])}")
         # read-only: the solver's opts arrays are built from them once per QP structure (see _solve)
         self.options = MappingProxyType(_checked_options({**_DEFAULTS, **settings}))
-        from ..native import c_compiler
+        from ..native import c_compiler, compiler_problem
         if specialize not in (None, True, False):
             raise ConfigurationError(f"solver 'riccati': specialize must be None, True or False, got {specialize!r}")
         if specialize and not c_compiler():
-            raise ConfigurationError("solver 'riccati': specialize=True needs a C compiler (set CC, or install "
-                                     "gcc); specialize=False uses the library built at install")
+            raise ConfigurationError(f"solver 'riccati': specialize=True needs a C compiler: {compiler_problem()}; "
+                                     f"specialize=False uses the library built at install")
         if specialize is None:
             specialize = c_compiler() is not None
         if not specialize and installed_library_path() is None:

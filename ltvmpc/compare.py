@@ -103,9 +103,8 @@ def save_comparison(summary: dict, ltv_res: SimulationResult, nmpc_res: Simulati
                     json_path: str | Path | None = None, plot_path: str | Path | None = None) -> None:
     """Write the JSON summary and the overlay PNG (LTV and NMPC trajectories on the same axes)."""
     if json_path:
-        p = Path(json_path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+        from .atomic import write_text  # (a temporary file renamed into place: never a truncated file)
+        write_text(json_path, json.dumps(summary, indent=2, default=_json_default) + "\n")
     if plot_path:
         from .plotting import plot_result
         plot_result(ltv_res, plot_path, others={"nmpc (IPOPT)": nmpc_res},

@@ -34,14 +34,17 @@ def _plt() -> Any:
 
 
 def save_figure(fig: "Figure", path: str | Path, dpi: int = 110) -> Path:
-    """Lay out ``fig``, write it to ``path`` as PNG (creating its folder), close it; returns the path."""
+    """Lay out ``fig``, write it to ``path`` (creating its folder), close it; returns the path.
+
+    The format follows the extension (PNG by default). The file is written to a temporary file and renamed
+    into place (:func:`ltvmpc.atomic.save_figure`), so an interrupted write never leaves a truncated file."""
+    from .atomic import save_figure as atomic_save_figure
     plt = _plt()
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    try:
+        fig.tight_layout()
+        return atomic_save_figure(fig, path, dpi=dpi)
+    finally:
+        plt.close(fig)
 
 
 def _limit(a: "Axes", value: float, label: str | None = None) -> None:

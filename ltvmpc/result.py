@@ -221,12 +221,13 @@ class SimulationResult:
         return cols
 
     def save_csv(self, path: str | Path) -> Path:
-        """Write one row per step (columns from :meth:`columns`, plus ``status`` and ``fallback``)."""
+        """Write one row per step (columns from :meth:`columns`, plus ``status`` and ``fallback``), to a
+        temporary file renamed into place (an interrupted write leaves any previous file as it was)."""
+        from .atomic import atomic_write
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         cols = self.columns()
         names = list(cols) + ["status", "fallback"]
-        with path.open("w", newline="") as fh:
+        with atomic_write(path, "w", newline="") as fh:  # (a temporary file renamed into place)
             w = csv.writer(fh)
             w.writerow(names)
             for k in range(self.t.size):
@@ -234,11 +235,9 @@ class SimulationResult:
         return path
 
     def save_json(self, path: str | Path) -> Path:
-        """Write :meth:`summary` as JSON."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
-        return path
+        """Write :meth:`summary` as JSON (to a temporary file renamed into place)."""
+        from .atomic import write_text
+        return write_text(path, json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
 
     def plot(self, path: str | Path, title: str | None = None) -> Path:
         """Draw the paper-style figure (see :func:`ltvmpc.plotting.plot_result`) to ``path``."""

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ltvmpc.atomic import write_text
+
 from .system import machine_info, versions
 
 SGM_SHIFT_MS = 1.0
@@ -117,8 +119,7 @@ def write_report(out: Path) -> Path:
                   "![step time against first-input error](peers.png)", ""]
         plot_peers(res, out / "peers.png")
     lines += ["", DEFINITIONS]
-    path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
+    path = write_text(out / "report.md", "\n".join(lines) + "\n")
     _plots(rows, out)
     return path
 
@@ -138,6 +139,8 @@ def _plots(rows, out: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ltvmpc.plotting import save_figure  # (lays out, writes atomically, closes)
     default = [r for r in rows if r["settings"] == "default"]
     solvers = sorted({r["solver"] for r in default}, key=lambda s: (s != "nmpc", s))
     fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(solvers)), 4.5))
@@ -147,9 +150,7 @@ def _plots(rows, out: Path) -> None:
     ax.set_ylabel("median step time per scenario (ms)")
     ax.set_title("Step-time distribution over scenarios (default settings)")
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "step_time_distribution.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "step_time_distribution.png", dpi=110)
     fig, ax = plt.subplots(figsize=(7, 5))
     for s in solvers:
         if s == "nmpc":
@@ -167,6 +168,4 @@ def _plots(rows, out: Path) -> None:
         ax.legend(fontsize=7)
     else:
         ax.text(0.5, 0.5, "no finished LTV-MPC rows", transform=ax.transAxes, ha="center")
-    fig.tight_layout()
-    fig.savefig(out / "accuracy_vs_speed.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "accuracy_vs_speed.png", dpi=110)

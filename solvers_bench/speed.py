@@ -68,6 +68,7 @@ import time
 import numpy as np
 
 from ltvmpc import available_backends
+from ltvmpc.atomic import write_text
 from ltvmpc.simulation import uam_controller, uam_nmpc
 
 from .replay import StepTooSlow, record, replay, replay_interleaved
@@ -624,7 +625,7 @@ def main(args) -> int:
     res = run_speed(backends=args.backends, steps=args.steps, rss=not args.no_rss, progress=not args.no_progress,
                     block=args.block)
     path = write_result(res, args.json)
-    path.with_suffix(".md").write_text(speed_markdown(res))
+    write_text(path.with_suffix(".md"), speed_markdown(res))
     print(f"best backend {res['best_backend']}: step median "
           f"{res['backends'][res['best_backend']]['step_time_median_us']:.0f} us, NMPC "
           f"{res['nmpc_step_time_median_us']:.0f} us, speed ratio {res['speed_ratio_vs_nmpc']:.1f}, "

@@ -43,7 +43,5 @@ def write_result(res: dict, path: "str | os.PathLike[str]") -> Path:
     import json
     res.setdefault("machine", machine_info())
     res.setdefault("versions", versions())
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2) + "\n")
-    return out
+    from ltvmpc.atomic import write_text  # (a temporary file renamed into place: never a truncated file)
+    return write_text(path, json.dumps(res, indent=2) + "\n")

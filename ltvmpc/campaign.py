@@ -9,6 +9,9 @@ exact command for any failed run).
 A run is *stabilised* when ``|theta| < 0.3 deg`` over its last second and the tilt never left the state set
 ``|theta| <= 30 deg`` (``SimulationResult.summary``). ``hard_violations`` counts steps where
 the true plant violated an input bound or one of the four margins g1..g4.
+
+A campaign interrupted by Ctrl-C (:class:`KeyboardInterrupt`) keeps the runs that finished: its summary
+then has ``interrupted: true`` and ``runs`` < ``runs_requested``, and covers the finished runs only.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .exceptions import ConfigurationError
 from .parallel import run_tasks
 from .simulation import run_uam, uam_controller, uam_scenario
 
@@ -66,22 +70,40 @@ def _replay_cmd(r: dict, solver: str, wind_knowledge: str, duration: float, marg
 def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str = "observer",
              duration: float = 10.0, no_slip_margin: float = 0.11, jobs: int = 1,
              dask_scheduler: str | None = None, progress: bool = True) -> tuple[dict, list[dict]]:
-    """Run a campaign; returns ``(summary dict, per-run records)``."""
+    """Run a campaign; returns ``(summary dict, per-run records)``.
+
+    On :class:`KeyboardInterrupt` (Ctrl-C) the runs that finished are kept: the summary covers them, with
+    ``interrupted`` True and ``runs_requested`` the number asked for (the caller decides the exit code).
+    When no run had finished, the ``KeyboardInterrupt`` is re-raised.
+    """
     from tqdm import tqdm
+
+    from .validation import positive_int
+    runs = positive_int(runs, "runs")
+    jobs = positive_int(jobs, "jobs")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigurationError(f"seed must be an integer >= 0 (NumPy seeds are non-negative), got {seed!r}")
     todo = draw_runs(runs, seed)
     kw = dict(solver=solver, wind_knowledge=wind_knowledge, duration=duration, no_slip_margin=no_slip_margin)
-    records = []
+    records: list[dict] = []
+    interrupted = False
     bar = tqdm(total=len(todo), desc="campaign", unit="run", disable=not progress)
-    for rec in run_tasks(run_one, [(r,) for r in todo], jobs=jobs, dask_scheduler=dask_scheduler, **kw):
-        records.append(rec)
-        bar.update()
-    bar.close()
+    try:
+        for rec in run_tasks(run_one, [(r,) for r in todo], jobs=jobs, dask_scheduler=dask_scheduler, **kw):
+            records.append(rec)
+            bar.update()
+    except KeyboardInterrupt:
+        if not records:
+            raise
+        interrupted = True
+    finally:
+        bar.close()
     records.sort(key=lambda r: r["seed"])
     settle = np.array([r["settling_time_s"] if r["settling_time_s"] is not None else np.inf for r in records])
     failed = [r for r in records if not r["stabilised"] or r["hard_violation_steps"] > 0]
     fin = settle[np.isfinite(settle)]
     summary = {
-        "runs": len(records), "seed": seed, "solver": solver, "wind_knowledge": wind_knowledge,
+        "runs": len(records), "runs_requested": runs, "interrupted": interrupted, "seed": seed, "solver": solver, "wind_knowledge": wind_knowledge,
         "duration": duration, "no_slip_margin": no_slip_margin,
         "stabilised_rate": float(np.mean([r["stabilised"] for r in records])),
         "hard_violations": int(sum(r["hard_violation_steps"] for r in records)),
@@ -100,15 +122,16 @@ def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str
 
 def save_campaign(summary: dict, records: list, json_path: str | Path,
                   plot_path: str | Path | None = None) -> None:
-    """Write the JSON summary (with every run's record) and a histogram PNG."""
-    p = Path(json_path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps({**summary, "records": records}, indent=2) + "\n")
+    """Write the JSON summary (with every run's record) and a histogram PNG, each to a temporary file
+    renamed into place (an interrupted write leaves any previous file as it was)."""
+    from .atomic import write_text
+    write_text(json_path, json.dumps({**summary, "records": records}, indent=2) + "\n")
     if plot_path:
-        Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
+        from .plotting import save_figure
         fig, ax = plt.subplots(1, 3, figsize=(14, 4))
         ax[0].hist([r["final_tilt_deg"] for r in records], bins=40)
         ax[0].set_xlabel("final tilt (deg, max |theta| in the last 1 s)")
@@ -122,8 +145,8 @@ def save_campaign(summary: dict, records: list, json_path: str | Path,
         ax[2].set_title("runs (red: not stabilised or hard violation)")
         for a in ax[:2]:
             a.set_ylabel("runs")
+        part = (f" (interrupted: {summary['runs']} of {summary['runs_requested']} runs)"
+                if summary.get("interrupted") else "")
         fig.suptitle(f"Campaign: {summary['runs']} runs, stabilised {summary['stabilised_rate']:.3f}, "
-                     f"hard violations {summary['hard_violations']}")
-        fig.tight_layout()
-        fig.savefig(plot_path, dpi=100)
-        plt.close(fig)
+                     f"hard violations {summary['hard_violations']}{part}")
+        save_figure(fig, plot_path, dpi=100)

@@ -26,8 +26,12 @@ def run_tasks(fn: Callable, args_list: Iterable[tuple], jobs: int = 1, dask_sche
         from concurrent.futures import ProcessPoolExecutor
         from concurrent.futures import as_completed as completed
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for fut in completed([pool.submit(fn, *a, **kwargs) for a in args_list]):
-                yield fut.result()
+            try:
+                for fut in completed([pool.submit(fn, *a, **kwargs) for a in args_list]):
+                    yield fut.result()
+            except BaseException:  # Ctrl-C or a failed task: drop the tasks not started (else the pool's
+                pool.shutdown(wait=False, cancel_futures=True)  # exit would wait for them all to run)
+                raise
     else:
         for a in args_list:
             yield fn(*a, **kwargs)

@@ -1,17 +1,92 @@
-"""Command-line interface: ``ltvmpc simulate`` and ``ltvmpc solvers``.
+"""Command-line interface: ``ltvmpc simulate``, ``compare``, ``campaign`` and ``solvers``.
 
-Run ``ltvmpc --help`` or ``ltvmpc <command> --help`` for the options.
+Run ``ltvmpc --help`` or ``ltvmpc <command> --help`` for the options. Every value is checked before any
+run starts (numeric options by :class:`Number`, output paths by :func:`check_outputs`, run lengths by
+:func:`check_steps`): bad input is one line on stderr and exit code 2. Ctrl-C exits with code 130
+(:data:`EXIT_INTERRUPTED`); outputs are written to a temporary file renamed into place
+(:mod:`ltvmpc.atomic`), so an interrupted write never leaves a truncated file.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from .exceptions import ConfigurationError, LTVMPCError
+
+#: The longest run the CLI accepts, in control steps (``duration / ts``, rounded). A step's log of the UAM
+#: (states, measurements, inputs, margins, times, references, status) takes about 220 bytes of memory and
+#: 290 bytes of CSV (measured), so the longest run keeps about 0.22 GB in memory and writes about 0.3 GB;
+#: 10^6 steps are 5.6 h of simulated time at the default Ts = 0.02 s. Longer runs (e.g. ``--ts 1e-9``) are
+#: refused before anything is allocated.
+MAX_STEPS = 1_000_000
+
+#: Exit code of a command interrupted by Ctrl-C (128 + SIGINT, the shell's convention).
+EXIT_INTERRUPTED = 130
+
+
+@dataclass(frozen=True)
+class Number:
+    """argparse ``type`` of a numeric option: parses the text as ``kind`` (``int`` or ``float``), and
+    refuses non-finite values and values outside ``minimum`` .. ``maximum`` (each excluded when ``above``,
+    resp. ``below``, is set) with a message naming the range. ``None`` bounds are open."""
+
+    kind: type = float
+    minimum: float | None = None
+    maximum: float | None = None
+    above: bool = False
+    below: bool = False
+
+    def describe(self) -> str:
+        """The accepted values in words, e.g. ``an integer >= 1`` or ``a number in [-30, 30]``."""
+        what = "an integer" if self.kind is int else "a number"
+        lo, hi = self.minimum, self.maximum
+        if lo is not None and hi is not None:
+            return f"{what} in {'(' if self.above else '['}{lo:g}, {hi:g}{')' if self.below else ']'}"
+        if lo is not None:
+            return f"{what} {'>' if self.above else '>='} {lo:g}"
+        if hi is not None:
+            return f"{what} {'<' if self.below else '<='} {hi:g}"
+        return "an integer" if self.kind is int else "a finite number"
+
+    def accepts(self, value: float) -> bool:
+        """True when ``value`` (already parsed) is finite and within the bounds."""
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        lo, hi = self.minimum, self.maximum
+        return not ((lo is not None and (value <= lo if self.above else value < lo))
+                    or (hi is not None and (value >= hi if self.below else value > hi)))
+
+    def __call__(self, text: str) -> int | float:
+        try:
+            value: int | float = int(text) if self.kind is int else float(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text!r}") from None
+        if not self.accepts(value):
+            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text!r}")
+        return value
+
+
+#: the option types used across the CLI and ``python -m solvers_bench``
+COUNT = Number(int, 1)            # horizons, runs, jobs, steps, repeats: at least 1
+COUNT0 = Number(int, 0)           # counts that may be zero
+SEED = Number(int, 0)             # NumPy seeds are non-negative integers
+POSITIVE = Number(float, 0.0, above=True)
+NONNEGATIVE = Number(float, 0.0)
+NO_SLIP_MARGIN = Number(float, 0.0, 1.0, below=True)  # relative tightening, the model's [0, 1)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, except that a bad option is reported like every other bad input of the CLI:
+    one line on stderr (``<prog>: error: <message>``) and exit code 2, without the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -20,10 +95,27 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
+        if isinstance(action.type, Number) and action.type.describe() not in text:
+            text = f"{text}; {action.type.describe()}" if text else action.type.describe()
         if "default" in text or action.default is None or action.default is argparse.SUPPRESS \
                 or isinstance(action, (argparse._StoreTrueAction, argparse._HelpAction)):
             return text
-        return super()._get_help_string(action) or text
+        if "%(default)" in text or not (action.option_strings or action.nargs in (argparse.OPTIONAL,
+                                                                                 argparse.ZERO_OR_MORE)):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def check_steps(duration: float, ts: float, what: str = "the run") -> int:
+    """The number of control steps of a run of ``duration`` s at sample time ``ts`` s (as
+    :func:`ltvmpc.simulation.run_uam` counts them); raises :class:`ConfigurationError` (exit code 2) when it
+    exceeds :data:`MAX_STEPS`, before anything is allocated."""
+    ratio = float(duration) / float(ts)
+    if not ratio <= MAX_STEPS + 0.5:
+        raise ConfigurationError(
+            f"{what} would have {ratio:.3g} control steps (duration {duration:g} s / Ts {ts:g} s); the CLI "
+            f"accepts at most {MAX_STEPS:,} (MAX_STEPS): shorten --duration or raise --ts")
+    return max(1, int(round(ratio)))
 
 
 def _scenario_args(p: argparse.ArgumentParser, wind_modes: tuple[str, ...] = ("preview", "hold", "observer")) -> None:
@@ -31,11 +123,12 @@ def _scenario_args(p: argparse.ArgumentParser, wind_modes: tuple[str, ...] = ("p
     p.add_argument("--solver", default="clarabel", help="solver backend name (see `ltvmpc solvers`)")
     p.add_argument("--case", type=int, choices=(1, 2), default=1,
                    help="1: wind only; 2: wind + plant mass 1.1x nominal + measurement noise")
-    p.add_argument("--horizon", "-N", type=int, default=7, help="prediction horizon N (stages)")
-    p.add_argument("--ts", type=float, default=0.02, help="sample time Ts (s)")
-    p.add_argument("--theta0", type=float, default=25.0, help="initial tilt (deg), within [-30, 30]")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated time (s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random wind and the measurement noise")
+    p.add_argument("--horizon", "-N", type=COUNT, default=7, help="prediction horizon N (stages)")
+    p.add_argument("--ts", type=POSITIVE, default=0.02, help="sample time Ts (s)")
+    p.add_argument("--theta0", type=Number(float, -30.0, 30.0), default=25.0, help="initial tilt (deg)")
+    p.add_argument("--duration", type=POSITIVE, default=10.0,
+                   help=f"simulated time (s); duration / Ts is at most {MAX_STEPS:,} steps")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random wind and the measurement noise")
     p.add_argument("--wind-knowledge", choices=wind_modes, default="preview",
                    help="preview: exact future wind force over the horizon; hold: current force held"
                         + ("; observer: no wind knowledge, an EKF estimates the disturbance (offset-free MPC)"
@@ -50,32 +143,32 @@ def _add_simulate(sub: Any) -> None:
                     "a per-step CSV log and a JSON summary, and prints the summary.",
         formatter_class=HelpFormatter)
     _scenario_args(p)
-    p.add_argument("--sigma", type=float, default=1.0,
+    p.add_argument("--sigma", type=NONNEGATIVE, default=1.0,
                    help="terminal cost scale (the paper's 0.15 stalls the loop, see the docs' UAM case study)")
-    p.add_argument("--beta", type=float, default=1.1, help="terminal ellipse level x'Px <= beta")
-    p.add_argument("--mass-factor", type=float, default=None,
+    p.add_argument("--beta", type=POSITIVE, default=1.1, help="terminal ellipse level x'Px <= beta")
+    p.add_argument("--mass-factor", type=POSITIVE, default=None,
                    help="plant mass / nominal (default: 1.0 in case 1, 1.1 in case 2)")
-    p.add_argument("--noise-std", type=float, default=None,
+    p.add_argument("--noise-std", type=NONNEGATIVE, default=None,
                    help="measurement noise std, rad and rad/s (default: 0 in case 1, 1e-4 in case 2)")
-    p.add_argument("--polygon-facets", type=int, default=16,
+    p.add_argument("--polygon-facets", type=Number(int, 3), default=16,
                    help="facets of the inscribed polygon replacing the ellipse for QP-only solvers")
-    p.add_argument("--iterations", type=int, default=1,
+    p.add_argument("--iterations", type=COUNT, default=1,
                    help="relinearisations per step (1 = real-time iteration)")
-    p.add_argument("--no-slip-margin", type=float, default=0.01,
+    p.add_argument("--no-slip-margin", type=NO_SLIP_MARGIN, default=0.01,
                    help="relative tightening of the hard no-slip rows (0.11 covers a +-10%% mass error)")
     p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
                    help="sparse: states kept (banded QP); condensed: states eliminated (dense QP, for daqp, quadprog)")
     p.add_argument("--evaluation", choices=("auto", "compiled", "jit", "numpy"), default="auto",
                    help="per-step linearisation and QP values: one CasADi function (jit: also compiled to C "
                         "with the system compiler, cached), or NumPy")
-    p.add_argument("--time-limit", type=float, default=None,
+    p.add_argument("--time-limit", type=POSITIVE, default=None,
                    help="per-step solver time limit (s); a slower solve counts as failed and falls back")
     p.add_argument("--normal-force", choices=("paper", "physical"), default="paper",
                    help="the controller's normal-force model: the paper's eq. 22, or with the physical wind sign "
                         "and the centripetal term")
     p.add_argument("--plant-normal-force", choices=("paper", "physical"), default=None,
                    help="the simulated plant's normal-force model (default: the controller's)")
-    p.add_argument("--plot", type=Path, help="PNG figure path (default: <out>/case<C>_<solver>.png)")
+    p.add_argument("--plot", type=Path, help="figure path, PNG (or .pdf, .svg, ...: any format matplotlib writes; default: <out>/case<C>_<solver>.png)")
     p.add_argument("--csv", type=Path, help="per-step CSV log path (default: <out>/case<C>_<solver>.csv)")
     p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/case<C>_<solver>.json)")
     p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
@@ -84,15 +177,23 @@ def _add_simulate(sub: Any) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
-def check_outputs(*paths: str | Path | None) -> None:
-    """Make sure every output path can be written before any long work starts: its folder exists or is
-    created, and a file can be created in it. Raises :class:`ConfigurationError` (exit code 2) naming the
+def check_outputs(*paths: str | Path | None, figures: tuple[str | Path | None, ...] = ()) -> None:
+    """Make sure every output path can be written before any long work starts: it is not a folder, its
+    folder exists or is created, and a file can be created in it; no two outputs share a path. ``figures``
+    are further output paths that matplotlib writes: their extension (``.png``, ``.pdf``, ``.svg``, ...)
+    must name a format matplotlib supports. Raises :class:`ConfigurationError` (exit code 2) naming the
     path otherwise."""
     import tempfile
-    for p in paths:
-        if p is None:
-            continue
-        p = Path(p)
+    for f in figures:
+        if f is not None:
+            check_figure_path(f)
+    given = [Path(p) for p in (*paths, *figures) if p is not None]
+    seen: set[Path] = set()
+    for p in given:
+        key = p.resolve()
+        if key in seen:
+            raise ConfigurationError(f"two outputs share the path {p}; give each its own file")
+        seen.add(key)
         if p.is_dir():
             raise ConfigurationError(f"output path {p} is a folder; give a file path")
         try:
@@ -104,13 +205,24 @@ def check_outputs(*paths: str | Path | None) -> None:
                                      f"or be creatable, and be writable)") from None
 
 
+def check_figure_path(path: str | Path) -> None:
+    """Raise :class:`ConfigurationError` unless matplotlib can write a figure to ``path``: its extension
+    names a supported format (no extension: matplotlib's default, PNG)."""
+    from .atomic import figure_format, supported_figure_formats
+    fmt, formats = figure_format(path), supported_figure_formats()
+    if fmt not in formats:
+        raise ConfigurationError(f"cannot write a figure to {path}: matplotlib does not write '.{fmt}' files; "
+                                 f"use one of {', '.join('.' + k for k in sorted(formats))} (e.g. .png)")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .models import UAMParams
     from .simulation import run_uam, uam_controller, uam_scenario
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"
     paths = {"plot": args.plot or args.out / f"{stem}.png", "csv": args.csv or args.out / f"{stem}.csv",
              "json": args.json or args.out / f"{stem}.json"}
-    check_outputs(*paths.values())
+    check_steps(args.duration, args.ts)
+    check_outputs(paths["csv"], paths["json"], figures=(paths["plot"],))
     plant_nf = args.plant_normal_force or args.normal_force
     scenario = uam_scenario(case=args.case, theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                             wind_knowledge=args.wind_knowledge, ts=args.ts, mass_factor=args.mass_factor,
@@ -154,17 +266,18 @@ def _add_compare(sub: Any) -> None:
                     "run) and a PNG overlaying both trajectories.",
         formatter_class=HelpFormatter)
     _scenario_args(p, wind_modes=("preview", "hold"))
-    p.add_argument("--iterations", type=int, default=1, help="LTV relinearisations per step (1 = RTI)")
-    p.add_argument("--polygon-facets", type=int, default=16, help="ellipse polygon facets for QP-only solvers")
+    p.add_argument("--iterations", type=COUNT, default=1, help="LTV relinearisations per step (1 = RTI)")
+    p.add_argument("--polygon-facets", type=Number(int, 3), default=16, help="ellipse polygon facets for QP-only solvers")
     p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
                    help="LTV QP formulation: sparse (states kept) or condensed (states eliminated, dense QP)")
-    p.add_argument("--timing-repeats", type=int, default=3,
+    p.add_argument("--timing-repeats", type=COUNT, default=3,
                    help="times both controllers replay the LTV loop side by side for the step times (pooled)")
-    p.add_argument("--timing-block", type=int, default=25,
+    p.add_argument("--timing-block", type=COUNT, default=25,
                    help="consecutive steps each controller runs in turn during that replay")
     p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/compare_case<C>_<solver>.json)")
     p.add_argument("--plot", type=Path,
-                   help="PNG path: both runs overlaid and their difference (default: <out>/compare_case<C>_<solver>.png)")
+                   help="figure path (PNG, or another matplotlib format): both runs overlaid and their "
+                        "difference (default: <out>/compare_case<C>_<solver>.png)")
     p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
                    help="folder for the outputs not given a path explicitly")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
@@ -176,7 +289,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     stem = f"compare_case{args.case}_{args.solver.replace(':', '-')}"
     args.json = args.json or args.out / f"{stem}.json"
     args.plot = args.plot or args.out / f"{stem}.png"
-    check_outputs(args.json, args.plot)
+    check_steps(args.duration, args.ts)
+    check_outputs(args.json, figures=(args.plot,))
     s, ltv, nmpc = compare(case=args.case, solver=args.solver, horizon=args.horizon, ts=args.ts,
                            theta0_deg=args.theta0, duration=args.duration, seed=args.seed,
                            wind_knowledge=args.wind_knowledge, iterations=args.iterations,
@@ -205,17 +319,18 @@ def _add_campaign(sub: Any) -> None:
                     "seeded wind and noise. Reports the stabilised rate, hard violations on the true plant, "
                     "fallbacks, settling times, and a replay command for every failed run.",
         formatter_class=HelpFormatter)
-    p.add_argument("--runs", type=int, default=100, help="number of runs")
-    p.add_argument("--seed", type=int, default=0, help="base seed (run i uses seed + i)")
+    p.add_argument("--runs", type=COUNT, default=100, help="number of runs")
+    p.add_argument("--seed", type=SEED, default=0, help="base seed (run i uses seed + i)")
     p.add_argument("--solver", default="piqp", help="solver backend name")
     p.add_argument("--wind-knowledge", choices=("preview", "hold", "observer"), default="observer")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated time per run (s)")
-    p.add_argument("--no-slip-margin", type=float, default=0.11,
+    p.add_argument("--duration", type=POSITIVE, default=10.0,
+                   help=f"simulated time per run (s); at most {MAX_STEPS:,} steps of the UAM's Ts")
+    p.add_argument("--no-slip-margin", type=NO_SLIP_MARGIN, default=0.11,
                    help="no-slip tightening; 0.11 covers the campaign's +-10%% mass range")
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    p.add_argument("--jobs", type=COUNT, default=1, help="local worker processes")
     p.add_argument("--dask-scheduler", default=None, help="address of an existing Dask distributed scheduler")
     p.add_argument("--json", type=Path, help="JSON output (default: <out>/campaign.json)")
-    p.add_argument("--plot", type=Path, help="histogram PNG (default: <out>/campaign.png)")
+    p.add_argument("--plot", type=Path, help="histogram figure, PNG or another matplotlib format (default: <out>/campaign.png)")
     p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
                    help="folder for the outputs not given a path explicitly")
     p.add_argument("--no-progress", action="store_true")
@@ -224,14 +339,19 @@ def _add_campaign(sub: Any) -> None:
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
     from .campaign import campaign, save_campaign
-    from .validation import positive_int
-    positive_int(args.runs, "runs")
+    from .simulation import UAMScenario
     args.json = args.json or args.out / "campaign.json"
     args.plot = args.plot or args.out / "campaign.png"
-    check_outputs(args.json, args.plot)
-    s, recs = campaign(args.runs, seed=args.seed, solver=args.solver, wind_knowledge=args.wind_knowledge,
-                       duration=args.duration, no_slip_margin=args.no_slip_margin, jobs=args.jobs,
-                       dask_scheduler=args.dask_scheduler, progress=not args.no_progress)
+    check_steps(args.duration, UAMScenario.ts, "each run")
+    check_outputs(args.json, figures=(args.plot,))
+    try:
+        s, recs = campaign(args.runs, seed=args.seed, solver=args.solver, wind_knowledge=args.wind_knowledge,
+                           duration=args.duration, no_slip_margin=args.no_slip_margin, jobs=args.jobs,
+                           dask_scheduler=args.dask_scheduler, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"ltvmpc campaign: interrupted before any of the {args.runs} runs finished; nothing written",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     save_campaign(s, recs, args.json, args.plot)
     st = s["settling_time_s"]
     print(f"ltvmpc campaign: {s['runs']} runs, stabilised rate {s['stabilised_rate']:.4f}, "
@@ -243,6 +363,10 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     for r in s["failed_runs"][:10]:
         print(f"  failed: {r['replay']}")
     print(f"  wrote {args.json}, {args.plot}")
+    if s["interrupted"]:
+        print(f"ltvmpc campaign: interrupted after {s['runs']} of {s['runs_requested']} runs; the finished runs "
+              f"are in {args.json}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -270,18 +394,22 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The subcommands, in the order ``ltvmpc --help`` lists them: each function adds its parser to the
+#: subparsers object, with the options (numeric ones typed by :class:`Number`) and ``func`` set to the
+#: command, which returns the exit code. A new command is one more entry.
+COMMANDS = [_add_simulate, _add_compare, _add_campaign, _add_solvers]
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``ltvmpc`` argument parser."""
     from . import __version__
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="ltvmpc", description="Fast LTV-MPC of constrained nonlinear systems with swappable QP solvers. "
                                    "Flagship case: a wheeled aerial manipulator balancing on a pipe in wind.")
     parser.add_argument("--version", action="version", version=f"ltvmpc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    _add_simulate(sub)
-    _add_compare(sub)
-    _add_campaign(sub)
-    _add_solvers(sub)
+    for add in COMMANDS:
+        add(sub)
     return parser
 
 
@@ -293,10 +421,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return args.func(args)
+        return int(args.func(args))
     except LTVMPCError as exc:
         print(f"ltvmpc {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # (outputs are written atomically: any previous file is left as it was)
+        print(f"ltvmpc {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

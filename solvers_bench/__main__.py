@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ltvmpc.cli import HelpFormatter
+from ltvmpc.cli import COUNT, COUNT0, ArgumentParser, HelpFormatter
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run a benchmark command; bad input (a solver that is not installed, an output path that cannot be
-    written) is one line on stderr and exit code 2, before any run starts."""
+    written, a count below its minimum) is one line on stderr and exit code 2, before any run starts.
+    Ctrl-C is one line and exit code 130; the outputs are written atomically (:mod:`ltvmpc.atomic`)."""
     from ltvmpc.exceptions import LTVMPCError
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -18,26 +19,76 @@ def main(argv: list[str] | None = None) -> int:
     except LTVMPCError as exc:
         print(f"python -m solvers_bench: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        from ltvmpc.cli import EXIT_INTERRUPTED
+        print("python -m solvers_bench: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def _parser(command: str, description: str) -> argparse.ArgumentParser:
     """The argument parser of ``python -m solvers_bench <command>``."""
-    return argparse.ArgumentParser(prog=f"python -m solvers_bench {command}", description=description,
-                                   formatter_class=HelpFormatter)
+    return ArgumentParser(prog=f"python -m solvers_bench {command}", description=description,
+                          formatter_class=HelpFormatter)
+
+
+def random_parser() -> argparse.ArgumentParser:
+    """The parser of ``python -m solvers_bench random``."""
+    p = _parser("random", "Seeded random MPC problems: every backend's first step against "
+                         "an exact reference on the same QP, and closed loops.")
+    p.add_argument("--json", default="bench-out/random.json", help="output JSON path")
+    p.add_argument("--problems", type=COUNT, default=300, help="random problems (seeds 0..problems-1)")
+    p.add_argument("--loops", type=COUNT0, default=30, help="closed loops per backend (the first seeds)")
+    p.add_argument("--steps", type=COUNT, default=50, help="steps per closed loop")
+    p.add_argument("--fast", action="store_true", help="small problems only (nx <= 4, nu <= 2, N <= 15)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def peers_parser() -> argparse.ArgumentParser:
+    """The parser of ``python -m solvers_bench peers``."""
+    from . import peers
+    p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole and the UAM "
+                         "linearised at the origin, at N = 7, 25, 100: step time and first-input error "
+                         "on the same states (see solvers_bench/peers.py for the conversions).")
+    p.add_argument("--json", default="bench-out/peers.json", help="output JSON path")
+    p.add_argument("--plot", default=None, help="step time against accuracy (PNG; default: the JSON's path "
+                                                "with .png)")
+    p.add_argument("--states", type=COUNT, default=200, help="replayed states per horizon")
+    p.add_argument("--horizons", type=COUNT, nargs="*", default=[7, 25, 100], help="horizons N")
+    p.add_argument("--backends", nargs="*", default=None,
+                   help="ltvmpc backends, NAME or NAME-condensed for the condensed formulation (default: "
+                        + " ".join(peers.LTVMPC_BACKENDS) + ")")
+    p.add_argument("--problems", nargs="*", default=["cart-pole", "uam"], choices=["cart-pole", "uam"],
+                   help="benchmark problems")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def speed_parser() -> argparse.ArgumentParser:
+    """The parser of ``python -m solvers_bench speed``."""
+    p = _parser("speed", "Step and solve time of every backend on the same recorded "
+                         "states, the NMPC reference, and scaling in the horizon.")
+    p.add_argument("--json", default="bench-out/speed.json", help="output JSON path")
+    p.add_argument("--backends", nargs="*", help="backend names (default: every installed one)")
+    p.add_argument("--steps", type=COUNT, default=500, help="recorded states replayed per backend")
+    p.add_argument("--block", type=COUNT, default=25,
+                   help="controllers alternate every BLOCK recorded states (1: at every state)")
+    p.add_argument("--no-rss", action="store_true", help="skip the N = 400 peak-memory run")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+#: subcommand -> the function building its parser (the suite itself, ``python -m solvers_bench [run]``,
+#: parses its own options in :func:`solvers_bench.suite.main`)
+PARSERS = {"random": random_parser, "peers": peers_parser, "speed": speed_parser}
 
 
 def _dispatch(argv: list[str]) -> int:
+    from pathlib import Path
+
+    from ltvmpc.cli import check_outputs
     if argv and argv[0] == "random":
-        p = _parser("random", "Seeded random MPC problems: every backend's first step against "
-                             "an exact reference on the same QP, and closed loops.")
-        p.add_argument("--json", default="bench-out/random.json", help="output JSON path")
-        p.add_argument("--problems", type=int, default=300, help="random problems (seeds 0..problems-1)")
-        p.add_argument("--loops", type=int, default=30, help="closed loops per backend (the first seeds)")
-        p.add_argument("--steps", type=int, default=50, help="steps per closed loop")
-        p.add_argument("--fast", action="store_true", help="small problems only (nx <= 4, nu <= 2, N <= 15)")
-        p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-        a = p.parse_args(argv[1:])
-        from ltvmpc.cli import check_outputs
+        a = random_parser().parse_args(argv[1:])
         check_outputs(a.json)
 
         from .random_problems import run
@@ -52,26 +103,9 @@ def _dispatch(argv: list[str]) -> int:
         return 0
     if argv and argv[0] == "peers":
         from . import peers
-        p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole and the UAM "
-                             "linearised at the origin, at N = 7, 25, 100: step time and first-input error "
-                             "on the same states (see solvers_bench/peers.py for the conversions).")
-        p.add_argument("--json", default="bench-out/peers.json", help="output JSON path")
-        p.add_argument("--plot", default=None, help="step time against accuracy (PNG; default: the JSON's path "
-                                                    "with .png)")
-        p.add_argument("--states", type=int, default=200, help="replayed states per horizon")
-        p.add_argument("--horizons", type=int, nargs="*", default=[7, 25, 100], help="horizons N")
-        p.add_argument("--backends", nargs="*", default=None,
-                       help="ltvmpc backends, NAME or NAME-condensed for the condensed formulation (default: "
-                            + " ".join(peers.LTVMPC_BACKENDS) + ")")
-        p.add_argument("--problems", nargs="*", default=["cart-pole", "uam"], choices=["cart-pole", "uam"],
-                       help="benchmark problems")
-        p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-        a = p.parse_args(argv[1:])
-        from pathlib import Path
-
-        from ltvmpc.cli import check_outputs
+        a = peers_parser().parse_args(argv[1:])
         plot = a.plot or str(Path(a.json).with_suffix(".png"))
-        check_outputs(a.json, plot)
+        check_outputs(a.json, figures=(plot,))
 
         from .system import write_result
         if "cart-pole" in a.problems and not peers.installed("tinympc"):
@@ -87,19 +121,7 @@ def _dispatch(argv: list[str]) -> int:
         print(f"wrote {a.json} and {plot}")
         return 0
     if argv and argv[0] == "speed":
-        p = _parser("speed", "Step and solve time of every backend on the same recorded "
-                             "states, the NMPC reference, and scaling in the horizon.")
-        p.add_argument("--json", default="bench-out/speed.json", help="output JSON path")
-        p.add_argument("--backends", nargs="*", help="backend names (default: every installed one)")
-        p.add_argument("--steps", type=int, default=500, help="recorded states replayed per backend")
-        p.add_argument("--block", type=int, default=25,
-                       help="controllers alternate every BLOCK recorded states (1: at every state)")
-        p.add_argument("--no-rss", action="store_true", help="skip the N = 400 peak-memory run")
-        p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-        a = p.parse_args(argv[1:])
-        from pathlib import Path
-
-        from ltvmpc.cli import check_outputs
+        a = speed_parser().parse_args(argv[1:])
         check_outputs(a.json, Path(a.json).with_suffix(".md"))
         from .speed import main as speed_main
         return speed_main(a)

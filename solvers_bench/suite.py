@@ -14,7 +14,6 @@ max); ``deadline_misses`` - steps whose controller step took longer than Ts; ``p
 
 from __future__ import annotations
 
-import argparse
 import csv
 import time
 from pathlib import Path
@@ -187,7 +186,8 @@ def default_solvers() -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
+    from ltvmpc.cli import COUNT, NONNEGATIVE, ArgumentParser
+    p = ArgumentParser(
         prog="python -m solvers_bench",
         description="Closed-loop benchmark of ltvmpc's solver backends on the paper's UAM scenarios, against "
                     "the NMPC reference. `python -m solvers_bench speed --help` for the speed benchmark.",
@@ -198,12 +198,12 @@ def main(argv=None) -> int:
     p.add_argument("--scenarios", choices=("full", "quick", "paper", "long", "seeds"), default="full")
     p.add_argument("--solvers", nargs="*", help="backend names (default: required natives + every qpsolvers one)")
     p.add_argument("--profiles", nargs="*", choices=PROFILES, default=list(PROFILES), help="tolerance profiles")
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes (timings then marked parallel_load)")
+    p.add_argument("--jobs", type=COUNT, default=1, help="local worker processes (timings then marked parallel_load)")
     p.add_argument("--dask-scheduler", default=None, help="address of an existing Dask distributed scheduler")
     p.add_argument("--export-qps", type=Path, default=None,
                    help="folder to save solved QPs as a qpbenchmark-loadable test set")
-    p.add_argument("--export-steps", type=int, default=3, help="QPs saved per row with --export-qps")
-    p.add_argument("--row-budget", type=float, default=120.0,
+    p.add_argument("--export-steps", type=COUNT, default=3, help="QPs saved per row with --export-qps")
+    p.add_argument("--row-budget", type=NONNEGATIVE, default=120.0,
                    help="solver seconds allowed per row; a row over it is recorded with an error (0: no budget)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)

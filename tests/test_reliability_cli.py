@@ -15,6 +15,7 @@ import copy
 import json
 import os
 import re
+import sys
 from pathlib import Path
 
 import matplotlib.image
@@ -446,3 +447,23 @@ def test_a_campaign_interrupted_before_any_run_finished_writes_nothing(tmp_path,
 def test_a_finished_campaign_says_it_was_not_interrupted(tmp_path):
     s, recs = campaign_mod.campaign(1, duration=0.2, progress=False)
     assert s["interrupted"] is False and s["runs"] == s["runs_requested"] == 1 == len(recs)
+
+
+def _touch_and_wait(folder: str, k: int) -> int:
+    """A task of the pool test: leave a marker that it ran, then take a while."""
+    import time
+    Path(folder, f"ran{k}").touch()
+    time.sleep(0.25)
+    return k
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="the pool test imports this module in fork-started workers")
+def test_an_interrupted_process_pool_drops_the_tasks_not_started(tmp_path):
+    """With ``--jobs`` > 1, Ctrl-C must not leave the pool to run every queued task before returning: the
+    pool only holds a few tasks beyond its workers, so far fewer than the 40 tasks ever start."""
+    from ltvmpc.parallel import run_tasks
+    gen = run_tasks(_touch_and_wait, [(str(tmp_path), k) for k in range(40)], jobs=2)
+    next(gen)
+    with pytest.raises(KeyboardInterrupt):
+        gen.throw(KeyboardInterrupt)
+    assert len(list(tmp_path.glob("ran*"))) < 20

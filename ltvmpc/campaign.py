@@ -83,6 +83,7 @@ def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str
     jobs = positive_int(jobs, "jobs")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigurationError(f"seed must be an integer >= 0 (NumPy seeds are non-negative), got {seed!r}")
+    seed = int(seed)
     todo = draw_runs(runs, seed)
     kw = dict(solver=solver, wind_knowledge=wind_knowledge, duration=duration, no_slip_margin=no_slip_margin)
     records: list[dict] = []
@@ -103,7 +104,8 @@ def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str
     failed = [r for r in records if not r["stabilised"] or r["hard_violation_steps"] > 0]
     fin = settle[np.isfinite(settle)]
     summary = {
-        "runs": len(records), "runs_requested": runs, "interrupted": interrupted, "seed": seed, "solver": solver, "wind_knowledge": wind_knowledge,
+        "runs": len(records), "runs_requested": runs, "interrupted": interrupted,
+        "seed": seed, "solver": solver, "wind_knowledge": wind_knowledge,
         "duration": duration, "no_slip_margin": no_slip_margin,
         "stabilised_rate": float(np.mean([r["stabilised"] for r in records])),
         "hard_violations": int(sum(r["hard_violation_steps"] for r in records)),

@@ -15,7 +15,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, Callable, NoReturn
 
 from .exceptions import ConfigurationError, LTVMPCError
 
@@ -168,7 +168,8 @@ def _add_simulate(sub: Any) -> None:
                         "and the centripetal term")
     p.add_argument("--plant-normal-force", choices=("paper", "physical"), default=None,
                    help="the simulated plant's normal-force model (default: the controller's)")
-    p.add_argument("--plot", type=Path, help="figure path, PNG (or .pdf, .svg, ...: any format matplotlib writes; default: <out>/case<C>_<solver>.png)")
+    p.add_argument("--plot", type=Path, help="figure path, PNG (or .pdf, .svg, ...: any format matplotlib "
+                                             "writes; default: <out>/case<C>_<solver>.png)")
     p.add_argument("--csv", type=Path, help="per-step CSV log path (default: <out>/case<C>_<solver>.csv)")
     p.add_argument("--json", type=Path, help="JSON summary path (default: <out>/case<C>_<solver>.json)")
     p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
@@ -267,7 +268,8 @@ def _add_compare(sub: Any) -> None:
         formatter_class=HelpFormatter)
     _scenario_args(p, wind_modes=("preview", "hold"))
     p.add_argument("--iterations", type=COUNT, default=1, help="LTV relinearisations per step (1 = RTI)")
-    p.add_argument("--polygon-facets", type=Number(int, 3), default=16, help="ellipse polygon facets for QP-only solvers")
+    p.add_argument("--polygon-facets", type=Number(int, 3), default=16,
+                   help="ellipse polygon facets for QP-only solvers")
     p.add_argument("--formulation", choices=("sparse", "condensed"), default="sparse",
                    help="LTV QP formulation: sparse (states kept) or condensed (states eliminated, dense QP)")
     p.add_argument("--timing-repeats", type=COUNT, default=3,
@@ -330,7 +332,8 @@ def _add_campaign(sub: Any) -> None:
     p.add_argument("--jobs", type=COUNT, default=1, help="local worker processes")
     p.add_argument("--dask-scheduler", default=None, help="address of an existing Dask distributed scheduler")
     p.add_argument("--json", type=Path, help="JSON output (default: <out>/campaign.json)")
-    p.add_argument("--plot", type=Path, help="histogram figure, PNG or another matplotlib format (default: <out>/campaign.png)")
+    p.add_argument("--plot", type=Path,
+                   help="histogram figure, PNG or another matplotlib format (default: <out>/campaign.png)")
     p.add_argument("--out", type=Path, default=Path("ltvmpc-out"),
                    help="folder for the outputs not given a path explicitly")
     p.add_argument("--no-progress", action="store_true")
@@ -397,7 +400,7 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
 #: The subcommands, in the order ``ltvmpc --help`` lists them: each function adds its parser to the
 #: subparsers object, with the options (numeric ones typed by :class:`Number`) and ``func`` set to the
 #: command, which returns the exit code. A new command is one more entry.
-COMMANDS = [_add_simulate, _add_compare, _add_campaign, _add_solvers]
+COMMANDS: list[Callable[[Any], None]] = [_add_simulate, _add_compare, _add_campaign, _add_solvers]
 
 
 def build_parser() -> argparse.ArgumentParser:

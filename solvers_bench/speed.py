@@ -99,10 +99,10 @@ CODE_WARMED = "riccati+jit, code warmed"
 
 
 def jit_available() -> bool:
-    """True when a C compiler for ``evaluation="jit"`` is on this machine."""
-    import os
-    import shutil
-    return bool(os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc"))
+    """True when a C compiler for ``evaluation="jit"`` is on this machine (ltvmpc's own test: a ``$CC`` that
+    names no program is none)."""
+    from ltvmpc.native import c_compiler
+    return c_compiler() is not None
 
 
 def _stats(total, solve, warmup):

@@ -84,12 +84,17 @@ def test_controller_and_scenario_sample_times_must_match():
         run_uam(uam_controller(1, solver="piqp", ts=0.03), uam_scenario(1, ts=0.02, duration=0.1))
 
 
-@pytest.mark.parametrize("argv,msg", [(["simulate", "--theta0", "45"], "theta0 must lie in [-30, 30] deg"),
+@pytest.mark.parametrize("argv,msg", [(["simulate", "--theta0", "45"], "argument --theta0: must be a number in [-30, 30]"),
                                       (["simulate", "--solver", "nope"], "installed solvers are"),
-                                      (["simulate", "--horizon", "0"], "horizon must be an integer >= 1"),
-                                      (["simulate", "--ts", "-1"], "ts")])
+                                      (["simulate", "--horizon", "0"], "argument --horizon/-N: must be an integer >= 1"),
+                                      (["simulate", "--ts", "-1"], "argument --ts")])
 def test_cli_reports_bad_input_cleanly(argv, msg, capsys, tmp_path):
-    code = main(argv + ["--out", str(tmp_path), "--no-progress"])
+    """One line naming the option and its range, exit code 2 (the range checks are argparse types, whose
+    errors exit through SystemExit; others return 2 from main)."""
+    try:
+        code = main(argv + ["--out", str(tmp_path), "--no-progress"])
+    except SystemExit as exc:
+        code = exc.code
     err = capsys.readouterr().err
     assert code == 2 and msg in err and "Traceback" not in err
 

@@ -39,7 +39,8 @@ def _planted(tmp_path: Path, marker: Path) -> Path:
         long long ltvmpc_riccati_memsize(int N, const int *m) {{ return -1; }}
     """))
     so = tmp_path / "planted.so"
-    subprocess.run([c_compiler(), "-shared", "-fPIC", str(src), "-o", str(so)], check=True)
+    from ltvmpc.native import compiler_argv
+    subprocess.run([*compiler_argv(c_compiler()), "-shared", "-fPIC", str(src), "-o", str(so)], check=True)
     return so
 
 

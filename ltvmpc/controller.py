@@ -170,6 +170,8 @@ class LTVMPC(ControllerBase):
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
+        #: the first step's trajectory to linearise along, given to :meth:`reset` (None: x held, u = u_ref)
+        self._guess: tuple[np.ndarray | None, np.ndarray | None] | None = None
         if on_model_error not in ("fallback", "raise"):
             raise ConfigurationError(f"on_model_error must be 'fallback' or 'raise', got {on_model_error!r}")
         #: what a step does when the model raises (or returns a wrong shape) inside it: ``"fallback"`` applies
@@ -300,10 +302,17 @@ class LTVMPC(ControllerBase):
         """Name of the backend in use."""
         return self.backend.name
 
-    def reset(self) -> None:
-        """Forget the previous plan and applied input (the next step linearises around ``x`` held, ``u =
-        u_ref``)."""
+    def reset(self, X: ArrayLike | None = None, U: ArrayLike | None = None) -> None:
+        """Forget the previous plan and applied input. The next step linearises along ``x`` held and
+        ``u = u_ref``, or along a guess of your own: ``X (N+1, nx)`` (its first row is replaced by the measured
+        state) and ``U (N, nu)`` or ``(nu,)`` held, e.g. a steady state with a sensible input where ``u = 0``
+        is a poor place to linearise (a reactor without feed). The guess serves the first step only (taken by
+        the Python step; later steps shift their own plans). Raises :class:`~ltvmpc.ShapeError` /
+        :class:`~ltvmpc.NonFiniteError` naming a bad guess, before anything changes."""
+        N, m = self.N, self.model
+        guess = (References.stack(X, "reset X", N + 1, m.nx), References.stack(U, "reset U", N, m.nu))
         with self.exclusive("reset()"):
+            self._guess = None if X is None and U is None else guess
             super().reset()
             self.backend.reset()
             fast = getattr(self, "_native", None)  # (reset also runs during construction)
@@ -348,9 +357,11 @@ class LTVMPC(ControllerBase):
         N = self.N
         Xw, Ubar = (np.empty((N + 1, self.model.nx)), np.empty((N, self.model.nu))) if out is None else out
         plan = self._plan if previous is _OWN_PLAN else previous
-        if plan is None:
-            Xw[:] = x
-            Ubar[:] = refs.u
+        if plan is None:  # the first step: x held and u = u_ref, or the guess given to reset()
+            Xg, Ug = (None, None) if self._guess is None or previous is not _OWN_PLAN else self._guess
+            Xw[:] = x if Xg is None else Xg
+            Xw[0] = x
+            Ubar[:] = refs.u if Ug is None else Ug
             return Xw, Ubar, False
         X, U = plan.X, plan.U
         Xw[0], Xw[1:N], Xw[N] = x, X[2:], X[N]  # [x, x_2, ..., x_N, x_N]: the previous prediction shifted
@@ -397,6 +408,8 @@ class LTVMPC(ControllerBase):
         """:meth:`step` once the controller is held: the fast path's one call, else the Python step."""
         native = self._native is not None
         call = self._step_call
+        if self._guess is not None and self._plan is None:  # (a first step along reset()'s guess: the Python step)
+            native, call = False, None
         if call is not None:
             ns: Any = self._native  # (a NativeStep: only it has the one call)
             if ns.shifts and self._plan is not ns.seen:  # the call shifts another plan than its own last one

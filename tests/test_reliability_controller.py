@@ -180,3 +180,37 @@ def test_the_first_previous_input_is_the_reference_clipped_to_the_box_as_documen
     refs = ctrl.references(u_ref=[9.0])
     assert refs.u_prev.tolist() == [4.0]
     assert "clipped to the input box" in LTVMPC.step.__doc__
+
+
+class Feed(Model):
+    """x+ = x + ts (u^2 - x): the input acts through u^2, so linearised at u = 0 it has no effect (a reactor
+    without feed)."""
+
+    def __init__(self):
+        super().__init__(nx=1, nu=1, nd=0, ts=0.1, u_lb=[0.0], u_ub=[2.0], state_names=["c"], input_names=["q"])
+
+    def f(self, x, u, d):
+        return np.array([u[0] ** 2 - x[0]])
+
+    def f_symbolic(self, x, u, d, ops):
+        return [u[0] ** 2 - x[0]]
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "riccati"])
+def test_reset_with_a_guess_linearises_the_first_step_along_it(solver):
+    """The first step linearised at u = 0 (zero feed) cannot see the input at all; reset(U=...) gives it a
+    place to linearise where the input acts. Later steps shift their own plans as before."""
+    make = lambda: LTVMPC(Feed(), horizon=10, Q=[10.0], R=[0.01], solver=solver, operating_point=([1.0], [1.0]))
+    plain, guessed = make(), make()
+    guessed.reset(U=[1.0])
+    p0, g0 = plain.step([0.2], x_ref=[1.0]), guessed.step([0.2], x_ref=[1.0])
+    assert p0.ok and g0.ok
+    assert p0.u[0] < 0.01 and g0.u[0] > 0.5  # blind at zero feed (the input bound 0); feeding along the guess
+    # the guess served one step: from the same plan both controllers step alike
+    twin = make()
+    twin.reset(U=[1.0])
+    twin.step([0.2], x_ref=[1.0])
+    np.testing.assert_array_equal(twin.step([0.3], x_ref=[1.0]).u, guessed.step([0.3], x_ref=[1.0]).u)
+    with pytest.raises(ShapeError, match="reset X"):
+        guessed.reset(X=np.zeros((3, 3)))
+    assert guessed.step([0.3], x_ref=[1.0]).ok  # the bad guess changed nothing

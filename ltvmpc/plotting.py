@@ -24,6 +24,8 @@ if TYPE_CHECKING:
 
 #: style of the limit lines (bounds, constraint limits)
 LIMIT: dict[str, Any] = {"color": "tab:red", "ls": ":", "lw": 1.2}
+#: style of a soft bound (the controller may exceed it at a penalty; a hard one it never plans to)
+SOFT_LIMIT: dict[str, Any] = {"color": "tab:orange", "ls": "-.", "lw": 1.2}
 
 
 def _plt() -> Any:
@@ -47,9 +49,9 @@ def save_figure(fig: "Figure", path: str | Path, dpi: int = 110) -> Path:
         plt.close(fig)
 
 
-def _limit(a: "Axes", value: float, label: str | None = None) -> None:
+def _limit(a: "Axes", value: float, label: str | None = None, soft: bool = False) -> None:
     if np.isfinite(value):
-        a.axhline(value, label=label, **LIMIT)
+        a.axhline(value, label=label, **(SOFT_LIMIT if soft else LIMIT))
 
 
 def _bounds_near(a: "Axes", lo: float, hi: float, data: np.ndarray, unit: str) -> str:
@@ -157,8 +159,9 @@ def plot_result(res: "SimulationResult", path: str | Path, title: str | None = N
 
 def figure_tracking(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
                     units: Mapping[str, str] | None = None) -> "Figure":
-    """Closed loop of any model: one panel per state (true state, its reference dashed, bounds dotted) and
-    one per input (applied input, reference, bounds).
+    """Closed loop of any model: one panel per state (true state, its reference dashed, hard bounds red
+    dotted, soft bounds orange dash-dotted, each labelled) and one per input (applied input, reference,
+    bounds, always hard).
 
     ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
     the y-axis label (e.g. ``{"p": "m"}``).
@@ -175,16 +178,17 @@ def figure_tracking(res: "SimulationResult", title: str | None = None, states: S
     def label(name: str) -> str:
         return f"{name} ({units[name]})" if name in units else name
 
-    def bounds(a: "Axes", lo: float, hi: float) -> None:
-        _limit(a, lo, "bound")
-        _limit(a, hi, None if np.isfinite(lo) else "bound")
+    def bounds(a: "Axes", lo: float, hi: float, soft: bool = False) -> None:
+        name = "soft bound" if soft else "hard bound"
+        _limit(a, lo, name, soft)
+        _limit(a, hi, None if np.isfinite(lo) else name, soft)
 
     for a, i in zip(ax, sel):
         a.plot(res.t_states, res.x[:, i], label="state")
         if res.x_ref is not None and np.isfinite(res.x_ref[:, i]).any():
             a.plot(res.t, res.x_ref[:, i], "k--", lw=1, label="reference")
         if "x_lb" in b:
-            bounds(a, b["x_lb"][i], b["x_ub"][i])
+            bounds(a, b["x_lb"][i], b["x_ub"][i], bool(b["x_soft"][i]) if "x_soft" in b else False)
         a.set_ylabel(label(res.state_names[i]))
     for j in range(nu):
         a = ax[len(sel) + j]

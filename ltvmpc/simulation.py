@@ -173,6 +173,8 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
     rng = np.random.default_rng(seed)
     meta = {"model": type(model).__name__, "solver": getattr(controller, "solver_name", None), **(metadata or {})}
     res = SimulationResult.allocate(model, steps, meta)
+    # which state bounds the controller keeps soft (drawn apart from the hard ones)
+    res.bounds["x_soft"] = np.asarray(getattr(controller, "soft_state_bounds", model.soft_state_bounds), bool)
     controller.reset()
     if shadow is not None:
         shadow.reset()

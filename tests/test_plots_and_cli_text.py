@@ -83,6 +83,26 @@ def test_tracking_figure_draws_references_bounds_and_units():
     assert "reference" in ax[0].get_legend_handles_labels()[1]
 
 
+def test_tracking_figure_tells_soft_bounds_from_hard_ones():
+    """Soft state bounds (which the controller may exceed at a penalty) were drawn and labelled like the hard
+    ones; now they are orange dash-dotted 'soft bound', the hard ones and the inputs' red dotted 'hard
+    bound'."""
+    import cartpole
+    from ltvmpc.plotting import LIMIT, SOFT_LIMIT
+    res = cartpole.run("piqp", phi0=0.2, duration=0.3)
+    soft = res.bounds["x_soft"]
+    assert soft.dtype == bool and soft.shape == (4,)
+    ax = figure_tracking(res).axes
+    for i in (0, 2):  # p and phi: the bounded states
+        want = "soft bound" if soft[i] else "hard bound"
+        assert want in ax[i].get_legend_handles_labels()[1]
+        style = SOFT_LIMIT if soft[i] else LIMIT
+        assert all(ln.get_linestyle() == style["ls"] for ln in ax[i].get_lines() if ln.get_label() == want)
+    assert "hard bound" in ax[-1].get_legend_handles_labels()[1]  # the input box
+    res.bounds["x_soft"] = ~soft  # the same run, its bounds the other kind: labelled the other way
+    assert ("hard bound" if soft[0] else "soft bound") in figure_tracking(res).axes[0].get_legend_handles_labels()[1]
+
+
 def test_compare_names_its_outputs_after_case_and_solver(tmp_path):
     assert main(["compare", "--solver", "piqp", "--case", "1", "--duration", "0.3", "--timing-repeats", "1",
                  "--out", str(tmp_path), "--no-progress"]) == 0

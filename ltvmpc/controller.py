@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .controller_base import COND_LIMIT, ControllerBase
+from .controller_base import COND_LIMIT, ControllerBase, busy_error
 from .exceptions import ConfigurationError
 from .fast_path import fast_path
 from .plan import Controller, Plan
@@ -393,15 +393,18 @@ class LTVMPC(ControllerBase):
         :class:`~ltvmpc.ConfigurationError` when another thread is inside this controller.
         """
         t_start = time.perf_counter()
-        with self.exclusive():
-            try:
-                return self._step(t_start, x, d, x_ref, u_ref, u_prev)
-            except ConfigurationError:  # (a bad argument: ShapeError, NonFiniteError, ...)
+        if not self._busy.acquire(False):  # (the lock itself, not exclusive()'s object: 0.3 us, not 1.9 us)
+            raise busy_error(type(self).__name__, "step()")
+        try:
+            return self._step(t_start, x, d, x_ref, u_ref, u_prev)
+        except ConfigurationError:  # (a bad argument: ShapeError, NonFiniteError, ...)
+            raise
+        except Exception as exc:  # the model's own fault: the safe input, not a crashed loop
+            if self.on_model_error == "raise":
                 raise
-            except Exception as exc:  # the model's own fault: the safe input, not a crashed loop
-                if self.on_model_error == "raise":
-                    raise
-                return self._fault_plan(exc, x, d, x_ref, u_ref, u_prev)
+            return self._fault_plan(exc, x, d, x_ref, u_ref, u_prev)
+        finally:
+            self._busy.release()
 
     def _step(self, t_start: float, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None,
               u_ref: ArrayLike | None, u_prev: ArrayLike | None) -> Plan:

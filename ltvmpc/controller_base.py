@@ -35,6 +35,14 @@ if TYPE_CHECKING:
 COND_LIMIT = 1e8
 
 
+def busy_error(who: str, what: str) -> ConfigurationError:
+    """The error of a call ``what`` of a controller of class ``who`` made while another call holds it."""
+    return ConfigurationError(
+        f"{who}.{what} was called while another call of this controller is running (from another thread, or "
+        f"from inside its own model): a controller keeps one plan and one solver workspace, so it cannot serve "
+        f"two threads; build one controller per thread")
+
+
 class _Exclusive:
     """Holds a controller's lock for one call, non-blocking (see :meth:`ControllerBase.exclusive`)."""
 
@@ -45,10 +53,7 @@ class _Exclusive:
 
     def __enter__(self) -> None:
         if not self.lock.acquire(blocking=False):
-            raise ConfigurationError(
-                f"{self.who}.{self.what} was called while another call of this controller is running (from "
-                f"another thread, or from inside its own model): a controller keeps one plan and one solver "
-                f"workspace, so it cannot serve two threads; build one controller per thread")
+            raise busy_error(self.who, self.what)
 
     def __exit__(self, *exc: object) -> None:
         self.lock.release()

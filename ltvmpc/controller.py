@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from .controller_base import COND_LIMIT, ControllerBase, busy_error
 from .exceptions import ConfigurationError
-from .fast_path import fast_path
+from .fast_path import FastPathMixin, fast_path
 from .plan import Controller, Plan
 from .problem import HorizonQP
 from .qp import ConicQP
@@ -41,11 +41,16 @@ if TYPE_CHECKING:
 
 __all__ = ["LTVMPC", "Plan", "Controller", "ControllerBase", "COND_LIMIT"]
 
+class _BackendRaised(Exception):
+    """Carries an exception the backend raised (as ``__cause__``) past the step's catch of the model's faults:
+    a backend reports a solver's failure as a status, so what it raises is meant to leave the step."""
+
+
 #: the default of ``LTVMPC._trajectory``'s ``previous``: the controller's own last plan
 _OWN_PLAN = object()
 
 
-class LTVMPC(ControllerBase):
+class LTVMPC(FastPathMixin, ControllerBase):
     """Linear-time-varying MPC on a sparse conic QP with a swappable solver backend.
 
     At every :meth:`step` the model is linearised along the previous plan shifted one stage, and one QP
@@ -264,39 +269,6 @@ class LTVMPC(ControllerBase):
         if call is not None:  # (the one call returns a step over the limit as its parts, for the fallback)
             call.time_limit = np.inf if self._time_limit is None else self._time_limit
 
-    def working_set(self) -> list[np.ndarray]:
-        """The arrays the one native call of a step reads and writes (``solver="riccati"`` with
-        ``native_step``; see :meth:`ltvmpc.native_step.NativeStep.working_set`), side by side in memory but for
-        the stage function's own buffers: for a real-time loop that locks or touches them ahead of a step, or
-        to measure their footprint. Empty for any other controller."""
-        ws = getattr(self._native, "working_set", None)  # (the condensed step has none)
-        return ws() if ws is not None else []
-
-    @property
-    def can_warm(self) -> bool:
-        """Whether :meth:`warm` is available: the step is one native call (``solver="riccati"`` with
-        ``native_step`` and a :class:`~ltvmpc.LinearModel`, or ``evaluation="jit"``)."""
-        return self._step_call is not None
-
-    def warm(self) -> None:
-        """Run the step once more on the data of the last step, without changing anything the next step
-        reads or returns, so that the next step finds the controller's code and data in the CPU's caches.
-
-        A control loop that sleeps between its steps returns to caches that served other work in the meantime
-        (on a shared or virtual machine, within milliseconds), and its step then takes several times as long
-        as back to back. Calling ``warm()`` shortly before the tick (a fraction of a millisecond: the caches
-        are lost again over longer waits) takes that reload off the path from the measurement to the input.
-        Costs one step; the next step's plan is exactly the one it would have been without the call
-        (``tests/test_native_step.py``). Raises :class:`~ltvmpc.ConfigurationError` for a controller whose
-        step is not one native call (see :attr:`can_warm`)."""
-        if self._step_call is None:
-            raise ConfigurationError(
-                "warm() needs a step that is one native call: solver='riccati' with native_step, on a "
-                f"LinearModel or with evaluation='jit'; this controller has solver={self.solver_name!r}, "
-                f"evaluation={self.evaluation!r}, native_step={self.native_step}")
-        with self.exclusive("warm()"):
-            self._native.warm()  # type: ignore[union-attr]  # (a NativeStep: only it has the one call)
-
     @property
     def solver_name(self) -> str:
         """Name of the backend in use."""
@@ -318,22 +290,6 @@ class LTVMPC(ControllerBase):
             fast = getattr(self, "_native", None)  # (reset also runs during construction)
             if fast is not None:
                 fast.reset()
-
-    def __copy__(self) -> LTVMPC:
-        """A shallow twin (``copy.copy``): its own last plan, but the same backend, native buffers and lock as
-        this controller, so the two never run at once (``to_iosystem`` solves from saved plans this way)."""
-        twin = object.__new__(type(self))
-        twin.__dict__.update(self.__dict__)
-        return twin
-
-    def __deepcopy__(self, memo: dict) -> LTVMPC:
-        raise ConfigurationError("an LTVMPC cannot be copied (it holds compiled code, native buffers and solver "
-                                 "workspaces): build another with the same arguments")
-
-    def __reduce_ex__(self, protocol: Any) -> Any:
-        raise ConfigurationError("an LTVMPC cannot be pickled (it holds compiled code, native buffers and "
-                                 "solver workspaces): pickle the arguments you built it with, and build it "
-                                 "again where it is needed")
 
     def next_qp(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
                 u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> ConicQP:
@@ -399,6 +355,8 @@ class LTVMPC(ControllerBase):
             return self._step(t_start, x, d, x_ref, u_ref, u_prev)
         except ConfigurationError:  # (a bad argument: ShapeError, NonFiniteError, ...)
             raise
+        except _BackendRaised as exc:  # (the backend's own exception, e.g. a benchmark's abort: passed on)
+            raise exc.__cause__ from None  # type: ignore[misc]
         except Exception as exc:  # the model's own fault: the safe input, not a crashed loop
             if self.on_model_error == "raise":
                 raise
@@ -459,13 +417,14 @@ class LTVMPC(ControllerBase):
             t0 = time.perf_counter()
             qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, refs)
             t2 = time.perf_counter()
-            if basis is None:
-                sol = self.backend.solve(qp, warm)
-            else:
-                assert self._condensed is not None  # a basis comes only from the condensed formulation
-                sol = self.backend.solve(qp, self._condensed.restrict(warm))
+            cond = self._condensed if basis is not None else None  # (a basis comes only from the condensed form)
+            try:  # (a backend reports a solver's failure as a status; what it raises is meant to leave the step)
+                sol = self.backend.solve(qp, warm if cond is None else cond.restrict(warm))
+            except Exception as exc:
+                raise _BackendRaised() from exc
+            if cond is not None:
                 if sol.ok and sol.z is not None:
-                    sol.z = self._condensed.expand(sol.z, basis, refs)
+                    sol.z = cond.expand(sol.z, basis, refs)
                     sol.info["objective"] = self.qp.objective(sol.z, refs)
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:

@@ -184,6 +184,22 @@ class ControllerBase:
                     f"solvers may fail on feasible QPs; scale the states, give Q more weight, or pass a better-"
                     f"conditioned P", ConditioningWarning, stacklevel=4)
 
+    def __copy__(self) -> ControllerBase:
+        """A shallow twin (``copy.copy``): its own last plan, but the same backend, native buffers and lock as
+        this controller, so the two never run at once (``to_iosystem`` solves from saved plans this way)."""
+        twin = object.__new__(type(self))
+        twin.__dict__.update(self.__dict__)
+        return twin
+
+    def __deepcopy__(self, memo: dict) -> ControllerBase:
+        raise ConfigurationError(f"an {type(self).__name__} cannot be copied (it holds compiled code, native buffers "
+                                 "and solver workspaces): build another with the same arguments")
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        raise ConfigurationError(f"an {type(self).__name__} cannot be pickled (it holds compiled code, native "
+                                 "buffers and solver workspaces): pickle the arguments you built it with, and "
+                                 "build it again where it is needed")
+
     def to_iosystem(self, *, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
                     name: str | None = None, cache: int = 8) -> Any:
         """This controller as a discrete-time ``control.NonlinearIOSystem`` (``dt = model.ts``), for

@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 
 from .controller import ControllerBase, Plan
 from .exceptions import ConfigurationError
+from .ocp import objective, path_row_slack, state_bound_slack
 from .validation import as_vector, positive, positive_int
 
 if TYPE_CHECKING:
@@ -93,14 +94,12 @@ class NMPC(ControllerBase):
         Xr = ca.SX.sym("Xr", nx, N + 1)
         Ur = ca.SX.sym("Ur", nu, N)
         up = ca.SX.sym("up", nu)
-        Q, R, Pt = (ca.DM(a) for a in (self.Q, self.R, self.P))
-        cost = 0
         g, lbg, ubg = [X[:, 0] - x0], [np.zeros(nx)], [np.zeros(nx)]
 
-        def rows_at(xj: Any, uj: Any, dj: Any, j: int) -> None:
+        def rows_at(xj: Any, uj: Any, dj: Any, block: int) -> None:
             rows = m.constraints_symbolic(xj, uj, dj, ca)
             for r in soft:
-                g.append(rows[r] - (Ss[j] if n_ss else 0))
+                g.append(rows[r] - (Ss[path_row_slack(block, N)] if n_ss else 0))
             for r in hard:
                 g.append(rows[r])
             lbg.append(np.full(m.ng, -np.inf))
@@ -108,11 +107,6 @@ class NMPC(ControllerBase):
 
         for j in range(N):
             xj, uj, dj = X[:, j], U[:, j], D[:, j]
-            ex, eu = xj - Xr[:, j], uj - Ur[:, j]
-            cost += ca.bilin(Q, ex, ex) + ca.bilin(R, eu, eu)
-            if self.R_delta is not None:
-                du = uj - (up if j == 0 else U[:, j - 1])
-                cost += ca.bilin(ca.DM(self.R_delta), du, du)
             if self.du_max is not None:
                 for i in np.flatnonzero(np.isfinite(self.du_max)).tolist():
                     g.append(uj[i] - (up[i] if j == 0 else U[i, j - 1]))
@@ -124,20 +118,21 @@ class NMPC(ControllerBase):
             if m.ng:
                 rows_at(xj, uj, dj, j)
         for js, i, sign, bound, is_soft in L.state_rows:
-            g.append(sign * X[i, js] - (Ss[js - 1] if is_soft else 0))
+            g.append(sign * X[i, js] - (Ss[state_bound_slack(js)] if is_soft else 0))
             lbg.append(np.array([-np.inf]))
             ubg.append(np.array([bound]))
         if L.terminal_rows:
-            rows_at(X[:, N], U[:, N - 1], D[:, N - 1], N - 1)
+            rows_at(X[:, N], U[:, N - 1], D[:, N - 1], N)
         eN = X[:, N] - Xr[:, N]
-        cost += self.sigma * ca.bilin(Pt, eN, eN)
         if self.beta is not None:
             w = ca.DM(np.linalg.cholesky(self.P).T) @ eN
             g.append(ca.dot(w, w) - (np.sqrt(self.beta) + St[0]) ** 2)
             lbg.append(np.array([-np.inf]))
             ubg.append(np.array([0.0]))
         S_all = ca.vertcat(Ss, St)
-        cost += self.slack_weight * ca.sum1(S_all) + 0.5 * self.slack_quadratic * ca.sumsqr(S_all)
+        # the objective, as the merit function of the sequential QP evaluates it (one statement: ltvmpc.ocp)
+        cost = objective(self, ca, [X[:, j] for j in range(N + 1)], [U[:, j] for j in range(N)],
+                         [Xr[:, j] for j in range(N + 1)], [Ur[:, j] for j in range(N)], up, S_all)
         wvar = ca.vertcat(ca.vec(X), ca.vec(U), S_all)
         self._nw_x, self._nw_u, self._ns = nx * (N + 1), nu * N, S_all.shape[0]
         opts = {"ipopt.tol": self.tol, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",

@@ -52,6 +52,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from .exceptions import ShapeError
+from .ocp import path_row_slack, state_bound_slack
 from .qp import ConicQP, SecondOrderCone
 from .stages import References, StageData
 
@@ -310,15 +311,15 @@ class HorizonQP:
         vals_const: list[np.ndarray] = []
         h_const: list[float] = []
         alpha = self.slack_scale
-        if self.i_sstage.size and self.n_soft:  # soft path rows of block k use the slack of stage min(k, N-1)
-            blk = np.minimum(np.arange(nb), N - 1)
+        if self.i_sstage.size and self.n_soft:  # soft path rows of block k: the stage slack of ocp.path_row_slack
+            blk = np.array([path_row_slack(k, N) for k in range(nb)], dtype=np.int64)
             rows.append((np.arange(nb)[:, None] * ng + self.soft_rows[None, :]).ravel())
             cols.append(np.repeat(self.i_sstage[blk], self.n_soft))
             vals_const.append(np.full(rows[-1].size, -alpha))
         row0 = int(nb * ng)
-        for jj, i, sign, bound, soft in self.state_rows:  # soft: sign x - alpha s_{jj-1} <= bound
+        for jj, i, sign, bound, soft in self.state_rows:  # soft: sign x - alpha s_{jj-1} <= bound (ocp's rule)
             rows.append(np.array([row0, row0] if soft else [row0]))
-            cols.append(np.array([self.ix[jj, i], self.i_sstage[jj - 1]] if soft else [self.ix[jj, i]]))
+            cols.append(np.array([self.ix[jj, i], self.i_sstage[state_bound_slack(jj)]] if soft else [self.ix[jj, i]]))
             vals_const.append(np.array([sign, -alpha] if soft else [sign]))
             h_const.append(bound)
             row0 += 1

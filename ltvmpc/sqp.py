@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .ocp import NUMPY, objective, path_row_slack, state_bound_slack
+
 if TYPE_CHECKING:
     from .controller import LTVMPC
     from .stages import References
@@ -19,19 +21,14 @@ MIN_STEP = 1.0 / 64
 def merit_of(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
     """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
 
-    ``merit`` is the exact-penalty function of the optimal control problem: the cost (tracking, rate and
-    terminal terms), the soft rows' penalty with each stage's optimal slack (as in the QP: one slack per
-    stage, and one for the terminal ellipse), and ``slack_weight`` times the L1 norm of the dynamics
+    ``merit`` is the exact-penalty function of the optimal control problem: its objective
+    (:func:`ltvmpc.ocp.objective`, the NMPC's, with each stage's optimal slack by the rule of
+    :func:`~ltvmpc.ocp.path_row_slack` / :func:`~ltvmpc.ocp.state_bound_slack`, and the terminal ellipse's),
+    and ``slack_weight`` times the L1 norm of the dynamics
     defect and of the hard rows' and hard bounds' violations. ``violation`` is the largest of those
     defects and violations (their own units)."""
     m, N, L = ctrl.model, ctrl.N, ctrl.qp
-    e, eu = X[:N] - refs.x[:N], U - refs.u
-    cost = float(np.einsum("ki,ij,kj->", e, ctrl.Q, e) + np.einsum("ki,ij,kj->", eu, ctrl.R, eu))
-    if ctrl.R_delta is not None:
-        dU = np.diff(np.vstack([refs.u_prev, U]), axis=0)
-        cost += float(np.einsum("ki,ij,kj->", dU, ctrl.R_delta, dU))
     eN = X[N] - refs.x[N]
-    cost += ctrl.sigma * float(eN @ ctrl.P @ eN)
     soft = np.asarray(m.soft_constraints, bool)
     stage_s = np.zeros(N)
     hard_v: list[np.ndarray] = []
@@ -43,16 +40,19 @@ def merit_of(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: Re
         worst = max(worst, float(dyn.max(initial=0.0)))
         if m.ng:
             g = np.asarray(m.constraints(X[j], U[j], D[j]), float)
-            stage_s[j] = max(stage_s[j], float(g[soft].max(initial=0.0)))
+            k = path_row_slack(j, N)
+            stage_s[k] = max(stage_s[k], float(g[soft].max(initial=0.0)))
             hard_v.append(np.maximum(g[~soft], 0.0))
     if L.terminal_rows:
         g = np.asarray(m.constraints(X[N], U[N - 1], D[N - 1]), float)
-        stage_s[N - 1] = max(stage_s[N - 1], float(g[soft].max(initial=0.0)))
+        k = path_row_slack(N, N)
+        stage_s[k] = max(stage_s[k], float(g[soft].max(initial=0.0)))
         hard_v.append(np.maximum(g[~soft], 0.0))
     for jj, i, sign, bound, is_soft in L.state_rows:
         v = max(0.0, sign * X[jj, i] - bound)
         if is_soft:
-            stage_s[jj - 1] = max(stage_s[jj - 1], v)
+            k = state_bound_slack(jj)
+            stage_s[k] = max(stage_s[k], v)
         else:
             hard_v.append(np.array([v]))
     slacks: list[float] = stage_s.tolist() if L.i_sstage.size else []
@@ -63,8 +63,8 @@ def merit_of(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: Re
     s = np.asarray(slacks, float)
     hv = np.concatenate(hard_v) if hard_v else np.zeros(0)
     worst = max(worst, float(hv.max(initial=0.0)))
-    merit = (cost + ctrl.slack_weight * float(s.sum()) + 0.5 * ctrl.slack_quadratic * float(s @ s)
-             + ctrl.slack_weight * (defect + float(hv.sum())))
+    cost = objective(ctrl, NUMPY, X, U, refs.x, refs.u, refs.u_prev, s)  # (the NMPC's objective, ltvmpc.ocp)
+    merit = cost + ctrl.slack_weight * (defect + float(hv.sum()))
     return merit, worst
 
 

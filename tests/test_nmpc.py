@@ -72,7 +72,9 @@ def test_compare_rejects_a_bad_timing_setting_by_name():
     from ltvmpc import ConfigurationError
     with pytest.raises(ConfigurationError, match="timing_repeats must be an integer >= 1, got 0"):
         compare(case=1, solver="osqp", duration=0.1, timing_repeats=0)
-    assert main(["compare", "--timing-block", "0", "--duration", "0.1", "--no-progress"]) == 2
+    with pytest.raises(SystemExit) as exc:  # (argparse's range check: one line naming the option, exit 2)
+        main(["compare", "--timing-block", "0", "--duration", "0.1", "--no-progress"])
+    assert exc.value.code == 2
 
 
 def test_call_recorder_forwards_and_the_timing_replay_reproduces_the_loop():

@@ -157,7 +157,7 @@ def test_generic_defaults_are_shared_and_the_uam_preset_keeps_the_papers():
 
 
 def test_terminal_weight_at_the_operating_point_and_given_p_skips_the_dare(monkeypatch):
-    import ltvmpc.controller as ctl
+    import ltvmpc.controller_base as ctl
     with pytest.raises(ConfigurationError, match=r"operating point x=\[0.0, 0.0, 0.0\].*P="):
         LTVMPC(bicycle.Unicycle(), Q=[5.0, 5.0, 1.0], R=[0.5, 0.5])  # at rest: not stabilisable
     quad = quadrotor.PlanarQuadrotor()

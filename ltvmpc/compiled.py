@@ -117,11 +117,16 @@ class _Buffered:
             sx_in = [ca.vertcat(*inputs)]
         sx_out = [ca.vertcat(*[ca.reshape(ca.densify(o), -1, 1) for o in outputs])]
         self.fun = ca.Function(name, sx_in, sx_out)
+        #: the CasADi function as built, before any compilation (``jit`` replaces :attr:`fun` by the loaded
+        #: library's external function, which CasADi cannot generate as C again): for code generation, e.g. by
+        #: :func:`ltvmpc.export.export_c`
+        self.source = self.fun
         #: the compiled library (``jit``), which exports the function's C entry point under ``fun.name()``
         self.library: Path | None = None
         if jit:  # a name unique to this function, so that libraries of different controllers never clash
             digest = hashlib.sha256(self.fun.serialize().encode()).hexdigest()[:16]
-            self.fun, self.library = jit_compile(ca.Function(f"{name}_{digest}", sx_in, sx_out), flags)
+            self.source = ca.Function(f"{name}_{digest}", sx_in, sx_out)
+            self.fun, self.library = jit_compile(self.source, flags)
         sizes = [int(np.prod(s)) for s in out_shapes]
         if [int(o.numel()) for o in outputs] != sizes or self.fun.nnz_out(0) != sum(sizes):
             raise AssertionError("compiled step: output sizes do not match their declared shapes")
@@ -222,6 +227,14 @@ class CompiledStep:
             self._condensed = self._build_condensed(condensed, polygon_facets)
         self.condensed_compiled = self._condensed is not None
         self._check(condensed)
+
+    @property
+    def stage_function(self) -> Any:
+        """The stage function as a CasADi ``Function`` of one input ``[x0 (nx) | X ((N+1) nx) | U (N nu) |
+        D (N max(nd, 1))]`` and one output ``[A, B, c, C, D, d, Gu0, h0]`` (each flattened row-major; see
+        :meth:`_build_stages`), as built before any compilation: with ``jit=True`` the mapped graph whose
+        generated C is one stage's code in a loop. Read-only; for code generation (:mod:`ltvmpc.export`)."""
+        return self._stage_fn.source
 
     # ------------------------------------------------------------------ graph construction
     def _inputs(self, with_refs: bool = False) -> list:

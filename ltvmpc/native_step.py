@@ -319,6 +319,21 @@ class NativeStep:
                                  self.stats, self._info, self.times, self._u, self.X, self.U, Plan, plan_template(),
                                  np.inf if ctrl.time_limit is None else float(ctrl.time_limit))
 
+    def tables(self) -> dict[str, np.ndarray]:
+        """Copies of the call's tables and of the initial contents of its buffers, by the names of
+        ``ltvmpc_native_step``'s comment in ``solvers/riccati_ipm.c``: ``sdims``, ``reset_dst``, ``dst``,
+        ``src``, ``b_src``, ``h_src``, ``hard``, ``iu0``, ``reset_val``, ``coef``, ``T`` (the stage values'
+        constant parts and the constant linear cost, as built), ``box`` (2, nu), ``ix``, ``iu``, ``i_slack``,
+        ``slack_scales``, ``res_size`` (entries of the stage function's result). For code generation
+        (:mod:`ltvmpc.export`); changing a copy changes nothing here."""
+        names = {"sdims": self._sdims, "reset_dst": self._reset_dst, "dst": self._dst, "src": self._src,
+                 "b_src": self._b_src, "h_src": self._h_src, "hard": self._hard, "iu0": self._iu0,
+                 "reset_val": self._reset_val, "coef": self._coef, "T": self._T, "box": self._box, "ix": self._ix,
+                 "iu": self._iu, "i_slack": self._is, "slack_scales": self._slack_scales}
+        out = {k: np.array(v) for k, v in names.items()}
+        out["res_size"] = np.array([self._res.size], np.int64)
+        return out
+
     def working_set(self) -> list[np.ndarray]:
         """Every array the native call reads or writes (each once): this step's maps and buffers, the address
         tables, and the stage map's (:meth:`~ltvmpc.solvers.riccati.StageMap.native_arrays`). All of them lie

@@ -720,6 +720,15 @@ class RiccatiBackend(Backend):
         :meth:`stage_map`)."""
         return list(self._start_ptrs)
 
+    @property
+    def start_options(self) -> list[tuple]:
+        """The solver's opts arrays (see ``riccati_ipm.c``: tol, tol_mu, max_iter, reg, mu0, t_min, refine,
+        polish) of the starts a solve tries in turn, the default start first, then :data:`RETRY_STARTS`, for the
+        QP structure of the last :meth:`stage_map` (read-only copies; for :mod:`ltvmpc.export`)."""
+        if self._map is None:
+            raise ConfigurationError("solver 'riccati': start_options needs a stage map (call prepare first)")
+        return [_opt_values(o, self._map.M) for o in self._starts]
+
     def _solve(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         sm = self.stage_map(qp)
         # cold start (z = 0): on the recorded QPs of cases 1 and 2 the shifted previous solution as primal start

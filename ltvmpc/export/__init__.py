@@ -1,0 +1,23 @@
+"""Deploy a controller as C: :func:`export_c` writes an LTV-MPC controller (``solver="riccati"``) as a
+self-contained C99 folder (no Python, no CasADi at run time), and :class:`ExportedController` builds such a
+folder with the system C compiler and runs it behind the controller protocol, to hold it against the Python
+controller. See ``docs/deploy.md``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {"export_c": "writer", "ExportedController": "loaded", "export_unavailable": "tables"}
+
+__all__ = ["export_c", "ExportedController", "export_unavailable"]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ltvmpc.export' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value

@@ -25,11 +25,12 @@ _LAZY = {
     "SimulationResult": "result", "References": "stages", "StageData": "stages", "Model": "models",
     "LinearModel": "models",
     "UAMParams": "models", "UAMPipeModel": "models", "available_backends": "solvers",
-    "get_backend": "solvers", "Wind": "wind", "WindParams": "wind",
+    "get_backend": "solvers", "Wind": "wind", "WindParams": "wind", "ExportedController": "export",
 }
 
 if TYPE_CHECKING:  # the same names, for type checkers and IDEs
     from .controller import LTVMPC, Plan
+    from .export import ExportedController
     from .models import LinearModel, Model, UAMParams, UAMPipeModel
     from .nmpc import NMPC
     from .plant import Plant
@@ -54,6 +55,6 @@ def __dir__() -> list[str]:
 
 
 __all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
-           "LinearModel", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
+           "LinearModel", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "ExportedController", "available_backends", "get_backend", "LTVMPCError",
            "ConfigurationError", "ConditioningWarning", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
            "SolverError", "__version__"]

@@ -27,7 +27,7 @@ class Pendulum(Model):
 
     def __init__(self) -> None:
         super().__init__(nx=2, nu=1, nd=1, ts=0.05, u_lb=[-2.0], u_ub=[2.0], x_lb=[-1.0, -np.inf],
-                         x_ub=[1.0, np.inf], soft_constraints=[False])
+                         x_ub=[1.0, np.inf], constraint_names=["torque"], soft_constraints=[False])
 
     def f(self, x, u, d):
         return np.array(self.f_symbolic(x, u, d, np), dtype=float)
@@ -121,3 +121,119 @@ def test_refuses_what_it_cannot_export(tmp_path):
         export_c(good, tmp_path / "never", name="1bad")
     with pytest.raises(ConfigurationError, match="precision"):
         export_c(good, tmp_path / "never", precision="half")
+
+
+# ---------------------------------------------------------------- the C step in closed loop (ctypes)
+PARITY = 1e-9  # largest |u_C - u_Python| over a closed loop, double precision (issue 34)
+
+
+def exported(ctrl, tmp_path, name="ctl", precision="double"):
+    from ltvmpc import ExportedController
+    from ltvmpc.export import export_c
+    folder = export_c(ctrl, tmp_path / name, name=name, precision=precision, test_steps=5)
+    return ExportedController(folder, model=ctrl.model)
+
+
+def closed_loop_gap(ctrl, exp, x0, steps, d=None, x_ref=None, u_ref=None, plant=None):
+    """max |u_C - u_Python| with both controllers stepped from the same states (the Python inputs applied to
+    ``plant``, default the model's own step), and the Python plans' fallback count."""
+    m = ctrl.model
+    step = plant or (lambda x, u, k: m.step(x, u, np.zeros(m.nd) if d is None else np.asarray(d(k))[0]))
+    ctrl.reset()
+    exp.reset()
+    x = np.asarray(x0, float)
+    worst, fallbacks = 0.0, 0
+    for k in range(steps):
+        D = None if d is None else d(k)
+        xr = None if x_ref is None else x_ref(k)
+        ur = None if u_ref is None else u_ref(k)
+        p = ctrl.step(x, D, x_ref=xr, u_ref=ur)
+        q = exp.step(x, D, x_ref=xr, u_ref=ur)
+        worst = max(worst, float(np.max(np.abs(p.u - q.u))))
+        fallbacks += bool(p.fallback)
+        assert bool(p.fallback) == bool(q.fallback), k
+        x = step(x, p.u, k)
+    return worst, fallbacks
+
+
+@needs_cc
+def test_exported_controller_protocol_and_errors(tmp_path):
+    from ltvmpc import ExportedController, Plan
+    ctrl = linear()
+    exp = exported(ctrl, tmp_path)
+    assert exp.horizon == ctrl.N and exp.model is ctrl.model
+    plan = exp.step(np.zeros(ctrl.model.nx))
+    assert isinstance(plan, Plan) and plan.u.shape == (ctrl.model.nu,) and plan.X.shape == (ctrl.N + 1, ctrl.model.nx)
+    from ltvmpc import NonFiniteError, ShapeError
+    with pytest.raises(ShapeError, match="state x"):
+        exp.step(np.zeros(ctrl.model.nx + 1))
+    with pytest.raises(NonFiniteError):
+        exp.step(np.full(ctrl.model.nx, np.nan))
+    with pytest.raises(ConfigurationError, match="not an ltvmpc export"):
+        ExportedController(tmp_path / "nothing")
+    (tmp_path / "ctl" / "ctl_data.c").write_text("this is not C\n")  # a build failure: an error, no fallback
+    with pytest.raises(ConfigurationError, match="compiling ctl_data.c failed"):
+        ExportedController(tmp_path / "ctl")
+
+
+@needs_cc
+def test_parity_cartpole_closed_loop(tmp_path):
+    ctrl = cartpole()
+    exp = exported(ctrl, tmp_path)
+    ref = lambda k: np.array([0.4 if k >= 30 else 0.0, 0.0, 0.0, 0.0])
+    worst, _ = closed_loop_gap(ctrl, exp, [0.0, 0.0, 0.25, 0.0], 60, x_ref=ref)
+    assert worst <= PARITY
+
+
+@needs_cc
+def test_parity_quadrotor_closed_loop(tmp_path):
+    import quadrotor
+    ctrl = quadrotor.make_controller(solver="riccati", evaluation="jit")
+    exp = exported(ctrl, tmp_path)
+    x_op, u_op = ctrl.operating_point[:2]
+    target = np.array([1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    worst, _ = closed_loop_gap(ctrl, exp, np.zeros(6), 40, x_ref=lambda k: target, u_ref=lambda k: u_op)
+    assert worst <= PARITY
+
+
+@needs_cc
+def test_parity_linear_model_closed_loop(tmp_path):
+    import linear_model
+    ctrl = linear()
+    exp = exported(ctrl, tmp_path)
+    worst, _ = closed_loop_gap(ctrl, exp, [0.5, 0.0, -0.3, 0.0], 60,
+                               x_ref=lambda k: np.array([0.0, 0.0, linear_model.square_wave(k * ctrl.model.ts), 0.0]))
+    assert worst <= PARITY
+
+
+@needs_cc
+def test_parity_user_model_with_disturbance_and_fallbacks(tmp_path):
+    """A model written here, with a disturbance forecast, a hard row that binds and starts the loop far out
+    (the fallback and the projection are exercised when they occur; the inputs must agree either way)."""
+    ctrl = LTVMPC(Pendulum(), 15, Q=[10.0, 1.0], R=[0.1], solver="riccati", evaluation="jit")
+    exp = exported(ctrl, tmp_path)
+    d = lambda k: 0.3 * np.sin(0.2 * (k + np.arange(15)))[:, None]
+    worst, _ = closed_loop_gap(ctrl, exp, [0.6, -1.0], 60, d=d)
+    assert worst <= PARITY
+
+
+def _uam_gap(tmp_path, duration):
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    ctrl = uam_controller(2, solver="riccati", evaluation="jit")
+    exp = exported(ctrl, tmp_path, name="uam")
+    res = run_uam(ctrl, uam_scenario(2, duration=duration), shadow=exp)
+    assert res.u_shadow is not None and np.isfinite(res.u_shadow).all()
+    return float(np.max(np.abs(res.u - res.u_shadow))), res
+
+
+@needs_cc
+def test_parity_uam_case2_short(tmp_path):
+    worst, _ = _uam_gap(tmp_path, 1.0)  # 50 closed-loop steps of case 2 (wind, mass error, noise)
+    assert worst <= PARITY
+
+
+@needs_cc
+@pytest.mark.slow
+def test_parity_uam_case2_300_steps(tmp_path):
+    worst, _ = _uam_gap(tmp_path, 6.0)  # the issue's target: 300 closed-loop states
+    assert worst <= PARITY

@@ -7,7 +7,12 @@ controller. See ``docs/deploy.md``.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the same names, for type checkers
+    from .loaded import ExportedController
+    from .tables import export_unavailable
+    from .writer import export_c
 
 _LAZY = {"export_c": "writer", "ExportedController": "loaded", "export_unavailable": "tables"}
 

@@ -74,6 +74,10 @@ int ${P}_step(${P}_workspace *w, const ${P}_real x[${U}_NX], const ${P}_real d[$
               const ${P}_real x_ref[(${U}_N + 1) * ${U}_NX], const ${P}_real u_ref[${U}_N * ${U}_NU],
               ${P}_real u[${U}_NU], ${P}_info *info);
 
+/* The plan of the last step: its predicted states X ((N+1) NX) and inputs U (N NU), which the next step
+ * shifts (zeros before the first step). */
+void ${P}_plan(const ${P}_workspace *w, ${P}_real X[(${U}_N + 1) * ${U}_NX], ${P}_real U[${U}_N * ${U}_NU]);
+
 /* The bytes of a workspace (sizeof), for a caller that cannot see the struct. */
 unsigned long ${P}_workspace_size(void);
 
@@ -100,6 +104,12 @@ DRIVER = r"""/* ${P}.c: the step driver of an exported ltvmpc controller (genera
 #define NROW (NHARD + 2 * NU)  /* the projection's rows: hard rows, then the box */
 
 unsigned long ${P}_workspace_size(void) { return (unsigned long)sizeof(${P}_workspace); }
+
+void ${P}_plan(const ${P}_workspace *w, ${P}_real X[(${U}_N + 1) * ${U}_NX], ${P}_real U[${U}_N * ${U}_NU]) {
+    int i;
+    for (i = 0; i < (NN + 1) * NX; ++i) X[i] = (${P}_real)w->PX[i];
+    for (i = 0; i < NN * NU; ++i) U[i] = (${P}_real)w->PU[i];
+}
 
 #define ADDR(ptr) ((unsigned long long)(uintptr_t)(const void *)(ptr))
 

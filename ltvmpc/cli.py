@@ -282,6 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_compare(sub)
     _add_campaign(sub)
     _add_solvers(sub)
+    from .export.cli import add_export  # (issue 34: ltvmpc export)
+    add_export(sub)
     return parser
 
 

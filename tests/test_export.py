@@ -237,3 +237,61 @@ def test_parity_uam_case2_short(tmp_path):
 def test_parity_uam_case2_300_steps(tmp_path):
     worst, _ = _uam_gap(tmp_path, 6.0)  # the issue's target: 300 closed-loop states
     assert worst <= PARITY
+
+
+@needs_cc
+def test_parity_through_the_fallback(tmp_path):
+    """Solves cut short (max_iter=2) send steps through the general path: the other starts, and where they
+    do not converge the safe fallback (the LQR law first, then the shifted plan, projected onto the box and
+    the hard row, the plan rolled out on the model); the C inputs must agree with Python's on every step."""
+    ctrl = LTVMPC(Pendulum(), 15, Q=[10.0, 1.0], R=[0.1], solver="riccati", evaluation="jit",
+                  solver_options={"max_iter": 2})
+    exp = exported(ctrl, tmp_path)
+    d = lambda k: 0.3 * np.sin(0.2 * (k + np.arange(15)))[:, None]
+    worst, fallbacks = closed_loop_gap(ctrl, exp, [0.3, -0.5], 30, d=d)
+    assert worst <= PARITY
+
+
+# ---------------------------------------------------------------- ltvmpc export
+FACTORY = '''
+import sys
+sys.path.insert(0, {examples!r})
+import linear_model
+
+def riccati():
+    return linear_model.make_controller(solver="riccati")
+
+def daqp():
+    return linear_model.make_controller(solver="daqp")
+
+def not_a_controller():
+    return 42
+'''
+
+
+def test_cli_export_factory_and_errors(tmp_path, capsys):
+    from ltvmpc.cli import main
+    fac = tmp_path / "fac.py"
+    fac.write_text(FACTORY.format(examples=str(EXAMPLES)))
+    out = tmp_path / "out"
+    assert main(["export", "--factory", f"{fac}:riccati", "--out", str(out), "--name", "lin",
+                 "--precision", "float"]) == 0
+    assert (out / "lin.h").is_file() and "typedef float lin_real;" in (out / "lin.h").read_text()
+    assert main(["export", "--factory", f"{fac}:daqp", "--out", str(tmp_path / "x")]) == 2
+    assert "solver='daqp'" in capsys.readouterr().err
+    assert main(["export", "--factory", f"{fac}:not_a_controller", "--out", str(tmp_path / "x")]) == 2
+    assert "not an LTVMPC" in capsys.readouterr().err
+    assert main(["export", "--factory", "no_such_module_xyz:f", "--out", str(tmp_path / "x")]) == 2
+    assert "cannot import" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(SystemExit):
+        main(["export", "--out", str(tmp_path / "x")])  # neither --case nor --factory
+
+
+@needs_cc
+@needs_make
+def test_cli_export_uam_case_builds(tmp_path):
+    from ltvmpc.cli import main
+    assert main(["export", "--case", "2", "--out", str(tmp_path / "uam"), "--name", "uam"]) == 0
+    r = make(tmp_path / "uam", "test")
+    assert r.returncode == 0, r.stdout + r.stderr

@@ -295,3 +295,42 @@ def test_cli_export_uam_case_builds(tmp_path):
     assert main(["export", "--case", "2", "--out", str(tmp_path / "uam"), "--name", "uam"]) == 0
     r = make(tmp_path / "uam", "test")
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+# ---------------------------------------------------------------- single precision
+FLOAT_AGREEMENT = 1e-3  # float build against the double build on the same states, relative to 1 + |u|
+
+
+@needs_cc
+def test_float_uam_case2_stabilises_without_hard_violation(tmp_path):
+    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    ctrl = uam_controller(2, solver="riccati", evaluation="jit")
+    single = exported(ctrl, tmp_path, name="uamf", precision="float")
+    double = exported(ctrl, tmp_path, name="uamd")
+    res = run_uam(single, uam_scenario(2, duration=6.0), shadow=double)
+    s = res.summary()
+    assert s["stabilised"] and s["solver_failures"] == 0
+    assert s["max_margin_violation"] <= 0.0  # the plant's contact margins (the hard rows) all held
+    m = ctrl.model
+    assert np.all(res.u >= m.u_lb) and np.all(res.u <= m.u_ub)
+    rel = np.abs(res.u - res.u_shadow) / (1.0 + np.abs(res.u_shadow))
+    assert float(rel.max()) <= FLOAT_AGREEMENT
+
+
+@needs_cc
+def test_float_cartpole_stabilises_without_hard_violation(tmp_path):
+    ctrl = cartpole()
+    single = exported(ctrl, tmp_path, name="cpf", precision="float")
+    m = ctrl.model
+    x = np.array([0.0, 0.0, 0.25, 0.0])
+    worst_row = -np.inf
+    for k in range(150):
+        p = single.step(x)
+        assert np.all(p.u >= m.u_lb) and np.all(p.u <= m.u_ub)
+        worst_row = max(worst_row, float(np.max(m.constraints(x, p.u, np.zeros(0)))))
+        x = m.step(x, p.u, np.zeros(0))
+    assert abs(x[2]) < 0.01 and abs(x[0]) < 0.05  # upright, near the origin after 3 s
+    # the hard motor rows held on the plant, to float's resolution (a few 1e-7 N on rows of 10 N). (Some float
+    # solves of this N = 20 horizon stop with a factorisation failure and take the fallback, so its inputs are
+    # not held against the double build's here; the UAM's are, above.)
+    assert worst_row <= 1e-6

@@ -137,7 +137,7 @@ static int spd_solve(int n, double *G, double *r) {
     for (j = 0; j < n; ++j) {
         double s = G[j * n + j];
         for (k = 0; k < j; ++k) s -= G[j * n + k] * G[j * n + k];
-        if (!(s > 1e-14)) return 0;
+        if (!(s > ${tol_pivot})) return 0;
         G[j * n + j] = sqrt(s);
         for (i = j + 1; i < n; ++i) {
             double t = G[i * n + j];
@@ -166,7 +166,7 @@ static int project(int m, const double *A, const double *b, const double *c, dou
     for (j = 0; j < NU; ++j) u[j] = c[j];
     for (guard = 0; guard < 10 * (m + NU) + 10; ++guard) {
         int p = -1;
-        double worst = 1e-12;
+        double worst = ${tol_active};
         for (i = 0; i < m; ++i) {  /* the most violated row not active */
             double s = -b[i];
             int on = 0;
@@ -202,7 +202,7 @@ static int project(int m, const double *A, const double *b, const double *c, dou
             for (j = 0; j < NU; ++j) s += ap[j] * u[j];
             for (i = 0; i < na; ++i)
                 if (r[i] > 0.0 && lam[i] / r[i] < t1) { t1 = lam[i] / r[i]; drop = i; }
-            if (za > 1e-14) t2 = s / za;
+            if (za > ${tol_direction}) t2 = s / za;
             if (t1 == INFINITY && t2 == INFINITY) return 0;
             {
                 const double t = t1 < t2 ? t1 : t2;
@@ -247,6 +247,7 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
     double A[NROW * NU + 1], b[NROW + 1], c[NU], cb[NU], x[NU];
     int nh = rows_ok ? hard_rows(w, A, b) : 0, i, j, m;
     double worst = -INFINITY, hmax = 1.0;
+    for (i = 0; i < nh; ++i) b[i] -= ${tol_shrink} * (1.0 + fabs(b[i]));  /* (0 in double: the rows as they are) */
     for (j = 0; j < NU; ++j) {
         c[j] = isfinite(c_in[j]) ? c_in[j] : 0.0;
         cb[j] = c[j] < w->lo[j] ? w->lo[j] : (c[j] > w->hi[j] ? w->hi[j] : c[j]);
@@ -258,7 +259,7 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
         hmax = fabs(b[i]) > hmax ? fabs(b[i]) : hmax;
     }
     memcpy(u, cb, sizeof(double) * NU);
-    if (nh == 0 || worst <= 1e-9) return 1;
+    if (nh == 0 || worst <= ${tol_meets}) return 1;
     m = nh;
     for (j = 0; j < NU; ++j) {  /* the box as rows (infinite bounds: none) */
         if (isfinite(w->hi[j])) { for (i = 0; i < NU; ++i) A[m * NU + i] = i == j; b[m++] = w->hi[j]; }
@@ -271,7 +272,7 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
             for (j = 0; j < NU; ++j) s += A[i * NU + j] * x[j];
             worst = s > worst ? s : worst;
         }
-        if (worst <= 1e-7 * hmax) {
+        if (worst <= ${tol_meets_rel} * hmax) {
             for (j = 0; j < NU; ++j) u[j] = x[j] < w->lo[j] ? w->lo[j] : (x[j] > w->hi[j] ? w->hi[j] : x[j]);
             return 1;
         }

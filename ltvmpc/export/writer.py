@@ -25,6 +25,7 @@ import numpy as np
 from ..exceptions import ConfigurationError
 from .csource import c_array, c_number, casadi_source, solver_source
 from .driver_c import DRIVER, HEADER
+from .precision import DRIVER_TOLERANCES, FLOAT_ACCEPT_TOL, FLOAT_SETTINGS, riccati_work_bytes, to_single
 from .tables import SM_BUFFERS, SM_NAMES, ExportTables, export_tables
 from .vectors import record_vectors
 
@@ -77,6 +78,23 @@ def _real(precision: str) -> str:
     return "float" if precision == "float" else "double"
 
 
+def _single_tables(t: ExportTables) -> ExportTables:
+    """The tables of a float build: the interior point's tolerances of :data:`.precision.FLOAT_SETTINGS`, the
+    acceptance tolerances of :data:`.precision.FLOAT_ACCEPT_TOL`, and the solver's workspace counted in
+    float (the count checked against the library's own for double first)."""
+    from dataclasses import replace
+    nus, M = int(t.dims[13]), int(t.dims[3])
+    m = [int(v) for v in t.stage_map["m"]]
+    if riccati_work_bytes(t.N, m, t.nx, nus, 8) != int(t.dims[11]):
+        raise ConfigurationError("export: the workspace count of the float build disagrees with the solver's "
+                                 "(update ltvmpc/export/precision.py)")
+    dims = t.dims.copy()
+    dims[11] = riccati_work_bytes(t.N, m, t.nx, nus, 4)
+    opts = [(FLOAT_SETTINGS["tol"], FLOAT_SETTINGS["tol_gap"] / max(M, 1), o[2], max(o[3], FLOAT_SETTINGS["reg"]),
+             *o[4:]) for o in t.opts]
+    return replace(t, dims=dims, opts=opts, accept_tol=FLOAT_ACCEPT_TOL, feasibility_tol=FLOAT_ACCEPT_TOL)
+
+
 def _named_functions(t: ExportTables, P: str) -> tuple:
     """The stage function and the model's step as the CasADi functions ``P_stage`` and ``P_model_step`` the
     folder's C calls (empty for a LinearModel)."""
@@ -106,11 +124,11 @@ def _sizes(t: ExportTables, fns: tuple) -> dict[str, int]:
     return sz
 
 
-def _workspace_fields(t: ExportTables, sz: dict[str, int]) -> tuple[str, dict[str, int]]:
+def _workspace_fields(t: ExportTables, sz: dict[str, int], real: str = "double") -> tuple[str, dict[str, int]]:
     """The workspace struct's fields (all sizes fixed here) and the buffer sizes of the stage map."""
     N, nx, nu = t.N, t.nx, t.nu
     buf = {k: max(1, int(t.stage_map[k].size)) for k in SM_BUFFERS if k != "work"}
-    buf["work"] = max(1, -(-int(t.dims[11]) // 8))
+    buf["work"] = max(1, -(-int(t.dims[11]) // (8 if real == "double" else 4)))
     f = [("long long", "sdims", t.native["sdims"].size), ("long long", "dims", 14),
          ("unsigned long long", "p", 30), ("unsigned long long", "sp", 28), ("unsigned long long", "a", 8),
          ("double", "T", sz["n_T"]), ("double", "v", sz["n_v"]), ("double", "z", sz["n_z"]), ("double", "u", nu),
@@ -156,7 +174,7 @@ def _data_source(t: ExportTables, P: str) -> str:
 def _internal_header(t: ExportTables, P: str) -> str:
     nat, sm = t.native, t.stage_map
     d = [f"/* {P}_internal.h: declarations shared by the exported controller's sources (generated). */\n"
-         f"#ifndef {P.upper()}_INTERNAL_H\n#define {P.upper()}_INTERNAL_H\n"]
+         f"#ifndef {P.upper()}_INTERNAL_H\n#define {P.upper()}_INTERNAL_H\n#include \"{P}.h\"\n"]
     dec = lambda nm, ct, n: d.append(f"extern const {ct} {P}_{nm}[{max(1, n)}];\n")
     dec("sdims0", "long long", nat["sdims"].size)
     dec("dims", "long long", 14)
@@ -228,9 +246,11 @@ def _model_step_code(t: ExportTables, P: str) -> str:
 def _sources(t: ExportTables, P: str, precision: str, vec: dict) -> dict[str, str]:
     from .. import __version__
     from .package import makefile, readme, test_program, vectors_source
+    if precision == "float":
+        t = _single_tables(t)
     fns = _named_functions(t, P)
     sz = _sizes(t, fns)
-    fields, buf = _workspace_fields(t, sz)
+    fields, buf = _workspace_fields(t, sz, _real(precision))
     init_p, init_sp = _init_tables(t, P)
     lay = t.layout
     sub = dict(P=P, U=P.upper(), version=__version__, nx=t.nx, nu=t.nu, nd_api=max(t.nd, 1), N=t.N,
@@ -242,16 +262,22 @@ def _sources(t: ExportTables, P: str, precision: str, vec: dict) -> dict[str, st
                o_uprev=lay["u_prev"].start, o_D=lay["D"].start, nd_model=t.nd, n_starts=len(t.opts),
                n_z=sz["n_z"])
     from ..solvers.riccati import INACCURATE_TOL
-    sub["inaccurate_tol"] = c_number(INACCURATE_TOL)
+    sub["inaccurate_tol"] = c_number(INACCURATE_TOL if precision == "double" else FLOAT_SETTINGS["inaccurate_tol"])
+    sub.update({f"tol_{k}": c_number(v) for k, v in DRIVER_TOLERANCES[precision].items()})
+    if precision == "float":
+        sub["workspace_fields"] = to_single(fields, f"{P}_real")
     files = {f"{P}.h": Template(HEADER).substitute(sub), f"{P}.c": Template(DRIVER).substitute(sub),
              f"{P}_internal.h": _internal_header(t, P), f"{P}_data.c": _data_source(t, P),
              f"{P}_solver.c": solver_source(P)}
+    if precision == "float":
+        for k in (f"{P}.c", f"{P}_internal.h", f"{P}_data.c", f"{P}_solver.c"):
+            files[k] = to_single(files[k], f"{P}_real")
     if t.stage_function is not None:
-        files[f"{P}_model.c"] = casadi_source(list(fns), f"{P}_model.c")
+        files[f"{P}_model.c"] = casadi_source(list(fns), f"{P}_model.c", _real(precision))
     files[f"test_{P}.c"] = test_program(P)
     files[f"{P}_vectors.c"] = vectors_source(P, vec)
     files["Makefile"] = makefile(P, t, with_model=t.stage_function is not None, nu_solver=sz["nu_solver"])
-    ws_bytes = _workspace_bytes(t, sz, buf)
+    ws_bytes = _workspace_bytes(t, sz, buf, 8 if precision == "double" else 4)
     files["README.md"] = readme(P, t, precision, sz, ws_bytes)
     files[MANIFEST] = json.dumps({"name": P, "precision": precision, "nx": t.nx, "nu": t.nu, "nd": t.nd,
                                   "nd_api": max(t.nd, 1), "N": t.N, "ts": t.ts, "tolerance": TOLERANCES[precision],
@@ -260,9 +286,9 @@ def _sources(t: ExportTables, P: str, precision: str, vec: dict) -> dict[str, st
     return files
 
 
-def _workspace_bytes(t: ExportTables, sz: dict[str, int], buf: dict[str, int]) -> int:
+def _workspace_bytes(t: ExportTables, sz: dict[str, int], buf: dict[str, int], real_bytes: int = 8) -> int:
     """Approximate bytes of the workspace on a 64-bit host (the exact figure: ``NAME_workspace_size()``)."""
-    n8 = (t.native["sdims"].size + 14 + 30 + 28 + 8 + sz["n_T"] + sz["n_v"] + sz["n_z"] + 3 * t.nu
-          + (t.N + 1) * t.nx + t.N * t.nu + 11 + sz["n_res"] + sz["n_arg"] + sz["sz_arg"] + sz["sz_res"]
-          + sz["sz_iw"] + sz["sz_w"] + sum(buf.values()))
-    return 8 * n8
+    n_int = t.native["sdims"].size + 14 + 30 + 28 + 8 + sz["sz_iw"] + sz["sz_arg"] + sz["sz_res"]
+    n_real = (sz["n_T"] + sz["n_v"] + sz["n_z"] + 3 * t.nu + (t.N + 1) * t.nx + t.N * t.nu + 11 + sz["n_res"]
+              + sz["n_arg"] + sz["sz_w"] + sum(buf.values()))
+    return 8 * n_int + real_bytes * n_real

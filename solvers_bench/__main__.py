@@ -50,6 +50,9 @@ def _dispatch(argv: list[str]) -> int:
                   f"  inputs outside the box {c['outside_box']}")
         print(f"wrote {a.json}")
         return 0
+    if argv and argv[0] == "embedded":  # (issue 34: the exported C on a Cortex-M4F, see solvers_bench/embedded.py)
+        from .embedded import main as embedded_main
+        return embedded_main(argv[1:])
     if argv and argv[0] == "peers":
         from . import peers
         p = _parser("peers", "ltvmpc against qpmpc, TinyMPC and do-mpc on the LTI cart-pole and the UAM "

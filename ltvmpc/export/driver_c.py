@@ -244,7 +244,7 @@ static int hard_rows(const ${P}_workspace *w, double *A, double *b) {
 /* safety.safe_input: the point of {lo <= u <= hi, Gu u <= h} nearest to c; 0 when no input meets the rows
  * (u = c clipped onto the box). rows_ok = 0: no rows known (the stage function failed): the box alone. */
 static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, int rows_ok) {
-    double A[NROW * NU + 1], b[NROW + 1], c[NU], cb[NU], x[NU];
+    double A[NROW * NU + 1] = {0.0}, b[NROW + 1] = {0.0}, c[NU] = {0.0}, cb[NU] = {0.0}, x[NU] = {0.0};
     int nh = rows_ok ? hard_rows(w, A, b) : 0, i, j, m;
     double worst = -INFINITY, hmax = 1.0;
     for (i = 0; i < nh; ++i) b[i] -= ${tol_shrink} * (1.0 + fabs(b[i]));  /* (0 in double: the rows as they are) */
@@ -283,7 +283,7 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
 /* ControllerBase._checked_input: u0 within the tolerance of the box and the hard rows, clipped or projected;
  * 0 when it violates them. */
 static int checked_input(const ${P}_workspace *w, const double *u0, double *u) {
-    double A[NROW * NU + 1], b[NROW + 1], worst = -INFINITY;
+    double A[NROW * NU + 1] = {0.0}, b[NROW + 1] = {0.0}, worst = -INFINITY;
     int j, i, bad = 0;
     /* (a gap within the tolerance scaled to the bound passes; NaN fails) */
     for (j = 0; j < NU; ++j) {
@@ -331,7 +331,7 @@ static double largest_slack(const ${P}_workspace *w) {
 
 /* the safe fallback (ControllerBase._fallback); returns its info.fallback code */
 static int fallback(${P}_workspace *w, int rows_ok, const double *D) {
-    double U[NN * NU], X[(NN + 1) * NX], u0[NU];
+    double U[NN * NU] = {0.0}, X[(NN + 1) * NX] = {0.0}, u0[NU] = {0.0};
     int k, i, j, code, ok = 1;
     const double *xr = w->v + ${o_xref}, *ur = w->v + ${o_uref};
     if (w->sdims[24]) {
@@ -368,7 +368,7 @@ static int all_finite(int n, const ${P}_real *a) {
 int ${P}_step(${P}_workspace *w, const ${P}_real x[${U}_NX], const ${P}_real d[${U}_N * ${U}_ND],
               const ${P}_real x_ref[(${U}_N + 1) * ${U}_NX], const ${P}_real u_ref[${U}_N * ${U}_NU],
               ${P}_real u[${U}_NU], ${P}_info *info) {
-    double *v, D[NN * ND];
+    double *v, D[NN * ND] = {0.0};
     int i, k, r, st = 0, s, iters = 0, ok = 0, code = 0, status = 0;
     if (!w || !x || !u || !all_finite(NX, x) || (d && !all_finite(NN * ND, d))
         || (x_ref && !all_finite((NN + 1) * NX, x_ref)) || (u_ref && !all_finite(NN * NU, u_ref))) return -1;
@@ -403,7 +403,7 @@ int ${P}_step(${P}_workspace *w, const ${P}_real x[${U}_NX], const ${P}_real d[$
         }
         if (ok && !(w->info8[5] <= ${feas_tol})) { ok = 0; status = 22; }
         if (ok) {
-            double u0[NU];
+            double u0[NU] = {0.0};
             for (i = 0; i < NU; ++i) u0[i] = w->z[${P}_iu0[i]];
             if (checked_input(w, u0, w->u)) {
                 for (i = 0; i < (NN + 1) * NX; ++i) w->PX[i] = w->z[${P}_ix[i]];

@@ -107,7 +107,7 @@ def test_readme_is_a_newcomers_page():
     assert not re.search(r"\d+(\.\d+)?x faster", text)
 
 
-@pytest.mark.parametrize("page", ["index", "getting_started", "tutorial", "solvers", "realtime", "nmpc", "robustness",
+@pytest.mark.parametrize("page", ["index", "getting_started", "tutorial", "solvers", "realtime", "deploy", "nmpc", "robustness",
                                   "uam", "benchmarks", "cli"])
 def test_docs_pages_exist_and_link_only_to_existing_pages(page):
     docs = ROOT / "docs"

@@ -334,3 +334,15 @@ def test_float_cartpole_stabilises_without_hard_violation(tmp_path):
     # solves of this N = 20 horizon stop with a factorisation failure and take the fallback, so its inputs are
     # not held against the double build's here; the UAM's are, above.)
     assert worst_row <= 1e-6
+
+
+@needs_cc
+@needs_make
+def test_the_deploy_page_runs_as_written(tmp_path, monkeypatch):
+    root = Path(__file__).resolve().parent.parent
+    sys.path.insert(0, str(root / "docs"))
+    from _tutorial import run_page
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "examples").symlink_to(root / "examples")
+    ns = run_page(root / "docs" / "deploy.md")
+    assert ns["worst"] <= 1e-9 and (tmp_path / "cartpole_c" / "libcartpole.a").is_file()

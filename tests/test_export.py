@@ -250,6 +250,10 @@ def test_parity_through_the_fallback(tmp_path):
     d = lambda k: 0.3 * np.sin(0.2 * (k + np.arange(15)))[:, None]
     worst, fallbacks = closed_loop_gap(ctrl, exp, [0.3, -0.5], 30, d=d)
     assert worst <= PARITY
+    # from here the fallback's candidate (the LQR law at the torque bound) violates the hard row
+    # u + 0.2 omega <= 1.9: each step projects it onto that row (Python: DAQP; C: its own dual active set)
+    worst, fallbacks = closed_loop_gap(ctrl, exp, [-0.5, 1.0], 30)
+    assert worst <= PARITY
 
 
 # ---------------------------------------------------------------- ltvmpc export

@@ -25,11 +25,12 @@ _LAZY = {
     "SimulationResult": "result", "References": "stages", "StageData": "stages", "Model": "models",
     "LinearModel": "models", "CasadiModel": "models", "to_iosystem": "models",
     "UAMParams": "models", "UAMPipeModel": "models", "available_backends": "solvers",
-    "get_backend": "solvers", "Wind": "wind", "WindParams": "wind",
+    "get_backend": "solvers", "Wind": "wind", "WindParams": "wind", "ExportedController": "export",
 }
 
 if TYPE_CHECKING:  # the same names, for type checkers and IDEs
     from .controller import LTVMPC, Plan
+    from .export import ExportedController
     from .models import CasadiModel, LinearModel, Model, UAMParams, UAMPipeModel, to_iosystem
     from .nmpc import NMPC
     from .plant import Plant
@@ -54,6 +55,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
-           "LinearModel", "CasadiModel", "to_iosystem", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "available_backends", "get_backend", "LTVMPCError",
+           "LinearModel", "CasadiModel", "to_iosystem", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "ExportedController",
+           "available_backends", "get_backend", "LTVMPCError",
            "ConfigurationError", "ConditioningWarning", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
            "SolverError", "ModelFaultWarning", "__version__"]

@@ -400,7 +400,12 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
 #: The subcommands, in the order ``ltvmpc --help`` lists them: each function adds its parser to the
 #: subparsers object, with the options (numeric ones typed by :class:`Number`) and ``func`` set to the
 #: command, which returns the exit code. A new command is one more entry.
-COMMANDS: list[Callable[[Any], None]] = [_add_simulate, _add_compare, _add_campaign, _add_solvers]
+def _add_export(sub: Any) -> None:
+    from .export.cli import add_export  # (ltvmpc export: the C99 export, imported when the parser is built)
+    add_export(sub)
+
+
+COMMANDS: list[Callable[[Any], None]] = [_add_simulate, _add_compare, _add_campaign, _add_solvers, _add_export]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,6 +16,7 @@ Python step, so the plans are the same.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from typing import TYPE_CHECKING, Any
 
@@ -290,6 +291,16 @@ class LTVMPC(FastPathMixin, ControllerBase):
             fast = getattr(self, "_native", None)  # (reset also runs during construction)
             if fast is not None:
                 fast.reset()
+
+    def export_c(self, folder: str | Path, *, name: str = "ltvmpc_ctrl", precision: str = "double",
+                 test_steps: int = 40, seed: int = 0) -> Path:
+        """Write this controller (``solver="riccati"``) as a self-contained C99 folder: ``NAME.h`` with a
+        workspace of fixed size and ``NAME_step``, the interior point, the model's stage function, a Makefile
+        whose ``make test`` replays ``test_steps`` steps recorded from this controller (the controller is
+        reset before and after); see :func:`ltvmpc.export.export_c` and the docs' "Deploying as C" page.
+        Raises :class:`~ltvmpc.ConfigurationError` naming a setting the export does not take."""
+        from .export import export_c
+        return export_c(self, folder, name=name, precision=precision, test_steps=test_steps, seed=seed)
 
     def next_qp(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
                 u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> ConicQP:

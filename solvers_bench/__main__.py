@@ -101,6 +101,9 @@ def _dispatch(argv: list[str]) -> int:
                   f"  inputs outside the box {c['outside_box']}")
         print(f"wrote {a.json}")
         return 0
+    if argv and argv[0] == "embedded":  # (issue 34: the exported C on a Cortex-M4F, see solvers_bench/embedded.py)
+        from .embedded import main as embedded_main
+        return embedded_main(argv[1:])
     if argv and argv[0] == "peers":
         from . import peers
         a = peers_parser().parse_args(argv[1:])

@@ -291,24 +291,16 @@ class CondensedStep:
 
     def run(self) -> int:
         """Solve the loaded step: 0 solved and accepted (:attr:`z` the sparse QP's solution, the applied input
-        in :attr:`u`), 1 solved but the controller's check rejects the first input, 2 not solved (DAQP failed,
-        or its solution violates the rows by more than the backend's feasibility tolerance; after a failure
-        the workspace is rebuilt at the next step). DAQP runs with the backend's settings and its time
+        in :attr:`u`), 1 solved but the controller's check rejects the first input, 2 not solved (DAQP's setup
+        or solve failed or raised, or its solution violates the rows by more than the backend's feasibility
+        tolerance; after any of those the workspace is set up afresh at the next step). DAQP runs with the backend's settings and its time
         budget, as in the backend."""
         t0 = time.perf_counter()
         self._pre()
         t1 = time.perf_counter()
-        if self._model is None:
-            self._model = self._daqp.Model()
-            self._model.setup(self._H, self._f, self._G, self._bu, self._bl)
-            opts = with_time_limit(self._options, "time_limit", self.ctrl.backend.time_budget)
-            if opts:  # (the settings property returns a copy: assign the whole dict)
-                self._model.settings = {**self._model.settings, **opts}
-        else:
-            self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
-        y, fval, flag, info = self._model.solve()
+        y, flag, iterations = self._solve()
         t2 = time.perf_counter()
-        self.info[0] = info["iterations"]
+        self.info[0] = iterations
         if flag < 1:
             self._model = None  # (as the backend does after a failure)
             out = 2
@@ -317,9 +309,35 @@ class CondensedStep:
             out = int(self._post())
             if out == 1:  # the controller's own check: the box within its scaled tolerance, the hard rows
                 out = self._projected()
+            elif out == 2:  # (a solution outside the feasibility tolerance: the working set is not kept)
+                self._model = None
         self.times[0] = (t1 - t0) + (time.perf_counter() - t2)
         self.times[1] = t2 - t1
         return out
+
+    def _solve(self) -> tuple[Any, int, int]:
+        """``(y, exitflag, iterations)`` of DAQP on the loaded vectors: the kept workspace updated, or a new one
+        set up (after construction, a reset or a failure). A failed setup (exitflag < 0: DAQP's presolve found a
+        row no point meets, or a bound beyond its infinity; the workspace is then unusable) or an exception
+        inside DAQP is a failed solve (exitflag 0 or the setup's), and no workspace is kept."""
+        try:
+            if self._model is None:
+                model = self._daqp.Model()
+                setup = model.setup(self._H, self._f, self._G, self._bu, self._bl)
+                flag = int(setup[0] if isinstance(setup, tuple) else setup)
+                if flag < 0:
+                    return None, flag, 0
+                opts = with_time_limit(self._options, "time_limit", self.ctrl.backend.time_budget)
+                if opts:  # (the settings property returns a copy: assign the whole dict)
+                    model.settings = {**model.settings, **opts}
+                self._model = model
+            else:
+                self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
+            y, _, flag, info = self._model.solve()
+        except Exception:  # (a DAQP error is a failed solve: the Python step decides, as after any failure)
+            self._model = None
+            return None, 0, 0
+        return y, int(flag), int(info["iterations"])
 
     def _projected(self) -> int:
         """The controller's check of ``u_0`` (``_checked_input``) where the product's check did not pass it at

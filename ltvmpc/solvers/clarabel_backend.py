@@ -17,6 +17,7 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution, with_time_limit
+from .options import apply_settings, check_names, check_setup, public_settings
 from .persistent import PersistentBackend, StackedMatrix, _pattern
 
 DEFAULT_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "verbose": False,
@@ -25,6 +26,24 @@ DEFAULT_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, 
 #: Clarabel statuses accepted as a solution ("AlmostSolved" met the reduced tolerances; the controller
 #: still checks the hard rows of the applied input on the nonlinear model).
 ACCEPTED = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate"}
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of
+    ``clarabel.DefaultSettings()`` (with a did-you-mean suggestion), a value its setter rejects, and settings
+    with which Clarabel refuses to set up a one-variable QP (``Bad settings``)."""
+    check_names("clarabel", settings, public_settings(clarabel.DefaultSettings()))
+    apply_settings("clarabel", clarabel.DefaultSettings(), settings)
+
+    def trial(opts: Any) -> None:
+        s = clarabel.DefaultSettings()
+        for k, v in opts.items():
+            setattr(s, k, v)
+        s.verbose = False
+        one = sp.csc_matrix(np.ones((1, 1)))
+        clarabel.DefaultSolver(one, np.zeros(1), one, np.ones(1), [clarabel.NonnegativeConeT(1)], s)
+        return None
+    check_setup("clarabel", settings, trial)
 
 
 class ClarabelConicBackend(PersistentBackend):
@@ -37,6 +56,7 @@ class ClarabelConicBackend(PersistentBackend):
 
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
+        check_settings(settings)
         self.options = {**DEFAULT_SETTINGS, **settings}
 
     def _settings(self) -> Any:

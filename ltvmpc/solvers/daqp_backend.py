@@ -5,8 +5,9 @@ so it suits the condensed formulation (``LTVMPC(formulation="condensed")``); a s
 with its equality rows as DAQP equality constraints. Form: ``blower <= [I; G; polygon; A] z <= bupper``
 (the leading identity rows are DAQP's simple bounds). For QPs without equality rows (condensed) the
 workspace is kept while the dimensions stay the same and updated in place (``Model.update``), which keeps
-DAQP's working set from the previous step as its starting point (warm start of the active set); a failed
-solve resets it. QPs with equality rows (sparse) go to ``daqp.solve`` afresh each step with the primal warm
+DAQP's working set from the previous step as its starting point (warm start of the active set); any failed
+step (a failed setup, a failed solve, an exception, a rejected solution) drops it, so the next step sets up a
+new workspace. QPs with equality rows (sparse) go to ``daqp.solve`` afresh each step with the primal warm
 start: daqp 0.11's ``Model`` returned exitflag -2 on them where ``daqp.solve`` succeeds.
 """
 
@@ -18,9 +19,25 @@ import numpy as np
 
 from ..qp import ConicQP
 from .base import Backend, QPSolution, with_time_limit
+from .options import check_names, check_setup
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _INF = 1e30  # DAQP's infinity
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not a key of ``daqp.Model().settings``
+    (with a did-you-mean suggestion) and a value that DAQP's settings or ``daqp.solve`` reject (both ways the
+    backend passes them: a workspace's settings, and the keywords of ``daqp.solve``)."""
+    import daqp
+    check_names("daqp", settings, daqp.Model().settings)
+
+    def trial(opts: Any) -> None:
+        model = daqp.Model()
+        model.settings = {**model.settings, **opts}
+        daqp.solve(np.ones((1, 1)), np.zeros(1), np.zeros((0, 1)), np.ones(1), -np.ones(1), **opts)
+        return None
+    check_setup("daqp", settings, trial)
 
 
 class DAQPBackend(Backend):
@@ -35,6 +52,7 @@ class DAQPBackend(Backend):
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         import daqp
         super().__init__(polygon_facets=polygon_facets, **settings)
+        check_settings(settings)
         self._daqp = daqp
         self.options = {**DEFAULT_SETTINGS.get("daqp", {}), **settings}
         self.reset()
@@ -43,6 +61,15 @@ class DAQPBackend(Backend):
         self._model: Any = None  # daqp.Model of the current structure
         self._shape: tuple[int, int, int] | None = None
         self._bound_key: tuple | None = None
+
+    def solve(self, qp: ConicQP, initvals: np.ndarray | None = None) -> QPSolution:
+        """:meth:`Backend.solve`; after any failure (a failed setup or solve, an exception, a solution outside
+        the feasibility tolerance) the workspace is dropped, so that the next step sets up afresh from the
+        next QP instead of updating a workspace DAQP left unusable or with a bad working set."""
+        sol = super().solve(qp, initvals)
+        if not sol.ok:
+            self.reset()
+        return sol
 
     def _bounds(self, qp: ConicQP, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(bupper, blower)``: simple bounds (clipped to DAQP's infinity), rows ``G``, equality rows."""
@@ -78,19 +105,25 @@ class DAQPBackend(Backend):
             x, fval, flag, info = self._daqp.solve(H, qp.q, A, bu, bl, sense, primal_start=initvals,
                                                    **with_time_limit(self.options, "time_limit", self.time_budget))
         elif self._model is None or shape != self._shape:
-            self._model = self._daqp.Model()
-            self._model.setup(H, qp.q, A, bu, bl, np.zeros(n + m_in, dtype=np.int32), primal_start=initvals)
+            self.reset()
+            model = self._daqp.Model()
+            # (setup fails, exitflag < 0 and no workspace, where its presolve finds a row no point meets, e.g.
+            # a zero row with a negative right-hand side, or on bounds beyond DAQP's infinity; a solve of that
+            # model raises "Model has not been set up")
+            setup = model.setup(H, qp.q, A, bu, bl, np.zeros(n + m_in, dtype=np.int32), primal_start=initvals)
+            flag = int(setup[0] if isinstance(setup, tuple) else setup)
+            if flag < 0:
+                return QPSolution(None, f"failed (setup exitflag {flag})", 0.0)
             opts = with_time_limit(self.options, "time_limit", self.time_budget)
             if opts:  # the settings property returns a copy: assign the whole dict
-                self._model.settings = {**self._model.settings, **opts}
-            self._shape = shape
+                model.settings = {**model.settings, **opts}
+            self._model, self._shape = model, shape
             x, fval, flag, info = self._model.solve()
         else:
             # (A without rows stays out: daqp 0.11's update indexes its first row, an IndexError)
             self._model.update(H=H, f=qp.q, A=A if A.shape[0] else None, bupper=bu, blower=bl)
             x, fval, flag, info = self._model.solve()
         if flag < 1:
-            self.reset()
             return QPSolution(None, f"failed (exitflag {flag})", 0.0, iterations=int(info.get("iterations", 0)))
         x = np.array(x, float)
         # the feasibility check of Backend.solve, on the rows DAQP was given (same value as the generic check)

@@ -16,8 +16,40 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution, with_time_limit
+from .options import check_names, check_setup
 from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
+
+
+#: Names ``OSQP.update_settings`` takes besides the fields of its ``OSQPSettings``: two it translates into
+#: fields, and two old names it still accepts (with a DeprecationWarning).
+_EXTRA_NAMES = ("solver_type", "cg_preconditioner", "polish", "warm_start")
+
+
+def known_settings() -> list[str]:
+    """The setting names OSQP takes: the fields of the installed OSQP's ``OSQPSettings`` (as
+    ``OSQP.update_settings`` reads them) and :data:`_EXTRA_NAMES`."""
+    fields = [k for k in osqp.OSQP().ext.OSQPSettings.__dict__ if not k.startswith("_")]
+    return sorted({*fields, *_EXTRA_NAMES})
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name OSQP does not know (with a did-you-mean
+    suggestion) and a value that its settings' setters or ``setup``'s validation rejects (on a one-variable
+    QP)."""
+    check_names("osqp", settings, known_settings())
+    one = sp.csc_matrix(np.ones((1, 1)))
+
+    def trial(opts: Any) -> str | None:
+        solver = osqp.OSQP()
+        try:
+            solver.setup(one, np.zeros(1), one, -np.ones(1), np.ones(1), **{**opts, "verbose": False})
+        except osqp.OSQPException as exc:  # (its argument is OSQP's error code)
+            code = exc.args[0] if exc.args else None
+            names = {int(v): k for k, v in solver.ext.osqp_error_type.__members__.items()}
+            return names.get(code, f"OSQPException {code}") if isinstance(code, int) else str(exc)
+        return None
+    check_setup("osqp", settings, trial)
 
 
 class OSQPBackend(PersistentBackend):
@@ -29,6 +61,7 @@ class OSQPBackend(PersistentBackend):
 
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
+        check_settings(settings)
         self.options = {**DEFAULT_SETTINGS["osqp"], "warm_starting": True, "verbose": False, **settings}
 
     def _bounds(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:

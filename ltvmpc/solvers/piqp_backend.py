@@ -15,8 +15,28 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution
+from .options import apply_settings, check_names, check_setup, public_settings
 from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of PIQP's settings
+    object (with a did-you-mean suggestion), a value its setter rejects, and settings that PIQP reports as
+    invalid (``PIQP_INVALID_SETTINGS``, e.g. a negative tolerance) on a one-variable QP."""
+    check_names("piqp", settings, public_settings(piqp.SparseSolver().settings))
+    apply_settings("piqp", piqp.SparseSolver().settings, settings)
+    one = sp.csc_matrix(np.ones((1, 1)))
+
+    def trial(opts: Any) -> str | None:
+        solver = piqp.SparseSolver()
+        for k, v in opts.items():
+            setattr(solver.settings, k, v)
+        solver.settings.verbose = False
+        solver.setup(one, np.zeros(1), None, None, one, None, np.ones(1), None, None)
+        status = solver.solve()
+        return str(status) if status == piqp.PIQP_INVALID_SETTINGS else None
+    check_setup("piqp", settings, trial)
 
 
 class PIQPBackend(PersistentBackend):
@@ -28,6 +48,7 @@ class PIQPBackend(PersistentBackend):
 
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
+        check_settings(settings)
         self.options = {**DEFAULT_SETTINGS["piqp"], **settings}
         # PIQP has no time limit: an iteration limit sized from its measured time per iteration keeps it within
         # the step's budget (its own max_iter, 250 by default, stays the upper bound)

@@ -17,10 +17,24 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution
+from .options import apply_settings, check_names, public_settings
 from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _OUT = proxsuite.proxqp.QPSolverOutput
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of ProxQP's
+    settings object (with a did-you-mean suggestion), a value its setter rejects, and iteration limits below 1
+    (ProxQP validates nothing more when it is set up)."""
+    target = proxsuite.proxqp.sparse.QP(1, 0, 0).settings
+    check_names("proxsuite", settings, public_settings(target))
+    apply_settings("proxsuite", target, settings)
+    for key in ("max_iter", "max_iter_in"):  # (the backend sizes its iteration caps from them)
+        if key in settings:
+            from ..validation import positive_int
+            positive_int(settings[key], f"solver 'proxsuite': setting {key}")
 
 
 class ProxSuiteBackend(PersistentBackend):
@@ -32,6 +46,7 @@ class ProxSuiteBackend(PersistentBackend):
 
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
+        check_settings(settings)
         self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
         # ProxSuite has no time limit. Its limits are on outer iterations (max_iter, default 10000) and on inner
         # iterations per outer one (max_iter_in, 1500), so a solve may run 15 million inner iterations (on a

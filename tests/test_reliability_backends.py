@@ -1,0 +1,125 @@
+"""Backends that recover and refuse bad settings (issue 33, items 2, 5, 9 and 12b).
+
+* A misspelt or ill-typed solver setting is a ConfigurationError at construction, with a did-you-mean
+  suggestion, for every native backend (not a fallback at every step).
+* DAQP (the backend and the condensed step of a LinearModel): a failed setup (a hard row no input can meet at
+  the measured state; a forecast of 1e32) or solve never leaves the workspace unusable: the next feasible step
+  is solved, with the plan of a fresh controller.
+* ProxSuite: a persistent solver whose carried state makes it fail a QP (driven there through its real API)
+  solves it afresh once; its first solve on a structure is bounded by the budget as well.
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from conftest import step_qp
+from ltvmpc import LTVMPC, ConfigurationError, LinearModel
+from ltvmpc.solvers import get_backend
+from test_native_step import linear
+
+NATIVE = ("clarabel", "osqp", "piqp", "proxsuite", "daqp")
+#: a misspelt setting per backend, and the name it was meant to be
+TYPOS = {"clarabel": ("tol_fes", "tol_feas"), "osqp": ("eps_abz", "eps_abs"), "piqp": ("eps_abz", "eps_abs"),
+         "proxsuite": ("eps_abz", "eps_abs"), "daqp": ("iter_limt", "iter_limit")}
+#: a value of the wrong type per backend (each solver's own setter refuses it)
+BAD_TYPES = {"clarabel": ("tol_feas", "tight"), "osqp": ("eps_abs", "tight"), "piqp": ("eps_abs", "tight"),
+             "proxsuite": ("eps_abs", "tight"), "daqp": ("iter_limit", "many")}
+#: a value of the right type that the solver's own setup refuses (Clarabel: an unknown method name; OSQP:
+#: rho must be positive; PIQP: tolerances must be positive)
+BAD_VALUES = {"clarabel": ("direct_solve_method", "no-such-method"), "osqp": ("rho", -1.0),
+              "piqp": ("eps_abs", -1.0), "proxsuite": ("max_iter", 0)}
+#: settings the solver takes (the construction must still accept them)
+GOOD = {"clarabel": {"tol_feas": 1e-10, "max_iter": 80}, "osqp": {"eps_abs": 1e-7, "polishing": False},
+        "piqp": {"eps_abs": 1e-9, "max_iter": 100}, "proxsuite": {"eps_abs": 1e-8, "max_iter": 500},
+        "daqp": {"iter_limit": 500, "primal_tol": 1e-7}}
+
+
+def small(solver, **kw):
+    """A controller of the small linear model (three states, two inputs, one path row) with ``solver``."""
+    extra = {"formulation": "condensed"} if solver == "daqp" else {}
+    return LTVMPC(linear(), horizon=8, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1], solver=solver, **extra, **kw)
+
+
+# ---------------------------------------------------------------------------------------------- item 5
+@pytest.mark.parametrize("solver", NATIVE)
+def test_a_misspelt_setting_is_refused_at_construction_with_a_suggestion(solver):
+    typo, meant = TYPOS[solver]
+    with pytest.raises(ConfigurationError, match=rf"unknown setting\(s\) \['{typo}'\] for solver '{solver}'.*"
+                                                 rf"did you mean '{meant}'.*valid: \["):
+        small(solver, solver_options={typo: 1e-9})
+    with pytest.raises(ConfigurationError, match=f"did you mean '{meant}'"):
+        get_backend(solver, **{typo: 1e-9})
+
+
+@pytest.mark.parametrize("solver", NATIVE)
+def test_a_value_the_solver_rejects_is_refused_at_construction(solver):
+    key, value = BAD_TYPES[solver]
+    with pytest.raises(ConfigurationError, match=f"solver '{solver}'.*{key}"):
+        small(solver, solver_options={key: value})
+    if solver in BAD_VALUES:
+        key, value = BAD_VALUES[solver]
+        with pytest.raises(ConfigurationError, match=f"solver '{solver}'.*{key}"):
+            small(solver, solver_options={key: value})
+
+
+@pytest.mark.parametrize("solver", NATIVE)
+def test_valid_settings_are_still_taken_and_used(solver):
+    ctrl = small(solver, solver_options=GOOD[solver])
+    for k, v in GOOD[solver].items():
+        assert ctrl.backend.options[k] == v
+    plan = ctrl.step(np.array([0.3, 0.0, -0.2]), np.zeros((8, 1)))
+    assert not plan.fallback, plan.fallback
+
+
+# ---------------------------------------------------------------------------------------------- item 2
+def state_row_model():
+    """x+ = x + u, |u| <= 1, with the hard path row x <= 1 (no input in it): at a measured x > 1 no input meets
+    stage 0's row, and DAQP's setup on the condensed QP (a zero row with a negative right-hand side) fails."""
+    return LinearModel([[1.0]], [[1.0]], 0.1, [-1.0], [1.0], C=[[1.0]], D=[[0.0]], h=[1.0])
+
+
+def daqp_controller(model, native_step, **kw):
+    return LTVMPC(model, horizon=5, Q=[1.0], R=[0.1], solver="daqp", formulation="condensed",
+                  native_step=native_step, **kw)
+
+
+@pytest.mark.parametrize("native_step", [None, False], ids=["condensed step", "python step"])
+def test_daqp_recovers_from_an_infeasible_hard_row_at_the_measured_state(native_step):
+    model = state_row_model()
+    ctrl = daqp_controller(model, native_step)
+    assert ctrl.native_step == (native_step is None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for x in ([5.0], [0.5], [-0.3], [5.0], [0.5], [0.2]):
+            plan = ctrl.step(np.array(x))  # never raises
+            assert np.all(np.isfinite(plan.u)) and abs(plan.u[0]) <= 1.0
+            if x[0] > 1.0:
+                assert "no input meets the hard rows" in plan.fallback
+                continue
+            # a feasible state after the infeasible one: solved, with a fresh controller's input
+            assert not plan.fallback, plan.fallback
+            fresh = daqp_controller(model, native_step).step(np.array(x))
+            np.testing.assert_allclose(plan.u, fresh.u, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("native_step", [None, False], ids=["condensed step", "python step"])
+def test_daqp_recovers_from_a_step_with_a_huge_finite_forecast(native_step):
+    """One forecast of 1e32 (finite, so the step takes it) puts DAQP's bounds beyond its infinity: that step
+    falls back, and the next ones are a fresh controller's."""
+    model = linear()
+    kw = dict(horizon=12, Q=[5.0, 1.0, 1.0], R=[0.1, 0.1], solver="daqp", formulation="condensed",
+              P=np.eye(3) * 10.0, native_step=native_step)
+    ctrl, x, d0 = LTVMPC(model, **kw), np.array([0.3, 0.0, -0.2]), np.zeros((12, 1))
+    want = LTVMPC(model, **kw).step(x, d0)
+    assert not want.fallback
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ctrl.step(x, d0)
+        glitch = ctrl.step(x, np.full((12, 1), 1e32))
+        assert glitch.fallback and np.all(np.isfinite(glitch.u))
+        for _ in range(3):
+            plan = ctrl.step(x, d0)
+            assert not plan.fallback, plan.fallback
+            np.testing.assert_allclose(plan.u, want.u, rtol=0, atol=1e-9)

@@ -123,3 +123,38 @@ def test_daqp_recovers_from_a_step_with_a_huge_finite_forecast(native_step):
             plan = ctrl.step(x, d0)
             assert not plan.fallback, plan.fallback
             np.testing.assert_allclose(plan.u, want.u, rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------- item 9
+def test_proxsuite_solves_afresh_when_its_carried_state_makes_it_fail():
+    """The persistent ProxQP solver is driven into a failed state through its own API (its tolerance set to -1:
+    no iterate can meet it, so it always ends at its iteration limit, on any CPU): the backend then
+    initialises a fresh solver from its own settings and solves the same QP within the (ample) budget."""
+    ctrl = small("proxsuite")
+    x, D = np.array([0.3, 0.0, -0.2]), np.zeros((8, 1))
+    qp = step_qp(ctrl, x, D)
+    be = get_backend("proxsuite", max_iter=200, max_iter_in=60)
+    be.set_time_budget(60.0)  # (ample: the solves here take milliseconds; nothing is timed)
+    first = be.solve(qp)
+    assert first.ok and "retried_afresh" not in first.info
+    be.solver.settings.eps_abs = -1.0  # the carried state: this solver can no longer converge
+    second = be.solve(qp)
+    assert second.ok, second.status
+    assert "MAX_ITER" in second.info["retried_afresh"]
+    np.testing.assert_allclose(second.z, first.z, rtol=0, atol=1e-6)
+    assert be.solver.settings.eps_abs > 0  # the fresh solver has the backend's settings
+    assert be.solve(qp).ok  # and keeps solving
+
+
+def test_proxsuite_with_a_spent_budget_stops_at_the_floor():
+    """A budget spent before the solve still runs at most FLOOR**2 inner iterations (the documented overrun),
+    not the 400 of the old floor."""
+    ctrl = small("proxsuite")
+    qp = step_qp(ctrl, np.array([0.3, 0.0, -0.2]), np.zeros((8, 1)))
+    be = get_backend("proxsuite")
+    assert be.solve(qp).ok  # (measured once)
+    be.set_time_budget(1e-9)
+    sol = be.solve(qp)
+    s = be.solver.settings
+    assert (s.max_iter, s.max_iter_in) == (be.FLOOR, be.FLOOR) and be.FLOOR ** 2 <= 25
+    assert sol.iterations is not None and sol.iterations <= be.FLOOR * (be.FLOOR + 1)

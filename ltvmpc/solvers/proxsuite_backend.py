@@ -56,13 +56,16 @@ class ProxSuiteBackend(PersistentBackend):
         self._max_out = int(self.options.get("max_iter", s.max_iter))
         self._max_in = int(self.options.get("max_iter_in", s.max_iter_in))
         self._iters = IterationBudget(self._max_out * self._max_in)
+        self._init_seconds = 0.0  # seconds of the last ProxQP init (a new structure, or a retry afresh)
+        self._capped = False  # whether the last attempt ran with limits below the solver's own
 
     def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
         return (np.concatenate([ninf, qp.lb[self._fin]]),
                 np.concatenate([qp.h, self._h_poly, qp.ub[self._fin]]))
 
-    def _setup(self, qp: ConicQP) -> None:
+    def _init(self, qp: ConicQP) -> None:
+        """A new ProxQP solver of ``qp``'s structure, initialised with its values."""
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
         self._Aeq = _pattern(qp.A)
@@ -82,20 +85,23 @@ class ProxSuiteBackend(PersistentBackend):
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
         self._A_last = A
 
-    #: inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29
-    #: inner and 11 outer iterations; the random problems at most 8 outer ones)
+    #: most inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29
+    #: inner and 11 outer iterations); fewer when ProxQP's init of the structure, timed, says that the budget
+    #: holds fewer iterations at the cost of one init each (see :meth:`_run`)
     PROBE_ITERATIONS = 400
-    #: the least outer and inner iteration limits
-    FLOOR = 20
+    #: the least outer and inner iteration limits: a solve whose budget is spent still runs up to FLOOR**2
+    #: inner iterations (the bound on its overrun, with ProxQP's init on a new structure)
+    FLOOR = 5
 
     def _caps(self, total: float) -> tuple[int, int]:
         """``(max_iter, max_iter_in)`` whose product is about ``total`` inner iterations (at most the solver's
-        own limits; at least FLOOR of each): both about the square root of ``total``, so that neither outer nor
-        inner iterations can run away alone."""
+        own limits; at least FLOOR of each): the inner limit about the cube root of ``total`` and the outer one
+        the rest, so that neither can run away alone (ProxQP's iterations on these QPs are mostly outer ones,
+        about one inner iteration each: on the random problems up to 420 outer iterations and 460 inner)."""
         if not np.isfinite(total):
             return self._max_out, self._max_in
         total = max(float(total), 0.0)  # (a spent budget: the floor)
-        inner = int(min(self._max_in, max(self.FLOOR, np.sqrt(total))))
+        inner = int(min(self._max_in, max(self.FLOOR, np.cbrt(total))))
         return int(min(self._max_out, max(self.FLOOR, total // inner))), inner
 
     def _attempt(self, initvals: np.ndarray | None, total: float) -> Any:
@@ -110,26 +116,56 @@ class ProxSuiteBackend(PersistentBackend):
             self.solver.solve()
         r = self.solver.results
         self._iters.record(time.perf_counter() - t0, int(r.info.iter))
+        self._capped = (out, inner) != (self._max_out, self._max_in)
         return r
 
-    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+    def _setup(self, qp: ConicQP) -> None:
+        t0 = time.perf_counter()
+        self._init(qp)
+        self._init_seconds = time.perf_counter() - t0
+
+    def _budgeted(self, initvals: np.ndarray | None) -> Any:
+        """One solve within the remaining budget: sized from the measured seconds per inner iteration, or, on
+        a structure not measured yet, a probe (at most PROBE_ITERATIONS, and at most the remaining budget over
+        the seconds of ProxQP's init of the structure) and then the rest of the budget."""
         left = self.remaining()
         per = self._iters.seconds_per_iteration()
-        capped = np.isfinite(left)
-        if capped and per is None:  # not measured yet: a short probe first, then the rest of the budget
+        if not np.isfinite(left):
+            return self._attempt(initvals, float("inf"))
+        if per is None:  # not measured yet: a short probe first, then the rest of the budget
             r = self._attempt(initvals, self.PROBE_ITERATIONS)
             per, left = self._iters.seconds_per_iteration(), self.remaining()
             if r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and left > 0 and per:
                 r = self._attempt(initvals, left / per)
-        else:
-            r = self._attempt(initvals, left / per if capped and per else float("inf"))
+            return r
+        return self._attempt(initvals, left / per)
+
+    #: ProxQP's answers after which a fresh solver is asked once, within what is left of the budget (the
+    #: persistent solver's carried state, its penalty parameters, preconditioner, settings and iterates, gave
+    #: them on feasible QPs that a fresh one solves)
+    RETRY_ON = (_OUT.PROXQP_PRIMAL_INFEASIBLE, _OUT.PROXQP_DUAL_INFEASIBLE, _OUT.PROXQP_MAX_ITER_REACHED)
+
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        capped = np.isfinite(self.remaining())
+        r = self._budgeted(initvals)
+        retried = None
+        # (an iteration limit that the budget set is the budget's answer, not the carried state's; without a
+        # budget, the solver's own limit reached is not run a second time)
+        cut = r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and (self._capped or not capped)
+        if r.info.status in self.RETRY_ON and not cut and self.remaining() > 0:
+            # afresh: a new solver of the same structure (init with this QP), cold, within the rest of the budget
+            retried = str(r.info.status)
+            self._setup(qp)
+            r = self._budgeted(None)
         st = r.info.status
         status = ("optimal" if st == _OUT.PROXQP_SOLVED else
                   "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
         z = np.array(r.x) if status != f"failed ({st})" else None
         if z is None and st == _OUT.PROXQP_MAX_ITER_REACHED and capped:
             status = f"failed ({st}; iteration limits sized to the {self.time_budget:g} s budget)"
-        info = {}
+        info: dict[str, Any] = {"retried_afresh": retried} if retried else {}
+        if retried and z is None:
+            status = f"{status[:-1]}; also afresh after {retried})"
         if z is not None and self.compute_residuals:
             l, u = self._lu(qp)
             A, C = self._A_last.copy(), self._stack.matrix()

@@ -4,6 +4,18 @@ ProxQP's form: ``A z = b``, ``l <= C z <= u`` with ``C = [G; polygon; I_finite]`
 ``primal_infeasibility_solving`` is on (ProxQP's infeasibility test gives false positives on the soft
 slacks) and a "closest primal feasible" answer is kept only if :meth:`Backend.solve`'s feasibility check
 passes.
+
+Recovery: when the persistent solver reports primal or dual infeasibility, or ends at the solver's own
+iteration limit, a fresh solver (``init`` with this QP, cold) is asked once, within what is left of the time
+budget (ProxQP's carried penalty parameters, preconditioner and iterates made it report those on feasible
+QPs that a fresh solver solves); ``info["retried_afresh"]`` names the first answer.
+
+Time budget: ProxQP has no time limit, so both of its iteration limits are sized from the measured seconds per
+inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: the first solve on a new structure (and
+a retry afresh) pays ProxQP's ``init`` and runs up to :attr:`ProxSuiteBackend.PROBE_ITERATIONS` inner
+iterations to measure the rate; a solve whose budget is already spent still runs up to ``FLOOR**2`` (25)
+inner iterations; otherwise a solve overruns only by how much its iterations cost beyond the rate measured
+on the last five solves (docs/robustness.md, "Bounded solve time").
 """
 
 from __future__ import annotations

@@ -134,7 +134,8 @@ def test_proxsuite_solves_afresh_when_its_carried_state_makes_it_fail():
     x, D = np.array([0.3, 0.0, -0.2]), np.zeros((8, 1))
     qp = step_qp(ctrl, x, D)
     be = get_backend("proxsuite", max_iter=200, max_iter_in=60)
-    be.set_time_budget(60.0)  # (ample: the solves here take milliseconds; nothing is timed)
+    # ample (a day): the budget-sized limits are the solver's own (200 outer, 60 inner) at any speed; nothing is timed
+    be.set_time_budget(1e5)
     first = be.solve(qp)
     assert first.ok and "retried_afresh" not in first.info
     be.solver.settings.eps_abs = -1.0  # the carried state: this solver can no longer converge

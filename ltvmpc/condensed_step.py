@@ -293,8 +293,8 @@ class CondensedStep:
         """Solve the loaded step: 0 solved and accepted (:attr:`z` the sparse QP's solution, the applied input
         in :attr:`u`), 1 solved but the controller's check rejects the first input, 2 not solved (DAQP's setup
         or solve failed or raised, or its solution violates the rows by more than the backend's feasibility
-        tolerance; after any of those the workspace is set up afresh at the next step). DAQP runs with the backend's settings and its time
-        budget, as in the backend."""
+        tolerance; after any of those the workspace is set up afresh at the next step). DAQP runs with the
+        backend's settings and its time budget, as in the backend."""
         t0 = time.perf_counter()
         self._pre()
         t1 = time.perf_counter()

@@ -77,6 +77,7 @@ class IterationBudget:
     def __init__(self, default: int, floor: int = 20) -> None:
         self.default, self.floor = int(default), int(floor)
         self._per_iter: list[float] = []
+        self._warm: list[float] = []
 
     def limit(self, remaining: float) -> int:
         """The iteration limit for a solve that may take ``remaining`` seconds."""
@@ -90,10 +91,18 @@ class IterationBudget:
         because a structure's first solve also pays the solver's setup)."""
         return float(np.median(self._per_iter)) if self._per_iter else None
 
-    def record(self, seconds: float, iterations: int) -> None:
-        """Measure a finished solve: ``seconds`` of wall time for ``iterations`` iterations."""
+    def warm_seconds_per_iteration(self) -> float | None:
+        """As :meth:`seconds_per_iteration`, over the solves recorded with ``cold=False`` only (None before
+        any)."""
+        return float(np.median(self._warm)) if self._warm else None
+
+    def record(self, seconds: float, iterations: int, cold: bool = False) -> None:
+        """Measure a finished solve: ``seconds`` of wall time for ``iterations`` iterations; ``cold`` for a
+        solve whose rate is no measure of the later ones (a solver's first solve after its setup)."""
         if iterations > 0 and seconds > 0:
             self._per_iter = (self._per_iter + [seconds / iterations])[-5:]
+            if not cold:
+                self._warm = (self._warm + [seconds / iterations])[-5:]
 
 
 class PersistentBackend(Backend):

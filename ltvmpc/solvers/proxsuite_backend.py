@@ -11,11 +11,12 @@ budget (ProxQP's carried penalty parameters, preconditioner and iterates made it
 QPs that a fresh solver solves); ``info["retried_afresh"]`` names the first answer.
 
 Time budget: ProxQP has no time limit, so both of its iteration limits are sized from the measured seconds per
-inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: the first solve on a new structure (and
-a retry afresh) pays ProxQP's ``init`` and runs up to :attr:`ProxSuiteBackend.PROBE_ITERATIONS` inner
-iterations to measure the rate; a solve whose budget is already spent still runs up to ``FLOOR**2`` (25)
-inner iterations; otherwise a solve overruns only by how much its iterations cost beyond the rate measured
-on the last five solves (docs/robustness.md, "Bounded solve time").
+inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: a solve on a new structure (and a retry
+afresh) pays ProxQP's ``init``; before a rate is measured (the first two solves: the first one after an init
+is no measure of the later ones) a solve runs up to :attr:`ProxSuiteBackend.PROBE_ITERATIONS` inner
+iterations; a solve whose budget is already spent still runs up to ``FLOOR**2`` (25) inner iterations;
+otherwise a solve overruns only by how much its iterations cost beyond the median rate of the last five
+solves (docs/robustness.md, "Bounded solve time").
 """
 
 from __future__ import annotations
@@ -68,8 +69,12 @@ class ProxSuiteBackend(PersistentBackend):
         self._max_out = int(self.options.get("max_iter", s.max_iter))
         self._max_in = int(self.options.get("max_iter_in", s.max_iter_in))
         self._iters = IterationBudget(self._max_out * self._max_in)
-        self._init_seconds = 0.0  # seconds of the last ProxQP init (a new structure, or a retry afresh)
+        #: True until the first solve after a ProxQP init: that solve's rate (its first factorisations; on a
+        #: random problem 19 ms per inner iteration against 1.5 ms on the next, warm step) is not a measure of
+        #: the steps after it, so the budget's limits are not sized from it
+        self._cold = True
         self._capped = False  # whether the last attempt ran with limits below the solver's own
+        self._last_rate: float | None = None  # seconds per inner iteration of the last attempt
 
     def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
@@ -97,9 +102,8 @@ class ProxSuiteBackend(PersistentBackend):
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
         self._A_last = A
 
-    #: most inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29
-    #: inner and 11 outer iterations); fewer when ProxQP's init of the structure, timed, says that the budget
-    #: holds fewer iterations at the cost of one init each (see :meth:`_run`)
+    #: inner iterations of the probe solve before any rate is measured (the paper's QPs take at most 29 inner and
+    #: 11 outer iterations)
     PROBE_ITERATIONS = 400
     #: the least outer and inner iteration limits: a solve whose budget is spent still runs up to FLOOR**2
     #: inner iterations (the bound on its overrun, with ProxQP's init on a new structure)
@@ -127,26 +131,30 @@ class ProxSuiteBackend(PersistentBackend):
         else:
             self.solver.solve()
         r = self.solver.results
-        self._iters.record(time.perf_counter() - t0, int(r.info.iter))
+        seconds, iterations = time.perf_counter() - t0, int(r.info.iter)
+        self._iters.record(seconds, iterations, cold=self._cold)
+        self._cold = False
+        self._last_rate = seconds / iterations if iterations > 0 and seconds > 0 else None
         self._capped = (out, inner) != (self._max_out, self._max_in)
         return r
 
     def _setup(self, qp: ConicQP) -> None:
-        t0 = time.perf_counter()
         self._init(qp)
-        self._init_seconds = time.perf_counter() - t0
+        self._cold = True
 
     def _budgeted(self, initvals: np.ndarray | None) -> Any:
-        """One solve within the remaining budget: sized from the measured seconds per inner iteration, or, on
-        a structure not measured yet, a probe (at most PROBE_ITERATIONS, and at most the remaining budget over
-        the seconds of ProxQP's init of the structure) and then the rest of the budget."""
+        """One solve within the remaining budget: sized from the measured seconds per inner iteration (the median
+        of the last five solves, each solver's first solve after its init left out), or, before any, a probe
+        of PROBE_ITERATIONS and then the rest of the budget at the probe's rate; a spent budget: the floor."""
         left = self.remaining()
-        per = self._iters.seconds_per_iteration()
+        per = self._iters.warm_seconds_per_iteration()
         if not np.isfinite(left):
             return self._attempt(initvals, float("inf"))
-        if per is None:  # not measured yet: a short probe first, then the rest of the budget
+        if left <= 0:  # (spent, e.g. by the init: the floor)
+            return self._attempt(initvals, 0.0)
+        if per is None:  # not measured yet: a short probe first, then the rest of the budget at its rate
             r = self._attempt(initvals, self.PROBE_ITERATIONS)
-            per, left = self._iters.seconds_per_iteration(), self.remaining()
+            per, left = self._last_rate, self.remaining()
             if r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and left > 0 and per:
                 r = self._attempt(initvals, left / per)
             return r

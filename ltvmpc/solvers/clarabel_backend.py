@@ -32,6 +32,8 @@ def check_settings(settings: dict) -> None:
     """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of
     ``clarabel.DefaultSettings()`` (with a did-you-mean suggestion), a value its setter rejects, and settings
     with which Clarabel refuses to set up a one-variable QP (``Bad settings``)."""
+    if not settings:  # (the backend's own defaults are the solver's names and values)
+        return
     check_names("clarabel", settings, public_settings(clarabel.DefaultSettings()))
     apply_settings("clarabel", clarabel.DefaultSettings(), settings)
 

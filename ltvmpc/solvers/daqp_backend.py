@@ -29,6 +29,8 @@ def check_settings(settings: dict) -> None:
     """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not a key of ``daqp.Model().settings``
     (with a did-you-mean suggestion) and a value that DAQP's settings or ``daqp.solve`` reject (both ways the
     backend passes them: a workspace's settings, and the keywords of ``daqp.solve``)."""
+    if not settings:  # (the backend's own defaults are the solver's names and values)
+        return
     import daqp
     check_names("daqp", settings, daqp.Model().settings)
 

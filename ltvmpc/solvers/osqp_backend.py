@@ -37,6 +37,8 @@ def check_settings(settings: dict) -> None:
     """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name OSQP does not know (with a did-you-mean
     suggestion) and a value that its settings' setters or ``setup``'s validation rejects (on a one-variable
     QP)."""
+    if not settings:  # (the backend's own defaults are the solver's names and values)
+        return
     check_names("osqp", settings, known_settings())
     one = sp.csc_matrix(np.ones((1, 1)))
 

@@ -24,6 +24,8 @@ def check_settings(settings: dict) -> None:
     """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of PIQP's settings
     object (with a did-you-mean suggestion), a value its setter rejects, and settings that PIQP reports as
     invalid (``PIQP_INVALID_SETTINGS``, e.g. a negative tolerance) on a one-variable QP."""
+    if not settings:  # (the backend's own defaults are the solver's names and values)
+        return
     check_names("piqp", settings, public_settings(piqp.SparseSolver().settings))
     apply_settings("piqp", piqp.SparseSolver().settings, settings)
     one = sp.csc_matrix(np.ones((1, 1)))

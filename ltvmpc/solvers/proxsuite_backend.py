@@ -41,6 +41,8 @@ def check_settings(settings: dict) -> None:
     """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of ProxQP's
     settings object (with a did-you-mean suggestion), a value its setter rejects, and iteration limits below 1
     (ProxQP validates nothing more when it is set up)."""
+    if not settings:  # (the backend's own defaults are the solver's names and values)
+        return
     target = proxsuite.proxqp.sparse.QP(1, 0, 0).settings
     check_names("proxsuite", settings, public_settings(target))
     apply_settings("proxsuite", target, settings)

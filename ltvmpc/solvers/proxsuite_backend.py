@@ -4,6 +4,19 @@ ProxQP's form: ``A z = b``, ``l <= C z <= u`` with ``C = [G; polygon; I_finite]`
 ``primal_infeasibility_solving`` is on (ProxQP's infeasibility test gives false positives on the soft
 slacks) and a "closest primal feasible" answer is kept only if :meth:`Backend.solve`'s feasibility check
 passes.
+
+Recovery: when the persistent solver reports primal or dual infeasibility, or ends at the solver's own
+iteration limit, a fresh solver (``init`` with this QP, cold) is asked once, within what is left of the time
+budget (ProxQP's carried penalty parameters, preconditioner and iterates made it report those on feasible
+QPs that a fresh solver solves); ``info["retried_afresh"]`` names the first answer.
+
+Time budget: ProxQP has no time limit, so both of its iteration limits are sized from the measured seconds per
+inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: a solve on a new structure (and a retry
+afresh) pays ProxQP's ``init``; before a rate is measured (the first two solves: the first one after an init
+is no measure of the later ones) a solve runs up to :attr:`ProxSuiteBackend.PROBE_ITERATIONS` inner
+iterations; a solve whose budget is already spent still runs up to ``FLOOR**2`` (25) inner iterations;
+otherwise a solve overruns only by how much its iterations cost beyond the median rate of the last five
+solves (docs/robustness.md, "Bounded solve time").
 """
 
 from __future__ import annotations
@@ -17,10 +30,26 @@ import scipy.sparse as sp
 
 from ..qp import ConicQP
 from .base import QPSolution
+from .options import apply_settings, check_names, public_settings
 from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _OUT = proxsuite.proxqp.QPSolverOutput
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse, with a :class:`~ltvmpc.ConfigurationError`, a name that is not an attribute of ProxQP's
+    settings object (with a did-you-mean suggestion), a value its setter rejects, and iteration limits below 1
+    (ProxQP validates nothing more when it is set up)."""
+    if not settings:  # (the backend's own defaults are the solver's names and values)
+        return
+    target = proxsuite.proxqp.sparse.QP(1, 0, 0).settings
+    check_names("proxsuite", settings, public_settings(target))
+    apply_settings("proxsuite", target, settings)
+    for key in ("max_iter", "max_iter_in"):  # (the backend sizes its iteration caps from them)
+        if key in settings:
+            from ..validation import positive_int
+            positive_int(settings[key], f"solver 'proxsuite': setting {key}")
 
 
 class ProxSuiteBackend(PersistentBackend):
@@ -32,6 +61,7 @@ class ProxSuiteBackend(PersistentBackend):
 
     def __init__(self, polygon_facets: int = 16, **settings: Any) -> None:
         super().__init__(polygon_facets=polygon_facets, **settings)
+        check_settings(settings)
         self.options = {**DEFAULT_SETTINGS["proxqp"], **settings}
         # ProxSuite has no time limit. Its limits are on outer iterations (max_iter, default 10000) and on inner
         # iterations per outer one (max_iter_in, 1500), so a solve may run 15 million inner iterations (on a
@@ -41,13 +71,20 @@ class ProxSuiteBackend(PersistentBackend):
         self._max_out = int(self.options.get("max_iter", s.max_iter))
         self._max_in = int(self.options.get("max_iter_in", s.max_iter_in))
         self._iters = IterationBudget(self._max_out * self._max_in)
+        #: True until the first solve after a ProxQP init: that solve's rate (its first factorisations; on a
+        #: random problem 19 ms per inner iteration against 1.5 ms on the next, warm step) is not a measure of
+        #: the steps after it, so the budget's limits are not sized from it
+        self._cold = True
+        self._capped = False  # whether the last attempt ran with limits below the solver's own
+        self._last_rate: float | None = None  # seconds per inner iteration of the last attempt
 
     def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
         return (np.concatenate([ninf, qp.lb[self._fin]]),
                 np.concatenate([qp.h, self._h_poly, qp.ub[self._fin]]))
 
-    def _setup(self, qp: ConicQP) -> None:
+    def _init(self, qp: ConicQP) -> None:
+        """A new ProxQP solver of ``qp``'s structure, initialised with its values."""
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
         self._Aeq = _pattern(qp.A)
@@ -67,20 +104,22 @@ class ProxSuiteBackend(PersistentBackend):
         self.solver.update(g=qp.q, A=A, b=qp.b, C=self._stack.matrix(), l=l, u=u)
         self._A_last = A
 
-    #: inner iterations of the probe solve on a structure not yet measured (the paper's QPs take at most 29
-    #: inner and 11 outer iterations; the random problems at most 8 outer ones)
+    #: inner iterations of the probe solve before any rate is measured (the paper's QPs take at most 29 inner and
+    #: 11 outer iterations)
     PROBE_ITERATIONS = 400
-    #: the least outer and inner iteration limits
-    FLOOR = 20
+    #: the least outer and inner iteration limits: a solve whose budget is spent still runs up to FLOOR**2
+    #: inner iterations (the bound on its overrun, with ProxQP's init on a new structure)
+    FLOOR = 5
 
     def _caps(self, total: float) -> tuple[int, int]:
         """``(max_iter, max_iter_in)`` whose product is about ``total`` inner iterations (at most the solver's
-        own limits; at least FLOOR of each): both about the square root of ``total``, so that neither outer nor
-        inner iterations can run away alone."""
+        own limits; at least FLOOR of each): the inner limit about the cube root of ``total`` and the outer one
+        the rest, so that neither can run away alone (ProxQP's iterations on these QPs are mostly outer ones,
+        about one inner iteration each: on the random problems up to 420 outer iterations and 460 inner)."""
         if not np.isfinite(total):
             return self._max_out, self._max_in
         total = max(float(total), 0.0)  # (a spent budget: the floor)
-        inner = int(min(self._max_in, max(self.FLOOR, np.sqrt(total))))
+        inner = int(min(self._max_in, max(self.FLOOR, np.cbrt(total))))
         return int(min(self._max_out, max(self.FLOOR, total // inner))), inner
 
     def _attempt(self, initvals: np.ndarray | None, total: float) -> Any:
@@ -94,27 +133,61 @@ class ProxSuiteBackend(PersistentBackend):
         else:
             self.solver.solve()
         r = self.solver.results
-        self._iters.record(time.perf_counter() - t0, int(r.info.iter))
+        seconds, iterations = time.perf_counter() - t0, int(r.info.iter)
+        self._iters.record(seconds, iterations, cold=self._cold)
+        self._cold = False
+        self._last_rate = seconds / iterations if iterations > 0 and seconds > 0 else None
+        self._capped = (out, inner) != (self._max_out, self._max_in)
         return r
 
-    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+    def _setup(self, qp: ConicQP) -> None:
+        self._init(qp)
+        self._cold = True
+
+    def _budgeted(self, initvals: np.ndarray | None) -> Any:
+        """One solve within the remaining budget: sized from the measured seconds per inner iteration (the median
+        of the last five solves, each solver's first solve after its init left out), or, before any, a probe
+        of PROBE_ITERATIONS and then the rest of the budget at the probe's rate; a spent budget: the floor."""
         left = self.remaining()
-        per = self._iters.seconds_per_iteration()
-        capped = np.isfinite(left)
-        if capped and per is None:  # not measured yet: a short probe first, then the rest of the budget
+        per = self._iters.warm_seconds_per_iteration()
+        if not np.isfinite(left):
+            return self._attempt(initvals, float("inf"))
+        if left <= 0:  # (spent, e.g. by the init: the floor)
+            return self._attempt(initvals, 0.0)
+        if per is None:  # not measured yet: a short probe first, then the rest of the budget at its rate
             r = self._attempt(initvals, self.PROBE_ITERATIONS)
-            per, left = self._iters.seconds_per_iteration(), self.remaining()
+            per, left = self._last_rate, self.remaining()
             if r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and left > 0 and per:
                 r = self._attempt(initvals, left / per)
-        else:
-            r = self._attempt(initvals, left / per if capped and per else float("inf"))
+            return r
+        return self._attempt(initvals, left / per)
+
+    #: ProxQP's answers after which a fresh solver is asked once, within what is left of the budget (the
+    #: persistent solver's carried state, its penalty parameters, preconditioner, settings and iterates, gave
+    #: them on feasible QPs that a fresh one solves)
+    RETRY_ON = (_OUT.PROXQP_PRIMAL_INFEASIBLE, _OUT.PROXQP_DUAL_INFEASIBLE, _OUT.PROXQP_MAX_ITER_REACHED)
+
+    def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
+        capped = np.isfinite(self.remaining())
+        r = self._budgeted(initvals)
+        retried = None
+        # (an iteration limit that the budget set is the budget's answer, not the carried state's; without a
+        # budget, the solver's own limit reached is not run a second time)
+        cut = r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and (self._capped or not capped)
+        if r.info.status in self.RETRY_ON and not cut and self.remaining() > 0:
+            # afresh: a new solver of the same structure (init with this QP), cold, within the rest of the budget
+            retried = str(r.info.status)
+            self._setup(qp)
+            r = self._budgeted(None)
         st = r.info.status
         status = ("optimal" if st == _OUT.PROXQP_SOLVED else
                   "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
         z = np.array(r.x) if status != f"failed ({st})" else None
         if z is None and st == _OUT.PROXQP_MAX_ITER_REACHED and capped:
             status = f"failed ({st}; iteration limits sized to the {self.time_budget:g} s budget)"
-        info = {}
+        info: dict[str, Any] = {"retried_afresh": retried} if retried else {}
+        if retried and z is None:
+            status = f"{status[:-1]}; also afresh after {retried})"
         if z is not None and self.compute_residuals:
             l, u = self._lu(qp)
             A, C = self._A_last.copy(), self._stack.matrix()

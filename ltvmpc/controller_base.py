@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .diagnostics import CheckReport, PlanContext
 from .exceptions import ConditioningWarning, ConfigurationError, ModelFaultWarning, NonFiniteError, ShapeError
 from .models.base import state_bound_flags
 from .models.checks import check_model
@@ -60,7 +61,8 @@ class ControllerBase:
 
     Attributes: ``model``, ``N`` (horizon), ``Q``, ``R``, ``P``, ``K`` (LQR gain at the operating point),
     ``sigma``, ``beta``, ``slack_weight``, ``slack_quadratic``, ``operating_point`` ``(x, u, d)``, ``R_delta``,
-    ``du_max``, ``soft_state_bounds`` (nx,), ``terminal_constraints``.
+    ``du_max``, ``soft_state_bounds`` (nx,), ``terminal_constraints``, ``plan_context`` (what every plan's
+    :meth:`~ltvmpc.Plan.report` reads: a :class:`~ltvmpc.diagnostics.PlanContext`).
     """
 
     #: the horizon problem's layout (shapes, slacks, references), set by the subclass's constructor
@@ -107,6 +109,20 @@ class ControllerBase:
         #: the plan, the solver's workspace or the native buffers (see :meth:`exclusive`)
         self._busy = threading.Lock()
         self._fault_warned = False
+        #: names, bounds, soft flags and terminal set for the reports of this controller's plans (built once:
+        #: each plan refers to it, the one native call's through its template)
+        self.plan_context = PlanContext.of(self)
+
+    def check(self, x: ArrayLike | None = None, d: ArrayLike | None = None) -> CheckReport:
+        """Review this controller's set-up before a loop starts, as MATLAB's ``review()`` does: the
+        stabilisability of the model linearised at the operating point (PBH test), the conditioning of the
+        terminal weight ``P`` and of the QP Hessian, the scaling of the dynamics and path rows, and, given a
+        state ``x (nx,)`` (disturbance ``d (nd,)``, default the operating point's), whether an input within the
+        input bounds meets the hard path rows there. Returns a :class:`~ltvmpc.diagnostics.CheckReport` of
+        findings, each with a severity and what to change (``str()`` of it reads as a list); see
+        :func:`ltvmpc.diagnostics.check`. Changes nothing in the controller."""
+        from .diagnostics import check
+        return check(self, x, d)
 
     def exclusive(self, what: str = "step()") -> _Exclusive:
         """A context manager that holds this controller for one call of ``what``; a second thread that enters
@@ -117,13 +133,15 @@ class ControllerBase:
 
     def _keep(self, plan: Plan) -> Plan:
         """Make ``plan`` the controller's last plan (shifted at the next step) with read-only arrays of its
-        own, and its input the applied one; returns it."""
+        own, its input the applied one and its context this controller's (for :meth:`Plan.report`); returns
+        it."""
         for name in ("u", "X", "U"):
             a = getattr(plan, name)
             if a.flags.writeable:  # (the one native call already returns read-only copies)
                 a = np.array(a, dtype=float)
                 a.flags.writeable = False
                 setattr(plan, name, a)
+        plan.context = self.plan_context
         self._plan = plan
         self._u_applied = plan.u
         return plan

@@ -170,14 +170,16 @@ def write_references(v: np.ndarray, lay: dict[str, slice], refs: References) -> 
     v[lay["u_prev"]] = refs.u_prev
 
 
-def plan_template() -> dict[str, Any]:
+def plan_template(context: Any = None) -> dict[str, Any]:
     """The attributes of an accepted native step's :class:`~ltvmpc.controller.Plan`, in the class's field order:
-    status ``"optimal"``, every other field's default, None for those ``StepCall`` writes at every step (``u``,
-    ``X``, ``U``, and the fields made by a factory: ``times``, ``iteration_status``)."""
+    status ``"optimal"``, the controller's ``context`` (its :class:`~ltvmpc.diagnostics.PlanContext`), every
+    other field's default, None for those ``StepCall`` writes at every step (``u``, ``X``, ``U``, and the
+    fields made by a factory: ``times``, ``iteration_status``)."""
     from dataclasses import MISSING, fields
 
     from .controller import Plan
-    return {f.name: "optimal" if f.name == "status" else None if f.default is MISSING else f.default
+    fixed = {"status": "optimal", "context": context}
+    return {f.name: fixed[f.name] if f.name in fixed else None if f.default is MISSING else f.default
             for f in fields(Plan)}
 
 
@@ -316,7 +318,8 @@ class NativeStep:
             # (the address table and the acceptance tolerance of the ctypes call's arguments)
             self.call = StepCall(fn, int(self._addresses.ctypes.data), self._args[1].value, nx, nd, N,
                                  lay["x"].start, lay["D"].start, nu, lay["x_ref"].start, lay["u_ref"].start, self.v,
-                                 self.stats, self._info, self.times, self._u, self.X, self.U, Plan, plan_template(),
+                                 self.stats, self._info, self.times, self._u, self.X, self.U, Plan,
+                                 plan_template(ctrl.plan_context),
                                  np.inf if ctrl.time_limit is None else float(ctrl.time_limit))
 
     def working_set(self) -> list[np.ndarray]:

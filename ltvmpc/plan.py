@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 if TYPE_CHECKING:
+    from .diagnostics import PlanContext, PlanReport
     from .models.base import Model
 
 
@@ -55,6 +56,10 @@ class Plan:
     solver_iterations : int or None
         Iterations the solver took on the last QP of this step (all starts, for a backend that retries),
         where the solver reports them; the main cause of a step's time varying from step to step.
+    context : PlanContext or None
+        The controller's names, bounds and soft flags (one object per controller, shared by its plans; see
+        :class:`~ltvmpc.diagnostics.PlanContext`), which :meth:`report` reads; None for a plan not made by a
+        controller.
     """
 
     u: np.ndarray
@@ -71,11 +76,23 @@ class Plan:
     violation: float = 0.0
     iteration_status: list = field(default_factory=list)
     solver_iterations: int | None = None
+    context: PlanContext | None = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
         """True when the applied input is the QP solution."""
         return not self.fallback
+
+    def report(self, d: ArrayLike | None = None, x_ref: ArrayLike | None = None) -> PlanReport:
+        """The active and violated constraints of this plan by name and stage (input bounds, state bounds,
+        path rows, the terminal set), each with its value, bound and slack, and for a fallback the reason in
+        words: a :class:`~ltvmpc.diagnostics.PlanReport` (``str()`` of it is a table). Computed now, from the
+        plan's ``X`` and ``U``; the step costs nothing for it. ``d`` ``(nd,)`` or ``(N, nd)`` is the
+        disturbance forecast the step was given, for the path rows, and ``x_ref`` ``(nx,)`` or ``(N+1, nx)``
+        its state reference, for the terminal set (both default zero, as for the step). See
+        :func:`ltvmpc.diagnostics.plan_report`."""
+        from .diagnostics import plan_report
+        return plan_report(self, d, x_ref)
 
 
 class Controller(Protocol):

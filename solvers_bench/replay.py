@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,8 @@ class StepTooSlow(RuntimeError):
         self.step, self.seconds, self.limit = step, seconds, limit
 
 
-def replay(controller, trace: Trace, steps: int | None = None, max_step_s: float | None = None):
+def replay(controller: Any, trace: Trace, steps: int | None = None,
+           max_step_s: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Step ``controller`` through the recorded states; returns ``(total (K,), solve (K,), failures)`` in s.
 
     With ``max_step_s``, a step that takes longer raises :class:`StepTooSlow` and the replay stops (a solver

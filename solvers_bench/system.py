@@ -8,6 +8,8 @@ import platform
 from importlib import metadata
 from pathlib import Path
 
+from .speed_types import Machine
+
 PACKAGES = ("ltvmpc", "numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "casadi",
             "daqp", "quadprog", "scs", "highspy", "qpmpc", "tinympc", "do-mpc")
 
@@ -22,7 +24,8 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def machine_info() -> dict:
+def machine_info() -> Machine:
+    """Where and when a benchmark runs: ``{cpu, cores, python, platform, date}``."""
     return {"cpu": cpu_name(), "cores": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform(), "date": datetime.datetime.now().isoformat(timespec="seconds")}
 

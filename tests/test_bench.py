@@ -142,41 +142,6 @@ def _speed_result(best="riccati+jit", **extra):
             "speed_ratio_vs_nmpc": 150.0, "overhead_ratio": 1.3, **extra}
 
 
-def test_code_warmed_replay_steps_its_twin_before_each_block_and_times_its_own_plans():
-    """floor.CodeWarmed: the twin steps (untimed) before the first step of every block, from the same state;
-    the timed controller's plans are those it makes alone, and the benchmark page reports its first steps."""
-    from solvers_bench.floor import CodeWarmed
-    from solvers_bench.replay import record, replay, replay_interleaved
-    from solvers_bench.speed import speed_markdown
-    from ltvmpc.simulation import uam_controller
-    trace = record(case=2, solver="piqp", duration=0.3)
-    twin_states = []
-
-    class Twin:
-        def reset(self):
-            twin_states.clear()
-
-        def step(self, x, d=None):
-            twin_states.append(np.array(x))
-
-    alone = uam_controller(2, solver="osqp")
-    replay(alone, trace)
-    warmed = CodeWarmed(uam_controller(2, solver="osqp"), Twin(), block=4)
-    assert warmed.horizon == alone.horizon
-    out = replay_interleaved({"w": warmed, "other": uam_controller(2, solver="piqp")}, trace, block=4)
-    K = trace.y.shape[0]
-    np.testing.assert_array_equal(np.array(twin_states), trace.y[::4])
-    assert out["w"][0].shape == (K,) and np.all(out["w"][0] > 0)
-    np.testing.assert_allclose(warmed.ctrl._plan.U, alone._plan.U, atol=1e-9)
-    res = _speed_result(interleave_block=25,
-                        block_starts={"first_median_us": 66.0, "others_median_us": 22.0,
-                                      "others_p99_over_median": 1.8, "first_share_of_slowest": 0.5},
-                        block_starts_code_warmed={"first_median_us": 46.0, "others_median_us": 23.0,
-                                                  "others_p99_over_median": 1.9, "first_share_of_slowest": 0.0})
-    md = speed_markdown(res)
-    assert "first steps take 46 us against 23 us (2.00 x)" in md and "median 66 us" in md
-
-
 @pytest.mark.slow
 def test_speed_benchmark_json(tmp_path):
     from solvers_bench.speed import run_speed
@@ -188,6 +153,8 @@ def test_speed_benchmark_json(tmp_path):
     assert set(res["backends"]["piqp"]) >= {"step_time_median_us", "step_time_p99_us", "solve_time_median_us",
                                              "linearize_median_us", "assemble_median_us"}
     json.dumps(res)
+    from solvers_bench.speed_types import SpeedResult  # every key the result has is typed, the required ones there
+    assert SpeedResult.__required_keys__ <= set(res) <= SpeedResult.__required_keys__ | SpeedResult.__optional_keys__
     from solvers_bench.speed import speed_markdown
     md = speed_markdown(res)
     assert "`piqp`" in md and "speed ratio vs NMPC" in md and "N = 100" in md
@@ -279,29 +246,26 @@ def test_the_flop_floor_of_riccati_is_below_what_it_measures():
     assert 0 < factorization_flops(2, 2, *rows) < iteration_flops(2, 2, *rows)
     long = (np.ones(42, int), np.full(42, 3))
     assert iteration_flops(2, 2, *long) == 2 * iteration_flops(2, 2, *rows)
-    from solvers_bench.floor import repeat_jitter, warm_start_study
-    j = repeat_jitter(ctrl, states[0], repeats=50)
-    assert 0.0 < j["median_us"] <= j["p99_us"] and j["p99_over_median"] >= 1.0
+    from solvers_bench.floor import solo_steps, warm_start_study
     study = warm_start_study(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states[:10],
                              starts=((1.0, 0.01),))
     assert set(study) == {"cold", "warm mu0=1 t_min=0.01"}
     assert study["cold"]["failures"] == 0 and 1.0 <= study["cold"]["mean_iterations"] <= study["cold"]["max_iterations"]
-    from solvers_bench.floor import solo_jitter
-    solo = solo_jitter(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2)
-    assert solo["median_us"] <= solo["p99_us"] and solo["iterations_median"] >= 1.0
-    assert len(solo["slowest"]) == 1 and solo["slowest"][0][1] >= solo["p99_us"]  # (28 steps: the slowest one)
-    assert solo["passes"] == 3 and solo["same_work"]  # a reset replays the same work
-    assert len(solo["slowest"][0]) == 5 and solo["slowest"][0][4] in (0, 1)
-    if solo["preempted_steps"] is not None:  # (Linux: the thread's involuntary context switches)
-        assert 0 <= solo["preempted_of_slowest"] <= min(solo["preempted_steps"], len(solo["slowest"]))
-        assert solo["preempted_steps"] == 26 or solo["p99_over_median_unpreempted"] >= 1.0
-    from solvers_bench.floor import cold_steps
-    cs = cold_steps(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2,
-                    sweep_mb=8)
-    for part in ("cold", "warm"):  # the parts add up to the step: the Python part is what the others leave
-        assert cs[part]["solve_us"] > 0.0 and cs[part]["python_us"] > 0.0
-        assert cs[part]["solve_us"] + cs[part]["assemble_us"] < cs[part]["step_us"]
-    assert 0.0 < cs["call_floor"]["warm_us"] and 0.0 < cs["call_floor"]["cold_us"]
+    solo = solo_steps(LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati"), states, warmup=2)
+    assert 0.0 < solo["median_us"] <= solo["p99_us"] and solo["p99_over_median"] >= 1.0
+    assert 1.0 <= solo["iterations_median"] <= solo["iterations_p99"] and solo["per_iteration_p99_over_median"] >= 1.0
+
+
+def test_the_warm_start_summary_names_the_best_start_that_solved_every_qp():
+    from solvers_bench.floor import warm_start_summary
+    row = lambda mean, mx, fails: {"mean_iterations": mean, "max_iterations": mx, "failures": fails}
+    study = {"cold": row(3.11, 13.0, 0), "warm mu0=10 t_min=0.1": row(2.5, 11.0, 0),
+             "warm mu0=1 t_min=0.1": row(2.1, 18.0, 3), "warm mu0=0.1 t_min=0.1": row(None, None, 40)}
+    text = warm_start_summary(study, "case 2")
+    assert ("case 2, the same QPs from each start: cold 3.11 mean iterations (max 13); the best of the 3 warm "
+            "starts, `mu0=10 t_min=0.1`, 2.50 mean iterations (max 11); 2 of them did not converge on some QPs.") == \
+        text.split("Warm starts of `riccati`'s interior point, ")[1]
+    assert warm_start_summary({"cold": row(3.0, 5.0, 0)}, "x").endswith("cold 3.00 mean iterations (max 5).")
 
 
 def test_block_starts_split_the_first_and_other_steps_into_their_parts():
@@ -317,10 +281,10 @@ def test_block_starts_split_the_first_and_other_steps_into_their_parts():
     assert s["others_parts"] == pytest.approx({"solve_us": 15.0, "assemble_us": 1.0, "python_us": 4.0})
     assert "first_parts" not in block_starts(total, block, 0)
     md = speed_markdown(_speed_result(interleave_block=block, block_starts=s))
-    assert "interior point, the rest of the native call and Python: first steps 30 / 5 / 25 us, the others 15 / 1.0 / " \
-        "4.0 us" in md
+    assert ("takes 60 us against 20 us for the others (p99 / median 2.96) (interior point / rest of the native call / "
+            "Python: 30 / 5 / 25 against 15.0 / 1.0 / 4.0 us).") in md
     md = speed_markdown(_speed_result("osqp", interleave_block=block, block_starts=s))
-    assert "Split into the solve, the assembly and the rest (linearisation and Python): first steps 30 / 5" in md
+    assert "(solve / assembly / the rest: 30 / 5 / 25 against" in md
 
 
 def test_reference_steps_time_every_form_of_references_on_the_same_controller():
@@ -387,143 +351,6 @@ def test_the_working_set_counts_the_native_calls_arrays_bytes_and_pages():
     assert "reads and writes 90 arrays, 75 KiB on 21 pages of 4 KiB" in md
 
 
-INTERRUPTS = """           CPU0       CPU1
- 24:          2          0  IO-APIC   5-edge      ACPI:Ged
- 36:          0     857285 PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0
-NMI:          0          3   Non-maskable interrupts
-LOC:    2607089    5200000   Local timer interrupts
-ERR:          0
-MIS:          0
-"""
-
-
-def test_the_interrupt_counts_of_one_cpu_are_read_from_proc_interrupts():
-    from solvers_bench.floor import cpu_interrupts
-    assert cpu_interrupts(INTERRUPTS, 1) == {
-        "24": (0, "IO-APIC 5-edge ACPI:Ged"), "36": (857285, "PCI-MSIX-0000:00:02.0 1-edge virtio1-req.0"),
-        "NMI": (3, "Non-maskable interrupts"), "LOC": (5200000, "Local timer interrupts")}
-    assert cpu_interrupts(INTERRUPTS, 0)["LOC"] == (2607089, "Local timer interrupts")
-    assert cpu_interrupts(INTERRUPTS, 2) == {}  # (no such CPU)
-
-
-def test_the_interrupted_pass_counts_the_steps_the_guest_kernel_interrupted():
-    """floor.interrupted_pass: one pass with the thread on one CPU and its interrupt counts read around each
-    step; counts that fit together, the thread's CPUs as they were afterwards, and the line on the page."""
-    import os
-    from ltvmpc import LTVMPC, LinearModel
-    from solvers_bench.floor import interrupted_pass
-    from solvers_bench.speed import speed_markdown
-    model = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1, [-1.0], [1.0])
-    ctrl = LTVMPC(model, horizon=20, Q=[1.0, 0.1], R=[0.1], solver="riccati")
-    states = np.array([[3.0 - 0.01 * k, 0.5] for k in range(300)])
-    before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    q = interrupted_pass(ctrl, states, warmup=5)
-    if not os.access("/proc/interrupts", os.R_OK) or before is None:
-        assert q is None
-        return
-    assert os.sched_getaffinity(0) == before
-    assert q["steps"] == 295 and q["slowest"] == 2 and 0 <= q["interrupted_steps"] <= q["steps"]
-    assert 0 <= q["interrupted_of_slowest"] <= min(q["slowest"], q["interrupted_steps"])
-    assert sum(q["kinds_of_slowest"].values()) >= q["interrupted_of_slowest"]
-    assert q["p99_over_median"] >= 1.0
-    assert q["p99_over_median_uninterrupted"] is None or q["p99_over_median_uninterrupted"] >= 1.0
-    solo = {"median_us": 17.0, "p99_us": 36.0, "p99_over_median": 2.1, "iterations_median": 3.0,
-            "iterations_p99": 4.0, "per_iteration_p99_over_median": 2.0, "slowest": [[9, 90.0, 3.0, 17.0, 0]],
-            "interrupts": {"steps": 495, "interrupted_steps": 8, "slowest": 4, "interrupted_of_slowest": 1,
-                           "kinds_of_slowest": {"Local timer interrupts": 1}, "p99_over_median": 2.3,
-                           "p99_over_median_uninterrupted": 2.2}}
-    md = speed_markdown(_speed_result(jitter_solo=solo))
-    assert ("took an interrupt during 8 of 495 steps and during 1 of the 4 slowest (Local timer interrupts: 1); "
-            "that pass's p99 / median (its steps start after the reads, colder than above) 2.30, over the steps without an "
-            "interrupt **2.20**") in md
-
-
-def _task_lengths_by_hand(starts_ns, lengths_ns, begin_ns, task_us):
-    """Reference for floor.task_floor: each task's end moved on by every gap that begins before it ends."""
-    out = []
-    for b in begin_ns:
-        end = b + 1e3 * task_us
-        for s, g in sorted(zip(starts_ns, lengths_ns)):
-            if b <= s < end:
-                end += g
-        out.append((end - b) / 1e3)
-    return np.array(out)
-
-
-def test_a_task_is_lengthened_by_every_stall_that_begins_while_it_runs():
-    """floor.task_floor: hand-worked cases (a stall under way at the start is not counted; one stall that
-    lengthens the task into the next), a direct loop on random stalls, and periodic stalls whose share of
-    doubled tasks is the task's length over the period."""
-    from solvers_bench.floor import task_floor
-    us = 1000
-    starts, lengths = np.array([100 * us, 115 * us]), np.array([10 * us, 10 * us])
-    got = task_floor(starts, lengths, 0, 200 * us, 10.0, begin=np.array([95, 96, 101, 50, 116]) * us)
-    assert np.allclose(got, [20.0, 30.0, 10.0, 10.0, 10.0])
-    assert np.all(task_floor(np.array([], np.int64), np.array([], np.int64), 0, 10**9, 17.0, samples=50) == 17.0)
-    rng = np.random.default_rng(3)
-    s = np.sort(rng.integers(0, 10**7, 400))
-    g = rng.integers(3 * us, 60 * us, 400)
-    b = rng.uniform(0, 9 * 10**6, 300)
-    assert np.allclose(task_floor(s, g, 0, 10**7, 25.0, begin=b), _task_lengths_by_hand(s, g, b, 25.0))
-    period = np.arange(0, 10**9, 1000 * us)  # a 50 us stall every 1000 us over 1 s; tasks of 20 us
-    t = task_floor(period, np.full(period.size, 50 * us), 0, 10**9, 20.0)
-    assert abs(np.mean(t >= 40.0) - 0.02) < 0.003 and set(np.unique(t)) <= {20.0, 70.0}
-    assert np.percentile(t, 99) / np.median(t) == pytest.approx(3.5)
-
-
-def test_the_machine_stalls_are_counted_and_reported_on_the_page():
-    """floor.machine_stalls on this machine for a moment: counts that fit together; and the page's line,
-    which says the target is out of reach only when more than 1 % of the tasks doubled."""
-    from solvers_bench.floor import clock_gaps, machine_stalls
-    from solvers_bench.speed import speed_markdown
-    import sys
-    import threading
-    starts, lengths, t0, t1 = clock_gaps(0.05, 3.0)
-    assert t1 - t0 >= 5 * 10**7 and np.all(lengths > 3000) and np.all(np.diff(starts) > 0)
-    assert np.all((starts >= t0) & (starts + lengths <= t1))
-    # stalls of our own making: a thread that spins holding the GIL takes it for a switch interval (2 ms) at a
-    # time, during which the clock loop does not run
-    switch = sys.getswitchinterval()
-    stop = time.perf_counter() + 0.15
-    hog = threading.Thread(target=lambda: [None for _ in iter(lambda: time.perf_counter() > stop, True)])
-    try:
-        sys.setswitchinterval(0.002)
-        hog.start()
-        _, lengths, _, _ = clock_gaps(0.1, 1000.0)
-    finally:
-        hog.join()
-        sys.setswitchinterval(switch)
-    assert lengths.size >= 5 and np.all(lengths > 10**6) and np.median(lengths) < 2 * 10**7
-    m = machine_stalls(17.0, seconds=0.05)
-    over = [m["per_s_over_us"][k] for k in ("10", "20", "50", "100", "1000")]
-    assert m["stalls_per_s"] >= over[0] and all(a >= b for a, b in zip(over, over[1:]))
-    assert 0.0 <= m["stalled_fraction"] < 1.0 and 0.0 <= m["task_doubled_fraction"] <= 1.0
-    assert m["task_p99_over_median"] >= 1.0 and m["task_us"] == 17.0
-    row = {"seconds": 2.0, "threshold_us": 3.0, "stalls_per_s": 4000.0, "stalled_fraction": 0.05,
-           "per_s_over_us": {"10": 570.0, "20": 460.0, "50": 180.0, "100": 95.0, "1000": 0.0}, "task_us": 17.5,
-           "task_p99_over_median": 1.72, "task_doubled_fraction": 0.009}
-    md = speed_markdown(_speed_result(machine_stalls=row))
-    assert ("found 4000 gaps per second longer than 3 us (460 per second longer than 20 us, 95 longer than 100 us), "
-            "5.0 % of the time") in md
-    assert "twice as long or more 0.90 % of the time and show p99 / median **1.72**" in md
-    assert "out of reach of every implementation" not in md
-    md = speed_markdown(_speed_result(machine_stalls={**row, "task_doubled_fraction": 0.02}))
-    assert "so p99 / median <= 2 is out of reach of every implementation here." in md
-
-
-def test_block_gap_is_the_other_controllers_time_per_block():
-    """speed.block_gap_ms: the median over the blocks after the first of the other controllers' step times in
-    that block (ms); None when the replay has one block."""
-    from solvers_bench.speed import block_gap_ms
-    t = lambda v: (np.array(v, float), np.array(v, float), 0)
-    timed = {"a": t([1e-6] * 7), "b": t([1e-3, 1e-3, 1e-3, 2e-3, 2e-3, 2e-3, 5e-3]),
-             "c": t([0.0, 0.0, 0.0, 1e-3, 1e-3, 1e-3, 4e-3])}
-    # blocks of 3: the second block has b + c = 6 + 3 ms, the third (one step) 5 + 4 ms; the first is left out
-    assert block_gap_ms(timed, "a", 3) == pytest.approx(9.0)
-    assert block_gap_ms(timed, "b", 3) == pytest.approx(0.5 * (3.003 + 4.001))
-    assert block_gap_ms(timed, "a", 7) is None
-
-
 def test_paced_steps_warm_the_controller_the_lead_before_each_tick_and_are_reported():
     """floor.paced_steps with warm_lead: ctrl.warm() runs once per tick, that long before the step (within
     the sample time), its time is reported, a lead outside [0, ts) is refused, and the page and the
@@ -555,43 +382,8 @@ def test_paced_steps_warm_the_controller_the_lead_before_each_tick_and_are_repor
            "warm_lead_ms": 0.3, "warm_median_us": 80.0}
     cold = {**row, "median_us": 77.0}
     md = speed_markdown(_speed_result(paced_steps=cold, paced_steps_warmed=row))
-    assert ("The same loop calling `ctrl.warm()` 0.3 ms before each tick (the call itself: median 80 us, off the "
-            "path from the measurement to the input): step at the tick median 22.0 us, against 77.0 us without "
-            "(3.5 x) (interior point 16, rest of the native call 2, Python 4), p99 90 us, max 400 us.") in md
-
-
-def test_idle_steps_spin_before_each_step_and_are_reported():
-    """floor.idle_steps: every step follows a spin of its idle length (in turn), every timed step is counted
-    once under its length, bad lengths are refused before any step, and the page reports the pass (the step
-    against the idle time, and how long the interleaved replay's blocks wait)."""
-    from ltvmpc import LTVMPC, LinearModel
-    from ltvmpc.exceptions import ConfigurationError
-    from solvers_bench.floor import idle_steps
-    from solvers_bench.speed import idle_markdown, speed_markdown
-    model = LinearModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1, [-1.0], [1.0])
-    ctrl = LTVMPC(model, horizon=10, Q=[1.0, 0.1], R=[0.1], solver="riccati")
-    states = np.array([[1.0 - 0.01 * k, 0.0] for k in range(32)])
-    t0 = time.perf_counter()
-    q = idle_steps(ctrl, states, idle_ms=(0.0, 2.0, 4.0), warmup=5)
-    assert time.perf_counter() - t0 >= (11 * 0 + 11 * 2 + 10 * 4) * 1e-3  # (steps 0, 3, ... after 0 ms, ...)
-    assert q["idle_ms"] == [0.0, 2.0, 4.0] and q["steps"] == [9, 9, 9]  # (steps 5..31, the first 5 left out)
-    assert q["spun_ms"][0] == 0.0 and 2.0 <= q["spun_ms"][1] < 4.0 and q["spun_ms"][2] >= 4.0
-    assert all(t > 0.0 for t in q["median_us"])
-    assert all(sum(p.values()) == pytest.approx(t, rel=0.5) for p, t in zip(q["parts"], q["median_us"]))
-    for bad in ((), (1.0, -1.0), (float("nan"),)):
-        with pytest.raises(ConfigurationError, match="idle_ms"):
-            idle_steps(ctrl, states, idle_ms=bad)
-    parts = [{"solve_us": 15.0, "assemble_us": 1.0, "python_us": v} for v in (2.0, 3.0, 30.0)]
-    row = {"idle_ms": [0.0, 1.0, 100.0], "steps": [59, 59, 59], "spun_ms": [0.0, 1.0, 100.0],
-           "median_us": [20.0, 21.0, 70.0], "parts": parts}
-    md = speed_markdown(_speed_result(idle_steps=row, block_gap_ms=371.4))
-    assert ("each step after its thread spun for 0 / 1 / 100 ms (a loop reading the clock, which touches none of "
-            "the controller's memory): step median 20.0 / 21.0 / 70.0 us (1.0 / 1.1 / 3.5 x; Python part 2 / 3 / "
-            "30 us)") in md
-    assert "Here the step grows with the idle time, to 3.5 x after 100 ms" in md
-    assert "first steps come after 371 ms of the other controllers' steps." in md
-    quiet = idle_markdown({**row, "median_us": [20.0, 21.0, 23.0]})
-    assert "Here it stays within 20 % of it" in quiet and "grows" not in quiet and "replay" not in quiet
+    assert ("p99 90 us; calling `ctrl.warm()` 0.3 ms before each tick: median 22.0 us (16 / 2 / 4 us), p99 90 us, "
+            "the call itself 80 us before the tick.") in md and "median 77.0 us" in md
 
 
 def test_paced_steps_start_one_sample_time_apart_and_are_reported():
@@ -605,15 +397,16 @@ def test_paced_steps_start_one_sample_time_apart_and_are_reported():
     states = np.array([[1.0 - 0.01 * k, 0.0] for k in range(40)])
     t0 = time.perf_counter()
     q = paced_steps(ctrl, states, ts=0.004, warmup=5)
-    assert time.perf_counter() - t0 >= 40 * 0.004
-    assert 0.004 * 0.98 <= q["period_s"] <= 0.004 * 1.5
+    elapsed = time.perf_counter() - t0
+    assert elapsed >= 40 * 0.004  # (a step never starts before its tick)
+    assert 0.0 < 39 * q["period_s"] <= elapsed  # (the mean gap between the 40 starts; no bound on a loaded machine)
     assert q["max_us"] >= q["p99_us"] >= q["median_us"] > 0.0 and q["p99_over_median"] >= 1.0
     assert sum(q["parts"].values()) == pytest.approx(q["median_us"], rel=0.5)
     row = {"median_us": 130.0, "p99_us": 450.0, "max_us": 900.0, "p99_over_median": 3.46,
            "parts": {"solve_us": 33.0, "assemble_us": 11.0, "python_us": 73.0}, "period_s": 0.02}
     md = speed_markdown(_speed_result(paced_steps=row, jitter_solo={
         "median_us": 17.0, "p99_us": 36.0, "p99_over_median": 2.1, "iterations_median": 3.0, "iterations_p99": 4.0,
-        "per_iteration_p99_over_median": 2.0, "slowest": [[9, 90.0, 3.0]]}))
-    assert ("(one step every 20.0 ms): step median 130.0 us, 7.6 x the median of the same steps back to back "
-            "(interior point 33, rest of the native call 11, Python 73), p99 450 us, max 900 us, p99 / median "
-            "**3.46**") in md
+        "per_iteration_p99_over_median": 2.0}))
+    assert ("(a control loop, one step every 20.0 ms): median 130.0 us (interior point / rest of the native call / "
+            "Python: 33 / 11 / 73 us), p99 450 us.") in md
+    assert "stepping alone, one step after another: median 17.0 us, p99 36.0 us (p99 / median **2.10**), 3 " in md

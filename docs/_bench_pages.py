@@ -3,8 +3,9 @@
 ``speed.json`` is written by ``python -m solvers_bench speed --json docs/_data/speed.json``; the page
 ``_generated/speed.md`` shows its tables (rendered by the benchmark's own ``speed_markdown``) under the
 date, CPU, Python and package versions recorded in the same file, and ``_generated/loop.md`` (on the
-control-loop page) what the fastest step costs in the situations a loop meets. Called by ``conf.py`` at
-every build.
+control-loop page) what the fastest step costs in the situations a loop meets. Keys of the JSON that neither
+knows (an earlier run's host probes, now ``tools/host_probe.py``) are ignored. Called by ``conf.py`` at every
+build.
 """
 
 from __future__ import annotations
@@ -30,32 +31,31 @@ def provenance(res: dict, command: str) -> str:
 
 
 def speed_page(res: dict) -> str:
-    b = res["backends"][res["best_backend"]]
+    """The speed benchmark's page: where and when it ran, its tables (:func:`solvers_bench.speed.speed_markdown`),
+    and the package versions on one line (the page opens with the tables)."""
+    m, v = res.get("machine", {}), res.get("versions", {})
     head = [
         "<!-- generated from docs/_data/speed.json by docs/_bench_pages.py; do not edit -->",
         "",
-        provenance(res, SPEED_COMMAND),
-        f"Fastest backend in this run: `{res['best_backend']}`, median step "
-        f"{b['step_time_median_us']:.0f} us against the NMPC reference's {res['nmpc_step_time_median_us']:.0f} us "
-        f"(speed ratio {res['speed_ratio_vs_nmpc']:.1f}).",
-        "",
-        "Microseconds per control step at N = 7 (first table), milliseconds per step against the horizon "
-        "(second table), and the benchmark's targets judged on this run (last table):",
+        f"Measured by `{SPEED_COMMAND}` on {m.get('date', '?')}: {m.get('cpu', '?')} ({m.get('cores', '?')} cores), "
+        f"Python {m.get('python', '?')}. Microseconds per control step at N = 7, the paper's case 2, "
+        f"{res.get('states', '?')} replayed states:",
         "",
     ]
-    return "\n".join(head) + "\n" + speed_markdown(res)
+    tail = ["", f"Packages: {', '.join(f'{name} {ver}' for name, ver in sorted(v.items()))}; "
+                f"{m.get('platform', '?')}."]
+    return "\n".join(head) + "\n" + speed_markdown(res) + "\n".join(tail) + "\n"
 
 
 def loop_page(res: dict) -> str:
     """What the fastest path's step costs in the situations a control loop meets, from the speed benchmark's
-    result: the controller stepping alone (back to back, at the sample time with and without ``ctrl.warm()``
-    before each tick, and after its thread spun without touching its memory), the interleaved replay's
-    blocks (the first step of each after every other controller, the others), every cache level evicted
-    before the step, the NMPC reference, and a task of
-    the same work lengthened only by the machine's stalls; each also as a share of the sample time."""
+    result: the controller stepping alone (back to back, and at the sample time with and without
+    ``ctrl.warm()`` before each tick), the interleaved replay's blocks (the first step of each after every
+    other controller, the others) and the NMPC reference; each also as a share of the sample time. Keys of an
+    earlier result that the benchmark no longer writes (its host probes) are ignored."""
     ts_us = 1e6 * res["ts"]
-    best, solo, cold = res["best_backend"], res.get("jitter_solo"), res.get("cold_steps")
-    b, s = res["backends"][best], res.get("block_starts") or {}
+    best, solo = res["best_backend"], res.get("jitter_solo")
+    s = res.get("block_starts") or {}
     others = len(res["backends"])  # (the other backends, and the NMPC)
     rows = []
     if solo:
@@ -68,25 +68,13 @@ def loop_page(res: dict) -> str:
     if warmed:
         rows.append((f"the same loop calling `ctrl.warm()` {warmed['warm_lead_ms']:g} ms before each tick",
                      warmed["median_us"], warmed["p99_us"]))
-    idle = res.get("idle_steps")
-    if idle and idle["median_us"][-1] is not None:
-        rows.append((f"`riccati+jit` after its thread spun {idle['idle_ms'][-1]:g} ms without touching the "
-                     "controller's memory (what other work sharing the core evicts meanwhile)",
-                     idle["median_us"][-1], None))
     if s.get("first_median_us") is not None:
         rows.append((f"`{best}`, the steps after the first of each block of {res['interleave_block']} states "
                      "in the interleaved replay", s["others_median_us"],
                      s["others_median_us"] * s["others_p99_over_median"]))
         rows.append((f"`{best}`, the first step of each block, after the {others} other controllers stepped "
                      "through it", s["first_median_us"], None))
-    if cold:
-        rows.append(("`riccati+jit` with every cache level evicted just before the step (a 64 MB write)",
-                     cold["cold"]["step_us"], None))
     rows.append(("the NMPC reference (IPOPT), interleaved", res["nmpc_step_time_median_us"], None))
-    m = res.get("machine_stalls")
-    if m:
-        rows.append(("a task of exactly the first row's median work, lengthened only by the machine's own stalls "
-                     "(a lower bound for any code)", m["task_us"], m["task_us"] * m["task_p99_over_median"]))
     lines = ["<!-- generated from docs/_data/speed.json by docs/_bench_pages.py; do not edit -->", "",
              f"Measured by `{SPEED_COMMAND}` on {res.get('machine', {}).get('date', '?')} "
              f"({res.get('machine', {}).get('cpu', '?')}): the paper's case 2, N = 7, {res['states']} replayed "

@@ -44,7 +44,7 @@ def test_benchmark_page_is_generated_from_the_json(tmp_path):
     (tmp_path / "data" / "speed.json").write_text(json.dumps(res))
     page = write_pages(tmp_path / "data", tmp_path / "out")[0].read_text()
     assert "2031-01-02T03:04:05" in page and res["machine"]["cpu"] in page
-    assert "| numpy | 9.9.9 |" in page
+    assert "numpy 9.9.9" in page
     assert f"| `{best}` | 123456 |" in page  # the table row comes from the JSON, not from a copy
     for t in res["targets"].values():
         assert t["description"] in page
@@ -57,28 +57,21 @@ def test_the_control_loop_table_is_generated_from_the_json(tmp_path):
     res = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
     res["jitter_solo"]["median_us"], res["jitter_solo"]["p99_us"] = 11.2, 33.7
     res["block_starts"]["first_median_us"] = 77.7
-    res["cold_steps"]["cold"]["step_us"] = 123.4
     res["nmpc_step_time_median_us"] = 4000.0
     res["paced_steps"] = {"median_us": 130.5, "p99_us": 450.5, "max_us": 900.0, "p99_over_median": 3.45,
                           "parts": {"solve_us": 33.0, "assemble_us": 11.0, "python_us": 73.0}, "period_s": 0.02}
     res["paced_steps_warmed"] = {**res["paced_steps"], "median_us": 44.4, "p99_us": 99.9, "warm_lead_ms": 0.3,
                                  "warm_median_us": 80.0}
-    res["idle_steps"] = {"idle_ms": [0.0, 100.0], "steps": [59, 59], "spun_ms": [0.0, 100.0],
-                         "median_us": [17.0, 66.6],
-                         "parts": [{"solve_us": 15.0, "assemble_us": 1.0, "python_us": 1.0}] * 2}
-    res["machine_stalls"] = {"seconds": 2.0, "threshold_us": 3.0, "stalls_per_s": 100.0, "stalled_fraction": 0.01,
-                             "per_s_over_us": {"10": 50.0, "20": 20.0, "50": 5.0, "100": 1.0, "1000": 0.0},
-                             "task_us": 11.2, "task_p99_over_median": 1.5, "task_doubled_fraction": 0.001}
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "speed.json").write_text(json.dumps(res))
     page = write_pages(tmp_path / "data", tmp_path / "out")[1].read_text()
     assert "| 11.2 | 33.7 | 0.06 % |" in page
     assert "sleeping until each tick (a control loop) | 130.5 | 450.5 | 0.65 % |" in page
     assert "the same loop calling `ctrl.warm()` 0.3 ms before each tick | 44.4 | 99.9 | 0.22 % |" in page
-    assert "machine's own stalls (a lower bound for any code) | 11.2 | 16.8 | 0.06 % |" in page
-    assert "spun 100 ms without touching the controller's memory (what other work sharing the core evicts " \
-        "meanwhile) | 66.6 | - | 0.33 % |" in page
-    assert "| 77.7 | - | 0.39 % |" in page and "| 123.4 | - | 0.62 % |" in page
+    assert "| 77.7 | - | 0.39 % |" in page
+    # the committed JSON's host probes (an earlier run's; now tools/host_probe.py) are not rows any more
+    assert {"machine_stalls", "idle_steps", "cold_steps"} <= set(res)
+    assert "stalls" not in page and "spun" not in page and "evicted" not in page
     assert "| 4000.0 | - | 20.00 % |" in page
     assert res["machine"]["date"] in page
 

@@ -1,0 +1,111 @@
+"""The speed benchmark's page and data as users read them: the committed Markdown is what the committed JSON
+renders to, the benchmark page fits on two screens above its method, and the installed ``solvers_bench``
+holds no probes of the host machine (those are ``tools/host_probe.py``, outside the wheel)."""
+
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "docs"))
+
+#: the host probes that moved to tools/host_probe.py: no name of them is left in the installed package
+HOST_PROBES = ("clock_gaps", "machine_stalls", "task_floor", "interrupted_pass", "cpu_interrupts", "idle_steps",
+               "cold_steps", "cold_call_floor", "repeat_jitter", "solo_jitter", "CodeWarmed", "block_gap_ms",
+               "/proc/interrupts", "RUSAGE_THREAD", "sched_setaffinity")
+
+#: rendered characters per line of the page (the docs' theme shows about this many on a laptop screen)
+LINE_CHARS = 100
+#: two screens of rendered text
+TWO_SCREENS = 100
+
+
+def test_the_committed_speed_markdown_is_the_committed_json_rendered():
+    """docs/_data/speed.md is speed_markdown of docs/_data/speed.json (the JSON's old host-probe keys ignored):
+    the Markdown was regenerated from the data, not edited."""
+    from solvers_bench.speed import speed_markdown
+    res = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
+    assert (ROOT / "docs" / "_data" / "speed.md").read_text() == speed_markdown(res)
+
+
+def test_the_speed_markdown_ignores_the_host_probes_of_an_earlier_result():
+    """The committed JSON still carries an earlier run's host probes; the page shows none of them, and the same
+    page comes out with them removed."""
+    from solvers_bench.speed import speed_markdown
+    res = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
+    old = ("machine_stalls", "idle_steps", "cold_steps", "jitter_floor", "block_starts_code_warmed", "block_gap_ms")
+    assert set(old) <= set(res)
+    md = speed_markdown(res)
+    for words in ("gaps per second", "interrupt", "spun", "evicted", "preempted", "code warmed"):
+        assert words not in md, words
+    assert md == speed_markdown({k: v for k, v in res.items() if k not in old})
+
+
+def _rendered_lines(markdown: str) -> int:
+    """Lines of rendered text of a MyST page: a table row, a list item's or a paragraph's wrapped lines (at
+    LINE_CHARS characters), a heading, a code line, a blank line between blocks counted as half a line."""
+    lines, para, blanks, fence = 0.0, "", 0, False
+    for raw in markdown.splitlines() + [""]:
+        line = raw.rstrip()
+        if line.startswith("```"):
+            fence = not fence
+            continue
+        if fence or line.startswith("|") or line.startswith("#"):
+            if line.startswith("|---"):
+                continue
+            lines += math.ceil(len(para) / LINE_CHARS) if para else 0
+            para = ""
+            lines += 1
+            continue
+        if not line or line.startswith("<!--"):
+            lines += math.ceil(len(para) / LINE_CHARS) if para else 0
+            para = ""
+            blanks += 1
+            continue
+        para = (para + " " + line.strip()) if para else line.strip()
+    return int(lines + blanks / 2)
+
+
+def test_the_benchmark_page_fits_on_two_screens_above_its_method(tmp_path):
+    """The page opens with the speed benchmark's tables, rendered from the committed JSON, and its method
+    follows them: the part above the first method heading is at most two screens of rendered text."""
+    from _bench_pages import write_pages
+    write_pages(ROOT / "docs" / "_data", tmp_path)
+    text = (ROOT / "docs" / "benchmarks.md").read_text()
+    top = text[:text.index("\n### How the speed benchmark measures")]
+    expanded = re.sub(r"```\{include\} _generated/(\w+)\.md\n```",
+                      lambda m: (tmp_path / f"{m.group(1)}.md").read_text(), top)
+    assert "| `riccati+jit` |" in expanded and "| target | this run | bound | met |" in expanded
+    assert expanded.index("| backend | step median") < 1000  # (the first table opens the page)
+    assert _rendered_lines(expanded) <= TWO_SCREENS, _rendered_lines(expanded)
+    assert "interrupt" not in expanded and "stall" not in expanded
+
+
+def test_the_installed_benchmark_package_holds_no_host_probes():
+    """No module of solvers_bench defines or names a host probe; tools/host_probe.py has them all."""
+    import solvers_bench
+    package = Path(solvers_bench.__file__).parent
+    for path in sorted(package.glob("*.py")):
+        src = path.read_text()
+        for name in HOST_PROBES:
+            assert name not in src, (path.name, name)
+    tool = (ROOT / "tools" / "host_probe.py").read_text()
+    for name in HOST_PROBES[:12]:
+        assert re.search(rf"^(def|class) {name}\b", tool, re.M), name
+
+
+def test_tools_is_not_a_package_of_the_wheel():
+    """pyproject.toml's package search (the wheel's packages) finds ltvmpc and solvers_bench, not tools/."""
+    setuptools = pytest.importorskip("setuptools")
+    tomllib = pytest.importorskip("tomllib")  # (Python 3.11+)
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    found = setuptools.find_packages(where=str(ROOT), include=cfg["include"])
+    assert "solvers_bench" in found and "ltvmpc" in found
+    assert not [p for p in found if p.split(".")[0] in ("tools", "tests", "docs")], found
+    # and the same search over every folder, namespace packages included, still leaves tools/ out
+    found_all = setuptools.find_namespace_packages(where=str(ROOT), include=cfg["include"])
+    assert not [p for p in found_all if p.startswith("tools")], found_all

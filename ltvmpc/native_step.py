@@ -30,7 +30,7 @@ and times, with the other attributes of :func:`plan_template`), instead of NumPy
 call, three array copies and the dataclass's ``__init__`` in Python; a step whose solve took longer than
 the controller's ``time_limit`` comes back as its parts, for the fallback.
 That is where a step spends the most time when it starts with cold caches, as a control loop's step does
-after the loop ran other work (``python -m solvers_bench speed``, its ``cold_steps``). Anything else (a list,
+after the loop ran other work (``tools/host_probe.py``, its ``cold`` probe). Anything else (a list,
 another dtype, a non-finite entry) goes through :meth:`NativeStep.load` and
 :meth:`NativeStep.run`, with the same native call.
 

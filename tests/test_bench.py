@@ -410,3 +410,22 @@ def test_paced_steps_start_one_sample_time_apart_and_are_reported():
     assert ("(a control loop, one step every 20.0 ms): median 130.0 us (interior point / rest of the native call / "
             "Python: 33 / 11 / 73 us), p99 450 us.") in md
     assert "stepping alone, one step after another: median 17.0 us, p99 36.0 us (p99 / median **2.10**), 3 " in md
+
+
+def test_the_speed_result_with_riccati_has_only_typed_keys_and_no_host_probes():
+    """run_speed with riccati (the flop floor, warm starts, the step alone and paced, with moving references):
+    every key of the result is a SpeedResult key, the required ones are there, none is a host probe's, and
+    the page renders the loop lines."""
+    from solvers_bench.speed import jit_available, run_speed, speed_markdown
+    from solvers_bench.speed_types import SpeedResult
+    if not jit_available():
+        pytest.skip("riccati needs a C compiler")
+    res = run_speed(backends=["riccati"], steps=20, scaling_steps=8, horizons=(7, 25), rss=False, progress=False)
+    keys = set(res)
+    assert SpeedResult.__required_keys__ <= keys <= SpeedResult.__required_keys__ | SpeedResult.__optional_keys__
+    assert {"flop_floor", "warm_start", "jitter_solo", "paced_steps", "paced_steps_warmed", "reference_steps"} <= keys
+    assert not keys & {"machine_stalls", "idle_steps", "cold_steps", "jitter_floor", "block_starts_code_warmed"}
+    from solvers_bench.speed_types import SoloSteps
+    assert set(res["jitter_solo"]) == SoloSteps.__required_keys__
+    md = speed_markdown(json.loads(json.dumps(res)))
+    assert "`riccati+jit` stepping alone, one step after another" in md and "calling `ctrl.warm()`" in md

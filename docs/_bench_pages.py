@@ -18,6 +18,7 @@ from solvers_bench.speed import speed_markdown
 SPEED_COMMAND = "python -m solvers_bench speed --json docs/_data/speed.json"
 RANDOM_COMMAND = "python -m solvers_bench random --json docs/_data/random.json"
 PEERS_COMMAND = "python -m solvers_bench peers --json docs/_data/peers.json"
+EMBEDDED_COMMAND = "python -m solvers_bench embedded --json docs/_data/embedded.json"
 
 
 def provenance(res: dict, command: str) -> str:
@@ -131,7 +132,8 @@ def write_pages(data: Path, out: Path) -> list[Path]:
             ("speed", "speed", speed_page, "speed", SPEED_COMMAND),
             ("loop", "speed", loop_page, "speed", SPEED_COMMAND),
             ("random", "random", random_page, "random-problem", RANDOM_COMMAND),
-            ("peers", "peers", peers_page, "peer", PEERS_COMMAND)):
+            ("peers", "peers", peers_page, "peer", PEERS_COMMAND),
+            ("embedded", "embedded", embedded_page, "embedded", EMBEDDED_COMMAND)):
         source, page = data / f"{data_name}.json", out / f"{name}.md"
         if source.exists():
             page.write_text(render(json.loads(source.read_text())))
@@ -139,6 +141,15 @@ def write_pages(data: Path, out: Path) -> list[Path]:
             page.write_text(f"No {what} result in this build: run `{command}` and build again.\n")
         written.append(page)
     return written
+
+
+def embedded_page(res: dict) -> str:
+    """The embedded benchmark's tables and targets (``solvers_bench/embedded.py``), under its tools' versions."""
+    from solvers_bench.embedded import embedded_markdown
+    t = res.get("tools", {})
+    tools = ", ".join(str(t[k]) for k in ("host_cc", "arm_none_eabi_gcc", "qemu_system_arm") if t.get(k))
+    return "\n".join(["<!-- generated from docs/_data/embedded.json by docs/_bench_pages.py; do not edit -->", "",
+                      provenance(res, EMBEDDED_COMMAND), f"Tools: {tools}.", "", embedded_markdown(res)])
 
 
 def peers_page(res: dict) -> str:

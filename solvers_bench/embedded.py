@@ -362,6 +362,78 @@ def run(steps: int = 100, workdir: str | None = None) -> dict[str, Any]:
     return res
 
 
+#: The embedded benchmark's targets: (key, description, path in a controller's result, comparison, bound).
+TARGETS = (
+    ("uam_text", "UAM float build for Cortex-M4F, .text (bytes)", ("uam_case2", "cortex_m4f_float", "library",
+                                                                    "text"), "<=", 64 * 1024),
+    ("uam_ram", "UAM float build, .data + .bss with the workspace (bytes)", ("uam_case2", "cortex_m4f_float",
+                                                                           "ram_bytes"), "<=", 32 * 1024),
+    ("uam_agreement", "UAM float on emulated Cortex-M4 vs its double build, largest relative |du|",
+     ("uam_case2", "emulated", "max_rel_error_vs_double"), "<=", 1e-3),
+    ("uam_host_ratio", "exported double UAM step / Python one-call step, host, same run",
+     ("uam_case2", "host", "ratio_exported_over_python"), "<=", 0.6),
+)
+
+
+def targets(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """``{key: {description, value, target, met}}`` for :data:`TARGETS` (``value`` None, ``met`` None where
+    the run did not measure it)."""
+    out = {}
+    for key, desc, path, op, bound in TARGETS:
+        v: Any = res.get("controllers", {})
+        for part in path:
+            v = v.get(part) if isinstance(v, dict) else None
+        met = None if v is None else bool(v <= bound)
+        out[key] = {"description": desc, "value": v, "target": f"{op} {bound:g}", "met": met}
+    return out
+
+
+def embedded_markdown(res: dict[str, Any]) -> str:
+    """The embedded benchmark's tables (docs' "Deploying as C" page): per controller the Cortex-M4F sizes, the
+    emulated float build's agreement and instructions per step, the host timing; then the targets."""
+    names = {"uam_case2": "UAM case 2", "cartpole": "cart-pole"}
+    ctrls = res.get("controllers", {})
+    keys = [k for k in names if k in ctrls] + [k for k in ctrls if k not in names]
+
+    def row(label: str, fmt: Any) -> str:
+        return f"| {label} | " + " | ".join(fmt(ctrls[k]) for k in keys) + " |"
+
+    def get(c: dict, *path: str) -> Any:
+        for part in path:
+            c = c.get(part, {}) if isinstance(c, dict) else {}
+        return c if c != {} else None
+
+    def num(v: Any, f: str) -> str:
+        return "-" if v is None else format(v, f)
+
+    head = "| | " + " | ".join(f"{names.get(k, k)} (N = {ctrls[k]['N']})" for k in keys) + " |"
+    lines = [head, "|---|" + "---|" * len(keys),
+             row("Cortex-M4F float library `.text` (`-Os`, bytes)",
+                 lambda c: num(get(c, "cortex_m4f_float", "library", "text"), ",d")),
+             row("`.data` + `.bss` of the library (bytes)",
+                 lambda c: num((get(c, "cortex_m4f_float", "library", "data") or 0)
+                               + (get(c, "cortex_m4f_float", "library", "bss") or 0), ",d")),
+             row("workspace (bytes)", lambda c: num(get(c, "cortex_m4f_float", "workspace_bytes"), ",d")),
+             row(f"float on emulated Cortex-M4 ({QEMU_MACHINE}) vs double, largest relative \\|du\\|",
+                 lambda c: num(get(c, "emulated", "max_rel_error_vs_double"), ".1e")),
+             row("fallback steps on the board", lambda c: num(get(c, "emulated", "fallback_steps"), "d")),
+             row("instructions per step on the emulated M4, mean / max",
+                 lambda c: f"{num(get(c, 'emulated', 'instructions_per_step_mean'), ',.0f')} / "
+                           f"{num(get(c, 'emulated', 'instructions_per_step_max'), ',.0f')}"),
+             row("host: exported double step / Python one-call step (medians, us)",
+                 lambda c: f"{num(get(c, 'host', 'exported_double_step_us_median'), '.1f')} / "
+                           f"{num(get(c, 'host', 'python_one_call_step_us_median'), '.1f')} = "
+                           f"{num(get(c, 'host', 'ratio_exported_over_python'), '.2f')}"),
+             "", "| target | this run | bound | met |", "|---|---|---|---|"]
+    for t in targets(res).values():
+        v = t["value"]
+        shown = "-" if v is None else (f"{v:,d}" if isinstance(v, int) else f"{v:.3g}")
+        met = "not measured" if t["met"] is None else ("yes" if t["met"] else "**no**")
+        desc = t["description"].replace("|", "\\|")
+        lines.append(f"| {desc} | {shown} | {t['target']} | {met} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str]) -> int:
     """``python -m solvers_bench embedded [--json FILE] [--steps N]``."""
     import argparse

@@ -109,3 +109,30 @@ def test_tools_is_not_a_package_of_the_wheel():
     # and the same search over every folder, namespace packages included, still leaves tools/ out
     found_all = setuptools.find_namespace_packages(where=str(ROOT), include=cfg["include"])
     assert not [p for p in found_all if p.startswith("tools")], found_all
+
+
+def test_the_deploy_page_shows_the_embedded_json_and_judges_its_targets():
+    """docs/deploy.md's measurements are generated from docs/_data/embedded.json (they were copied by hand),
+    with the issue's targets judged from the same numbers."""
+    import copy
+    import json
+    import sys
+    from pathlib import Path
+    from solvers_bench.embedded import targets
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "docs"))
+    from _bench_pages import embedded_page
+    res = json.loads((root / "docs" / "_data" / "embedded.json").read_text())
+    page = embedded_page(res)
+    uam = res["controllers"]["uam_case2"]
+    assert f"{uam['cortex_m4f_float']['library']['text']:,d}" in page and res["machine"]["cpu"] in page
+    t = targets(res)
+    assert t["uam_text"]["met"] is (uam["cortex_m4f_float"]["library"]["text"] <= 65536)
+    assert t["uam_host_ratio"]["met"] is (uam["host"]["ratio_exported_over_python"] <= 0.6)
+    other = copy.deepcopy(res)
+    other["controllers"]["uam_case2"]["host"]["ratio_exported_over_python"] = 0.5
+    del other["controllers"]["uam_case2"]["emulated"]
+    t2 = targets(other)
+    assert t2["uam_host_ratio"]["met"] is True and t2["uam_agreement"]["met"] is None
+    assert "not measured" in embedded_page(other)
+    assert "_generated/embedded.md" in (root / "docs" / "deploy.md").read_text()

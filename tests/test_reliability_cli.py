@@ -377,7 +377,8 @@ def test_every_writer_goes_through_the_atomic_helper():
     """Source check: files are written only by ltvmpc/atomic.py; the listed exceptions are not outputs
     replaced by a run (the compile cache's digest, the suite's row-by-row append, QPs saved by qpsolvers)."""
     allowed = {("ltvmpc/native.py", "write_text"), ("solvers_bench/suite.py", 'open("a"'),
-               ("solvers_bench/export.py", "write_text"), ("solvers_bench/export.py", ".save(")}
+               ("solvers_bench/export.py", "write_text"), ("solvers_bench/export.py", ".save("),
+               ("solvers_bench/embedded.py", "write_text")}  # (the embedded run's scratch sources in a temp folder)
     pattern = re.compile(r"savefig\(|\.write_text\(|open\([^)]*\"[wa]b?\"|json\.dump\(|csv\.writer\(|\.save\(")
     found = set()
     for folder in ("ltvmpc", "solvers_bench"):

@@ -69,8 +69,9 @@ def export_c(ctrl: Any, folder: str | Path, *, name: str = "ltvmpc_ctrl", precis
     vec = record_vectors(ctrl, int(test_steps), int(seed))
     path.mkdir(parents=True, exist_ok=True)
     files = _sources(t, name, precision, vec)
+    from ..atomic import write_text  # (each file whole or not at all: an interrupted export leaves no torn file)
     for fname, text in files.items():
-        (path / fname).write_text(text)
+        write_text(path / fname, text)
     return path
 
 

@@ -170,6 +170,16 @@ def arch_flags() -> tuple[str, ...]:
     return ("-ffp-contract=off",)
 
 
+def host_flags() -> tuple[str, ...]:
+    """The opt-in flags for the host CPU (``solver_options={"specialize": "native"}`` of ``riccati``): on x86-64
+    ``-march=native`` with 128-bit vectors (wider ones are slower on blocks of 2-6 numbers); elsewhere
+    ``-mcpu=native``. About 15 % faster solves on an AMD EPYC (Zen 3), but the results then depend on the CPU
+    (its fused multiply-add and instruction set), so the default is :func:`arch_flags`."""
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        return ("-march=native", "-mprefer-vector-width=128")
+    return ("-mcpu=native",)
+
+
 def machine_identity() -> str:
     """Architecture, operating system, C library, host name and CPU (:func:`cpu_identity`): libraries are never
     shared across them."""

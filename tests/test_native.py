@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ltvmpc import LTVMPC, ConfigurationError
+from ltvmpc import LTVMPC, ConfigurationError, get_backend
 from ltvmpc.native import build_library, c_compiler, library_path, load_library
 
 pytestmark = pytest.mark.skipif(c_compiler() is None, reason="needs a C compiler")
@@ -213,3 +213,31 @@ def test_the_specialised_solver_is_built_with_flags_that_round_alike_on_every_cp
     riccati._library(3, 2, specialize=True)
     assert seen == [("-O3", "-ffp-contract=off", "-DNX=3", "-DNU=2")]
     assert not any("native" in f or f.startswith(("-mavx", "-mfma", "-mtune")) for f in seen[0])
+
+
+def test_specialize_native_is_an_opt_in_build_for_the_host_cpu_with_the_same_plans(monkeypatch):
+    """solver_options={"specialize": "native"} builds the library with the host CPU's flags (faster; its
+    rounding may then differ between CPUs): the plans agree with the portable build's to far below the
+    solver's tolerance, and the default stays portable."""
+    import cartpole
+    import ltvmpc.native as native
+    from ltvmpc.solvers import riccati
+    if c_compiler() is None:
+        pytest.skip("needs a C compiler")
+    seen = []
+    real = native.load_library
+    monkeypatch.setattr(native, "load_library", lambda c, stem, flags, what: (seen.append(flags),
+                                                                               real(c, stem, flags, what))[1])
+    monkeypatch.setattr(riccati, "_LIBS", {})
+    tuned = cartpole.make_controller(get_backend("riccati", specialize="native"))
+    portable = cartpole.make_controller(get_backend("riccati"))
+    assert tuned.backend.library == "specialised (host CPU)" and portable.backend.library == "specialised"
+    assert native.host_flags()[0] in seen[0] and seen[1] == ("-O3", *native.arch_flags(), *seen[1][2:])
+    x = np.array([0.0, 0.0, 0.3, 0.0])
+    for _ in range(20):
+        a, b = tuned.step(x), portable.step(x)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.u, b.u, atol=1e-7)
+        x = np.asarray(a.X[1])
+    with pytest.raises(ConfigurationError, match="specialize must be None, True, False or 'native'"):
+        get_backend("riccati", specialize="fast")

@@ -122,21 +122,22 @@ def stage_sizes(layout: Any) -> tuple[int, int]:
     return int(layout.nx), int(layout.nu) + (1 if layout.i_sstage.size else 0)
 
 
-def _library(nx: int, nu: int, specialize: bool | None = None) -> Any:
+def _library(nx: int, nu: int, specialize: bool | None = None, host_tuned: bool = False) -> Any:
     """The solver for stage sizes ``nx``, ``nu``: with ``specialize`` (default: when a C compiler is at hand)
     a library compiled for exactly these sizes, so that its small loops unroll (built once per size in the
-    cache, see :mod:`ltvmpc.native`, with the portable :func:`~ltvmpc.native.arch_flags`), else the generic
-    library built at install."""
-    from ..native import arch_flags, c_compiler
+    cache, see :mod:`ltvmpc.native`, with the portable :func:`~ltvmpc.native.arch_flags`, or with
+    ``host_tuned`` the host CPU's :func:`~ltvmpc.native.host_flags`), else the generic library built at
+    install."""
+    from ..native import arch_flags, c_compiler, host_flags
     if specialize is None:
         specialize = c_compiler() is not None
-    key: tuple = (int(nx), int(nu)) if specialize else ("generic",)
+    key: tuple = ((int(nx), int(nu), "native") if host_tuned else (int(nx), int(nu))) if specialize else ("generic",)
     if key not in _LIBS:
         if specialize:
             from ..native import load_library
             lib = load_library(_SOURCE, f"ltvmpc_riccati_ipm_nx{key[0]}_nu{key[1]}",
-                               ("-O3", *arch_flags(), f"-DNX={key[0]}", f"-DNU={key[1]}"),
-                               "solver 'riccati' (specialize=True)")
+                               ("-O3", *(host_flags() if host_tuned else arch_flags()), f"-DNX={key[0]}",
+                                f"-DNU={key[1]}"), "solver 'riccati' (specialize=True)")
         else:
             path = installed_library_path()
             if path is None:
@@ -662,11 +663,15 @@ class RiccatiBackend(Backend):
         # read-only: the solver's opts arrays are built from them once per QP structure (see _solve)
         self.options = MappingProxyType(_checked_options({**_DEFAULTS, **settings}))
         from ..native import c_compiler, compiler_problem
-        if specialize not in (None, True, False):
-            raise ConfigurationError(f"solver 'riccati': specialize must be None, True or False, got {specialize!r}")
+        if specialize not in (None, True, False, "native"):
+            raise ConfigurationError(f"solver 'riccati': specialize must be None, True, False or 'native', got "
+                                     f"{specialize!r}")
         if specialize and not c_compiler():
-            raise ConfigurationError(f"solver 'riccati': specialize=True needs a C compiler: {compiler_problem()}; "
-                                     f"specialize=False uses the library built at install")
+            raise ConfigurationError(f"solver 'riccati': specialize={specialize!r} needs a C compiler: "
+                                     f"{compiler_problem()}; specialize=False uses the library built at install")
+        #: the specialised library built for the host CPU (``specialize="native"``: faster, but its rounding
+        #: depends on the CPU), else for the architecture
+        self.host_tuned = specialize == "native"
         if specialize is None:
             specialize = c_compiler() is not None
         if not specialize and installed_library_path() is None:
@@ -682,8 +687,9 @@ class RiccatiBackend(Backend):
 
     @property
     def library(self) -> str:
-        """Which solver library this backend uses: ``"specialised"`` or ``"installed"``."""
-        return "specialised" if self.specialize else "installed"
+        """Which solver library this backend uses: ``"specialised"``, ``"specialised (host CPU)"`` or
+        ``"installed"``."""
+        return ("specialised (host CPU)" if self.host_tuned else "specialised") if self.specialize else "installed"
 
     def prepare(self, layout: Any) -> None:
         """Load the solver for the stage sizes of ``layout`` (``nx`` states, ``nu`` inputs plus the stage
@@ -692,7 +698,7 @@ class RiccatiBackend(Backend):
         spent in the first step: ``tests/test_riccati.py::test_no_step_builds_the_stage_map``). Raises
         :class:`ConfigurationError`, with the compiler's message when it fails, or when the layout does not fit
         the stage-wise form."""
-        self._lib = _library(*stage_sizes(layout), self.specialize)
+        self._lib = _library(*stage_sizes(layout), self.specialize, self.host_tuned)
         if hasattr(layout, "zero_stage_data"):
             self.stage_map(layout.assemble(layout.zero_stage_data()))
 
@@ -707,7 +713,7 @@ class RiccatiBackend(Backend):
             if qp.structure is None or getattr(qp, "dense", False):
                 raise ConfigurationError("solver 'riccati' takes the sparse formulation (formulation='sparse')")
             L = qp.structure
-            lib = self._lib or _library(*stage_sizes(L), self.specialize)
+            lib = self._lib or _library(*stage_sizes(L), self.specialize, self.host_tuned)
             self._map = StageMap(qp, self.polygon_facets, lib)
             self._structure = qp.structure
             # the default start, then the retry starts (self.options is read-only)

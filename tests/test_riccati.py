@@ -148,7 +148,7 @@ def test_bad_settings_and_formulation_are_configuration_errors(monkeypatch):
         RiccatiBackend(tolerance=1e-3)
     with pytest.raises(ConfigurationError, match="riccati.*'sparse'.*condensed"):
         LTVMPC(UAMPipeModel(), 7, Q=CASE1_Q, R=CASE1_R, sigma=0.15, beta=1.1, solver="riccati", formulation="condensed")
-    with pytest.raises(ConfigurationError, match="specialize must be None, True or False"):
+    with pytest.raises(ConfigurationError, match="specialize must be None, True, False or 'native'"):
         RiccatiBackend(specialize="yes")
     import ltvmpc.native
     import ltvmpc.solvers.riccati as riccati

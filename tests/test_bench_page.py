@@ -33,16 +33,16 @@ def test_the_committed_speed_markdown_is_the_committed_json_rendered():
 
 
 def test_the_speed_markdown_ignores_the_host_probes_of_an_earlier_result():
-    """The committed JSON still carries an earlier run's host probes; the page shows none of them, and the same
-    page comes out with them removed."""
+    """A JSON of an earlier run still carries host probes (now tools/host_probe.py); the page shows none of
+    them: the same page comes out with them and without."""
     from solvers_bench.speed import speed_markdown
-    res = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
+    clean = json.loads((ROOT / "docs" / "_data" / "speed.json").read_text())
     old = ("machine_stalls", "idle_steps", "cold_steps", "jitter_floor", "block_starts_code_warmed", "block_gap_ms")
-    assert set(old) <= set(res)
+    res = {**clean, **{k: {"median_us": 1.0, "gaps_per_s": 5.0, "spun_ms": [1.0]} for k in old}}
     md = speed_markdown(res)
     for words in ("gaps per second", "interrupt", "spun", "evicted", "preempted", "code warmed"):
         assert words not in md, words
-    assert md == speed_markdown({k: v for k, v in res.items() if k not in old})
+    assert md == speed_markdown(clean)
 
 
 def _rendered_lines(markdown: str) -> int:

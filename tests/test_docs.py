@@ -69,8 +69,11 @@ def test_the_control_loop_table_is_generated_from_the_json(tmp_path):
     assert "sleeping until each tick (a control loop) | 130.5 | 450.5 | 0.65 % |" in page
     assert "the same loop calling `ctrl.warm()` 0.3 ms before each tick | 44.4 | 99.9 | 0.22 % |" in page
     assert "| 77.7 | - | 0.39 % |" in page
-    # the committed JSON's host probes (an earlier run's; now tools/host_probe.py) are not rows any more
-    assert {"machine_stalls", "idle_steps", "cold_steps"} <= set(res)
+    # an earlier run's host probes (now tools/host_probe.py) are not rows any more
+    for probe in ("machine_stalls", "idle_steps", "cold_steps"):
+        res[probe] = {"median_us": 1.0, "stall_fraction": 0.5}
+    (tmp_path / "data" / "speed.json").write_text(json.dumps(res))
+    page = write_pages(tmp_path / "data", tmp_path / "out")[1].read_text()
     assert "stalls" not in page and "spun" not in page and "evicted" not in page
     assert "| 4000.0 | - | 20.00 % |" in page
     assert res["machine"]["date"] in page

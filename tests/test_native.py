@@ -197,10 +197,10 @@ def test_the_library_built_at_install_gives_the_specialised_solvers_closed_loop(
     np.testing.assert_allclose(generic.u, fast.u, atol=1e-8)
 
 
-def test_the_specialised_solver_is_built_with_flags_that_round_alike_on_every_cpu(monkeypatch):
-    """The riccati library for a controller's stage sizes is compiled for the architecture, not the host CPU:
-    no -march=native (the host's fused multiply-add and vector width changed which interior-point steps
-    converged between an AMD and an Intel machine), and no contraction of a * b + c into one rounding."""
+@pytest.fixture
+def riccati_build_flags(monkeypatch):
+    """The compiler flags of every riccati library built during the test (an empty library cache first, so
+    that each controller's library goes through load_library: built, or loaded from the disk cache)."""
     import ltvmpc.native as native
     from ltvmpc.solvers import riccati
     if c_compiler() is None:
@@ -210,25 +210,27 @@ def test_the_specialised_solver_is_built_with_flags_that_round_alike_on_every_cp
     monkeypatch.setattr(native, "load_library", lambda c, stem, flags, what: (seen.append(flags),
                                                                                real(c, stem, flags, what))[1])
     monkeypatch.setattr(riccati, "_LIBS", {})
+    return seen
+
+
+def test_the_specialised_solver_is_built_with_flags_that_round_alike_on_every_cpu(riccati_build_flags):
+    """The riccati library for a controller's stage sizes is compiled for the architecture, not the host CPU:
+    no -march=native (the host's fused multiply-add and vector width changed which interior-point steps
+    converged between an AMD and an Intel machine), and no contraction of a * b + c into one rounding."""
+    from ltvmpc.solvers import riccati
+    seen = riccati_build_flags
     riccati._library(3, 2, specialize=True)
     assert seen == [("-O3", "-ffp-contract=off", "-DNX=3", "-DNU=2")]
     assert not any("native" in f or f.startswith(("-mavx", "-mfma", "-mtune")) for f in seen[0])
 
 
-def test_specialize_native_is_an_opt_in_build_for_the_host_cpu_with_the_same_plans(monkeypatch):
+def test_specialize_native_is_an_opt_in_build_for_the_host_cpu_with_the_same_plans(riccati_build_flags):
     """solver_options={"specialize": "native"} builds the library with the host CPU's flags (faster; its
     rounding may then differ between CPUs): the plans agree with the portable build's to far below the
     solver's tolerance, and the default stays portable."""
     import cartpole
     import ltvmpc.native as native
-    from ltvmpc.solvers import riccati
-    if c_compiler() is None:
-        pytest.skip("needs a C compiler")
-    seen = []
-    real = native.load_library
-    monkeypatch.setattr(native, "load_library", lambda c, stem, flags, what: (seen.append(flags),
-                                                                               real(c, stem, flags, what))[1])
-    monkeypatch.setattr(riccati, "_LIBS", {})
+    seen = riccati_build_flags
     tuned = cartpole.make_controller(get_backend("riccati", specialize="native"))
     portable = cartpole.make_controller(get_backend("riccati"))
     assert tuned.backend.library == "specialised (host CPU)" and portable.backend.library == "specialised"

@@ -98,7 +98,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if isinstance(action.type, Number) and action.type.describe() not in text:
             text = f"{text}; {action.type.describe()}" if text else action.type.describe()
         if "default" in text or action.default is None or action.default is argparse.SUPPRESS \
-                or isinstance(action, (argparse._StoreTrueAction, argparse._HelpAction)):
+                or action.nargs == 0:  # (flags: store_true, help, version)
             return text
         if "%(default)" in text or not (action.option_strings or action.nargs in (argparse.OPTIONAL,
                                                                                  argparse.ZERO_OR_MORE)):

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError
-from .result import SimulationResult, _json_default
+from .result import SimulationResult, json_default
 from .timing import CallRecorder, replay_interleaved
 from .simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
 
@@ -104,7 +104,7 @@ def save_comparison(summary: dict, ltv_res: SimulationResult, nmpc_res: Simulati
     """Write the JSON summary and the overlay PNG (LTV and NMPC trajectories on the same axes)."""
     if json_path:
         from .atomic import write_text  # (a temporary file renamed into place: never a truncated file)
-        write_text(json_path, json.dumps(summary, indent=2, default=_json_default) + "\n")
+        write_text(json_path, json.dumps(summary, indent=2, default=json_default) + "\n")
     if plot_path:
         from .plotting import plot_result
         plot_result(ltv_res, plot_path, others={"nmpc (IPOPT)": nmpc_res},

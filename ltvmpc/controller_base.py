@@ -23,7 +23,7 @@ from .safety import project_input, safe_input
 from .solvers.base import ACCEPT_TOL
 from .stages import References
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
-from .validation import _F64, all_finite, as_vector, as_weight, positive, positive_int
+from .validation import F64, all_finite, as_vector, as_weight, positive, positive_int
 
 if TYPE_CHECKING:
     from .models.base import Model
@@ -247,7 +247,7 @@ class ControllerBase:
         nd, N = self.model.nd, self.N
         if d is None:
             return np.zeros((N, nd))
-        D = d if type(d) is np.ndarray and d.dtype is _F64 else np.asarray(d, float)
+        D = d if type(d) is np.ndarray and d.dtype is F64 else np.asarray(d, float)
         if D.shape == (nd,) or (nd == 1 and D.ndim == 0):
             D = np.tile(D.reshape(1, nd), (N, 1))
         if D.shape != (N, nd):

@@ -50,6 +50,13 @@ def _frozen(a: ArrayLike, dtype: type = float) -> np.ndarray:
     return out
 
 
+def _context_key(c: PlanContext) -> tuple:
+    """What makes two contexts equal: the model's type and every size, name and bound (array bytes)."""
+    arrays = (c.x_lb, c.x_ub, c.u_lb, c.u_ub, c.soft_state, c.soft_rows, np.zeros(0) if c.P is None else c.P)
+    return (type(c.model), c.horizon, c.state_names, c.input_names, c.constraint_names, c.terminal_rows, c.beta,
+            tuple(a.tobytes() for a in arrays))
+
+
 @dataclass(frozen=True, eq=False)
 class PlanContext:
     """What a plan's report needs of its controller, built once per controller (read-only arrays).
@@ -87,14 +94,8 @@ class PlanContext:
                    _frozen(ctrl.soft_state_bounds, bool), _frozen(m.soft_constraints, bool),
                    bool(ctrl.terminal_constraints) and m.ng > 0, beta, None if beta is None else _frozen(ctrl.P))
 
-    def _key(self) -> tuple:
-        arrays = (self.x_lb, self.x_ub, self.u_lb, self.u_ub, self.soft_state, self.soft_rows,
-                  np.zeros(0) if self.P is None else self.P)
-        return (type(self.model), self.horizon, self.state_names, self.input_names, self.constraint_names,
-                self.terminal_rows, self.beta, tuple(a.tobytes() for a in arrays))
-
     def __eq__(self, other: object) -> bool:
-        return type(other) is PlanContext and self._key() == other._key()
+        return type(other) is PlanContext and _context_key(self) == _context_key(other)
 
     __hash__ = None  # type: ignore[assignment]  # (equal by value, mutable model: not a dict key)
 

@@ -121,7 +121,8 @@ class ConicQP:
         self._G, self._G_parts = (None, G) if type(G) is tuple else (G, None)
 
     @staticmethod
-    def _materialise(parts: Any) -> sp.csc_matrix:
+    def csc_from_parts(parts: Any) -> sp.csc_matrix:
+        """The CSC matrix of parts ``(data, indices, indptr, shape)`` (``data`` an array, already evaluated)."""
         data, indices, indptr, shape = parts
         return sp.csc_matrix((data, indices, indptr), shape=shape)
 
@@ -141,7 +142,7 @@ class ConicQP:
     def A(self) -> sp.csc_matrix:
         """Equality matrix (CSC)."""
         if self._A is None:
-            self._A = self._materialise(self._resolved("_A_parts"))
+            self._A = self.csc_from_parts(self._resolved("_A_parts"))
         return self._A
 
     @A.setter
@@ -152,7 +153,7 @@ class ConicQP:
     def G(self) -> sp.csc_matrix:
         """Inequality matrix (CSC)."""
         if self._G is None:
-            self._G = self._materialise(self._resolved("_G_parts"))
+            self._G = self.csc_from_parts(self._resolved("_G_parts"))
         return self._G
 
     @G.setter

@@ -237,7 +237,7 @@ class SimulationResult:
     def save_json(self, path: str | Path) -> Path:
         """Write :meth:`summary` as JSON (to a temporary file renamed into place)."""
         from .atomic import write_text
-        return write_text(path, json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
+        return write_text(path, json.dumps(self.summary(), indent=2, default=json_default) + "\n")
 
     def plot(self, path: str | Path, title: str | None = None) -> Path:
         """Draw the paper-style figure (see :func:`ltvmpc.plotting.plot_result`) to ``path``."""
@@ -245,7 +245,9 @@ class SimulationResult:
         return plot_result(self, path, title=title)
 
 
-def _json_default(o: Any) -> Any:
+def json_default(o: Any) -> Any:
+    """``json.dumps``'s ``default``: NumPy scalars and arrays as Python numbers and lists, anything else as
+    its ``str``."""
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
     if isinstance(o, np.ndarray):

@@ -109,10 +109,9 @@ def linearize_stages(model: Model, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.nd
     A, B, c, g, Gx, Gu = model.linearize_all(Xbar[:N], Ubar, D)
     d = np.einsum("jri,ji->jr", Gx, Xbar[:N]) + np.einsum("jri,ji->jr", Gu, Ubar) - g
     if terminal_rows:
-        gN, GxN, GuN = model.constraint_jacobians(Xbar[N], Ubar[N - 1], D[N - 1])
-        gN = model._checked(gN, (model.ng,), "g")
-        GxN = model._checked(GxN, (model.ng, model.nx), "dg/dx")
-        GuN = model._checked(GuN, (model.ng, model.nu), "dg/du")
+        # (the batch form checks the shapes the model returns: a ModelError names a wrong one)
+        gs, Gxs, Gus = model.constraint_jacobians_batch(Xbar[N:N + 1], Ubar[N - 1:N], D[N - 1:N])
+        gN, GxN, GuN = gs[0], Gxs[0], Gus[0]
         Gx = np.concatenate([Gx, GxN[None]])
         Gu = np.concatenate([Gu, GuN[None]])
         d = np.concatenate([d, (GxN @ Xbar[N] + GuN @ Ubar[N - 1] - gN)[None]])

@@ -18,7 +18,7 @@ from .exceptions import ConfigurationError, NonFiniteError, ShapeError
 #: Arrays up to this size are checked value by value in Python (one NumPy call costs more than the loop).
 SMALL = 64
 #: the float64 dtype (NumPy's builtin descriptor, shared by every native-order float64 array)
-_F64 = np.dtype(np.float64)
+F64 = np.dtype(np.float64)
 
 
 def all_finite(a: np.ndarray) -> bool:
@@ -30,7 +30,7 @@ def all_finite(a: np.ndarray) -> bool:
 
 def as_vector(value: ArrayLike, name: str, size: int, *, allow_inf: bool = False) -> np.ndarray:
     """Return ``value`` as a float64 vector of length ``size`` or raise."""
-    if type(value) is np.ndarray and value.dtype is _F64 and value.shape == (size,):
+    if type(value) is np.ndarray and value.dtype is F64 and value.shape == (size,):
         arr = value  # (already what np.asarray returns for it; this skips its dtype conversion)
     else:
         arr = np.asarray(value, dtype=float)

@@ -62,15 +62,16 @@ class QPSolution:
     solve_time: float
     iterations: int | None = None
     info: dict = field(default_factory=dict)
-    #: The ``z`` that :meth:`Backend.solve` found finite (so that :attr:`ok` need not check it again).
-    _finite_z: np.ndarray | None = field(default=None, repr=False, compare=False)
+    #: The ``z`` that :meth:`Backend.solve` found finite (so that :attr:`ok` need not check it again); set by
+    #: :meth:`Backend.solve` only.
+    finite_z: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
         """True when the solve succeeded and ``z`` is finite."""
         if self.status not in OK_STATUSES or self.z is None:
             return False
-        return self.z is self._finite_z or all_finite(self.z)
+        return self.z is self.finite_z or all_finite(self.z)
 
 
 class Backend:
@@ -146,7 +147,7 @@ class Backend:
         if sol.status in OK_STATUSES and (sol.z is None or not all_finite(sol.z)):
             sol.status = "nan"
         elif sol.status in OK_STATUSES:
-            z = sol._finite_z = sol.z
+            z = sol.finite_z = sol.z
             assert z is not None  # (checked above)
             # a backend whose solver reports the unscaled primal residual may fill info["violation"]
             viol = sol.info["violation"] if "violation" in sol.info else self.violation(qp, z)

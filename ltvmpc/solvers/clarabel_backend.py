@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from ..qp import ConicQP
 from .base import QPSolution, with_time_limit
 from .options import apply_settings, check_names, check_setup, public_settings
-from .persistent import PersistentBackend, StackedMatrix, _pattern
+from .persistent import PersistentBackend, StackedMatrix, sorted_csc
 
 DEFAULT_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "verbose": False,
                     "presolve_enable": False}
@@ -75,7 +75,7 @@ class ClarabelConicBackend(PersistentBackend):
         eye = sp.identity(qp.n, format="csr")
         self._lo = np.flatnonzero(np.isfinite(qp.lb))
         self._hi = np.flatnonzero(np.isfinite(qp.ub))
-        blocks = [_pattern(qp.A), _pattern(qp.G), sp.csc_matrix(-eye[self._lo]), sp.csc_matrix(eye[self._hi])]
+        blocks = [sorted_csc(qp.A), sorted_csc(qp.G), sp.csc_matrix(-eye[self._lo]), sp.csc_matrix(eye[self._hi])]
         cones = [clarabel.ZeroConeT(qp.m_eq), clarabel.NonnegativeConeT(qp.m_in + self._lo.size + self._hi.size)]
         rhs = []
         for c in qp.cones:

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from ..qp import ConicQP
 from .base import QPSolution, with_time_limit
 from .options import check_names, check_setup
-from .persistent import PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
+from .persistent import PersistentBackend, StackedMatrix, sorted_csc, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS, RETRY_SETTINGS
 
 
@@ -75,7 +75,7 @@ class OSQPBackend(PersistentBackend):
     def _setup(self, qp: ConicQP) -> None:
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
-        blocks = [_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box]
+        blocks = [sorted_csc(qp.A), sorted_csc(qp.G)] + ([G_poly] if G_poly is not None else []) + [box]
         self._stack = StackedMatrix(blocks)
         self._Pu = sp.triu(qp.P, format="csc")
         self._q, (self._l, self._u) = qp.q, self._bounds(qp)

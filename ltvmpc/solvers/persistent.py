@@ -17,9 +17,11 @@ from ..qp import ConicQP
 from .base import Backend, QPSolution
 
 
-def _pattern(parts_or_matrix: Any) -> sp.csc_matrix:
+def sorted_csc(parts_or_matrix: Any) -> sp.csc_matrix:
+    """A new CSC matrix with sorted indices from a matrix (sparse or dense) or from a QP's CSC parts
+    ``(data, indices, indptr, shape)``: the fixed sparsity pattern a persistent backend sets up once."""
     m = (parts_or_matrix if sp.issparse(parts_or_matrix) or isinstance(parts_or_matrix, np.ndarray)
-         else ConicQP._materialise(parts_or_matrix))
+         else ConicQP.csc_from_parts(parts_or_matrix))
     m = sp.csc_matrix(m)
     m.sort_indices()
     return m
@@ -134,7 +136,7 @@ class PersistentBackend(Backend):
         """Rows ``[A; G; polygon]`` (polygon only for QP-only backends) for the fast feasibility check."""
         G_poly, self._chk_h_poly = ((None, np.zeros(0)) if self.native_cones
                                     else qp.cone_polytopes(self.polygon_facets)[:2])  # type: tuple[Any, np.ndarray]
-        self._chk = StackedMatrix([_pattern(qp.A), _pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
+        self._chk = StackedMatrix([sorted_csc(qp.A), sorted_csc(qp.G)] + ([G_poly] if G_poly is not None else []))
 
     def violation(self, qp: ConicQP, z: np.ndarray) -> float:
         """Largest row violation of ``z`` (same value as the generic check, without building the QP's matrices)."""
@@ -182,6 +184,6 @@ def deferred_lu_residuals(P: Any, q: np.ndarray, M: Any, l: np.ndarray, u: np.nd
                           y: np.ndarray) -> Callable[[], tuple[float, float, float]]:
     """A callable computing :func:`lu_residuals` later; ``M`` is a matrix, CSC parts, or a callable."""
     def evaluate() -> tuple[float, float, float]:
-        mat = M() if callable(M) else (ConicQP._materialise(M) if isinstance(M, tuple) else M)
+        mat = M() if callable(M) else (ConicQP.csc_from_parts(M) if isinstance(M, tuple) else M)
         return lu_residuals(P, q, mat, l, u, z, y)
     return evaluate

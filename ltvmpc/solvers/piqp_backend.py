@@ -16,7 +16,7 @@ import scipy.sparse as sp
 from ..qp import ConicQP
 from .base import QPSolution
 from .options import apply_settings, check_names, check_setup, public_settings
-from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, deferred_lu_residuals
+from .persistent import IterationBudget, PersistentBackend, StackedMatrix, sorted_csc, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 
@@ -58,8 +58,8 @@ class PIQPBackend(PersistentBackend):
 
     def _setup(self, qp: ConicQP) -> None:
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
-        self._Aeq = _pattern(qp.A)
-        self._stack = StackedMatrix([_pattern(qp.G)] + ([G_poly] if G_poly is not None else []))
+        self._Aeq = sorted_csc(qp.A)
+        self._stack = StackedMatrix([sorted_csc(qp.G)] + ([G_poly] if G_poly is not None else []))
         self.solver = piqp.SparseSolver()
         self.solver.settings.verbose = False
         for k, v in self.options.items():

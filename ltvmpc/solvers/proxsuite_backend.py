@@ -31,7 +31,7 @@ import scipy.sparse as sp
 from ..qp import ConicQP
 from .base import QPSolution
 from .options import apply_settings, check_names, public_settings
-from .persistent import IterationBudget, PersistentBackend, StackedMatrix, _pattern, box_rows, deferred_lu_residuals
+from .persistent import IterationBudget, PersistentBackend, StackedMatrix, sorted_csc, box_rows, deferred_lu_residuals
 from .qpsolvers_backend import DEFAULT_SETTINGS
 
 _OUT = proxsuite.proxqp.QPSolverOutput
@@ -87,8 +87,8 @@ class ProxSuiteBackend(PersistentBackend):
         """A new ProxQP solver of ``qp``'s structure, initialised with its values."""
         G_poly, self._h_poly, _ = qp.cone_polytopes(self.polygon_facets)
         box, self._fin = box_rows(qp)
-        self._Aeq = _pattern(qp.A)
-        self._stack = StackedMatrix([_pattern(qp.G)] + ([G_poly] if G_poly is not None else []) + [box])
+        self._Aeq = sorted_csc(qp.A)
+        self._stack = StackedMatrix([sorted_csc(qp.G)] + ([G_poly] if G_poly is not None else []) + [box])
         self.solver = proxsuite.proxqp.sparse.QP(qp.n, qp.m_eq, self._stack.shape[0])
         self.solver.settings.verbose = False
         for k, v in self.options.items():

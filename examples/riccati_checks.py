@@ -280,17 +280,17 @@ def _restore_cache(value):
 def compile_time():
     import os
     import tempfile
-    from ltvmpc.solvers import riccati
+    from ltvmpc.solvers import riccati_lib
     old_cache = os.environ.get("LTVMPC_CACHE")
     with tempfile.TemporaryDirectory() as cache:
         os.environ["LTVMPC_CACHE"] = cache
-        saved, riccati._LIBS = riccati._LIBS, {}
+        saved, riccati_lib.LIBRARIES = riccati_lib.LIBRARIES, {}
         try:
             t0 = time.perf_counter()
-            riccati._library(2, 4)
+            riccati_lib.library(2, 4)
             print(f"compiling the solver into an empty cache: {time.perf_counter() - t0:.1f} s")
         finally:
-            riccati._LIBS = saved
+            riccati_lib.LIBRARIES = saved
             _restore_cache(old_cache)
 
 

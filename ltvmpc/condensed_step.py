@@ -65,7 +65,8 @@ def condensed_step_unavailable(ctrl: Any) -> str | None:
 def _library() -> Any:
     """The native library's bound entry points (the generic build of ``pip install``, else the one compiled
     for riccati's smallest sizes); :class:`~ltvmpc.ConfigurationError` when neither exists."""
-    from .solvers.riccati import _library as riccati_library, installed_library_path
+    from .solvers.riccati import installed_library_path
+    from .solvers.riccati_lib import library as riccati_library
     return riccati_library(1, 1, specialize=installed_library_path() is None)
 
 

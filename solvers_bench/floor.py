@@ -104,7 +104,7 @@ def timed_solve(backend: Any, sm: Any, qp: Any) -> tuple[float, int]:
     """Gather ``qp`` into the buffers of ``sm`` (the ``riccati`` backend's
     :class:`~ltvmpc.solvers.riccati.StageMap` for it) and time the interior point alone (one ctypes call from
     the default start, z = 0): ``(seconds, status)``, status 0 when it converged."""
-    from ltvmpc.solvers.riccati import _opt_values
+    from ltvmpc.solvers.riccati_lib import opt_values as _opt_values
     if not sm._fill_c(qp):
         sm.stage_problem(qp)
     sm._opt[:] = _opt_values(backend.options, sm.M)
@@ -179,7 +179,7 @@ def warm_start_study(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None
     solved cold (``z = 0``, the default start) and from the previous cold solution shifted one stage with each
     ``(mu0, t_min)`` of ``starts``. Returns ``{label: {mean_iterations, max_iterations, failures}}`` (a failure:
     not converged from that start), label ``"cold"`` or ``"warm mu0=.. t_min=.."``."""
-    from ltvmpc.solvers.riccati import _DEFAULTS
+    from ltvmpc.solvers.riccati_lib import DEFAULTS as _DEFAULTS
     backend = ctrl.backend
     configs = [("cold", False, _DEFAULTS["mu0"], _DEFAULTS["t_min"])]
     configs += [(f"warm mu0={m:g} t_min={t:g}", True, m, t) for m, t in starts]

@@ -134,8 +134,8 @@ def test_a_failing_compiler_raises_at_construction_with_its_message(cache, tmp_p
                    "echo 'badcc: internal compiler error: exploded' >&2\nexit 3\n")
     bad.chmod(0o755)
     monkeypatch.setenv("CC", str(bad))
-    import ltvmpc.solvers.riccati as riccati
-    monkeypatch.setattr(riccati, "_LIBS", {})  # (no library of this size loaded in this process yet)
+    import ltvmpc.solvers.riccati_lib as riccati_lib
+    monkeypatch.setattr(riccati_lib, "LIBRARIES", {})  # (no library of this size loaded in this process yet)
     with pytest.raises(ConfigurationError, match="exploded"):
         LTVMPC(cartpole.CartPole(), horizon=10, solver="riccati")
 
@@ -143,8 +143,8 @@ def test_a_failing_compiler_raises_at_construction_with_its_message(cache, tmp_p
 def test_no_control_step_compiles_anything(cache, tmp_path, monkeypatch):
     """Built at construction; the steps then run with a compiler that would fail."""
     import cartpole
-    import ltvmpc.solvers.riccati as riccati
-    monkeypatch.setattr(riccati, "_LIBS", {})
+    import ltvmpc.solvers.riccati_lib as riccati_lib
+    monkeypatch.setattr(riccati_lib, "LIBRARIES", {})
     ctrl = LTVMPC(cartpole.CartPole(), horizon=10, solver="riccati")
     bad = tmp_path / "bad-cc"
     bad.write_text("#!/bin/sh\nexit 3\n")
@@ -202,14 +202,14 @@ def riccati_build_flags(monkeypatch):
     """The compiler flags of every riccati library built during the test (an empty library cache first, so
     that each controller's library goes through load_library: built, or loaded from the disk cache)."""
     import ltvmpc.native as native
-    from ltvmpc.solvers import riccati
+    from ltvmpc.solvers import riccati_lib
     if c_compiler() is None:
         pytest.skip("needs a C compiler")
     seen = []
     real = native.load_library
     monkeypatch.setattr(native, "load_library", lambda c, stem, flags, what: (seen.append(flags),
                                                                                real(c, stem, flags, what))[1])
-    monkeypatch.setattr(riccati, "_LIBS", {})
+    monkeypatch.setattr(riccati_lib, "LIBRARIES", {})
     return seen
 
 
@@ -217,9 +217,9 @@ def test_the_specialised_solver_is_built_with_flags_that_round_alike_on_every_cp
     """The riccati library for a controller's stage sizes is compiled for the architecture, not the host CPU:
     no -march=native (the host's fused multiply-add and vector width changed which interior-point steps
     converged between an AMD and an Intel machine), and no contraction of a * b + c into one rounding."""
-    from ltvmpc.solvers import riccati
+    from ltvmpc.solvers import riccati_lib
     seen = riccati_build_flags
-    riccati._library(3, 2, specialize=True)
+    riccati_lib.library(3, 2, specialize=True)
     assert seen == [("-O3", "-ffp-contract=off", "-DNX=3", "-DNU=2")]
     assert not any("native" in f or f.startswith(("-mavx", "-mfma", "-mtune")) for f in seen[0])
 

@@ -212,14 +212,14 @@ def test_cc_with_arguments_is_split_as_a_shell_would(cache, monkeypatch):
     """``CC="<compiler> -std=gnu99"``: libraries build (riccati specialised, jit), keyed apart from the plain
     compiler's (the arguments change the code)."""
     import cartpole
-    import ltvmpc.solvers.riccati as riccati
+    import ltvmpc.solvers.riccati_lib as riccati_lib
     plain = library_path(RICCATI_C, "t", FLAGS, SYSTEM_CC)
     monkeypatch.setenv("CC", f"{SYSTEM_CC} -std=gnu99")
     assert c_compiler() == f"{SYSTEM_CC} -std=gnu99"
     assert library_path(RICCATI_C, "t", FLAGS, c_compiler()) != plain
     lib = load_library(RICCATI_C, "t", FLAGS, "test")
     assert lib.ltvmpc_riccati_memsize is not None
-    monkeypatch.setattr(riccati, "_LIBS", {})  # (no library of this size loaded in this process yet)
+    monkeypatch.setattr(riccati_lib, "LIBRARIES", {})  # (no library of this size loaded in this process yet)
     ctrl = LTVMPC(cartpole.CartPole(), horizon=10, solver="riccati", evaluation="jit")
     assert ctrl.backend.library == "specialised"
     assert np.isfinite(ctrl.step([0.0, 0.0, 0.1, 0.0]).u).all()

@@ -38,8 +38,8 @@ from ltvmpc.atomic import write_text
 from ltvmpc.simulation import uam_controller, uam_nmpc
 
 from .replay import StepTooSlow, record, replay, replay_interleaved
-from .speed_types import (BackendTimes, BlockStarts, PerHorizon, ReferenceSteps, SpeedResult, Target,
-                          WorkingSet)
+from .speed_types import (BackendTimes, BlockStarts, ConvergedSteps, PerHorizon, ReferenceSteps, SpeedResult,
+                          Target, WorkingSet)
 from .system import machine_info, versions, write_result
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel", "riccati")
@@ -145,6 +145,25 @@ def reference_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray, warmup
     med = {f: float(1e6 * np.median(v)) for f, v in rows.items()}
     return {"none": med["none"], "x_ref held": med["x_ref held"], "x_ref per stage": med["x_ref per stage"],
             "x_ref and u_ref": med["x_ref and u_ref"]}
+
+
+#: the converged controller's iterations in :func:`converged_steps` (the issue's measure: within 4x of one)
+CONVERGED_ITERATIONS = 3
+
+
+def converged_steps(trace: Any, steps: int, warmup: int, block: int, evaluation: str) -> ConvergedSteps:
+    """``riccati`` at ``iterations=CONVERGED_ITERATIONS`` (the SQP with its line search, converging the LTV
+    iteration towards the NMPC's solution) and at one iteration, replaying the first ``steps`` recorded states
+    interleaved in blocks of ``block``; medians over the states after ``warmup``."""
+    ctrls = {str(it): uam_controller(2, solver="riccati", evaluation=evaluation, iterations=it)
+             for it in (1, CONVERGED_ITERATIONS)}
+    timed = replay_interleaved(ctrls, trace, steps, block=block)
+    one = float(np.median(1e6 * timed["1"][0][warmup:]))
+    conv = float(np.median(1e6 * timed[str(CONVERGED_ITERATIONS)][0][warmup:]))
+    return {"iterations": CONVERGED_ITERATIONS, "evaluation": evaluation, "one_iteration_median_us": one,
+            "converged_median_us": conv, "ratio": conv / one, "one_iteration_native": bool(ctrls["1"].native_step),
+            "converged_native": bool(ctrls[str(CONVERGED_ITERATIONS)].native_step),
+            "failures": int(timed[str(CONVERGED_ITERATIONS)][2])}
 
 
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:
@@ -290,6 +309,7 @@ def run_speed(backends: Sequence[str] | None = None, steps: int = 500, warmup: i
         res["paced_steps_warmed"] = paced_steps(fast, ys, ds, trace.ts, warmup, warm_lead=WARM_LEAD_S)
         # the same steps with references that move at every step, in their forms in turn
         res["reference_steps"] = reference_steps(fast, ys, ds, warmup)
+        res["converged_steps"] = converged_steps(trace, scaling_steps, warmup, scaling_block, scaling_eval)
     res["targets"] = targets(res)
     return res
 
@@ -313,6 +333,9 @@ TARGETS = (
     ("jitter_p99_over_median", "best backend p99 step / median step over the replay",
      lambda r: r["backends"][r["best_backend"]]["step_time_p99_us"] / r["backends"][r["best_backend"]]["step_time_median_us"],
      "<=", 2.0),
+    # the converged LTV iteration (the SQP) against the real-time iteration, same states, same run
+    ("converged_over_one_iteration", f"riccati iterations={CONVERGED_ITERATIONS} step / one-iteration step",
+     lambda r: r["converged_steps"]["ratio"], "<=", 4.0),
     # the same ratio with riccati+jit stepping alone: in the interleaved replay every block of states starts
     # after 20 other controllers have run (their data evicted its caches), which a control loop never sees
     ("jitter_solo_p99_over_median", "riccati+jit alone (a control loop): p99 step / median step",
@@ -360,6 +383,13 @@ def _loop_lines(res: Mapping[str, Any]) -> list[str]:
                      f"{warmed['median_us']:.1f} us ({_parts(warmed['parts'])} us), p99 {warmed['p99_us']:.0f} us, "
                      f"the call itself {warmed['warm_median_us']:.0f} us before the tick")
         lines.append(text + ".")
+    c = res.get("converged_steps")
+    if c:
+        lines.append(f"The converged iteration (`iterations={c['iterations']}`, the SQP with its line search) takes "
+                     f"{c['converged_median_us']:.0f} us per step against {c['one_iteration_median_us']:.1f} us for "
+                     f"one iteration on the same states (**{c['ratio']:.1f}x**; native one-call path: "
+                     f"{'yes' if c['converged_native'] else 'no'} against "
+                     f"{'yes' if c['one_iteration_native'] else 'no'}).")
     r = res.get("reference_steps")
     if r:
         lines.append(f"With references that move at every step: {r['x_ref held']:.1f} us with a state reference "

@@ -137,6 +137,28 @@ ReferenceSteps = TypedDict("ReferenceSteps", {"none": float, "x_ref held": float
                                               "x_ref and u_ref": float})
 
 
+class ConvergedSteps(TypedDict):
+    """The converged LTV iteration beside the real-time iteration (:func:`solvers_bench.speed.converged_steps`):
+    ``riccati`` with ``evaluation`` (``"jit"`` with a C compiler) at ``iterations`` (3) and at 1, replaying the
+    same states interleaved."""
+
+    #: the converged controller's ``iterations`` (the SQP with its line search)
+    iterations: int
+    #: the per-step evaluation both controllers use
+    evaluation: str
+    #: median step (us) of the one-iteration controller
+    one_iteration_median_us: float
+    #: median step (us) of the ``iterations`` controller, on the same states
+    converged_median_us: float
+    #: ``converged_median_us / one_iteration_median_us``
+    ratio: float
+    #: whether each controller's steps take the native one-call path (``ctrl.native_step``)
+    one_iteration_native: bool
+    converged_native: bool
+    #: steps of the ``iterations`` controller that applied the fallback
+    failures: int
+
+
 class WarmStartRow(TypedDict):
     """One start of :func:`solvers_bench.floor.warm_start_study`: the mean and largest iterations over the QPs
     it solved (None when it solved none) and the QPs it did not solve from that start."""
@@ -218,7 +240,7 @@ class SpeedResult(_SpeedResultRequired, total=False):
     and with ``riccati``: ``flop_floor`` (:class:`FlopFloor` at N = 7 and 100), ``warm_start``
     (:class:`WarmStartRow` per start), ``jitter_solo`` (:class:`SoloSteps`; the name is an earlier run's),
     ``paced_steps`` and ``paced_steps_warmed`` (:class:`PacedSteps`, without and with ``ctrl.warm()``) and
-    ``reference_steps`` (:data:`ReferenceSteps`).
+    ``reference_steps`` (:data:`ReferenceSteps`) and ``converged_steps`` (:class:`ConvergedSteps`).
     """
 
     scaling_slope_replay: dict[str, float]
@@ -232,3 +254,4 @@ class SpeedResult(_SpeedResultRequired, total=False):
     paced_steps: PacedSteps
     paced_steps_warmed: PacedSteps
     reference_steps: ReferenceSteps
+    converged_steps: ConvergedSteps

@@ -306,6 +306,24 @@ def test_reference_steps_time_every_form_of_references_on_the_same_controller():
     assert "18.4 us with a state reference held over the horizon, 18.6 us with one per stage, 18.9 us" in md
 
 
+def test_the_converged_step_is_timed_beside_the_one_iteration_step_and_judged():
+    """converged_steps replays riccati at iterations=3 and at 1 on the same states; the result, its target
+    (ratio <= 4) and its line on the page come from those two medians."""
+    from solvers_bench.replay import record
+    from solvers_bench.speed import CONVERGED_ITERATIONS, converged_steps, speed_markdown, targets
+    trace = record(case=2, solver="piqp", duration=0.3)
+    c = converged_steps(trace, steps=8, warmup=2, block=4, evaluation="auto")
+    assert c["iterations"] == CONVERGED_ITERATIONS == 3 and c["evaluation"] == "auto"
+    assert c["one_iteration_median_us"] > 0.0 and c["converged_median_us"] > 0.0
+    assert c["ratio"] == c["converged_median_us"] / c["one_iteration_median_us"]
+    assert c["failures"] == 0
+    res = _speed_result(converged_steps={**c, "ratio": 5.0, "converged_median_us": 100.0,
+                                         "one_iteration_median_us": 20.0})
+    t = targets(res)["converged_over_one_iteration"]
+    assert t["value"] == 5.0 and t["target"] == "<= 4" and t["met"] is False
+    assert "takes 100 us per step against 20.0 us for one iteration on the same states (**5.0x**" in speed_markdown(res)
+
+
 def test_the_scaling_slope_comes_from_its_horizons_replayed_side_by_side(monkeypatch):
     """run_speed fits the slope to a second replay of the backend fastest at the largest N, at every N >= 25
     interleaved in one replay (the same states), not to the horizon table's replays at different times."""

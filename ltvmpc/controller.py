@@ -31,12 +31,13 @@ from .problem import HorizonQP
 from .qp import ConicQP
 from .solvers import Backend, QPSolution, get_backend
 from .solvers import base as _solver_base
-from .sqp import backtrack, merit_of
+from .sqp import backtrack, merit_of, rollout_merit
 from .stages import References, StageData, constant_stages, linearize_stages
 from .validation import as_vector, positive, positive_int
 
 if TYPE_CHECKING:
     from .condensed_step import CondensedStep
+    from .sqp_compiled import CompiledMerit
     from .models.base import Model
     from .native_step import NativeStep
 
@@ -241,6 +242,12 @@ class LTVMPC(FastPathMixin, ControllerBase):
         self.evaluation = ("constant" if self._constant is not None else "numpy" if self._compiled is None
                            else "jit" if self._compiled.jit else "compiled")
         warn_auto_evaluation(model, evaluation, self.evaluation)  # (auto fell back to finite differences: say so)
+        #: the sequential QP's merit and rollout compiled (:mod:`ltvmpc.sqp_compiled`), for ``iterations > 1``
+        #: with a compiled or jit evaluation; None: :func:`ltvmpc.sqp.numpy_merit`
+        self.compiled_merit: CompiledMerit | None = None
+        if self.iterations > 1 and self._compiled is not None:
+            from .sqp_compiled import CompiledMerit
+            self.compiled_merit = CompiledMerit(self)
         self._no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
@@ -463,8 +470,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
                 # second-order defect (the Maratos effect); from the second QP on, backtrack along the input
                 # step until the merit decreases
                 if it == 1:
-                    Xbar, Ubar = self.rollout(x, U, D), U
-                    merit = merit_of(self, Xbar, Ubar, D, refs)[0]
+                    (Xbar, merit), Ubar = rollout_merit(self, x, U, D, refs), U
                 else:
                     found = backtrack(self, x, D, refs, Ubar, U, merit)
                     if found is None:  # no decrease along this step: stationary to rounding when the step is small

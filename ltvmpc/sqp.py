@@ -19,7 +19,30 @@ MIN_STEP = 1.0 / 64
 
 
 def merit_of(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
-    """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model.
+    """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model (see
+    :func:`numpy_merit`): by the controller's compiled merit (:mod:`ltvmpc.sqp_compiled`) when it has one,
+    else in NumPy."""
+    cm = ctrl.compiled_merit
+    if cm is not None:
+        return cm.merit(X, U, D, refs)
+    return numpy_merit(ctrl, X, U, D, refs)
+
+
+def rollout_merit(ctrl: LTVMPC, x: np.ndarray, U: np.ndarray, D: np.ndarray,
+                  refs: References) -> tuple[np.ndarray, float]:
+    """``(X (N+1, nx), merit)``: the model simulated from ``x`` along ``U (N, nu)`` and its merit, compiled
+    when the controller has a compiled merit, else :meth:`~ltvmpc.LTVMPC.rollout` and :func:`numpy_merit`."""
+    cm = ctrl.compiled_merit
+    if cm is not None:
+        return cm.rollout_merit(x, U, D, refs)
+    X = ctrl.rollout(x, U, D)
+    return X, numpy_merit(ctrl, X, U, D, refs)[0]
+
+
+def numpy_merit(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray,
+                refs: References) -> tuple[float, float]:
+    """``(merit, violation)`` of a trajectory ``X (N+1, nx)``, ``U (N, nu)`` on the nonlinear model, in NumPy
+    (the reference the compiled merit is tested against).
 
     ``merit`` is the exact-penalty function of the optimal control problem: its objective
     (:func:`ltvmpc.ocp.objective`, the NMPC's, with each stage's optimal slack by the rule of
@@ -76,8 +99,7 @@ def backtrack(ctrl: LTVMPC, x: np.ndarray, D: np.ndarray, refs: References, Ubar
     alpha = 1.0
     while alpha >= MIN_STEP:
         Ua = Ubar + alpha * (U - Ubar)
-        Xa = ctrl.rollout(x, Ua, D)
-        trial = merit_of(ctrl, Xa, Ua, D, refs)[0]
+        Xa, trial = rollout_merit(ctrl, x, Ua, D, refs)
         if trial <= merit:
             return Xa, Ua, trial
         alpha *= 0.5

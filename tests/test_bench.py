@@ -369,7 +369,7 @@ def test_the_working_set_counts_the_native_calls_arrays_bytes_and_pages():
     assert "reads and writes 90 arrays, 75 KiB on 21 pages of 4 KiB" in md
 
 
-def test_paced_steps_warm_the_controller_the_lead_before_each_tick_and_are_reported():
+def test_paced_steps_warm_the_controller_the_lead_before_each_tick_and_are_reported(monkeypatch):
     """floor.paced_steps with warm_lead: ctrl.warm() runs once per tick, that long before the step (within
     the sample time), its time is reported, a lead outside [0, ts) is refused, and the page and the
     control-loop table report the pass against the loop without it."""
@@ -385,12 +385,17 @@ def test_paced_steps_warm_the_controller_the_lead_before_each_tick_and_are_repor
     ctrl.warm = lambda: (events.append(("warm", time.perf_counter())), warm())[1]
     ctrl.step = lambda *a, **k: (events.append(("step", time.perf_counter())), step(*a, **k))[1]
     states = np.array([[1.0 - 0.01 * k, 0.0] for k in range(30)])
+    import solvers_bench.floor as floor
+    wakes = []  # the times the loop sleeps until (when it wakes is the scheduler's: not asserted)
+    real_sleep = floor._sleep_until
+    monkeypatch.setattr(floor, "_sleep_until", lambda t: (wakes.append(t), real_sleep(t))[1])
     q = paced_steps(ctrl, states, ts=0.006, warmup=5, warm_lead=0.002)
     kinds = [e[0] for e in events]
     assert kinds == ["warm", "step"] * 30
-    leads = [events[i + 1][1] - events[i][1] for i in range(0, 60, 2)]
-    # (the wake-up for the warm call may come late, as any sleep's: the lead is 2 ms at most, and on the median)
-    assert all(0.0 < lead < 0.006 for lead in leads) and 0.0015 <= float(np.median(leads)) <= 0.0025
+    assert len(wakes) == 60  # per tick: wake warm_lead before it for warm(), then at the tick for the step
+    leads = [wakes[i + 1] - wakes[i] for i in range(0, 60, 2)]
+    np.testing.assert_allclose(leads, 0.002, rtol=0, atol=1e-9)
+    assert all(events[i][1] < events[i + 1][1] for i in range(59))
     assert q["warm_lead_ms"] == 2.0 and q["warm_median_us"] > 0.0 and q["median_us"] > 0.0
     for bad in (-1e-3, 0.006, float("nan")):
         with pytest.raises(ConfigurationError, match="warm_lead"):

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
@@ -69,3 +70,53 @@ def test_a_failed_later_iteration_is_reported_not_hidden():
     p = ctrl.step([3.4, -0.5, np.pi / 2], x_ref=x_ref, u_ref=u_ref)
     assert p.iterations == 2 and p.iteration_status == ["optimal", "failed (injected)"]
     assert p.ok and not p.converged  # the first QP's solution is applied; the iteration did not converge
+
+
+def _merit_controllers():
+    import cartpole
+    from ltvmpc import LTVMPC
+    from ltvmpc.simulation import uam_controller
+    yield "uam", uam_controller(2, solver="clarabel", iterations=2, evaluation="compiled")  # rows, ellipse
+    yield "unicycle", bicycle.make_controller("clarabel", iterations=2)
+    # soft state bounds, rate terms (u_prev read), terminal rows
+    yield "cart-pole", LTVMPC(cartpole.CartPole(), 12, Q=[1.0, 0.1, 5.0, 0.1], R=[0.1], R_delta=[0.5],
+                              iterations=2, terminal_constraints=True, evaluation="compiled")
+
+
+@pytest.mark.parametrize("name,ctrl", list(_merit_controllers()), ids=lambda v: v if isinstance(v, str) else "")
+def test_the_compiled_merit_and_rollout_equal_the_numpy_ones(name, ctrl):
+    """The sequential QP's merit and rollout, compiled once (ltvmpc.sqp_compiled), equal the NumPy merit
+    (ltvmpc.sqp.numpy_merit) and the model's rollout on random trajectories that violate rows and bounds,
+    with moving references and a previous input: the same lines in another summation order (1e-9)."""
+    from ltvmpc.sqp import merit_of, numpy_merit, rollout_merit
+    cm = ctrl.compiled_merit
+    assert cm is not None
+    m, N = ctrl.model, ctrl.N
+    rng = np.random.default_rng(7)
+    x0 = ctrl.operating_point[0]
+    for _ in range(4):
+        U = ctrl.operating_point[1] + rng.normal(0.0, 1.0, (N, m.nu)) * (1.0 + np.abs(ctrl.operating_point[1]))
+        D = rng.normal(0.0, 0.3, (N, m.nd))
+        refs = ctrl.references(x_ref=rng.normal(0.0, 0.2, (N + 1, m.nx)) + x0, u_ref=rng.normal(0.0, 0.2, m.nu),
+                               u_prev=rng.normal(0.0, 0.2, m.nu))
+        x = x0 + rng.normal(0.0, 0.1, m.nx)
+        X_ref = ctrl.rollout(x, U, D)
+        X, merit = rollout_merit(ctrl, x, U, D, refs)
+        np.testing.assert_allclose(X, X_ref, rtol=1e-9, atol=1e-9)
+        want = numpy_merit(ctrl, X_ref, U, D, refs)
+        assert merit == pytest.approx(want[0], rel=1e-9, abs=1e-9)
+        Xp = X_ref + rng.normal(0.0, 0.05, X_ref.shape)  # (not dynamically feasible: the defect counts)
+        got, want = merit_of(ctrl, Xp, U, D, refs), numpy_merit(ctrl, Xp, U, D, refs)
+        assert got[0] == pytest.approx(want[0], rel=1e-9, abs=1e-9)
+        assert got[1] == pytest.approx(want[1], rel=1e-9, abs=1e-12)
+        assert want[1] > 0.0  # (violated: the comparison covers the penalty terms)
+
+
+def test_the_merit_stays_in_numpy_with_the_numpy_evaluation():
+    """evaluation="numpy" compiles nothing, the merit included; the iteration still runs (on numpy_merit)."""
+    from ltvmpc import LTVMPC
+    import cartpole
+    ctrl = LTVMPC(cartpole.CartPole(), 10, Q=[1.0, 0.1, 5.0, 0.1], R=[0.1], iterations=3, evaluation="numpy")
+    assert ctrl.compiled_merit is None
+    p = ctrl.step([0.0, 0.0, 0.1, 0.0])
+    assert np.isfinite(p.u).all() and p.iterations >= 2

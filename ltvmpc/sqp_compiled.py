@@ -1,0 +1,146 @@
+"""The sequential QP's merit function and rollout as one compiled CasADi function each.
+
+``LTVMPC(iterations > 1)`` evaluates the exact-penalty merit of :func:`ltvmpc.sqp.merit_of` on the nonlinear
+model two to eight times per step (the line search's trials and the plan's violation), each time simulating
+the model along the inputs. In NumPy that is ``N`` calls of the model's ``step`` and ``constraints`` per
+trial, which for the paper's model at N = 7 cost about 3 ms, 60x the whole one-iteration step. For a model
+with a symbolic step (the models the compiled evaluation takes, :func:`~ltvmpc.compiled.supports_compilation`)
+the same lines are built once as CasADi ``SX`` graphs and called through CasADi's function buffer:
+
+* :meth:`CompiledMerit.rollout_merit`: ``(x0, U, D, references)`` to the states ``X`` simulated from ``x0``
+  along ``U`` and their merit (the dynamics defect is zero by construction, as in the line search);
+* :meth:`CompiledMerit.merit`: ``(X, U, D, references)`` to ``(merit, violation)`` of any trajectory, the
+  dynamics defect included, as :func:`~ltvmpc.sqp.merit_of`.
+
+The cost is :func:`ltvmpc.ocp.objective` with ``ops = casadi``, the slack rule :func:`~ltvmpc.ocp.path_row_slack`
+and :func:`~ltvmpc.ocp.state_bound_slack`: the problem is stated once, and ``tests/test_sqp.py`` checks both
+functions against the NumPy merit on random trajectories.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .ocp import objective, path_row_slack, state_bound_slack
+
+if TYPE_CHECKING:
+    from .controller import LTVMPC
+    from .stages import References
+
+
+class _Call:
+    """A CasADi function of one input vector to one output vector, evaluated in place through its buffer."""
+
+    def __init__(self, ca: Any, name: str, inputs: list, outputs: list) -> None:
+        self.fun = ca.Function(name, [ca.vertcat(*[ca.vec(i) for i in inputs])],
+                               [ca.vertcat(*[ca.vec(o) for o in outputs])])
+        self.arg = np.zeros(int(self.fun.nnz_in(0)))
+        self.res = np.zeros(int(self.fun.nnz_out(0)))
+        self.buf, self.eval = self.fun.buffer()
+        self.buf.set_arg(0, memoryview(self.arg))  # type: ignore[arg-type]  # (an ndarray is a buffer)
+        self.buf.set_res(0, memoryview(self.res))  # type: ignore[arg-type]
+
+    def __call__(self, *parts: np.ndarray) -> np.ndarray:
+        """The outputs, concatenated, for the inputs ``parts`` in the order given at construction. A NumPy
+        array of stages as rows ``(K, n)`` flattened row by row is CasADi's ``vec`` of its ``(n, K)`` matrix of
+        stages as columns, so the stacks go in as they are."""
+        np.concatenate([np.asarray(p, float).reshape(-1) for p in parts], out=self.arg)
+        self.eval()
+        return self.res.copy()
+
+
+class CompiledMerit:
+    """:func:`~ltvmpc.sqp.merit_of` and the model's rollout for one controller, compiled (see the module
+    docstring). ``ctrl`` is an :class:`~ltvmpc.LTVMPC` whose model has a symbolic step and symbolic rows."""
+
+    def __init__(self, ctrl: LTVMPC) -> None:
+        import casadi as ca
+        m, N = ctrl.model, ctrl.N
+        nx, nu, nd = m.nx, m.nu, max(m.nd, 1)
+        self.N, self.nx, self.nu, self.nd = N, nx, nu, nd
+        x0 = ca.SX.sym("x0", nx)
+        X, U, D = ca.SX.sym("X", nx, N + 1), ca.SX.sym("U", nu, N), ca.SX.sym("D", nd, N)
+        xr, ur, up = ca.SX.sym("xr", nx, N + 1), ca.SX.sym("ur", nu, N), ca.SX.sym("up", nu)
+        step = lambda x, u, d: ca.vertcat(*m.step_symbolic(x, u, d, ca))
+        cols = [x0]
+        for j in range(N):
+            cols.append(step(cols[-1], U[:, j], D[:, j]))
+        Xr = ca.horzcat(*cols)
+        merit_r, _ = self._merit(ctrl, ca, Xr, U, D, xr, ur, up, defect=False)
+        self._rollout = _Call(ca, "ltvmpc_rollout_merit", [x0, U, D, xr, ur, up], [Xr, merit_r])
+        merit_x, worst = self._merit(ctrl, ca, X, U, D, xr, ur, up, defect=True)
+        self._merit_fn = _Call(ca, "ltvmpc_merit", [X, U, D, xr, ur, up], [merit_x, worst])
+        self._no_disturbance = np.zeros((N, 1))
+
+    @staticmethod
+    def _merit(ctrl: LTVMPC, ca: Any, X: Any, U: Any, D: Any, xr: Any, ur: Any, up: Any,
+               defect: bool) -> tuple[Any, Any]:
+        """The merit and the violation of ``X (nx, N+1)``, ``U (nu, N)`` as CasADi expressions, line by line
+        as :func:`~ltvmpc.sqp.merit_of` (without the dynamics defect unless ``defect``)."""
+        m, N, L = ctrl.model, ctrl.N, ctrl.qp
+        soft = np.flatnonzero(np.asarray(m.soft_constraints, bool)).tolist()
+        hard = np.flatnonzero(~np.asarray(m.soft_constraints, bool)).tolist()
+        zero = ca.SX(0.0)
+        stage_s = [zero] * N
+        hard_v: list[Any] = []
+        total_defect, worst = zero, zero
+
+        def rows(j: int, x: Any, u: Any, d: Any) -> None:
+            g = ca.vertcat(*m.constraints_symbolic(x, u, d, ca))
+            k = path_row_slack(j, N)
+            if soft:
+                stage_s[k] = ca.fmax(stage_s[k], ca.fmax(ca.mmax(g[soft]), 0.0))
+            if hard:
+                hard_v.append(ca.fmax(g[hard], 0.0))
+
+        for j in range(N):
+            if defect:
+                dyn = ca.fabs(X[:, j + 1] - ca.vertcat(*m.step_symbolic(X[:, j], U[:, j], D[:, j], ca)))
+                total_defect = total_defect + ca.sum1(dyn)
+                worst = ca.fmax(worst, ca.mmax(dyn))
+            if m.ng:
+                rows(j, X[:, j], U[:, j], D[:, j])
+        if L.terminal_rows:
+            rows(N, X[:, N], U[:, N - 1], D[:, N - 1])
+        for jj, i, sign, bound, is_soft in L.state_rows:
+            v = ca.fmax(0.0, sign * X[i, jj] - bound)
+            if is_soft:
+                k = state_bound_slack(jj)
+                stage_s[k] = ca.fmax(stage_s[k], v)
+            else:
+                hard_v.append(v)
+        slacks = list(stage_s) if L.i_sstage.size else []
+        if ctrl.beta is not None:  # (in sqrt(P) units, as merit_of)
+            eN = X[:, N] - xr[:, N]
+            slacks.append(ca.fmax(0.0, L.terminal_norm * ca.norm_2(ca.mtimes(ca.DM(L.L_terminal_t), eN))
+                                  - float(np.sqrt(ctrl.beta))))
+        s = ca.vertcat(*slacks) if slacks else ca.SX(0, 1)
+        hv = ca.vertcat(*hard_v) if hard_v else ca.SX(0, 1)
+        if hard_v:
+            worst = ca.fmax(worst, ca.mmax(hv))
+        xs = [X[:, k] for k in range(N + 1)]
+        us = [U[:, k] for k in range(N)]
+        cost = objective(ctrl, ca, xs, us, [xr[:, k] for k in range(N + 1)], [ur[:, k] for k in range(N)], up, s)
+        return cost + ctrl.slack_weight * (total_defect + ca.sum1(hv)), worst
+
+    def _refs(self, refs: References) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u_prev = refs.u_prev if refs.u_prev is not None else np.zeros(self.nu)
+        return refs.x, refs.u, u_prev
+
+    def _disturbance(self, D: np.ndarray) -> np.ndarray:
+        return D if D.shape[1] else self._no_disturbance
+
+    def rollout_merit(self, x: np.ndarray, U: np.ndarray, D: np.ndarray,
+                      refs: References) -> tuple[np.ndarray, float]:
+        """``(X (N+1, nx), merit)``: the model simulated from ``x (nx,)`` along ``U (N, nu)`` with ``D (N, nd)``,
+        and that trajectory's merit."""
+        out = self._rollout(x, U, self._disturbance(D), *self._refs(refs))
+        n = (self.N + 1) * self.nx
+        return out[:n].reshape(self.N + 1, self.nx), float(out[n])
+
+    def merit(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
+        """``(merit, violation)`` of ``X (N+1, nx)``, ``U (N, nu)``, as :func:`~ltvmpc.sqp.merit_of`."""
+        out = self._merit_fn(X, U, self._disturbance(D), *self._refs(refs))
+        return float(out[0]), float(out[1])

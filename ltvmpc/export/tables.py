@@ -62,6 +62,9 @@ def export_unavailable(ctrl: Any) -> str | None:
     if not isinstance(ctrl, LTVMPC):
         return (f"the export takes an LTVMPC (solver='riccati'), got {type(ctrl).__name__} (a wrapper such as the "
                 f"offset-free observer is not exported)")
+    if ctrl.scaling is not None:
+        return ("x_scale/u_scale: the export takes an unscaled controller (the exported C step has no conversion "
+                "at its boundary); build it with x_scale=None, u_scale=None")
     if type(ctrl.backend) is not RiccatiBackend:
         return f"solver={ctrl.solver_name!r}: the export takes solver='riccati' only"
     if ctrl.iterations != 1:

@@ -39,7 +39,6 @@ if TYPE_CHECKING:
     from .condensed_step import CondensedStep
     from .models.base import Model
     from .native_step import NativeStep
-    from .scaling import Scaling
 
 __all__ = ["LTVMPC", "Plan", "Controller", "ControllerBase", "COND_LIMIT"]
 
@@ -159,30 +158,19 @@ class LTVMPC(FastPathMixin, ControllerBase):
         :class:`~ltvmpc.exceptions.ModelFaultWarning` per controller; ``"raise"``: the exception propagates,
         for debugging a model. Bad arguments to :meth:`step` always raise.
     x_scale, u_scale : array (nx,), (nu,), one number or ``"auto"``, optional (keyword only)
-        Variable scaling: typical magnitudes of the states and inputs in their own units (positive, finite;
-        ``"auto"``: the larger finite bound magnitude of each, 1 where none). The QP is solved in
-        ``x / x_scale``, ``u / u_scale`` (see :mod:`ltvmpc.scaling`), for models whose variables span orders of
-        magnitude; everything you pass and get back (weights, bounds, references, plans, the applied input,
-        ``reset``'s guess) stays in physical units. Given, the constructor returns a
-        :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`, which says what reads in scaled units (``next_qp``,
-        ``check``, ``plan.slack_max``); it has no C export. Default None: no scaling (today's code path).
+        Typical magnitudes of the states and inputs (or ``"auto"``), for a QP solved in scaled variables: see
+        :class:`~ltvmpc.scaled_controller.ScaledLTVMPC` (then returned). Default None: no scaling.
 
     A controller serves one thread: :meth:`step`, :meth:`warm` and :meth:`reset` entered from a second thread
     while one runs raise :class:`ConfigurationError` (one controller per thread). It cannot be copied or
     pickled (it holds compiled code and solver workspaces): build another with the same arguments.
     """
 
-    #: the variable scaling (:class:`~ltvmpc.scaling.Scaling`): None here, set by a
-    #: :class:`~ltvmpc.scaled_controller.ScaledLTVMPC` (what ``LTVMPC(..., x_scale=, u_scale=)`` returns)
-    scaling: Scaling | None = None
-
     def __new__(cls, *args: Any, **kwargs: Any) -> LTVMPC:
-        """``LTVMPC(..., x_scale=, u_scale=)`` with a scale builds a :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`
-        (a subclass: physical units at its boundary, the scaled problem inside); without one, an LTVMPC."""
-        if cls is LTVMPC and (kwargs.get("x_scale") is not None or kwargs.get("u_scale") is not None):
-            from .scaled_controller import ScaledLTVMPC
-            cls = ScaledLTVMPC
-        return super().__new__(cls)
+        """With ``x_scale`` or ``u_scale``: a :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`, else an LTVMPC."""
+        from .scaled_controller import ScaledLTVMPC
+        scaled = cls is LTVMPC and (kwargs.get("x_scale") is not None or kwargs.get("u_scale") is not None)
+        return super().__new__(ScaledLTVMPC if scaled else cls)
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  sigma: float = 1.0, beta: float | None = None, P: ArrayLike | None = None,
@@ -195,11 +183,8 @@ class LTVMPC(FastPathMixin, ControllerBase):
                  terminal_constraints: bool = False, globalization: str = "line_search",
                  native_step: bool | None = None, on_model_error: str = "fallback", *,
                  x_scale: ArrayLike | str | None = None, u_scale: ArrayLike | str | None = None) -> None:
-        if x_scale is not None or u_scale is not None:  # (LTVMPC(...) with a scale builds a ScaledLTVMPC)
-            raise ConfigurationError(
-                f"x_scale/u_scale are taken by LTVMPC itself, which then builds a ScaledLTVMPC; "
-                f"{type(self).__name__} (a subclass) cannot take them: scale its model with "
-                f"ltvmpc.scaling.scaled_model, or wrap LTVMPC instead of subclassing it")
+        if x_scale is not None or u_scale is not None:  # (LTVMPC(...) with a scale is a ScaledLTVMPC)
+            raise ConfigurationError(f"x_scale/u_scale: LTVMPC takes them, its subclass {type(self).__name__} not")
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")

@@ -28,6 +28,7 @@ from .validation import _F64, all_finite, as_vector, as_weight, positive, positi
 if TYPE_CHECKING:
     from .models.base import Model
     from .problem import HorizonQP
+    from .scaling import Scaling
 
 
 #: Condition number of the terminal weight above which a controller warns (ConditioningWarning): beyond it
@@ -72,6 +73,8 @@ class ControllerBase:
 
     #: the horizon problem's layout (shapes, slacks, references), set by the subclass's constructor
     _layout: HorizonQP
+    #: the variable scaling (:mod:`ltvmpc.scaling`): None but on a :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`
+    scaling: Scaling | None = None
 
     def _setup_common(self, model: Model, horizon: int, Q: ArrayLike | None, R: ArrayLike | None, sigma: float,
                       beta: float | None, P: ArrayLike | None, slack_weight: float, slack_quadratic: float,

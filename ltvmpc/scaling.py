@@ -268,9 +268,10 @@ def _scaled_linear(model: LinearModel, scaling: Scaling) -> LinearModel:
 
 
 def scaled_model(model: Model, scaling: Scaling) -> Model:
-    """``model`` in the scaled variables of ``scaling``: a :class:`~ltvmpc.LinearModel` for a LinearModel, else a
+    """``model`` in the scaled variables of ``scaling``: a :class:`~ltvmpc.LinearModel` for a LinearModel (or a
+    subclass, e.g. one from ``from_statespace``: its matrices are what a controller predicts with), else a
     :class:`ScaledModel` (with ``f`` when ``model`` has continuous dynamics)."""
-    if type(model) is LinearModel:
+    if isinstance(model, LinearModel):
         return _scaled_linear(model, scaling)
     if has_continuous_dynamics(model):
         return ContinuousScaledModel(model, scaling)

@@ -158,11 +158,20 @@ class LTVMPC(FastPathMixin, ControllerBase):
         input, with the exception in ``plan.status`` and ``plan.fallback`` and one
         :class:`~ltvmpc.exceptions.ModelFaultWarning` per controller; ``"raise"``: the exception propagates,
         for debugging a model. Bad arguments to :meth:`step` always raise.
+    x_scale, u_scale : array (nx,), (nu,), one number or ``"auto"``, optional (keyword only)
+        Typical magnitudes of the states and inputs (or ``"auto"``), for a QP solved in scaled variables: see
+        :class:`~ltvmpc.scaled_controller.ScaledLTVMPC` (then returned). Default None: no scaling.
 
     A controller serves one thread: :meth:`step`, :meth:`warm` and :meth:`reset` entered from a second thread
     while one runs raise :class:`ConfigurationError` (one controller per thread). It cannot be copied or
     pickled (it holds compiled code and solver workspaces): build another with the same arguments.
     """
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> LTVMPC:
+        """With ``x_scale`` or ``u_scale``: a :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`, else an LTVMPC."""
+        from .scaled_controller import ScaledLTVMPC
+        scaled = cls is LTVMPC and (kwargs.get("x_scale") is not None or kwargs.get("u_scale") is not None)
+        return super().__new__(ScaledLTVMPC if scaled else cls)
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  sigma: float = 1.0, beta: float | None = None, P: ArrayLike | None = None,
@@ -173,7 +182,10 @@ class LTVMPC(FastPathMixin, ControllerBase):
                  operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
                  du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
                  terminal_constraints: bool = False, globalization: str = "line_search",
-                 native_step: bool | None = None, on_model_error: str = "fallback") -> None:
+                 native_step: bool | None = None, on_model_error: str = "fallback", *,
+                 x_scale: ArrayLike | str | None = None, u_scale: ArrayLike | str | None = None) -> None:
+        if x_scale is not None or u_scale is not None:  # (LTVMPC(...) with a scale is a ScaledLTVMPC)
+            raise ConfigurationError(f"x_scale/u_scale: LTVMPC takes them, its subclass {type(self).__name__} not")
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")

@@ -8,16 +8,14 @@ Data flow of :meth:`LTVMPC.step` (one control step), with the module that owns e
          -> backend.solve (solvers/) -> acceptance of the first input or the safe fallback
             (controller_base.py) -> Plan (plan.py); with iterations > 1 the line search of sqp.py
 
-A fast path chosen at construction (fast_path.py) takes the whole step in one native call (native_step.py)
-or in the condensed maps of a LinearModel (condensed_step.py); any step it does not accept goes through the
-Python step, so the plans are the same.
+A fast path chosen at construction (fast_path.py: native_step.py, condensed_step.py) takes a whole step; any
+step it does not accept goes through the Python step. The docs page "How a step flows" draws it all.
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -32,12 +30,12 @@ from .qp import ConicQP
 from .solvers import Backend, QPSolution, get_backend
 from .solvers import base as _solver_base
 from .sqp import backtrack, merit_of, rollout_merit
+from .sqp_compiled import compiled_merit
 from .stages import References, StageData, constant_stages, linearize_stages
 from .validation import as_vector, positive, positive_int
 
 if TYPE_CHECKING:
     from .condensed_step import CondensedStep
-    from .sqp_compiled import CompiledMerit
     from .models.base import Model
     from .native_step import NativeStep
 
@@ -256,10 +254,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
         warn_auto_evaluation(model, evaluation, self.evaluation)  # (auto fell back to finite differences: say so)
         #: the sequential QP's merit and rollout compiled (:mod:`ltvmpc.sqp_compiled`), for ``iterations > 1``
         #: with a compiled or jit evaluation; None: :func:`ltvmpc.sqp.numpy_merit`
-        self.compiled_merit: CompiledMerit | None = None
-        if self.iterations > 1 and self._compiled is not None:
-            from .sqp_compiled import CompiledMerit
-            self.compiled_merit = CompiledMerit(self)
+        self.compiled_merit = compiled_merit(self, self._compiled is not None)
         self._no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
         # every solve, with its retries, ends within the time limit, or without one within a few sample times

@@ -144,3 +144,10 @@ class CompiledMerit:
         """``(merit, violation)`` of ``X (N+1, nx)``, ``U (N, nu)``, as :func:`~ltvmpc.sqp.merit_of`."""
         out = self._merit_fn(X, U, self._disturbance(D), *self._refs(refs))
         return float(out[0]), float(out[1])
+
+
+def compiled_merit(ctrl: LTVMPC, compiled: bool) -> CompiledMerit | None:
+    """The :class:`CompiledMerit` of ``ctrl`` when its steps iterate (``iterations > 1``) and its stage data are
+    compiled (``compiled``: the model has the symbolic step the compiled evaluation took), else None (the merit
+    is then :func:`ltvmpc.sqp.numpy_merit`)."""
+    return CompiledMerit(ctrl) if compiled and ctrl.iterations > 1 else None

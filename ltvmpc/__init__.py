@@ -2,7 +2,8 @@
 
 Main entry points: :class:`LTVMPC` (the controller), :class:`NMPC` (the nonlinear reference),
 :class:`Model` (bring your own system), :class:`Plant` and :func:`simulate` (closed loops with references),
-:class:`UAMPipeModel` (the paper's system), :func:`available_backends` (installed solver names).
+:func:`available_backends` (installed solver names). The paper's case (the UAM on a pipe, its wind, scenarios,
+campaign and figure) is the subpackage :mod:`ltvmpc.uam`, which the core never imports.
 
 The names are loaded on first access (PEP 562 module ``__getattr__``), so ``import ltvmpc`` stays cheap:
 NumPy, SciPy, the solver packages, CasADi, python-control and matplotlib are imported only by the parts
@@ -24,24 +25,27 @@ _LAZY = {
     "LTVMPC": "controller", "Plan": "controller", "NMPC": "nmpc", "Plant": "plant", "simulate": "simulation",
     "SimulationResult": "result", "References": "stages", "StageData": "stages", "Model": "models",
     "LinearModel": "models", "CasadiModel": "models", "to_iosystem": "models",
-    "UAMParams": "models", "UAMPipeModel": "models", "available_backends": "solvers",
-    "get_backend": "solvers", "Wind": "wind", "WindParams": "wind", "ExportedController": "export",
+    "available_backends": "solvers", "get_backend": "solvers", "ExportedController": "export",
 }
+#: names that moved to :mod:`ltvmpc.uam`: still resolved here, with a DeprecationWarning naming the new path
+_MOVED = {"UAMParams": "ltvmpc.uam", "UAMPipeModel": "ltvmpc.uam", "Wind": "ltvmpc.uam", "WindParams": "ltvmpc.uam"}
 
 if TYPE_CHECKING:  # the same names, for type checkers and IDEs
     from .controller import LTVMPC, Plan
     from .export import ExportedController
-    from .models import CasadiModel, LinearModel, Model, UAMParams, UAMPipeModel, to_iosystem
+    from .models import CasadiModel, LinearModel, Model, to_iosystem
     from .nmpc import NMPC
     from .plant import Plant
     from .result import SimulationResult
     from .simulation import simulate
     from .solvers import available_backends, get_backend
     from .stages import References, StageData
-    from .wind import Wind, WindParams
 
 
 def __getattr__(name: str) -> Any:
+    if name in _MOVED:  # (not cached: every old-path access warns)
+        from .deprecation import moved
+        return moved(__name__, name, _MOVED[name])
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'ltvmpc' has no attribute {name!r}")
@@ -55,7 +59,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = ["LTVMPC", "NMPC", "Plan", "Plant", "simulate", "SimulationResult", "StageData", "References", "Model",
-           "LinearModel", "CasadiModel", "to_iosystem", "UAMParams", "UAMPipeModel", "Wind", "WindParams", "ExportedController",
+           "LinearModel", "CasadiModel", "to_iosystem", "ExportedController",
            "available_backends", "get_backend", "LTVMPCError",
            "ConfigurationError", "ConditioningWarning", "ShapeError", "NonFiniteError", "SolverNotFoundError", "ModelError",
            "SolverError", "ModelFaultWarning", "__version__"]

@@ -108,7 +108,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 def check_steps(duration: float, ts: float, what: str = "the run") -> int:
     """The number of control steps of a run of ``duration`` s at sample time ``ts`` s (as
-    :func:`ltvmpc.simulation.run_uam` counts them); raises :class:`ConfigurationError` (exit code 2) when it
+    :func:`ltvmpc.uam.run_uam` counts them); raises :class:`ConfigurationError` (exit code 2) when it
     exceeds :data:`MAX_STEPS`, before anything is allocated."""
     ratio = float(duration) / float(ts)
     if not ratio <= MAX_STEPS + 0.5:
@@ -217,8 +217,7 @@ def check_figure_path(path: str | Path) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .models import UAMParams
-    from .simulation import run_uam, uam_controller, uam_scenario
+    from .uam import UAMParams, run_uam, uam_controller, uam_scenario  # (the UAM case, loaded by its commands only)
     stem = f"case{args.case}_{args.solver.replace(':', '-')}"
     paths = {"plot": args.plot or args.out / f"{stem}.png", "csv": args.csv or args.out / f"{stem}.csv",
              "json": args.json or args.out / f"{stem}.json"}
@@ -287,7 +286,7 @@ def _add_compare(sub: Any) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import compare, save_comparison
+    from .uam.compare import compare, save_comparison  # (the UAM case, loaded by its commands only)
     stem = f"compare_case{args.case}_{args.solver.replace(':', '-')}"
     args.json = args.json or args.out / f"{stem}.json"
     args.plot = args.plot or args.out / f"{stem}.png"
@@ -341,8 +340,8 @@ def _add_campaign(sub: Any) -> None:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from .campaign import campaign, save_campaign
-    from .simulation import UAMScenario
+    from .uam import UAMScenario  # (the UAM case, loaded by its commands only)
+    from .uam.campaign import campaign, save_campaign
     args.json = args.json or args.out / "campaign.json"
     args.plot = args.plot or args.out / "campaign.png"
     check_steps(args.duration, UAMScenario.ts, "each run")

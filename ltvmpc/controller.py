@@ -68,7 +68,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
     ----------
     model : Model
         Prediction model (your own :class:`~ltvmpc.models.Model` subclass, or e.g.
-        :class:`~ltvmpc.models.UAMPipeModel`).
+        :class:`~ltvmpc.uam.UAMPipeModel`).
     horizon : int
         Prediction horizon ``N`` (stages), >= 1.
     Q : array (nx, nx) or (nx,)

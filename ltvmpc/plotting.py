@@ -1,10 +1,14 @@
-"""Figures of closed-loop results (matplotlib, Agg backend, PNG).
+"""Figures of closed-loop results of any model (matplotlib, Agg backend, PNG).
 
 Each figure has a builder that returns the :class:`matplotlib.figure.Figure` (``figure_result``,
 ``figure_tracking``; for inspection, notebooks and tests) and a ``plot_*`` function that builds it and writes
-a PNG. Conventions: every axis has a y-label with its unit; bounds and constraint limits are drawn in red
-dotted lines; references in black dashes; a legend is drawn only where more than one run (or line that the
-axis label does not already name) is on an axis.
+a PNG. The figures are made of panels, one function each (``panel_state``, ``panel_input``,
+``panel_violation``, ``panel_step_time``: each draws one quantity of a result on one axis), so a figure with
+another panel is one more call. Conventions: every axis has a y-label (with its unit where known); hard
+bounds and constraint limits are drawn in red dotted lines, soft bounds in orange dash-dotted ones;
+references in black dashes; a legend is drawn only where more than one line is on an axis.
+
+(The paper's UAM figure is :func:`ltvmpc.uam.figures.figure_uam`.)
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
-from .result import SETTLE_BAND_DEG
+from .result import bound_excess
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -28,7 +32,8 @@ LIMIT: dict[str, Any] = {"color": "tab:red", "ls": ":", "lw": 1.2}
 SOFT_LIMIT: dict[str, Any] = {"color": "tab:orange", "ls": "-.", "lw": 1.2}
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend (files only, no window), imported on first use."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -41,7 +46,7 @@ def save_figure(fig: "Figure", path: str | Path, dpi: int = 110) -> Path:
     The format follows the extension (PNG by default). The file is written to a temporary file and renamed
     into place (:func:`ltvmpc.atomic.save_figure`), so an interrupted write never leaves a truncated file."""
     from .atomic import save_figure as atomic_save_figure
-    plt = _plt()
+    plt = pyplot()
     try:
         fig.tight_layout()
         return atomic_save_figure(fig, path, dpi=dpi)
@@ -49,155 +54,87 @@ def save_figure(fig: "Figure", path: str | Path, dpi: int = 110) -> Path:
         plt.close(fig)
 
 
-def _limit(a: "Axes", value: float, label: str | None = None, soft: bool = False) -> None:
+def limit_line(a: "Axes", value: float, label: str | None = None, soft: bool = False) -> None:
+    """A horizontal limit at ``value`` on ``a`` (hard: :data:`LIMIT`, soft: :data:`SOFT_LIMIT`), labelled
+    ``label``; nothing for an infinite value."""
     if np.isfinite(value):
         a.axhline(value, label=label, **(SOFT_LIMIT if soft else LIMIT))
 
 
-def _bounds_near(a: "Axes", lo: float, hi: float, data: np.ndarray, unit: str) -> str:
+def bounds_near(a: "Axes", lo: float, hi: float, data: np.ndarray, unit: str) -> str:
     """Draw the bounds ``lo``, ``hi`` on ``a`` when they lie within 3x the data's range (else they would
     squash the data to a line); returns a note naming bounds left off, for the panel title."""
     span = float(np.nanmax(np.abs(data))) if np.size(data) else 0.0
     off = [v for v in (lo, hi) if np.isfinite(v) and abs(v) > 3.0 * max(span, 1e-12)]
     for v in (lo, hi):
         if v not in off:
-            _limit(a, v)
+            limit_line(a, v)
     return f" (bounds {', '.join(f'{v:g}' for v in off)} {unit} off scale)" if off else ""
 
 
-def figure_result(res: "SimulationResult", title: str | None = None,
-                  others: Mapping[str, "SimulationResult"] | None = None) -> "Figure":
-    """The UAM figure (the layout of the paper's Figs. 5-10), one run or several overlaid.
+def _axis_label(name: str, units: Mapping[str, str]) -> str:
+    return f"{name} ({units[name]})" if name in units else name
 
-    Panels: (a) tilt theta (deg) with the reference 0, the +-0.3 deg settling band and the state-set limits
-    +-30 deg; (b) theta_dot (deg/s); (c) g1 = F_n (N, must stay > 0); (d) ``g2 = |F_t| - tan(gamma_s) F_n`` (N,
-    <= 0); (e) no-slip margins g3 (solid), g4 (dashed) (N m, <= 0); (f) thrust F_T (N) and (g) wheel torques
-    tau_2 (solid), tau_3 (dashed) (N m), with their bounds; (h) wind force F_D (N); (i) controller step time
-    (ms) against Ts; (j) the largest soft-constraint slack per step. With ``others`` (label -> result, e.g.
-    the NMPC reference) every run is drawn on the same axes, one colour per run, and a last row shows the
-    difference of the first run minus each other: (k) theta (deg), (l) inputs (N, N m).
-    """
-    plt = _plt()
-    runs = {res.metadata.get("solver") or "ltvmpc": res}
-    runs.update(others or {})
-    many = len(runs) > 1
-    rows = 6 if many else 5
-    fig, axs = plt.subplots(rows, 2, figsize=(12, 2.3 * rows + 0.8), sharex=True)
-    ax = axs.ravel()
-    for n, (label, r) in enumerate(runs.items()):
-        c = f"C{n}"
-        tt = r.t_states
-        ax[0].plot(tt, np.rad2deg(r.x[:, 0]), color=c, label=label)
-        ax[1].plot(tt, np.rad2deg(r.x[:, 1]), color=c, label=label)
-        if r.margins.shape[1] >= 4:
-            ax[2].plot(r.t, r.margins[:, 0], color=c, label=label)
-            ax[3].plot(r.t, r.margins[:, 1], color=c, label=label)
-            ax[4].plot(r.t, r.margins[:, 2], color=c, label=label)
-            ax[4].plot(r.t, r.margins[:, 3], "--", color=c)
-        ax[5].step(r.t, r.u[:, 0], where="post", color=c, label=label)
-        ax[6].step(r.t, r.u[:, 1], where="post", color=c, label=label)
-        ax[6].step(r.t, r.u[:, 2], "--", where="post", color=c)
-        ax[7].plot(r.t, r.d[:, 0], color=c, label=label)
-        ax[8].semilogy(r.t, 1e3 * np.maximum(r.times["total"], 1e-9), ".", ms=2, color=c, label=label)
-        ax[9].plot(r.t, r.slack, color=c, label=label)
-    ax[0].axhline(0.0, color="k", ls="--", lw=1, label="reference")
-    ax[0].axhspan(-SETTLE_BAND_DEG, SETTLE_BAND_DEG, color="tab:green", alpha=0.25,
-                  label=f"settling band ±{SETTLE_BAND_DEG:g}°")
+
+def _bounds(a: "Axes", lo: float, hi: float, soft: bool = False) -> None:
+    """The two bounds of one variable, the first finite one labelled ``hard bound`` / ``soft bound``."""
+    name = "soft bound" if soft else "hard bound"
+    limit_line(a, lo, name, soft)
+    limit_line(a, hi, None if np.isfinite(lo) else name, soft)
+
+
+def panel_state(a: "Axes", res: "SimulationResult", i: int, units: Mapping[str, str] | None = None) -> None:
+    """State ``i``: the true state, its reference (dashed, where one was given) and its bounds (hard red
+    dotted, soft orange dash-dotted), y-label the state's name (and unit)."""
     b = res.bounds or {}
-    if "x_ub" in b:
-        _limit(ax[0], float(np.rad2deg(b["x_ub"][0])), "limits (state set; bounds below)")
-        _limit(ax[0], float(np.rad2deg(b["x_lb"][0])))
-    for a in ax[2:5]:
-        _limit(a, 0.0)
-    notes = {5: "", 6: ""}
-    if "u_ub" in b:
-        for n, j, unit in ((5, 0, "N"), (6, 1, "N m")):
-            data = np.concatenate([r.u[:, j:j + 1 + (n == 6)].ravel() for r in runs.values()])
-            notes[n] = _bounds_near(ax[n], float(b["u_lb"][j]), float(b["u_ub"][j]), data, unit)
-    _limit(ax[8], 1e3 * res.ts)
-    ylabels = ["θ (deg)", "θ̇ (deg/s)", "g1 = F_n (N), > 0", "g2 = |F_t| − tan γs·F_n (N), ≤ 0",
-               "g3 —, g4 - - (N m), ≤ 0", "thrust F_T (N)", "τ2 —, τ3 - - (N m)", "wind force F_D (N)",
-               "step time (ms)", "largest slack"]
-    titles = ["(a) tilt", "(b) tilt rate", "(c) support: normal force", "(d) support cone",
-              "(e) wheel no-slip", "(f) thrust" + notes[5], "(g) wheel torques" + notes[6], "(h) wind",
-              f"(i) controller step time (dotted: Ts = {1e3 * res.ts:g} ms)",
-              "(j) soft-constraint slack"]
-    if many:
-        first = res
-        for n, (label, r) in enumerate(list(runs.items())[1:], start=1):
-            k = min(first.t.size, r.t.size)
-            ax[10].plot(first.t_states[:k + 1], np.rad2deg(first.x[:k + 1, 0] - r.x[:k + 1, 0]), color=f"C{n}",
-                        label=f"θ: first − {label}")
-            du = first.u[:k] - r.u[:k]
-            ax[11].plot(first.t[:k], du[:, 0], color=f"C{n}", label=f"F_T (N): first − {label}")
-            ax[11].plot(first.t[:k], du[:, 1:], "--", color=f"C{n}", lw=0.8)
-        ylabels += ["Δθ (deg)", "ΔF_T — (N), Δτ - - (N m)"]
-        names = list(runs)
-        other = names[1] if len(names) == 2 else "each other run"
-        titles += [f"(k) tilt difference: {names[0]} − {other}", f"(l) input difference: {names[0]} − {other}"]
-    for a, yl, t in zip(ax, ylabels, titles):
-        a.set_title(t, fontsize=10, loc="left")
-        a.set_ylabel(yl, fontsize=9)
-        a.grid(True, alpha=0.3)
-    ax[0].legend(fontsize=7, loc="upper right")  # reference, band and state set are not named by the label
-    if many:  # one legend naming the runs, on the panels where they can be told apart
-        for a in (ax[1], ax[8]):
-            a.legend(fontsize=7, loc="best")
-    for a in axs[-1]:
-        a.set_xlabel("t (s)")
-    md = res.metadata
-    fig.suptitle(title or (f"UAM on pipe - case {md.get('case')}, solver {md.get('solver')}, N = {md.get('horizon')}, "
-                           f"Ts = {md.get('ts')} s, θ0 = {md.get('theta0_deg')} deg"), fontsize=12)
-    return fig
+    a.plot(res.t_states, res.x[:, i], label="state")
+    if res.x_ref is not None and np.isfinite(res.x_ref[:, i]).any():
+        a.plot(res.t, res.x_ref[:, i], "k--", lw=1, label="reference")
+    if "x_lb" in b:
+        _bounds(a, b["x_lb"][i], b["x_ub"][i], bool(b["x_soft"][i]) if "x_soft" in b else False)
+    a.set_ylabel(_axis_label(res.state_names[i], units or {}))
 
 
-def plot_result(res: "SimulationResult", path: str | Path, title: str | None = None,
-                others: Mapping[str, "SimulationResult"] | None = None) -> Path:
-    """Write :func:`figure_result` to the PNG ``path``; returns the path."""
-    return save_figure(figure_result(res, title, others), path, 110)
-
-
-def figure_tracking(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
-                    units: Mapping[str, str] | None = None) -> "Figure":
-    """Closed loop of any model: one panel per state (true state, its reference dashed, hard bounds red
-    dotted, soft bounds orange dash-dotted, each labelled) and one per input (applied input, reference,
-    bounds, always hard).
-
-    ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
-    the y-axis label (e.g. ``{"p": "m"}``).
-    """
-    plt = _plt()
-    units = units or {}
-    sel = list(range(res.x.shape[1])) if states is None else list(states)
-    nu = res.u.shape[1]
-    rows = len(sel) + nu
-    fig, axs = plt.subplots(rows, 1, figsize=(8, 1.9 * rows + 0.8), sharex=True, squeeze=False)
-    ax = axs[:, 0]
+def panel_input(a: "Axes", res: "SimulationResult", j: int, units: Mapping[str, str] | None = None) -> None:
+    """Input ``j``: the applied input (held over each step), its reference and its bounds (always hard)."""
     b = res.bounds or {}
+    a.step(res.t, res.u[:, j], where="post", label="input")
+    if res.u_ref is not None and np.isfinite(res.u_ref[:, j]).any():
+        a.plot(res.t, res.u_ref[:, j], "k--", lw=1, label="reference")
+    if "u_lb" in b:
+        _bounds(a, b["u_lb"][j], b["u_ub"][j])
+    a.set_ylabel(_axis_label(res.input_names[j], units or {}))
 
-    def label(name: str) -> str:
-        return f"{name} ({units[name]})" if name in units else name
 
-    def bounds(a: "Axes", lo: float, hi: float, soft: bool = False) -> None:
-        name = "soft bound" if soft else "hard bound"
-        _limit(a, lo, name, soft)
-        _limit(a, hi, None if np.isfinite(lo) else name, soft)
+def panel_violation(a: "Axes", res: "SimulationResult") -> None:
+    """Constraint violations on the simulated plant per step (each in its own units, 0 = met): the hard
+    constraints (input box, hard state bounds, hard path rows), the soft state bounds, and the margins'
+    violation when the run recorded them (``<= 0`` met)."""
+    b = res.bounds or {}
+    a.plot(res.t, res.hard_violation, color="tab:red", label="hard constraints")
+    soft = np.asarray(b.get("x_soft", []), bool)
+    if soft.any() and "x_lb" in b:
+        ex = bound_excess(res.x[:-1], b["x_lb"], b["x_ub"])[:, soft]
+        a.plot(res.t, ex.max(axis=1), color="tab:orange", ls="-.", label="soft state bounds")
+    if res.violation.size and np.isfinite(res.violation).any():
+        a.plot(res.t, res.violation, color="tab:purple", lw=0.8, label="margins (≤ 0 met)")
+    a.axhline(0.0, color="k", lw=0.6)
+    a.set_ylabel("violation")
 
-    for a, i in zip(ax, sel):
-        a.plot(res.t_states, res.x[:, i], label="state")
-        if res.x_ref is not None and np.isfinite(res.x_ref[:, i]).any():
-            a.plot(res.t, res.x_ref[:, i], "k--", lw=1, label="reference")
-        if "x_lb" in b:
-            bounds(a, b["x_lb"][i], b["x_ub"][i], bool(b["x_soft"][i]) if "x_soft" in b else False)
-        a.set_ylabel(label(res.state_names[i]))
-    for j in range(nu):
-        a = ax[len(sel) + j]
-        a.step(res.t, res.u[:, j], where="post", label="input")
-        if res.u_ref is not None and np.isfinite(res.u_ref[:, j]).any():
-            a.plot(res.t, res.u_ref[:, j], "k--", lw=1, label="reference")
-        if "u_lb" in b:
-            bounds(a, b["u_lb"][j], b["u_ub"][j])
-        a.set_ylabel(label(res.input_names[j]))
+
+def panel_step_time(a: "Axes", res: "SimulationResult") -> None:
+    """The controller's step time per step (ms, log scale) against the sample time (dotted), with the
+    fallback steps (the solver failed and the shifted plan was applied) marked by red crosses."""
+    ms = 1e3 * np.maximum(res.times["total"], 1e-9)
+    a.semilogy(res.t, ms, ".", ms=2, label="step time")
+    limit_line(a, 1e3 * res.ts, "Ts")
+    fb = np.array([bool(f) for f in res.fallback], bool)
+    if fb.any():
+        a.semilogy(res.t[fb], ms[fb], "x", color="tab:red", ms=5, label=f"fallback ({int(fb.sum())} steps)")
+    a.set_ylabel("step time (ms)")
+
+
+def _finish(fig: "Figure", ax: Sequence["Axes"], res: "SimulationResult", title: str | None) -> "Figure":
     for a in ax:
         a.grid(True, alpha=0.3)
         if len(a.get_legend_handles_labels()[0]) > 1:  # a legend only where more than one line is drawn
@@ -207,6 +144,56 @@ def figure_tracking(res: "SimulationResult", title: str | None = None, states: S
     fig.suptitle(title or f"{res.metadata.get('model', 'closed loop')} - solver {res.metadata.get('solver')}, "
                           f"{res.t.size} steps, {fails} fallback steps", fontsize=11)
     return fig
+
+
+def figure_result(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
+                  units: Mapping[str, str] | None = None) -> "Figure":
+    """The closed-loop figure of any model (what :meth:`SimulationResult.plot` draws): one panel per state
+    (:func:`panel_state`) and per input (:func:`panel_input`), then the constraint violations on the plant
+    (:func:`panel_violation`) and the step times with the fallbacks (:func:`panel_step_time`).
+
+    ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
+    the y-axis label (e.g. ``{"p": "m"}``).
+    """
+    sel = list(range(res.x.shape[1])) if states is None else list(states)
+    nu = res.u.shape[1]
+    rows = len(sel) + nu + 2
+    fig, axs = pyplot().subplots(rows, 1, figsize=(8, 1.7 * rows + 0.8), sharex=True, squeeze=False)
+    ax = list(axs[:, 0])
+    for a, i in zip(ax, sel):
+        panel_state(a, res, i, units)
+    for j in range(nu):
+        panel_input(ax[len(sel) + j], res, j, units)
+    panel_violation(ax[-2], res)
+    panel_step_time(ax[-1], res)
+    return _finish(fig, ax, res, title)
+
+
+def plot_result(res: "SimulationResult", path: str | Path, title: str | None = None,
+                states: Sequence[int] | None = None, units: Mapping[str, str] | None = None) -> Path:
+    """Write :func:`figure_result` to ``path`` (PNG, or any format matplotlib writes); returns the path."""
+    return save_figure(figure_result(res, title, states, units), path, 100)
+
+
+def figure_tracking(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
+                    units: Mapping[str, str] | None = None) -> "Figure":
+    """Closed loop of any model, states and inputs only: one panel per state (:func:`panel_state`: true
+    state, its reference dashed, hard bounds red dotted, soft bounds orange dash-dotted, each labelled) and
+    one per input (:func:`panel_input`: applied input, reference, bounds, always hard).
+
+    ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
+    the y-axis label (e.g. ``{"p": "m"}``).
+    """
+    sel = list(range(res.x.shape[1])) if states is None else list(states)
+    nu = res.u.shape[1]
+    rows = len(sel) + nu
+    fig, axs = pyplot().subplots(rows, 1, figsize=(8, 1.9 * rows + 0.8), sharex=True, squeeze=False)
+    ax = list(axs[:, 0])
+    for a, i in zip(ax, sel):
+        panel_state(a, res, i, units)
+    for j in range(nu):
+        panel_input(ax[len(sel) + j], res, j, units)
+    return _finish(fig, ax, res, title)
 
 
 def plot_tracking(res: "SimulationResult", path: str | Path, title: str | None = None,

@@ -1,7 +1,11 @@
-"""Closed-loop log of a simulation: arrays per step, a JSON summary, CSV export and a PNG plot.
+"""Closed-loop log of a simulation on any model: arrays per step, a JSON summary, CSV export and a figure.
 
-Angles are stored in the model's units (rad, rad/s); the CSV and the plot add degree columns/axes for
-states named ``theta``/``theta_dot``. Times are stored in seconds and reported in milliseconds.
+The summary (:meth:`SimulationResult.summary`) and the figure (:meth:`SimulationResult.plot`) are generic:
+tracking error against the references, constraint violations on the simulated plant, inputs, step times
+and fallbacks. (The paper's UAM adds its tilt summary and figure in :mod:`ltvmpc.uam`.)
+
+Values are stored in the model's units; the CSV adds a degree column for states whose name starts with
+``theta`` (angles in rad). Times are stored in seconds and reported in milliseconds.
 """
 
 from __future__ import annotations
@@ -18,13 +22,28 @@ if TYPE_CHECKING:
     from .controller import Plan
     from .models.base import Model
 
-SETTLE_BAND_DEG = 0.3
 TIMING_KEYS = ("linearize", "assemble", "solve", "total")
+#: A constraint counts as violated at a step when it is exceeded by more than this (its own units): below it
+#: the excess is rounding of the plant integration, not a violation.
+VIOLATION_TOL = 1e-9
 
 
-def _stats_ms(seconds: np.ndarray) -> dict:
+def stats_ms(seconds: np.ndarray) -> dict:
+    """``{"median", "p99", "max"}`` of ``seconds`` (any shape), in milliseconds."""
     ms = 1e3 * np.asarray(seconds, float)
     return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+
+
+def _nan_to_none(v: float) -> float | None:
+    return None if not np.isfinite(v) else float(v)
+
+
+def bound_excess(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """How far each entry of ``values (K, n)`` lies outside ``[lo, hi] (n,)``, ``(K, n)`` (0 inside; infinite
+    bounds are never exceeded)."""
+    v = np.asarray(values, float)
+    with np.errstate(invalid="ignore"):
+        return np.maximum(np.maximum(np.asarray(lo, float) - v, v - np.asarray(hi, float)), 0.0)
 
 
 @dataclass
@@ -114,35 +133,6 @@ class SimulationResult:
         """Times of ``x`` (K+1,), s."""
         return np.append(self.t, self.t[-1] + self.ts)
 
-    def final_tilt_deg(self, window: float = 1.0) -> float:
-        """max ``|x[:, 0]|`` (deg) over the last ``window`` seconds of true states."""
-        tt = self.t_states
-        sel = tt >= tt[-1] - window - 1e-9
-        return float(np.rad2deg(np.abs(self.x[sel, 0]).max()))
-
-    def settling_time(self, band_deg: float = SETTLE_BAND_DEG) -> float | None:
-        """First time (s) after which ``|theta|`` stays below ``band_deg``; None if it never settles."""
-        outside = np.flatnonzero(np.rad2deg(np.abs(self.x[:, 0])) >= band_deg)
-        tt = self.t_states
-        if outside.size == 0:
-            return 0.0
-        last = outside[-1]
-        return None if last == tt.size - 1 else float(tt[last + 1])
-
-    def tilt_exit(self) -> tuple[float, float] | None:
-        """``(t, |theta|)`` (s, deg) at the first true state whose ``|x[:, 0]|`` exceeds the model's bound on
-        state 0 (the paper's state set ``|theta| <= pi/6`` for the UAM); None if it stays inside, or if the
-        model gives that state no finite bound."""
-        ub = self.bounds.get("x_ub")
-        lb = self.bounds.get("x_lb")
-        if ub is None or lb is None or not (np.isfinite(ub[0]) and np.isfinite(lb[0])):
-            return None
-        out = np.flatnonzero((self.x[:, 0] > ub[0] + 1e-9) | (self.x[:, 0] < lb[0] - 1e-9))
-        if out.size == 0:
-            return None
-        k = int(out[0])
-        return float(self.t_states[k]), float(np.rad2deg(abs(self.x[k, 0])))
-
     def cost(self, Q: np.ndarray, R: np.ndarray) -> float:
         """Closed-loop cost ``sum x_k' Q x_k + u_k' R u_k`` (true states, applied inputs)."""
         X = self.x[:-1]
@@ -170,32 +160,71 @@ class SimulationResult:
                 "tracking_rms": self.tracking_rms(), "final_error": self.final_error(),
                 "max_hard_violation": float(np.max(self.hard_violation, initial=0.0)),
                 "solver_failures": sum(1 for f in self.fallback if f), "max_slack": float(self.slack.max()),
-                "step_time_ms": _stats_ms(self.times["total"]),
+                "step_time_ms": stats_ms(self.times["total"]),
                 "failure_causes": sorted({f for f in self.fallback if f})}
 
+    def tracking_rms_per_state(self) -> dict:
+        """State name -> RMS over steps of ``x_k - x_ref_k`` (true states; None for a state with no
+        reference)."""
+        e = self.x[:-1] - self.x_ref
+        out: dict = {}
+        for i, n in enumerate(self.state_names):
+            sel = np.isfinite(e[:, i])
+            out[n] = float(np.sqrt(np.mean(e[sel, i] ** 2))) if sel.any() else None
+        return out
+
+    def violations(self) -> dict:
+        """Constraint violations on the simulated plant (true states, applied inputs), each in its own units.
+
+        ``hard``: the controller's hard constraints (input box, hard state bounds, hard path rows), ``max``
+        and ``steps`` (steps exceeding :data:`VIOLATION_TOL`); ``state_bounds``: state name -> ``max``,
+        ``steps`` and ``soft`` (whether the controller keeps it soft) for each state with a finite bound;
+        ``input_bounds``: the same for each input with a finite bound; ``margins``: the largest violation of
+        the margins given to :func:`~ltvmpc.simulate` (``<= 0`` when met; None without them)."""
+        out: dict = {"hard": {"max": float(np.max(self.hard_violation, initial=0.0)),
+                              "steps": int(np.sum(self.hard_violation > VIOLATION_TOL))}}
+        b = self.bounds
+        soft = np.asarray(b.get("x_soft", np.zeros(len(self.state_names), bool)), bool)
+        for key, values, names, lo, hi in (("state_bounds", self.x, self.state_names, "x_lb", "x_ub"),
+                                           ("input_bounds", self.u, self.input_names, "u_lb", "u_ub")):
+            out[key] = {}
+            if lo not in b:
+                continue
+            ex = bound_excess(values, b[lo], b[hi])
+            for i, n in enumerate(names):
+                if np.isfinite(b[lo][i]) or np.isfinite(b[hi][i]):
+                    entry = {"max": float(np.nanmax(ex[:, i], initial=0.0)),
+                             "steps": int(np.sum(ex[:, i] > VIOLATION_TOL))}
+                    if key == "state_bounds":
+                        entry["soft"] = bool(soft[i]) if soft.size > i else False
+                    out[key][n] = entry
+        ok = self.violation.size and np.isfinite(self.violation).all()
+        out["margins"] = float(np.max(self.violation)) if ok else None
+        return out
+
     def summary(self) -> dict:
-        """The JSON summary (keys documented in the README)."""
-        fails = sum(1 for f in self.fallback if f)
-        out = {k: self.metadata.get(k) for k in ("solver", "case", "horizon", "ts", "theta0_deg", "duration")}
-        exit_ = self.tilt_exit()
-        final = self.final_tilt_deg()
-        out.update({
-            "final_tilt_deg": final,
-            # stabilised: the tilt ends within the settling band and never left the state set on the way
-            "stabilised": bool(final < SETTLE_BAND_DEG and exit_ is None),
-            "left_state_set": None if exit_ is None else {"t_s": exit_[0], "tilt_deg": exit_[1]},
-            "settling_time_s": self.settling_time(),
-            "max_margin_violation": float(np.max(self.violation)) if np.isfinite(self.violation).all() else None,
-            "solver_failures": fails,
-            "steps": int(self.t.size),
-            "max_slack": float(self.slack.max()),
-            "step_time_ms": _stats_ms(self.times["total"]),
-            "solve_time_ms": _stats_ms(self.times["solve"]),
-            "linearize_time_ms": _stats_ms(self.times["linearize"]),
-            "assemble_time_ms": _stats_ms(self.times["assemble"]),
-            "failure_causes": sorted({f for f in self.fallback if f}),
-        })
-        out["settings"] = {k: v for k, v in self.metadata.items() if k not in out}
+        """The JSON summary of a run on any model (what :meth:`save_json` writes).
+
+        Keys: ``model``, ``solver``, ``steps``, ``ts`` (s); the tracking error against the references,
+        ``tracking_rms``, ``final_error`` (None without a reference, see :meth:`tracking_rms`,
+        :meth:`final_error`) and ``tracking_rms_per_state``; ``max_hard_violation`` and ``violations``
+        (:meth:`violations`: hard constraints, state and input bounds, margins, on the simulated plant);
+        ``max_slack`` (the largest soft slack the controller used); ``solver_failures`` (fallback steps)
+        and ``failure_causes``; the ``step_time_ms``, ``solve_time_ms``, ``linearize_time_ms``,
+        ``assemble_time_ms`` (median, p99, max); ``settings`` (the rest of the metadata)."""
+        md = self.metadata
+        v = self.violations()
+        out = {"model": md.get("model"), "solver": md.get("solver"), "steps": int(self.t.size), "ts": self.ts,
+               "tracking_rms": _nan_to_none(self.tracking_rms()), "final_error": _nan_to_none(self.final_error()),
+               "tracking_rms_per_state": self.tracking_rms_per_state(),
+               "max_hard_violation": v["hard"]["max"], "violations": v,
+               "max_slack": float(self.slack.max(initial=0.0)),
+               "solver_failures": sum(1 for f in self.fallback if f),
+               "failure_causes": sorted({f for f in self.fallback if f}),
+               "step_time_ms": stats_ms(self.times["total"]), "solve_time_ms": stats_ms(self.times["solve"]),
+               "linearize_time_ms": stats_ms(self.times["linearize"]),
+               "assemble_time_ms": stats_ms(self.times["assemble"])}
+        out["settings"] = {k: val for k, val in md.items() if k not in out}
         return out
 
     # ------------------------------------------------------------------ output
@@ -237,17 +266,27 @@ class SimulationResult:
     def save_json(self, path: str | Path) -> Path:
         """Write :meth:`summary` as JSON (to a temporary file renamed into place)."""
         from .atomic import write_text
-        return write_text(path, json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
+        return write_text(path, json.dumps(self.summary(), indent=2, default=json_default) + "\n")
 
     def plot(self, path: str | Path, title: str | None = None) -> Path:
-        """Draw the paper-style figure (see :func:`ltvmpc.plotting.plot_result`) to ``path``."""
+        """Draw the closed-loop figure of any model (states against their references, inputs, constraint
+        violations, step times and fallbacks: :func:`ltvmpc.plotting.figure_result`) to ``path``."""
         from .plotting import plot_result
         return plot_result(self, path, title=title)
 
 
-def _json_default(o: Any) -> Any:
+def json_default(o: Any) -> Any:
+    """``json.dumps`` ``default=`` for the summaries: NumPy scalars and arrays as Python values, the rest
+    as ``str``."""
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
     return str(o)
+
+
+def __getattr__(name: str) -> Any:
+    if name == "SETTLE_BAND_DEG":  # (moved with the tilt metrics; resolved here with a DeprecationWarning)
+        from .deprecation import moved
+        return moved(__name__, name, "ltvmpc.uam")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

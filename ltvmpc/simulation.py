@@ -1,24 +1,20 @@
 """Closed-loop simulation: controller + plant + disturbance forecast + measurement noise, with logging.
 
 :func:`simulate` is generic: any controller with ``step(x, d, x_ref=, u_ref=) -> Plan``, any
-:class:`~ltvmpc.plant.Plant` (so any model), with references that change every step.
-:func:`uam_scenario` and :func:`uam_controller` build the paper's two cases:
+:class:`~ltvmpc.plant.Plant` (so any model), with references that change every step. (The paper's UAM
+scenarios and presets are in :mod:`ltvmpc.uam`.)
 
-* case 1: wind only (exact model otherwise);
-* case 2: wind + plant mass ``1.1 x`` nominal + seeded Gaussian measurement noise (std 1e-4 rad, rad/s).
+Disturbance knowledge (how the controller learns the plant's disturbance over its horizon,
+:data:`WIND_KNOWLEDGE`):
 
-Wind knowledge (how the controller learns the disturbance over its horizon):
-
-* ``preview`` - exact future force from the wind model at the horizon's sample times (the paper's assumption);
-* ``hold`` - the current force, held constant over the horizon;
-* ``observer`` - nothing: an extended Kalman filter estimates the lumped disturbance (wind and model
-  error) from the noisy measurements, filters the state, and an offset-free input target is used
-  (:mod:`ltvmpc.observer`).
+* ``preview`` - the exact future values of the plant's disturbance at the horizon's sample times;
+* ``hold`` - the current value, held constant over the horizon;
+* ``observer`` - nothing: the controller estimates the disturbance itself (e.g. an
+  :class:`~ltvmpc.observer.OffsetFreeController`, :mod:`ltvmpc.observer`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
@@ -28,25 +24,13 @@ from .exceptions import ConfigurationError, ShapeError
 from .plant import Plant
 from .result import SimulationResult
 from .stages import first_stage
-from .validation import as_vector, positive, positive_int
+from .validation import as_vector, positive_int
 
 if TYPE_CHECKING:
-    from .controller import LTVMPC, Controller
-    from .models import UAMParams, UAMPipeModel
-    from .nmpc import NMPC
-    from .wind import WindParams
+    from .controller import Controller
 
+#: The disturbance-knowledge modes of :func:`simulate` besides ``"none"`` and a callable forecast.
 WIND_KNOWLEDGE = ("preview", "hold", "observer")
-
-#: Paper section 4: weights per case.
-CASE_WEIGHTS = {
-    1: {"Q": np.diag([0.5, 0.04]), "R": np.diag([0.1, 0.2, 0.2])},
-    2: {"Q": np.diag([0.4, 0.03]), "R": np.diag([0.08, 0.2, 0.5])},
-}
-#: Plant mass factor and measurement-noise std per case.
-CASE_PLANT = {1: {"mass_factor": 1.0, "noise_std": 0.0}, 2: {"mass_factor": 1.1, "noise_std": 1e-4}}
-
-THETA0_LIMIT_DEG = 30.0
 
 
 def check_wind_knowledge(mode: str) -> str:
@@ -220,121 +204,13 @@ def hard_violation(controller: Controller, x: np.ndarray, u: np.ndarray, d: np.n
     return v
 
 
-@dataclass(frozen=True)
-class UAMScenario:
-    """One closed-loop experiment of the paper's system (fully determined by its fields).
-
-    ``case`` 1 or 2; ``theta0_deg`` initial tilt (deg, within [-30, 30]); ``duration`` (s); ``seed`` (wind and
-    noise); ``wind_knowledge``; ``mass_factor`` plant mass / nominal; ``noise_std`` measurement noise std
-    (rad and rad/s); ``substeps`` RK4 sub-steps per sample; ``ts`` sample time (s).
-    """
-
-    case: int = 1
-    theta0_deg: float = 25.0
-    duration: float = 10.0
-    seed: int = 0
-    wind_knowledge: str = "preview"
-    mass_factor: float = 1.0
-    noise_std: float = 0.0
-    substeps: int = 10
-    ts: float = 0.02
-    wind: WindParams | None = None
-    params: UAMParams | None = None
-
-    def as_dict(self) -> dict:
-        """Plain fields for JSON (wind and params summarised by name)."""
-        d = asdict(self)
-        d.pop("wind")
-        d.pop("params")
-        d["plant_normal_force"] = getattr(self.params, "normal_force", None)
-        return d
+#: names that moved to :mod:`ltvmpc.uam` (still resolved here, with a DeprecationWarning)
+_MOVED = {name: "ltvmpc.uam" for name in ("UAMScenario", "uam_scenario", "uam_controller", "uam_nmpc", "run_uam",
+                                          "CASE_WEIGHTS", "CASE_PLANT", "THETA0_LIMIT_DEG")}
 
 
-def uam_scenario(case: int = 1, theta0_deg: float = 25.0, duration: float = 10.0, seed: int = 0,
-                 wind_knowledge: str = "preview", ts: float = 0.02, mass_factor: float | None = None,
-                 noise_std: float | None = None, substeps: int = 10, wind: WindParams | None = None,
-                 params: UAMParams | None = None) -> UAMScenario:
-    """Validated :class:`UAMScenario`; ``mass_factor``/``noise_std`` default to the case's values."""
-    from .models import UAMParams
-    from .wind import WindParams
-    if case not in CASE_PLANT:
-        raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
-    th = float(theta0_deg)
-    if not np.isfinite(th) or abs(th) > THETA0_LIMIT_DEG:
-        raise ConfigurationError(
-            f"theta0 must lie in [-{THETA0_LIMIT_DEG:g}, {THETA0_LIMIT_DEG:g}] deg (the paper's state set X), got {theta0_deg!r}")
-    check_wind_knowledge(wind_knowledge)
-    mf = CASE_PLANT[case]["mass_factor"] if mass_factor is None else positive(mass_factor, "mass_factor")
-    ns = CASE_PLANT[case]["noise_std"] if noise_std is None else positive(noise_std, "noise_std", strict=False)
-    return UAMScenario(case=int(case), theta0_deg=th, duration=positive(duration, "duration (s)"),
-                       seed=int(seed), wind_knowledge=wind_knowledge, mass_factor=mf, noise_std=ns,
-                       substeps=positive_int(substeps, "substeps"), ts=positive(ts, "ts (s)"),
-                       wind=wind if wind is not None else WindParams(),
-                       params=params if params is not None else UAMParams())
-
-
-def _uam_setup(case: int, ts: float, Q: ArrayLike | None, R: ArrayLike | None, params: UAMParams | None,
-               no_slip_margin: float) -> tuple[UAMPipeModel, np.ndarray, np.ndarray]:
-    from .models import UAMPipeModel
-    if case not in CASE_WEIGHTS:
-        raise ConfigurationError(f"case must be 1 or 2, got {case!r}")
-    w = CASE_WEIGHTS[case]
-    model = UAMPipeModel(params, ts=ts, no_slip_margin=no_slip_margin)
-    return model, np.asarray(w["Q"] if Q is None else Q, float), np.asarray(w["R"] if R is None else R, float)
-
-
-def uam_controller(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float = 0.02,
-                   sigma: float = 1.0, beta: float | None = 1.1, Q: ArrayLike | None = None,
-                   R: ArrayLike | None = None, params: UAMParams | None = None, no_slip_margin: float = 0.01,
-                   **kwargs: Any) -> LTVMPC:
-    """:class:`~ltvmpc.LTVMPC` for the UAM with the paper's case weights (nominal model).
-
-    ``sigma`` defaults to 1 (the LQR terminal cost); the paper's 0.15 makes the loop stall at 5-11 deg
-    (see the docs' UAM case study). Extra keyword arguments go to :class:`~ltvmpc.LTVMPC`.
-    """
-    from .controller import LTVMPC
-    model, Q, R = _uam_setup(case, ts, Q, R, params, no_slip_margin)
-    return LTVMPC(model, horizon=horizon, Q=Q, R=R, sigma=sigma, beta=beta, solver=solver, **kwargs)
-
-
-def uam_nmpc(case: int = 1, horizon: int = 7, ts: float = 0.02, sigma: float = 1.0, beta: float | None = 1.1,
-             Q: ArrayLike | None = None, R: ArrayLike | None = None, params: UAMParams | None = None,
-             no_slip_margin: float = 0.01, **kwargs: Any) -> NMPC:
-    """:class:`~ltvmpc.nmpc.NMPC` reference for the UAM, same problem as :func:`uam_controller`."""
-    from .nmpc import NMPC
-    model, Q, R = _uam_setup(case, ts, Q, R, params, no_slip_margin)
-    return NMPC(model, horizon=horizon, Q=Q, R=R, sigma=sigma, beta=beta, **kwargs)
-
-
-def run_uam(controller: Controller, scenario: UAMScenario, progress: bool = False,
-            metadata: dict | None = None, shadow: Controller | None = None) -> SimulationResult:
-    """Simulate ``controller`` on the UAM ``scenario`` (true plant with the scenario's mass and wind)."""
-    from .models import UAMPipeModel
-    from .wind import Wind
-    p = scenario.params
-    if p is None:
-        raise ConfigurationError("the scenario has no UAMParams; make it with uam_scenario()")
-    if abs(controller.model.ts - scenario.ts) > 1e-12:
-        raise ConfigurationError(f"controller ts {controller.model.ts} differs from scenario ts {scenario.ts}")
-    wind = Wind(scenario.wind, seed=scenario.seed, sample_time=scenario.ts, C_d=p.C_d, rho=p.rho)
-    plant_model = UAMPipeModel(p.with_mass(scenario.mass_factor), ts=scenario.ts, no_slip_margin=0.0)
-    plant = Plant(plant_model, lambda t: wind.force(t).reshape(-1, 1), substeps=scenario.substeps)
-    if scenario.wind_knowledge == "observer" and not hasattr(controller, "ekf"):
-        from .controller import ControllerBase
-        from .observer import DisturbanceEKF, OffsetFreeController
-        if not isinstance(controller, ControllerBase):
-            raise ConfigurationError(f"wind_knowledge='observer' wraps an LTVMPC or NMPC, got {type(controller).__name__}")
-        controller = OffsetFreeController(controller, DisturbanceEKF(controller.model,
-                                                                     meas_std=max(scenario.noise_std, 1e-6)))
-    meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),
-            "backend": getattr(controller, "solver_name", type(controller).__name__),
-            "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),
-            "beta": getattr(controller, "beta", None),
-            "normal_force": getattr(getattr(controller.model, "params", None), "normal_force", None),
-            **scenario.as_dict(), **(metadata or {})}
-    steps = max(1, int(round(scenario.duration / scenario.ts)))
-    return simulate(controller, plant, [np.deg2rad(scenario.theta0_deg), 0.0], steps,
-                    disturbance=scenario.wind_knowledge, noise_std=scenario.noise_std,
-                    seed=scenario.seed + 1_000_003, margins=plant_model.margins,
-                    margin_violation=UAMPipeModel.margin_violation, metadata=meta, progress=progress,
-                    shadow=shadow)
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        from .deprecation import moved
+        return moved(__name__, name, _MOVED[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,7 +1,7 @@
 """``ltvmpc export``: write a controller as a C folder (:func:`ltvmpc.export.export_c`) from the command line.
 
 ``ltvmpc export --case {1,2} | --factory MODULE:FUNCTION --out DIR [--precision double|float] [--name NAME]``:
-``--case`` exports the UAM preset of that case (``ltvmpc.simulation.uam_controller`` with
+``--case`` exports the UAM preset of that case (``ltvmpc.uam.uam_controller`` with
 ``solver="riccati"``, ``evaluation="jit"``), ``--factory`` the :class:`~ltvmpc.LTVMPC` that
 ``MODULE.FUNCTION()`` returns (``MODULE`` importable, or a ``.py`` file path).
 """
@@ -68,7 +68,7 @@ def run_export(args: argparse.Namespace) -> int:
     """Run ``ltvmpc export``; prints the folder and its sizes, returns 0."""
     from .writer import export_c
     if args.case is not None:
-        from ..simulation import uam_controller
+        from ..uam import uam_controller
         ctrl = uam_controller(args.case, solver="riccati", evaluation="jit")
     else:
         ctrl = load_factory(args.factory)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import ConfigurationError
-from .base import Model
+from ..models.base import Model
 
 
 #: How the total normal force ``F_n0`` is modelled. ``"paper"``: ``m g cos(theta) + F_D sin(theta_1 + theta)``

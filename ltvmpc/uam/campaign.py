@@ -7,7 +7,7 @@ wind and the measurement noise (case 2 noise, std 1e-4). Every run can therefore
 exact command for any failed run).
 
 A run is *stabilised* when ``|theta| < 0.3 deg`` over its last second and the tilt never left the state set
-``|theta| <= 30 deg`` (``SimulationResult.summary``). ``hard_violations`` counts steps where
+``|theta| <= 30 deg`` (:func:`ltvmpc.uam.metrics.uam_summary`). ``hard_violations`` counts steps where
 the true plant violated an input bound or one of the four margins g1..g4.
 
 A campaign interrupted by Ctrl-C (:class:`KeyboardInterrupt`) keeps the runs that finished: its summary
@@ -22,9 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import ConfigurationError
-from .parallel import run_tasks
-from .simulation import run_uam, uam_controller, uam_scenario
+from ..exceptions import ConfigurationError
+from ..parallel import run_tasks
+from .model import UAMPipeModel
+from .presets import uam_controller
+from .scenario import run_uam, uam_scenario
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,6 @@ def run_one(run: CampaignRun, solver: str = "piqp", wind_knowledge: str = "obser
                   uam_scenario(2, theta0_deg=run.theta0_deg, seed=run.seed, duration=duration,
                                mass_factor=run.mass_factor, wind_knowledge=wind_knowledge))
     s = res.summary()
-    from .models import UAMPipeModel
     m = UAMPipeModel()
     bad = (res.violation > 0) | np.any(res.u < m.u_lb - 1e-9, axis=1) | np.any(res.u > m.u_ub + 1e-9, axis=1)
     return {**asdict(run), "final_tilt_deg": s["final_tilt_deg"], "settling_time_s": s["settling_time_s"],
@@ -78,7 +79,7 @@ def campaign(runs: int, seed: int = 0, solver: str = "piqp", wind_knowledge: str
     """
     from tqdm import tqdm
 
-    from .validation import positive_int
+    from ..validation import positive_int
     runs = positive_int(runs, "runs")
     jobs = positive_int(jobs, "jobs")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -126,14 +127,14 @@ def save_campaign(summary: dict, records: list, json_path: str | Path,
                   plot_path: str | Path | None = None) -> None:
     """Write the JSON summary (with every run's record) and a histogram PNG, each to a temporary file
     renamed into place (an interrupted write leaves any previous file as it was)."""
-    from .atomic import write_text
+    from ..atomic import write_text
     write_text(json_path, json.dumps({**summary, "records": records}, indent=2) + "\n")
     if plot_path:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from .plotting import save_figure
+        from ..plotting import save_figure
         fig, ax = plt.subplots(1, 3, figsize=(14, 4))
         ax[0].hist([r["final_tilt_deg"] for r in records], bins=40)
         ax[0].set_xlabel("final tilt (deg, max |theta| in the last 1 s)")

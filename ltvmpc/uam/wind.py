@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .exceptions import ConfigurationError
-from .validation import positive
+from ..exceptions import ConfigurationError
+from ..validation import positive
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .exceptions import ConfigurationError
-from .result import SimulationResult, _json_default
-from .timing import CallRecorder, replay_interleaved
-from .simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
+from ..exceptions import ConfigurationError
+from ..result import SimulationResult, json_default
+from ..timing import CallRecorder, replay_interleaved
+from .presets import CASE_WEIGHTS, uam_controller, uam_nmpc
+from .result import UAMResult
+from .scenario import run_uam, uam_scenario
 
 
 def _ms(seconds: ArrayLike) -> dict:
@@ -43,7 +45,7 @@ def compare(case: int = 1, solver: str = "clarabel", horizon: int = 7, ts: float
             duration: float = 10.0, seed: int = 0, wind_knowledge: str = "preview", iterations: int = 1,
             sigma: float = 1.0, beta: float | None = 1.1, polygon_facets: int = 16, progress: bool = False,
             formulation: str = "sparse", timing_block: int = 25, timing_repeats: int = 3
-            ) -> tuple[dict, SimulationResult, SimulationResult]:
+            ) -> tuple[dict, UAMResult, UAMResult]:
     """Run the comparison; returns ``(summary dict, ltv_result, nmpc_result)``. ``formulation`` is the
     LTV-MPC's QP formulation (``"sparse"`` or ``"condensed"``, see :class:`~ltvmpc.LTVMPC`);
     ``timing_block`` the number of consecutive steps each controller runs in turn in the timing replay, and
@@ -103,11 +105,11 @@ def save_comparison(summary: dict, ltv_res: SimulationResult, nmpc_res: Simulati
                     json_path: str | Path | None = None, plot_path: str | Path | None = None) -> None:
     """Write the JSON summary and the overlay PNG (LTV and NMPC trajectories on the same axes)."""
     if json_path:
-        from .atomic import write_text  # (a temporary file renamed into place: never a truncated file)
-        write_text(json_path, json.dumps(summary, indent=2, default=_json_default) + "\n")
+        from ..atomic import write_text  # (a temporary file renamed into place: never a truncated file)
+        write_text(json_path, json.dumps(summary, indent=2, default=json_default) + "\n")
     if plot_path:
-        from .plotting import plot_result
-        plot_result(ltv_res, plot_path, others={"nmpc (IPOPT)": nmpc_res},
+        from .figures import plot_uam
+        plot_uam(ltv_res, plot_path, others={"nmpc (IPOPT)": nmpc_res},
                     title=f"LTV-MPC ({summary['solver']}) vs NMPC reference - case {summary['case']}, "
                           f"max |dtheta| = {summary['max_abs_dtheta_deg']:.2e} deg, "
                           f"speed ratio {summary['speed_ratio']:.1f}")

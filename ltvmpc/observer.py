@@ -1,14 +1,15 @@
 """Offset-free MPC: a disturbance-estimating EKF and a steady-state target.
 
-:class:`DisturbanceEKF` estimates the state and a *lumped* disturbance ``d`` (here the equivalent wind
-force, N) from noisy full-state measurements, with the augmented model ``x+ = F(x, u, d)``, ``d+ = d``
-(random walk). Everything the prediction model gets wrong at steady state - unknown wind, a 10 % mass
-error - is absorbed by ``d``.
+:class:`DisturbanceEKF` estimates the state and a *lumped* disturbance ``d`` (in the model's disturbance
+units) from noisy full-state measurements, with the augmented model ``x+ = F(x, u, d)``, ``d+ = d`` (random
+walk). Everything the prediction model gets wrong at steady state - an unknown load, a mass error - is
+absorbed by ``d``.
 
 :class:`OffsetFreeController` wraps an LTV controller: each step it updates the EKF with the measurement
 and the previously applied input, forecasts ``d`` held over the horizon, and sets the input target to
 the smallest-``R``-norm input that holds the state target against ``d`` (the "target calculation" of
-offset-free MPC), so the cost no longer pulls the input towards 0 while the wind needs a holding input.
+offset-free MPC), so the cost no longer pulls the input towards 0 while the disturbance needs a holding
+input.
 """
 
 from __future__ import annotations

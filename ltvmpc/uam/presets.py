@@ -29,6 +29,11 @@ CASE_WEIGHTS = {
 #: Plant mass factor (plant mass / nominal) and measurement-noise std (rad, rad/s) per case.
 CASE_PLANT = {1: {"mass_factor": 1.0, "noise_std": 0.0}, 2: {"mass_factor": 1.1, "noise_std": 1e-4}}
 
+#: The disturbance observer of the ``observer`` wind knowledge (:class:`~ltvmpc.observer.DisturbanceEKF`), sized
+#: for the wind force: random walk 0.05 N per step, initial std 5 N (the wind's peak force is about 5 N); the
+#: measurement std is the scenario's noise (floored at 1e-6).
+OBSERVER_SETTINGS = {"disturbance_std": 0.05, "d0_std": 5.0}
+
 #: The paper's state set ``|theta| <= 30 deg``: initial tilts must lie inside it (deg).
 THETA0_LIMIT_DEG = 30.0
 

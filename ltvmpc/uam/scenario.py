@@ -24,7 +24,7 @@ from ..plant import Plant
 from ..simulation import check_wind_knowledge, simulate
 from ..validation import positive, positive_int
 from .model import UAMParams, UAMPipeModel
-from .presets import CASE_PLANT, THETA0_LIMIT_DEG
+from .presets import CASE_PLANT, OBSERVER_SETTINGS, THETA0_LIMIT_DEG
 from .result import UAMResult
 from .wind import Wind, WindParams
 
@@ -100,8 +100,8 @@ def run_uam(controller: Controller, scenario: UAMScenario, progress: bool = Fals
         from ..observer import DisturbanceEKF, OffsetFreeController
         if not isinstance(controller, ControllerBase):
             raise ConfigurationError(f"wind_knowledge='observer' wraps an LTVMPC or NMPC, got {type(controller).__name__}")
-        controller = OffsetFreeController(controller, DisturbanceEKF(controller.model,
-                                                                     meas_std=max(scenario.noise_std, 1e-6)))
+        ekf = DisturbanceEKF(controller.model, meas_std=max(scenario.noise_std, 1e-6), **OBSERVER_SETTINGS)
+        controller = OffsetFreeController(controller, ekf)
     meta = {"solver": getattr(controller, "solver_name", type(controller).__name__),
             "backend": getattr(controller, "solver_name", type(controller).__name__),
             "horizon": controller.horizon, "sigma": getattr(controller, "sigma", None),

@@ -13,8 +13,7 @@ import argparse
 
 import numpy as np
 
-from ltvmpc import UAMParams
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario, UAMParams
 
 MARGINS = {"paper": (0.01, 0.03, 0.035, 0.04), "physical": (0.01,)}
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ltvmpc.cli import HelpFormatter
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 
 SWEEPS = {
     1: {"N": [5, 6, 7, 8], "ts": [0.01, 0.02, 0.03, 0.04], "theta0": [25.0, 15.0, -15.0, -25.0]},

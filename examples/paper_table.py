@@ -5,7 +5,7 @@
 ``<solver>+condensed`` runs that solver on the condensed formulation. Solvers that are not installed are
 skipped with a note.
 
-Every ltvmpc number comes from :func:`ltvmpc.compare.compare` on the paper's default setting (N = 7,
+Every ltvmpc number comes from :func:`ltvmpc.uam.compare.compare` on the paper's default setting (N = 7,
 Ts = 0.02 s, theta0 = 25 deg, 10 s, seed 0, wind preview). The paper's numbers are quoted from its text
 (section 4; compute time 118-436 s per 10 s run over N = 5..8 with MATLAB fmincon).
 """
@@ -16,7 +16,7 @@ import argparse
 
 from ltvmpc.cli import HelpFormatter
 from ltvmpc import ConfigurationError, available_backends, get_backend
-from ltvmpc.compare import compare
+from ltvmpc.uam.compare import compare
 
 PAPER = {1: ("≈ 1e-5", "7-8", "feasible", "-", "118-436", "200-900"),
          2: ("≈ 0.29", "≈ 8", "feasible", "-", "118-436", "200-900")}

@@ -40,7 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from ltvmpc import get_backend  # noqa: E402
 from ltvmpc.plant import Plant  # noqa: E402
-from ltvmpc.simulation import run_uam, simulate, uam_controller, uam_scenario  # noqa: E402
+from ltvmpc.simulation import simulate  # noqa: E402
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario  # noqa: E402
 from ltvmpc.solvers.riccati import RETRY_STARTS, riccati_solve  # noqa: E402
 
 
@@ -255,7 +256,8 @@ def jit_builds():
 
 def first_step_qp():
     """The case-1 first-step QP of the tests (ellipse out of reach, slacks active): each solver against ProxQP."""
-    from ltvmpc import LTVMPC, UAMPipeModel
+    from ltvmpc import LTVMPC
+    from ltvmpc.uam import UAMPipeModel
     from ltvmpc.stages import linearize_stages
     print("case-1 first-step QP, N = 7: max |z - z_ProxQP|, objective")
     ctrl = LTVMPC(UAMPipeModel(), 7, Q=np.diag([0.5, 0.04]), R=np.diag([0.1, 0.2, 0.2]), sigma=0.15, beta=1.1, solver="piqp")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import platform
 
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 
 SOLVERS = ("clarabel", "osqp", "piqp", "proxsuite")
 

@@ -17,7 +17,7 @@ import numpy as np
 
 import bicycle
 from ltvmpc import NMPC
-from ltvmpc.simulation import uam_controller, uam_nmpc
+from ltvmpc.uam import uam_controller, uam_nmpc
 
 TIGHT = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11}
 

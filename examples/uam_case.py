@@ -2,10 +2,10 @@
 ==========================================================================================
 
 The flagship case through the Python API instead of ``ltvmpc simulate``: the UAM preset
-(:func:`ltvmpc.simulation.uam_controller`, with the paper's weights, ``sigma = 1`` and the terminal ellipse
-``beta = 1.1``), the paper's scenario (:func:`ltvmpc.simulation.uam_scenario`: wind, in case 2 a plant 10 %
+(:func:`ltvmpc.uam.uam_controller`, with the paper's weights, ``sigma = 1`` and the terminal ellipse
+``beta = 1.1``), the paper's scenario (:func:`ltvmpc.uam.uam_scenario`: wind, in case 2 a plant 10 %
 heavier than the model and measurement noise), and the closed loop on the RK4-integrated plant
-(:func:`ltvmpc.simulation.run_uam`). The figure has the paper's panels: tilt with its settling band, the four
+(:func:`ltvmpc.uam.run_uam`). The figure has the paper's panels: tilt with its settling band, the four
 contact margins, the inputs with their bounds, the wind, the step time against Ts, and the slack of the soft
 constraints.
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -326,7 +326,7 @@ def _controllers() -> dict[str, Any]:
     from cartpole import CartPole
 
     from ltvmpc import LTVMPC
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     return {"uam_case2": lambda: uam_controller(2, solver="riccati", evaluation="jit"),
             "cartpole": lambda: LTVMPC(CartPole(), 20, Q=[10.0, 1.0, 10.0, 1.0], R=[0.1], beta=1.0,
                                        solver="riccati", evaluation="jit")}

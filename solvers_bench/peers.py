@@ -12,7 +12,7 @@ on stages ``0 .. N-1``, at ``N`` = 7, 25 and 100.
 * **cart-pole** (:func:`cartpole_problem`): the cart-pole of ``examples/cartpole.py`` linearised upright
   (explicit Euler, ``Ts = 0.02`` s), state ``[p, v, phi, w]``, input ``F``, ``Q = diag(10, 1, 50, 1)``,
   ``R = 1``, ``|F| <= 10``, ``|x| <= (1, 2, 0.4, 2)``. Every peer can express it.
-* **UAM** (:func:`uam_problem`): the paper's wheeled aerial manipulator (:class:`~ltvmpc.UAMPipeModel`)
+* **UAM** (:func:`uam_problem`): the paper's wheeled aerial manipulator (:class:`~ltvmpc.uam.UAMPipeModel`)
   linearised at the origin with zero wind, state ``[theta, theta_dot]``, inputs ``[F, tau_1, tau_2]``, case
   2's weights, its input bounds, ``|theta| <= 30 deg`` and its seven path rows (the no-slip friction cones
   and the wheel-torque rows) linearised there, all hard; ``P_T`` the DARE weight, as ltvmpc's default.
@@ -165,8 +165,7 @@ def cartpole_problem() -> PeerProblem:
 
 def uam_problem() -> PeerProblem:
     """The UAM of the paper linearised at the origin (zero wind), case 2's weights, every row hard."""
-    from ltvmpc import UAMPipeModel
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller, UAMPipeModel
     ref = uam_controller(2, solver="clarabel")  # (its terminal weight is the DARE at the origin: case 2's P)
     m = ref.model
     assert isinstance(m, UAMPipeModel)

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 from ltvmpc.timing import replay_interleaved as interleaved
-from ltvmpc.simulation import forecast, run_uam, uam_controller, uam_scenario
-from ltvmpc.wind import Wind
+from ltvmpc.simulation import forecast
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam.wind import Wind
 
 
 @dataclass

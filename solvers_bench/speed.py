@@ -35,7 +35,7 @@ import numpy as np
 
 from ltvmpc import available_backends
 from ltvmpc.atomic import write_text
-from ltvmpc.simulation import uam_controller, uam_nmpc
+from ltvmpc.uam import uam_controller, uam_nmpc
 
 from .replay import StepTooSlow, record, replay, replay_interleaved
 from .speed_types import (BackendTimes, BlockStarts, PerHorizon, ReferenceSteps, SpeedResult, Target,

@@ -23,7 +23,7 @@ import numpy as np
 from ltvmpc.cli import HelpFormatter
 from ltvmpc import available_backends
 from ltvmpc.parallel import run_tasks
-from ltvmpc.simulation import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
+from ltvmpc.uam import CASE_WEIGHTS, run_uam, uam_controller, uam_nmpc, uam_scenario
 from ltvmpc.solvers import Backend
 
 from . import scenarios as sc_mod

@@ -33,7 +33,7 @@ def no_wall_clock_budget(monkeypatch):
 
 @pytest.fixture
 def uam():
-    from ltvmpc import UAMPipeModel
+    from ltvmpc.uam import UAMPipeModel
     return UAMPipeModel()
 
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from conftest import CASE1_Q, CASE1_R
-from ltvmpc import (LTVMPC, ConfigurationError, LTVMPCError, NonFiniteError, ShapeError, SolverNotFoundError,
-                    UAMPipeModel)
+from ltvmpc import (LTVMPC, ConfigurationError, LTVMPCError, NonFiniteError, ShapeError, SolverNotFoundError)
+from ltvmpc.uam import UAMPipeModel
 from ltvmpc.cli import main
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 
 
 def ctrl(**kw):

@@ -122,7 +122,7 @@ def test_quick_suite_meets_the_done_criterion(tmp_path):
 
 def test_block_interleaved_replay_keeps_each_controllers_own_sequence():
     from solvers_bench.replay import record, replay, replay_interleaved
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     trace = record(case=2, solver="piqp", duration=0.8)
     alone = uam_controller(2, solver="osqp")
     replay(alone, trace)
@@ -211,7 +211,8 @@ def test_recording_proxy_reports_what_it_wraps():
 def test_replay_stops_at_a_step_over_its_limit():
     """A replay with max_step_s stops at the first slower step (the speed benchmark's guard against a solver
     that runs for seconds per step) and says which step and how long."""
-    from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+    from ltvmpc import LTVMPC, get_backend
+    from ltvmpc.uam import UAMPipeModel
     from ltvmpc.solvers.faults import FaultInjectingBackend
     from solvers_bench.replay import StepTooSlow, record, replay
     trace = record(case=2, solver="piqp", duration=0.2)
@@ -333,7 +334,7 @@ def test_the_working_set_counts_the_native_calls_arrays_bytes_and_pages():
     (counted from the arrays' addresses); None for a controller without a native call; on the page."""
     from solvers_bench.speed import speed_markdown, working_set
     from ltvmpc.native_step import native_step_unavailable
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     ctrl = uam_controller(2, solver="riccati")
     if not ctrl.native_step:
         pytest.skip(f"no native step here: {native_step_unavailable(ctrl)}")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ltvmpc import Plant, simulate
-from ltvmpc.simulation import uam_controller
+from ltvmpc.uam import uam_controller
 from ltvmpc.solvers import get_backend
 from conftest import PRODUCT_BUDGET_SAMPLES as DEFAULT_BUDGET_SAMPLES
 from conftest import step_qp

@@ -24,7 +24,7 @@ def test_simulate_writes_plot_csv_and_json(tmp_path, capsys):
         assert set(s[k]) == {"median", "p99", "max"} and s[k]["median"] > 0
     import matplotlib.image
     img = matplotlib.image.imread(tmp_path / "c2.png")
-    assert img.shape[:2] == (round(12.3 * 110), 12 * 110)  # the ten-panel UAM figure (plotting.figure_result)
+    assert img.shape[:2] == (round(12.3 * 110), 12 * 110)  # the ten-panel UAM figure (ltvmpc.uam.figures.figure_uam)
     assert img[..., :3].std() > 0.05
     rows = (out / "case2_piqp.csv").read_text().splitlines()
     assert len(rows) == 51 and rows[0].startswith("t,theta,theta_deg,theta_dot")
@@ -141,8 +141,8 @@ def test_sqp_convergence_script_prints_both_globalisations(capsys):
 @pytest.mark.parametrize("flag,path", [("--json", "/dev/null/x.json"), ("--plot", "/proc/x.png"),
                                        ("--csv", "/dev/null/sub/x.csv")])
 def test_bad_output_path_is_exit_code_2_before_any_simulation(flag, path, tmp_path, capsys, monkeypatch):
-    import ltvmpc.simulation as simulation
-    monkeypatch.setattr(simulation, "run_uam", lambda *a, **k: pytest.fail("the simulation started"))
+    import ltvmpc.uam as uam
+    monkeypatch.setattr(uam, "run_uam", lambda *a, **k: pytest.fail("the simulation started"))
     code = main(["simulate", "--case", "1", "--duration", "0.1", "--no-progress", "--out", str(tmp_path), flag,
                  path])
     err = capsys.readouterr().err.strip().splitlines()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import REQUIRED_SOLVERS
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 
 
 @pytest.mark.parametrize("case", [1, 2])
@@ -42,7 +42,7 @@ def test_same_seed_same_run_and_seed_matters():
 
 def test_plant_is_not_the_prediction_model():
     """Model/plant mismatch is real: the RK4 plant and the Euler prediction differ over one sample."""
-    from ltvmpc import UAMPipeModel
+    from ltvmpc.uam import UAMPipeModel
     from ltvmpc.plant import Plant
     m = UAMPipeModel()
     x, u = np.array([0.4, 0.0]), np.zeros(3)

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from ltvmpc import LTVMPC, ConfigurationError, ModelError, UAMPipeModel
+from ltvmpc import LTVMPC, ConfigurationError, ModelError
+from ltvmpc.uam import UAMPipeModel
 from ltvmpc.models import Model
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 from ltvmpc.stages import linearize_stages
 
 

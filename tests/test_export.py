@@ -217,7 +217,7 @@ def test_parity_user_model_with_disturbance_and_fallbacks(tmp_path):
 
 
 def _uam_gap(tmp_path, duration):
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from ltvmpc.uam import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati", evaluation="jit")
     exp = exported(ctrl, tmp_path, name="uam")
     res = run_uam(ctrl, uam_scenario(2, duration=duration), shadow=exp)
@@ -306,7 +306,7 @@ FLOAT_AGREEMENT = 1e-3  # float build against the double build on the same state
 
 @needs_cc
 def test_float_uam_case2_stabilises_without_hard_violation(tmp_path):
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from ltvmpc.uam import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati", evaluation="jit")
     single = exported(ctrl, tmp_path, name="uamf", precision="float")
     double = exported(ctrl, tmp_path, name="uamd")

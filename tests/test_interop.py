@@ -333,7 +333,7 @@ def test_disturbance_ekf_defaults_are_sized_by_the_model():
 
 
 def test_disturbance_ekf_default_for_the_uam_is_unchanged():
-    from ltvmpc import UAMPipeModel
+    from ltvmpc.uam import UAMPipeModel
     from ltvmpc.observer import DisturbanceEKF
     np.testing.assert_array_equal(np.sqrt(np.diag(DisturbanceEKF(UAMPipeModel()).Qw))[:2], [1e-6, 1e-4])
 

@@ -7,11 +7,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ltvmpc import LTVMPC, LTVMPCError, Model, ModelError, UAMPipeModel, get_backend
-from ltvmpc.campaign import campaign, draw_runs, run_one
+from ltvmpc import LTVMPC, LTVMPCError, Model, ModelError, get_backend
+from ltvmpc.uam import UAMPipeModel
+from ltvmpc.uam.campaign import campaign, draw_runs, run_one
 from ltvmpc.cli import main
 from ltvmpc.observer import DisturbanceEKF
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 from ltvmpc.solvers.faults import FaultInjectingBackend
 
 

@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ltvmpc import ConfigurationError, Model, UAMParams, UAMPipeModel
+from ltvmpc import ConfigurationError, Model
+from ltvmpc.uam import UAMParams, UAMPipeModel
 from ltvmpc.models.base import _central_jacobian
 
 angles = st.floats(-0.6, 0.6)

@@ -186,7 +186,7 @@ def test_an_infeasible_hard_qp_ends_with_an_infeasibility_status_in_few_iteratio
 def test_the_library_built_at_install_gives_the_specialised_solvers_closed_loop(monkeypatch):
     """Without a C compiler riccati runs on the generic library that pip install compiled (any stage sizes);
     its closed loop is the specialised library's."""
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from ltvmpc.uam import run_uam, uam_controller, uam_scenario
     fast = run_uam(uam_controller(2, solver="riccati"), uam_scenario(2, duration=1.0))
     import ltvmpc.native
     monkeypatch.setattr(ltvmpc.native, "c_compiler", lambda: None)

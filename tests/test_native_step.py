@@ -184,7 +184,7 @@ def test_the_native_steps_times_split_the_interior_point_from_the_rest():
 def test_the_native_step_of_a_compiled_model_gives_the_python_steps_plans(evaluation):
     """The paper's UAM (relinearised at every step by the compiled stage function) in closed loop with a tilt
     reference that moves and the wind forecast: the native step's plans are the Python step's."""
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     if evaluation == "jit" and __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
         pytest.skip("evaluation='jit' needs a C compiler")
     native = uam_controller(2, solver="riccati", evaluation=evaluation)
@@ -204,7 +204,7 @@ def test_the_native_step_shifts_the_python_steps_plans_and_starts_again_after_a_
     """With evaluation='jit' the call shifts the last plan itself. A plan made in Python (here the fallback of
     a solve over the time limit, whose trajectory the next steps linearise along) and a reset must reach it:
     the plans stay the Python step's."""
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
         pytest.skip("evaluation='jit' needs a C compiler")
     native = uam_controller(2, solver="riccati", evaluation="jit")
@@ -303,7 +303,7 @@ def test_a_step_with_references_is_one_call_for_every_form_they_take():
 def test_the_first_step_with_an_input_reference_shifts_it_as_the_python_step():
     """With evaluation='jit' and no previous plan, the call linearises along x held and u_ref: the one call
     writes u_ref before it (a reset, then steps with references that change)."""
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
         pytest.skip("evaluation='jit' needs a C compiler")
     native = uam_controller(2, solver="riccati", evaluation="jit")
@@ -368,7 +368,7 @@ def test_the_native_calls_working_set_is_every_array_it_addresses_and_lies_in_on
     function's argument and result pointers) points into an array of ``working_set()``, and every one of
     those arrays but the stage function's own buffers lies in the stage map's arena: a step that starts with
     cold caches reads consecutive memory. The plans stay the Python step's."""
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     if evaluation == "jit":
         if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
             pytest.skip("evaluation='jit' needs a C compiler")
@@ -400,7 +400,7 @@ def test_warm_leaves_every_later_plan_as_it_would_have_been():
     before the first step, between steps with and without moving references, after a fallback (a solve over
     the time limit, also during warm() itself) and after a reset, every plan is exactly that of an identical
     controller that is never warmed."""
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     if __import__("ltvmpc.native", fromlist=["c_compiler"]).c_compiler() is None:
         pytest.skip("evaluation='jit' needs a C compiler")
     warmed = uam_controller(2, solver="riccati", evaluation="jit")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ltvmpc.cli import main
-from ltvmpc.compare import compare
-from ltvmpc.simulation import run_uam, uam_controller, uam_nmpc, uam_scenario
+from ltvmpc.uam.compare import compare
+from ltvmpc.uam import run_uam, uam_controller, uam_nmpc, uam_scenario
 
 STATE = np.array([np.deg2rad(18.0), -0.6])
 WIND = np.linspace(2.0, 3.5, 7).reshape(7, 1)

@@ -1,6 +1,6 @@
 """Figures explain themselves (labels, limits, band, legends, difference panel) and the CLI's text is clean.
 
-Figures are checked through matplotlib's figure objects (``figure_result``, ``figure_tracking``), not through
+Figures are checked through matplotlib's figure objects (``figure_uam``, ``figure_tracking``), not through
 the size of a PNG.
 """
 
@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from ltvmpc.cli import main
-from ltvmpc.plotting import figure_result, figure_tracking
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.plotting import figure_tracking
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam.figures import figure_uam
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +34,7 @@ def _hlines(ax):
 
 
 def test_uam_figure_labels_limits_band_and_legends(run2):
-    fig = figure_result(run2)
+    fig = figure_uam(run2)
     ax = fig.axes
     assert len(ax) == 10
     units = ["(deg)", "(deg/s)", "(N)", "(N)", "(N m)", "(N)", "(N m)", "(N)", "(ms)"]
@@ -58,7 +59,7 @@ def test_overlay_figure_has_a_difference_panel_and_names_the_runs(run2):
     other = copy.deepcopy(run2)
     other.x = other.x + np.deg2rad(0.5)
     other.u = other.u - 0.25
-    fig = figure_result(run2, others={"NMPC (IPOPT)": other})
+    fig = figure_uam(run2, others={"NMPC (IPOPT)": other})
     ax = fig.axes
     assert len(ax) == 12
     dtheta = ax[10].get_lines()[0].get_ydata()

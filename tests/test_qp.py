@@ -6,7 +6,8 @@ import scipy.sparse as sp
 
 from conftest import CASE1_Q, CASE1_R, step_qp
 from ltvmpc.stages import linearize_stages
-from ltvmpc import LTVMPC, UAMPipeModel
+from ltvmpc import LTVMPC
+from ltvmpc.uam import UAMPipeModel
 from ltvmpc.qp import SecondOrderCone, inner_polytope_rows
 
 
@@ -220,7 +221,7 @@ def test_fast_condensing_matches_the_dense_elimination_reference(horizon):
 
 @pytest.mark.parametrize("solver", ["qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp", "clarabel"])
 def test_condensed_formulation_gives_the_sparse_plan(solver):
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     x, D = np.array([np.deg2rad(20), -0.3]), np.full((7, 1), 2.5)
     sparse = uam_controller(1, solver="qpsolvers:piqp" if solver != "clarabel" else "clarabel")
     cond = uam_controller(1, solver=solver, formulation="condensed")

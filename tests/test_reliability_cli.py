@@ -22,9 +22,10 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-import ltvmpc.campaign as campaign_mod
-import ltvmpc.compare as compare_mod
 import ltvmpc.simulation as simulation
+import ltvmpc.uam as uam
+import ltvmpc.uam.campaign as campaign_mod
+import ltvmpc.uam.compare as compare_mod
 from ltvmpc.cli import MAX_STEPS, Number, build_parser, check_steps, main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +35,7 @@ def _no_run(monkeypatch):
     """Make every long run of the CLI fail the test if it starts."""
     def started(*a, **k):
         pytest.fail("the run started")
-    monkeypatch.setattr(simulation, "run_uam", started)
+    monkeypatch.setattr(uam, "run_uam", started)
     monkeypatch.setattr(compare_mod, "compare", started)
     monkeypatch.setattr(campaign_mod, "campaign", started)
 
@@ -264,8 +265,8 @@ def test_atomic_write_keeps_the_old_file_when_interrupted_and_replaces_it_otherw
 
 @pytest.fixture(scope="module")
 def short_run():
-    ctrl = simulation.uam_controller(1, solver="piqp")
-    return simulation.run_uam(ctrl, simulation.uam_scenario(1, duration=0.2), metadata={"solver": "piqp"})
+    ctrl = uam.uam_controller(1, solver="piqp")
+    return uam.run_uam(ctrl, uam.uam_scenario(1, duration=0.2), metadata={"solver": "piqp"})
 
 
 def _interrupt_png_encoder(monkeypatch):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import CASE1_Q, CASE1_R, step_qp
-from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+from ltvmpc import LTVMPC, get_backend
+from ltvmpc.uam import UAMPipeModel
 from ltvmpc.exceptions import ConfigurationError
 from ltvmpc.solvers.riccati import RiccatiBackend, StageMap, riccati_solve
 
@@ -116,7 +117,7 @@ def test_c_solver_takes_the_numpy_substituted_problem():
 
 
 def test_closed_loop_matches_piqp():
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from ltvmpc.uam import run_uam, uam_controller, uam_scenario
     sc = uam_scenario(2, duration=1.0)
     a = run_uam(uam_controller(2, solver="riccati"), sc)
     b = run_uam(uam_controller(2, solver="piqp"), sc)
@@ -311,7 +312,7 @@ def test_interior_point_iterations_on_a_closed_loop():
     of the transient from 25 deg, takes 13 with the polish against 14 without it (two polishes fail there before
     the third holds; without the refinement of the polished point's stationarity rows it took 16).
     Iteration counts do not depend on the machine's speed."""
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from ltvmpc.uam import run_uam, uam_controller, uam_scenario
     ctrl = uam_controller(2, solver="riccati")
     its = []
     step = ctrl.step
@@ -356,7 +357,7 @@ def test_the_native_step_accepts_every_polished_transient_step():
     complementarity is half the tolerance), as an interior point does, so that the check of stage 0's hard
     rows (at most 0) holds; polished onto the rows themselves, steps 3-5 of this run went back to Python for
     the projection onto the hard rows."""
-    from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+    from ltvmpc.uam import run_uam, uam_controller, uam_scenario
     from test_native_step import CountingCall
     ctrl = uam_controller(2, solver="riccati", evaluation="jit")
     assert ctrl.native_step

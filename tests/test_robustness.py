@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from conftest import CASE1_Q, CASE1_R, step_qp
-from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+from ltvmpc import LTVMPC, get_backend
+from ltvmpc.uam import UAMPipeModel
 from ltvmpc.solvers.faults import FaultInjectingBackend
-from ltvmpc.simulation import run_uam, uam_controller, uam_scenario
+from ltvmpc.uam import run_uam, uam_controller, uam_scenario
 
 
 def hard_version(qp, ctrl):

@@ -5,7 +5,8 @@ import pytest
 
 from conftest import CASE1_Q, CASE1_R, REQUIRED_SOLVERS, step_qp
 from ltvmpc.qp import ConicQP
-from ltvmpc import LTVMPC, SolverNotFoundError, UAMPipeModel, available_backends, get_backend
+from ltvmpc import LTVMPC, SolverNotFoundError, available_backends, get_backend
+from ltvmpc.uam import UAMPipeModel
 from ltvmpc.solvers import backend_infos
 
 QP_ONLY = ("qpsolvers:osqp", "qpsolvers:clarabel", "qpsolvers:piqp", "qpsolvers:proxqp")
@@ -179,7 +180,8 @@ def test_generic_violation_check_equals_the_stacked_rows_check():
 def test_custom_backend_gets_the_shifted_plan_only_when_it_declares_a_warm_start(warm):
     """README (a solver of your own): a Backend subclass is handed the shifted previous plan as initvals
     when its warm_start is True, None otherwise; its answers are applied like any backend's."""
-    from ltvmpc import LTVMPC, UAMPipeModel, get_backend
+    from ltvmpc import LTVMPC, get_backend
+    from ltvmpc.uam import UAMPipeModel
     from ltvmpc.solvers import Backend
 
     class Mine(Backend):

@@ -20,7 +20,7 @@ def test_code_warmed_replay_steps_its_twin_before_each_block_and_times_its_own_p
     """host_probe.CodeWarmed: the twin steps (untimed) before the first step of every block, from the same state;
     the timed controller's plans are those it makes alone, and the probe's words report its first steps."""
     from solvers_bench.replay import record, replay, replay_interleaved
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     CodeWarmed = hp.CodeWarmed
     trace = record(case=2, solver="piqp", duration=0.3)
     twin_states = []

@@ -147,7 +147,7 @@ def test_bad_references_name_the_argument(kw, error, name):
 
 
 def test_generic_defaults_are_shared_and_the_uam_preset_keeps_the_papers():
-    from ltvmpc.simulation import uam_controller, uam_nmpc
+    from ltvmpc.uam import uam_controller, uam_nmpc
     m = bicycle.Unicycle()
     point = ([3.0, 0.0, np.pi / 2], [1.0, 1.0 / 3.0])
     for c in (LTVMPC(m, operating_point=point), NMPC(m, operating_point=point)):

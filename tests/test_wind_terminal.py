@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ltvmpc import UAMPipeModel, Wind, WindParams
+from ltvmpc.uam import UAMPipeModel, Wind, WindParams
 from ltvmpc.terminal import lqr_terminal
 
 

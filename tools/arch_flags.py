@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 
-from ltvmpc.simulation import uam_controller
+from ltvmpc.uam import uam_controller
 from ltvmpc.solvers import get_backend
 
 

@@ -442,7 +442,7 @@ def code_warmed_replay(trace: Any, steps: int, block: int = 25, warmup: int = 5,
     each block (:class:`CodeWarmed`) and the backends ``others`` step through ``trace``'s first ``steps``
     states in blocks of ``block``. Returns ``{plain, code_warmed}`` (:func:`solvers_bench.speed.block_starts`
     of each) and ``block_gap_ms`` (:func:`block_gap_ms` of the plain one)."""
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     from solvers_bench.replay import replay_interleaved
     from solvers_bench.speed import block_starts
     jit = lambda: uam_controller(2, solver="riccati", evaluation="jit")
@@ -464,7 +464,7 @@ def run_probe(probes: tuple[str, ...] = PROBES, steps: int = 500, seconds: float
     from solvers_bench.system import machine_info, versions
     out: dict = {"probes": list(probes), "machine": machine_info(), "versions": versions()}
     if any(p != "stalls" for p in probes):
-        from ltvmpc.simulation import uam_controller
+        from ltvmpc.uam import uam_controller
         from solvers_bench.replay import record
         trace = record(case=2, solver="piqp")
         n = min(steps, trace.y.shape[0])

@@ -35,7 +35,7 @@ import numpy as np
 
 from ltvmpc import available_backends
 from ltvmpc.atomic import write_text
-from ltvmpc.simulation import uam_controller, uam_nmpc
+from ltvmpc.uam import uam_controller, uam_nmpc
 
 from .replay import StepTooSlow, record, replay, replay_interleaved
 from .speed_types import (BackendTimes, BlockStarts, ConvergedSteps, PerHorizon, ReferenceSteps, SpeedResult,
@@ -168,7 +168,7 @@ def converged_steps(trace: Any, steps: int, warmup: int, block: int, evaluation:
 
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:
     """Peak resident memory (MB) of a fresh process running a case-2 simulation at ``horizon``."""
-    code = ("import resource; from ltvmpc.simulation import run_uam, uam_controller, uam_scenario; "
+    code = ("import resource; from ltvmpc.uam import run_uam, uam_controller, uam_scenario; "
             f"run_uam(uam_controller(2, solver={solver!r}, horizon={horizon}), uam_scenario(2, duration={duration})); "
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

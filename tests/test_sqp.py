@@ -75,7 +75,7 @@ def test_a_failed_later_iteration_is_reported_not_hidden():
 def _merit_controllers():
     import cartpole
     from ltvmpc import LTVMPC
-    from ltvmpc.simulation import uam_controller
+    from ltvmpc.uam import uam_controller
     yield "uam", uam_controller(2, solver="clarabel", iterations=2, evaluation="compiled")  # rows, ellipse
     yield "unicycle", bicycle.make_controller("clarabel", iterations=2)
     # soft state bounds, rate terms (u_prev read), terminal rows

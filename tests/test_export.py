@@ -255,6 +255,28 @@ def test_parity_through_the_fallback(tmp_path):
     assert worst <= PARITY
 
 
+@needs_cc
+def test_left_out_references_mean_what_they_mean_in_python(tmp_path):
+    """x_ref=None, u_ref=None (the C step's NULL) are zero in the C step as in the Python controller, on a
+    model whose operating point is not zero (where 'held at the operating point' would differ); with the
+    operating point passed explicitly (the header's NAME_x_op, NAME_u_op) both track it alike."""
+    x_op, u_op = np.array([0.15, 0.0]), np.array([-9.81 * np.sin(0.15)])
+    ctrl = LTVMPC(Pendulum(), 15, Q=[10.0, 1.0], R=[0.1], solver="riccati", evaluation="jit",
+                  operating_point=(x_op, u_op, np.zeros(1)))
+    exp = exported(ctrl, tmp_path)
+    worst, _ = closed_loop_gap(ctrl, exp, [0.1, 0.05], 40)  # (every reference None: NULL in C)
+    assert worst <= PARITY
+    ctrl.reset()
+    held = ctrl.step(np.array([0.1, 0.05]), x_ref=x_op, u_ref=u_op)
+    ctrl.reset()
+    zero = ctrl.step(np.array([0.1, 0.05]))
+    assert np.max(np.abs(held.u - zero.u)) > 1e-3  # (the test tells the two meanings apart)
+    worst, _ = closed_loop_gap(ctrl, exp, [0.1, 0.05], 40, x_ref=lambda k: x_op, u_ref=lambda k: u_op)
+    assert worst <= PARITY
+    header = (tmp_path / "ctl" / "ctl.h").read_text()
+    assert "extern const ctl_real ctl_x_op[CTL_NX];" in header and "NULL: zeros" in header
+
+
 # ---------------------------------------------------------------- ltvmpc export
 FACTORY = '''
 import sys

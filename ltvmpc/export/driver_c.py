@@ -3,8 +3,9 @@
 The driver is the C counterpart of what :class:`~ltvmpc.LTVMPC` does around the native step of
 :mod:`ltvmpc.native_step` (``ltvmpc_native_step`` in ``solvers/riccati_ipm.c``, copied into the folder):
 
-* the step data ``v = [x, D, x_ref, u_ref, u_prev]`` written from the caller's arrays (a NULL reference is the
-  operating point held), the previous plan shifted and the stage function called by the native step itself;
+* the step data ``v = [x, D, x_ref, u_ref, u_prev]`` written from the caller's arrays (a NULL forecast or
+  reference is zero, as ``None`` is for ``LTVMPC.step``), the previous plan shifted and the stage function
+  called by the native step itself;
 * when that call does not accept the first input outright, the general path of ``LTVMPC.step``: the other
   starting points of the riccati backend (``RETRY_STARTS``) with its reduced tolerances, the solution's
   violation against the backend's ``feasibility_tol``, the acceptance of ``u_0`` with its projection onto
@@ -66,7 +67,8 @@ ${workspace_fields}} ${P}_workspace;
 void ${P}_init(${P}_workspace *w);
 
 /* One step from the measured state x. d: the disturbance forecast, ${U}_ND per stage (NULL: zeros);
- * x_ref ((N+1) NX) and u_ref (N NU): references per stage (NULL: held at the operating point).
+ * x_ref ((N+1) NX) and u_ref (N NU): references per stage (NULL: zeros, the Python controller's default for
+ * x_ref=None, u_ref=None; to track the operating point pass it, e.g. ${P}_x_op / ${P}_u_op held per stage).
  * Writes the input to apply into u and what happened into info (may be NULL).
  * Returns 0 when the QP's solution is applied, 1 when the safe fallback is, -1 for a NULL w, x or u or a
  * non-finite argument (then nothing is written and the workspace is unchanged). */
@@ -77,6 +79,10 @@ int ${P}_step(${P}_workspace *w, const ${P}_real x[${U}_NX], const ${P}_real d[$
 /* The plan of the last step: its predicted states X ((N+1) NX) and inputs U (N NU), which the next step
  * shifts (zeros before the first step). */
 void ${P}_plan(const ${P}_workspace *w, ${P}_real X[(${U}_N + 1) * ${U}_NX], ${P}_real U[${U}_N * ${U}_NU]);
+
+/* The controller's operating point (x, u): to track it, pass it as x_ref / u_ref held per stage. */
+extern const ${P}_real ${P}_x_op[${U}_NX];
+extern const ${P}_real ${P}_u_op[${U}_NU];
 
 /* The bytes of a workspace (sizeof), for a caller that cannot see the struct. */
 unsigned long ${P}_workspace_size(void);
@@ -377,9 +383,9 @@ int ${P}_step(${P}_workspace *w, const ${P}_real x[${U}_NX], const ${P}_real d[$
     for (i = 0; i < NN * ND; ++i) D[i] = d ? (double)d[i] : 0.0;
     for (i = 0; i < NN * ${nd_model}; ++i) v[${o_D} + i] = D[i];
     for (k = 0; k <= NN; ++k)
-        for (i = 0; i < NX; ++i) v[${o_xref} + k * NX + i] = x_ref ? (double)x_ref[k * NX + i] : ${P}_x_op[i];
+        for (i = 0; i < NX; ++i) v[${o_xref} + k * NX + i] = x_ref ? (double)x_ref[k * NX + i] : 0.0;
     for (k = 0; k < NN; ++k)
-        for (i = 0; i < NU; ++i) v[${o_uref} + k * NU + i] = u_ref ? (double)u_ref[k * NU + i] : ${P}_u_op[i];
+        for (i = 0; i < NU; ++i) v[${o_uref} + k * NU + i] = u_ref ? (double)u_ref[k * NU + i] : 0.0;
     for (i = 0; i < NU; ++i) v[${o_uprev} + i] = 0.0;  /* (riccati takes no rate terms) */
     r = ${P}_native_step(w->a, ${accept_tol});
     if (r == 0) {

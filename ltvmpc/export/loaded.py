@@ -2,8 +2,8 @@
 
 It follows the controller protocol of :func:`~ltvmpc.simulate` (``model``, ``horizon``, ``step``,
 ``reset``), so a test or ``simulate(..., shadow=...)`` can hold the C step against the Python controller.
-Its references default as the Python controller's do (zero; the C API's NULL means the operating point, so
-the arrays are always passed).
+A forecast or reference left out (``None``) is passed as NULL: the C step's default, zero, which is the
+Python controller's default too.
 """
 
 from __future__ import annotations
@@ -115,9 +115,7 @@ class ExportedController:
         """Forget the previous plan (``NAME_init``)."""
         self._init(self._ws.ctypes.data)
 
-    def _stack(self, a: ArrayLike | None, rows: int, cols: int, what: str) -> np.ndarray:
-        if a is None:
-            return np.zeros((rows, cols))
+    def _stack(self, a: ArrayLike, rows: int, cols: int, what: str) -> np.ndarray:
         A = np.asarray(a, float)
         if A.shape == (cols,) or (cols == 1 and A.ndim == 0):
             A = np.tile(A.reshape(1, cols), (rows, 1))
@@ -136,12 +134,16 @@ class ExportedController:
         b["x"][:] = as_vector(x, "state x", self.nx)
         if u_prev is not None:
             as_vector(u_prev, "u_prev", self.nu)
-        if self.nd:
+        given = {"d": d is not None and self.nd > 0, "x_ref": x_ref is not None, "u_ref": u_ref is not None}
+        if given["d"]:
             b["d"][:] = self._stack(d, self.N, self.nd, "disturbance d").ravel()
-        b["x_ref"][:] = self._stack(x_ref, self.N + 1, self.nx, "x_ref").ravel()
-        b["u_ref"][:] = self._stack(u_ref, self.N, self.nu, "u_ref").ravel()
+        if given["x_ref"]:
+            b["x_ref"][:] = self._stack(x_ref, self.N + 1, self.nx, "x_ref").ravel()
+        if given["u_ref"]:
+            b["u_ref"][:] = self._stack(u_ref, self.N, self.nu, "u_ref").ravel()
         p = lambda k: b[k].ctypes.data
-        r = self._step(self._ws.ctypes.data, p("x"), p("d"), p("x_ref"), p("u_ref"), p("u"),
+        q = lambda k: b[k].ctypes.data if given[k] else None  # (None: NULL, the C step's default, zero)
+        r = self._step(self._ws.ctypes.data, p("x"), q("d"), q("x_ref"), q("u_ref"), p("u"),
                        ctypes.addressof(self._info))
         if r < 0:
             raise NonFiniteError("the exported step refused its arguments (non-finite)")

@@ -57,6 +57,7 @@ def vectors_source(P: str, vec: dict[str, np.ndarray]) -> str:
            f"const int {P}_tv_steps = {T};\n"]
     for k in ("x", "d", "x_ref", "u_ref", "u"):
         out.append(c_array(f"{P}_tv_{k}", vec[k], "double", static=False))
+    out.append(c_array(f"{P}_tv_null", vec["null"], "int", static=False))
     return "".join(out)
 
 
@@ -70,6 +71,7 @@ def test_program(P: str) -> str:
 
 extern const int {P}_tv_steps;
 extern const double {P}_tv_x[], {P}_tv_d[], {P}_tv_x_ref[], {P}_tv_u_ref[], {P}_tv_u[];
+extern const int {P}_tv_null[];
 
 static {P}_workspace w;
 
@@ -84,8 +86,8 @@ int main(void) {{
         for (i = 0; i < {U}_N * {U}_ND; ++i) d[i] = ({P}_real){P}_tv_d[t * {U}_N * {U}_ND + i];
         for (i = 0; i < ({U}_N + 1) * {U}_NX; ++i) xr[i] = ({P}_real){P}_tv_x_ref[t * ({U}_N + 1) * {U}_NX + i];
         for (i = 0; i < {U}_N * {U}_NU; ++i) ur[i] = ({P}_real){P}_tv_u_ref[t * {U}_N * {U}_NU + i];
-        /* the recorded references are the operating point: NULL (its meaning) on every other step */
-        if ({P}_step(&w, x, d, t % 2 ? xr : 0, t % 2 ? ur : 0, u, &info) < 0) {{
+        /* where Python was given no references (x_ref=None, u_ref=None: zero), NULL (the same default) */
+        if ({P}_step(&w, x, d, {P}_tv_null[t] ? 0 : xr, {P}_tv_null[t] ? 0 : ur, u, &info) < 0) {{
             printf("step %d: invalid argument\\n", t);
             return 1;
         }}
@@ -124,8 +126,8 @@ C99, no dynamic allocation, no I/O, libm only. Precision: `{precision}`.
     int r = {P}_step(&w, x, d, x_ref, u_ref, u, &info);
 
 * `x[{U}_NX]` the measured state; `d[{U}_N * {U}_ND]` the disturbance forecast per stage (NULL: zeros);
-  `x_ref[({U}_N + 1) * {U}_NX]`, `u_ref[{U}_N * {U}_NU]` references per stage (NULL: held at the
-  operating point); `u[{U}_NU]` the input to apply (always finite and inside the input bounds).
+  `x_ref[({U}_N + 1) * {U}_NX]`, `u_ref[{U}_N * {U}_NU]` references per stage (NULL: zeros, as the Python
+  controller's `x_ref=None`, `u_ref=None`; `{P}_x_op`, `{P}_u_op` hold the operating point); `u[{U}_NU]` the input to apply (always finite and inside the input bounds).
 * returns 0 when the QP's solution is applied, 1 when the safe fallback is, -1 for a NULL or non-finite
   argument (nothing written).
 * `{P}_info`: `status` (0: the QP's solution; a riccati status 1 iteration limit, -1 .. -7 the solver's

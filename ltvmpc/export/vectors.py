@@ -2,9 +2,10 @@
 
 The loop runs the controller on its own prediction model (``model.step``) from the operating point
 perturbed by a few percent of the state box (seeded), with a small disturbance forecast varying per stage
-for a model with disturbances, and the references held at the operating point (the C step's meaning of a
-NULL reference, which the replay passes on every other step). Each step's measured state, forecast,
-references and the input the Python controller applied are recorded.
+for a model with disturbances. On every other step the references are left out (``x_ref=None,
+u_ref=None``: zero, which the replay passes as NULL, the C step's same default); on the others they are the
+operating point held, passed explicitly. Each step's measured state, forecast, references (zeros where left
+out), whether they were left out, and the input the Python controller applied are recorded.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ def perturbed_start(ctrl: Any, seed: int = 0, size: float = 0.05) -> np.ndarray:
 
 
 def record_vectors(ctrl: Any, steps: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """``{"x": (T, nx), "d": (T, N, nd_api), "x_ref": (T, N+1, nx), "u_ref": (T, N, nu), "u": (T, nu)}`` of
+    """``{"x": (T, nx), "d": (T, N, nd_api), "x_ref": (T, N+1, nx), "u_ref": (T, N, nu), "u": (T, nu),
+    "null": (T,)}`` (``null`` 1 where the references were left out, see the module docstring) of
     ``steps`` closed-loop steps of ``ctrl`` (see the module docstring; ``nd_api = max(nd, 1)``). The controller
     is reset before and after."""
     m, N = ctrl.model, ctrl.N
@@ -37,18 +39,24 @@ def record_vectors(ctrl: Any, steps: int, seed: int = 0) -> dict[str, np.ndarray
     rng = np.random.default_rng(seed)
     x = perturbed_start(ctrl, seed)
     X_ref, U_ref = np.tile(x_op, (N + 1, 1)), np.tile(u_op, (N, 1))
-    out: dict[str, list] = {"x": [], "d": [], "x_ref": [], "u_ref": [], "u": []}
+    Z_x, Z_u = np.zeros((N + 1, m.nx)), np.zeros((N, m.nu))
+    out: dict[str, list] = {"x": [], "d": [], "x_ref": [], "u_ref": [], "u": [], "null": []}
     ctrl.reset()
     try:
         for k in range(steps):
             D = np.tile(d_op, (N, 1)) if nd else np.zeros((N, 0))
             if nd:
                 D = D + 0.02 * np.sin(0.3 * (k + np.arange(N)))[:, None] * (1.0 + np.abs(d_op))
-            plan = ctrl.step(x, D if nd else None, x_ref=X_ref, u_ref=U_ref)
+            null = k % 2 == 0
+            if null:
+                plan = ctrl.step(x, D if nd else None)
+            else:
+                plan = ctrl.step(x, D if nd else None, x_ref=X_ref, u_ref=U_ref)
             out["x"].append(x.copy())
             out["d"].append(D if nd else np.zeros((N, 1)))
-            out["x_ref"].append(X_ref.copy())
-            out["u_ref"].append(U_ref.copy())
+            out["x_ref"].append(Z_x if null else X_ref.copy())
+            out["u_ref"].append(Z_u if null else U_ref.copy())
+            out["null"].append(int(null))
             out["u"].append(plan.u.copy())
             x = np.asarray(m.step(x, plan.u, D[0] if nd else np.zeros(0)), float)
             x = x + 1e-3 * rng.standard_normal(m.nx) * np.maximum(np.abs(x_op), 1e-2)

@@ -124,6 +124,9 @@ def test_refuses_what_it_cannot_export(tmp_path):
 
 # ---------------------------------------------------------------- the C step in closed loop (ctypes)
 PARITY = 1e-9  # largest |u_C - u_Python| over a closed loop, double precision (issue 34)
+# the least-violating input: the same QP, whose slack curvature (1e-9) next to the inputs' unit one conditions it
+# as 1e9, solved by DAQP in Python and by the C dual active set
+LEAST_VIOLATING = 1e-6
 
 
 def exported(ctrl, tmp_path, name="ctl", precision="double"):
@@ -275,6 +278,53 @@ def test_left_out_references_mean_what_they_mean_in_python(tmp_path):
     assert worst <= PARITY
     header = (tmp_path / "ctl" / "ctl.h").read_text()
     assert "extern const ctl_real ctl_x_op[CTL_NX];" in header and "NULL: zeros" in header
+
+
+class TwoInputs(Model):
+    """Two inputs in a box and two hard rows: u1 + u2 <= 1 - x2, which no input in the box meets once
+    x2 > 3, and u2 - u1 <= -0.375 x2. There the least-violating input (u2 at its bound, u1 anywhere in a
+    range of equal total violation, nearest the candidate) is not the candidate clipped onto the box."""
+
+    def __init__(self) -> None:
+        super().__init__(nx=2, nu=2, nd=0, ts=0.05, u_lb=[-1.0, -1.0], u_ub=[1.0, 1.0],
+                         constraint_names=["sum", "difference"], soft_constraints=[False, False])
+
+    def f(self, x, u, d):
+        return np.array(self.f_symbolic(x, u, d, np), dtype=float)
+
+    def f_symbolic(self, x, u, d, ops):
+        return [x[1], u[0] + u[1] - 0.5 * x[1]]
+
+    def constraints(self, x, u, d):
+        return np.array(self.constraints_symbolic(x, u, d, np), dtype=float)
+
+    def constraints_symbolic(self, x, u, d, ops):
+        return [u[0] + u[1] + x[1] - 1.0, u[1] - u[0] + 0.375 * x[1]]
+
+
+@needs_cc
+def test_parity_of_the_least_violating_fallback(tmp_path):
+    """Where no input meets the hard rows, the C fallback returns Python's least-violating input (the same
+    penalised QP, ltvmpc.safety), not the candidate clipped onto the box."""
+    from ltvmpc.safety import safe_input
+    ctrl = LTVMPC(TwoInputs(), 10, Q=[1.0, 1.0], R=[1.0, 1.0], solver="riccati", evaluation="jit")
+    exp = exported(ctrl, tmp_path)
+    x, ur = np.array([0.0, 4.0]), np.array([0.8, 0.3])
+    p, q = ctrl.step(x, x_ref=x, u_ref=ur), exp.step(x, x_ref=x, u_ref=ur)
+    assert "least-violating" in p.fallback and "least-violating" in q.fallback
+    # (the first step's fallback is the LQR law around the references: here u_ref itself)
+    Gu = ctrl.model.constraint_jacobians(x, ur, np.zeros(0))[2]
+    u_lv, feasible = safe_input(ur, ctrl.model.u_lb, ctrl.model.u_ub, Gu, Gu @ ur - ctrl.model.constraints(x, ur, ()))
+    assert not feasible and np.max(np.abs(u_lv - p.u)) <= 1e-12
+    assert np.max(np.abs(u_lv - [0.5, -1.0])) <= 1e-6  # (u1 nearest 0.8 where the violation is least)
+    assert np.max(np.abs(p.u - q.u)) <= LEAST_VIOLATING
+    # (the shifted plan's fallback too, then solved steps once the rows can be met again)
+    worst, fallbacks = closed_loop_gap(ctrl, exp, x, 30, x_ref=lambda k: x, u_ref=lambda k: ur)
+    assert fallbacks >= 2 and worst <= LEAST_VIOLATING
+    single = exported(ctrl, tmp_path, name="ctlf", precision="float")  # (its own slack curvature, 1e-3)
+    ctrl.reset()
+    p, q = ctrl.step(x, x_ref=x, u_ref=ur), single.step(x, x_ref=x, u_ref=ur)
+    assert "least-violating" in q.fallback and np.max(np.abs(p.u - q.u)) <= FLOAT_AGREEMENT
 
 
 # ---------------------------------------------------------------- ltvmpc export

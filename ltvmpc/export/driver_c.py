@@ -15,8 +15,10 @@ The driver is the C counterpart of what :class:`~ltvmpc.LTVMPC` does around the 
 
 The projection solves ``min |u - c|^2`` over the box and the hard rows exactly, by Goldfarb and Idnani's dual
 active-set method (the Python step uses DAQP for the same problem; both are exact). Where no input meets the
-rows, the Python step returns the least-violating input of a penalised QP; the driver returns the candidate
-clipped onto the box and reports the same ``fallback`` flag (documented as a limit of the export).
+rows, both return the least-violating input: the same penalised QP in the input and a slack per hard row
+(``ltvmpc.safety``'s ``VIOLATION_WEIGHT`` on the slacks' sum, their curvature ``1e-9``), solved by the same
+dual active-set method with a diagonal metric, started from all slacks at zero (no allocation: every array
+is sized by the export's constants).
 
 Placeholders: ``${P}`` the name prefix, ``${U}`` it upper-cased, the sizes and the table declarations.
 """
@@ -55,7 +57,7 @@ typedef ${real} ${P}_real;  /* the API's scalar type (precision "${precision}") 
 typedef struct {
     int status;      /* 0: the QP's solution applied; else the reason it was not (see README.md) */
     int fallback;    /* 0: none; 1: the shifted previous plan; 2: the terminal LQR law; +4: no input meets the
-                        hard rows (the candidate clipped onto the input box) */
+                        hard rows (the least-violating input, as in Python) */
     int iterations;  /* interior-point iterations of this step, all starts */
     ${P}_real slack; /* largest slack of the soft constraints (their units; 0 when all hold) */
 } ${P}_info;
@@ -108,6 +110,7 @@ DRIVER = r"""/* ${P}.c: the step driver of an exported ltvmpc controller (genera
 #define NHARD ${n_hard}
 #define NG ${ng}
 #define NROW (NHARD + 2 * NU)  /* the projection's rows: hard rows, then the box */
+#define NPV (NU + NHARD)  /* the projection's variables at most: inputs, and a slack per hard row */
 
 unsigned long ${P}_workspace_size(void) { return (unsigned long)sizeof(${P}_workspace); }
 
@@ -164,13 +167,18 @@ static int spd_solve(int n, double *G, double *r) {
     return 1;
 }
 
-/* u = argmin |u - c|^2 over rows A (m x NU, row-major) u <= b; returns 1 when found, 0 when the rows
- * admit no point (or the active set degenerates). */
-static int project(int m, const double *A, const double *b, const double *c, double *u) {
-    int act[NU + 1] = {0}, na = 0, i, j, k, guard;
-    double lam[NU + 2] = {0.0}, G[(NU + 1) * (NU + 1)] = {0.0}, r[NU + 1] = {0.0}, zdir[NU] = {0.0};
-    for (j = 0; j < NU; ++j) u[j] = c[j];
-    for (guard = 0; guard < 10 * (m + NU) + 10; ++guard) {
+/* z = argmin (z - c)' H (z - c) / 2 over rows A (m x n, row-major) z <= b, H diagonal with inverse hinv, by
+ * Goldfarb-Idnani's dual method started from rows 0 .. na0 - 1 active with multipliers lam0 (z = c must be
+ * their minimiser: c on them, the multipliers >= 0); returns 1 when found, 0 when the rows admit no point
+ * (or the active set degenerates). n <= NPV. */
+static int project(int n, int m, const double *A, const double *b, const double *hinv, int na0,
+                   const double *lam0, const double *c, double *u) {
+    int act[NPV + 1] = {0}, na = 0, i, j, k, guard;
+    double lam[NPV + 2] = {0.0}, G[(NPV + 1) * (NPV + 1)] = {0.0}, r[NPV + 1] = {0.0}, zdir[NPV] = {0.0};
+    for (j = 0; j < n; ++j) u[j] = c[j];
+    for (i = 0; i < na0; ++i) { act[i] = i; lam[i] = lam0[i]; }
+    na = na0;
+    for (guard = 0; guard < 10 * (m + n) + 10; ++guard) {
         int p = -1;
         double worst = ${tol_active};
         for (i = 0; i < m; ++i) {  /* the most violated row not active */
@@ -178,34 +186,34 @@ static int project(int m, const double *A, const double *b, const double *c, dou
             int on = 0;
             for (k = 0; k < na; ++k) on |= act[k] == i;
             if (on) continue;
-            for (j = 0; j < NU; ++j) s += A[i * NU + j] * u[j];
+            for (j = 0; j < n; ++j) s += A[i * n + j] * u[j];
             if (s > worst * (1.0 + fabs(b[i]))) { worst = s; p = i; }
         }
         if (p < 0) return 1;
         lam[na] = 0.0;
         for (;;) {
-            const double *ap = A + p * NU;
+            const double *ap = A + p * n;
             double t1 = INFINITY, t2 = INFINITY, s = -b[p], za = 0.0;
             int drop = -1;
-            /* r = (N'N)^{-1} N' a_p, z = a_p - N r (N: the active rows) */
+            /* r = (N' H^-1 N)^{-1} N' H^-1 a_p, z = H^-1 (a_p - N r) (N: the active rows) */
             for (i = 0; i < na; ++i) {
                 double t = 0.0;
-                for (j = 0; j < NU; ++j) t += A[act[i] * NU + j] * ap[j];
+                for (j = 0; j < n; ++j) t += A[act[i] * n + j] * hinv[j] * ap[j];
                 r[i] = t;
                 for (k = 0; k < na; ++k) {
                     double g = 0.0;
-                    for (j = 0; j < NU; ++j) g += A[act[i] * NU + j] * A[act[k] * NU + j];
+                    for (j = 0; j < n; ++j) g += A[act[i] * n + j] * hinv[j] * A[act[k] * n + j];
                     G[i * na + k] = g;
                 }
             }
             if (na && !spd_solve(na, G, r)) return 0;
-            for (j = 0; j < NU; ++j) {
+            for (j = 0; j < n; ++j) {
                 double t = ap[j];
-                for (i = 0; i < na; ++i) t -= A[act[i] * NU + j] * r[i];
-                zdir[j] = t;
-                za += t * ap[j];
+                for (i = 0; i < na; ++i) t -= A[act[i] * n + j] * r[i];
+                zdir[j] = hinv[j] * t;
+                za += zdir[j] * ap[j];
             }
-            for (j = 0; j < NU; ++j) s += ap[j] * u[j];
+            for (j = 0; j < n; ++j) s += ap[j] * u[j];
             for (i = 0; i < na; ++i)
                 if (r[i] > 0.0 && lam[i] / r[i] < t1) { t1 = lam[i] / r[i]; drop = i; }
             if (za > ${tol_direction}) t2 = s / za;
@@ -213,11 +221,11 @@ static int project(int m, const double *A, const double *b, const double *c, dou
             {
                 const double t = t1 < t2 ? t1 : t2;
                 if (t2 < INFINITY)
-                    for (j = 0; j < NU; ++j) u[j] -= t * zdir[j];
+                    for (j = 0; j < n; ++j) u[j] -= t * zdir[j];
                 for (i = 0; i < na; ++i) lam[i] -= t * r[i];
                 lam[na] += t;
                 if (t2 <= t1) {  /* the row becomes active */
-                    if (na == NU) return 0;  /* (more active rows than inputs: degenerate) */
+                    if (na == n) return 0;  /* (more active rows than variables: degenerate) */
                     act[na] = p;
                     ++na;
                     break;
@@ -230,6 +238,39 @@ static int project(int m, const double *A, const double *b, const double *c, dou
         }
     }
     return 0;
+}
+
+/* safety.safe_input's least-violating input where no input meets the hard rows A u <= b (nh of them) within
+ * the box: argmin |u - c|^2 / 2 + W sum(s) + EPS |s|^2 / 2 over lo <= u <= hi, A u - s <= b, s >= 0 (the
+ * same problem, exactly, by project() on (u, s) from the start s = 0, all s >= 0 active with multiplier W);
+ * returns 1 with u in the box, 0 when it degenerates (u untouched). */
+static int least_violating(const ${P}_workspace *w, int nh, const double *A, const double *b, const double *c,
+                           double *u) {
+    double A2[(2 * NHARD + 2 * NU) * NPV + 1] = {0.0}, b2[2 * NHARD + 2 * NU + 1] = {0.0}, hinv[NPV] = {0.0},
+           lam0[NHARD + 1] = {0.0}, z0[NPV] = {0.0}, z[NPV] = {0.0};
+    const int n = NU + nh;
+    int i, j, m = 0;
+    for (j = 0; j < NU; ++j) { hinv[j] = 1.0; z0[j] = c[j]; }
+    for (i = 0; i < nh; ++i) {  /* s_i >= 0, active at the start */
+        hinv[NU + i] = 1.0 / ${viol_curvature};
+        A2[m * n + NU + i] = -1.0;
+        b2[m] = 0.0;
+        lam0[m++] = ${viol_weight};
+    }
+    for (i = 0; i < nh; ++i) {  /* A u - s <= b */
+        for (j = 0; j < NU; ++j) A2[m * n + j] = A[i * NU + j];
+        A2[m * n + NU + i] = -1.0;
+        b2[m++] = b[i];
+    }
+    for (j = 0; j < NU; ++j) {  /* the box */
+        if (isfinite(w->hi[j])) { A2[m * n + j] = 1.0; b2[m++] = w->hi[j]; }
+        if (isfinite(w->lo[j])) { A2[m * n + j] = -1.0; b2[m++] = -w->lo[j]; }
+    }
+    /* (z0 = (c, 0) minimises the objective on s = 0, where its gradient in s is W: the multipliers) */
+    if (!project(n, m, A2, b2, hinv, nh, lam0, z0, z)) return 0;
+    for (j = 0; j < NU; ++j) if (!isfinite(z[j])) return 0;
+    for (j = 0; j < NU; ++j) u[j] = z[j] < w->lo[j] ? w->lo[j] : (z[j] > w->hi[j] ? w->hi[j] : z[j]);
+    return 1;
 }
 
 /* The hard rows of stage 0 at the measured state, Gu u <= h (from this step's stage data), and the input
@@ -248,7 +289,7 @@ static int hard_rows(const ${P}_workspace *w, double *A, double *b) {
 }
 
 /* safety.safe_input: the point of {lo <= u <= hi, Gu u <= h} nearest to c; 0 when no input meets the rows
- * (u = c clipped onto the box). rows_ok = 0: no rows known (the stage function failed): the box alone. */
+ * (then u the least-violating input, see least_violating). rows_ok = 0: no rows known (the stage function failed): the box alone. */
 static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, int rows_ok) {
     double A[NROW * NU + 1] = {0.0}, b[NROW + 1] = {0.0}, c[NU] = {0.0}, cb[NU] = {0.0}, x[NU] = {0.0};
     int nh = rows_ok ? hard_rows(w, A, b) : 0, i, j, m;
@@ -271,7 +312,12 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
         if (isfinite(w->hi[j])) { for (i = 0; i < NU; ++i) A[m * NU + i] = i == j; b[m++] = w->hi[j]; }
         if (isfinite(w->lo[j])) { for (i = 0; i < NU; ++i) A[m * NU + i] = -(i == j); b[m++] = -w->lo[j]; }
     }
-    if (project(m, A, b, c, x)) {
+    {
+        double ones[NU];
+        for (j = 0; j < NU; ++j) ones[j] = 1.0;
+        if (!project(NU, m, A, b, ones, 0, 0, c, x)) m = -1;
+    }
+    if (m >= 0) {
         worst = -INFINITY;
         for (i = 0; i < nh; ++i) {
             double s = -b[i];
@@ -283,6 +329,7 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
             return 1;
         }
     }
+    least_violating(w, nh, A, b, c, u);  /* (where it fails: u stays c clipped onto the box, as in Python) */
     return 0;
 }
 

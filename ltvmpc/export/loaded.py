@@ -154,7 +154,7 @@ class ExportedController:
         if r != 0:
             fallback = _FALLBACKS.get(info.fallback & 3, "fallback")
             if info.fallback & 4:
-                fallback += ", no input meets the hard rows: the candidate clipped onto the box"
+                fallback += ", no input meets the hard rows: least-violating input"
             fallback += f" ({status})"
         return Plan(u=b["u"].astype(float), X=b["X"].astype(float).reshape(self.N + 1, self.nx),
                     U=b["U"].astype(float).reshape(self.N, self.nu), status=status, fallback=fallback,

@@ -24,6 +24,11 @@ DRIVER_TOLERANCES = {
     "double": {"pivot": 1e-14, "active": 1e-12, "direction": 1e-14, "meets": 1e-9, "meets_rel": 1e-7, "shrink": 0.0},
     "float": {"pivot": 1e-8, "active": 1e-6, "direction": 1e-8, "meets": 0.0, "meets_rel": 1e-6, "shrink": 1e-6},
 }
+#: the least-violating input's problem (``ltvmpc.safety.safe_input``): the slacks' curvature per precision
+#: (double: safety's own 1e-9; float: 1e-3, since 1 / 1e-9 next to the inputs' unit curvature is below float's
+#: resolution; it changes the slacks' weight by 1e-3 s / VIOLATION_WEIGHT, which decides only between inputs of
+#: equal total violation)
+VIOLATION_CURVATURE = {"double": 1e-9, "float": 1e-3}
 #: (``shrink``: the float build projects onto the hard rows tightened by ``shrink (1 + |h|)``, about eight
 #: units of float's resolution, so that its rounding does not leave the projected input outside them)
 #: the acceptance tolerance of the first input and of the solution's violation in a float build

@@ -25,7 +25,8 @@ import numpy as np
 from ..exceptions import ConfigurationError
 from .csource import c_array, c_number, casadi_source, solver_source
 from .driver_c import DRIVER, HEADER
-from .precision import DRIVER_TOLERANCES, FLOAT_ACCEPT_TOL, FLOAT_SETTINGS, riccati_work_bytes, to_single
+from .precision import (DRIVER_TOLERANCES, FLOAT_ACCEPT_TOL, FLOAT_SETTINGS, VIOLATION_CURVATURE, riccati_work_bytes,
+                        to_single)
 from .tables import SM_BUFFERS, SM_NAMES, ExportTables, export_tables
 from .vectors import record_vectors
 
@@ -265,6 +266,9 @@ def _sources(t: ExportTables, P: str, precision: str, vec: dict) -> dict[str, st
     from ..solvers.riccati import INACCURATE_TOL
     sub["inaccurate_tol"] = c_number(INACCURATE_TOL if precision == "double" else FLOAT_SETTINGS["inaccurate_tol"])
     sub.update({f"tol_{k}": c_number(v) for k, v in DRIVER_TOLERANCES[precision].items()})
+    from ..safety import VIOLATION_WEIGHT
+    sub["viol_weight"] = c_number(VIOLATION_WEIGHT)
+    sub["viol_curvature"] = c_number(VIOLATION_CURVATURE[precision])
     if precision == "float":
         sub["workspace_fields"] = to_single(fields, f"{P}_real")
     files = {f"{P}.h": Template(HEADER).substitute(sub), f"{P}.c": Template(DRIVER).substitute(sub),

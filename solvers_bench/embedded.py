@@ -11,7 +11,9 @@ For the UAM case 2 preset (N = 7) and the cart-pole example (N = 20), both with 
    virtual clock): the largest ``|u - u_double| / (1 + |u_double|)`` against the inputs recorded from the
    double Python controller, and instructions per step from that clock read through SysTick (25 MHz: a
    resolution of 40 instructions).
-3. **Host timing.** The exported double build's step (a host harness calling ``NAME_step`` on the recorded
+3. **Float in closed loop.** The float build on the host (:func:`float_closed_loop`): its fallback steps,
+   its inputs against its double build's on the same states, the hard rows on the plant.
+4. **Host timing.** The exported double build's step (a host harness calling ``NAME_step`` on the recorded
    states, ``clock_gettime``) against the Python controller's one-call step (``LTVMPC.step``, the native
    step) on the same states, in the same run.
 
@@ -321,6 +323,50 @@ def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 
             "exported_cflags": flags}
 
 
+#: the float build's closed loops on the host (:func:`float_closed_loop`): UAM case 2's scenario (6 s, wind,
+#: mass error, noise) and the cart-pole example's swing-up start, 150 steps
+CARTPOLE_START, CARTPOLE_STEPS = (0.0, 0.0, 0.25, 0.0), 150
+
+
+def float_closed_loop(key: str, ctrl: Any, single: Path, double: Path) -> dict[str, Any]:
+    """The float build in closed loop on the host (``ExportedController``), its double build stepped on the
+    same states as a shadow: the largest ``|u_float - u_double| / (1 + |u_double|)`` over all steps and over
+    the steps where neither took the fallback, the float build's fallback steps, the largest hard-row value on
+    the plant (``<= 0``: held) and whether the loop ends at rest (UAM: its ``stabilised``; cart-pole: pole
+    within 0.01 rad and cart within 0.05 m of the origin)."""
+    from ltvmpc import ExportedController
+    f = ExportedController(single, model=ctrl.model)
+    d = ExportedController(double, model=ctrl.model)
+    m = ctrl.model
+    if key == "uam_case2":
+        from ltvmpc.simulation import run_uam, uam_scenario
+        res = run_uam(f, uam_scenario(2, duration=6.0), shadow=d)
+        s = res.summary()
+        u, ud = np.asarray(res.u), np.asarray(res.u_shadow)
+        fb = np.array([bool(v) for v in res.fallback])
+        fb_d = np.zeros_like(fb)  # (the shadow's plans are not kept: its fallbacks are not counted)
+        worst_row, at_rest, steps = s["max_margin_violation"], bool(s["stabilised"]), int(s["steps"])
+    else:
+        x = np.asarray(CARTPOLE_START, float)
+        us, uds, fbs, fbds, rows = [], [], [], [], []
+        hard = np.flatnonzero(~np.asarray(m.soft_constraints, bool)) if m.ng else np.zeros(0, int)
+        for _ in range(CARTPOLE_STEPS):
+            p, q = f.step(x), d.step(x)
+            us.append(p.u), uds.append(q.u), fbs.append(bool(p.fallback)), fbds.append(bool(q.fallback))
+            if hard.size:
+                rows.append(float(np.max(m.constraints(x, p.u, np.zeros(m.nd))[hard])))
+            x = m.step(x, p.u, np.zeros(m.nd))
+        u, ud, fb, fb_d = np.array(us), np.array(uds), np.array(fbs), np.array(fbds)
+        worst_row = max(rows) if rows else None
+        at_rest, steps = bool(abs(x[2]) < 0.01 and abs(x[0]) < 0.05), CARTPOLE_STEPS
+    rel = np.max(np.abs(u - ud) / (1.0 + np.abs(ud)), axis=1)
+    solved = ~(fb | fb_d)
+    return {"steps": steps, "fallback_steps": int(fb.sum()),
+            "max_rel_error_vs_double": float(rel.max()),
+            "max_rel_error_vs_double_solved_steps": float(rel[solved].max()) if solved.any() else None,
+            "max_hard_row_on_plant": worst_row, "at_rest": at_rest}
+
+
 def _controllers() -> dict[str, Any]:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
     from cartpole import CartPole
@@ -357,6 +403,7 @@ def run(steps: int = 100, workdir: str | None = None) -> dict[str, Any]:
         else:
             entry["cortex_m4f_float"] = {"skipped": cross}
             entry["emulated"] = {"skipped": cross}
+        entry["float_closed_loop"] = float_closed_loop(key, ctrl, f_single, f_double)
         entry["host"] = host_timing(ctrl, f_double, f"{key}_d", steps)
         res["controllers"][key] = entry
     return res
@@ -417,6 +464,17 @@ def embedded_markdown(res: dict[str, Any]) -> str:
              row(f"float on emulated Cortex-M4 ({QEMU_MACHINE}) vs double, largest relative \\|du\\|",
                  lambda c: num(get(c, "emulated", "max_rel_error_vs_double"), ".1e")),
              row("fallback steps on the board", lambda c: num(get(c, "emulated", "fallback_steps"), "d")),
+             row("float closed loop on the host (UAM: the 6 s scenario; cart-pole: 150 steps from a 0.25 rad "
+                 "tilt): fallback steps",
+                 lambda c: f"{num(get(c, 'float_closed_loop', 'fallback_steps'), 'd')} of "
+                           f"{num(get(c, 'float_closed_loop', 'steps'), 'd')}"),
+             row("float closed loop vs its double build on the same states, largest relative \\|du\\|: all "
+                 "steps / steps neither fell back",
+                 lambda c: f"{num(get(c, 'float_closed_loop', 'max_rel_error_vs_double'), '.1e')} / "
+                           f"{num(get(c, 'float_closed_loop', 'max_rel_error_vs_double_solved_steps'), '.1e')}"),
+             row("float closed loop: largest hard row on the plant (<= 0 held), at rest at the end",
+                 lambda c: f"{num(get(c, 'float_closed_loop', 'max_hard_row_on_plant'), '.1e')}, "
+                           f"{ {True: 'yes', False: 'no', None: '-'}[get(c, 'float_closed_loop', 'at_rest')] }"),
              row("instructions per step on the emulated M4, mean / max",
                  lambda c: f"{num(get(c, 'emulated', 'instructions_per_step_mean'), ',.0f')} / "
                            f"{num(get(c, 'emulated', 'instructions_per_step_max'), ',.0f')}"),

@@ -405,10 +405,16 @@ def test_float_cartpole_stabilises_without_hard_violation(tmp_path):
         worst_row = max(worst_row, float(np.max(m.constraints(x, p.u, np.zeros(0)))))
         x = m.step(x, p.u, np.zeros(0))
     assert abs(x[2]) < 0.01 and abs(x[0]) < 0.05  # upright, near the origin after 3 s
-    # the hard motor rows held on the plant, to float's resolution (a few 1e-7 N on rows of 10 N). (Some float
-    # solves of this N = 20 horizon stop with a factorisation failure and take the fallback, so its inputs are
-    # not held against the double build's here; the UAM's are, above.)
+    # the hard motor rows held on the plant, to float's resolution (a few 1e-7 N on rows of 10 N). (A float
+    # solve of this N = 20 horizon can still stop with a factorisation failure and take the fallback: the
+    # count and the inputs against the double build's are measured by python -m solvers_bench embedded.)
     assert worst_row <= 1e-6
+    # the float build refines every Newton direction (double only beyond barrier weights of 1e8), with up to
+    # 8 steps: the cause of most of its factorisation failures (ltvmpc/export/precision.py)
+    solver = (tmp_path / "cpf" / "cpf_solver.c").read_text()
+    assert "REFINE_W = 0.0f," in solver and "REFINE_W = 1e8" not in solver
+    opts = (tmp_path / "cpf" / "cpf_data.c").read_text().split("cpf_opts")[1]
+    assert opts.count(", 8.0f,") == 3  # (refine, in each start's opts)
 
 
 @needs_cc

@@ -4,7 +4,8 @@
   empty one gets one zero entry (C has no arrays of size 0) and its size is kept apart by the caller.
 * :func:`solver_source` copies ``ltvmpc/solvers/riccati_ipm.c`` (the interior point, the stage gather, the
   one-call step) for the folder: without the condensed step's products and the clock (the exported step
-  reports no times), its entry points renamed to the export's prefix. The solver's arithmetic is the copied
+  reports no times), its entry points renamed to the export's prefix, and in a float build the refinement
+  threshold of :data:`.precision.FLOAT_SOLVER_CONSTANTS`. The solver's arithmetic is the copied
   text itself; only lines named here are removed, each checked to exist.
 * :func:`casadi_source` generates a CasADi function as self-contained C (CasADi's code generator, no CasADi
   runtime) that compiles under ``-std=c99 -Wall -Wextra -Werror -pedantic``: parameters a generated function
@@ -57,9 +58,23 @@ def c_array(name: str, values: Any, ctype: str, static: bool = True, per_line: i
     return f"{'static ' if static else ''}const {ctype} {name}[{len(items)}] = {{\n    {body}\n}};\n"
 
 
-def solver_source(prefix: str) -> str:
-    """The solver's C source for an export with name ``prefix`` (see the module docstring)."""
+#: the solver's constants a float build sets otherwise (:data:`.precision.FLOAT_SOLVER_CONSTANTS`): the text
+#: each replaces in ``riccati_ipm.c``
+_FLOAT_CONSTANTS = {"refine_w": "REFINE_W = 1e8,"}
+
+
+def solver_source(prefix: str, precision: str = "double") -> str:
+    """The solver's C source for an export with name ``prefix`` (see the module docstring); for
+    ``precision="float"`` with :data:`.precision.FLOAT_SOLVER_CONSTANTS` (each replaced text checked to
+    exist)."""
+    from .precision import FLOAT_SOLVER_CONSTANTS
     s = _SOLVER.read_text()
+    if precision == "float":
+        for key, text in _FLOAT_CONSTANTS.items():
+            if s.count(text) != 1:
+                raise ConfigurationError(f"export: {_SOLVER.name} does not have the constant {text!r} the float build "
+                                         f"sets (update ltvmpc/export/csource.py)")
+            s = s.replace(text, f"{text.split('=')[0]}= {FLOAT_SOLVER_CONSTANTS[key]!r},")
     cut = s.find("/* ---- the condensed step's products")
     start, end = s.find("/* seconds on a monotonic clock */"), s.find("typedef int (*casadi_fn)")
     removed = ("#define _POSIX_C_SOURCE 200809L /* clock_gettime under -std=c11 */\n", "#include <time.h>\n",

@@ -17,7 +17,18 @@ import re
 
 #: the interior point's tolerances of a float build (absolute primal residual, dual residual relative to
 #: the gradient scale, and the complementarity gap), and its reduced ("inaccurate") tolerance
-FLOAT_SETTINGS = {"tol": 1e-4, "tol_gap": 1e-4, "inaccurate_tol": 1e-3, "reg": 1e-4}
+FLOAT_SETTINGS = {"tol": 1e-4, "tol_gap": 1e-4, "inaccurate_tol": 1e-3, "reg": 1e-4, "refine": 8}
+#: constants of the interior point (``riccati_ipm.c``) that a float build sets otherwise: ``refine_w``, the
+#: barrier weight beyond which a Newton direction's stationarity defect is checked and refined (up to
+#: ``refine`` steps, :data:`FLOAT_SETTINGS`). Double checks from 1e8, where its rounding (2.2e-16 relative)
+#: first shows; float's (1.2e-7) shows ~1e9 times earlier, so a float build checks every direction. On three
+#: 150-step cart-pole loops (N = 20) the float build's factorisation ("reduced Hessian not positive
+#: definite": the Riccati recursion's cost-to-go turned indefinite by rounding, after directions the
+#: factors' rounding had spoilt left the dual residual at 1 - 25 while the barrier weights grew) then failed on
+#: 1, 0, 0 steps instead of 17, 7, 2 (threshold 1e3 with 3 steps: 3, 0, 0). A relative diagonal shift of the
+#: input Hessians or a clamp of the Schur complement's pivots made it worse (14 to 73 of 150), and so did
+#: stopping the interior point at a float-sized complementarity.
+FLOAT_SOLVER_CONSTANTS = {"refine_w": 0.0}
 #: the driver's tolerances per precision: acceptance of u_0 (box and hard rows, relative to 1 + |bound|),
 #: the solution's largest row violation, and the projection's (pivot, active row, direction, rows met)
 DRIVER_TOLERANCES = {

@@ -93,7 +93,7 @@ def _single_tables(t: ExportTables) -> ExportTables:
     dims = t.dims.copy()
     dims[11] = riccati_work_bytes(t.N, m, t.nx, nus, 4)
     opts = [(FLOAT_SETTINGS["tol"], FLOAT_SETTINGS["tol_gap"] / max(M, 1), o[2], max(o[3], FLOAT_SETTINGS["reg"]),
-             *o[4:]) for o in t.opts]
+             o[4], o[5], max(o[6], FLOAT_SETTINGS["refine"]), *o[7:]) for o in t.opts]
     return replace(t, dims=dims, opts=opts, accept_tol=FLOAT_ACCEPT_TOL, feasibility_tol=FLOAT_ACCEPT_TOL)
 
 
@@ -273,7 +273,7 @@ def _sources(t: ExportTables, P: str, precision: str, vec: dict) -> dict[str, st
         sub["workspace_fields"] = to_single(fields, f"{P}_real")
     files = {f"{P}.h": Template(HEADER).substitute(sub), f"{P}.c": Template(DRIVER).substitute(sub),
              f"{P}_internal.h": _internal_header(t, P), f"{P}_data.c": _data_source(t, P),
-             f"{P}_solver.c": solver_source(P)}
+             f"{P}_solver.c": solver_source(P, precision)}
     if precision == "float":
         for k in (f"{P}.c", f"{P}_internal.h", f"{P}_data.c", f"{P}_solver.c"):
             files[k] = to_single(files[k], f"{P}_real")

@@ -80,6 +80,7 @@ _RUNNER = """/* replays the float build's test vectors on the board, with SysTic
 #include "@P@.h"
 extern const int @P@_tv_steps;
 extern const double @P@_tv_x[], @P@_tv_d[], @P@_tv_x_ref[], @P@_tv_u_ref[], @P@_tv_u[];
+extern const int @P@_tv_null[];
 static @P@_workspace w;
 #define SYST_CSR (*(volatile unsigned long *)0xE000E010UL)
 #define SYST_RVR (*(volatile unsigned long *)0xE000E014UL)
@@ -123,6 +124,7 @@ _HOST_TIMER = """/* host timing of the exported step on the recorded states (POS
 #include "@P@.h"
 extern const int @P@_tv_steps;
 extern const double @P@_tv_x[], @P@_tv_d[], @P@_tv_x_ref[], @P@_tv_u_ref[], @P@_tv_u[];
+extern const int @P@_tv_null[];
 static @P@_workspace w;
 static double now(void) { struct timespec ts; clock_gettime(CLOCK_MONOTONIC, &ts); return ts.tv_sec + 1e-9 * ts.tv_nsec; }
 int main(void) {
@@ -134,7 +136,8 @@ int main(void) {
         for (t = 0; t < @P@_tv_steps; ++t) {
             const double t0 = now();
             @P@_step(&w, @P@_tv_x + t * @U@_NX, @P@_tv_d + t * @U@_N * @U@_ND,
-                     @P@_tv_x_ref + t * (@U@_N + 1) * @U@_NX, @P@_tv_u_ref + t * @U@_N * @U@_NU, u, &info);
+                     @P@_tv_null[t] ? 0 : @P@_tv_x_ref + t * (@U@_N + 1) * @U@_NX,
+                     @P@_tv_null[t] ? 0 : @P@_tv_u_ref + t * @U@_N * @U@_NU, u, &info);
             printf("%.9e\\n", now() - t0);
         }
     }
@@ -286,17 +289,11 @@ def emulate(elf: str, timeout: float = 600) -> dict[str, Any]:
             "qemu_wall_s": wall}
 
 
-def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 20) -> dict[str, Any]:
-    """Median seconds per step of the exported double build (host harness) and of the Python controller's
-    one-call step on the same recorded states, in this run."""
-    folder = folder.resolve()
-    from ltvmpc.export.package import CFLAGS
-    from ltvmpc.export.vectors import record_vectors
+def _time_export(folder: Path, name: str, flags: list[str], reps: int) -> np.ndarray:
+    """Seconds per step of the export in ``folder`` built with ``flags`` (the host harness, recorded calls)."""
     from ltvmpc.native import c_compiler
     cc = c_compiler()
     assert cc is not None
-    from ltvmpc.native import arch_flags
-    flags = [*CFLAGS, "-O3", *arch_flags()]  # (as the Python controller's riccati library is built)
     _run(["make", "-C", str(folder), "clean"], folder)
     _run(["make", "-C", str(folder), f"lib{name}.a", f"CFLAGS={' '.join(flags)}"], folder)
     (folder / "host_timer.c").write_text(_HOST_TIMER.replace("@P@", name).replace("@U@", name.upper())
@@ -304,7 +301,23 @@ def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 
     exe = folder / "host_timer"
     _run([cc, *flags, "-o", str(exe), str(folder / "host_timer.c"),
           str(folder / f"{name}_vectors.c"), str(folder / f"lib{name}.a"), "-lm"], folder)
-    c_times = np.array([float(v) for v in _run([str(exe)], folder).split()])
+    return np.array([float(v) for v in _run([str(exe)], folder).split()])
+
+
+def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 20) -> dict[str, Any]:
+    """Median seconds per step of the exported double build (host harness) and of the Python controller's
+    one-call step on the same recorded states and calls (references left out where the recording left them
+    out), in this run. The export is built as the Python controller's riccati library is (``-O3`` and the
+    portable :func:`~ltvmpc.native.arch_flags`), and once more with :func:`~ltvmpc.native.host_flags` (the
+    host CPU's instructions, which the shipped Makefile does not use)."""
+    folder = folder.resolve()
+    from ltvmpc.export.package import CFLAGS
+    from ltvmpc.export.vectors import record_vectors
+    from ltvmpc.native import arch_flags, host_flags
+    flags = [*CFLAGS, "-O3", *arch_flags()]  # (as the Python controller's riccati library is built)
+    flags_host = [*CFLAGS, "-O3", *host_flags()]
+    c_times = _time_export(folder, name, flags, reps)
+    c_host = _time_export(folder, name, flags_host, reps)
     vec = record_vectors(ctrl, vec_steps)
     py = []
     nd = ctrl.model.nd
@@ -312,15 +325,17 @@ def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 
         ctrl.reset()
         for k in range(vec["u"].shape[0]):
             args = (vec["x"][k], vec["d"][k] if nd else None)
+            refs = {} if vec["null"][k] else {"x_ref": vec["x_ref"][k], "u_ref": vec["u_ref"][k]}
             t0 = time.perf_counter()
-            ctrl.step(*args, x_ref=vec["x_ref"][k], u_ref=vec["u_ref"][k])
+            ctrl.step(*args, **refs)
             py.append(time.perf_counter() - t0)
     ctrl.reset()
-    c_med, p_med = float(np.median(c_times)), float(np.median(py))
+    c_med, h_med, p_med = float(np.median(c_times)), float(np.median(c_host)), float(np.median(py))
     return {"exported_double_step_us_median": 1e6 * c_med, "python_one_call_step_us_median": 1e6 * p_med,
             "ratio_exported_over_python": c_med / p_med, "samples_exported": int(c_times.size),
             "samples_python": len(py), "python_step_is_one_native_call": bool(ctrl.native_step),
-            "exported_cflags": flags}
+            "exported_cflags": flags, "exported_host_cpu_step_us_median": 1e6 * h_med,
+            "ratio_exported_host_cpu_over_python": h_med / p_med, "exported_host_cpu_cflags": flags_host}
 
 
 #: the float build's closed loops on the host (:func:`float_closed_loop`): UAM case 2's scenario (6 s, wind,
@@ -482,6 +497,11 @@ def embedded_markdown(res: dict[str, Any]) -> str:
                  lambda c: f"{num(get(c, 'host', 'exported_double_step_us_median'), '.1f')} / "
                            f"{num(get(c, 'host', 'python_one_call_step_us_median'), '.1f')} = "
                            f"{num(get(c, 'host', 'ratio_exported_over_python'), '.2f')}"),
+             row("host: the export built for the host CPU (`ltvmpc.native.host_flags`, `-march=native` on "
+                 "x86-64; not the Makefile's default) / Python one-call step (medians, us)",
+                 lambda c: f"{num(get(c, 'host', 'exported_host_cpu_step_us_median'), '.1f')} / "
+                           f"{num(get(c, 'host', 'python_one_call_step_us_median'), '.1f')} = "
+                           f"{num(get(c, 'host', 'ratio_exported_host_cpu_over_python'), '.2f')}"),
              "", "| target | this run | bound | met |", "|---|---|---|---|"]
     for t in targets(res).values():
         v = t["value"]

@@ -8,8 +8,11 @@ import numpy as np
 
 from .csource import c_array
 
-#: the C flags of the folder's Makefile (and of :class:`~ltvmpc.export.ExportedController`'s build)
-CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: the C flags of the folder's Makefile (and of :class:`~ltvmpc.export.ExportedController`'s build): ``-O3``
+#: and ``-ffp-contract=off`` as the Python controller's riccati library is built (``ltvmpc.native.arch_flags``:
+#: ``a * b + c`` rounded twice also where the architecture has a fused multiply-add, e.g. aarch64, so that
+#: the C step's arithmetic is the Python step's on every CPU)
+CFLAGS = ("-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
 
 def sources(P: str, with_model: bool) -> list[str]:

@@ -487,7 +487,8 @@ def embedded_markdown(res: dict[str, Any]) -> str:
                  "steps / steps neither fell back",
                  lambda c: f"{num(get(c, 'float_closed_loop', 'max_rel_error_vs_double'), '.1e')} / "
                            f"{num(get(c, 'float_closed_loop', 'max_rel_error_vs_double_solved_steps'), '.1e')}"),
-             row("float closed loop: largest hard row on the plant (<= 0 held), at rest at the end",
+             row("float closed loop: largest hard-row value on the plant (<= 0: held; a float build rounds to about "
+                 "1e-7 of a row's scale), at rest at the end",
                  lambda c: f"{num(get(c, 'float_closed_loop', 'max_hard_row_on_plant'), '.1e')}, "
                            f"{ {True: 'yes', False: 'no', None: '-'}[get(c, 'float_closed_loop', 'at_rest')] }"),
              row("instructions per step on the emulated M4, mean / max",

@@ -135,11 +135,11 @@ class ExportedController:
         if u_prev is not None:
             as_vector(u_prev, "u_prev", self.nu)
         given = {"d": d is not None and self.nd > 0, "x_ref": x_ref is not None, "u_ref": u_ref is not None}
-        if given["d"]:
+        if d is not None and self.nd:
             b["d"][:] = self._stack(d, self.N, self.nd, "disturbance d").ravel()
-        if given["x_ref"]:
+        if x_ref is not None:
             b["x_ref"][:] = self._stack(x_ref, self.N + 1, self.nx, "x_ref").ravel()
-        if given["u_ref"]:
+        if u_ref is not None:
             b["u_ref"][:] = self._stack(u_ref, self.N, self.nu, "u_ref").ravel()
         p = lambda k: b[k].ctypes.data
         q = lambda k: b[k].ctypes.data if given[k] else None  # (None: NULL, the C step's default, zero)

@@ -11,7 +11,9 @@ For the UAM case 2 preset (N = 7) and the cart-pole example (N = 20), both with 
    virtual clock): the largest ``|u - u_double| / (1 + |u_double|)`` against the inputs recorded from the
    double Python controller, and instructions per step from that clock read through SysTick (25 MHz: a
    resolution of 40 instructions).
-3. **Host timing.** The exported double build's step (a host harness calling ``NAME_step`` on the recorded
+3. **Float in closed loop.** The float build on the host (:func:`float_closed_loop`): its fallback steps,
+   its inputs against its double build's on the same states, the hard rows on the plant.
+4. **Host timing.** The exported double build's step (a host harness calling ``NAME_step`` on the recorded
    states, ``clock_gettime``) against the Python controller's one-call step (``LTVMPC.step``, the native
    step) on the same states, in the same run.
 
@@ -78,6 +80,7 @@ _RUNNER = """/* replays the float build's test vectors on the board, with SysTic
 #include "@P@.h"
 extern const int @P@_tv_steps;
 extern const double @P@_tv_x[], @P@_tv_d[], @P@_tv_x_ref[], @P@_tv_u_ref[], @P@_tv_u[];
+extern const int @P@_tv_null[];
 static @P@_workspace w;
 #define SYST_CSR (*(volatile unsigned long *)0xE000E010UL)
 #define SYST_RVR (*(volatile unsigned long *)0xE000E014UL)
@@ -121,6 +124,7 @@ _HOST_TIMER = """/* host timing of the exported step on the recorded states (POS
 #include "@P@.h"
 extern const int @P@_tv_steps;
 extern const double @P@_tv_x[], @P@_tv_d[], @P@_tv_x_ref[], @P@_tv_u_ref[], @P@_tv_u[];
+extern const int @P@_tv_null[];
 static @P@_workspace w;
 static double now(void) { struct timespec ts; clock_gettime(CLOCK_MONOTONIC, &ts); return ts.tv_sec + 1e-9 * ts.tv_nsec; }
 int main(void) {
@@ -132,7 +136,8 @@ int main(void) {
         for (t = 0; t < @P@_tv_steps; ++t) {
             const double t0 = now();
             @P@_step(&w, @P@_tv_x + t * @U@_NX, @P@_tv_d + t * @U@_N * @U@_ND,
-                     @P@_tv_x_ref + t * (@U@_N + 1) * @U@_NX, @P@_tv_u_ref + t * @U@_N * @U@_NU, u, &info);
+                     @P@_tv_null[t] ? 0 : @P@_tv_x_ref + t * (@U@_N + 1) * @U@_NX,
+                     @P@_tv_null[t] ? 0 : @P@_tv_u_ref + t * @U@_N * @U@_NU, u, &info);
             printf("%.9e\\n", now() - t0);
         }
     }
@@ -284,17 +289,11 @@ def emulate(elf: str, timeout: float = 600) -> dict[str, Any]:
             "qemu_wall_s": wall}
 
 
-def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 20) -> dict[str, Any]:
-    """Median seconds per step of the exported double build (host harness) and of the Python controller's
-    one-call step on the same recorded states, in this run."""
-    folder = folder.resolve()
-    from ltvmpc.export.package import CFLAGS
-    from ltvmpc.export.vectors import record_vectors
+def _time_export(folder: Path, name: str, flags: list[str], reps: int) -> np.ndarray:
+    """Seconds per step of the export in ``folder`` built with ``flags`` (the host harness, recorded calls)."""
     from ltvmpc.native import c_compiler
     cc = c_compiler()
     assert cc is not None
-    from ltvmpc.native import arch_flags
-    flags = [*CFLAGS, "-O3", *arch_flags()]  # (as the Python controller's riccati library is built)
     _run(["make", "-C", str(folder), "clean"], folder)
     _run(["make", "-C", str(folder), f"lib{name}.a", f"CFLAGS={' '.join(flags)}"], folder)
     (folder / "host_timer.c").write_text(_HOST_TIMER.replace("@P@", name).replace("@U@", name.upper())
@@ -302,7 +301,23 @@ def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 
     exe = folder / "host_timer"
     _run([cc, *flags, "-o", str(exe), str(folder / "host_timer.c"),
           str(folder / f"{name}_vectors.c"), str(folder / f"lib{name}.a"), "-lm"], folder)
-    c_times = np.array([float(v) for v in _run([str(exe)], folder).split()])
+    return np.array([float(v) for v in _run([str(exe)], folder).split()])
+
+
+def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 20) -> dict[str, Any]:
+    """Median seconds per step of the exported double build (host harness) and of the Python controller's
+    one-call step on the same recorded states and calls (references left out where the recording left them
+    out), in this run. The export is built as the Python controller's riccati library is (``-O3`` and the
+    portable :func:`~ltvmpc.native.arch_flags`), and once more with :func:`~ltvmpc.native.host_flags` (the
+    host CPU's instructions, which the shipped Makefile does not use)."""
+    folder = folder.resolve()
+    from ltvmpc.export.package import CFLAGS
+    from ltvmpc.export.vectors import record_vectors
+    from ltvmpc.native import arch_flags, host_flags
+    flags = [*CFLAGS, "-O3", *arch_flags()]  # (as the Python controller's riccati library is built)
+    flags_host = [*CFLAGS, "-O3", *host_flags()]
+    c_times = _time_export(folder, name, flags, reps)
+    c_host = _time_export(folder, name, flags_host, reps)
     vec = record_vectors(ctrl, vec_steps)
     py = []
     nd = ctrl.model.nd
@@ -310,15 +325,61 @@ def host_timing(ctrl: Any, folder: Path, name: str, vec_steps: int, reps: int = 
         ctrl.reset()
         for k in range(vec["u"].shape[0]):
             args = (vec["x"][k], vec["d"][k] if nd else None)
+            refs = {} if vec["null"][k] else {"x_ref": vec["x_ref"][k], "u_ref": vec["u_ref"][k]}
             t0 = time.perf_counter()
-            ctrl.step(*args, x_ref=vec["x_ref"][k], u_ref=vec["u_ref"][k])
+            ctrl.step(*args, **refs)
             py.append(time.perf_counter() - t0)
     ctrl.reset()
-    c_med, p_med = float(np.median(c_times)), float(np.median(py))
+    c_med, h_med, p_med = float(np.median(c_times)), float(np.median(c_host)), float(np.median(py))
     return {"exported_double_step_us_median": 1e6 * c_med, "python_one_call_step_us_median": 1e6 * p_med,
             "ratio_exported_over_python": c_med / p_med, "samples_exported": int(c_times.size),
             "samples_python": len(py), "python_step_is_one_native_call": bool(ctrl.native_step),
-            "exported_cflags": flags}
+            "exported_cflags": flags, "exported_host_cpu_step_us_median": 1e6 * h_med,
+            "ratio_exported_host_cpu_over_python": h_med / p_med, "exported_host_cpu_cflags": flags_host}
+
+
+#: the float build's closed loops on the host (:func:`float_closed_loop`): UAM case 2's scenario (6 s, wind,
+#: mass error, noise) and the cart-pole example's swing-up start, 150 steps
+CARTPOLE_START, CARTPOLE_STEPS = (0.0, 0.0, 0.25, 0.0), 150
+
+
+def float_closed_loop(key: str, ctrl: Any, single: Path, double: Path) -> dict[str, Any]:
+    """The float build in closed loop on the host (``ExportedController``), its double build stepped on the
+    same states as a shadow: the largest ``|u_float - u_double| / (1 + |u_double|)`` over all steps and over
+    the steps where neither took the fallback, the float build's fallback steps, the largest hard-row value on
+    the plant (``<= 0``: held) and whether the loop ends at rest (UAM: its ``stabilised``; cart-pole: pole
+    within 0.01 rad and cart within 0.05 m of the origin)."""
+    from ltvmpc import ExportedController
+    f = ExportedController(single, model=ctrl.model)
+    d = ExportedController(double, model=ctrl.model)
+    m = ctrl.model
+    if key == "uam_case2":
+        from ltvmpc.simulation import run_uam, uam_scenario
+        res = run_uam(f, uam_scenario(2, duration=6.0), shadow=d)
+        s = res.summary()
+        u, ud = np.asarray(res.u), np.asarray(res.u_shadow)
+        fb = np.array([bool(v) for v in res.fallback])
+        fb_d = np.zeros_like(fb)  # (the shadow's plans are not kept: its fallbacks are not counted)
+        worst_row, at_rest, steps = s["max_margin_violation"], bool(s["stabilised"]), int(s["steps"])
+    else:
+        x = np.asarray(CARTPOLE_START, float)
+        us, uds, fbs, fbds, rows = [], [], [], [], []
+        hard = np.flatnonzero(~np.asarray(m.soft_constraints, bool)) if m.ng else np.zeros(0, int)
+        for _ in range(CARTPOLE_STEPS):
+            p, q = f.step(x), d.step(x)
+            us.append(p.u), uds.append(q.u), fbs.append(bool(p.fallback)), fbds.append(bool(q.fallback))
+            if hard.size:
+                rows.append(float(np.max(m.constraints(x, p.u, np.zeros(m.nd))[hard])))
+            x = m.step(x, p.u, np.zeros(m.nd))
+        u, ud, fb, fb_d = np.array(us), np.array(uds), np.array(fbs), np.array(fbds)
+        worst_row = max(rows) if rows else None
+        at_rest, steps = bool(abs(x[2]) < 0.01 and abs(x[0]) < 0.05), CARTPOLE_STEPS
+    rel = np.max(np.abs(u - ud) / (1.0 + np.abs(ud)), axis=1)
+    solved = ~(fb | fb_d)
+    return {"steps": steps, "fallback_steps": int(fb.sum()),
+            "max_rel_error_vs_double": float(rel.max()),
+            "max_rel_error_vs_double_solved_steps": float(rel[solved].max()) if solved.any() else None,
+            "max_hard_row_on_plant": worst_row, "at_rest": at_rest}
 
 
 def _controllers() -> dict[str, Any]:
@@ -357,6 +418,7 @@ def run(steps: int = 100, workdir: str | None = None) -> dict[str, Any]:
         else:
             entry["cortex_m4f_float"] = {"skipped": cross}
             entry["emulated"] = {"skipped": cross}
+        entry["float_closed_loop"] = float_closed_loop(key, ctrl, f_single, f_double)
         entry["host"] = host_timing(ctrl, f_double, f"{key}_d", steps)
         res["controllers"][key] = entry
     return res
@@ -417,6 +479,18 @@ def embedded_markdown(res: dict[str, Any]) -> str:
              row(f"float on emulated Cortex-M4 ({QEMU_MACHINE}) vs double, largest relative \\|du\\|",
                  lambda c: num(get(c, "emulated", "max_rel_error_vs_double"), ".1e")),
              row("fallback steps on the board", lambda c: num(get(c, "emulated", "fallback_steps"), "d")),
+             row("float closed loop on the host (UAM: the 6 s scenario; cart-pole: 150 steps from a 0.25 rad "
+                 "tilt): fallback steps",
+                 lambda c: f"{num(get(c, 'float_closed_loop', 'fallback_steps'), 'd')} of "
+                           f"{num(get(c, 'float_closed_loop', 'steps'), 'd')}"),
+             row("float closed loop vs its double build on the same states, largest relative \\|du\\|: all "
+                 "steps / steps neither fell back",
+                 lambda c: f"{num(get(c, 'float_closed_loop', 'max_rel_error_vs_double'), '.1e')} / "
+                           f"{num(get(c, 'float_closed_loop', 'max_rel_error_vs_double_solved_steps'), '.1e')}"),
+             row("float closed loop: largest hard-row value on the plant (<= 0: held; a float build rounds to about "
+                 "1e-7 of a row's scale), at rest at the end",
+                 lambda c: f"{num(get(c, 'float_closed_loop', 'max_hard_row_on_plant'), '.1e')}, "
+                           f"{ {True: 'yes', False: 'no', None: '-'}[get(c, 'float_closed_loop', 'at_rest')] }"),
              row("instructions per step on the emulated M4, mean / max",
                  lambda c: f"{num(get(c, 'emulated', 'instructions_per_step_mean'), ',.0f')} / "
                            f"{num(get(c, 'emulated', 'instructions_per_step_max'), ',.0f')}"),
@@ -424,6 +498,11 @@ def embedded_markdown(res: dict[str, Any]) -> str:
                  lambda c: f"{num(get(c, 'host', 'exported_double_step_us_median'), '.1f')} / "
                            f"{num(get(c, 'host', 'python_one_call_step_us_median'), '.1f')} = "
                            f"{num(get(c, 'host', 'ratio_exported_over_python'), '.2f')}"),
+             row("host: the export built for the host CPU (`ltvmpc.native.host_flags`, `-march=native` on "
+                 "x86-64; not the Makefile's default) / Python one-call step (medians, us)",
+                 lambda c: f"{num(get(c, 'host', 'exported_host_cpu_step_us_median'), '.1f')} / "
+                           f"{num(get(c, 'host', 'python_one_call_step_us_median'), '.1f')} = "
+                           f"{num(get(c, 'host', 'ratio_exported_host_cpu_over_python'), '.2f')}"),
              "", "| target | this run | bound | met |", "|---|---|---|---|"]
     for t in targets(res).values():
         v = t["value"]

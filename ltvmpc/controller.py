@@ -34,6 +34,8 @@ from .solvers import base as _solver_base
 from .sqp import backtrack, merit_of
 from .stages import References, StageData, constant_stages, linearize_stages
 from .validation import as_vector, positive, positive_int
+from .outputs import OutputCost
+from .weights import RuntimeWeights
 
 if TYPE_CHECKING:
     from .condensed_step import CondensedStep
@@ -51,7 +53,7 @@ class _BackendRaised(Exception):
 _OWN_PLAN = object()
 
 
-class LTVMPC(FastPathMixin, ControllerBase):
+class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
     """Linear-time-varying MPC on a sparse conic QP with a swappable solver backend.
 
     At every :meth:`step` the model is linearised along the previous plan shifted one stage, and one QP
@@ -71,10 +73,11 @@ class LTVMPC(FastPathMixin, ControllerBase):
         :class:`~ltvmpc.models.UAMPipeModel`).
     horizon : int
         Prediction horizon ``N`` (stages), >= 1.
-    Q : array (nx, nx) or (nx,)
-        State weight (symmetric positive semidefinite; a vector is a diagonal). Default identity.
-    R : array (nu, nu) or (nu,)
-        Input weight (symmetric positive definite). Default identity.
+    Q : array (nx,), (nx, nx) or (N, nx, nx)
+        State weight (symmetric positive semidefinite; a vector is a diagonal), held over the horizon or one per
+        stage ``k = 0..N-1`` (``Q_k``). Default identity. The terminal LQR (``P``, ``K``) uses the last, ``Q_{N-1}``.
+    R : array (nu,), (nu, nu) or (N, nu, nu)
+        Input weight (symmetric positive definite), held or per stage like ``Q``. Default identity.
     sigma : float
         Terminal cost scale (default 1: the LQR cost-to-go).
     beta : float or None
@@ -151,6 +154,10 @@ class LTVMPC(FastPathMixin, ControllerBase):
         Any step the fast path does not accept outright goes through the Python step, so the plans are the
         same. Default None: when possible (:attr:`native_step` says whether it is used); True: required
         (:class:`ConfigurationError` naming why not); False: never.
+    W : array (ny,), (ny, ny) or (N, ny, ny), optional
+        Output weight: adds ``sum_k (y_k - y_ref_k)' W_k (y_k - y_ref_k)``, ``y_k`` the model's
+        :meth:`~ltvmpc.models.Model.outputs` at stage ``k = 0..N-1``, linearised along the trajectory like the
+        dynamics (Gauss-Newton, :mod:`ltvmpc.outputs`); sparse formulation, not the native step.
     on_model_error : str
         ``"fallback"`` (default): an exception raised inside :meth:`step` by the model's own code (or by
         anything else once the arguments are checked), or a wrong shape it returns, gives the safe fallback
@@ -172,7 +179,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
                  operating_point: tuple | None = None, R_delta: ArrayLike | None = None,
                  du_max: ArrayLike | None = None, soft_state_bounds: bool | ArrayLike | None = None,
                  terminal_constraints: bool = False, globalization: str = "line_search",
-                 native_step: bool | None = None, on_model_error: str = "fallback") -> None:
+                 native_step: bool | None = None, on_model_error: str = "fallback", W: ArrayLike | None = None) -> None:
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
         self.iterations = positive_int(iterations, "iterations")
@@ -201,10 +208,16 @@ class LTVMPC(FastPathMixin, ControllerBase):
             raise ConfigurationError(
                 f"solver {self.backend.name!r} takes no terms that couple neighbouring stages' inputs; R_delta "
                 f"and du_max need another solver (e.g. piqp, clarabel, osqp)")
-        self.qp = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, self.beta, self.slack_weight,
+        self.qp = HorizonQP(model, self.N, self.Q_stages, self.R_stages, self.P, self.sigma, self.beta, self.slack_weight,
                             slack_quadratic=self.slack_quadratic, R_delta=self.R_delta, du_max=self.du_max,
-                            soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints)
+                            soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints,
+                            cross_terms=W is not None)
         self._layout = self.qp
+        #: the output cost (:mod:`ltvmpc.outputs`), or None without ``W``
+        self.output_cost = None if W is None else OutputCost(model, self.qp, W)
+        if W is not None and formulation != "sparse":
+            raise ConfigurationError(f"an output cost (W) takes formulation='sparse' (the condensed form does not "
+                                     f"fold it yet), got formulation={formulation!r}")
         if formulation not in ("sparse", "condensed"):
             raise ConfigurationError(f"formulation must be 'sparse' or 'condensed', got {formulation!r}")
         if formulation not in getattr(self.backend, "formulations", ("sparse", "condensed")):
@@ -247,6 +260,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
         samples = _solver_base.DEFAULT_BUDGET_SAMPLES  # (read now: None turns the default budget off)
         self.backend.set_time_budget(self.time_limit if self.time_limit is not None
                                      else None if samples is None else samples * model.ts)
+        self._native_requested = native_step
         self._native = fast_path(self, native_step)
         #: whether steps take a fast path (one native call with solver 'riccati', see :mod:`ltvmpc.native_step`,
         #: or the condensed maps with solver 'daqp', see :mod:`ltvmpc.condensed_step`)
@@ -312,7 +326,8 @@ class LTVMPC(FastPathMixin, ControllerBase):
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)
         Xbar, Ubar, _ = self._trajectory(x, refs)
-        return self.qp.assemble(self.stage_data(x, Xbar, Ubar, D), refs)
+        qp = self.qp.assemble(self.stage_data(x, Xbar, Ubar, D), refs)
+        return qp if self.output_cost is None else self.output_cost.fold(qp, Xbar, Ubar, D)
 
     def _trajectory(self, x: np.ndarray, refs: References, out: tuple[np.ndarray, np.ndarray] | None = None,
                     previous: Any = _OWN_PLAN) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -336,7 +351,8 @@ class LTVMPC(FastPathMixin, ControllerBase):
         return Xw, Ubar, True
 
     def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
-             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None, Q: ArrayLike | None = None,
+             R: ArrayLike | None = None, y_ref: ArrayLike | None = None, W: ArrayLike | None = None) -> Plan:
         """One control step from measured state ``x (nx,)``.
 
         Parameters
@@ -353,6 +369,12 @@ class LTVMPC(FastPathMixin, ControllerBase):
             Input applied before this step, for ``R_delta`` and ``du_max``; default the input this controller
             applied at its previous step (first step: ``u_ref[0]``, else the operating point's input, each
             clipped to the input box).
+        Q, R : arrays (nx,)/(nx, nx)/(N, nx, nx) and (nu,)/(nu, nu)/(N, nu, nu), optional
+            New stage weights from this step on (as the constructor's; None: the last given are held). Only the
+            QP's values change; ``P`` stays the construction's.
+        y_ref : array (ny,) or (N, ny), optional
+            Output reference (held, or one per stage ``k = 0..N-1``); default zero. ``W`` (as the constructor's)
+            changes the output weight from this step on. Both need the controller's output cost (``W=``).
 
         Returns a :class:`Plan` (read-only arrays); ``plan.u`` is safe to apply whatever the solver, or the
         model (see ``on_model_error``), did. Raises :class:`~ltvmpc.exceptions.ShapeError` /
@@ -362,9 +384,12 @@ class LTVMPC(FastPathMixin, ControllerBase):
         t_start = time.perf_counter()
         if not self._busy.acquire(False):  # (the lock itself, not exclusive()'s object: 0.3 us, not 1.9 us)
             raise busy_error(type(self).__name__, "step()")
+        previous = None
         try:
+            previous = self._reweight(Q, R, y_ref, W)
             return self._step(t_start, x, d, x_ref, u_ref, u_prev)
         except ConfigurationError:  # (a bad argument: ShapeError, NonFiniteError, ...)
+            self._restore_weights(previous)  # (nothing changes on a refused step)
             raise
         except _BackendRaised as exc:  # (the backend's own exception, e.g. a benchmark's abort: passed on)
             raise exc.__cause__ from None  # type: ignore[misc]
@@ -489,50 +514,6 @@ class LTVMPC(FastPathMixin, ControllerBase):
         plan.times["total"] = time.perf_counter() - t_start
         return self._keep(plan)
 
-    def _native_plan(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
-                     t_start: float) -> Plan | None:
-        """The step by the fast path (:mod:`ltvmpc.native_step` or :mod:`ltvmpc.condensed_step`): the plan when
-        it solved the QP and accepted its first input (the fallback when that solve took longer than
-        ``time_limit``), else None (the Python step then takes it: retries, the projection onto the hard rows,
-        the fallback)."""
-        ns = self._native
-        assert ns is not None
-        ns.load(x, D, refs, box)
-        if ns.shifts:  # the call shifts the last plan and evaluates the stage function itself
-            ns.follow(self._plan)  # type: ignore[union-attr]  # (a NativeStep: the condensed step never shifts)
-        elif not ns.constant:  # CasADi's virtual machine linearises along the shifted plan first
-            ns.linearize(x, D, refs)  # type: ignore[union-attr]
-        if ns.run() != 0:
-            return None
-        return self._native_accepted((*ns.plan_parts(), *ns.times.tolist()), x, D, refs, t_start)
-
-    def _native_accepted(self, parts: tuple, x: ArrayLike, d: ArrayLike | None, refs: References | None,
-                         t_start: float, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
-                         u_prev: ArrayLike | None = None) -> Plan:
-        """The plan of a native call that accepted its step: ``parts = (u, X, U, largest slack, objective,
-        solver iterations, assemble seconds, solve seconds)``; the fallback instead when the solve took longer
-        than ``time_limit`` (failed, as in the Python step). ``x``, ``d`` as the step was given them; ``refs``
-        its validated references, or None for those of ``x_ref``, ``u_ref``, ``u_prev`` (validated only for the
-        fallback)."""
-        u, X, U, slack_max, objective, iterations, assemble, solve = parts
-        times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
-        ns = self._native
-        assert ns is not None
-        if self.time_limit is not None and solve > self.time_limit:
-            status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
-            if refs is None:
-                refs = self.references(x_ref, u_ref, u_prev)
-            plan = self._fallback(as_vector(x, "state x", self.model.nx), self.disturbance_stack(d), status, 1, refs)
-            plan.iteration_status = [status]
-            plan.solver_iterations = int(iterations)
-            plan.times = times
-        else:
-            plan = Plan(u, X, U, "optimal", slack_max=slack_max, objective=objective, iteration_status=["optimal"],
-                        solver_iterations=iterations, times=times)
-            ns.accepted(plan)
-        times["total"] = time.perf_counter() - t_start
-        return self._keep(plan)
-
     def stage_data(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:
         """The :class:`~ltvmpc.stages.StageData` of one iteration along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``
         with disturbances ``D (N, nd)`` from ``x (nx,)``, by the controller's evaluation."""
@@ -557,7 +538,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
         the time at which the linearisation ended (the rest is assembly); the stage-0 rows are
         ``Gu0 u <= h0`` at the measured state."""
         comp = self._compiled
-        if comp is not None and self._condensed is not None and comp.condensed_compiled:
+        if comp is not None and self._condensed is not None and comp.condensed_compiled and self.qp.weights_as_built:
             out = comp.condensed(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance, refs.x)
             t1 = time.perf_counter()
             qp, basis = self._condensed.from_values(out[:-2], refs, comp.polygon)
@@ -566,7 +547,8 @@ class LTVMPC(FastPathMixin, ControllerBase):
         t1 = time.perf_counter()
         rows = self.qp.stage0_rows(data, x) if self.model.ng else None
         if self._condensed is None:
-            return self.qp.assemble(data, refs), None, rows, t1
+            qp = self.qp.assemble(data, refs)
+            return qp if self.output_cost is None else self.output_cost.fold(qp, Xbar, Ubar, D), None, rows, t1
         qp, basis = self._condensed.build(data, refs)
         return qp, basis, rows, t1
 
@@ -579,7 +561,7 @@ class LTVMPC(FastPathMixin, ControllerBase):
             return None
         if "objective" in sol.info:
             obj = sol.info["objective"]
-        elif qp.structure is self.qp:  # the horizon QP's own P (dense when small): the same value, faster
+        elif qp.structure is self.qp and qp.P is self.qp.P:  # the horizon QP's own P (dense when small): the same value, faster
             obj = self.qp.objective(sol.z, q=qp.q)
         else:
             obj = qp.objective(sol.z)

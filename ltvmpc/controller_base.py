@@ -23,6 +23,7 @@ from .safety import project_input, safe_input
 from .solvers.base import ACCEPT_TOL
 from .stages import References
 from .terminal import lqr_gain, lqr_terminal, operating_point_of
+from .weights import stage_weights
 from .validation import _F64, all_finite, as_vector, as_weight, positive, positive_int
 
 if TYPE_CHECKING:
@@ -64,7 +65,8 @@ class ControllerBase:
     """What every controller in ltvmpc shares: weights, terminal ingredients, references, disturbance handling,
     the hard check of the applied input and the safe fallback. Subclasses implement :meth:`step`.
 
-    Attributes: ``model``, ``N`` (horizon), ``Q``, ``R``, ``P``, ``K`` (LQR gain at the operating point),
+    Attributes: ``model``, ``N`` (horizon), ``Q_stages`` (N, nx, nx), ``R_stages`` (N, nu, nu), ``Q``, ``R`` (the
+    last stage's, which the terminal LQR and the fallback's gain use), ``P``, ``K`` (LQR gain at the operating point),
     ``sigma``, ``beta``, ``slack_weight``, ``slack_quadratic``, ``operating_point`` ``(x, u, d)``, ``R_delta``,
     ``du_max``, ``soft_state_bounds`` (nx,), ``terminal_constraints``, ``plan_context`` (what every plan's
     :meth:`~ltvmpc.Plan.report` reads: a :class:`~ltvmpc.diagnostics.PlanContext`).
@@ -81,8 +83,11 @@ class ControllerBase:
         self.model = model
         nx, nu = model.nx, model.nu
         self.N = positive_int(horizon, "horizon")
-        self.Q = as_weight(np.eye(nx) if Q is None else Q, "Q", nx, definite=False)
-        self.R = as_weight(np.eye(nu) if R is None else R, "R", nu, definite=True)
+        #: stage weights ``(N, nx, nx)`` and ``(N, nu, nu)``: stage ``k`` costs ``Q_stages[k]``, ``R_stages[k]``
+        self.Q_stages = stage_weights(np.eye(nx) if Q is None else Q, "Q", self.N, nx, definite=False)
+        self.R_stages = stage_weights(np.eye(nu) if R is None else R, "R", self.N, nu, definite=True)
+        # the last stage's weights: those of the terminal LQR (P, K) and of the fallback's gain
+        self.Q, self.R = self.Q_stages[-1], self.R_stages[-1]
         self.sigma = positive(sigma, "sigma", strict=False)
         self.beta = None if beta is None else positive(beta, "beta")
         self.slack_weight = positive(slack_weight, "slack_weight")

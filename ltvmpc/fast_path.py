@@ -4,16 +4,21 @@
 
 from __future__ import annotations
 
+import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .exceptions import ConfigurationError
+from .plan import Plan
+from .validation import as_vector
 
 if TYPE_CHECKING:
     from .condensed_step import CondensedStep
     from .controller import LTVMPC
     from .native_step import NativeStep
+    from .stages import References
 
 
 def fast_path(ctrl: LTVMPC, native_step: bool | None) -> NativeStep | CondensedStep | None:
@@ -38,7 +43,8 @@ def fast_path(ctrl: LTVMPC, native_step: bool | None) -> NativeStep | CondensedS
 
 class FastPathMixin:
     """What :class:`~ltvmpc.LTVMPC` offers a real-time loop around its fast path: the arrays its one native
-    call touches (:meth:`working_set`) and a warm-up call before the tick (:meth:`warm`)."""
+    call touches (:meth:`working_set`) and a warm-up call before the tick (:meth:`warm`); and the step taken by
+    the fast path (:meth:`_native_plan`, :meth:`_native_accepted`)."""
 
     _native: Any
     _step_call: Any
@@ -47,7 +53,14 @@ class FastPathMixin:
     native_step: bool
 
     if TYPE_CHECKING:  # (ControllerBase's, for the type checker only: at run time the mixin defines nothing more)
+        model: Any
+        time_limit: float | None
+        _plan: Plan | None
         def exclusive(self, what: str = "step()") -> Any: ...
+        def references(self, x_ref: Any = None, u_ref: Any = None, u_prev: Any = None) -> References: ...
+        def disturbance_stack(self, d: Any) -> np.ndarray: ...
+        def _fallback(self, x: np.ndarray, D: np.ndarray, status: str, it: int, refs: References) -> Plan: ...
+        def _keep(self, plan: Plan) -> Plan: ...
 
     def working_set(self) -> list[np.ndarray]:
         """The arrays the one native call of a step reads and writes (``solver="riccati"`` with
@@ -81,3 +94,47 @@ class FastPathMixin:
                 f"evaluation={self.evaluation!r}, native_step={self.native_step}")
         with self.exclusive("warm()"):
             self._native.warm()  # (a NativeStep: only it has the one call)
+
+    def _native_plan(self, x: np.ndarray, D: np.ndarray, refs: References, box: tuple[np.ndarray, np.ndarray],
+                     t_start: float) -> Plan | None:
+        """The step by the fast path (:mod:`ltvmpc.native_step` or :mod:`ltvmpc.condensed_step`): the plan when
+        it solved the QP and accepted its first input (the fallback when that solve took longer than
+        ``time_limit``), else None (the Python step then takes it: retries, the projection onto the hard rows,
+        the fallback)."""
+        ns = self._native
+        assert ns is not None
+        ns.load(x, D, refs, box)
+        if ns.shifts:  # the call shifts the last plan and evaluates the stage function itself
+            ns.follow(self._plan)  # (a NativeStep: the condensed step never shifts)
+        elif not ns.constant:  # CasADi's virtual machine linearises along the shifted plan first
+            ns.linearize(x, D, refs)
+        if ns.run() != 0:
+            return None
+        return self._native_accepted((*ns.plan_parts(), *ns.times.tolist()), x, D, refs, t_start)
+
+    def _native_accepted(self, parts: tuple, x: ArrayLike, d: ArrayLike | None, refs: References | None,
+                         t_start: float, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
+                         u_prev: ArrayLike | None = None) -> Plan:
+        """The plan of a native call that accepted its step: ``parts = (u, X, U, largest slack, objective,
+        solver iterations, assemble seconds, solve seconds)``; the fallback instead when the solve took longer
+        than ``time_limit`` (failed, as in the Python step). ``x``, ``d`` as the step was given them; ``refs``
+        its validated references, or None for those of ``x_ref``, ``u_ref``, ``u_prev`` (validated only for the
+        fallback)."""
+        u, X, U, slack_max, objective, iterations, assemble, solve = parts
+        times = {"linearize": 0.0, "assemble": assemble, "solve": solve}
+        ns = self._native
+        assert ns is not None
+        if self.time_limit is not None and solve > self.time_limit:
+            status = f"time_limit ({solve:.3g} s > {self.time_limit:g} s; solver: optimal)"
+            if refs is None:
+                refs = self.references(x_ref, u_ref, u_prev)
+            plan = self._fallback(as_vector(x, "state x", self.model.nx), self.disturbance_stack(d), status, 1, refs)
+            plan.iteration_status = [status]
+            plan.solver_iterations = int(iterations)
+            plan.times = times
+        else:
+            plan = Plan(u, X, U, "optimal", slack_max=slack_max, objective=objective, iteration_status=["optimal"],
+                        solver_iterations=iterations, times=times)
+            ns.accepted(plan)
+        times["total"] = time.perf_counter() - t_start
+        return self._keep(plan)

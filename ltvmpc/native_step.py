@@ -111,6 +111,8 @@ def native_step_unavailable(ctrl: Any) -> str | None:
                 f"stage function's: 'constant', 'compiled' or 'jit')")
     if type(ctrl.backend) is not RiccatiBackend:
         return f"solver {ctrl.backend.name!r} is not 'riccati'"
+    if getattr(ctrl, "output_cost", None) is not None:
+        return "an output cost (W: its Hessian is new at every step)"
     if ctrl.iterations != 1:
         return f"iterations={ctrl.iterations} (the native step solves one QP)"
     if ctrl.formulation != "sparse":

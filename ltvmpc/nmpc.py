@@ -14,6 +14,7 @@ status and the same safe fallback as the LTV controller is used.
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 
 from typing import TYPE_CHECKING, Any
 
@@ -24,10 +25,11 @@ from .controller import ControllerBase, Plan
 from .exceptions import ConfigurationError
 from .ocp import objective, path_row_slack, state_bound_slack
 from .validation import as_vector, positive, positive_int
+from .stages import References
+from .weights import stage_weights
 
 if TYPE_CHECKING:
     from .models.base import Model
-    from .stages import References
 
 
 class NMPC(ControllerBase):
@@ -61,19 +63,25 @@ class NMPC(ControllerBase):
                  slack_weight: float = 1e3, slack_quadratic: float = 1.0, tol: float = 1e-8,
                  max_iter: int = 500, ipopt_options: dict | None = None, operating_point: tuple | None = None,
                  R_delta: ArrayLike | None = None, du_max: ArrayLike | None = None,
-                 soft_state_bounds: bool | ArrayLike | None = None, terminal_constraints: bool = False) -> None:
+                 soft_state_bounds: bool | ArrayLike | None = None, terminal_constraints: bool = False,
+                 W: ArrayLike | None = None) -> None:
         try:
             import casadi as ca
         except ImportError as exc:  # pragma: no cover - casadi is a dependency
             raise ConfigurationError("the NMPC reference needs casadi (pip install casadi)") from exc
         self._setup_common(model, horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point,
                            R_delta, du_max, soft_state_bounds, terminal_constraints)
+        #: output weights ``(N, ny, ny)`` (None: no output cost); the cost is taken exactly (outputs_symbolic)
+        self.W_stages = None if W is None else stage_weights(W, "W", self.N, model.ny, definite=False)
+        if W is not None and model.ny == 0:
+            raise ConfigurationError(f"an output cost (W) needs a model with outputs; {type(model).__name__} has ny = 0")
+        self._y_ref = np.zeros((self.N, model.ny))
         self.tol = positive(tol, "tol")
         self.max_iter = positive_int(max_iter, "max_iter")
         self._ca = ca
         # the references' validation and defaults are the LTV controller's (one definition of the problem)
         from .problem import HorizonQP
-        self._layout = HorizonQP(model, self.N, self.Q, self.R, self.P, self.sigma, None, self.slack_weight,
+        self._layout = HorizonQP(model, self.N, self.Q_stages, self.R_stages, self.P, self.sigma, None, self.slack_weight,
                                  soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints)
         self._build(dict(ipopt_options or {}))
 
@@ -130,16 +138,29 @@ class NMPC(ControllerBase):
             lbg.append(np.array([-np.inf]))
             ubg.append(np.array([0.0]))
         S_all = ca.vertcat(Ss, St)
+        # the stage weights are parameters of the NLP (step(Q=, R=) changes their values, not the NLP)
+        Qp, Rp = ca.SX.sym("Q", nx * nx, N), ca.SX.sym("R", nu * nu, N)
+        ny = m.ny if self.W_stages is not None else 0
+        Wp, Yr = ca.SX.sym("W", ny * ny, N), ca.SX.sym("Yr", ny, N)
+        w_sym = SimpleNamespace(Q_stages=[ca.reshape(Qp[:, j], nx, nx) for j in range(N)],
+                                R_stages=[ca.reshape(Rp[:, j], nu, nu) for j in range(N)], R_delta=self.R_delta,
+                                sigma=self.sigma, P=self.P, slack_weight=self.slack_weight,
+                                slack_quadratic=self.slack_quadratic,
+                                W_stages=[ca.reshape(Wp[:, j], ny, ny) for j in range(N)])
+        ys = yrs = None
+        if ny:  # the output cost, exactly: y_k = h(x_k, u_k, d_k)
+            ys = [ca.vertcat(*m.outputs_symbolic(X[:, j], U[:, j], D[:, j], ca)) for j in range(N)]
+            yrs = [Yr[:, j] for j in range(N)]
         # the objective, as the merit function of the sequential QP evaluates it (one statement: ltvmpc.ocp)
-        cost = objective(self, ca, [X[:, j] for j in range(N + 1)], [U[:, j] for j in range(N)],
-                         [Xr[:, j] for j in range(N + 1)], [Ur[:, j] for j in range(N)], up, S_all)
+        cost = objective(w_sym, ca, [X[:, j] for j in range(N + 1)], [U[:, j] for j in range(N)],
+                         [Xr[:, j] for j in range(N + 1)], [Ur[:, j] for j in range(N)], up, S_all, ys, yrs)
         wvar = ca.vertcat(ca.vec(X), ca.vec(U), S_all)
         self._nw_x, self._nw_u, self._ns = nx * (N + 1), nu * N, S_all.shape[0]
         opts = {"ipopt.tol": self.tol, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.max_iter": self.max_iter}
         opts.update({k if k.startswith("ipopt.") or k in ("print_time",) else f"ipopt.{k}": v
                      for k, v in extra_opts.items()})
-        params = ca.vertcat(x0, ca.vec(D), ca.vec(Xr), ca.vec(Ur), up)
+        params = ca.vertcat(x0, ca.vec(D), ca.vec(Xr), ca.vec(Ur), up, ca.vec(Qp), ca.vec(Rp), ca.vec(Wp), ca.vec(Yr))
         self._solver = ca.nlpsol("ltvmpc_nmpc", "ipopt", {"x": wvar, "p": params, "f": cost,
                                                            "g": ca.vertcat(*g)}, opts)
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
@@ -173,11 +194,29 @@ class NMPC(ControllerBase):
         self._last_w = None
 
     def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
-             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
-        """One NMPC step; the arguments and the returned :class:`~ltvmpc.Plan` are those of
-        :meth:`LTVMPC.step` (one thread at a time, as there)."""
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None, Q: ArrayLike | None = None,
+             R: ArrayLike | None = None, y_ref: ArrayLike | None = None, W: ArrayLike | None = None) -> Plan:
+        """One NMPC step; the arguments (stage weights ``Q``, ``R`` included: parameters of the NLP, held until
+        given again) and the returned :class:`~ltvmpc.Plan` are those of :meth:`LTVMPC.step` (one thread at a
+        time, as there)."""
         with self.exclusive():
-            return self._step(x, d, x_ref, u_ref, u_prev)
+            previous = (self.Q_stages, self.R_stages, self.W_stages, self._y_ref)
+            if (y_ref is not None or W is not None) and self.W_stages is None:
+                raise ConfigurationError("y_ref and W need a controller with an output cost (NMPC(..., W=...))")
+            if self.W_stages is not None:
+                Y = References.stack(y_ref, "y_ref", self.N, self.model.ny)
+                Ws = None if W is None else stage_weights(W, "W", self.N, self.model.ny, definite=False)
+                self._y_ref = np.zeros((self.N, self.model.ny)) if Y is None else np.array(Y)
+                self.W_stages = self.W_stages if Ws is None else Ws
+            if Q is not None:
+                self.Q_stages = stage_weights(Q, "Q", self.N, self.model.nx, definite=False)
+            if R is not None:
+                self.R_stages = stage_weights(R, "R", self.N, self.model.nu, definite=True)
+            try:
+                return self._step(x, d, x_ref, u_ref, u_prev)
+            except ConfigurationError:  # (a refused argument changes nothing)
+                self.Q_stages, self.R_stages, self.W_stages, self._y_ref = previous
+                raise
 
     def _step(self, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None, u_ref: ArrayLike | None,
               u_prev: ArrayLike | None) -> Plan:
@@ -185,7 +224,10 @@ class NMPC(ControllerBase):
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)
-        p = np.concatenate([x, D.reshape(-1), refs.x.reshape(-1), refs.u.reshape(-1), refs.u_prev])
+        p = np.concatenate([x, D.reshape(-1), refs.x.reshape(-1), refs.u.reshape(-1), refs.u_prev,
+                            self.Q_stages.transpose(0, 2, 1).reshape(-1), self.R_stages.transpose(0, 2, 1).reshape(-1)]
+                           + ([] if self.W_stages is None else [self.W_stages.transpose(0, 2, 1).reshape(-1),
+                                                                self._y_ref.reshape(-1)]))
         w0 = self._initial_guess(x, refs)
         t1 = time.perf_counter()
         try:

@@ -6,10 +6,12 @@ the same rule.
 The cost, with ``N`` stages, references ``x_ref (N+1, nx)``, ``u_ref (N, nu)`` and the input applied before
 the step ``u_prev (nu,)``::
 
-    sum_k (x_k - x_ref_k)' Q (x_k - x_ref_k) + (u_k - u_ref_k)' R (u_k - u_ref_k) + du_k' R_delta du_k
-    + sigma (x_N - x_ref_N)' P (x_N - x_ref_N) + slack_weight * sum(s) + slack_quadratic * sum(s^2) / 2,
+    sum_k (x_k - x_ref_k)' Q_k (x_k - x_ref_k) + (u_k - u_ref_k)' R_k (u_k - u_ref_k) + du_k' R_delta du_k
+    + sigma (x_N - x_ref_N)' P (x_N - x_ref_N) + slack_weight * sum(s) + slack_quadratic * sum(s^2) / 2
+    [+ sum_k (y_k - y_ref_k)' W_k (y_k - y_ref_k), the output cost, y_k = h(x_k, u_k, d_k)],
 
-with ``du_k = u_k - u_{k-1}``, ``u_{-1} = u_prev`` (the rate term only where ``R_delta`` is given) and ``s``
+with ``Q_k``, ``R_k`` stage ``k``'s weights (``Q_stages[k]``, ``R_stages[k]``), ``du_k = u_k - u_{k-1}``,
+``u_{-1} = u_prev`` (the rate term only where ``R_delta`` is given) and ``s``
 the slacks: one per stage (:func:`path_row_slack`, :func:`state_bound_slack`) and one for the terminal
 ellipse. The functions are generic over ``ops``: :data:`NUMPY` or the ``casadi`` module, whose ``bilin``,
 ``sum1`` and ``sumsqr`` they call, and take the stages as sequences of vectors (a NumPy row ``X[k]`` or a
@@ -26,8 +28,8 @@ import numpy as np
 class Weights(Protocol):
     """What the cost reads of a controller (its public attributes)."""
 
-    Q: np.ndarray
-    R: np.ndarray
+    Q_stages: Any  # (N, nx, nx): stage k's state weight Q_stages[k] (an array, or CasADi symbols per stage)
+    R_stages: Any  # (N, nu, nu)
     R_delta: np.ndarray | None
     sigma: float
     P: np.ndarray
@@ -77,7 +79,7 @@ def stage_cost(w: Weights, ops: Any, xs: Stages, us: Stages, x_ref: Stages, u_re
     cost: Any = 0.0
     for k, u in enumerate(us):
         ex, eu = xs[k] - x_ref[k], u - u_ref[k]
-        cost = cost + ops.bilin(w.Q, ex, ex) + ops.bilin(w.R, eu, eu)
+        cost = cost + ops.bilin(w.Q_stages[k], ex, ex) + ops.bilin(w.R_stages[k], eu, eu)
         if w.R_delta is not None:
             du = u - (u_prev if k == 0 else us[k - 1])
             cost = cost + ops.bilin(w.R_delta, du, du)
@@ -96,10 +98,25 @@ def slack_cost(w: Weights, ops: Any, s: Any) -> Any:
     return w.slack_weight * ops.sum1(s) + 0.5 * w.slack_quadratic * ops.sumsqr(s)
 
 
+def output_cost(W_stages: Any, ops: Any, ys: Stages, y_ref: Stages) -> Any:
+    """``sum_k (y_k - y_ref_k)' W_k (y_k - y_ref_k)`` over the stages ``k = 0..len(ys)-1``: ``ys`` the outputs
+    ``h(x_k, u_k, d_k)``, ``y_ref`` their references, ``W_stages[k]`` stage ``k``'s weight (ny, ny)."""
+    cost: Any = 0.0
+    for k, y in enumerate(ys):
+        e = y - y_ref[k]
+        cost = cost + ops.bilin(W_stages[k], e, e)
+    return cost
+
+
 def objective(w: Weights, ops: Any, xs: Stages, us: Stages, x_ref: Stages, u_ref: Stages, u_prev: Any,
-              s: Any) -> Any:
+              s: Any, ys: Stages | None = None, y_ref: Stages | None = None) -> Any:
     """The whole cost (see the module docstring): ``xs`` the ``N + 1`` states, ``x_ref`` their ``N + 1``
-    references, ``s`` all slacks (stage slacks, then the terminal one)."""
+    references, ``s`` all slacks (stage slacks, then the terminal one); with an output cost, ``ys`` the ``N``
+    stage outputs and ``y_ref`` their references, weighted by ``w.W_stages`` (:func:`output_cost`)."""
     N = len(us)
-    return (stage_cost(w, ops, xs, us, x_ref, u_ref, u_prev) + terminal_cost(w, ops, xs[N], x_ref[N])
+    cost = (stage_cost(w, ops, xs, us, x_ref, u_ref, u_prev) + terminal_cost(w, ops, xs[N], x_ref[N])
             + slack_cost(w, ops, s))
+    if ys is not None:
+        assert y_ref is not None, "the output cost needs y_ref with ys"
+        cost = cost + output_cost(w.W_stages, ops, ys, y_ref)  # type: ignore[attr-defined]
+    return cost

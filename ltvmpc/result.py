@@ -60,6 +60,10 @@ class SimulationResult:
     hard_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: the model's bounds, for plots: ``x_lb, x_ub (nx,)``, ``u_lb, u_ub (nu,)``
     bounds: dict = field(default_factory=dict)
+    #: the model's outputs on the true plant ``(K, ny)`` and their stage-0 references ``(K, ny)`` (NaN where
+    #: none was given); empty for a model without outputs
+    outputs: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    y_ref: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
 
     @classmethod
     def allocate(cls, model: Model, steps: int, metadata: dict) -> "SimulationResult":
@@ -74,6 +78,15 @@ class SimulationResult:
                    u_ref=np.full((steps, model.nu), nan), hard_violation=np.zeros(steps),
                    bounds={"x_lb": np.asarray(model.x_lb, float), "x_ub": np.asarray(model.x_ub, float),
                            "u_lb": np.asarray(model.u_lb, float), "u_ub": np.asarray(model.u_ub, float)})
+
+    def record_outputs(self, k: int, y: np.ndarray, y_ref: np.ndarray | None) -> None:
+        """Store step ``k``'s outputs ``(ny,)`` and stage-0 output reference (None: not given)."""
+        if self.outputs.shape[0] != self.t.size:
+            self.outputs = np.full((self.t.size, np.size(y)), np.nan)
+            self.y_ref = np.full_like(self.outputs, np.nan)
+        self.outputs[k] = y
+        if y_ref is not None:
+            self.y_ref[k] = y_ref
 
     def record_reference(self, k: int, x_ref: np.ndarray | None, u_ref: np.ndarray | None) -> None:
         """Store step ``k``'s stage-0 references (None: not given)."""

@@ -111,7 +111,7 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
              noise_std: float | ArrayLike = 0.0, seed: int = 0, margins: Callable | None = None,
              margin_violation: Callable | None = None, metadata: dict | None = None,
              progress: bool = False, shadow: Controller | None = None,
-             u_prev: ArrayLike | None = None) -> SimulationResult:
+             u_prev: ArrayLike | None = None, y_reference: ArrayLike | Callable | None = None) -> SimulationResult:
     """Run ``controller`` against ``plant`` from ``x0`` for ``steps`` control steps.
 
     Parameters
@@ -154,6 +154,12 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
         The input applied before the first step (for the controller's ``R_delta`` and ``du_max``, and the
         shadow's), e.g. the input the plant is running on when the loop starts. Default the controller's
         own (``u_ref[0]``, else the operating point's input). Later steps use the input applied before them.
+    y_reference : array (ny,) or (N, ny), or callable ``t -> y_ref``, optional
+        Output reference passed to every step (and the shadow's) as ``y_ref`` (a controller with an output
+        cost, ``W=``).
+
+    A model with outputs (``ny > 0``) has them recorded on the true plant, ``result.outputs (K, ny)``, with
+    the stage-0 output reference ``result.y_ref (K, ny)`` (NaN where none was given).
 
     Returns a :class:`~ltvmpc.result.SimulationResult` with the references recorded next to the states and
     inputs and ``hard_violation`` measured on the true plant.
@@ -190,7 +196,9 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
         y = x + std * rng.standard_normal(nx)
         D = fc(t)
         x_ref, u_ref = ref_at(k, t)
-        first = {"u_prev": u_first} if k == 0 and u_first is not None else {}  # (only when given: the call as before)
+        first: dict[str, Any] = {"u_prev": u_first} if k == 0 and u_first is not None else {}  # (only when given: the call as before)
+        if y_reference is not None:  # (only when given: the call as before)
+            first["y_ref"] = y_reference(t) if callable(y_reference) else y_reference
         plan = controller.step(y, D, x_ref=x_ref, u_ref=u_ref, **first)
         if shadow is not None:
             sp = shadow.step(y, D, x_ref=x_ref, u_ref=u_ref, **first)
@@ -199,6 +207,8 @@ def simulate(controller: Controller, plant: Plant, x0: ArrayLike, steps: int, *,
         res.record(k, t, x, y, plan, d_true, margins(x, plan.u, d_true) if margins is not None else None)
         res.record_reference(k, first_stage(x_ref, nx), first_stage(u_ref, model.nu))
         res.hard_violation[k] = hard_violation(controller, x, plan.u, d_true)
+        if model.ny:
+            res.record_outputs(k, model.outputs(x, plan.u, d_true), first_stage(first.get("y_ref"), model.ny))
         x = plant.advance(x, plan.u, t, ts)
         if not np.isfinite(x).all():
             raise ConfigurationError(f"plant state diverged to {x} at t = {t + ts:.3f} s")

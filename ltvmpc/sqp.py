@@ -64,6 +64,8 @@ def merit_of(ctrl: LTVMPC, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: Re
     hv = np.concatenate(hard_v) if hard_v else np.zeros(0)
     worst = max(worst, float(hv.max(initial=0.0)))
     cost = objective(ctrl, NUMPY, X, U, refs.x, refs.u, refs.u_prev, s)  # (the NMPC's objective, ltvmpc.ocp)
+    if ctrl.output_cost is not None:  # (ltvmpc.ocp.output_cost, on the nonlinear outputs)
+        cost += ctrl.output_cost.value(X, U, D)
     merit = cost + ctrl.slack_weight * (defect + float(hv.sum()))
     return merit, worst
 

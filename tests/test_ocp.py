@@ -10,11 +10,13 @@ import pytest
 from ltvmpc.ocp import NUMPY, objective, path_row_slack, state_bound_slack
 
 
-def _weights(rng, nx, nu, rate):
+def _weights(rng, N, nx, nu, rate):
     def spd(n):
         a = rng.normal(size=(n, n))
         return a @ a.T + n * np.eye(n)
-    return SimpleNamespace(Q=spd(nx), R=spd(nu), R_delta=spd(nu) if rate else None, sigma=2.5, P=spd(nx),
+    # a different weight per stage: the cost must read stage k's
+    return SimpleNamespace(Q_stages=np.stack([spd(nx) for _ in range(N)]), R_stages=np.stack([spd(nu) for _ in range(N)]),
+                           R_delta=spd(nu) if rate else None, sigma=2.5, P=spd(nx),
                            slack_weight=1e3, slack_quadratic=0.7)
 
 
@@ -22,11 +24,12 @@ def _weights(rng, nx, nu, rate):
 def test_the_objective_is_the_cost_written_out_and_the_same_in_numpy_and_casadi(rate):
     rng = np.random.default_rng(3)
     N, nx, nu = 5, 3, 2
-    w = _weights(rng, nx, nu, rate)
+    w = _weights(rng, N, nx, nu, rate)
     X, U = rng.normal(size=(N + 1, nx)), rng.normal(size=(N, nu))
     Xr, Ur, up = rng.normal(size=(N + 1, nx)), rng.normal(size=(N, nu)), rng.normal(size=nu)
     s = np.abs(rng.normal(size=N + 1))
-    by_hand = sum((X[k] - Xr[k]) @ w.Q @ (X[k] - Xr[k]) + (U[k] - Ur[k]) @ w.R @ (U[k] - Ur[k]) for k in range(N))
+    by_hand = sum((X[k] - Xr[k]) @ w.Q_stages[k] @ (X[k] - Xr[k]) + (U[k] - Ur[k]) @ w.R_stages[k] @ (U[k] - Ur[k])
+                  for k in range(N))
     if rate:
         dU = np.diff(np.vstack([up, U]), axis=0)
         by_hand += sum(d @ w.R_delta @ d for d in dU)

@@ -148,6 +148,11 @@ class Model:
     operating_point : tuple, optional
         ``(x (nx,), u (nu,))`` or ``(x, u, d (nd,))``: an equilibrium of the model (``F(x, u, d) = x``)
         where controllers solve the DARE for their terminal weight; default the origin.
+    ny : int, optional
+        Number of outputs ``y = h(x, u, d)`` (:meth:`outputs`, :meth:`outputs_symbolic`), for an output cost
+        (``LTVMPC(W=...)``) and the simulation's records; default 0, or the length of ``output_names``.
+    output_names : sequence of str (ny,), optional
+        Labels of the outputs; default ``y0, y1, ...``.
 
     Every argument is checked here (a bad one raises :class:`~ltvmpc.exceptions.ConfigurationError` or a
     subclass naming it), and every array is copied: changing a buffer passed in afterwards changes nothing.
@@ -158,7 +163,8 @@ class Model:
                  state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
                  constraint_names: Sequence[str] = (), soft_constraints: Sequence[bool] | None = None,
                  soft_state_bounds: bool | ArrayLike | None = None,
-                 operating_point: Sequence[ArrayLike] | None = None) -> None:
+                 operating_point: Sequence[ArrayLike] | None = None, ny: int = 0,
+                 output_names: Sequence[str] | None = None) -> None:
         # (every array kept is a copy: the caller may reuse the buffers it passed)
         nx, nu, nd = (positive_int(v, name, minimum) for v, name, minimum in (
             (nx, "nx (number of states)", 1), (nu, "nu (number of inputs)", 1),
@@ -182,6 +188,15 @@ class Model:
                                  else _sized(soft_constraints, ng, "soft_constraints", "ng (one per constraint_names entry)",
                                              dtype=bool))
         self.soft_state_bounds = state_bound_flags(soft_state_bounds, self.nx)
+        if output_names is not None or ny:
+            if isinstance(output_names, (str, bytes)):
+                raise ConfigurationError(f"output_names must be a sequence of strings, got {output_names!r}")
+            n_out = (len(list(output_names)) if output_names is not None and not ny
+                     else positive_int(ny, "ny (number of outputs)", 0))
+            #: labels of the outputs ``y = h(x, u, d)`` (their number is :attr:`ny`)
+            self.output_names = _names(output_names, n_out, "output_names", "ny", "y")
+        elif not hasattr(self, "output_names"):  # (a subclass may have named its own outputs already)
+            self.output_names = []
         #: ``(x, u, d)`` where the DARE of the terminal weight is solved (see :meth:`operating_point_of`)
         self.operating_point = (None if operating_point is None
                                 else check_operating_point(operating_point, self.nx, self.nu, self.nd))
@@ -316,6 +331,40 @@ class Model:
         if self.ng:
             raise ModelError(f"{type(self).__name__} has path constraints but no constraints_symbolic()")
         return []
+
+    # ----------------------------------------------------------------------------- outputs
+    @property
+    def ny(self) -> int:
+        """Number of outputs ``y = h(x, u, d)`` (0: none)."""
+        return len(self.output_names)
+
+    def outputs(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Outputs ``y = h(x, u, d)`` (ny,), e.g. a tool-tip position: what an output cost tracks. Default
+        :meth:`outputs_symbolic` evaluated with NumPy (empty when ``ny = 0``); override either."""
+        if self.ny == 0:
+            return np.zeros(0)
+        return np.array(self.outputs_symbolic(x, u, d, np), dtype=float).reshape(self.ny)
+
+    def outputs_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
+        """The outputs in a symbolic namespace ``ops`` (``numpy`` or ``casadi``): a list of ``ny`` expressions.
+        Optional: with it the output cost's Jacobians are exact and the NMPC takes the cost (else finite
+        differences of :meth:`outputs`)."""
+        if self.ny:
+            raise ModelError(f"{type(self).__name__} has ny = {self.ny} outputs but neither outputs() nor "
+                             f"outputs_symbolic(); override one (outputs_symbolic also serves the NMPC)")
+        return []
+
+    def output_jacobians(self, x: np.ndarray, u: np.ndarray,
+                         d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``y (ny,)``, ``dy/dx (ny, nx)`` and ``dy/du (ny, nu)`` at ``(x, u, d)``; default finite differences
+        of :meth:`outputs` (as :meth:`constraint_jacobians`)."""
+        x, u, d = (np.asarray(v, float) for v in (x, u, d))
+        y = self._checked(self.outputs(x, u, d), (self.ny,), "outputs y")
+        if self.ny == 0:
+            return y, np.zeros((0, self.nx)), np.zeros((0, self.nu))
+        jac = _central_jacobian(lambda zz: self.outputs(zz[:self.nx], zz[self.nx:], d), np.concatenate([x, u]),
+                                self.ny)
+        return y, jac[:, :self.nx], jac[:, self.nx:]
 
     # ----------------------------------------------------------------------------- helpers
     def _checked(self, arr: ArrayLike, shape: tuple[int, ...], what: str) -> np.ndarray:

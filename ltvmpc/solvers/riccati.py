@@ -317,6 +317,19 @@ class StageMap:
             raise ConfigurationError("solver 'riccati': the QP's Hessian couples stages (unsupported layout)")
         self.H = H
         self._Pww = Pww
+        # the cost's refresh (refresh_cost): H = base (dummies, the w block) + P's stage-block entries
+        Hbase = np.zeros_like(H)
+        Hbase[N][~real[N], ~real[N]] = 1.0
+        Hbase[N][:nx, :nx] += Lt.T @ Pww @ Lt
+        keys = np.repeat(np.arange(L.n), np.diff(L.P.indptr)) * L.n + L.P.indices  # (P in sorted CSC)
+        kk_, aa, bb = np.nonzero(real[:, :, None] & real[:, None, :])
+        want = idx[kk_, bb] * L.n + idx[kk_, aa]  # (column, row) of H[k][a, b]
+        at = np.minimum(np.searchsorted(keys, want), keys.size - 1)
+        hit = keys[at] == want
+        self._H_base, self._H_dst = Hbase, np.ravel_multi_index((kk_, aa, bb), H.shape)[hit]
+        self._H_src = at[hit]
+        #: the Hessian :attr:`H` was built from (a QP with another one calls :meth:`refresh_cost` first)
+        self.cost_source = L.P
 
         # ---- dynamics from the equality rows: x_{j+1} - A_j x_j - B_j u_j = c_j (rows (j+1) nx + a)
         # the equality and inequality patterns as the layout defines them (no matrix of the QP is parsed)
@@ -410,6 +423,15 @@ class StageMap:
         self._nu0 = nu0
         self._stage_dummy = ~real
         self._buffers()
+
+    def refresh_cost(self, P: Any) -> None:
+        """Rewrite the stage Hessians :attr:`H` in place (their addresses are held by the C calls) from ``P``, a
+        Hessian of this structure's pattern with other values (e.g. new stage weights, or an output cost's
+        Gauss-Newton terms)."""
+        H = self.H.reshape(-1)
+        np.copyto(self.H, self._H_base)
+        H[self._H_dst] += np.asarray(P.data, float)[self._H_src]
+        self.cost_source = P
 
     @staticmethod
     def _row_homes(rows: np.ndarray, cols: np.ndarray, m: int, stage_of: np.ndarray, is_w: np.ndarray,
@@ -720,6 +742,8 @@ class RiccatiBackend(Backend):
             self._starts = [{**self.options, "mu0": mu0, "t_min": t_min}
                             for mu0, t_min in ((self.options["mu0"], self.options["t_min"]),) + RETRY_STARTS]
             self._start_ptrs = [self._map.opts_address(o) for o in self._starts]
+        if qp.P is not self._map.cost_source:  # the same structure with other cost values (stage weights)
+            self._map.refresh_cost(qp.P)
         return self._map
 
     @property

@@ -59,8 +59,9 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
     At every :meth:`step` the model is linearised along the previous plan shifted one stage, and one QP
     (or, with ``iterations > 1``, a few) is solved for
 
-    ``sum_k (x_k - x_ref_k)' Q (x_k - x_ref_k) + (u_k - u_ref_k)' R (u_k - u_ref_k) + du_k' R_delta du_k
-    + sigma (x_N - x_ref_N)' P (x_N - x_ref_N) + slack penalties``, with ``du_k = u_k - u_{k-1}``,
+    ``sum_k (x_k - x_ref_k)' Q_k (x_k - x_ref_k) + (u_k - u_ref_k)' R_k (u_k - u_ref_k) + du_k' R_delta du_k
+    [+ (y_k - y_ref_k)' W_k (y_k - y_ref_k)] + sigma (x_N - x_ref_N)' P (x_N - x_ref_N) + slack penalties``,
+    with ``du_k = u_k - u_{k-1}`` and ``y_k`` the model's outputs (with ``W``),
 
     subject to the linearised dynamics, the input bounds (hard), the state bounds (soft or hard), the path
     rows ``g(x, u, d) <= 0`` (soft or hard), optional rate bounds ``|du_k| <= du_max`` and an optional soft
@@ -386,7 +387,8 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
             raise busy_error(type(self).__name__, "step()")
         previous = None
         try:
-            previous = self._reweight(Q, R, y_ref, W)
+            if Q is not None or R is not None or y_ref is not None or W is not None or self.output_cost is not None:
+                previous = self._reweight(Q, R, y_ref, W)  # (y_ref None: zero, as x_ref)
             return self._step(t_start, x, d, x_ref, u_ref, u_prev)
         except ConfigurationError:  # (a bad argument: ShapeError, NonFiniteError, ...)
             self._restore_weights(previous)  # (nothing changes on a refused step)

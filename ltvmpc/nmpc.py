@@ -46,8 +46,10 @@ class NMPC(ControllerBase):
     model : Model
         Must implement ``f_symbolic`` (or ``step_symbolic`` when it has its own discrete ``step``), and
         ``constraints_symbolic`` if it has path constraints.
-    horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point, R_delta, du_max, soft_state_bounds, terminal_constraints
-        As for :class:`~ltvmpc.LTVMPC` (the same defaults).
+    horizon, Q, R, sigma, beta, P, slack_weight, slack_quadratic, operating_point, R_delta, du_max, soft_state_bounds, terminal_constraints, W
+        As for :class:`~ltvmpc.LTVMPC` (the same defaults). The stage weights ``Q``, ``R``, ``W`` and the output
+        reference are parameters of the NLP (``step(..., Q=, R=, W=, y_ref=)`` changes their values); the output
+        cost is taken exactly, from the model's ``outputs_symbolic``.
     tol : float
         IPOPT tolerance (default 1e-8).
     max_iter : int

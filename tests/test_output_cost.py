@@ -184,3 +184,13 @@ def test_simulate_records_the_outputs_and_their_reference():
     for k in range(5):
         np.testing.assert_allclose(res.outputs[k], m.outputs(res.x[k], res.u[k], np.zeros(0)), rtol=1e-12)
         np.testing.assert_allclose(res.y_ref[k], _tip_reference(res.t[k])[0])
+
+
+def test_a_step_without_y_ref_tracks_zero_as_x_ref_does():
+    m = TipCartPole()
+    Q, R, W = _weights()
+    a, b = LTVMPC(m, N, Q=Q, R=R, P=P, W=W), LTVMPC(m, N, Q=Q, R=R, P=P, W=W)
+    x = np.array([0.0, 0.0, 0.2, 0.0])
+    a.step(x, y_ref=_tip_reference(0.0))
+    b.step(x, y_ref=_tip_reference(0.0))
+    np.testing.assert_array_equal(a.step(x).U, b.step(x, y_ref=np.zeros(3)).U)

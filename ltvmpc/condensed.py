@@ -117,9 +117,12 @@ class Condensed:
             return None
         return L.cost_vector(refs)[L.iu].reshape(-1)
 
-    def build(self, data: StageData, refs: References | None = None) -> tuple[ConicQP, Any]:
+    def build(self, data: StageData, refs: References | None = None,
+              stage_terms: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[ConicQP, Any]:
         """The condensed :class:`~ltvmpc.qp.ConicQP` (dense arrays) and the basis ``(Gamma, omega)`` for
-        :meth:`expand`, from one step's stage data and references (default zero)."""
+        :meth:`expand`, from one step's stage data and references (default zero). ``stage_terms = (H (N, nz,
+        nz), g (N, nz))``, ``nz = nx + nu``, add ``1/2 z_k' H_k z_k + g_k' z_k`` on ``z_k = [x_k; u_k]`` per stage
+        (an output cost's Gauss-Newton terms, :meth:`ltvmpc.outputs.OutputCost.terms`)."""
         L = self.layout
         N, nx, nu, ng, nU, nb = L.N, L.nx, L.nu, L.ng, self.nU, L.n_blocks
         Gam, om = self.propagate(data.x0, data.A, data.B, data.c)
@@ -134,7 +137,15 @@ class Condensed:
         if qu is not None:
             q[:nU] += qu
         q[nU:] = self._q_slack
-        # path rows: C_k (Gamma_k U + omega_k) + D_k u_k <= d_k + alpha s (block N: x_N and u_{N-1})
+        if stage_terms is not None:  # z_k = M_k U + m_k with M_k = [Gamma_k; E_k], m_k = [omega_k; 0]
+            Hs, gs = stage_terms
+            M = np.zeros((N, nx + nu, nU))
+            M[:, :nx] = Gam[:N]
+            for i in range(nu):
+                M[self._ar, nx + i, self._ar * nu + i] = 1.0
+            HM = np.einsum("kij,kjc->kic", Hs, M)
+            H[:nU, :nU] += np.einsum("kia,kib->ab", M, HM)
+            q[:nU] += np.einsum("kia,ki->a", M, np.einsum("kij,kj->ki", Hs[:, :, :nx], om[:N]) + gs)        # path rows: C_k (Gamma_k U + omega_k) + D_k u_k <= d_k + alpha s (block N: x_N and u_{N-1})
         G = np.empty((L.m_in, self.ny))
         Gp = G[:L.m_path, :nU].reshape(nb, ng, nU)  # a view: the path rows' input columns
         np.einsum("jri,jik->jrk", data.C, Gam[:nb], out=Gp)

@@ -53,6 +53,8 @@ def condensed_step_unavailable(ctrl: Any) -> str | None:
         return f"solver {ctrl.backend.name!r} is not 'daqp'"
     if ctrl.formulation != "condensed":
         return f"formulation={ctrl.formulation!r} (the step from condensed maps needs 'condensed')"
+    if getattr(ctrl, "output_cost", None) is not None:
+        return "an output cost (W: its Hessian is new at every step)"
     if ctrl.iterations != 1:
         return f"iterations={ctrl.iterations} (the condensed step solves one QP)"
     from .native import c_compiler

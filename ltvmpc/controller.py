@@ -158,7 +158,7 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
     W : array (ny,), (ny, ny) or (N, ny, ny), optional
         Output weight: adds ``sum_k (y_k - y_ref_k)' W_k (y_k - y_ref_k)``, ``y_k`` the model's
         :meth:`~ltvmpc.models.Model.outputs` at stage ``k = 0..N-1``, linearised along the trajectory like the
-        dynamics (Gauss-Newton, :mod:`ltvmpc.outputs`); sparse formulation, not the native step.
+        dynamics (Gauss-Newton, :mod:`ltvmpc.outputs`); either formulation, not the fast paths (``native_step``).
     on_model_error : str
         ``"fallback"`` (default): an exception raised inside :meth:`step` by the model's own code (or by
         anything else once the arguments are checked), or a wrong shape it returns, gives the safe fallback
@@ -216,9 +216,6 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         self._layout = self.qp
         #: the output cost (:mod:`ltvmpc.outputs`), or None without ``W``
         self.output_cost = None if W is None else OutputCost(model, self.qp, W)
-        if W is not None and formulation != "sparse":
-            raise ConfigurationError(f"an output cost (W) takes formulation='sparse' (the condensed form does not "
-                                     f"fold it yet), got formulation={formulation!r}")
         if formulation not in ("sparse", "condensed"):
             raise ConfigurationError(f"formulation must be 'sparse' or 'condensed', got {formulation!r}")
         if formulation not in getattr(self.backend, "formulations", ("sparse", "condensed")):
@@ -463,7 +460,8 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
             if cond is not None:
                 if sol.ok and sol.z is not None:
                     sol.z = cond.expand(sol.z, basis, refs)
-                    sol.info["objective"] = self.qp.objective(sol.z, refs)
+                    sol.info["objective"] = self.qp.objective(sol.z, refs) + (
+                        0.0 if self.output_cost is None else self.output_cost.quadratic_value(sol.z))
             t3 = time.perf_counter()
             if self.time_limit is not None and t3 - t2 > self.time_limit:
                 sol.status = f"time_limit ({t3 - t2:.3g} s > {self.time_limit:g} s; solver: {sol.status})"
@@ -540,7 +538,8 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         the time at which the linearisation ended (the rest is assembly); the stage-0 rows are
         ``Gu0 u <= h0`` at the measured state."""
         comp = self._compiled
-        if comp is not None and self._condensed is not None and comp.condensed_compiled and self.qp.weights_as_built:
+        if comp is not None and self._condensed is not None and comp.condensed_compiled and self.qp.weights_as_built \
+                and self.output_cost is None:
             out = comp.condensed(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance, refs.x)
             t1 = time.perf_counter()
             qp, basis = self._condensed.from_values(out[:-2], refs, comp.polygon)
@@ -551,7 +550,8 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         if self._condensed is None:
             qp = self.qp.assemble(data, refs)
             return qp if self.output_cost is None else self.output_cost.fold(qp, Xbar, Ubar, D), None, rows, t1
-        qp, basis = self._condensed.build(data, refs)
+        terms = None if self.output_cost is None else self.output_cost.terms(Xbar, Ubar, D)
+        qp, basis = self._condensed.build(data, refs, terms)
         return qp, basis, rows, t1
 
     def _accept(self, x: np.ndarray, D: np.ndarray, box: tuple[np.ndarray, np.ndarray], sol: QPSolution,

@@ -60,7 +60,8 @@ class OutputCost:
         With ``ny >= 1`` outputs.
     layout : HorizonQP
         The controller's horizon QP, built with ``cross_terms=True`` (its pattern holds each stage's
-        ``x_k``-``u_k`` block).
+        ``x_k``-``u_k`` block; the condensed form takes :meth:`terms` in
+        :meth:`~ltvmpc.condensed.Condensed.build`).
     W : array (ny,), (ny, ny) or (N, ny, ny)
         Output weight (symmetric positive semidefinite), held or per stage.
     """
@@ -105,20 +106,34 @@ class OutputCost:
         return (np.array([o[0] for o in out]).reshape(N, self.ny), np.array([o[1] for o in out]).reshape(N, self.ny, m.nx),
                 np.array([o[2] for o in out]).reshape(N, self.ny, m.nu))
 
-    def fold(self, qp: ConicQP, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> ConicQP:
-        """Add the cost's Gauss-Newton terms along ``X (N+1, nx)``, ``U (N, nu)``, ``D (N, nd)`` to ``qp`` (the
-        layout's sparse QP of this iteration): a new ``P`` of the same pattern and ``q`` updated in place."""
+    def terms(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cost's Gauss-Newton terms along ``X (N+1, nx)``, ``U (N, nu)``, ``D (N, nd)``: ``H (N, nz, nz)``,
+        ``g (N, nz)`` with the stage cost ``1/2 z_k' H_k z_k + g_k' z_k`` (plus a constant), ``z_k = [x_k; u_k]``."""
         Y, Cy, Dy = self.linearize(X, U, D)
         J = np.concatenate([Cy, Dy], axis=2)  # (N, ny, nz)
         WJ = np.einsum("kab,kbi->kai", self.W_stages, J)
-        H = 2.0 * np.einsum("kai,kaj->kij", J, WJ)
         Zbar = np.concatenate([X[:self.N], U], axis=1)
         e = Y - np.einsum("kai,ki->ka", J, Zbar) - self.y_ref
+        #: the last terms (for :meth:`quadratic_value`)
+        self.last_terms = (2.0 * np.einsum("kai,kaj->kij", J, WJ), 2.0 * np.einsum("kai,ka->ki", WJ, e))
+        return self.last_terms
+
+    def quadratic_value(self, z: np.ndarray) -> float:
+        """``sum_k 1/2 z_k' H_k z_k + g_k' z_k`` of the last :meth:`terms` at the sparse QP's ``z (n,)``: what
+        they add to the QP's objective (so a condensed solve reports the objective a sparse one does)."""
+        H, g = self.last_terms
+        Z = z[self.stage_index]
+        return float(0.5 * np.einsum("ki,kij,kj->", Z, H, Z) + np.einsum("ki,ki->", g, Z))
+
+    def fold(self, qp: ConicQP, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> ConicQP:
+        """Add :meth:`terms` to ``qp`` (the layout's sparse QP of this iteration): a new ``P`` of the same
+        pattern, ``q`` updated in place."""
+        H, g = self.terms(X, U, D)
         P = self.layout.P
         data = P.data.copy()
         data[self._pos] += H.reshape(-1)
         qp.P = sp.csc_matrix((data, P.indices, P.indptr), shape=P.shape)
-        qp.q[self.stage_index] += 2.0 * np.einsum("kai,ka->ki", WJ, e)
+        qp.q[self.stage_index] += g
         return qp
 
     def outputs(self, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> np.ndarray:

@@ -141,8 +141,6 @@ def test_bad_output_arguments_are_refused_naming_them():
         LTVMPC(m, N, W=np.eye(2))
     with pytest.raises(ConfigurationError, match="ny"):
         LTVMPC(cartpole.CartPole(), N, W=[1.0])
-    with pytest.raises(ConfigurationError, match="sparse"):
-        LTVMPC(m, N, W=W, formulation="condensed", solver="daqp")
     ctrl, fresh = LTVMPC(m, N, P=P, W=W), LTVMPC(m, N, P=P, W=W)
     x = np.zeros(4)
     for kw, err, name in [(dict(y_ref=np.zeros((N + 1, 3))), ShapeError, "y_ref"),
@@ -194,3 +192,25 @@ def test_a_step_without_y_ref_tracks_zero_as_x_ref_does():
     a.step(x, y_ref=_tip_reference(0.0))
     b.step(x, y_ref=_tip_reference(0.0))
     np.testing.assert_array_equal(a.step(x).U, b.step(x, y_ref=np.zeros(3)).U)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "clarabel"])
+def test_the_condensed_form_takes_the_output_cost(solver):
+    """The condensed QP with the output terms (daqp takes only it) gives the sparse QP's plan and objective, and
+    its converged iteration is the NMPC's."""
+    m = TipCartPole()
+    Q, R, W = _weights()
+    opts = {} if solver == "daqp" else TIGHT[solver]
+    cond = LTVMPC(m, N, Q=Q, R=R, P=P, W=W, solver=solver, formulation="condensed", solver_options=opts)
+    sparse = LTVMPC(m, N, Q=Q, R=R, P=P, W=W, solver="clarabel", solver_options=TIGHT["clarabel"])
+    assert not cond.native_step
+    x = np.array([0.0, 0.0, 0.2, 0.0])
+    a, b = cond.step(x, y_ref=_tip_reference(0.0)), sparse.step(x, y_ref=_tip_reference(0.0))
+    np.testing.assert_allclose(a.U, b.U, atol=1e-6)
+    assert a.objective == pytest.approx(b.objective, rel=1e-6, abs=1e-8)
+    conv = LTVMPC(m, N, Q=Q, R=R, P=P, W=W, solver=solver, formulation="condensed", solver_options=opts,
+                  iterations=50, tol=1e-12)
+    want = NMPC(m, N, Q=Q, R=R, P=P, W=W, tol=1e-12).step(x, y_ref=_tip_reference(0.0))
+    got = conv.step(x, y_ref=_tip_reference(0.0))
+    assert got.converged
+    np.testing.assert_allclose(got.U, want.U, atol=2e-6)

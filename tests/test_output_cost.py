@@ -214,3 +214,25 @@ def test_the_condensed_form_takes_the_output_cost(solver):
     got = conv.step(x, y_ref=_tip_reference(0.0))
     assert got.converged
     np.testing.assert_allclose(got.U, want.U, atol=2e-6)
+
+
+@pytest.mark.parametrize("solver", ["riccati", "osqp", "daqp"])
+def test_a_linear_output_cost_is_the_state_cost_it_equals_on_a_linear_model(solver):
+    """y = C x on a LinearModel: W on y with y_ref = C x_ref is Q = C' W C on x with x_ref (one QP, exactly)."""
+    from ltvmpc import LinearModel
+
+    class Positions(LinearModel):
+        def outputs_symbolic(self, x, u, d, ops):
+            return [x[0] + 0.5 * x[1], x[1]]
+
+    A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])
+    m = Positions(A, B, 0.1, [-1.0], [1.0], ny=2)
+    C = np.array([[1.0, 0.5], [0.0, 1.0]])
+    W = np.stack([np.diag([2.0 + k, 1.0]) for k in range(N)])
+    kw = dict(solver=solver, P=np.eye(2), R=[0.1], **({"formulation": "condensed"} if solver == "daqp" else {}),
+              **({"solver_options": {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 100000}} if solver == "osqp" else {}))
+    with_y = LTVMPC(m, N, Q=np.zeros((2, 2)), W=W, **kw)
+    with_x = LTVMPC(m, N, Q=np.einsum("ai,kab,bj->kij", C, W, C), **kw)
+    x, x_ref = np.array([1.0, 0.0]), np.array([0.3, 0.0])
+    a, b = with_y.step(x, y_ref=C @ x_ref, x_ref=x_ref), with_x.step(x, x_ref=x_ref)
+    np.testing.assert_allclose(a.U, b.U, atol=1e-6)

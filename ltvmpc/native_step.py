@@ -111,6 +111,8 @@ def native_step_unavailable(ctrl: Any) -> str | None:
                 f"stage function's: 'constant', 'compiled' or 'jit')")
     if type(ctrl.backend) is not RiccatiBackend:
         return f"solver {ctrl.backend.name!r} is not 'riccati'"
+    if getattr(ctrl, "output_cost", None) is not None:
+        return "an output cost (W: its Hessian is new at every step)"
     if ctrl.iterations != 1:
         return f"iterations={ctrl.iterations} (the native step solves one QP)"
     if ctrl.formulation != "sparse":
@@ -339,7 +341,7 @@ class NativeStep:
 
     def working_set(self) -> list[np.ndarray]:
         """Every array the native call reads or writes (each once): this step's maps and buffers, the address
-        tables, and the stage map's (:meth:`~ltvmpc.solvers.riccati.StageMap.native_arrays`). All of them lie
+        tables, and the stage map's (:meth:`~ltvmpc.solvers.riccati_stages.StageMap.native_arrays`). All of them lie
         in the stage map's :class:`~ltvmpc.arena.Arena` except the stage function's own argument and result
         buffers (``evaluation="jit"`` or ``"compiled"``)."""
         seen: set = set()

@@ -33,7 +33,8 @@ from .qp import ConicQP
 from .scaling import Scaling, scale_weight, scaled_model, scaling_of, unscale_gain, unscale_weight
 from .stages import References, StageData
 from .terminal import operating_point_of
-from .validation import as_vector, as_weight
+from .validation import as_vector, as_weight, positive_int
+from .weights import stage_weights
 
 __all__ = ["ScaledLTVMPC"]
 
@@ -51,6 +52,14 @@ def _weight(value: ArrayLike | None, name: str, s: np.ndarray, definite: bool) -
     if W.ndim <= 2:
         W = as_weight(W, name, n, definite=definite)
     return W, scale_weight(W, s)
+
+
+def _stage_weight(value: ArrayLike | None, name: str, s: np.ndarray, N: int,
+                  definite: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(physical weight of the last stage (n, n), scaled stack (N, n, n))`` of a stage weight ``value``
+    (``(n,)``, ``(n, n)`` or ``(N, n, n)``; None: the identity), validated in physical units naming ``name``."""
+    stack = stage_weights(np.eye(s.size) if value is None else value, name, N, s.size, definite=definite)
+    return stack[-1], scale_weight(stack, s)
 
 
 class ScaledLTVMPC(LTVMPC):
@@ -80,8 +89,9 @@ class ScaledLTVMPC(LTVMPC):
         scaling = scaling_of(model, a.pop("x_scale"), a.pop("u_scale"))  # (validated before anything else)
         assert scaling is not None  # (LTVMPC.__new__ builds this class only with a scale)
         sx, su = scaling.x, scaling.u
-        Q, a["Q"] = _weight(a["Q"], "Q", sx, definite=False)
-        R, a["R"] = _weight(a["R"], "R", su, definite=True)
+        N = positive_int(a["horizon"], "horizon")
+        Q, a["Q"] = _stage_weight(a["Q"], "Q", sx, N, definite=False)
+        R, a["R"] = _stage_weight(a["R"], "R", su, N, definite=True)
         P_given = a["P"] is not None
         if P_given:
             a["P"] = _weight(a["P"], "P", sx, definite=False)[1]
@@ -134,12 +144,18 @@ class ScaledLTVMPC(LTVMPC):
                 "u_ref": None if U is None else s.u_in(U), "u_prev": None if up is None else s.u_in(up)}
 
     def step(self, x: ArrayLike, d: ArrayLike | None = None, *, x_ref: ArrayLike | None = None,
-             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None) -> Plan:
-        """:meth:`LTVMPC.step` in physical units: ``x (nx,)``, ``x_ref``, ``u_ref``, ``u_prev`` as there, and a
-        plan whose ``u``, ``X``, ``U`` are physical (``u`` within the physical input box of the step)."""
+             u_ref: ArrayLike | None = None, u_prev: ArrayLike | None = None, Q: ArrayLike | None = None,
+             R: ArrayLike | None = None, y_ref: ArrayLike | None = None, W: ArrayLike | None = None) -> Plan:
+        """:meth:`LTVMPC.step` in physical units: ``x (nx,)``, ``x_ref``, ``u_ref``, ``u_prev`` and the run-time
+        weights ``Q``, ``R`` as there (scaled here), ``y_ref`` and ``W`` as there (the outputs keep their units),
+        and a plan whose ``u``, ``X``, ``U`` are physical (``u`` within the physical input box of the step)."""
         X, U, up = self._refs(x_ref, u_ref, u_prev)
         args = self._scaled(x, X, U, up)
-        plan = self.inner.step(args.pop("x"), d, **args)
+        if Q is not None:  # ((n,), (n, n) or (N, n, n), checked in physical units, naming Q)
+            args["Q"] = _stage_weight(Q, "Q", self.scaling.x, self.N, definite=False)[1]
+        if R is not None:
+            args["R"] = _stage_weight(R, "R", self.scaling.u, self.N, definite=True)[1]
+        plan = self.inner.step(args.pop("x"), d, y_ref=y_ref, W=W, **args)
         s = self.scaling
         lo, hi = self._input_box(self._previous_input(up, U))  # (this controller's: physical)
         u = np.minimum(np.maximum(s.u_out(plan.u), lo), hi)

@@ -166,7 +166,8 @@ class ScaledModel(Model):
                          x_lb=model.x_lb / sx, x_ub=model.x_ub / sx, state_names=model.state_names,
                          input_names=model.input_names, constraint_names=model.constraint_names,
                          soft_constraints=list(model.soft_constraints), soft_state_bounds=model.soft_state_bounds,
-                         operating_point=None if op is None else scaling.point_in(op))
+                         operating_point=None if op is None else scaling.point_in(op),
+                         output_names=list(model.output_names) if model.ny else None)
         #: the user's model, in physical units
         self.model = model
         self.scaling = scaling
@@ -234,6 +235,20 @@ class ScaledModel(Model):
         return list(self._symbolic(self.model.constraints_symbolic, x, u, d, ops))
 
 
+    def outputs(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """``h(Sx x~, Su u~, d)`` (ny,): the outputs keep their units (``W`` and ``y_ref`` stay physical)."""
+        return np.asarray(self.model.outputs(*self._phys(x, u), d), float)
+
+    def output_jacobians(self, x: np.ndarray, u: np.ndarray,
+                         d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``y``, ``dy/dx Sx``, ``dy/du Su`` from the user model's output Jacobians at the physical point."""
+        return self._rows(*self.model.output_jacobians(*self._phys(x, u), d))
+
+    def outputs_symbolic(self, x: Any, u: Any, d: Any, ops: Any) -> list:
+        """``h(Sx x~, Su u~, d)`` in the namespace ``ops``, from the user model's ``outputs_symbolic``."""
+        return list(self._symbolic(self.model.outputs_symbolic, x, u, d, ops))
+
+
 class ContinuousScaledModel(ScaledModel):
     """A :class:`ScaledModel` of a model with continuous dynamics ``f``: also ``f~ = Sx^-1 f(Sx x~, Su u~, d)``
     (numeric and symbolic), for the code that integrates or checks ``f``."""
@@ -271,7 +286,7 @@ def scaled_model(model: Model, scaling: Scaling) -> Model:
     """``model`` in the scaled variables of ``scaling``: a :class:`~ltvmpc.LinearModel` for a LinearModel (or a
     subclass, e.g. one from ``from_statespace``: its matrices are what a controller predicts with), else a
     :class:`ScaledModel` (with ``f`` when ``model`` has continuous dynamics)."""
-    if isinstance(model, LinearModel):
+    if isinstance(model, LinearModel) and not model.ny:  # (a LinearModel's outputs go through the wrapper)
         return _scaled_linear(model, scaling)
     if has_continuous_dynamics(model):
         return ContinuousScaledModel(model, scaling)

@@ -12,13 +12,16 @@ the same lines are built once as CasADi ``SX`` graphs and called through CasADi'
 * :meth:`CompiledMerit.merit`: ``(X, U, D, references)`` to ``(merit, violation)`` of any trajectory, the
   dynamics defect included, as :func:`~ltvmpc.sqp.merit_of`.
 
-The cost is :func:`ltvmpc.ocp.objective` with ``ops = casadi``, the slack rule :func:`~ltvmpc.ocp.path_row_slack`
+The stage weights (and, with an output cost, its weights and references) are the functions' parameters, so
+``step(Q=, R=, W=, y_ref=)`` changes them without a rebuild. The cost is :func:`ltvmpc.ocp.objective` with
+``ops = casadi``, the slack rule :func:`~ltvmpc.ocp.path_row_slack`
 and :func:`~ltvmpc.ocp.state_bound_slack`: the problem is stated once, and ``tests/test_sqp.py`` checks both
 functions against the NumPy merit on random trajectories.
 """
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -60,25 +63,42 @@ class CompiledMerit:
         m, N = ctrl.model, ctrl.N
         nx, nu, nd = m.nx, m.nu, max(m.nd, 1)
         self.N, self.nx, self.nu, self.nd = N, nx, nu, nd
+        self.ctrl = ctrl
         x0 = ca.SX.sym("x0", nx)
         X, U, D = ca.SX.sym("X", nx, N + 1), ca.SX.sym("U", nu, N), ca.SX.sym("D", nd, N)
         xr, ur, up = ca.SX.sym("xr", nx, N + 1), ca.SX.sym("ur", nu, N), ca.SX.sym("up", nu)
+        # the stage weights are parameters (step(Q=, R=, W=) changes them at run time), each column one stage's
+        # matrix (symmetric: CasADi's column-major reshape of a row-major flattening is the same matrix)
+        Qp, Rp = ca.SX.sym("Q", nx * nx, N), ca.SX.sym("R", nu * nu, N)
+        weights = {"Q_stages": [ca.reshape(Qp[:, k], nx, nx) for k in range(N)],
+                   "R_stages": [ca.reshape(Rp[:, k], nu, nu) for k in range(N)]}
+        params = [Qp, Rp]
+        #: whether the merit holds the output cost (the controller's ``W``, with the model's symbolic outputs)
+        self.outputs = ctrl.output_cost is not None
+        ny = m.ny if self.outputs else 0
+        Wp, yr = ca.SX.sym("W", ny * ny, N), ca.SX.sym("yr", ny, N)
+        if self.outputs:
+            weights["W_stages"] = [ca.reshape(Wp[:, k], ny, ny) for k in range(N)]
+            params += [Wp, yr]
+        w = SimpleNamespace(R_delta=ctrl.R_delta, sigma=ctrl.sigma, P=ctrl.P, slack_weight=ctrl.slack_weight,
+                            slack_quadratic=ctrl.slack_quadratic, **weights)
         step = lambda x, u, d: ca.vertcat(*m.step_symbolic(x, u, d, ca))
         cols = [x0]
         for j in range(N):
             cols.append(step(cols[-1], U[:, j], D[:, j]))
         Xr = ca.horzcat(*cols)
-        merit_r, _ = self._merit(ctrl, ca, Xr, U, D, xr, ur, up, defect=False)
-        self._rollout = _Call(ca, "ltvmpc_rollout_merit", [x0, U, D, xr, ur, up], [Xr, merit_r])
-        merit_x, worst = self._merit(ctrl, ca, X, U, D, xr, ur, up, defect=True)
-        self._merit_fn = _Call(ca, "ltvmpc_merit", [X, U, D, xr, ur, up], [merit_x, worst])
+        merit_r, _ = self._merit(ctrl, w, ca, Xr, U, D, xr, ur, up, yr, defect=False)
+        self._rollout = _Call(ca, "ltvmpc_rollout_merit", [x0, U, D, xr, ur, up, *params], [Xr, merit_r])
+        merit_x, worst = self._merit(ctrl, w, ca, X, U, D, xr, ur, up, yr, defect=True)
+        self._merit_fn = _Call(ca, "ltvmpc_merit", [X, U, D, xr, ur, up, *params], [merit_x, worst])
         self._no_disturbance = np.zeros((N, 1))
 
     @staticmethod
-    def _merit(ctrl: LTVMPC, ca: Any, X: Any, U: Any, D: Any, xr: Any, ur: Any, up: Any,
+    def _merit(ctrl: LTVMPC, w: Any, ca: Any, X: Any, U: Any, D: Any, xr: Any, ur: Any, up: Any, yr: Any,
                defect: bool) -> tuple[Any, Any]:
         """The merit and the violation of ``X (nx, N+1)``, ``U (nu, N)`` as CasADi expressions, line by line
-        as :func:`~ltvmpc.sqp.merit_of` (without the dynamics defect unless ``defect``)."""
+        as :func:`~ltvmpc.sqp.numpy_merit` (without the dynamics defect unless ``defect``), with the weights
+        ``w`` (stage weights as CasADi parameters) and, with an output cost, the output references ``yr``."""
         m, N, L = ctrl.model, ctrl.N, ctrl.qp
         soft = np.flatnonzero(np.asarray(m.soft_constraints, bool)).tolist()
         hard = np.flatnonzero(~np.asarray(m.soft_constraints, bool)).tolist()
@@ -122,12 +142,21 @@ class CompiledMerit:
             worst = ca.fmax(worst, ca.mmax(hv))
         xs = [X[:, k] for k in range(N + 1)]
         us = [U[:, k] for k in range(N)]
-        cost = objective(ctrl, ca, xs, us, [xr[:, k] for k in range(N + 1)], [ur[:, k] for k in range(N)], up, s)
+        ys = ([ca.vertcat(*m.outputs_symbolic(X[:, k], U[:, k], D[:, k], ca)) for k in range(N)]
+              if hasattr(w, "W_stages") else None)
+        cost = objective(w, ca, xs, us, [xr[:, k] for k in range(N + 1)], [ur[:, k] for k in range(N)], up, s,
+                         ys, None if ys is None else [yr[:, k] for k in range(N)])
         return cost + ctrl.slack_weight * (total_defect + ca.sum1(hv)), worst
 
-    def _refs(self, refs: References) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _refs(self, refs: References) -> tuple[np.ndarray, ...]:
+        """This step's references and the controller's current weights, in the functions' input order."""
         u_prev = refs.u_prev if refs.u_prev is not None else np.zeros(self.nu)
-        return refs.x, refs.u, u_prev
+        c = self.ctrl
+        out: tuple[np.ndarray, ...] = (refs.x, refs.u, u_prev, c.Q_stages, c.R_stages)
+        if self.outputs:
+            oc = c.output_cost
+            out += (oc.W_stages, oc.y_ref)
+        return out
 
     def _disturbance(self, D: np.ndarray) -> np.ndarray:
         return D if D.shape[1] else self._no_disturbance
@@ -148,6 +177,11 @@ class CompiledMerit:
 
 def compiled_merit(ctrl: LTVMPC, compiled: bool) -> CompiledMerit | None:
     """The :class:`CompiledMerit` of ``ctrl`` when its steps iterate (``iterations > 1``) and its stage data are
-    compiled (``compiled``: the model has the symbolic step the compiled evaluation took), else None (the merit
-    is then :func:`ltvmpc.sqp.numpy_merit`)."""
-    return CompiledMerit(ctrl) if compiled and ctrl.iterations > 1 else None
+    compiled (``compiled``: the model has the symbolic step the compiled evaluation took) and, with an output
+    cost, the model has symbolic outputs; else None (the merit is then :func:`ltvmpc.sqp.numpy_merit`)."""
+    if not compiled or ctrl.iterations == 1:
+        return None
+    from .outputs import symbolic_outputs
+    if ctrl.output_cost is not None and symbolic_outputs(ctrl.model) is None:
+        return None  # (numeric outputs only: the merit's output cost stays NumPy's)
+    return CompiledMerit(ctrl)

@@ -232,3 +232,31 @@ def test_export_of_a_scaled_controller_is_refused(tmp_path):
     with pytest.raises(ConfigurationError, match="x_scale/u_scale"):
         export_c(ctrl, folder)
     assert not folder.exists()
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "riccati"])
+def test_scaling_is_invisible_with_stage_weights_run_time_weights_and_an_output_cost(solver):
+    """Per-stage Q, R at construction, a run-time change of Q, R and W, and a cost on the pole tip (outputs
+    keep their units): the scaled controller's plans equal the unscaled one's within tolerance, and its Q, R
+    stay physical (the last stage's)."""
+    from test_output_cost import N as NT, TipCartPole, _tip_reference, _weights
+    Q, R, W = _weights()
+    m = TipCartPole()
+    kw = dict(horizon=NT, Q=Q, R=R, W=W, solver=solver)
+    a, b = LTVMPC(m, **kw), LTVMPC(m, **kw, **CART_SCALES)
+    assert b.inner.model.ny == m.ny and b.inner.model.output_names == m.output_names
+    np.testing.assert_allclose(b.Q, Q[-1], rtol=1e-12)
+    x = np.array([0.05, 0.0, 0.2, 0.0])
+    for k in range(8):
+        new = {} if k != 3 else dict(Q=Q[::-1] * 2.0, R=R * 0.5, W=W[::-1])
+        pa = a.step(x, y_ref=_tip_reference(0.02 * k), **new)
+        pb = b.step(x, y_ref=_tip_reference(0.02 * k), **new)
+        assert pa.ok and pb.ok
+        _close(pa.u, pb.u, "u")
+        _close(pa.X, pb.X, "X")
+        x = m.step(x, pa.u, np.zeros(0))
+    # (Q, R: the construction's last stage, as the unscaled controller's, which the terminal LQR was built on)
+    np.testing.assert_allclose(b.Q, a.Q, rtol=1e-12)
+    np.testing.assert_allclose(b.R, a.R, rtol=1e-12)
+    with pytest.raises(ShapeError, match="Q"):
+        b.step(x, Q=np.eye(3))  # (named in physical units, before anything changes)

@@ -81,6 +81,10 @@ def _merit_controllers():
     # soft state bounds, rate terms (u_prev read), terminal rows
     yield "cart-pole", LTVMPC(cartpole.CartPole(), 12, Q=[1.0, 0.1, 5.0, 0.1], R=[0.1], R_delta=[0.5],
                               iterations=2, terminal_constraints=True, evaluation="compiled")
+    # per-stage weights and an output cost (weights and references are the compiled merit's parameters)
+    from test_output_cost import N as N_TIP, TipCartPole, _weights
+    Q, R, W = _weights()
+    yield "outputs", LTVMPC(TipCartPole(), N_TIP, Q=Q, R=R, W=W, iterations=2, evaluation="compiled")
 
 
 @pytest.mark.parametrize("name,ctrl", list(_merit_controllers()), ids=lambda v: v if isinstance(v, str) else "")
@@ -100,6 +104,10 @@ def test_the_compiled_merit_and_rollout_equal_the_numpy_ones(name, ctrl):
         refs = ctrl.references(x_ref=rng.normal(0.0, 0.2, (N + 1, m.nx)) + x0, u_ref=rng.normal(0.0, 0.2, m.nu),
                                u_prev=rng.normal(0.0, 0.2, m.nu))
         x = x0 + rng.normal(0.0, 0.1, m.nx)
+        if ctrl.output_cost is not None:  # (run-time weights and an output reference, as step(W=, y_ref=) sets)
+            ctrl.output_cost.set_step(rng.normal(0.0, 0.3, (N, m.ny)), ctrl.output_cost.W_stages * rng.uniform(0.5, 2))
+            ctrl.step(x, Q=ctrl.Q_stages * rng.uniform(0.5, 2.0), R=ctrl.R_stages * rng.uniform(0.5, 2.0),
+                      W=ctrl.output_cost.W_stages, y_ref=ctrl.output_cost.y_ref)
         X_ref = ctrl.rollout(x, U, D)
         X, merit = rollout_merit(ctrl, x, U, D, refs)
         np.testing.assert_allclose(X, X_ref, rtol=1e-9, atol=1e-9)

@@ -2,7 +2,7 @@
 
 :func:`export_tables` reads a controller's native step (:class:`~ltvmpc.native_step.NativeStep`, built anew
 for the export through its public constructor and :meth:`~ltvmpc.native_step.NativeStep.tables`), the
-riccati stage map's arrays (:meth:`~ltvmpc.solvers.riccati.StageMap.native_arrays`, in the order of
+riccati stage map's arrays (:meth:`~ltvmpc.solvers.riccati_stages.StageMap.native_arrays`, in the order of
 ``ltvmpc_riccati_qp``'s address table), the solver's starts
 (:attr:`~ltvmpc.solvers.riccati.RiccatiBackend.start_options`), the fallback's gain ``K`` and the operating
 point. :func:`export_unavailable` names the first setting the export does not support.

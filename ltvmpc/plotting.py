@@ -95,6 +95,16 @@ def panel_state(a: "Axes", res: "SimulationResult", i: int, units: Mapping[str, 
     a.set_ylabel(_axis_label(res.state_names[i], units or {}))
 
 
+def panel_output(a: "Axes", res: "SimulationResult", i: int, units: Mapping[str, str] | None = None) -> None:
+    """Output ``i`` (``y = h(x, u, d)`` on the simulated plant, what an output cost ``W`` tracks) and its
+    reference (dashed, where one was given), y-label the output's name (and unit)."""
+    a.plot(res.t, res.outputs[:, i], color="tab:green", label="output")
+    if res.y_ref.size and np.isfinite(res.y_ref[:, i]).any():
+        a.plot(res.t, res.y_ref[:, i], "k--", lw=1, label="output reference")
+    names = res.output_names or [f"y{k}" for k in range(res.outputs.shape[1])]
+    a.set_ylabel(_axis_label(names[i], units or {}))
+
+
 def panel_input(a: "Axes", res: "SimulationResult", j: int, units: Mapping[str, str] | None = None) -> None:
     """Input ``j``: the applied input (held over each step), its reference and its bounds (always hard)."""
     b = res.bounds or {}
@@ -146,24 +156,38 @@ def _finish(fig: "Figure", ax: Sequence["Axes"], res: "SimulationResult", title:
     return fig
 
 
+def _n_outputs(res: "SimulationResult") -> int:
+    """The outputs the run recorded (0 for a model without outputs)."""
+    return int(res.outputs.shape[1]) if res.outputs.size else 0
+
+
+def _state_output_input_panels(ax: Sequence["Axes"], res: "SimulationResult", sel: Sequence[int], ny: int,
+                               nu: int, units: Mapping[str, str] | None) -> None:
+    """The first panels of the figures: the states ``sel``, then every output, then every input."""
+    for a, i in zip(ax, sel):
+        panel_state(a, res, i, units)
+    for i in range(ny):
+        panel_output(ax[len(sel) + i], res, i, units)
+    for j in range(nu):
+        panel_input(ax[len(sel) + ny + j], res, j, units)
+
+
 def figure_result(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
                   units: Mapping[str, str] | None = None) -> "Figure":
     """The closed-loop figure of any model (what :meth:`SimulationResult.plot` draws): one panel per state
-    (:func:`panel_state`) and per input (:func:`panel_input`), then the constraint violations on the plant
+    (:func:`panel_state`), per output with its reference (:func:`panel_output`, for a model with outputs) and
+    per input (:func:`panel_input`), then the constraint violations on the plant
     (:func:`panel_violation`) and the step times with the fallbacks (:func:`panel_step_time`).
 
     ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
     the y-axis label (e.g. ``{"p": "m"}``).
     """
     sel = list(range(res.x.shape[1])) if states is None else list(states)
-    nu = res.u.shape[1]
-    rows = len(sel) + nu + 2
+    nu, ny = res.u.shape[1], _n_outputs(res)
+    rows = len(sel) + ny + nu + 2
     fig, axs = pyplot().subplots(rows, 1, figsize=(8, 1.7 * rows + 0.8), sharex=True, squeeze=False)
     ax = list(axs[:, 0])
-    for a, i in zip(ax, sel):
-        panel_state(a, res, i, units)
-    for j in range(nu):
-        panel_input(ax[len(sel) + j], res, j, units)
+    _state_output_input_panels(ax, res, sel, ny, nu, units)
     panel_violation(ax[-2], res)
     panel_step_time(ax[-1], res)
     return _finish(fig, ax, res, title)
@@ -177,22 +201,19 @@ def plot_result(res: "SimulationResult", path: str | Path, title: str | None = N
 
 def figure_tracking(res: "SimulationResult", title: str | None = None, states: Sequence[int] | None = None,
                     units: Mapping[str, str] | None = None) -> "Figure":
-    """Closed loop of any model, states and inputs only: one panel per state (:func:`panel_state`: true
-    state, its reference dashed, hard bounds red dotted, soft bounds orange dash-dotted, each labelled) and
-    one per input (:func:`panel_input`: applied input, reference, bounds, always hard).
+    """Closed loop of any model, states, outputs and inputs only: one panel per state (:func:`panel_state`: true
+    state, its reference dashed, hard bounds red dotted, soft bounds orange dash-dotted, each labelled), one
+    per output (:func:`panel_output`: on the plant, its reference dashed) and one per input (:func:`panel_input`: applied input, reference, bounds, always hard).
 
     ``states`` selects state indices (default all); ``units`` maps a state or input name to its unit for
     the y-axis label (e.g. ``{"p": "m"}``).
     """
     sel = list(range(res.x.shape[1])) if states is None else list(states)
-    nu = res.u.shape[1]
-    rows = len(sel) + nu
+    nu, ny = res.u.shape[1], _n_outputs(res)
+    rows = len(sel) + ny + nu
     fig, axs = pyplot().subplots(rows, 1, figsize=(8, 1.9 * rows + 0.8), sharex=True, squeeze=False)
     ax = list(axs[:, 0])
-    for a, i in zip(ax, sel):
-        panel_state(a, res, i, units)
-    for j in range(nu):
-        panel_input(ax[len(sel) + j], res, j, units)
+    _state_output_input_panels(ax, res, sel, ny, nu, units)
     return _finish(fig, ax, res, title)
 
 

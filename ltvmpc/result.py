@@ -83,6 +83,8 @@ class SimulationResult:
     #: none was given); empty for a model without outputs
     outputs: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
     y_ref: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    #: the model's output names ``(ny,)`` (empty without outputs), for the plots and the summary
+    output_names: list = field(default_factory=list)
 
     @classmethod
     def allocate(cls, model: Model, steps: int, metadata: dict) -> "SimulationResult":
@@ -94,6 +96,7 @@ class SimulationResult:
                    margins=np.full((steps, 0), nan), violation=np.full(steps, nan), slack=np.zeros(steps),
                    times={k: np.zeros(steps) for k in TIMING_KEYS}, status=[""] * steps, fallback=[""] * steps,
                    metadata=dict(metadata), x_ref=np.full((steps, model.nx), nan),
+                   output_names=list(getattr(model, "output_names", [])),
                    u_ref=np.full((steps, model.nu), nan), hard_violation=np.zeros(steps),
                    bounds={"x_lb": np.asarray(model.x_lb, float), "x_ub": np.asarray(model.x_ub, float),
                            "u_lb": np.asarray(model.u_lb, float), "u_ub": np.asarray(model.u_ub, float)})
@@ -174,7 +177,21 @@ class SimulationResult:
                 "max_hard_violation": float(np.max(self.hard_violation, initial=0.0)),
                 "solver_failures": sum(1 for f in self.fallback if f), "max_slack": float(self.slack.max()),
                 "step_time_ms": stats_ms(self.times["total"]),
-                "failure_causes": sorted({f for f in self.fallback if f})}
+                "failure_causes": sorted({f for f in self.fallback if f}),
+                **({"output_tracking_rms": self.output_tracking_rms()} if self.outputs.size else {})}
+
+    def output_tracking_rms(self) -> dict:
+        """Output name -> RMS over steps of ``y_k - y_ref_k`` on the true plant (None for an output with no
+        reference); empty for a model without outputs."""
+        if not self.outputs.size:
+            return {}
+        e = self.outputs - self.y_ref
+        names = self.output_names or [f"y{i}" for i in range(e.shape[1])]
+        out: dict = {}
+        for i, n in enumerate(names):
+            sel = np.isfinite(e[:, i])
+            out[n] = float(np.sqrt(np.mean(e[sel, i] ** 2))) if sel.any() else None
+        return out
 
     def tracking_rms_per_state(self) -> dict:
         """State name -> RMS over steps of ``x_k - x_ref_k`` (true states; None for a state with no
@@ -224,7 +241,8 @@ class SimulationResult:
         (:meth:`violations`: hard constraints, state and input bounds, margins, on the simulated plant);
         ``max_slack`` (the largest soft slack the controller used); ``solver_failures`` (fallback steps)
         and ``failure_causes``; the ``step_time_ms``, ``solve_time_ms``, ``linearize_time_ms``,
-        ``assemble_time_ms`` (median, p99, max); ``settings`` (the rest of the metadata)."""
+        ``assemble_time_ms`` (median, p99, max); for a model with outputs, ``output_tracking_rms``
+        (:meth:`output_tracking_rms`); ``settings`` (the rest of the metadata)."""
         md = self.metadata
         v = self.violations()
         out = {"model": md.get("model"), "solver": md.get("solver"), "steps": int(self.t.size), "ts": self.ts,
@@ -237,6 +255,8 @@ class SimulationResult:
                "step_time_ms": stats_ms(self.times["total"]), "solve_time_ms": stats_ms(self.times["solve"]),
                "linearize_time_ms": stats_ms(self.times["linearize"]),
                "assemble_time_ms": stats_ms(self.times["assemble"])}
+        if self.outputs.size:  # (a model with outputs: each one's tracking error, see output_tracking_rms)
+            out["output_tracking_rms"] = self.output_tracking_rms()
         out["settings"] = {k: val for k, val in md.items() if k not in out}
         return out
 

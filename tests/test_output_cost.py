@@ -184,6 +184,35 @@ def test_simulate_records_the_outputs_and_their_reference():
         np.testing.assert_allclose(res.y_ref[k], _tip_reference(res.t[k])[0])
 
 
+def test_the_figures_and_the_summary_show_the_outputs_and_their_references():
+    """The closed-loop figure and the tracking figure draw one panel per output (named, the reference dashed
+    and labelled), between the states and the inputs; the summary gives each output's tracking RMS."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from ltvmpc.plotting import figure_result, figure_tracking
+    m = TipCartPole()
+    Q, R, W = _weights()
+    res = simulate(LTVMPC(m, N, Q=Q, R=R, P=P, W=W), Plant(m), [0.0, 0.0, 0.2, 0.0], 6,
+                   y_reference=lambda t: _tip_reference(t))
+    assert res.output_names == ["tip_x", "tip_z", "power"]
+    for fig, extra in ((figure_result(res), 2), (figure_tracking(res), 0)):
+        axes = fig.axes
+        assert len(axes) == m.nx + m.ny + m.nu + extra
+        for i, name in enumerate(m.output_names):
+            a = axes[m.nx + i]
+            assert a.get_ylabel() == name
+            labels = [ln.get_label() for ln in a.get_lines()]
+            assert labels[:2] == ["output", "output reference"]
+            np.testing.assert_allclose(a.get_lines()[0].get_ydata(), res.outputs[:, i])
+            np.testing.assert_allclose(a.get_lines()[1].get_ydata(), res.y_ref[:, i])
+        assert axes[m.nx + m.ny].get_ylabel() == m.input_names[0]
+    rms = res.summary()["output_tracking_rms"]
+    e = res.outputs[:, 0] - res.y_ref[:, 0]
+    assert set(rms) == set(m.output_names) and rms["tip_x"] == pytest.approx(np.sqrt(np.mean(e ** 2)))
+    plain = simulate(LTVMPC(cartpole.CartPole(), N), Plant(cartpole.CartPole()), [0.0, 0.0, 0.2, 0.0], 3)
+    assert "output_tracking_rms" not in plain.summary() and len(figure_tracking(plain).axes) == 5
+
+
 def test_a_step_without_y_ref_tracks_zero_as_x_ref_does():
     m = TipCartPole()
     Q, R, W = _weights()

@@ -39,7 +39,7 @@ from ltvmpc.uam import uam_controller, uam_nmpc
 
 from .replay import StepTooSlow, record, replay, replay_interleaved
 from .speed_types import (BackendTimes, BlockStarts, ConvergedSteps, PerHorizon, ReferenceSteps, SpeedResult,
-                          Target, WorkingSet)
+                          StageWeightSteps, Target, WorkingSet)
 from .system import machine_info, versions, write_result
 
 PERSISTENT = ("osqp", "piqp", "proxsuite", "clarabel", "riccati")
@@ -164,6 +164,30 @@ def converged_steps(trace: Any, steps: int, warmup: int, block: int, evaluation:
             "converged_median_us": conv, "ratio": conv / one, "one_iteration_native": bool(ctrls["1"].native_step),
             "converged_native": bool(ctrls[str(CONVERGED_ITERATIONS)].native_step),
             "failures": int(timed[str(CONVERGED_ITERATIONS)][2])}
+
+
+def ramped_weights(case: int = 2, horizon: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """The case's weights ramped along the horizon: ``Q_k = (1/2 + k / (2 (N - 1))) Q`` (and ``R_k`` alike),
+    ``(N, nx, nx)`` and ``(N, nu, nu)``; the last stage's are the case's, so the terminal LQR is unchanged."""
+    from ltvmpc.uam import CASE_WEIGHTS
+    w = CASE_WEIGHTS[case]
+    f = 0.5 + 0.5 * np.arange(horizon) / max(horizon - 1, 1)
+    return f[:, None, None] * w["Q"][None], f[:, None, None] * w["R"][None]
+
+
+def stage_weight_steps(trace: Any, steps: int, warmup: int, block: int, evaluation: str) -> StageWeightSteps:
+    """``riccati`` with the case-2 weights held and ramped along the horizon (:func:`ramped_weights`),
+    replaying the first ``steps`` recorded states interleaved in blocks of ``block``; medians after
+    ``warmup``."""
+    Q, R = ramped_weights(2, 7)
+    ctrls = {"constant": uam_controller(2, solver="riccati", evaluation=evaluation),
+             "per-stage": uam_controller(2, solver="riccati", evaluation=evaluation, Q=Q, R=R)}
+    timed = replay_interleaved(ctrls, trace, steps, block=block)
+    const = float(np.median(1e6 * timed["constant"][0][warmup:]))
+    per = float(np.median(1e6 * timed["per-stage"][0][warmup:]))
+    return {"evaluation": evaluation, "constant_median_us": const, "per_stage_median_us": per,
+            "ratio": per / const, "constant_native": bool(ctrls["constant"].native_step),
+            "per_stage_native": bool(ctrls["per-stage"].native_step), "failures": int(timed["per-stage"][2])}
 
 
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:
@@ -310,6 +334,7 @@ def run_speed(backends: Sequence[str] | None = None, steps: int = 500, warmup: i
         # the same steps with references that move at every step, in their forms in turn
         res["reference_steps"] = reference_steps(fast, ys, ds, warmup)
         res["converged_steps"] = converged_steps(trace, scaling_steps, warmup, scaling_block, scaling_eval)
+        res["stage_weight_steps"] = stage_weight_steps(trace, n, warmup, block, scaling_eval)
     res["targets"] = targets(res)
     return res
 
@@ -336,6 +361,9 @@ TARGETS = (
     # the converged LTV iteration (the SQP) against the real-time iteration, same states, same run
     ("converged_over_one_iteration", f"riccati iterations={CONVERGED_ITERATIONS} step / one-iteration step",
      lambda r: r["converged_steps"]["ratio"], "<=", 4.0),
+    # weights that vary along the horizon cost no more than weights held over it (same states, same run)
+    ("per_stage_over_constant", "riccati with per-stage weights / with constant weights, step",
+     lambda r: r["stage_weight_steps"]["ratio"], "<=", 1.1),
     # the same ratio with riccati+jit stepping alone: in the interleaved replay every block of states starts
     # after 20 other controllers have run (their data evicted its caches), which a control loop never sees
     ("jitter_solo_p99_over_median", "riccati+jit alone (a control loop): p99 step / median step",
@@ -390,6 +418,11 @@ def _loop_lines(res: Mapping[str, Any]) -> list[str]:
                      f"one iteration on the same states (**{c['ratio']:.1f}x**; native one-call path: "
                      f"{'yes' if c['converged_native'] else 'no'} against "
                      f"{'yes' if c['one_iteration_native'] else 'no'}).")
+    w = res.get("stage_weight_steps")
+    if w:
+        lines.append(f"Weights ramped along the horizon (`Q_k`, `R_k`) take {w['per_stage_median_us']:.1f} us per "
+                     f"step against {w['constant_median_us']:.1f} us with the weights held over it "
+                     f"(**{w['ratio']:.2f}x**; native one-call path: {'yes' if w['per_stage_native'] else 'no'}).")
     r = res.get("reference_steps")
     if r:
         lines.append(f"With references that move at every step: {r['x_ref held']:.1f} us with a state reference "

@@ -159,6 +159,27 @@ class ConvergedSteps(TypedDict):
     failures: int
 
 
+class StageWeightSteps(TypedDict):
+    """Per-stage weights beside constant ones (:func:`solvers_bench.speed.stage_weight_steps`): ``riccati``
+    with ``evaluation`` on the case-2 weights held over the horizon and ramped along it (``Q_k``, ``R_k`` from
+    half the case's weights at stage 0 to the case's at the last, so the terminal LQR is the same), replaying
+    the same states interleaved."""
+
+    #: the per-step evaluation both controllers use
+    evaluation: str
+    #: median step (us) with the weights held over the horizon
+    constant_median_us: float
+    #: median step (us) with the ramped per-stage weights, on the same states
+    per_stage_median_us: float
+    #: ``per_stage_median_us / constant_median_us``
+    ratio: float
+    #: whether each controller's steps take the native one-call path
+    constant_native: bool
+    per_stage_native: bool
+    #: steps of the per-stage controller that applied the fallback
+    failures: int
+
+
 class WarmStartRow(TypedDict):
     """One start of :func:`solvers_bench.floor.warm_start_study`: the mean and largest iterations over the QPs
     it solved (None when it solved none) and the QPs it did not solve from that start."""
@@ -240,7 +261,8 @@ class SpeedResult(_SpeedResultRequired, total=False):
     and with ``riccati``: ``flop_floor`` (:class:`FlopFloor` at N = 7 and 100), ``warm_start``
     (:class:`WarmStartRow` per start), ``jitter_solo`` (:class:`SoloSteps`; the name is an earlier run's),
     ``paced_steps`` and ``paced_steps_warmed`` (:class:`PacedSteps`, without and with ``ctrl.warm()``) and
-    ``reference_steps`` (:data:`ReferenceSteps`) and ``converged_steps`` (:class:`ConvergedSteps`).
+    ``reference_steps`` (:data:`ReferenceSteps`), ``converged_steps`` (:class:`ConvergedSteps`) and
+    ``stage_weight_steps`` (:class:`StageWeightSteps`).
     """
 
     scaling_slope_replay: dict[str, float]
@@ -255,3 +277,4 @@ class SpeedResult(_SpeedResultRequired, total=False):
     paced_steps_warmed: PacedSteps
     reference_steps: ReferenceSteps
     converged_steps: ConvergedSteps
+    stage_weight_steps: StageWeightSteps

@@ -325,6 +325,27 @@ def test_the_converged_step_is_timed_beside_the_one_iteration_step_and_judged():
     assert "takes 100 us per step against 20.0 us for one iteration on the same states (**5.0x**" in speed_markdown(res)
 
 
+def test_per_stage_weights_are_timed_beside_constant_ones_and_judged():
+    """stage_weight_steps replays riccati with the case's weights held and ramped along the horizon (the last
+    stage the case's: the same terminal LQR); the ratio, its target (<= 1.1) and its line on the page."""
+    from solvers_bench.replay import record
+    from solvers_bench.speed import ramped_weights, speed_markdown, stage_weight_steps, targets
+    from ltvmpc.uam import CASE_WEIGHTS
+    Q, R = ramped_weights(2, 7)
+    assert Q.shape == (7, 2, 2) and R.shape == (7, 3, 3)
+    np.testing.assert_array_equal(Q[-1], CASE_WEIGHTS[2]["Q"])
+    np.testing.assert_allclose(Q[0], 0.5 * CASE_WEIGHTS[2]["Q"])
+    trace = record(case=2, solver="piqp", duration=0.3)
+    w = stage_weight_steps(trace, steps=8, warmup=2, block=4, evaluation="auto")
+    assert w["constant_median_us"] > 0.0 and w["per_stage_median_us"] > 0.0 and w["failures"] == 0
+    assert w["ratio"] == w["per_stage_median_us"] / w["constant_median_us"]
+    res = _speed_result(stage_weight_steps={**w, "ratio": 1.2, "per_stage_median_us": 24.0,
+                                            "constant_median_us": 20.0})
+    t = targets(res)["per_stage_over_constant"]
+    assert t["value"] == 1.2 and t["target"] == "<= 1.1" and t["met"] is False
+    assert "take 24.0 us per step against 20.0 us with the weights held over it (**1.20x**" in speed_markdown(res)
+
+
 def test_the_scaling_slope_comes_from_its_horizons_replayed_side_by_side(monkeypatch):
     """run_speed fits the slope to a second replay of the backend fastest at the largest N, at every N >= 25
     interleaved in one replay (the same states), not to the horizon table's replays at different times."""

@@ -248,7 +248,7 @@ def jit_builds():
             finally:
                 _restore_cache(old_cache)
         vm = uam_controller(2, solver="piqp", horizon=N, evaluation="compiled")
-        f_jit, f_vm = c._compiled._stage_fn, vm._compiled._stage_fn
+        f_jit, f_vm = c.compiled.stage_fn, vm.compiled.stage_fn
         call = lambda f: 1e6 * np.median(timeit.repeat(f.eval, number=200, repeat=9)) / 200
         print(f"  N = {N:3d}: construction {build:5.2f} s, call {call(f_jit):6.1f} us "
               f"(CasADi VM {call(f_vm):6.1f} us)")
@@ -263,7 +263,7 @@ def first_step_qp():
     ctrl = LTVMPC(UAMPipeModel(), 7, Q=np.diag([0.5, 0.04]), R=np.diag([0.1, 0.2, 0.2]), sigma=0.15, beta=1.1, solver="piqp")
     x, D = np.array([np.deg2rad(25), 0.0]), np.full((7, 1), 2.86)
     refs = ctrl.references()
-    Xb, Ub, _ = ctrl._trajectory(x, refs)
+    Xb, Ub, _ = ctrl.trajectory(x, refs)
     qp = ctrl.qp.assemble(linearize_stages(ctrl.model, x, Xb, Ub, D), refs)
     ref = get_backend("qpsolvers:proxqp").solve(qp).z
     for name in ("qpsolvers:proxqp", "qpsolvers:clarabel", "qpsolvers:piqp", "riccati"):

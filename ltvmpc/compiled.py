@@ -276,7 +276,7 @@ class CompiledStep:
             self._blocks.append(rows(xs[N], us[N - 1], ds[N - 1]))
         self._sym = (x0, xs, us, ds)
         self._xref = ca.SX.sym("xref", (N + 1) * nx)
-        self._stage_fn = self._build_stages()
+        self.stage_fn = self._build_stages()
         self._condensed: _Buffered | None = None
         #: ``(facets, scale)`` when the condensed function also writes the terminal ellipse's inscribed
         #: polygon rows after ``G, h`` (QP-only backends: the QP's linear part is then not rebuilt per step)
@@ -292,7 +292,7 @@ class CompiledStep:
         D (N max(nd, 1))]`` and one output ``[A, B, c, C, D, d, Gu0, h0]`` (each flattened row-major; see
         :meth:`_build_stages`), as built before any compilation: with ``jit=True`` the mapped graph whose
         generated C is one stage's code in a loop. Read-only; for code generation (:mod:`ltvmpc.export`)."""
-        return self._stage_fn.source
+        return self.stage_fn.source
 
     # ------------------------------------------------------------------ graph construction
     def _inputs(self, with_refs: bool = False) -> list:
@@ -321,7 +321,7 @@ class CompiledStep:
         flat = lambda M: ca.reshape(M.T, -1, 1)  # row-major flattening of a matrix
         N, nx, nu, ng, nb = L.N, L.nx, L.nu, L.ng, L.n_blocks
         shapes = [(N, nx, nx), (N, nx, nu), (N, nx), (nb, ng, nx), (nb, ng, nu), (nb, ng), (ng, nu), (ng,)]
-        self._flat_size = F = sum(int(np.prod(sh)) for sh in shapes[:6])
+        self.flat_size = F = sum(int(np.prod(sh)) for sh in shapes[:6])
         self._rows0_slices = (slice(F, F + ng * nu), slice(F + ng * nu, F + ng * nu + ng), (ng, nu))
         if self.jit:
             return self._build_stages_mapped(shapes)
@@ -371,11 +371,11 @@ class CompiledStep:
         Gam = [M[:, :nU] for M in Ms]
         om = [M[:, nU] for M in Ms]
         Gf, omf = ca.vertcat(*Gam), ca.vertcat(*om)
-        W = ca.DM(C._W)
+        W = ca.DM(C.W)
         WG = ca.mtimes(W, Gf)
-        H = ca.SX(ca.DM(C._H_const))
+        H = ca.SX(ca.DM(C.H_const))
         H[:nU, :nU] = H[:nU, :nU] + ca.mtimes(Gf.T, WG)
-        q = ca.vertcat(ca.mtimes(WG.T, omf - self._xref), ca.DM(C._q_slack))
+        q = ca.vertcat(ca.mtimes(WG.T, omf - self._xref), ca.DM(C.q_slack))
         G = ca.SX(L.m_in, ny)
         hp = []
         for j, (Cj, Dj, dj) in enumerate(self._blocks):  # as Condensed.build
@@ -385,13 +385,13 @@ class CompiledStep:
             G[j * ng:(j + 1) * ng, :nU] = Gj
             hp.append(dj - ca.mtimes(Cj, om[j]))
         hs = []
-        for r, (st, si, sg, bd) in enumerate(zip(C._sb_stage, C._sb_state, C._sb_sign, C._sb_bound)):
+        for r, (st, si, sg, bd) in enumerate(zip(C.sb_stage, C.sb_state, C.sb_sign, C.sb_bound)):
             G[L.m_path + r, :nU] = sg * Gam[st][si, :]
             hs.append(bd - sg * om[st][si])
-        if C._G_rate.size:
-            G[C._rate.start:C._rate.stop, :nU] = ca.DM(C._G_rate)
-        G[:, nU:] = ca.DM(C._G_slack)
-        h = ca.vertcat(*(hp + hs), ca.DM(C._h_rate))
+        if C.G_rate.size:
+            G[C.rate.start:C.rate.stop, :nU] = ca.DM(C.G_rate)
+        G[:, nU:] = ca.DM(C.G_slack)
+        h = ca.vertcat(*(hp + hs), ca.DM(C.h_rate))
         outs = [H, q, G.T, h]
         shapes = [(ny, ny), (ny,), (L.m_in, ny), (L.m_in,)]
         if L.i_w.size:
@@ -400,11 +400,11 @@ class CompiledStep:
             Fc[:, :nU] = ca.mtimes(Lt, Gam[N])
             fc = ca.mtimes(Lt, om[N] - self._xref[N * nx:])
             if polygon_facets is not None:  # rows n_k'(F y + f) <= scale (e'y + d), as inner_polytope_rows
-                from .qp import _polytope_normals
-                normals, scale = _polytope_normals(nx, int(polygon_facets))
+                from .qp import polytope_normals
+                normals, scale = polytope_normals(nx, int(polygon_facets))
                 self.polygon = (int(polygon_facets), scale)
                 Nm, k = ca.DM(np.asarray(normals)), normals.shape[0]
-                e = ca.DM(C._e).T
+                e = ca.DM(C.e).T
                 G_poly = ca.mtimes(Nm, Fc) - scale * ca.repmat(e, k, 1)
                 h_poly = scale * L.terminal_level - ca.mtimes(Nm, fc)  # (i_w exists with beta)
                 outs[2:4] = [ca.vertcat(G, G_poly).T, ca.vertcat(h, h_poly)]
@@ -418,10 +418,10 @@ class CompiledStep:
     # ------------------------------------------------------------------ evaluation
     def stages(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:
         """The step's :class:`~ltvmpc.stages.StageData` along ``Xbar (N+1, nx)``, ``Ubar (N, nu)``."""
-        fn = self._stage_fn
+        fn = self.stage_fn
         # (the inputs' total size is checked by the concatenation into the function's argument buffer)
         out = fn.flat(x0, Xbar, Ubar, D)  # [A, B, c, C, D, d, Gu0, h0] in one vector
-        F, (sGu, sh, shape) = self._flat_size, self._rows0_slices
+        F, (sGu, sh, shape) = self.flat_size, self._rows0_slices
         # the six stage arrays are views made on first use (the sparse QP reads the flat vector only)
         return StageData(x0, flat=out[:F], views=lambda _flat: fn.views(out)[:6],
                          rows0=(out[sGu].reshape(shape), out[sh]))

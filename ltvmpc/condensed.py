@@ -60,9 +60,9 @@ class Condensed:
             Lt = L.L_terminal_t
             assert Lt is not None
             W[N] += W_REGULARIZATION * Lt.T @ Lt
-        self._W = sp.block_diag(list(W), format="csr").toarray()
+        self.W = sp.block_diag(list(W), format="csr").toarray()
         Pd = L.P.toarray()
-        self._H_const = Pd[np.ix_(self.ind, self.ind)]  # 2R (and rate) blocks and the slack curvature
+        self.H_const = Pd[np.ix_(self.ind, self.ind)]  # 2R (and rate) blocks and the slack curvature
 
     def _setup_rows(self) -> None:
         L = self.layout
@@ -73,24 +73,24 @@ class Condensed:
                                      zeros(L.n_blocks, L.ng, nx), zeros(L.n_blocks, L.ng, nu),
                                      zeros(L.n_blocks, L.ng)))
         Gp = probe.G.toarray()
-        self._G_slack = Gp[:, self.ind[self.nU:]]
-        self._rate = L.rate_slice
-        self._G_rate = Gp[self._rate][:, self.ind[:self.nU]]
-        self._h_rate = L._h[self._rate]
+        self.G_slack = Gp[:, self.ind[self.nU:]]
+        self.rate = L.rate_slice
+        self.G_rate = Gp[self.rate][:, self.ind[:self.nU]]
+        self.h_rate = L.h_base[self.rate]
         rows = L.state_rows
-        self._sb_stage = np.array([r[0] for r in rows], dtype=np.int64)
-        self._sb_state = np.array([r[1] for r in rows], dtype=np.int64)
-        self._sb_sign = np.array([r[2] for r in rows], float)
-        self._sb_bound = np.array([r[3] for r in rows], float)
+        self.sb_stage = np.array([r[0] for r in rows], dtype=np.int64)
+        self.sb_state = np.array([r[1] for r in rows], dtype=np.int64)
+        self.sb_sign = np.array([r[2] for r in rows], float)
+        self.sb_bound = np.array([r[3] for r in rows], float)
         self._ar = np.arange(N)
         # where B_k goes in propagate's [Gamma | omega]: stage k + 1, row a, column k nu + b
         k, a, b = np.meshgrid(np.arange(N), np.arange(nx), np.arange(nu), indexing="ij")
         self._bi_stage, self._bi_row, self._bi_col = (k + 1).ravel(), a.ravel(), (k * nu + b).ravel()
         self._lb, self._ub = L.lb[self.ind], L.ub[self.ind]
-        self._e = np.zeros(self.ny)
+        self.e = np.zeros(self.ny)
         if L.i_sterm is not None:
-            self._e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale  # (in the units of w)
-        self._q_slack = L._q_const[self.ind[self.nU:]]
+            self.e[int(np.flatnonzero(self.ind == L.i_sterm)[0])] = L.slack_scale  # (in the units of w)
+        self.q_slack = L.q_const[self.ind[self.nU:]]
         self._no_rows, self._no_rhs = np.zeros((0, self.ny)), np.zeros(0)
 
     def propagate(self, x0: np.ndarray, A: np.ndarray, B: np.ndarray,
@@ -127,8 +127,8 @@ class Condensed:
         N, nx, nu, ng, nU, nb = L.N, L.nx, L.nu, L.ng, self.nU, L.n_blocks
         Gam, om = self.propagate(data.x0, data.A, data.B, data.c)
         Gf = Gam.reshape((N + 1) * nx, nU)
-        WG = self._W @ Gf
-        H = self._H_const.copy()
+        WG = self.W @ Gf
+        H = self.H_const.copy()
         H[:nU, :nU] += Gf.T @ WG
         q = np.empty(self.ny)
         xr = None if refs is None or refs.zero else refs.x
@@ -136,7 +136,7 @@ class Condensed:
         qu = self._input_cost(refs)
         if qu is not None:
             q[:nU] += qu
-        q[nU:] = self._q_slack
+        q[nU:] = self.q_slack
         if stage_terms is not None:  # z_k = M_k U + m_k with M_k = [Gamma_k; E_k], m_k = [omega_k; 0]
             Hs, gs = stage_terms
             M = np.zeros((N, nx + nu, nU))
@@ -154,11 +154,11 @@ class Condensed:
             Gp[N].reshape(ng, N, nu)[:, N - 1, :] += data.D[N]
         hp = data.d - np.einsum("jri,ji->jr", data.C, om[:nb])
         # state-bound rows: sign * x_jj[i] - alpha s <= bound
-        st, si, sg = self._sb_stage, self._sb_state, self._sb_sign
-        G[L.m_path:self._rate.start, :nU] = sg[:, None] * Gam[st, si]
-        G[self._rate, :nU] = self._G_rate
-        G[:, nU:] = self._G_slack
-        h = np.concatenate([hp.reshape(-1), self._sb_bound - sg * om[st, si],
+        st, si, sg = self.sb_stage, self.sb_state, self.sb_sign
+        G[L.m_path:self.rate.start, :nU] = sg[:, None] * Gam[st, si]
+        G[self.rate, :nU] = self.G_rate
+        G[:, nU:] = self.G_slack
+        h = np.concatenate([hp.reshape(-1), self.sb_bound - sg * om[st, si],
                             L.rate_rhs(L.zero_references if refs is None else refs)])
         cones = []
         if L.i_w.size:
@@ -166,7 +166,7 @@ class Condensed:
             F = np.zeros((nx, self.ny))
             F[:, :nU] = Lt @ Gam[N]
             f = Lt @ (om[N] if xr is None else om[N] - xr[N])
-            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=L.terminal_level))  # (cone only with beta)
+            cones.append(SecondOrderCone(F=F, f=f, e=self.e, d=L.terminal_level))  # (cone only with beta)
         qp = ConicQP(H, q, np.zeros((0, self.ny)), np.zeros(0), G, h, self._lb, self._ub, cones)
         qp.dense = True
         return qp, (Gam, om)
@@ -186,8 +186,8 @@ class Condensed:
         if polygon is None and G.shape[0] != L.m_in:
             raise ShapeError(f"condensed values have {G.shape[0]} rows in G, expected {L.m_in} (rows followed by "
                              f"polygon rows need polygon=(facets, scale))")
-        if L._rate0[0].size and refs is not None:
-            h[self._rate] = L.rate_rhs(refs)
+        if L.rate0[0].size and refs is not None:
+            h[self.rate] = L.rate_rhs(refs)
         if polygon is not None:
             G_lin, h_lin = G, h
             G, h = G[:L.m_in], h[:L.m_in]
@@ -197,7 +197,7 @@ class Condensed:
         cones = []
         if L.i_w.size:
             F, f = values[4:6]
-            cones.append(SecondOrderCone(F=F, f=f, e=self._e, d=L.terminal_level))  # (cone only with beta)
+            cones.append(SecondOrderCone(F=F, f=f, e=self.e, d=L.terminal_level))  # (cone only with beta)
         Gam, om = values[-2:]
         qp = ConicQP(H, q, self._no_rows, self._no_rhs, G, h, self._lb, self._ub, cones)
         qp.dense = True

@@ -113,7 +113,7 @@ class CondensedStep:
         import daqp
         self._daqp = daqp
         self.ctrl = ctrl
-        L, m, N, C = ctrl.qp, ctrl.model, ctrl.N, ctrl._condensed
+        L, m, N, C = ctrl.qp, ctrl.model, ctrl.N, ctrl.condensed
         nx, nu, nd = m.nx, m.nu, m.nd
         self._facets = ctrl.backend.polygon_facets
         self._options = dict(ctrl.backend.options)
@@ -127,7 +127,7 @@ class CondensedStep:
         self._H = np.ascontiguousarray(np.asarray(qp0.P, float))
         self._G = np.ascontiguousarray(G0.toarray() if hasattr(G0, "toarray") else np.asarray(G0, float))
         self.n_y, self.m = self._H.shape[0], self._G.shape[0]
-        self._hard = np.asarray(ctrl._hard_index, dtype=np.int64)
+        self._hard = np.asarray(ctrl.hard_index, dtype=np.int64)
         n, ny, nh = L.n, self.n_y, self._hard.size
         # w = [y (n_y) | 1 | x | D | x_ref, u_ref, u_prev]: v = w[n_y:] is the step data with a leading 1, so that
         # every map is one product with a leading block of w (the references' block left out when they are zero)
@@ -178,7 +178,7 @@ class CondensedStep:
         self._u = np.zeros(nu)
         self.info = np.zeros(8)
         self.times = np.zeros(2)
-        self._set_box(ctrl._input_box(L.zero_references.u_prev))
+        self._set_box(ctrl.input_box(L.zero_references.u_prev))
         self._dims = np.array([ny, self.m, nh, nu, n, self._k0, self._Mv.shape[0], self._o[3], self._Z.shape[0],
                                self._IGI.shape[0]], dtype=np.int64)
         parts = lambda S: [S.indptr, S.indices, S.data]
@@ -206,7 +206,7 @@ class CondensedStep:
         ctrl, lay = self.ctrl, self.layout
         x, D = v[lay["x"]], v[lay["D"]].reshape(ctrl.N, ctrl.model.nd)
         data = ctrl.stage_data(x, None, None, D)
-        qp, basis = ctrl._condensed.build(data, self._refs(v))
+        qp, basis = ctrl.condensed.build(data, self._refs(v))
         return qp, basis, data
 
     def _vectors(self, v: np.ndarray, built: tuple | None = None) -> np.ndarray:
@@ -224,7 +224,7 @@ class CondensedStep:
         already computed)."""
         built = self._pipeline(v) if built is None else built
         refs = self._refs(v)
-        z = self.ctrl._condensed.expand(np.zeros(self.n_y), built[1], refs)
+        z = self.ctrl.condensed.expand(np.zeros(self.n_y), built[1], refs)
         return np.concatenate([self._vectors(v, built), z, self.ctrl.qp.cost_vector(refs)])
 
     def _check(self) -> None:
@@ -242,7 +242,7 @@ class CondensedStep:
             raise ConfigurationError("condensed step: the condensed QP's matrices depend on the step data")
         y = rng.standard_normal(self.n_y)
         refs = self._refs(v)
-        z = ctrl._condensed.expand(y, basis, refs)
+        z = ctrl.condensed.expand(y, basis, refs)
         want = np.concatenate([self._vectors(v, built), z, [L.objective(z, refs)]])
         w = np.concatenate([y, [1.0], v])
         zm, qm = (self._Z @ w)[:self._n], self._Mq @ w[self.n_y:]
@@ -343,13 +343,13 @@ class CondensedStep:
         return y, int(flag), int(info["iterations"])
 
     def _projected(self) -> int:
-        """The controller's check of ``u_0`` (``_checked_input``) where the product's check did not pass it at
+        """The controller's check of ``u_0`` (``checked_input``) where the product's check did not pass it at
         once: an input within the scaled tolerance of the box and of stage 0's hard rows is projected onto them
         (a row an active-set solution holds with equality is often 1e-15 above it); 0 with that input, else 1
         (the Python step then decides)."""
         n, nu, o = self._n, self._nu, self._o
         rows = (self._Gu0, self._vec[o[5]:o[6]]) if self._ng else None
-        u = self.ctrl._checked_input(self._data[self.layout["x"]], self._za[n:n + nu].copy(), None,
+        u = self.ctrl.checked_input(self._data[self.layout["x"]], self._za[n:n + nu].copy(), None,
                                      (self._lo, self._hi), rows)
         if u is None:
             return 1

@@ -48,7 +48,7 @@ class _BackendRaised(Exception):
     a backend reports a solver's failure as a status, so what it raises is meant to leave the step."""
 
 
-#: the default of ``LTVMPC._trajectory``'s ``previous``: the controller's own last plan
+#: the default of ``LTVMPC.trajectory``'s ``previous``: the controller's own last plan
 _OWN_PLAN = object()
 
 
@@ -234,15 +234,17 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
                 f"solver {self.backend.name!r} takes formulation {' or '.join(map(repr, self.backend.formulations))}, "
                 f"got formulation={formulation!r}")
         self.formulation = formulation
-        self._condensed = None
+        #: the condensed form (:class:`~ltvmpc.condensed.Condensed`) with ``formulation='condensed'``, else None
+        self.condensed = None
         if formulation == "condensed":
             from .problem import Condensed
-            self._condensed = Condensed(self.qp)
+            self.condensed = Condensed(self.qp)
         if evaluation not in ("auto", "compiled", "jit", "numpy"):
             raise ConfigurationError(f"evaluation must be 'auto', 'compiled', 'jit' or 'numpy', got {evaluation!r}")
         from .compiled import CompiledStep, supports_compilation, warn_auto_evaluation
         from .models.linear import LinearModel
-        self._compiled = None
+        #: the compiled stage function (:class:`~ltvmpc.compiled.CompiledStep`), or None (NumPy or constant data)
+        self.compiled = None
         #: a LinearModel's stage data, built once (``evaluation="constant"``): no relinearisation per step
         self._constant: StageData | None = None
         self._constant_E: tuple[np.ndarray, np.ndarray] | None = None  # (its disturbance terms E_k, F, if nd > 0)
@@ -251,7 +253,7 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         elif evaluation != "numpy":
             if supports_compilation(model):
                 facets = None if getattr(self.backend, "native_cones", True) else self.backend.polygon_facets
-                self._compiled = CompiledStep(self.qp, self._condensed, jit=evaluation == "jit",
+                self.compiled = CompiledStep(self.qp, self.condensed, jit=evaluation == "jit",
                                               polygon_facets=facets)
             elif evaluation in ("compiled", "jit"):
                 raise ConfigurationError(
@@ -260,13 +262,14 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
                     f"evaluation='auto' or 'numpy'")
         #: how the stage data is computed: ``"constant"`` (a LinearModel's, built once), ``"compiled"``,
         #: ``"jit"`` or ``"numpy"``
-        self.evaluation = ("constant" if self._constant is not None else "numpy" if self._compiled is None
-                           else "jit" if self._compiled.jit else "compiled")
+        self.evaluation = ("constant" if self._constant is not None else "numpy" if self.compiled is None
+                           else "jit" if self.compiled.jit else "compiled")
         warn_auto_evaluation(model, evaluation, self.evaluation)  # (auto fell back to finite differences: say so)
         #: the sequential QP's merit and rollout compiled (:mod:`ltvmpc.sqp_compiled`), for ``iterations > 1``
         #: with a compiled or jit evaluation; None: :func:`ltvmpc.sqp.numpy_merit`
-        self.compiled_merit = compiled_merit(self, self._compiled is not None)
-        self._no_disturbance = np.zeros((self.N, 1))
+        self.compiled_merit = compiled_merit(self, self.compiled is not None)
+        #: the zero forecast ``(N, 1)`` a model without disturbances passes to compiled functions
+        self.no_disturbance = np.zeros((self.N, 1))
         self.backend.prepare(self.qp)  # native code is built now (ConfigurationError if it cannot be), never in step
         # every solve, with its retries, ends within the time limit, or without one within a few sample times
         samples = _solver_base.DEFAULT_BUDGET_SAMPLES  # (read now: None turns the default budget off)
@@ -337,11 +340,11 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)
-        Xbar, Ubar, _ = self._trajectory(x, refs)
+        Xbar, Ubar, _ = self.trajectory(x, refs)
         qp = self.qp.assemble(self.stage_data(x, Xbar, Ubar, D), refs)
         return qp if self.output_cost is None else self.output_cost.fold(qp, Xbar, Ubar, D)
 
-    def _trajectory(self, x: np.ndarray, refs: References, out: tuple[np.ndarray, np.ndarray] | None = None,
+    def trajectory(self, x: np.ndarray, refs: References, out: tuple[np.ndarray, np.ndarray] | None = None,
                     previous: Any = _OWN_PLAN) -> tuple[np.ndarray, np.ndarray, bool]:
         """``(Xbar (N+1, nx), Ubar (N, nu), warm)``: the previous plan shifted one stage (first step: ``x`` held,
         ``u = u_ref``); ``warm`` is False on the first step. Written into ``out = (Xbar, Ubar)`` when given
@@ -445,12 +448,12 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         x = as_vector(x, "state x", self.model.nx)
         D = self.disturbance_stack(d)
         refs = self.references(x_ref, u_ref, u_prev)
-        box = self._input_box(refs.u_prev)
+        box = self.input_box(refs.u_prev)
         if native:
             plan = self._native_plan(x, D, refs, box, t_start)
             if plan is not None:
                 return plan
-        Xbar, Ubar, shifted = self._trajectory(x, refs)
+        Xbar, Ubar, shifted = self.trajectory(x, refs)
         t_lin = t_asm = t_sol = 0.0
         sol = None
         good = None  # (solution, qp, iteration, stage-0 rows, unpacked X, U, S) of the last successful iteration
@@ -466,7 +469,7 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
             t0 = time.perf_counter()
             qp, basis, rows, t1 = self._build_qp(x, Xbar, Ubar, D, refs)
             t2 = time.perf_counter()
-            cond = self._condensed if basis is not None else None  # (a basis comes only from the condensed form)
+            cond = self.condensed if basis is not None else None  # (a basis comes only from the condensed form)
             try:  # (a backend reports a solver's failure as a status; what it raises is meant to leave the step)
                 sol = self.backend.solve(qp, warm if cond is None else cond.restrict(warm))
             except Exception as exc:
@@ -540,9 +543,9 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
             if d.shape[0] > self.N:  # terminal rows: the last stage's disturbance held
                 d[self.N] -= F @ D[-1]
             return StageData(x, const.A, const.B, const.c + np.einsum("kij,kj->ki", E, D), const.C, const.D, d)
-        comp = self._compiled
+        comp = self.compiled
         if comp is not None:
-            return comp.stages(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance)
+            return comp.stages(x, Xbar, Ubar, D if D.shape[1] else self.no_disturbance)
         return linearize_stages(self.model, x, Xbar, Ubar, D, self.qp.terminal_rows)
 
     def _build_qp(self, x: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray,
@@ -550,28 +553,28 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         """The QP of one iteration: ``(qp, condensed basis or None, stage-0 rows (Gu0, h0), t)`` with ``t``
         the time at which the linearisation ended (the rest is assembly); the stage-0 rows are
         ``Gu0 u <= h0`` at the measured state."""
-        comp = self._compiled
-        if comp is not None and self._condensed is not None and comp.condensed_compiled and self.qp.weights_as_built \
+        comp = self.compiled
+        if comp is not None and self.condensed is not None and comp.condensed_compiled and self.qp.weights_as_built \
                 and self.output_cost is None:
-            out = comp.condensed(x, Xbar, Ubar, D if D.shape[1] else self._no_disturbance, refs.x)
+            out = comp.condensed(x, Xbar, Ubar, D if D.shape[1] else self.no_disturbance, refs.x)
             t1 = time.perf_counter()
-            qp, basis = self._condensed.from_values(out[:-2], refs, comp.polygon)
+            qp, basis = self.condensed.from_values(out[:-2], refs, comp.polygon)
             return qp, basis, (out[-2], out[-1]), t1
         data = self.stage_data(x, Xbar, Ubar, D)
         t1 = time.perf_counter()
         rows = self.qp.stage0_rows(data, x) if self.model.ng else None
-        if self._condensed is None:
+        if self.condensed is None:
             qp = self.qp.assemble(data, refs)
             return qp if self.output_cost is None else self.output_cost.fold(qp, Xbar, Ubar, D), None, rows, t1
         terms = None if self.output_cost is None else self.output_cost.terms(Xbar, Ubar, D)
-        qp, basis = self._condensed.build(data, refs, terms)
+        qp, basis = self.condensed.build(data, refs, terms)
         return qp, basis, rows, t1
 
     def _accept(self, x: np.ndarray, D: np.ndarray, box: tuple[np.ndarray, np.ndarray], sol: QPSolution,
                 qp: ConicQP, it: int, rows: tuple[np.ndarray, np.ndarray] | None,
                 unpacked: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Plan | None:
         X, U, S = unpacked
-        u0 = self._checked_input(x, U[0], D[0], box, rows)
+        u0 = self.checked_input(x, U[0], D[0], box, rows)
         if u0 is None or sol.z is None:
             return None
         if "objective" in sol.info:

@@ -117,7 +117,8 @@ class ControllerBase:
         self.terminal_constraints = bool(terminal_constraints)
         self._plan: Plan | None = None
         self._u_applied: np.ndarray | None = None
-        self._hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
+        #: indices of the model's hard path rows (the rows the applied input must meet at stage 0)
+        self.hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
         #: held while a step (or reset, warm) runs: a second thread entering raises instead of corrupting
         #: the plan, the solver's workspace or the native buffers (see :meth:`exclusive`)
         self._busy = threading.Lock()
@@ -294,7 +295,7 @@ class ControllerBase:
         u = U_ref[0] if U_ref is not None else self.operating_point[1]
         return np.clip(u, m.u_lb, m.u_ub)
 
-    def _input_box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def input_box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The hard box of the applied input: the input bounds, within ``du_max`` of ``u_prev``."""
         m = self.model
         if self.du_max is None:
@@ -303,11 +304,11 @@ class ControllerBase:
 
     def _hard_rows(self, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hard path rows at stage 0 as ``Gu u <= h`` (exact: the rows are linear in u)."""
-        hard = self._hard_index
+        hard = self.hard_index
         g, _, Gu = self.model.constraint_jacobians(x, u, d)
         return Gu[hard], (Gu[hard] @ u - g[hard])
 
-    def _checked_input(self, x: np.ndarray, u0: np.ndarray, d: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+    def checked_input(self, x: np.ndarray, u0: np.ndarray, d: np.ndarray, box: tuple[np.ndarray, np.ndarray],
                        rows: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
         """``u0`` projected within tolerance onto the hard constraints, or None if it violates them.
 
@@ -322,7 +323,7 @@ class ControllerBase:
         if not g <= ACCEPT_TOL:  # (NaN fails) beyond the unscaled tolerance: each input against its bound's scale
             if g != g or not bool(np.all(gap <= ACCEPT_TOL * (1.0 + np.abs(clipped)))):
                 return None
-        hard = self._hard_index
+        hard = self.hard_index
         if not hard.size:
             return clipped
         if rows is None:
@@ -349,7 +350,7 @@ class ControllerBase:
         else:
             U = np.tile(refs.u[0] - self.K @ (x - refs.x[0]), (N, 1))
             cause = "LQR law"
-        box = self._input_box(refs.u_prev)
+        box = self.input_box(refs.u_prev)
         try:  # (the model's own code: if it raises here too, the input is held to the box alone)
             Gu, h = self._hard_rows(x, U[0], D[0])
         except Exception:

@@ -7,13 +7,13 @@ function (``evaluation="compiled"`` or ``"jit"``), all of that is one C call, ``
 ``solvers/riccati_ipm.c`` (with ``"compiled"``, CasADi's virtual machine evaluates the stage function just
 before it):
 
-* with ``evaluation="jit"``, the previous plan shifted one stage (as ``LTVMPC._trajectory``) into the stage
+* with ``evaluation="jit"``, the previous plan shifted one stage (as ``LTVMPC.trajectory``) into the stage
   function's argument vector and the function's generated C entry point on it;
 * the QP's stage-value vector ``ext = [flat stage data | x0 | constants]``
   (:meth:`~ltvmpc.problem.HorizonQP.assemble`): the flat data copied from the compiled function's result,
   or for a LinearModel kept as built, with its disturbance terms ``E_k d_k``, ``-F d_k`` applied as an affine
   map of the forecast;
-* ``b`` and ``h`` gathered from ``ext`` with the assembly's own index (``HorizonQP._bh_src``), and the
+* ``b`` and ``h`` gathered from ``ext`` with the assembly's own index (``HorizonQP.bh_src``), and the
   references' terms on ``b``, ``q``, ``h`` as an affine map of ``x_ref``, ``u_ref``, ``u_prev``;
 * the solve from the default start, and the acceptance of ``u_0`` (the input box within the shared
   tolerance, stage 0's hard rows at the measured state);
@@ -206,17 +206,17 @@ class NativeStep:
         self.layout = step_data_layout(N, nx, nu, nd)
         self.n_v = self.layout["u_prev"].stop
         sm = ctrl.backend.stage_map(L.assemble(L.zero_stage_data()))
-        if sm._fill is None:
+        if sm.fill is None:
             raise ConfigurationError("native step: the riccati stage map has no C gather for this structure")
         self._sm = sm
-        F = L._flat_size
-        n_ext = F + nx + L._consts.size
+        F = L.flat_size
+        n_ext = F + nx + L.consts.size
         m_b, m_h = L.m_eq, L.m_in
         o_b, o_q, o_h = n_ext, n_ext + m_b, n_ext + m_b + L.n
         ar = sm.arena  # (the stage map's: the call's whole working set side by side)
         self._T = ar.zeros(o_h + m_h)
         ext = self._T[:n_ext]
-        ext[F + nx:] = L._consts
+        ext[F + nx:] = L.consts
         terms1: tuple = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         reset1 = (np.zeros(0, np.int64), np.zeros(0))
         self._fn = None
@@ -230,7 +230,7 @@ class NativeStep:
             terms1 = (dst, src + self.layout["D"].start, coef)
             self._res = ar.zeros(1)
         else:  # the compiled stage function writes [flat | Gu0 | h0] into its result buffer
-            self._fn = ctrl._compiled._stage_fn
+            self._fn = ctrl.compiled.stage_fn
             self._res = self._fn.res
             #: its argument buffer as (x, Xbar, Ubar, D) views, written in place by linearize
             self._args_in = self._fn.arg_views([(nx,), (N + 1, nx), (N, nu), (N, max(nd, 1))])
@@ -254,16 +254,16 @@ class NativeStep:
         self._src = ar.array(np.concatenate([terms1[1], terms2[1]]), np.int64)
         self._coef = ar.array(np.concatenate([terms1[2], terms2[2]]), np.float64)
         # (copies: the C code holds their addresses, and nothing else may change them)
-        self._b_src = ar.array(L._bh_src[:m_b], np.int64)
-        self._h_src = ar.array(L._bh_src[m_b:], np.int64)
-        self._hard = ar.array(ctrl._hard_index, np.int64)
+        self._b_src = ar.array(L.bh_src[:m_b], np.int64)
+        self._h_src = ar.array(L.bh_src[m_b:], np.int64)
+        self._hard = ar.array(ctrl.hard_index, np.int64)
         self.v = ar.zeros(self.n_v)
         self._box = ar.empty((2, nu))
-        self._box[0], self._box[1] = ctrl._input_box(L.zero_references.u_prev)
+        self._box[0], self._box[1] = ctrl.input_box(L.zero_references.u_prev)
         self._iu0 = ar.array(L.iu[0], np.int64)
         self.z = ar.zeros(L.n)
         self._u = ar.zeros(nu)
-        self._info = sm._info
+        self._info = sm.info
         self.times = ar.zeros(2)
         #: the plan's states and inputs (written by an accepted call; by :meth:`follow` for any other plan)
         self.X, self.U = ar.zeros((N + 1, nx)), ar.zeros((N, nu))
@@ -294,8 +294,8 @@ class NativeStep:
                       *ew, self.X, self.U, self._ix, self._iu, self._is, self._slack_scales, self.stats]
         addr = [a.ctypes.data for a in self._keep]
         self._sp = ar.array(addr[:15] + [0 if e is None else e.address] + addr[15:], np.uint64)
-        _, dims, ptrs, info = sm._ext_call
-        self._call = sm._lib.native_step
+        _, dims, ptrs, info = sm.ext_call
+        self._call = sm.lib.native_step
         self._addresses = ar.array([self._sdims.ctypes.data, self._sp.ctypes.data, self.v.ctypes.data, dims.value,
                                     ptrs.value, ctrl.backend.start_addresses[0].value, info.value,
                                     self.times.ctypes.data], np.uint64)
@@ -367,7 +367,7 @@ class NativeStep:
         """Run the native maps at a random point (random state, forecast, references and, for a compiled model,
         trajectory) and compare the QP's vectors (from which the call also reads stage 0's hard rows) with the
         reference assembly. With the stage function called by the call itself, twice: without a previous plan
-        and with a random one, whose shift must be ``LTVMPC._trajectory``'s."""
+        and with a random one, whose shift must be ``LTVMPC.trajectory``'s."""
         ctrl, L, N, m = self.ctrl, self.ctrl.qp, self.ctrl.N, self.ctrl.model
         rng = np.random.default_rng(0)
         v = 0.1 * rng.standard_normal(self.n_v)
@@ -378,10 +378,10 @@ class NativeStep:
         self.v[:] = v
         self.zero_refs_written = False
         for prev in ((None, previous) if self._entry is not None else (previous,)):
-            Xbar, Ubar, _ = ctrl._trajectory(x, refs, previous=prev)
+            Xbar, Ubar, _ = ctrl.trajectory(x, refs, previous=prev)
             qp = L.assemble(ctrl.stage_data(x, Xbar, Ubar, D), refs)
             want = np.concatenate([qp.stage_values, qp.b, qp.q, qp.h])
-            Dc = D if D.shape[1] else self.ctrl._no_disturbance
+            Dc = D if D.shape[1] else self.ctrl.no_disturbance
             if self._entry is not None:  # (the call shifts prev and evaluates the stage function)
                 self.follow(prev)
             elif self._fn is not None:  # (the stage function along Xbar, Ubar, into the result buffer the call reads)
@@ -398,7 +398,7 @@ class NativeStep:
             if self._entry is not None and self._fn is not None:
                 arg = np.concatenate([x, Xbar.ravel(), Ubar.ravel(), Dc.ravel()])
                 if not np.array_equal(self._fn.arg, arg):
-                    raise ConfigurationError("native step: the shifted trajectory disagrees with LTVMPC._trajectory")
+                    raise ConfigurationError("native step: the shifted trajectory disagrees with LTVMPC.trajectory")
         self.seen = _NOTHING_SEEN
 
     # ------------------------------------------------------------------ per step
@@ -458,12 +458,12 @@ class NativeStep:
 
     def linearize(self, x: np.ndarray, D: np.ndarray, refs: References) -> None:
         """For a compiled model: its stage function at ``x``, along the controller's previous plan shifted one
-        stage (``LTVMPC._trajectory``, written straight into the function's argument buffer) with the
+        stage (``LTVMPC.trajectory``, written straight into the function's argument buffer) with the
         forecast ``D (N, nd)``, into the result buffer the call reads."""
         assert self._fn is not None
         ax, aX, aU, aD = self._args_in
         ax[:] = x
-        self.ctrl._trajectory(x, refs, out=(aX, aU))
+        self.ctrl.trajectory(x, refs, out=(aX, aU))
         if D.shape[1]:  # (without disturbances the buffer's D part stays zero: nothing writes it)
             aD[:] = D
         self._fn.eval()

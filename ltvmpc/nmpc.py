@@ -243,7 +243,7 @@ class NMPC(ControllerBase):
         plan = None
         if status == "Solve_Succeeded" and wv is not None and np.isfinite(wv).all():
             X, U, S = self._unpack(wv)
-            u0 = self._checked_input(x, U[0], D[0], self._input_box(refs.u_prev))
+            u0 = self.checked_input(x, U[0], D[0], self.input_box(refs.u_prev))
             if u0 is not None:
                 plan = Plan(u=u0, X=X, U=U, status="optimal", slack_max=float(S.max(initial=0.0)),
                             objective=float(res["f"]), iterations=int(stats.get("iter_count", 0)))

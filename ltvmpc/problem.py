@@ -273,8 +273,9 @@ class HorizonQP:
         base = np.zeros(self._P_keys.size)
         np.add.at(base, self.hessian_positions(rc.row, rc.col), rc.data)
         self._P_base = base
-        self._q_const = np.zeros(n)
-        self._q_const[self.slacks] = self.slack_weight * self.slack_scales
+        #: the linear cost's constant part ``(n,)``: the slacks' weights (the references add to it per step)
+        self.q_const = np.zeros(n)
+        self.q_const[self.slacks] = self.slack_weight * self.slack_scales
         self._Pm2 = -2.0 * self.sigma * self.P_terminal
         self._linear_weights()
 
@@ -406,7 +407,8 @@ class HorizonQP:
         self.m_path = nb * ng
         #: the input-rate rows of ``G`` (after the path and state-bound rows)
         self.rate_slice = slice(self.m_path + self.m_state, row0)
-        self._rate0 = (np.array([r[0] for r in rate_rows0], dtype=np.int64),
+        #: the rate rows of stage 0, which read ``u_prev``: (their rows, their input indices)
+        self.rate0 = (np.array([r[0] for r in rate_rows0], dtype=np.int64),
                        np.array([r[1] for r in rate_rows0], dtype=np.int64),
                        np.array([r[2] for r in rate_rows0], float))
         self._in_rows, self._in_cols = in_rows, in_cols
@@ -415,8 +417,9 @@ class HorizonQP:
         self._in_slice_Gx = slice(0, r_Gx.size)
         self._in_slice_Gu = slice(r_Gx.size, r_Gx.size + r_Gu.size)
         self._in_vals[r_Gx.size + r_Gu.size:] = np.concatenate(vals_const) if vals_const else np.zeros(0)
-        self._h = np.zeros(self.m_in)
-        self._h[self.m_path:] = np.asarray(h_const, float)
+        #: ``h``'s constant part ``(m_in,)`` (bounds' and rate rows'; the path rows' come from the stage data)
+        self.h_base = np.zeros(self.m_in)
+        self.h_base[self.m_path:] = np.asarray(h_const, float)
 
     def _build_cones(self) -> None:
         self.cones = []
@@ -448,7 +451,8 @@ class HorizonQP:
         N, nx, nu, ng, nb = self.N, self.nx, self.nu, self.ng, self.n_blocks
         sizes = [N * nx * nx, N * nx * nu, N * nx, nb * ng * nx, nb * ng * nu, nb * ng]
         oA, oB, oc, oC, oD, od, F = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64).tolist()
-        self._flat_size = F
+        #: entries of the flat stage data ``[A, B, c, C, D, d]`` (:attr:`StageData.flat`)
+        self.flat_size = F
         # equality data, all negated once per step (the stage values enter as -A, -B): constants stored negated
         ev = self._eq_vals.copy()
         eq_src = np.empty(ev.size, dtype=np.int64)
@@ -477,32 +481,35 @@ class HorizonQP:
         consts.append(np.zeros(1))
         base += 1
         b_src = np.concatenate([F + np.arange(nx), oc + np.arange(sizes[2]), np.full(self.i_w.size, zero)])
-        h_rest = self._h[self.m_path:]
+        h_rest = self.h_base[self.m_path:]
         h_src = np.concatenate([od + np.arange(sizes[5]), base + np.arange(h_rest.size)])
-        self._bh_src = np.concatenate([b_src, h_src]).astype(np.int64)  # b and h in one gather
+        #: where ``b`` and then ``h`` are gathered from the stage-value vector ``ext`` (one gather)
+        self.bh_src = np.concatenate([b_src, h_src]).astype(np.int64)  # b and h in one gather
         consts.append(h_rest)
         #: stage 0's rows in the flat vector: C_0 (ng, nx), D_0 (ng, nu), d_0 (ng,)
         self._row0 = (slice(oC, oC + ng * nx), slice(oD, oD + ng * nu), slice(od, od + ng))
-        self._eq_take = eq_src[self._eq_perm]
-        self._in_take = in_src[self._in_perm]
-        self._consts = np.concatenate(consts)
+        #: the ``A`` (equality) and ``G`` (inequality) data gathered from ``ext``, in CSC order
+        self.eq_take = eq_src[self._eq_perm]
+        self.in_take = in_src[self._in_perm]
+        #: the constants at the end of ``ext`` (after the flat data and ``x0``)
+        self.consts = np.concatenate(consts)
 
     def assemble(self, data: StageData, refs: References | None = None) -> ConicQP:
         """One step's :class:`~ltvmpc.stages.StageData` and references in the fixed pattern: the
         :class:`~ltvmpc.qp.ConicQP` (references default zero)."""
         refs = self.zero_references if refs is None else refs
         flat = data.flat_values()
-        if flat.size != self._flat_size:
-            raise ShapeError(f"stage data have {flat.size} values, expected {self._flat_size} for this horizon QP")
-        ext = np.concatenate([flat, data.x0, self._consts])
-        bh = ext[self._bh_src]
+        if flat.size != self.flat_size:
+            raise ShapeError(f"stage data have {flat.size} values, expected {self.flat_size} for this horizon QP")
+        ext = np.concatenate([flat, data.x0, self.consts])
+        bh = ext[self.bh_src]
         b, h = bh[:self.m_eq], bh[self.m_eq:]
         if self.i_w.size and not refs.zero:
             assert self.L_terminal_t is not None  # (terminal coordinates exist exactly when i_w does)
             b[self.m_eq - self.i_w.size:] = -self.L_terminal_t @ refs.x[self.N]
-        if self._rate0[0].size:
+        if self.rate0[0].size:
             h[self.rate_slice] = self.rate_rhs(refs)
-        eq_take, in_take = self._eq_take, self._in_take
+        eq_take, in_take = self.eq_take, self.in_take
 
         def A_data() -> np.ndarray:
             a = ext[eq_take]
@@ -518,8 +525,8 @@ class HorizonQP:
     def rate_rhs(self, refs: References) -> np.ndarray:
         """Right-hand side of the input-rate rows: ``du_max``, with stage 0's rows measured from
         ``refs.u_prev`` (``du_max + sign u_prev``)."""
-        h = self._h[self.rate_slice].copy()
-        rows, inputs, signs = self._rate0
+        h = self.h_base[self.rate_slice].copy()
+        rows, inputs, signs = self.rate0
         h[rows - self.rate_slice.start] += signs * refs.u_prev[inputs]
         return h
 
@@ -541,7 +548,7 @@ class HorizonQP:
     def cost_vector(self, refs: References | None = None) -> np.ndarray:
         """Linear cost ``q (n,)`` of the QP for the references (``-2 Q x_ref_k``, ``-2 R u_ref_k``,
         ``-2 sigma P x_ref_N``, ``-2 R_delta u_prev`` on ``u_0``, the slack penalties)."""
-        q = self._q_const.copy()
+        q = self.q_const.copy()
         if refs is None or (refs.zero and self.R_delta is None):
             return q
         if not refs.zero:

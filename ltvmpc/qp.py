@@ -55,7 +55,7 @@ class SecondOrderCone:
 
 
 @functools.lru_cache(maxsize=32)
-def _polytope_normals(m: int, facets: int) -> tuple[np.ndarray, float]:
+def polytope_normals(m: int, facets: int) -> tuple[np.ndarray, float]:
     """Unit facet normals ``(rows, m)`` and the radius scale of the inscribed polytope (see below)."""
     if m == 2:
         if facets < 3:
@@ -80,7 +80,7 @@ def inner_polytope_rows(cone: SecondOrderCone, facets: int = 16) -> tuple[Any, n
     Returns ``G (rows, n)`` (sparse, or dense when ``cone.F`` is a NumPy array), ``h (rows,)`` and the
     relative radial approximation error (the polytope contains the ball of radius ``(1 - error) (e'z + d)``).
     """
-    N, scale = _polytope_normals(cone.dim, int(facets))
+    N, scale = polytope_normals(cone.dim, int(facets))
     error = 1.0 - scale
     h = scale * cone.d - N @ cone.f
     if isinstance(cone.F, np.ndarray):
@@ -226,7 +226,7 @@ class ConicQP:
     def _dense_linear_part(self, facets: int) -> tuple[Any, np.ndarray, float]:
         """:meth:`linear_part` of a dense QP, written straight into one array (same rows as the general path)."""
         m, n = self.G.shape
-        blocks = [_polytope_normals(c.dim, int(facets)) for c in self.cones]
+        blocks = [polytope_normals(c.dim, int(facets)) for c in self.cones]
         rows = m + sum(N.shape[0] for N, _ in blocks)
         G, h = np.empty((rows, n)), np.empty(rows)
         G[:m], h[:m] = self.G, self.h

@@ -41,7 +41,7 @@ __all__ = ["ScaledLTVMPC"]
 #: attributes without units, the same on the outer controller as on the inner one
 _SHARED = ("N", "sigma", "beta", "slack_weight", "slack_quadratic", "soft_state_bounds", "terminal_constraints",
            "iterations", "tol", "globalization", "on_model_error", "backend", "qp", "_layout", "formulation",
-           "evaluation", "native_step", "_busy", "_hard_index")
+           "evaluation", "native_step", "_busy", "hard_index")
 
 
 def _weight(value: ArrayLike | None, name: str, s: np.ndarray, definite: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -157,7 +157,7 @@ class ScaledLTVMPC(LTVMPC):
             args["R"] = _stage_weight(R, "R", self.scaling.u, self.N, definite=True)[1]
         plan = self.inner.step(args.pop("x"), d, y_ref=y_ref, W=W, **args)
         s = self.scaling
-        lo, hi = self._input_box(self._previous_input(up, U))  # (this controller's: physical)
+        lo, hi = self.input_box(self._previous_input(up, U))  # (this controller's: physical)
         u = np.minimum(np.maximum(s.u_out(plan.u), lo), hi)
         out = dataclasses.replace(plan, u=u, X=s.x_out(plan.X), U=s.u_out(plan.U), times=dict(plan.times),
                                   iteration_status=list(plan.iteration_status))

@@ -91,7 +91,7 @@ class CompiledMerit:
         self._rollout = _Call(ca, "ltvmpc_rollout_merit", [x0, U, D, xr, ur, up, *params], [Xr, merit_r])
         merit_x, worst = self._merit(ctrl, w, ca, X, U, D, xr, ur, up, yr, defect=True)
         self._merit_fn = _Call(ca, "ltvmpc_merit", [X, U, D, xr, ur, up, *params], [merit_x, worst])
-        self._no_disturbance = np.zeros((N, 1))
+        self.no_disturbance = np.zeros((N, 1))
 
     @staticmethod
     def _merit(ctrl: LTVMPC, w: Any, ca: Any, X: Any, U: Any, D: Any, xr: Any, ur: Any, up: Any, yr: Any,
@@ -159,7 +159,7 @@ class CompiledMerit:
         return out
 
     def _disturbance(self, D: np.ndarray) -> np.ndarray:
-        return D if D.shape[1] else self._no_disturbance
+        return D if D.shape[1] else self.no_disturbance
 
     def rollout_merit(self, x: np.ndarray, U: np.ndarray, D: np.ndarray,
                       refs: References) -> tuple[np.ndarray, float]:

@@ -61,7 +61,7 @@ class RuntimeWeights:
     Q: np.ndarray
     R: np.ndarray
     output_cost: Any
-    _condensed: Any
+    condensed: Any
     _native: Any
     _step_call: Any
     native_step: bool
@@ -104,8 +104,8 @@ class RuntimeWeights:
     def _weights_changed(self) -> None:
         from .fast_path import fast_path
         self.Q_stages, self.R_stages = self.qp.Q_stages, self.qp.R_stages
-        if self._condensed is not None:
-            self._condensed.refresh_cost()
+        if self.condensed is not None:
+            self.condensed.refresh_cost()
         if self._native is not None:  # its maps hold the cost's values: built again for the new ones
             self._native = fast_path(self, self._native_requested)  # type: ignore[arg-type]
             self._step_call = getattr(self._native, "call", None)

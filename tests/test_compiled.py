@@ -25,7 +25,7 @@ def _states(ctrl, n=25, seed=0):
     x = np.array([np.deg2rad(25.0), 0.0])
     D = np.full((ctrl.N, 1), 3.0)
     for _ in range(n):
-        Xb, Ub, _ = ctrl._trajectory(x, ctrl.references())
+        Xb, Ub, _ = ctrl.trajectory(x, ctrl.references())
         out.append((x.copy(), Xb.copy(), Ub.copy(), D + rng.normal(0, 0.5, D.shape)))
         plan = ctrl.step(x, D)
         x = ctrl.model.step(x, plan.u, D[0]) + rng.normal(0, 1e-3, 2)
@@ -38,7 +38,7 @@ def test_compiled_stage_data_equal_the_numpy_linearisation(horizon):
     assert ctrl.evaluation == "compiled"
     for x, Xb, Ub, D in _states(ctrl, 10):
         ref = linearize_stages(ctrl.model, x, Xb, Ub, D)
-        got = ctrl._compiled.stages(x, Xb, Ub, D)
+        got = ctrl.compiled.stages(x, Xb, Ub, D)
         for key in ("A", "B", "c", "C", "D", "d"):
             np.testing.assert_allclose(getattr(got, key), getattr(ref, key), rtol=1e-11, atol=1e-11)
         for a, b in zip(ctrl.qp.stage0_rows(got, x), ctrl.qp.stage0_rows(ref, x)):  # compiled, then NumPy
@@ -53,13 +53,13 @@ def test_compiled_stage_data_equal_the_numpy_linearisation(horizon):
 @pytest.mark.parametrize("horizon", [2, 7])
 def test_compiled_condensed_qp_equals_the_numpy_condensing(horizon):
     ctrl = uam_controller(2, solver="qpsolvers:daqp", horizon=horizon, formulation="condensed")
-    assert ctrl._compiled.condensed_compiled
+    assert ctrl.compiled.condensed_compiled
     rng = np.random.default_rng(3)
     refs = ctrl.qp.references(x_ref=0.05 * rng.standard_normal((horizon + 1, 2)), u_ref=np.full((horizon, 3), 0.2))
     for x, Xb, Ub, D in _states(ctrl, 10):
-        ref, (Gam, om) = ctrl._condensed.build(linearize_stages(ctrl.model, x, Xb, Ub, D), refs)
-        facets, scale = ctrl._compiled.polygon  # a QP-only backend: the polygon rows come compiled too
-        got, (Gam2, om2) = ctrl._condensed.from_values(ctrl._compiled.condensed(x, Xb, Ub, D, refs.x)[:-2], refs,
+        ref, (Gam, om) = ctrl.condensed.build(linearize_stages(ctrl.model, x, Xb, Ub, D), refs)
+        facets, scale = ctrl.compiled.polygon  # a QP-only backend: the polygon rows come compiled too
+        got, (Gam2, om2) = ctrl.condensed.from_values(ctrl.compiled.condensed(x, Xb, Ub, D, refs.x)[:-2], refs,
                                                        (facets, scale))
         (Gl, hl, err), (Gl_ref, hl_ref, err_ref) = got.linear_part(facets), ref.linear_part(facets)
         assert Gl.shape == Gl_ref.shape == (ref.G.shape[0] + facets, ref.n) and err == pytest.approx(err_ref)
@@ -70,13 +70,13 @@ def test_compiled_condensed_qp_equals_the_numpy_condensing(horizon):
 
 def test_native_cone_backends_get_no_compiled_polygon_rows():
     ctrl = uam_controller(2, solver="clarabel", formulation="condensed")
-    assert ctrl._compiled.condensed_compiled and ctrl._compiled.polygon is None
+    assert ctrl.compiled.condensed_compiled and ctrl.compiled.polygon is None
     assert ctrl.step([0.3, 0.0], np.full((7, 1), 2.0)).ok
 
 
 def test_large_condensed_horizons_fall_back_to_numpy_condensing():
     ctrl = uam_controller(2, solver="qpsolvers:daqp", horizon=40, formulation="condensed")
-    assert ctrl.evaluation == "compiled" and not ctrl._compiled.condensed_compiled
+    assert ctrl.evaluation == "compiled" and not ctrl.compiled.condensed_compiled
     assert ctrl.step([0.3, 0.0], np.full((40, 1), 2.0)).ok
 
 
@@ -166,9 +166,9 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
     assert len({p.name.split("_step_")[1] for p in tmp_path.glob("*.so")}) == 2
     b = uam_controller(2, solver="daqp", formulation="condensed")
     x, Xb, Ub, D = _states(b, 5)[-1]
-    for got, want in zip(a._compiled.condensed(x, Xb, Ub, D, XR), b._compiled.condensed(x, Xb, Ub, D, XR)):
+    for got, want in zip(a.compiled.condensed(x, Xb, Ub, D, XR), b.compiled.condensed(x, Xb, Ub, D, XR)):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    for got, want in zip(_arrays(a._compiled.stages(x, Xb, Ub, D)), _arrays(b._compiled.stages(x, Xb, Ub, D))):
+    for got, want in zip(_arrays(a.compiled.stages(x, Xb, Ub, D)), _arrays(b.compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     mtime = {p: p.stat().st_mtime for p in tmp_path.glob("*.so")}
     uam_controller(2, solver="daqp", formulation="condensed", evaluation="jit")  # loads the cached libraries
@@ -176,9 +176,9 @@ def test_jit_evaluation_matches_the_compiled_one_and_is_cached(tmp_path, monkeyp
     # a second configuration in the same process gets its own library and its own values
     c1 = uam_controller(1, solver="osqp", evaluation="jit")
     n1 = uam_controller(1, solver="osqp")
-    for got, want in zip(_arrays(c1._compiled.stages(x, Xb, Ub, D)), _arrays(n1._compiled.stages(x, Xb, Ub, D))):
+    for got, want in zip(_arrays(c1.compiled.stages(x, Xb, Ub, D)), _arrays(n1.compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    for got, want in zip(_arrays(a._compiled.stages(x, Xb, Ub, D)), _arrays(b._compiled.stages(x, Xb, Ub, D))):
+    for got, want in zip(_arrays(a.compiled.stages(x, Xb, Ub, D)), _arrays(b.compiled.stages(x, Xb, Ub, D))):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
@@ -202,9 +202,9 @@ def test_jit_optimisation_levels(tmp_path, monkeypatch):
     assert seen == [("-O3",), ("-O1",), ("-O3",), ("-O0",), ("-O3",)]
     ref = uam_controller(2, solver="daqp", formulation="condensed", horizon=6)
     x, Xb, Ub, D = _states(ref, 5)[-1]
-    for got, want in zip(large._compiled.condensed(x, Xb, Ub, D, XR[:7]), ref._compiled.condensed(x, Xb, Ub, D, XR[:7])):
+    for got, want in zip(large.compiled.condensed(x, Xb, Ub, D, XR[:7]), ref.compiled.condensed(x, Xb, Ub, D, XR[:7])):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    assert small._compiled.condensed_compiled and long.step([0.3, 0.0], np.full((60, 1), 2.0)).ok
+    assert small.compiled.condensed_compiled and long.step([0.3, 0.0], np.full((60, 1), 2.0)).ok
 
 
 class _Capped(Pendulum):
@@ -258,7 +258,7 @@ def test_jit_stage_function_equals_the_written_out_graph(case, tmp_path, monkeyp
         Xb = rng.normal(0.0, 0.2, (jit.N + 1, jit.model.nx))
         Ub = rng.normal(0.0, 0.5, (jit.N, jit.model.nu))
         D = rng.uniform(0.0, 3.0, (jit.N, nd))
-        got, want = jit._compiled.stages(x, Xb, Ub, D), vm._compiled.stages(x, Xb, Ub, D)
+        got, want = jit.compiled.stages(x, Xb, Ub, D), vm.compiled.stages(x, Xb, Ub, D)
         np.testing.assert_allclose(got.flat, want.flat, rtol=1e-12, atol=1e-12)
         for a, b in zip(got.rows0, want.rows0):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

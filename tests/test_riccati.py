@@ -255,7 +255,7 @@ def test_stage_value_path_equals_the_csc_path_and_builds_no_csc_data(horizon):
         np.testing.assert_array_equal(a.z, b.z)
     x = np.array([0.2, 0.1])
     refs = ctrl.references()
-    Xb, Ub, _ = ctrl._trajectory(x, refs)
+    Xb, Ub, _ = ctrl.trajectory(x, refs)
     lazy = ctrl.qp.assemble(ctrl.stage_data(x, Xb, Ub, np.full((horizon, 1), 1.0)), refs)
     rb = get_backend("riccati")
     assert rb.solve(problems[0]).ok  # the first QP of a structure sets the stage map up (from its CSC pattern)

@@ -9,7 +9,7 @@ The driver is the C counterpart of what :class:`~ltvmpc.LTVMPC` does around the 
 * when that call does not accept the first input outright, the general path of ``LTVMPC.step``: the other
   starting points of the riccati backend (``RETRY_STARTS``) with its reduced tolerances, the solution's
   violation against the backend's ``feasibility_tol``, the acceptance of ``u_0`` with its projection onto
-  the hard rows (``ControllerBase._checked_input``), and otherwise the safe fallback
+  the hard rows (``ControllerBase.checked_input``), and otherwise the safe fallback
   (``ControllerBase._fallback``: the shifted previous plan, else the terminal LQR law, projected onto the box
   and the hard rows at the measured state, the plan's states rolled out on the model).
 
@@ -333,7 +333,7 @@ static int safe_input(const ${P}_workspace *w, const double *c_in, double *u, in
     return 0;
 }
 
-/* ControllerBase._checked_input: u0 within the tolerance of the box and the hard rows, clipped or projected;
+/* ControllerBase.checked_input: u0 within the tolerance of the box and the hard rows, clipped or projected;
  * 0 when it violates them. */
 static int checked_input(const ${P}_workspace *w, const double *u0, double *u) {
     double A[NROW * NU + 1] = {0.0}, b[NROW + 1] = {0.0}, worst = -INFINITY;

@@ -188,7 +188,7 @@ class RiccatiBackend(Backend):
                 Z, code, _ = sm.solve(qp, start)
                 z = sm.full(Z, qp)
             st = int(code)
-            info = sm._info.tolist()
+            info = sm.info.tolist()
             it += int(info[0])
             if st == 0 or (int(info[4]) in (1, -1) and _inaccurate_ok(info, sm.M, qp, z)):
                 break
@@ -207,6 +207,6 @@ class RiccatiBackend(Backend):
         # rows (x_0 and w are substituted exactly), so Backend.solve takes it instead of re-checking
         out = {"mu": info[1], "primal_residual": info[2], "dual_residual": info[3], "violation": info[5],
                "retries": retries}
-        if sm._fill is not None:  # ltvmpc_riccati_qp also returned the QP's objective
+        if sm.fill is not None:  # ltvmpc_riccati_qp also returned the QP's objective
             out["objective"] = info[7]
         return QPSolution(z, "optimal" if st == 0 else "optimal_inaccurate", 0.0, iterations=it, info=out)

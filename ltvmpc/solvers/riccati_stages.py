@@ -43,7 +43,7 @@ class StageMap:
             raise ConfigurationError("solver 'riccati' needs at least one input")
         self.N, self.nx, self.nu, self.nz, self.n = N, nx, nu, nz, L.n
         #: the solver library (see :func:`~ltvmpc.solvers.riccati_lib.library`); default the one for these sizes
-        self._lib = lib if lib is not None else _library(nx, nu)
+        self.lib = lib if lib is not None else _library(nx, nu)
         idx = np.full((N + 1, nz), -1, dtype=np.int64)  # z index of each stage variable (-1: dummy)
         idx[:, :nx] = L.ix
         idx[:N, nx:nx + nu0] = L.iu
@@ -224,24 +224,24 @@ class StageMap:
         self._x0 = ar.empty(nx)
         self._c = ar.empty((N, nx))
         self._Z = ar.zeros((N + 1, nz))
-        self._info = ar.zeros(8)
+        self.info = ar.zeros(8)
         self._opt = ar.zeros(len(_opt_values(_DEFAULTS, 1)))  # (the solver's opts array, see riccati_ipm.c)
         self.H = ar.array(self.H)
         self.m = ar.array(self.m, np.int32)
         self._C = ar.zeros((self._n_sub, nx))
         self._sub_row32 = ar.array(self._sub_rows, np.int32)
         self._sub_stage32 = ar.array(self._sub_stage, np.int32)
-        self._work, self._work_bytes = workspace(self._lib, nx, nu, N, self.m, ar)
+        self._work, self._work_bytes = workspace(self.lib, nx, nu, N, self.m, ar)
         p = lambda a: a.ctypes.data  # the buffers never move: their addresses are taken once
         self._ptrs = tuple(p(a) for a in (self.m, self._x0, self._A, self._B, self._c)) + (
             p(self.H), p(self._g), p(self.H[N]), p(self._g[N]), p(self._D), p(self._d), p(self._opt), self._n_sub,
-            p(self._sub_row32), p(self._sub_stage32), p(self._C), p(self._Z), p(self._info), p(self._work),
+            p(self._sub_row32), p(self._sub_stage32), p(self._C), p(self._Z), p(self.info), p(self._work),
             self._work_bytes)
         # A and B come from one gather each when the pattern holds every entry (the horizon QP's does)
         self._A_take = self._permutation(self._A_src, self._A_dst, self._A_size)
         self._B_take = self._permutation(self._B_src, self._B_dst, self._B_size)
         # the same gathers in C (ltvmpc_stage_fill), with the index maps' addresses taken once
-        self._fill = None
+        self.fill = None
         if self._A_take is not None and self._B_take is not None and self._iw.size <= 64:
             i64 = lambda a: ar.array(a, np.int64)
             f64 = lambda a: ar.array(a, np.float64)
@@ -255,34 +255,34 @@ class StageMap:
             self._fill_dims = ar.array([N, self._iw.size, self._nu0, self.M, self._rowG.size, self._poly_rows.size,
                                         self._Gd_src.size, self._Gs_src.size, self._n_sub, self.n, 1,
                                         self._work_bytes, nx, nu], np.int64)
-            self._fill = (self._lib.fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
+            self.fill = (self.lib.fill, self._fill_dims.ctypes.data, self._fill_ptrs.ctypes.data)
             # the whole solve in one call (ltvmpc_riccati_qp): the gather's maps and buffers, then the solver's
             extra = [self.m, self.H, self._sub_row32, self._sub_stage32, self._Z, self._work]
             self._qp_keep = keep + extra
             self._qp_ptrs = ar.array([a.ctypes.data for a in self._qp_keep], np.uint64)
             vp = ctypes.c_void_p
-            self._qp_call = (self._lib.qp, vp(self._fill_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
-                             vp(self._info.ctypes.data))
+            self._qp_call = (self.lib.qp, vp(self._fill_dims.ctypes.data), vp(self._qp_ptrs.ctypes.data),
+                             vp(self.info.ctypes.data))
             # the same solve reading A_k, B_k and the rows' coefficients straight from the horizon QP's
             # stage-value vector (ConicQP.stage_values): the maps above composed with the QP's own gathers
             L = self._layout
             ext_keep = list(keep)
-            ext_keep[0], ext_keep[1] = i64(L._eq_take[self._A_take]), i64(L._eq_take[self._B_take])
-            ext_keep[4], ext_keep[8] = i64(L._in_take[self._Gd_src]), i64(L._in_take[self._Gs_src])
+            ext_keep[0], ext_keep[1] = i64(L.eq_take[self._A_take]), i64(L.eq_take[self._B_take])
+            ext_keep[4], ext_keep[8] = i64(L.in_take[self._Gd_src]), i64(L.in_take[self._Gs_src])
             self._ext_keep = ext_keep + extra
             self._ext_ptrs = ar.array([a.ctypes.data for a in self._ext_keep], np.uint64)
             self._ext_dims = ar.array(self._fill_dims)
             self._ext_dims[10] = 0
-            self._ext_size = L._flat_size + nx + L._consts.size
-            self._ext_call = (self._lib.qp, vp(self._ext_dims.ctypes.data),
-                              vp(self._ext_ptrs.ctypes.data), vp(self._info.ctypes.data))
+            self._ext_size = L.flat_size + nx + L.consts.size
+            self.ext_call = (self.lib.qp, vp(self._ext_dims.ctypes.data),
+                              vp(self._ext_ptrs.ctypes.data), vp(self.info.ctypes.data))
 
     def solve_into(self, qp: ConicQP, z: np.ndarray, opts: Any) -> int | None:
         """Gather this step's stage problem, solve it and write the QP's solution into ``z (n,)`` (float64,
         C-contiguous), all in one C call (``ltvmpc_riccati_qp``); ``opts`` is the address of a solver opts array
-        (:meth:`opts_address`). Returns the solver's status (``info (8,)`` in ``self._info``, the QP's objective
+        (:meth:`opts_address`). Returns the solver's status (``info (8,)`` in ``self.info``, the QP's objective
         in ``info[7]``), or None (nothing done) when this structure has no C map."""
-        if self._fill is None:
+        if self.fill is None:
             return None
         fn, dims, ptrs, info = self._qp_call
         sA, sb, sq, sG, sh = self._sizes
@@ -294,9 +294,9 @@ class StageMap:
         :meth:`~ltvmpc.problem.HorizonQP.assemble`) instead of the QP's CSC data, which is then never built.
         Returns None (nothing done) when this structure or QP has no such vector."""
         ext = qp.stage_values
-        if self._fill is None or ext is None:
+        if self.fill is None or ext is None:
             return None
-        fn, dims, ptrs, info = self._ext_call
+        fn, dims, ptrs, info = self.ext_call
         _, sb, sq, _, sh = self._sizes
         buf = _buffer(ext, self._ext_size)
         return fn(dims, ptrs, buf, _buffer(qp.b, sb), _buffer(qp.q, sq), buf, _buffer(qp.h, sh), opts,
@@ -306,10 +306,10 @@ class StageMap:
         """Every array :meth:`solve_from_stages`'s C call reads or writes besides the QP's own vectors: its
         index maps, buffers and workspace, the address and size tables, ``info`` and the opts arrays handed out
         by :meth:`opts_address` (all in :attr:`arena`); empty when this structure has no C map."""
-        if self._fill is None:
+        if self.fill is None:
             return []
         opts = [a for a, _ in self.__dict__.get("_opt_arrays", {}).values()]
-        return [*self._ext_keep, self._ext_dims, self._ext_ptrs, self._info, *opts]
+        return [*self._ext_keep, self._ext_dims, self._ext_ptrs, self.info, *opts]
 
     def opts_address(self, options: dict) -> Any:
         """A ``ctypes.c_void_p`` to the solver's opts array for ``options`` (arrays kept per distinct
@@ -323,9 +323,9 @@ class StageMap:
 
     def _fill_c(self, qp: ConicQP) -> bool:
         """:meth:`stage_problem`'s gathers in C; False (nothing done) when this structure has no C map."""
-        if self._fill is None:
+        if self.fill is None:
             return False
-        fn, dims, ptrs = self._fill
+        fn, dims, ptrs = self.fill
         f = lambda a: a if a.dtype == np.float64 and a.flags.c_contiguous else np.ascontiguousarray(a, float)
         fn(dims, ptrs, f(qp.A_data).ctypes.data, f(qp.b).ctypes.data, f(qp.q).ctypes.data,
            f(qp.G_data).ctypes.data, f(qp.h).ctypes.data)
@@ -397,7 +397,7 @@ class StageMap:
         buffers that the next call overwrites."""
         if not self._fill_c(qp):
             self.stage_problem(qp)
-        fn = self._lib
+        fn = self.lib
         opt = _opt_values(options, self.M)
         if opt != getattr(self, "_opt_set", None):
             self._opt[:] = opt
@@ -407,7 +407,7 @@ class StageMap:
         else:
             self._Z[:] = z0
         st = fn(self.N, self.nx, self.nu, self.nu, *self._ptrs)
-        return self._Z, int(st), self._info
+        return self._Z, int(st), self.info
 
     def full(self, Z: np.ndarray, qp: ConicQP) -> np.ndarray:
         """The sparse QP's ``z (n,)`` (a new array) from the stage solution ``Z (N + 1, nz)``."""

@@ -45,7 +45,9 @@ CONDENSED_LIMIT = 60_000
 
 def supports_compilation(model: Model) -> bool:
     """True when ``model`` has a symbolic discrete step (:meth:`~ltvmpc.models.Model.step_symbolic`: the Euler
-    step of ``f_symbolic``, or the model's own) and symbolic path rows."""
+    step of ``f_symbolic``, or the model's own) and symbolic path rows. Raises :class:`ModelError` naming the
+    model when one of them raises anything but the "not available" errors (``ModelError``,
+    ``NotImplementedError``, ``TypeError``, ``AttributeError``)."""
     try:
         import casadi as ca
     except ImportError:  # pragma: no cover - casadi is a dependency
@@ -56,6 +58,10 @@ def supports_compilation(model: Model) -> bool:
         model.constraints_symbolic(x, u, d, ca)
     except (ModelError, NotImplementedError, TypeError, AttributeError):
         return False
+    except Exception as exc:  # (a bug in the model's symbolic code: named, not a bare error from deep inside)
+        raise ModelError(f"{type(model).__name__}.step_symbolic or constraints_symbolic raised {type(exc).__name__}: "
+                         f"{exc} when called with CasADi symbols; fix it, or use LTVMPC(evaluation='numpy') (the "
+                         f"numeric step, linearised by finite differences)") from exc
     return True
 
 

@@ -8,6 +8,7 @@ of the new one (the generic core stays free of the UAM case, :mod:`ltvmpc.uam`).
 from __future__ import annotations
 
 import importlib
+import sys
 import warnings
 from typing import Any
 
@@ -15,7 +16,13 @@ from typing import Any
 def moved(old_module: str, name: str, new_module: str) -> Any:
     """``new_module.name``, after a :class:`DeprecationWarning` saying that ``old_module.name`` moved there.
 
-    Called from the old module's ``__getattr__``; the warning points at the line that asked for the name."""
+    Called from the old module's ``__getattr__``; the warning points at the line that asked for the name. A
+    ``from package import name`` asks twice: the import system first probes the name (``hasattr`` in
+    ``importlib._bootstrap._handle_fromlist``), then the statement reads it; only the read warns, so the line
+    warns once."""
+    caller = sys._getframe(2)  # (0: here, 1: the old module's __getattr__, 2: who asked)
+    if caller.f_code.co_name == "_handle_fromlist" and caller.f_globals.get("__name__") == "importlib._bootstrap":
+        return getattr(importlib.import_module(new_module), name)
     warnings.warn(f"{old_module}.{name} moved to {new_module}.{name}; import it with "
                   f"`from {new_module} import {name}` (the old path will be removed)",
                   DeprecationWarning, stacklevel=3)

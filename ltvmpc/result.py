@@ -29,8 +29,10 @@ VIOLATION_TOL = 1e-9
 
 
 def stats_ms(seconds: np.ndarray) -> dict:
-    """``{"median", "p99", "max"}`` of ``seconds`` (any shape), in milliseconds."""
+    """``{"median", "p99", "max"}`` of ``seconds`` (any shape), in milliseconds (each None when empty)."""
     ms = 1e3 * np.asarray(seconds, float)
+    if ms.size == 0:
+        return {"median": None, "p99": None, "max": None}
     return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
 
 
@@ -82,8 +84,10 @@ class SimulationResult:
 
     @classmethod
     def allocate(cls, model: Model, steps: int, metadata: dict) -> "SimulationResult":
-        """Empty log for ``steps`` steps of ``model``."""
+        """Empty log for ``steps`` steps of ``model``; ``metadata`` gets the sample time ``ts`` (s) unless it has
+        one (a run of one step has no second time to read it from)."""
         nan = np.nan
+        metadata = {"ts": float(model.ts), **metadata}
         return cls(state_names=list(model.state_names), input_names=list(model.input_names),
                    t=np.full(steps, nan), x=np.full((steps + 1, model.nx), nan), y=np.full((steps, model.nx), nan),
                    u=np.full((steps, model.nu), nan), d=np.full((steps, model.nd), nan),
@@ -131,7 +135,7 @@ class SimulationResult:
     @property
     def t_states(self) -> np.ndarray:
         """Times of ``x`` (K+1,), s."""
-        return np.append(self.t, self.t[-1] + self.ts)
+        return np.append(self.t, self.t[-1] + self.ts if self.t.size else 0.0)
 
     def cost(self, Q: np.ndarray, R: np.ndarray) -> float:
         """Closed-loop cost ``sum x_k' Q x_k + u_k' R u_k`` (true states, applied inputs)."""
@@ -148,7 +152,9 @@ class SimulationResult:
 
     def final_error(self) -> float:
         """``||x_k - x_ref_k||`` at the last control step (true state against that step's reference; NaN
-        without one)."""
+        without one, or without a step)."""
+        if self.t.size == 0:
+            return float("nan")
         e = self.x[-2] - self.x_ref[-1]
         sel = np.isfinite(e)
         return float(np.linalg.norm(e[sel])) if sel.any() else float("nan")
@@ -159,7 +165,8 @@ class SimulationResult:
         return {"solver": self.metadata.get("solver"), "steps": int(self.t.size),
                 "tracking_rms": self.tracking_rms(), "final_error": self.final_error(),
                 "max_hard_violation": float(np.max(self.hard_violation, initial=0.0)),
-                "solver_failures": sum(1 for f in self.fallback if f), "max_slack": float(self.slack.max()),
+                "solver_failures": sum(1 for f in self.fallback if f),
+                "max_slack": float(self.slack.max(initial=0.0)),
                 "step_time_ms": stats_ms(self.times["total"]),
                 "failure_causes": sorted({f for f in self.fallback if f})}
 
@@ -253,7 +260,9 @@ class SimulationResult:
         """Write one row per step (columns from :meth:`columns`, plus ``status`` and ``fallback``), to a
         temporary file renamed into place (an interrupted write leaves any previous file as it was)."""
         from .atomic import atomic_write
+        from .cli import check_outputs
         path = Path(path)
+        check_outputs(path)  # (a folder or an unwritable place: ConfigurationError naming it)
         cols = self.columns()
         names = list(cols) + ["status", "fallback"]
         with atomic_write(path, "w", newline="") as fh:  # (a temporary file renamed into place)
@@ -266,12 +275,18 @@ class SimulationResult:
     def save_json(self, path: str | Path) -> Path:
         """Write :meth:`summary` as JSON (to a temporary file renamed into place)."""
         from .atomic import write_text
+        from .cli import check_outputs
+        check_outputs(path)  # (a folder or an unwritable place: ConfigurationError naming it, nothing written)
         return write_text(path, json.dumps(self.summary(), indent=2, default=json_default) + "\n")
 
     def plot(self, path: str | Path, title: str | None = None) -> Path:
         """Draw the closed-loop figure of any model (states against their references, inputs, constraint
-        violations, step times and fallbacks: :func:`ltvmpc.plotting.figure_result`) to ``path``."""
+        violations, step times and fallbacks: :func:`ltvmpc.plotting.figure_result`) to ``path``. A folder, an
+        unwritable place or a format matplotlib does not write raises :class:`~ltvmpc.ConfigurationError`
+        naming ``path`` before anything is drawn."""
+        from .cli import check_outputs
         from .plotting import plot_result
+        check_outputs(figures=(path,))
         return plot_result(self, path, title=title)
 
 

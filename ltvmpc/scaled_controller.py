@@ -25,8 +25,8 @@ from numpy.typing import ArrayLike
 
 from .controller import LTVMPC
 from .controller_base import ControllerBase
-from .diagnostics import CheckReport, PlanContext
-from .exceptions import ConfigurationError
+from .diagnostics import CheckReport, Finding, PlanContext
+from .exceptions import ConfigurationError, ShapeError
 from .models.checks import check_model
 from .plan import Plan
 from .qp import ConicQP
@@ -47,9 +47,14 @@ def _weight(value: ArrayLike | None, name: str, s: np.ndarray, definite: bool) -
     """``(physical weight, scaled weight)`` of ``value`` (None: the identity in physical units, as for an
     unscaled controller); a ``(n,)`` or ``(n, n)`` weight is validated here, naming ``name``."""
     n = s.size
-    W = np.eye(n) if value is None else np.asarray(value, float)
+    try:
+        W = np.eye(n) if value is None else np.asarray(value, float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a weight of numbers ({n},) or ({n}, {n}), got {value!r}") from exc
     if W.ndim <= 2:
         W = as_weight(W, name, n, definite=definite)
+    elif W.shape[-2:] != (n, n):  # (stacked weights: the inner controller validates the rest, naming name)
+        raise ShapeError(f"{name} must have shape ({n}, {n}) (or stacked (..., {n}, {n})), got shape {W.shape}")
     return W, scale_weight(W, s)
 
 
@@ -61,7 +66,8 @@ class ScaledLTVMPC(LTVMPC):
     (the scaled QP and stage data, as the backend sees them), :meth:`check` (the findings of the scaled
     problem; pass ``x`` physical), ``plan.slack_max`` and ``plan.objective`` (the QP's: the cost is the same,
     a soft state bound's slack is in units of its ``x_scale``), ``plan.step_norm``, ``plan.violation`` and
-    ``tol`` (scaled states and inputs). It has no C export (:meth:`export_c` raises
+    ``tol`` (scaled states and inputs), :attr:`compiled_merit` (a function of scaled trajectories). It has no
+    C export (:meth:`export_c` raises
     :class:`~ltvmpc.ConfigurationError` naming ``x_scale/u_scale`` before anything is written).
     """
 
@@ -112,6 +118,9 @@ class ScaledLTVMPC(LTVMPC):
         #: the LQR gain of the fallback, physical (``u = u_ref - K (x - x_ref)``)
         self.K = unscale_gain(inner.K, su, sx)
         self.operating_point = op
+        #: the inner controller's compiled merit (:mod:`ltvmpc.sqp_compiled`; None without one): a function of
+        #: scaled trajectories (``X / x_scale``, ``U / u_scale``), as the sequential QP uses it
+        self.compiled_merit = inner.compiled_merit
         self._plan: Plan | None = None
         self._u_applied: np.ndarray | None = None
         self._fault_warned = False
@@ -172,7 +181,12 @@ class ScaledLTVMPC(LTVMPC):
         """:meth:`~ltvmpc.controller_base.ControllerBase.check` of the scaled problem (the one the solver sees),
         from the physical state ``x (nx,)``."""
         xs = None if x is None else self.scaling.x_in(as_vector(x, "state x", self.model.nx))
-        return self.inner.check(xs, d)
+        report = self.inner.check(xs, d)
+        note = Finding("info", "scaled units",
+                       f"these findings are of the scaled problem the solver sees: states x / x_scale "
+                       f"(x_scale={self.scaling.x.tolist()}), inputs u / u_scale (u_scale={self.scaling.u.tolist()}); "
+                       f"operating points, bounds and sizes below are in those units, not yours")
+        return CheckReport((note, *report.findings))
 
     # ------------------------------------------------------------------------------------ delegated
     @property

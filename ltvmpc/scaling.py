@@ -47,21 +47,34 @@ def bound_magnitudes(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     return np.where(mag > 0.0, mag, 1.0)
 
 
+#: the range of a scale: its square (which multiplies the weights, ``Q~ = Sx Q Sx``) and the square of its
+#: inverse (which divides them) stay finite normal doubles, so no scaled weight, bound or matrix overflows
+#: to inf or underflows to 0 through the scale alone
+SCALE_MIN, SCALE_MAX = 1e-150, 1e150
+
+
 def _scale_vector(value: Any, n: int, name: str, size_name: str, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     """``value`` (None: ones, ``"auto"``: :func:`bound_magnitudes`) as a read-only ``(n,)`` vector of positive
-    finite scales, or a :class:`ShapeError` / :class:`NonFiniteError` / :class:`ConfigurationError` naming
-    ``name``."""
+    finite scales within ``[SCALE_MIN, SCALE_MAX]``, or a :class:`ShapeError` / :class:`NonFiniteError` /
+    :class:`ConfigurationError` naming ``name``."""
     if value is None:
         s = np.ones(n)
     elif isinstance(value, str):
         if value != "auto":
             raise ConfigurationError(f"{name} must be None, 'auto' or {n} positive numbers, got {value!r}")
         s = bound_magnitudes(lb, ub)
+        _in_range(s, f"{name}='auto' (read from the bounds)")
     else:
         try:
-            s = np.array(value, dtype=float)
+            raw = np.asarray(value)
+            if raw.dtype.kind == "c":
+                raise TypeError("complex scales")
+            s = raw.astype(float)  # (a copy: the caller's array is never frozen or changed)
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"{name} must be {n} positive numbers, got {value!r}") from exc
+        if raw.dtype == bool:  # (True would read as 1, no scaling: a flag is not a magnitude)
+            raise ConfigurationError(f"{name} must be {n} positive numbers (typical magnitudes, in the "
+                                     f"variables' units) or 'auto', got the bool(s) {value!r}")
         if s.ndim == 0:
             s = np.full(n, float(s))
         if s.shape != (n,):
@@ -71,8 +84,19 @@ def _scale_vector(value: Any, n: int, name: str, size_name: str, lb: np.ndarray,
         if not (s > 0.0).all():
             raise ConfigurationError(f"{name} must be > 0 (a typical magnitude of each variable, in its units), "
                                      f"got {s.tolist()}")
+        _in_range(s, name)
     s.setflags(write=False)
     return s
+
+
+def _in_range(s: np.ndarray, name: str) -> None:
+    """Raise :class:`ConfigurationError` naming ``name`` when a scale of ``s`` lies outside
+    ``[SCALE_MIN, SCALE_MAX]`` (its square would overflow or underflow the scaled weights)."""
+    bad = (s < SCALE_MIN) | (s > SCALE_MAX)
+    if bad.any():
+        raise ConfigurationError(f"{name} must lie within [{SCALE_MIN:g}, {SCALE_MAX:g}] (the weights are scaled by "
+                                 f"its square, which would overflow or underflow), got {s[bad].tolist()} at "
+                                 f"entries {np.flatnonzero(bad).tolist()}")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,10 @@ the same lines are built once as CasADi ``SX`` graphs and called through CasADi'
 
 The cost is :func:`ltvmpc.ocp.objective` with ``ops = casadi``, the slack rule :func:`~ltvmpc.ocp.path_row_slack`
 and :func:`~ltvmpc.ocp.state_bound_slack`: the problem is stated once, and ``tests/test_sqp.py`` checks both
-functions against the NumPy merit on random trajectories.
+functions against the NumPy merit on random trajectories. Each :class:`CompiledMerit` also checks itself
+once at construction, at a random point, against the model's numeric ``step`` and the NumPy merit: a model
+whose numeric and symbolic steps disagree is refused with a :class:`~ltvmpc.exceptions.ModelError` (the
+line search would otherwise simulate a model other than the plant's, silently).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .exceptions import ModelError
 from .ocp import objective, path_row_slack, state_bound_slack
 
 if TYPE_CHECKING:
@@ -73,6 +77,36 @@ class CompiledMerit:
         merit_x, worst = self._merit(ctrl, ca, X, U, D, xr, ur, up, defect=True)
         self._merit_fn = _Call(ca, "ltvmpc_merit", [X, U, D, xr, ur, up], [merit_x, worst])
         self._no_disturbance = np.zeros((N, 1))
+        xs, us, ds = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("d", nd)
+        self._check(ctrl, _Call(ca, "ltvmpc_step", [xs, us, ds], [step(xs, us, ds)]))
+
+    def _check(self, ctrl: LTVMPC, step: _Call) -> None:
+        """Compare with the model's numeric ``step`` and :func:`~ltvmpc.sqp.numpy_merit` at one random point
+        inside the bounds; refuse a model whose numeric and symbolic steps (or rows) disagree with a
+        :class:`~ltvmpc.exceptions.ModelError`: the line search would otherwise simulate another model than the
+        plant's (and than ``evaluation="numpy"``), silently. (The compiled stage function's own check compares
+        ``linearize_all``, which a model may give analytically, not ``step``.)"""
+        from .models.checks import sample_box
+        from .sqp import numpy_merit
+        from .stages import References
+        m, N = ctrl.model, self.N
+        rng = np.random.default_rng(2718)
+        X = sample_box(rng, m.x_lb, m.x_ub, np.zeros(m.nx), count=N + 1)
+        U = sample_box(rng, m.u_lb, m.u_ub, np.zeros(m.nu), count=N)
+        D = rng.uniform(0.0, 1.0, (N, m.nd))
+        Dc = self._disturbance(D)
+        pairs = [(step(X[j], U[j], Dc[j]), np.asarray(m.step(X[j], U[j], D[j]), float)) for j in range(N)]
+        refs = References(X + 0.1 * rng.standard_normal(X.shape), np.zeros((N, m.nu)), np.zeros(m.nu))
+        pairs.append((np.array(self.merit(X, U, D, refs)), np.array(numpy_merit(ctrl, X, U, D, refs))))
+        for got, want in pairs:
+            tol = 1e-6 * max(1.0, float(np.abs(want).max(initial=0.0)))
+            if got.shape != want.shape or not np.allclose(got, want, rtol=1e-5, atol=tol):
+                raise ModelError(
+                    f"{type(m).__name__}: the numeric model (step, constraints) and the symbolic one (step_symbolic, "
+                    f"constraints_symbolic) disagree at a random point inside the bounds (largest difference "
+                    f"{np.abs(got - want).max(initial=0.0):.3g}); LTVMPC(iterations > 1) simulates the line "
+                    f"search on the symbolic model, compiled; fix the model, or use LTVMPC(evaluation='numpy') "
+                    f"(the numeric model throughout)")
 
     @staticmethod
     def _merit(ctrl: LTVMPC, ca: Any, X: Any, U: Any, D: Any, xr: Any, ur: Any, up: Any,

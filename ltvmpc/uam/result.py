@@ -43,6 +43,9 @@ class UAMResult(SimulationResult):
 
     def plot(self, path: str | Path, title: str | None = None,
              others: Mapping[str, SimulationResult] | None = None) -> Path:
-        """Draw the paper's figure (:func:`ltvmpc.uam.figures.plot_uam`; ``others`` overlaid) to ``path``."""
+        """Draw the paper's figure (:func:`ltvmpc.uam.figures.plot_uam`; ``others`` overlaid) to ``path`` (a
+        folder or a format matplotlib does not write: :class:`~ltvmpc.ConfigurationError`, nothing drawn)."""
+        from ..cli import check_outputs
         from .figures import plot_uam
+        check_outputs(figures=(path,))
         return plot_uam(self, path, title=title, others=others)

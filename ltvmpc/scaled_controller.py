@@ -211,6 +211,14 @@ class ScaledLTVMPC(LTVMPC):
         """The inner controller's :meth:`~ltvmpc.LTVMPC.working_set`."""
         return self.inner.working_set()
 
+    def __setattr__(self, name: str, value: Any) -> None:
+        """A unitless setting (``_SHARED``: ``iterations``, ``tol``, ``on_model_error``, ...) set after construction
+        is set on the inner controller too, which is the one that steps (else it would be ignored silently)."""
+        super().__setattr__(name, value)
+        inner = self.__dict__.get("inner")
+        if inner is not None and name in _SHARED:
+            setattr(inner, name, value)
+
     def __copy__(self) -> ScaledLTVMPC:
         """A shallow twin with a shallow twin of the inner controller (its own last plans; see
         :meth:`ControllerBase.__copy__`)."""

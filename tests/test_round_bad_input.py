@@ -88,6 +88,15 @@ def test_a_scaled_controller_has_the_compiled_merit_of_any_ltvmpc():
     assert LTVMPC(CartPole(), **CART, **CART_SCALES).compiled_merit is None  # (iterations = 1: none)
 
 
+def test_a_setting_changed_on_a_scaled_controller_reaches_the_controller_that_steps():
+    """``ctrl.iterations = 4`` on a scaled controller set the outer copy only: the inner controller, which
+    steps, kept 1, silently (on an unscaled LTVMPC the same line takes effect)."""
+    ctrl = LTVMPC(CartPole(), **CART, evaluation="numpy", **CART_SCALES)
+    ctrl.iterations, ctrl.tol, ctrl.on_model_error = 4, 1e-6, "raise"
+    assert (ctrl.inner.iterations, ctrl.inner.tol, ctrl.inner.on_model_error) == (4, 1e-6, "raise")
+    assert ctrl.step([0.0, 0.0, 0.2, 0.0]).iterations > 1
+
+
 # ------------------------------------------------------------------------------------------------ the moved UAM names
 @pytest.mark.parametrize("statement", ["from ltvmpc import UAMPipeModel", "from ltvmpc.models import UAMParams",
                                        "from ltvmpc import Wind, WindParams"])

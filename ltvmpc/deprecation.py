@@ -8,7 +8,7 @@ of the new one (the generic core stays free of the UAM case, :mod:`ltvmpc.uam`).
 from __future__ import annotations
 
 import importlib
-import sys
+import inspect
 import warnings
 from typing import Any
 
@@ -20,8 +20,9 @@ def moved(old_module: str, name: str, new_module: str) -> Any:
     ``from package import name`` asks twice: the import system first probes the name (``hasattr`` in
     ``importlib._bootstrap._handle_fromlist``), then the statement reads it; only the read warns, so the line
     warns once."""
-    caller = sys._getframe(2)  # (0: here, 1: the old module's __getattr__, 2: who asked)
-    if caller.f_code.co_name == "_handle_fromlist" and caller.f_globals.get("__name__") == "importlib._bootstrap":
+    here = inspect.currentframe()  # (here; its f_back the old module's __getattr__, whose f_back asked)
+    caller = here.f_back.f_back if here is not None and here.f_back is not None else None
+    if caller is not None and caller.f_code.co_name == "_handle_fromlist" and caller.f_globals.get("__name__") == "importlib._bootstrap":
         return getattr(importlib.import_module(new_module), name)
     warnings.warn(f"{old_module}.{name} moved to {new_module}.{name}; import it with "
                   f"`from {new_module} import {name}` (the old path will be removed)",

@@ -25,7 +25,11 @@ def stage_weights(value: ArrayLike, name: str, N: int, n: int, *, definite: bool
     :class:`~ltvmpc.exceptions.NonFiniteError` for a NaN or infinity, and
     :class:`~ltvmpc.exceptions.ConfigurationError` for a stage matrix that is not symmetric positive
     semidefinite (positive definite with ``definite=True``), each naming ``name`` (and the stage)."""
-    a = np.asarray(value, dtype=float)
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:  # (a string, a ragged list, ...)
+        raise ConfigurationError(f"{name} must be a weight of numbers, shape ({n},), ({n}, {n}) or ({N}, {n}, {n}), "
+                                 f"got {value!r}") from exc
     if a.ndim == 3:
         if a.shape != (N, n, n):
             raise ShapeError(f"{name} per stage must have shape ({N}, {n}, {n}) (horizon, {n}, {n}), got {a.shape}")

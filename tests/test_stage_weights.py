@@ -167,3 +167,13 @@ def test_bad_weights_are_refused_naming_them_before_anything_changes(make):
         ctrl.step(np.zeros(3), Q=10.0 * np.eye(2))
     np.testing.assert_array_equal(ctrl.Q_stages, fresh.Q_stages)
     np.testing.assert_allclose(ctrl.step(x).U, fresh.step(x).U, atol=PLAN_TOL)
+
+
+@pytest.mark.parametrize("name", ["Q", "R"])
+def test_a_weight_that_is_not_numbers_is_a_configuration_error(name):
+    """Q="diag" (or a ragged list) on a plain controller is refused naming the weight, not NumPy's ValueError."""
+    import cartpole
+    from ltvmpc import LTVMPC, ConfigurationError
+    for bad in ("diag", [[1.0, 2.0], [3.0]]):
+        with pytest.raises(ConfigurationError, match=name):
+            LTVMPC(cartpole.CartPole(), 10, **{name: bad})

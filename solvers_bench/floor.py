@@ -110,7 +110,7 @@ def timed_solve(backend: Any, sm: Any, qp: Any) -> tuple[float, int]:
     sm._opt[:] = _opt_values(backend.options, sm.M)
     sm._Z.fill(0.0)
     t0 = time.perf_counter()
-    st = sm._lib(sm.N, sm.nx, sm.nu, sm.nu, *sm._ptrs)
+    st = sm.lib(sm.N, sm.nx, sm.nu, sm.nu, *sm._ptrs)
     return time.perf_counter() - t0, int(st)
 
 
@@ -142,7 +142,7 @@ def floor_of(ctrl: Any, states: np.ndarray, forecasts: np.ndarray | None = None)
         t, st = timed_solve(backend, sm, qp)
         times.append(t)
         if st == 0:
-            iters.append(float(sm._info[0]))
+            iters.append(float(sm.info[0]))
         if rows is None:
             rows = _stage_rows(sm)
         ctrl.step(x, d)  # (the next QP is linearised along this plan)

@@ -10,6 +10,21 @@ iteration limit, a fresh solver (``init`` with this QP, cold) is asked once, wit
 budget (ProxQP's carried penalty parameters, preconditioner and iterates made it report those on feasible
 QPs that a fresh solver solves); ``info["retried_afresh"]`` names the first answer.
 
+Rescaled retry: when the solve (and any retry afresh) still fails with one of :attr:`ProxSuiteBackend.RETRY_ON`
+and budget is left, a fresh solver is asked once more on the QP with its cost divided by ``s = max|q|``
+(``P/s``, ``q/s``: the same minimiser; the duals are ``s`` times the scaled ones), the sparse solver and then,
+for ``n <= DENSE_MAX_N``, the dense one; only a PROXQP_SOLVED answer is kept (``info["rescaled"] = s``). Why:
+on feasible random QPs whose soft terminal ellipse carries an exact-penalty weight of 4e5-2e6
+(``solvers_bench.random_problems`` seeds 86, 92, 115, 126) the multipliers are of that size, and ProxQP's
+proximal steps (``mu_in`` down to ``mu_min_in`` = 1e-8) move them by ``residual / mu``: its primal residual
+stalls near 1e-5 and it runs to 10000 outer iterations (86, 126) or needs 260-460 of them (92, 115) where the
+first-solve probe allows 57. No setting of tolerances, ``default_rho``/``mu``, preconditioner, initial guess or
+``primal_infeasibility_solving`` solved all four; with the cost scaled to ``max|q| = 1`` the sparse solver
+solves 86, 92 and 115 in 31-150 inner iterations, and the dense one 126 (64), both well within the probe.
+The first solve after an init tries this right after its probe, before it spends the rest of the budget on the
+unscaled QP. Its dual tolerance is then ``eps_abs`` in the scaled units (``s`` times looser in the original
+ones; the primal tolerance is unchanged), which is why it is a retry and not the default.
+
 Time budget: ProxQP has no time limit, so both of its iteration limits are sized from the measured seconds per
 inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: a solve on a new structure (and a retry
 afresh) pays ProxQP's ``init``; before a rate is measured (the first two solves: the first one after an init
@@ -77,6 +92,7 @@ class ProxSuiteBackend(PersistentBackend):
         self._cold = True
         self._capped = False  # whether the last attempt ran with limits below the solver's own
         self._last_rate: float | None = None  # seconds per inner iteration of the last attempt
+        self._rescale_tried = False  # whether this solve has tried the rescaled retry
 
     def _lu(self, qp: ConicQP) -> tuple[np.ndarray, np.ndarray]:
         ninf = np.full(qp.m_in + self._h_poly.size, -np.inf)
@@ -144,10 +160,11 @@ class ProxSuiteBackend(PersistentBackend):
         self._init(qp)
         self._cold = True
 
-    def _budgeted(self, initvals: np.ndarray | None) -> Any:
+    def _budgeted(self, initvals: np.ndarray | None, qp: ConicQP | None = None) -> Any:
         """One solve within the remaining budget: sized from the measured seconds per inner iteration (the median
         of the last five solves, each solver's first solve after its init left out), or, before any, a probe
-        of PROBE_ITERATIONS and then the rest of the budget at the probe's rate; a spent budget: the floor."""
+        of PROBE_ITERATIONS, then (with ``qp``, on a solver just initialised with it: a carried state is first
+        solved afresh) the rescaled retry (:meth:`_rescaled`) and then the rest of the budget at the probe's rate; a spent budget: the floor. Returns ProxQP's results, or a rescaled answer."""
         left = self.remaining()
         per = self._iters.warm_seconds_per_iteration()
         if not np.isfinite(left):
@@ -155,12 +172,56 @@ class ProxSuiteBackend(PersistentBackend):
         if left <= 0:  # (spent, e.g. by the init: the floor)
             return self._attempt(initvals, 0.0)
         if per is None:  # not measured yet: a short probe first, then the rest of the budget at its rate
+            fresh = self._cold  # (the probe of a solver just initialised with this QP: no carried state)
             r = self._attempt(initvals, self.PROBE_ITERATIONS)
             per, left = self._last_rate, self.remaining()
             if r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and left > 0 and per:
-                r = self._attempt(initvals, left / per)
+                if qp is not None and fresh:
+                    alt = self._rescaled(qp, min(float(self.PROBE_ITERATIONS), left / per))
+                    if alt is not None:
+                        return alt
+                    left = self.remaining()
+                if left > 0:
+                    r = self._attempt(initvals, left / per)
             return r
         return self._attempt(initvals, left / per)
+
+    #: the largest number of variables for which the rescaled retry also tries ProxQP's dense solver (its
+    #: iterations factorise an n x n matrix: at n = 100 a 400-iteration probe is about 0.1 s)
+    DENSE_MAX_N = 100
+
+    def _rescaled(self, qp: ConicQP, total: float) -> Any:
+        """The rescaled retry (module docstring): fresh solvers (sparse, then dense for ``n <= DENSE_MAX_N``) on
+        ``qp`` with its cost divided by ``s = max|q|``, each with iteration limits of about ``total`` inner
+        iterations (:meth:`_caps`) and only while budget is left. Returns the first PROXQP_SOLVED answer as a
+        :class:`_Rescaled` (duals in the original units), or None (also when ``s <= 1``: nothing to rescale)."""
+        self._rescale_tried = True
+        s = float(np.max(np.abs(qp.q), initial=0.0))
+        if not np.isfinite(s) or s <= 1.0:
+            return None
+        l, u = self._lu(qp)
+        P, q, C = sp.csc_matrix(qp.P) / s, qp.q / s, self._stack.matrix()
+        A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
+        dense = [False] + ([True] if qp.n <= self.DENSE_MAX_N else [])
+        for d in dense:
+            if self.remaining() <= 0:
+                return None
+            mod = proxsuite.proxqp.dense if d else proxsuite.proxqp.sparse
+            solver = mod.QP(qp.n, qp.m_eq, C.shape[0])
+            solver.settings.verbose = False
+            for k, v in self.options.items():
+                setattr(solver.settings, k, v)
+            out, inner = self._caps(total if np.isfinite(total) else float("inf"))
+            solver.settings.max_iter, solver.settings.max_iter_in = out, inner
+            if d:
+                solver.init(P.toarray(), q, A.toarray(), qp.b, C.toarray(), l, u)
+            else:
+                solver.init(P, q, A, qp.b, C, l, u)
+            solver.solve()
+            r = solver.results
+            if r.info.status == _OUT.PROXQP_SOLVED:
+                return _Rescaled(r, s, "dense" if d else "sparse", A)
+        return None
 
     #: ProxQP's answers after which a fresh solver is asked once, within what is left of the budget (the
     #: persistent solver's carried state, its penalty parameters, preconditioner, settings and iterates, gave
@@ -169,7 +230,8 @@ class ProxSuiteBackend(PersistentBackend):
 
     def _run(self, qp: ConicQP, initvals: np.ndarray | None) -> QPSolution:
         capped = np.isfinite(self.remaining())
-        r = self._budgeted(initvals)
+        self._rescale_tried = False
+        r = self._budgeted(initvals, qp)
         retried = None
         # (an iteration limit that the budget set is the budget's answer, not the carried state's; without a
         # budget, the solver's own limit reached is not run a second time)
@@ -178,7 +240,16 @@ class ProxSuiteBackend(PersistentBackend):
             # afresh: a new solver of the same structure (init with this QP), cold, within the rest of the budget
             retried = str(r.info.status)
             self._setup(qp)
-            r = self._budgeted(None)
+            r = self._budgeted(None, None if self._rescale_tried else qp)
+        if r.info.status in self.RETRY_ON and not self._rescale_tried and self.remaining() > 0:
+            per = self._last_rate
+            total = self.remaining() / per if per and np.isfinite(self.remaining()) else float("inf")
+            alt = self._rescaled(qp, total if capped else float("inf"))
+            if alt is not None:
+                retried, r = retried or str(r.info.status), alt
+        rescaled = isinstance(r, _Rescaled)
+        if rescaled:
+            retried = retried or "PROXQP_MAX_ITER_REACHED (first-solve probe)"
         st = r.info.status
         status = ("optimal" if st == _OUT.PROXQP_SOLVED else
                   "optimal_inaccurate" if st == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE else f"failed ({st})")
@@ -186,12 +257,26 @@ class ProxSuiteBackend(PersistentBackend):
         if z is None and st == _OUT.PROXQP_MAX_ITER_REACHED and capped:
             status = f"failed ({st}; iteration limits sized to the {self.time_budget:g} s budget)"
         info: dict[str, Any] = {"retried_afresh": retried} if retried else {}
+        if rescaled:
+            info["rescaled"] = r.scale
+            info["rescaled_solver"] = r.kind
         if retried and z is None:
             status = f"{status[:-1]}; also afresh after {retried})"
         if z is not None and self.compute_residuals:
             l, u = self._lu(qp)
-            A, C = self._A_last.copy(), self._stack.matrix()
+            A, C = (r.A if rescaled else self._A_last).copy(), self._stack.matrix()
             y = np.concatenate([np.array(r.y), np.array(r.z)])
             info["residuals"] = deferred_lu_residuals(qp.P, qp.q, lambda: sp.vstack([A, C], format="csc"),
                                                       np.concatenate([qp.b, l]), np.concatenate([qp.b, u]), z, y)
         return QPSolution(z, status, 0.0, iterations=int(r.info.iter), info=info)
+
+
+class _Rescaled:
+    """A rescaled retry's answer in the original units: ``x``, ``y``, ``z`` (duals times ``scale``) and ``info``
+    (ProxQP's), the ``scale`` the cost was divided by, which solver (``kind``: "sparse" or "dense") and the
+    equality matrix ``A`` it was given."""
+
+    def __init__(self, results: Any, scale: float, kind: str, A: sp.csc_matrix) -> None:
+        self.x = np.array(results.x)
+        self.y, self.z = np.array(results.y) * scale, np.array(results.z) * scale
+        self.info, self.scale, self.kind, self.A = results.info, scale, kind, A

@@ -188,3 +188,36 @@ def test_proxsuite_solves_the_feasible_well_conditioned_random_first_steps_it_ra
     def objective(z):
         return 0.5 * z @ (qp.P @ z) + qp.q @ z
     assert abs(objective(sol.z) - objective(ref.z)) <= 1e-6 * (1.0 + abs(objective(ref.z)))
+
+
+# ------------------------------------------------------------------------------- item 5, qpsolvers:<name>
+#: a misspelt setting per qpsolvers solver, the name it was meant to be, and a valid setting
+QPSOLVERS_TYPOS = {"osqp": ("eps_abz", "eps_abs", {"eps_abs": 1e-7}),
+                   "clarabel": ("tol_fes", "tol_feas", {"tol_feas": 1e-9}),
+                   "piqp": ("eps_abz", "eps_abs", {"eps_abs": 1e-9}),
+                   "proxqp": ("eps_abz", "eps_abs", {"eps_abs": 1e-9}),
+                   "daqp": ("iter_limt", "iter_limit", {"iter_limit": 2000}),
+                   "quadprog": ("factorised", "factorized", {"factorized": False})}
+
+
+def _installed_qpsolvers():
+    import qpsolvers
+    names = [s for s in QPSOLVERS_TYPOS if s in qpsolvers.available_solvers]
+    assert len(names) >= 2, f"at least two of {sorted(QPSOLVERS_TYPOS)} must be installed (found {names})"
+    return names
+
+
+@pytest.mark.parametrize("solver", _installed_qpsolvers())
+def test_qpsolvers_backend_refuses_a_misspelt_setting_at_construction_with_a_suggestion(solver):
+    """``qpsolvers:<name>`` checks its settings' names against the installed solver's own (qpsolvers would pass
+    a misspelt one on, and the solver raise or, for PIQP, ignore it, at every step); a valid setting is still
+    taken and the controller solves with it."""
+    typo, meant, good = QPSOLVERS_TYPOS[solver]
+    with pytest.raises(ConfigurationError, match=rf"unknown setting\(s\) \['{typo}'\] for solver 'qpsolvers:{solver}'"
+                                                 rf".*did you mean '{meant}'"):
+        small(f"qpsolvers:{solver}", solver_options={typo: 1e-9})
+    with pytest.raises(ConfigurationError, match=f"'{typo}': did you mean '{meant}'"):
+        get_backend(f"qpsolvers:{solver}", **{typo: 1e-9})
+    ctrl = small(f"qpsolvers:{solver}", solver_options=good)
+    plan = ctrl.step(np.array([0.3, 0.0, -0.2]), np.zeros((8, 1)))
+    assert not plan.fallback, plan.fallback

@@ -3,18 +3,27 @@
 Second-order cones are replaced by their inscribed polytope (:func:`ltvmpc.qp.inner_polytope_rows`).
 Each solver gets tight default tolerances so that different solvers agree on the same QP; pass keyword
 settings to override them.
+
+The settings' names are checked at construction (:func:`known_settings`): a name the solver does not take is a
+:class:`~ltvmpc.ConfigurationError` naming the setting, the solver and the closest valid names (qpsolvers
+would pass it on, and the solver would raise, or, for PIQP, ignore it, at every step). The names are read
+from the installed solver's own API; for a solver whose keywords cannot be listed that way the settings are
+passed on unchecked (see :func:`known_settings`). Values are not checked here (the native backends do).
 """
 
 from __future__ import annotations
 
+import inspect
+import re
 import warnings
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import qpsolvers
 
 from ..qp import ConicQP
 from .base import Backend, QPSolution, with_time_limit
+from .options import check_names, public_settings
 
 #: Tight defaults per qpsolvers solver name (override with backend settings).
 DEFAULT_SETTINGS: dict[str, dict] = {
@@ -53,13 +62,94 @@ TIME_LIMIT_KEY = {"osqp": "time_limit", "clarabel": "time_limit", "highs": "time
 _DENSE_ONLY = {"quadprog", "daqp"}
 
 
+def _keywords(func: Any, data: set[str]) -> set[str] | None:
+    """The keyword parameter names of ``func`` other than ``data`` (the arguments qpsolvers itself fills): from
+    :func:`inspect.signature`, or, for a nanobind function (ProxSuite's), from the signature line that opens
+    its docstring; None when neither can be read."""
+    try:
+        names = set(inspect.signature(func).parameters)
+    except (TypeError, ValueError):
+        first = (getattr(func, "__doc__", None) or "").strip().splitlines()[:1]
+        m = re.match(r"\w+\((.*)\)\s*->", first[0]) if first else None
+        if m is None:
+            return None
+        names = set(re.findall(r"(?:^|,)\s*(\w+)\s*:", m.group(1)))
+        if not names:
+            return None
+    return names - data
+
+
+def _osqp() -> set[str] | None:
+    from .osqp_backend import known_settings as osqp_names
+    return {*osqp_names(), "raise_error"}  # (raise_error: qpsolvers passes it to OSQP's solve)
+
+
+def _clarabel() -> set[str] | None:
+    import clarabel
+    return set(public_settings(clarabel.DefaultSettings()))
+
+
+def _piqp() -> set[str] | None:
+    import piqp  # (qpsolvers sets each keyword on the dense or sparse solver's settings, ignoring unknown ones)
+    return {*public_settings(piqp.SparseSolver().settings), *public_settings(piqp.DenseSolver().settings), "backend"}
+
+
+def _proxqp() -> set[str] | None:
+    from proxsuite import proxqp  # (qpsolvers passes the keywords to proxqp.dense.solve or proxqp.sparse.solve)
+    data = {"H", "g", "A", "b", "C", "l", "u", "l_box", "u_box", "x"}  # (x: qpsolvers' initvals)
+    dense, sparse = _keywords(proxqp.dense.solve, data), _keywords(proxqp.sparse.solve, data)
+    return None if dense is None or sparse is None else {*dense, *sparse, "backend"}
+
+
+def _daqp() -> set[str] | None:
+    import daqp  # (qpsolvers passes the keywords to daqp.solve)
+    return _keywords(daqp.solve, {"H", "f", "A", "bupper", "blower", "sense", "primal_start"})
+
+
+def _quadprog() -> set[str] | None:
+    import quadprog  # (qpsolvers passes the keywords to quadprog.solve_qp)
+    return _keywords(quadprog.solve_qp, {"G", "a", "C", "b", "meq"})
+
+
+#: How the setting names of each qpsolvers solver are read from the installed solver. Solvers not listed
+#: (scs, ecos, cvxopt, highs, gurobi, mosek, qpoases, ...) have keywords that are read as a dict, forwarded to
+#: a C API, or sorted by type inside qpsolvers, and cannot be listed reliably from their Python API: their
+#: settings are passed on unchecked.
+_INTROSPECT: dict[str, Callable[[], set[str] | None]] = {
+    "osqp": _osqp, "clarabel": _clarabel, "piqp": _piqp, "proxqp": _proxqp, "daqp": _daqp, "quadprog": _quadprog}
+
+
+def known_settings(solver: str) -> list[str] | None:
+    """The sorted keyword setting names that qpsolvers solver ``solver`` takes through
+    ``qpsolvers.solve_problem``, read from the installed solver: OSQP's settings fields (:mod:`.osqp_backend`),
+    the attributes of ``clarabel.DefaultSettings()`` and of PIQP's dense and sparse settings objects (plus
+    qpsolvers' ``backend``), the keyword parameters of ``proxsuite.proxqp.dense.solve``/``sparse.solve`` (plus
+    ``backend``), of ``daqp.solve`` and of ``quadprog.solve_qp`` (less the problem data that qpsolvers fills
+    itself). None where they cannot be listed (a solver not in that list, or whose API could not be read):
+    settings are then not checked."""
+    read = _INTROSPECT.get(solver)
+    if read is None:
+        return None
+    try:
+        names = read()
+    except Exception:  # (the solver's package is missing or changed: do not guess)
+        return None
+    return sorted(names) if names else None
+
+
 class QpsolversBackend(Backend):
     """Solve through qpsolvers with solver ``solver`` (a name in ``qpsolvers.available_solvers``)."""
 
     path = "qpsolvers"
 
     def __init__(self, solver: str, polygon_facets: int = 16, **settings: Any) -> None:
+        """``settings`` are passed to the solver through qpsolvers (over :data:`DEFAULT_SETTINGS`); their names
+        are checked against :func:`known_settings` where the solver's can be listed (a
+        :class:`~ltvmpc.ConfigurationError` with a did-you-mean suggestion)."""
         super().__init__(polygon_facets=polygon_facets, **settings)
+        known = known_settings(solver) if settings else None
+        if known is not None:
+            check_names(f"qpsolvers:{solver}", settings, known)
         self.solver = solver
         self.name = f"qpsolvers:{solver}"
         self.description = f"{solver} via qpsolvers (cones as inscribed {self.polygon_facets}-gons)"

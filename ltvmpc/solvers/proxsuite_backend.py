@@ -13,7 +13,8 @@ QPs that a fresh solver solves); ``info["retried_afresh"]`` names the first answ
 Rescaled retry: when the solve (and any retry afresh) still fails with one of :attr:`ProxSuiteBackend.RETRY_ON`
 and budget is left, a fresh solver is asked once more on the QP with its cost divided by ``s = max|q|``
 (``P/s``, ``q/s``: the same minimiser; the duals are ``s`` times the scaled ones), the sparse solver and then,
-for ``n <= DENSE_MAX_N``, the dense one; only a PROXQP_SOLVED answer is kept (``info["rescaled"] = s``). Why:
+for ``n <= DENSE_MAX_N``, the dense one; a PROXQP_SOLVED answer is kept, else a "closest primal feasible" one
+(accepted, as on the unscaled path, only if it passes the feasibility check; ``info["rescaled"] = s``). Why:
 on feasible random QPs whose soft terminal ellipse carries an exact-penalty weight of 4e5-2e6
 (``solvers_bench.random_problems`` seeds 86, 92, 115, 126) the multipliers are of that size, and ProxQP's
 proximal steps (``mu_in`` down to ``mu_min_in`` = 1e-8) move them by ``residual / mu``: its primal residual
@@ -194,7 +195,9 @@ class ProxSuiteBackend(PersistentBackend):
         """The rescaled retry (module docstring): fresh solvers (sparse, then dense for ``n <= DENSE_MAX_N``) on
         ``qp`` with its cost divided by ``s = max|q|``, each with iteration limits of about ``total`` inner
         iterations (:meth:`_caps`) and only while budget is left. Returns the first PROXQP_SOLVED answer as a
-        :class:`_Rescaled` (duals in the original units), or None (also when ``s <= 1``: nothing to rescale)."""
+        :class:`_Rescaled` (duals in the original units), else the first "closest primal feasible" one (which,
+        as on the unscaled path, :meth:`Backend.solve` accepts only if its rows pass the feasibility check),
+        or None (also when ``s <= 1``: nothing to rescale)."""
         self._rescale_tried = True
         s = float(np.max(np.abs(qp.q), initial=0.0))
         if not np.isfinite(s) or s <= 1.0:
@@ -203,9 +206,10 @@ class ProxSuiteBackend(PersistentBackend):
         P, q, C = sp.csc_matrix(qp.P) / s, qp.q / s, self._stack.matrix()
         A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
         dense = [False] + ([True] if qp.n <= self.DENSE_MAX_N else [])
+        closest = None  # (a "closest primal feasible" answer: kept if no solver solves, as on the unscaled path)
         for d in dense:
             if self.remaining() <= 0:
-                return None
+                break
             mod = proxsuite.proxqp.dense if d else proxsuite.proxqp.sparse
             solver = mod.QP(qp.n, qp.m_eq, C.shape[0])
             solver.settings.verbose = False
@@ -221,7 +225,9 @@ class ProxSuiteBackend(PersistentBackend):
             r = solver.results
             if r.info.status == _OUT.PROXQP_SOLVED:
                 return _Rescaled(r, s, "dense" if d else "sparse", A)
-        return None
+            if r.info.status == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE and closest is None:
+                closest = _Rescaled(r, s, "dense" if d else "sparse", A)
+        return closest
 
     #: ProxQP's answers after which a fresh solver is asked once, within what is left of the budget (the
     #: persistent solver's carried state, its penalty parameters, preconditioner, settings and iterates, gave

@@ -30,7 +30,9 @@ Time budget: ProxQP has no time limit, so both of its iteration limits are sized
 inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: a solve on a new structure (and a retry
 afresh) pays ProxQP's ``init``; before a rate is measured (the first two solves: the first one after an init
 is no measure of the later ones) a solve runs up to :attr:`ProxSuiteBackend.PROBE_ITERATIONS` inner
-iterations; a solve whose budget is already spent still runs up to ``FLOOR**2`` (25) inner iterations;
+iterations; the rescaled retry, which starts only while budget is left, pays one or two more ``init`` and each
+of its solvers runs up to about as many iterations as the budget has left at the measured rate (the probe's on a first
+solve); a solve whose budget is already spent still runs up to ``FLOOR**2`` (25) inner iterations;
 otherwise a solve overruns only by how much its iterations cost beyond the median rate of the last five
 solves (docs/robustness.md, "Bounded solve time").
 """
@@ -165,7 +167,8 @@ class ProxSuiteBackend(PersistentBackend):
         """One solve within the remaining budget: sized from the measured seconds per inner iteration (the median
         of the last five solves, each solver's first solve after its init left out), or, before any, a probe
         of PROBE_ITERATIONS, then (with ``qp``, on a solver just initialised with it: a carried state is first
-        solved afresh) the rescaled retry (:meth:`_rescaled`) and then the rest of the budget at the probe's rate; a spent budget: the floor. Returns ProxQP's results, or a rescaled answer."""
+        solved afresh) the rescaled retry (:meth:`_rescaled`) and then the rest of the budget at the probe's
+        rate; a spent budget: the floor. Returns ProxQP's results, or a rescaled answer."""
         left = self.remaining()
         per = self._iters.warm_seconds_per_iteration()
         if not np.isfinite(left):

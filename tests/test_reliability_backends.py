@@ -161,13 +161,14 @@ def test_proxsuite_with_a_spent_budget_stops_at_the_floor():
     assert sol.iterations is not None and sol.iterations <= be.FLOOR * (be.FLOOR + 1)
 
 
-@pytest.mark.parametrize("seed", [86, 92, 115, 126])
+@pytest.mark.parametrize("seed", [86, 92, 115, 126, 184])
 def test_proxsuite_solves_the_feasible_well_conditioned_random_first_steps_it_ran_out_of_iterations_on(seed):
-    """``solvers_bench random``'s first-step QPs of seeds 86, 92, 115 and 126 (feasible, terminal weight
+    """``solvers_bench random``'s first-step QPs of seeds 86, 92, 115, 126 and 184 (feasible, terminal weight
     condition number below 1e8, a soft terminal ellipse with an exact-penalty weight of 4e5-2e6): ProxQP ran out
     of iterations on them (86 and 126 at its own limit of 10000 outer iterations, 92 and 115 at the first-solve
-    probe). The backend must solve each to its tolerance (an accepted answer: status optimal and the rows within
-    the feasibility tolerance) and agree with tight Clarabel on the same polygon QP: the first input within 1e-4
+    probe) or reported them primal infeasible (184). The backend must solve each to its tolerance (an accepted
+    answer: status optimal, or optimal_inaccurate for a "closest primal feasible" one as on 184 here, and the
+    rows within the feasibility tolerance) and agree with tight Clarabel on the same polygon QP: the first input within 1e-4
     and the objective within 1e-6 (both relative; about 100 times what was measured, and far below the 2e-2 to
     2e-1 of a stalled solve). The budget is ample (a day), so the result depends on no machine's speed."""
     from solvers_bench import random_problems as rp
@@ -180,7 +181,7 @@ def test_proxsuite_solves_the_feasible_well_conditioned_random_first_steps_it_ra
     be = ctrl.backend
     be.set_time_budget(1e5)
     sol = be.solve(qp)
-    assert sol.ok and sol.status == "optimal", sol.status
+    assert sol.ok and sol.status in ("optimal", "optimal_inaccurate"), sol.status
     assert sol.info["violation"] <= be.feasibility_tol
     u, u_ref = ctrl.qp.unpack(sol.z)[1][0], ctrl.qp.unpack(ref.z)[1][0]
     assert np.abs(u - u_ref).max() <= 1e-4 * (1.0 + np.abs(u_ref).max())

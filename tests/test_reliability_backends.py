@@ -159,3 +159,66 @@ def test_proxsuite_with_a_spent_budget_stops_at_the_floor():
     s = be.solver.settings
     assert (s.max_iter, s.max_iter_in) == (be.FLOOR, be.FLOOR) and be.FLOOR ** 2 <= 25
     assert sol.iterations is not None and sol.iterations <= be.FLOOR * (be.FLOOR + 1)
+
+
+@pytest.mark.parametrize("seed", [86, 92, 115, 126, 184])
+def test_proxsuite_solves_the_feasible_well_conditioned_random_first_steps_it_ran_out_of_iterations_on(seed):
+    """``solvers_bench random``'s first-step QPs of seeds 86, 92, 115, 126 and 184 (feasible, terminal weight
+    condition number below 1e8, a soft terminal ellipse with an exact-penalty weight of 4e5-2e6): ProxQP ran out
+    of iterations on them (86 and 126 at its own limit of 10000 outer iterations, 92 and 115 at the first-solve
+    probe) or reported them primal infeasible (184). The backend must solve each to its tolerance (an accepted
+    answer: status optimal, or optimal_inaccurate for a "closest primal feasible" one as on 184 here, and the
+    rows within the feasibility tolerance) and agree with tight Clarabel on the same polygon QP: the first input within 1e-4
+    and the objective within 1e-6 (both relative; about 100 times what was measured, and far below the 2e-2 to
+    2e-1 of a stalled solve). The budget is ample (a day), so the result depends on no machine's speed."""
+    from solvers_bench import random_problems as rp
+    p = rp.draw(seed)
+    ctrl = rp.controller(p, "proxsuite")
+    qp = ctrl.next_qp(p.x0)
+    assert np.linalg.cond(ctrl.P) < rp.COND_LIMIT  # (well conditioned, as the benchmark counts it)
+    ref = rp.reference(rp.polygon_qp(qp, ctrl.backend.polygon_facets))
+    assert ref.ok and ref.z is not None  # (feasible)
+    be = ctrl.backend
+    be.set_time_budget(1e5)
+    sol = be.solve(qp)
+    assert sol.ok and sol.status in ("optimal", "optimal_inaccurate"), sol.status
+    assert sol.info["violation"] <= be.feasibility_tol
+    u, u_ref = ctrl.qp.unpack(sol.z)[1][0], ctrl.qp.unpack(ref.z)[1][0]
+    assert np.abs(u - u_ref).max() <= 1e-4 * (1.0 + np.abs(u_ref).max())
+
+    def objective(z):
+        return 0.5 * z @ (qp.P @ z) + qp.q @ z
+    assert abs(objective(sol.z) - objective(ref.z)) <= 1e-6 * (1.0 + abs(objective(ref.z)))
+
+
+# ------------------------------------------------------------------------------- item 5, qpsolvers:<name>
+#: a misspelt setting per qpsolvers solver, the name it was meant to be, and a valid setting
+QPSOLVERS_TYPOS = {"osqp": ("eps_abz", "eps_abs", {"eps_abs": 1e-7}),
+                   "clarabel": ("tol_fes", "tol_feas", {"tol_feas": 1e-9}),
+                   "piqp": ("eps_abz", "eps_abs", {"eps_abs": 1e-9}),
+                   "proxqp": ("eps_abz", "eps_abs", {"eps_abs": 1e-9}),
+                   "daqp": ("iter_limt", "iter_limit", {"iter_limit": 2000}),
+                   "quadprog": ("factorised", "factorized", {"factorized": False})}
+
+
+def _installed_qpsolvers():
+    import qpsolvers
+    names = [s for s in QPSOLVERS_TYPOS if s in qpsolvers.available_solvers]
+    assert len(names) >= 2, f"at least two of {sorted(QPSOLVERS_TYPOS)} must be installed (found {names})"
+    return names
+
+
+@pytest.mark.parametrize("solver", _installed_qpsolvers())
+def test_qpsolvers_backend_refuses_a_misspelt_setting_at_construction_with_a_suggestion(solver):
+    """``qpsolvers:<name>`` checks its settings' names against the installed solver's own (qpsolvers would pass
+    a misspelt one on, and the solver raise or, for PIQP, ignore it, at every step); a valid setting is still
+    taken and the controller solves with it."""
+    typo, meant, good = QPSOLVERS_TYPOS[solver]
+    with pytest.raises(ConfigurationError, match=rf"unknown setting\(s\) \['{typo}'\] for solver 'qpsolvers:{solver}'"
+                                                 rf".*did you mean '{meant}'"):
+        small(f"qpsolvers:{solver}", solver_options={typo: 1e-9})
+    with pytest.raises(ConfigurationError, match=f"'{typo}': did you mean '{meant}'"):
+        get_backend(f"qpsolvers:{solver}", **{typo: 1e-9})
+    ctrl = small(f"qpsolvers:{solver}", solver_options=good)
+    plan = ctrl.step(np.array([0.3, 0.0, -0.2]), np.zeros((8, 1)))
+    assert not plan.fallback, plan.fallback

@@ -224,7 +224,7 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
                             slack_quadratic=self.slack_quadratic, R_delta=self.R_delta, du_max=self.du_max,
                             soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints,
                             cross_terms=W is not None)
-        self._layout = self.qp
+        self.horizon_qp = self.qp
         #: the output cost (:mod:`ltvmpc.outputs`), or None without ``W``
         self.output_cost = None if W is None else OutputCost(model, self.qp, W)
         if formulation not in ("sparse", "condensed"):
@@ -397,7 +397,7 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
         :class:`~ltvmpc.ConfigurationError` when another thread is inside this controller.
         """
         t_start = time.perf_counter()
-        if not self._busy.acquire(False):  # (the lock itself, not exclusive()'s object: 0.3 us, not 1.9 us)
+        if not self.busy_lock.acquire(False):  # (the lock itself, not exclusive()'s object: 0.3 us, not 1.9 us)
             raise busy_error(type(self).__name__, "step()")
         previous = None
         try:
@@ -414,15 +414,16 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
                 raise
             return self._fault_plan(exc, x, d, x_ref, u_ref, u_prev)
         finally:
-            self._busy.release()
+            self.busy_lock.release()
 
     def _step(self, t_start: float, x: ArrayLike, d: ArrayLike | None, x_ref: ArrayLike | None,
               u_ref: ArrayLike | None, u_prev: ArrayLike | None) -> Plan:
         """:meth:`step` once the controller is held: the fast path's one call, else the Python step."""
         native = self._native is not None
         call = self._step_call
-        if self._guess is not None and self._plan is None:  # (a first step along reset()'s guess: the Python step)
-            native, call = False, None
+        if (self._guess is not None and self._plan is None) or self.iterations != 1:
+            native, call = False, None  # (a first step along reset()'s guess, or iterations set to more than one
+            # after construction, which the fast path does not take: the Python step)
         if call is not None:
             ns: Any = self._native  # (a NativeStep: only it has the one call)
             if ns.shifts and self._plan is not ns.seen:  # the call shifts another plan than its own last one
@@ -442,7 +443,7 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
                 return out
             if type(out) is tuple:  # accepted, but the solve took longer than time_limit: the fallback
                 # (references validated there, only for a step with them: the fallback's LQR law is around them)
-                return self._native_accepted(out, x, d, self._layout.zero_references if no_refs else None, t_start,
+                return self._native_accepted(out, x, d, self.horizon_qp.zero_references if no_refs else None, t_start,
                                              x_ref, u_ref, u_prev)
             native = out is None  # (a return code: the native call ran on these data, the Python step follows)
         x = as_vector(x, "state x", self.model.nx)

@@ -74,7 +74,8 @@ class ControllerBase:
     """
 
     #: the horizon problem's layout (shapes, slacks, references), set by the subclass's constructor
-    _layout: HorizonQP
+    #: the controller's horizon QP layout (:class:`~ltvmpc.problem.HorizonQP`: its shapes, slacks, references)
+    horizon_qp: HorizonQP
     #: the variable scaling (:mod:`ltvmpc.scaling`): None but on a :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`
     scaling: Scaling | None = None
 
@@ -121,7 +122,7 @@ class ControllerBase:
         self.hard_index = np.flatnonzero(~np.asarray(model.soft_constraints, bool))
         #: held while a step (or reset, warm) runs: a second thread entering raises instead of corrupting
         #: the plan, the solver's workspace or the native buffers (see :meth:`exclusive`)
-        self._busy = threading.Lock()
+        self.busy_lock = threading.Lock()
         self._fault_warned = False
         #: names, bounds, soft flags and terminal set for the reports of this controller's plans (built once:
         #: each plan refers to it, the one native call's through its template)
@@ -143,7 +144,7 @@ class ControllerBase:
         while it is held gets a :class:`~ltvmpc.ConfigurationError` at once (nothing is changed). A controller
         keeps one plan, one solver workspace and one set of native buffers, so two threads stepping it
         would mix their states; give each thread a controller of its own."""
-        return _Exclusive(self._busy, type(self).__name__, what)
+        return _Exclusive(self.busy_lock, type(self).__name__, what)
 
     def _keep(self, plan: Plan) -> Plan:
         """Make ``plan`` the controller's last plan (shifted at the next step) with read-only arrays of its
@@ -277,10 +278,10 @@ class ControllerBase:
     def references(self, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None,
                    u_prev: ArrayLike | None = None) -> References:
         """The validated references of one step (see :meth:`LTVMPC.step`); ``u_prev`` defaults as described
-        there. ``self._layout`` is the controller's :class:`~ltvmpc.problem.HorizonQP` (its shapes and slacks)."""
+        there. ``self.horizon_qp`` is the controller's :class:`~ltvmpc.problem.HorizonQP` (its shapes and slacks)."""
         if x_ref is None and u_ref is None and u_prev is None and self.R_delta is None and self.du_max is None:
-            return self._layout.zero_references  # shared and never modified: no rate term reads u_prev
-        refs = self._layout.references(x_ref, u_ref)
+            return self.horizon_qp.zero_references  # shared and never modified: no rate term reads u_prev
+        refs = self.horizon_qp.references(x_ref, u_ref)
         refs.u_prev = self._previous_input(u_prev, None if u_ref is None else refs.u)
         return refs
 

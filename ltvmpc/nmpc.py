@@ -83,7 +83,7 @@ class NMPC(ControllerBase):
         self._ca = ca
         # the references' validation and defaults are the LTV controller's (one definition of the problem)
         from .problem import HorizonQP
-        self._layout = HorizonQP(model, self.N, self.Q_stages, self.R_stages, self.P, self.sigma, None, self.slack_weight,
+        self.horizon_qp = HorizonQP(model, self.N, self.Q_stages, self.R_stages, self.P, self.sigma, None, self.slack_weight,
                                  soft_state=self.soft_state_bounds, terminal_rows=self.terminal_constraints)
         self._build(dict(ipopt_options or {}))
 
@@ -93,7 +93,7 @@ class NMPC(ControllerBase):
         nx, nu, nd = m.nx, m.nu, m.nd
         soft = np.flatnonzero(m.soft_constraints)
         hard = np.flatnonzero(~m.soft_constraints)
-        L = self._layout
+        L = self.horizon_qp
         n_ss = L.i_sstage.size
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
@@ -205,15 +205,16 @@ class NMPC(ControllerBase):
             previous = (self.Q_stages, self.R_stages, self.W_stages, self._y_ref)
             if (y_ref is not None or W is not None) and self.W_stages is None:
                 raise ConfigurationError("y_ref and W need a controller with an output cost (NMPC(..., W=...))")
+            # every new weight and reference checked before any is kept (a refused step changes nothing)
+            Qs = None if Q is None else stage_weights(Q, "Q", self.N, self.model.nx, definite=False)
+            Rs = None if R is None else stage_weights(R, "R", self.N, self.model.nu, definite=True)
             if self.W_stages is not None:
                 Y = References.stack(y_ref, "y_ref", self.N, self.model.ny)
                 Ws = None if W is None else stage_weights(W, "W", self.N, self.model.ny, definite=False)
                 self._y_ref = np.zeros((self.N, self.model.ny)) if Y is None else np.array(Y)
                 self.W_stages = self.W_stages if Ws is None else Ws
-            if Q is not None:
-                self.Q_stages = stage_weights(Q, "Q", self.N, self.model.nx, definite=False)
-            if R is not None:
-                self.R_stages = stage_weights(R, "R", self.N, self.model.nu, definite=True)
+            self.Q_stages = self.Q_stages if Qs is None else Qs
+            self.R_stages = self.R_stages if Rs is None else Rs
             try:
                 return self._step(x, d, x_ref, u_ref, u_prev)
             except ConfigurationError:  # (a refused argument changes nothing)

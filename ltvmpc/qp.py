@@ -207,6 +207,11 @@ class ConicQP:
             cache[facets] = self._linear_part(facets)
         return cache[facets]
 
+    def cached_linear_part(self, facets: int) -> tuple[Any, np.ndarray, float] | None:
+        """:meth:`linear_part` for ``facets`` when it was computed or supplied already, else None (nothing is
+        computed: for a check that has a cheaper way without it)."""
+        return self.__dict__.get("_linear_cache", {}).get(int(facets))
+
     def set_linear_part(self, facets: int, G: np.ndarray, h: np.ndarray, error: float) -> None:
         """Supply :meth:`linear_part` for ``facets`` when the polytope rows were computed elsewhere (the
         compiled condensed step writes them with the rest of the QP); ``G (m + rows, n)``, ``h (m + rows,)``

@@ -40,8 +40,8 @@ __all__ = ["ScaledLTVMPC"]
 
 #: attributes without units, the same on the outer controller as on the inner one
 _SHARED = ("N", "sigma", "beta", "slack_weight", "slack_quadratic", "soft_state_bounds", "terminal_constraints",
-           "iterations", "tol", "globalization", "on_model_error", "backend", "qp", "_layout", "formulation",
-           "evaluation", "native_step", "_busy", "hard_index")
+           "iterations", "tol", "globalization", "on_model_error", "backend", "qp", "horizon_qp", "formulation",
+           "evaluation", "native_step", "busy_lock", "hard_index")
 
 
 def _weight(value: ArrayLike | None, name: str, s: np.ndarray, definite: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -205,6 +205,30 @@ class ScaledLTVMPC(LTVMPC):
         return CheckReport((note, *report.findings))
 
     # ------------------------------------------------------------------------------------ delegated
+    @property
+    def Q_stages(self) -> np.ndarray:
+        """The stage weights in use ``(N, nx, nx)``, physical (the inner controller's, unscaled)."""
+        return unscale_weight(self.inner.Q_stages, self.scaling.x)
+
+    @Q_stages.setter
+    def Q_stages(self, value: Any) -> None:
+        raise ConfigurationError("Q_stages of a scaled controller: give new weights with step(..., Q=)")
+
+    @property
+    def R_stages(self) -> np.ndarray:
+        """The stage input weights in use ``(N, nu, nu)``, physical."""
+        return unscale_weight(self.inner.R_stages, self.scaling.u)
+
+    @R_stages.setter
+    def R_stages(self, value: Any) -> None:
+        raise ConfigurationError("R_stages of a scaled controller: give new weights with step(..., R=)")
+
+    @property
+    def output_cost(self) -> Any:
+        """The inner controller's output cost (:class:`~ltvmpc.outputs.OutputCost`, in the outputs' own units),
+        or None."""
+        return self.inner.output_cost
+
     @property
     def time_limit(self) -> float | None:
         """The inner controller's per-step solver time limit (s), or None (see :class:`~ltvmpc.LTVMPC`)."""

@@ -234,3 +234,45 @@ def test_numeric_and_symbolic_steps_that_disagree_are_refused_with_iterations():
     ctrl = LTVMPC(_Disagreeing(), horizon=5, iterations=3, evaluation="numpy")  # (numeric throughout)
     assert ctrl.compiled_merit is None and np.isfinite(ctrl.step([0.5, 0.0]).u).all()
     assert LTVMPC(_Pendulum(), horizon=5, iterations=3).compiled_merit is not None  # (a consistent model passes)
+
+
+def test_a_refused_nmpc_step_changes_no_weight():
+    """NMPC.step checks Q, R, W and y_ref before keeping any: a bad R leaves the new Q unkept, a bad Q the
+    new W and y_ref (the LTVMPC rule)."""
+    from test_output_cost import N as NT, TipCartPole, _weights
+    from ltvmpc import NMPC
+    Q, R, W = _weights()
+    nm = NMPC(TipCartPole(), NT, Q=Q, R=R, W=W)
+    before = (nm.Q_stages.copy(), nm.R_stages.copy(), nm.W_stages.copy())
+    with pytest.raises(ShapeError, match="R"):
+        nm.step([0.0, 0.0, 0.1, 0.0], Q=2.0 * Q, R=np.ones(5))
+    with pytest.raises(ShapeError, match="Q"):
+        nm.step([0.0, 0.0, 0.1, 0.0], Q=np.ones(7), W=2.0 * W, y_ref=np.ones(3))
+    for a, b in zip((nm.Q_stages, nm.R_stages, nm.W_stages), before):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_iterations_set_after_construction_leave_the_one_qp_fast_path():
+    """ctrl.iterations = 5 on a controller built for the native one-QP step: the steps iterate (the Python
+    step), not one QP reported as converged."""
+    import cartpole
+    ctrl = LTVMPC(cartpole.CartPole(), 15, Q=[10.0, 1.0, 10.0, 1.0], R=[0.1], solver="riccati")
+    assert ctrl.native_step
+    x = np.array([0.1, 0.0, 0.3, 0.0])
+    assert ctrl.step(x).iterations == 1
+    ctrl.iterations = 5
+    p = ctrl.step(x)
+    assert p.iterations > 1 and len(p.iteration_status) == p.iterations
+
+
+def test_a_scaled_controller_reports_its_stage_weights_physically():
+    from test_output_cost import N as NT, TipCartPole, _weights
+    Q, R, W = _weights()
+    ctrl = LTVMPC(TipCartPole(), NT, Q=Q, R=R, W=W, x_scale=[0.5, 2.0, 0.3, 3.0], u_scale=[10.0])
+    np.testing.assert_allclose(ctrl.Q_stages, Q, rtol=1e-12)
+    np.testing.assert_allclose(ctrl.R_stages, R, rtol=1e-12)
+    assert ctrl.output_cost is ctrl.inner.output_cost
+    ctrl.step([0.0, 0.0, 0.1, 0.0], Q=2.0 * Q)
+    np.testing.assert_allclose(ctrl.Q_stages, 2.0 * Q, rtol=1e-12)
+    with pytest.raises(ConfigurationError, match="step"):
+        ctrl.Q_stages = Q

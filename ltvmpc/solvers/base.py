@@ -160,7 +160,7 @@ class Backend:
         """Constraint violation of ``z`` on the problem this backend actually solved."""
         if self.native_cones:
             return qp.violation(z)
-        cached = qp.__dict__.get("_linear_cache", {}).get(self.polygon_facets)
+        cached = qp.cached_linear_part(self.polygon_facets)
         if cached is not None or not qp.cones:
             G, h = (cached[0], cached[1]) if cached is not None else (qp.G, qp.h)
             return qp.linear_violation(z, G, h)

@@ -158,8 +158,13 @@ class HorizonQP:
         self.n_soft = soft.size
         bounded = np.flatnonzero(np.isfinite(model.x_lb) | np.isfinite(model.x_ub))
         self.bounded = bounded
-        #: state-bound rows ``sign x_stage[state] <= bound`` as ``(stage 1..N, state, sign, bound, soft)``
-        self.state_rows = [(jj, int(i), sign, float(bound), bool(self.soft_state[i]))
+        #: state-bound rows ``sign x_stage[state] <= bound`` as ``(stage 1..N, state, sign, bound, soft)``; a
+        #: model in scaled variables (:class:`~ltvmpc.scaling.ScaledModel`) gives ``state_bound_scale`` (its
+        #: ``x_scale``), by which each row is multiplied (``sign = +-x_scale``), so that a soft bound's slack
+        #: and its penalty stay in the state's physical units
+        scale = getattr(model, "state_bound_scale", None)
+        c = np.ones(nx) if scale is None else np.asarray(scale, float).reshape(nx)
+        self.state_rows = [(jj, int(i), sign * c[i], float(bound * c[i]), bool(self.soft_state[i]))
                            for jj in range(1, N + 1) for i in bounded
                            for sign, bound in ((1.0, model.x_ub[i]), (-1.0, -model.x_lb[i])) if np.isfinite(bound)]
         n_ss = N if (self.n_soft or any(r[4] for r in self.state_rows)) else 0

@@ -73,8 +73,8 @@ class ScaledLTVMPC(LTVMPC):
 
     What is not in physical units, because it is the solver's problem: :meth:`next_qp` and :meth:`stage_data`
     (the scaled QP and stage data, as the backend sees them), :meth:`check` (the findings of the scaled
-    problem; pass ``x`` physical), ``plan.slack_max`` and ``plan.objective`` (the QP's: the cost is the same,
-    a soft state bound's slack is in units of its ``x_scale``), ``plan.step_norm``, ``plan.violation`` and
+    problem; pass ``x`` physical), ``plan.objective`` (the QP's: the cost is the same), ``plan.step_norm``,
+    ``plan.violation`` and
     ``tol`` (scaled states and inputs), :attr:`compiled_merit` (a function of scaled trajectories). It has no
     C export (:meth:`export_c` raises
     :class:`~ltvmpc.ConfigurationError` naming ``x_scale/u_scale`` before anything is written).

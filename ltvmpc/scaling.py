@@ -19,9 +19,9 @@ plans stay physical; every backend and evaluation path sees the scaled problem b
 * vectors (:meth:`Scaling.x_in` / :meth:`Scaling.x_out` and the input ones): references, rate limits, the
   operating point.
 
-One stage slack is shared by a stage's soft rows (see :mod:`ltvmpc.problem`); under scaling a soft state
-bound's violation enters it in units of that state's ``x_scale``. Where the soft rows are met (the slacks
-are zero) the scaled and the unscaled QP have the same solution.
+One stage slack is shared by a stage's soft rows (see :mod:`ltvmpc.problem`); the scaled model's
+``state_bound_scale`` (its ``x_scale``) multiplies the horizon QP's state-bound rows back into physical units,
+so a soft bound's violation enters the slack, and the penalty, as in the unscaled QP.
 """
 
 from __future__ import annotations
@@ -194,6 +194,9 @@ class ScaledModel(Model):
                          output_names=list(model.output_names) if model.ny else None)
         #: the user's model, in physical units
         self.model = model
+        #: the factor of each state-bound row of the horizon QP (:attr:`~ltvmpc.problem.HorizonQP.state_rows`):
+        #: the rows in physical units, so a soft bound's slack and penalty are the unscaled controller's
+        self.state_bound_scale = scaling.x
         self.scaling = scaling
         names = getattr(model, "disturbance_names", None)
         if names is not None:
@@ -302,8 +305,10 @@ def _scaled_linear(model: LinearModel, scaling: Scaling) -> LinearModel:
         kwargs.update(C=model.C * sx, D=model.D * su, h=model.h, constraint_names=model.constraint_names)
         if model.nd:
             kwargs["F"] = model.F
-    return LinearModel(model.A * (sx[None, :] / sx[:, None]), model.B * (su[None, :] / sx[:, None]), model.ts,
-                       model.u_lb / su, model.u_ub / su, **kwargs)
+    scaled = LinearModel(model.A * (sx[None, :] / sx[:, None]), model.B * (su[None, :] / sx[:, None]), model.ts,
+                         model.u_lb / su, model.u_ub / su, **kwargs)
+    scaled.state_bound_scale = sx  # (as ScaledModel's: the state-bound rows in physical units)
+    return scaled
 
 
 def scaled_model(model: Model, scaling: Scaling) -> Model:

@@ -260,3 +260,27 @@ def test_scaling_is_invisible_with_stage_weights_run_time_weights_and_an_output_
     np.testing.assert_allclose(b.R, a.R, rtol=1e-12)
     with pytest.raises(ShapeError, match="Q"):
         b.step(x, Q=np.eye(3))  # (named in physical units, before anything changes)
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "riccati", "osqp"])
+def test_scaling_is_invisible_where_a_soft_state_bound_binds(solver):
+    """A soft bound that the loop violates: its slack and penalty are in the state's physical units on the
+    scaled controller too (the QP's state-bound rows are multiplied back by x_scale), so the plans equal the
+    unscaled ones; before, the penalty acted on x / x_scale and the scaled controller pushed the other way."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    m = LinearModel(A, B, 0.1, [-1.0], [1.0], x_lb=[-np.inf, -np.inf], x_ub=[0.5, np.inf])
+    kw = dict(horizon=20, Q=[1.0, 0.1], R=[0.1], slack_weight=5.0, solver=solver)
+    a, b = LTVMPC(m, **kw), LTVMPC(m, **kw, x_scale=[100.0, 1.0], u_scale=[1.0])
+    tol = 1e-3 if solver != "osqp" else 2e-2  # (osqp: its 1e-5-ish default residual tolerance, ADMM)
+    x = np.array([0.45, 1.0])
+    worst = 0.0
+    for _ in range(12):
+        pa, pb = a.step(x), b.step(x)
+        assert pa.ok and pb.ok
+        err = float(np.max(np.abs(pa.U - pb.U)))
+        assert err <= tol, f"scaled and unscaled inputs differ by {err:.3g}"
+        assert abs(pa.slack_max - pb.slack_max) <= tol  # (the slack in physical units on both)
+        worst = max(worst, pa.slack_max)
+        x = m.step(x, pa.u, np.zeros(0))
+    assert worst > 0.05  # (the soft bound binds: the comparison covers the slack)

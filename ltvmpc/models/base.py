@@ -158,6 +158,10 @@ class Model:
     subclass naming it), and every array is copied: changing a buffer passed in afterwards changes nothing.
     """
 
+    #: factor of each state's bound rows in the horizon QP ``(nx,)``, or None (1): a model in scaled variables
+    #: (:mod:`ltvmpc.scaling`) sets its ``x_scale``, so that a soft bound's slack stays in physical units
+    state_bound_scale: np.ndarray | None = None
+
     def __init__(self, nx: int, nu: int, nd: int, ts: float, u_lb: ArrayLike, u_ub: ArrayLike,
                  x_lb: ArrayLike | None = None, x_ub: ArrayLike | None = None,
                  state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,

@@ -1,5 +1,5 @@
 """Reactor: variable scaling for a model whose variables span 1e-1..1e4 in physical units.
-=====================================================================================
+=======================================================================================
 
 do-mpc's CSTR (a continuous stirred-tank reactor, A -> B -> C and 2 A -> D), written as an ltvmpc model in
 its physical units: concentrations ``C_a``, ``C_b`` (mol/l, about 0.1-2), temperatures ``T_R``, ``T_K``

@@ -161,16 +161,18 @@ def test_proxsuite_with_a_spent_budget_stops_at_the_floor():
     assert sol.iterations is not None and sol.iterations <= be.FLOOR * (be.FLOOR + 1)
 
 
-@pytest.mark.parametrize("seed", [86, 92, 115, 126, 184])
+@pytest.mark.parametrize("seed", [86, 92, 115, 126, 169, 184, 189, 271])
 def test_proxsuite_solves_the_feasible_well_conditioned_random_first_steps_it_ran_out_of_iterations_on(seed):
-    """``solvers_bench random``'s first-step QPs of seeds 86, 92, 115, 126 and 184 (feasible, terminal weight
-    condition number below 1e8, a soft terminal ellipse with an exact-penalty weight of 4e5-2e6): ProxQP ran out
-    of iterations on them (86 and 126 at its own limit of 10000 outer iterations, 92 and 115 at the first-solve
-    probe) or reported them primal infeasible (184). The backend must solve each to its tolerance (an accepted
+    """``solvers_bench random``'s first-step QPs of seeds 86, 92, 115, 126, 169, 184, 189 and 271 (feasible,
+    terminal weight condition number below 1e8, a soft terminal ellipse with an exact-penalty weight of
+    4e5-2e6): ProxQP ran out of iterations on them (86, 126, 169 and 271 at its own limit of 10000 outer
+    iterations, 92, 115 and 189 at the first-solve probe) or reported them primal infeasible (184); on 169 and
+    271 the rescaled retry, too, ran out within the probe's limits (its solve needs 240-900 inner iterations in
+    11-12 outer ones: the inner-heavy split). The backend must solve each to its tolerance (an accepted
     answer: status optimal, or optimal_inaccurate for a "closest primal feasible" one as on 184 here, and the
     rows within the feasibility tolerance) and agree with tight Clarabel on the same polygon QP: the first input within 1e-4
-    and the objective within 1e-6 (both relative; about 100 times what was measured, and far below the 2e-2 to
-    2e-1 of a stalled solve). The budget is ample (a day), so the result depends on no machine's speed."""
+    and the objective within 1e-6, or 1e-4 for a rescaled answer (all relative; far below the 2e-2 to 2e-1 of a
+    stalled solve). The budget is ample (a day), so the result depends on no machine's speed."""
     from solvers_bench import random_problems as rp
     p = rp.draw(seed)
     ctrl = rp.controller(p, "proxsuite")
@@ -188,7 +190,11 @@ def test_proxsuite_solves_the_feasible_well_conditioned_random_first_steps_it_ra
 
     def objective(z):
         return 0.5 * z @ (qp.P @ z) + qp.q @ z
-    assert abs(objective(sol.z) - objective(ref.z)) <= 1e-6 * (1.0 + abs(objective(ref.z)))
+    # (a rescaled answer's dual tolerance is eps_abs in the scaled units, s = max|q| ~ 1e6 times looser in the
+    # original ones: on 189 the rescaled solve, with or without iteration limits, ends 2.4e-5 to 2.8e-5 from the
+    # reference's objective; 1e-4 is still 200 times below a stalled solve's 2e-2)
+    rel = 1e-4 if "rescaled" in sol.info else 1e-6
+    assert abs(objective(sol.z) - objective(ref.z)) <= rel * (1.0 + abs(objective(ref.z)))
 
 
 # ------------------------------------------------------------------------------- item 5, qpsolvers:<name>

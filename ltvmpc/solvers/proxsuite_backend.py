@@ -12,8 +12,9 @@ QPs that a fresh solver solves); ``info["retried_afresh"]`` names the first answ
 
 Rescaled retry: when the solve (and any retry afresh) still fails with one of :attr:`ProxSuiteBackend.RETRY_ON`
 and budget is left, a fresh solver is asked once more on the QP with its cost divided by ``s = max|q|``
-(``P/s``, ``q/s``: the same minimiser; the duals are ``s`` times the scaled ones), the sparse solver and then,
-for ``n <= DENSE_MAX_N``, the dense one; a PROXQP_SOLVED answer is kept, else a "closest primal feasible" one
+(``P/s``, ``q/s``: the same minimiser; the duals are ``s`` times the scaled ones), the sparse solver with up to
+three splits of its iteration limits (:meth:`ProxSuiteBackend._splits`: inner-heavy, the first-solve probe's,
+outer-heavy) and then, for ``n <= DENSE_MAX_N``, the dense one; a PROXQP_SOLVED answer is kept, else a "closest primal feasible" one
 (accepted, as on the unscaled path, only if it passes the feasibility check; ``info["rescaled"] = s``). Why:
 on feasible random QPs whose soft terminal ellipse carries an exact-penalty weight of 4e5-2e6
 (``solvers_bench.random_problems`` seeds 86, 92, 115, 126) the multipliers are of that size, and ProxQP's
@@ -23,16 +24,20 @@ first-solve probe allows 57. No setting of tolerances, ``default_rho``/``mu``, p
 ``primal_infeasibility_solving`` solved all four; with the cost scaled to ``max|q| = 1`` the sparse solver
 solves 86, 92 and 115 in 31-150 inner iterations, and the dense one 126 (64), both well within the probe.
 The first solve after an init tries this right after its probe, before it spends the rest of the budget on the
-unscaled QP. Its dual tolerance is then ``eps_abs`` in the scaled units (``s`` times looser in the original
+unscaled QP. Seeds 169, 189 and 271 need other limits than the probe's: their rescaled solves take 240-900 inner
+iterations in 11-12 outer ones (169, 271) or 264 outer iterations of one inner each (189), and a limit below what
+a solve needs does not just stop it early (a cut inner solve changes the iterates: it ends "primal infeasible"),
+hence the splits. Its dual tolerance is then ``eps_abs`` in the scaled units (``s`` times looser in the original
 ones; the primal tolerance is unchanged), which is why it is a retry and not the default.
 
 Time budget: ProxQP has no time limit, so both of its iteration limits are sized from the measured seconds per
 inner iteration (:meth:`ProxSuiteBackend._caps`). Documented overrun: a solve on a new structure (and a retry
 afresh) pays ProxQP's ``init``; before a rate is measured (the first two solves: the first one after an init
 is no measure of the later ones) a solve runs up to :attr:`ProxSuiteBackend.PROBE_ITERATIONS` inner
-iterations; the rescaled retry, which starts only while budget is left, pays one or two more ``init`` and each
-of its solvers runs up to about as many iterations as the budget has left at the measured rate (the probe's on a first
-solve); a solve whose budget is already spent still runs up to ``FLOOR**2`` (25) inner iterations;
+iterations; the rescaled retry, which starts each of its up to four solvers (three sparse splits, one dense) only while
+budget is left, pays their ``init`` and each runs up to about as many inner iterations as the budget has left
+when it starts, at the measured rate (the probe's, then the previous rescaled solver's own; the second split at most
+the probe's 400 on a first solve); a solve whose budget is already spent still runs up to ``FLOOR**2`` (25) inner iterations;
 otherwise a solve overruns only by how much its iterations cost beyond the median rate of the last five
 solves (docs/robustness.md, "Bounded solve time").
 """
@@ -181,7 +186,7 @@ class ProxSuiteBackend(PersistentBackend):
             per, left = self._last_rate, self.remaining()
             if r.info.status == _OUT.PROXQP_MAX_ITER_REACHED and left > 0 and per:
                 if qp is not None and fresh:
-                    alt = self._rescaled(qp, min(float(self.PROBE_ITERATIONS), left / per))
+                    alt = self._rescaled(qp, per, float(self.PROBE_ITERATIONS))
                     if alt is not None:
                         return alt
                     left = self.remaining()
@@ -194,13 +199,43 @@ class ProxSuiteBackend(PersistentBackend):
     #: iterations factorise an n x n matrix: at n = 100 a 400-iteration probe is about 0.1 s)
     DENSE_MAX_N = 100
 
-    def _rescaled(self, qp: ConicQP, total: float) -> Any:
-        """The rescaled retry (module docstring): fresh solvers (sparse, then dense for ``n <= DENSE_MAX_N``) on
-        ``qp`` with its cost divided by ``s = max|q|``, each with iteration limits of about ``total`` inner
-        iterations (:meth:`_caps`) and only while budget is left. Returns the first PROXQP_SOLVED answer as a
-        :class:`_Rescaled` (duals in the original units), else the first "closest primal feasible" one (which,
-        as on the unscaled path, :meth:`Backend.solve` accepts only if its rows pass the feasibility check),
-        or None (also when ``s <= 1``: nothing to rescale)."""
+    #: the outer iteration limit of the rescaled retry's inner-heavy split (:meth:`_splits`): the random problems
+    #: whose rescaled solve needs many inner iterations per outer one (seeds 169, 271) take 11-12 outer ones
+    INNER_HEAVY_OUTER = 16
+
+    def _splits(self, total: float, first: float) -> list[tuple[int, int]]:
+        """The rescaled retry's ``(max_iter, max_iter_in)`` splits of ``total`` inner iterations, in the order tried
+(``total`` infinite: the solver's own limits, thrice). ProxQP's iterations on the rescaled QPs follow one of
+        three patterns, and a limit below what a pattern needs does not just stop the solve early: a cut inner
+        solve changes the iterates, and the solve ends "primal infeasible" or at the limit. So each pattern has its
+        split, and each is tried while budget is left:
+
+        1. inner-heavy, ``INNER_HEAVY_OUTER`` outer iterations of up to ``total / INNER_HEAVY_OUTER`` inner ones
+           (seeds 169, 271: 240-900 inner iterations in 11-12 outer ones; a solve of another pattern stops after
+           about 16 iterations, cheaply);
+        2. the first split, :meth:`_caps` of ``min(total, first)`` (seeds 86-184: 31-150 inner iterations in
+           16-35 outer ones, within the first-solve probe's limits);
+        3. outer-heavy, ``total / 2`` outer iterations of up to 2 inner ones (seed 189: 264 outer iterations of
+           one inner each).
+        """
+        if not np.isfinite(total):
+            return [(self._max_out, self._max_in)] * 3
+        total = max(float(total), 0.0)
+        heavy = int(min(self._max_out, self.INNER_HEAVY_OUTER))
+        return [(heavy, int(min(self._max_in, max(self.FLOOR, total // heavy)))), self._caps(min(total, first)),
+                (int(min(self._max_out, max(self.FLOOR, total // 2))), int(min(self._max_in, 2)))]
+
+    def _rescaled(self, qp: ConicQP, per: float | None, first: float) -> Any:
+        """The rescaled retry (module docstring): fresh solvers on ``qp`` with its cost divided by ``s = max|q|``,
+        only while budget is left: the sparse one with each of :meth:`_splits` in turn, each split of about as many
+        inner iterations as the budget has left at ``per`` seconds per inner iteration for the first split and
+        at the previous split's own rate (its init included) for the later ones (``per`` None: no budget, the
+        solver's own limits; ``first`` bounds the second split, see :meth:`_splits`), then, for
+        ``n <= DENSE_MAX_N``, the dense one with the first-split limits (:meth:`_caps`). Returns the first
+        PROXQP_SOLVED answer as a :class:`_Rescaled` (duals in the original units), else the first "closest
+        primal feasible" one (which, as on the unscaled path, :meth:`Backend.solve` accepts only if its rows
+        pass the feasibility check; it also ends the sparse splits), or None (also when ``s <= 1``: nothing to
+        rescale)."""
         self._rescale_tried = True
         s = float(np.max(np.abs(qp.q), initial=0.0))
         if not np.isfinite(s) or s <= 1.0:
@@ -208,29 +243,50 @@ class ProxSuiteBackend(PersistentBackend):
         l, u = self._lu(qp)
         P, q, C = sp.csc_matrix(qp.P) / s, qp.q / s, self._stack.matrix()
         A = sp.csc_matrix((qp.A_data, self._Aeq.indices, self._Aeq.indptr), shape=self._Aeq.shape)
-        dense = [False] + ([True] if qp.n <= self.DENSE_MAX_N else [])
+
+        rate = per  # (then each split's own seconds per inner iteration, its init included, for the next one)
+
+        def total() -> float:  # inner iterations that the budget has left at the rate `rate`
+            left = self.remaining()
+            return left / rate if rate and np.isfinite(left) else float("inf")
         closest = None  # (a "closest primal feasible" answer: kept if no solver solves, as on the unscaled path)
-        for d in dense:
-            if self.remaining() <= 0:
-                break
-            mod = proxsuite.proxqp.dense if d else proxsuite.proxqp.sparse
-            solver = mod.QP(qp.n, qp.m_eq, C.shape[0])
-            solver.settings.verbose = False
-            for k, v in self.options.items():
-                setattr(solver.settings, k, v)
-            out, inner = self._caps(total if np.isfinite(total) else float("inf"))
-            solver.settings.max_iter, solver.settings.max_iter_in = out, inner
-            if d:
-                solver.init(P.toarray(), q, A.toarray(), qp.b, C.toarray(), l, u)
-            else:
-                solver.init(P, q, A, qp.b, C, l, u)
-            solver.solve()
-            r = solver.results
-            if r.info.status == _OUT.PROXQP_SOLVED:
-                return _Rescaled(r, s, "dense" if d else "sparse", A)
-            if r.info.status == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE and closest is None:
-                closest = _Rescaled(r, s, "dense" if d else "sparse", A)
+        for d in [False] + ([True] if qp.n <= self.DENSE_MAX_N else []):
+            tried: list[tuple[int, int]] = []
+            for k in ([1] if d else range(3)):  # (the dense solver: the first split only)
+                if self.remaining() <= 0:
+                    break
+                split = self._splits(total(), first)[k]
+                if split in tried:  # (a budget near the floor: splits that coincide run once)
+                    continue
+                tried.append(split)
+                t0 = time.perf_counter()
+                r = self._fresh_scaled(qp, d, P, q, A, C, l, u, split)
+                if per and int(r.info.iter) > 0:
+                    rate = (time.perf_counter() - t0) / int(r.info.iter)
+                if r.info.status == _OUT.PROXQP_SOLVED:
+                    return _Rescaled(r, s, "dense" if d else "sparse", A)
+                if r.info.status == _OUT.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE:
+                    closest = closest or _Rescaled(r, s, "dense" if d else "sparse", A)
+                    break  # (the next solver, if any)
         return closest
+
+    def _fresh_scaled(self, qp: ConicQP, dense: bool, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix,
+                      C: sp.csc_matrix, l: np.ndarray, u: np.ndarray, split: tuple[int, int]) -> Any:
+        """A fresh ProxQP solver (dense or sparse) with the backend's settings and ``split`` as its
+        ``(max_iter, max_iter_in)``, initialised with the rescaled ``P``, ``q`` and ``qp``'s rows, solved cold;
+        returns its results."""
+        mod = proxsuite.proxqp.dense if dense else proxsuite.proxqp.sparse
+        solver = mod.QP(qp.n, qp.m_eq, C.shape[0])
+        solver.settings.verbose = False
+        for key, v in self.options.items():
+            setattr(solver.settings, key, v)
+        solver.settings.max_iter, solver.settings.max_iter_in = split
+        if dense:
+            solver.init(P.toarray(), q, A.toarray(), qp.b, C.toarray(), l, u)
+        else:
+            solver.init(P, q, A, qp.b, C, l, u)
+        solver.solve()
+        return solver.results
 
     #: ProxQP's answers after which a fresh solver is asked once, within what is left of the budget (the
     #: persistent solver's carried state, its penalty parameters, preconditioner, settings and iterates, gave
@@ -251,9 +307,7 @@ class ProxSuiteBackend(PersistentBackend):
             self._setup(qp)
             r = self._budgeted(None, None if self._rescale_tried else qp)
         if r.info.status in self.RETRY_ON and not self._rescale_tried and self.remaining() > 0:
-            per = self._last_rate
-            total = self.remaining() / per if per and np.isfinite(self.remaining()) else float("inf")
-            alt = self._rescaled(qp, total if capped else float("inf"))
+            alt = self._rescaled(qp, self._last_rate if capped else None, float("inf"))
             if alt is not None:
                 retried, r = retried or str(r.info.status), alt
         rescaled = isinstance(r, _Rescaled)

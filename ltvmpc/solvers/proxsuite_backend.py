@@ -215,15 +215,17 @@ class ProxSuiteBackend(PersistentBackend):
            about 16 iterations, cheaply);
         2. the first split, :meth:`_caps` of ``min(total, first)`` (seeds 86-184: 31-150 inner iterations in
            16-35 outer ones, within the first-solve probe's limits);
-        3. outer-heavy, ``total / 2`` outer iterations of up to 2 inner ones (seed 189: 264 outer iterations of
-           one inner each).
+        3. outer-heavy, ``total / 4`` outer iterations of up to 2 inner ones (seed 189: 264 outer iterations of
+           one inner each): an outer iteration costs about two inner ones (on random seed 1's infeasible first
+           step, 0.50 ms per iteration of this split against 0.25 ms of the second), so ``total / 2`` overran
+           the budget by 70 %.
         """
         if not np.isfinite(total):
             return [(self._max_out, self._max_in)] * 3
         total = max(float(total), 0.0)
         heavy = int(min(self._max_out, self.INNER_HEAVY_OUTER))
         return [(heavy, int(min(self._max_in, max(self.FLOOR, total // heavy)))), self._caps(min(total, first)),
-                (int(min(self._max_out, max(self.FLOOR, total // 2))), int(min(self._max_in, 2)))]
+                (int(min(self._max_out, max(self.FLOOR, total // 4))), int(min(self._max_in, 2)))]
 
     def _rescaled(self, qp: ConicQP, per: float | None, first: float) -> Any:
         """The rescaled retry (module docstring): fresh solvers on ``qp`` with its cost divided by ``s = max|q|``,

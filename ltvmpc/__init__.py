@@ -12,7 +12,6 @@ that use them.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Any
 
 from .exceptions import (ConditioningWarning, ConfigurationError, LTVMPCError, ModelError, ModelFaultWarning,
@@ -46,12 +45,8 @@ def __getattr__(name: str) -> Any:
     if name in _MOVED:  # (not cached: every old-path access warns)
         from .deprecation import moved
         return moved(__name__, name, _MOVED[name])
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ltvmpc' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value  # later accesses skip this function
-    return value
+    from .lazy import lazy_attribute
+    return lazy_attribute(globals(), __name__, _LAZY, name)  # (stored: later accesses skip this function)
 
 
 def __dir__() -> list[str]:

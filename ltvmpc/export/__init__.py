@@ -6,8 +6,9 @@ controller. See ``docs/deploy.md``.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Any
+
+from ..lazy import lazy_attribute
 
 if TYPE_CHECKING:  # the same names, for type checkers
     from .loaded import ExportedController
@@ -20,9 +21,4 @@ __all__ = ["export_c", "ExportedController", "export_unavailable"]
 
 
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ltvmpc.export' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+    return lazy_attribute(globals(), __name__, _LAZY, name)

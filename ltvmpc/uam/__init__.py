@@ -20,8 +20,9 @@ their modules (their functions share the modules' names).
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Any
+
+from ..lazy import lazy_attribute
 
 from .metrics import SETTLE_BAND_DEG, final_tilt_deg, settling_time, tilt_exit, uam_summary
 from .model import UAMParams, UAMPipeModel
@@ -38,12 +39,7 @@ if TYPE_CHECKING:
 
 
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ltvmpc.uam' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+    return lazy_attribute(globals(), __name__, _LAZY, name)
 
 
 __all__ = ["CASE_PLANT", "CASE_WEIGHTS", "SETTLE_BAND_DEG", "THETA0_LIMIT_DEG", "UAMParams", "UAMPipeModel",

@@ -159,7 +159,7 @@ def jit_compile(fun: Any, flags: tuple[str, ...] | None = None) -> tuple[Any, Pa
     return ca.external(fun.name(), str(so)), so
 
 
-class _Buffered:
+class BufferedFunction:
     """A CasADi function of one input vector and one output vector, called through its buffer.
 
     The inputs are concatenated into one preallocated vector; the function writes into one preallocated
@@ -283,7 +283,7 @@ class CompiledStep:
         self._sym = (x0, xs, us, ds)
         self._xref = ca.SX.sym("xref", (N + 1) * nx)
         self.stage_fn = self._build_stages()
-        self._condensed: _Buffered | None = None
+        self._condensed: BufferedFunction | None = None
         #: ``(facets, scale)`` when the condensed function also writes the terminal ellipse's inscribed
         #: polygon rows after ``G, h`` (QP-only backends: the QP's linear part is then not rebuilt per step)
         self.polygon: tuple[int, float] | None = None
@@ -312,7 +312,7 @@ class CompiledStep:
         C, D, d = self._blocks[0]
         return [D.T, d - self.ca.mtimes(C, self._sym[0])]  # D (ng, nu) as row-major
 
-    def _build_stages(self) -> _Buffered:
+    def _build_stages(self) -> BufferedFunction:
         """The stage function: ``[x0, X, U, D]`` to ``[A, B, c, C, D, d, Gu0, h0]`` (each flattened row-major).
 
         Evaluated by CasADi's virtual machine it is one ``SX`` graph, every stage written out. Compiled
@@ -338,9 +338,9 @@ class CompiledStep:
             outs += [ca.SX(0, 1)] * 3
         # after the stage data: stage 0's rows at the measured state (Gu0 u <= h0), for the input check
         outs += self._row0() if ng else [ca.SX(0, 1)] * 2
-        return _Buffered(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step")
+        return BufferedFunction(ca, self._inputs(), outs, shapes, "ltvmpc_stage_step")
 
-    def _build_stages_mapped(self, shapes: list[tuple[int, ...]]) -> _Buffered:
+    def _build_stages_mapped(self, shapes: list[tuple[int, ...]]) -> BufferedFunction:
         """:meth:`_build_stages` for ``jit``: :attr:`_stage_flat` mapped over the stages (see there)."""
         ca, L = self.ca, self.layout
         N, nx, nu, ng, nd = L.N, L.nx, L.nu, L.ng, self.nd
@@ -359,9 +359,9 @@ class CompiledStep:
             outs += [Dm[:, 0], d[:, 0] - ca.mtimes(ca.reshape(C[:, 0], nx, ng).T, x0)]
         else:
             outs += [ca.MX(0, 1)] * 5
-        return _Buffered(ca, [x0, X, U, D], outs, shapes, "ltvmpc_stage_step", jit=True, flags=("-O3",))
+        return BufferedFunction(ca, [x0, X, U, D], outs, shapes, "ltvmpc_stage_step", jit=True, flags=("-O3",))
 
-    def _build_condensed(self, C: Condensed, polygon_facets: int | None = None) -> _Buffered:
+    def _build_condensed(self, C: Condensed, polygon_facets: int | None = None) -> BufferedFunction:
         ca, L = self.ca, self.layout
         x0, xs, us, _ = self._sym
         N, nx, nu, ng, nU, ny = L.N, L.nx, L.nu, L.ng, C.nU, C.ny
@@ -419,7 +419,7 @@ class CompiledStep:
             shapes += [(nx, ny), (nx,)]
         outs += [Gf.T, omf] + self._row0()
         shapes += [((N + 1) * nx, nU), ((N + 1) * nx,), (ng, nu), (ng,)]
-        return _Buffered(ca, self._inputs(with_refs=True), outs, shapes, "ltvmpc_condensed_step", self.jit)
+        return BufferedFunction(ca, self._inputs(with_refs=True), outs, shapes, "ltvmpc_condensed_step", self.jit)
 
     # ------------------------------------------------------------------ evaluation
     def stages(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray, D: np.ndarray) -> StageData:

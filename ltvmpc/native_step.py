@@ -69,7 +69,7 @@ _NOTHING_SEEN = object()
 
 
 class CEntry:
-    """The generated C entry point of a jit-compiled :class:`~ltvmpc.compiled._Buffered` function, with the
+    """The generated C entry point of a jit-compiled :class:`~ltvmpc.compiled.BufferedFunction` function, with the
     pointer and work arrays a C caller passes it (``int f(const double **arg, double **res, long long *iw,
     double *w, int mem)``, CasADi's code-generation interface; its sizes from the library's ``_work``
     function). The argument and result pointers are those of the function's own buffers ``fn.arg``, ``fn.res``.

@@ -29,33 +29,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .compiled import BufferedFunction
 from .exceptions import ModelError
 from .ocp import objective, path_row_slack, state_bound_slack
 
 if TYPE_CHECKING:
     from .controller import LTVMPC
     from .stages import References
-
-
-class _Call:
-    """A CasADi function of one input vector to one output vector, evaluated in place through its buffer."""
-
-    def __init__(self, ca: Any, name: str, inputs: list, outputs: list) -> None:
-        self.fun = ca.Function(name, [ca.vertcat(*[ca.vec(i) for i in inputs])],
-                               [ca.vertcat(*[ca.vec(o) for o in outputs])])
-        self.arg = np.zeros(int(self.fun.nnz_in(0)))
-        self.res = np.zeros(int(self.fun.nnz_out(0)))
-        self.buf, self.eval = self.fun.buffer()
-        self.buf.set_arg(0, memoryview(self.arg))  # type: ignore[arg-type]  # (an ndarray is a buffer)
-        self.buf.set_res(0, memoryview(self.res))  # type: ignore[arg-type]
-
-    def __call__(self, *parts: np.ndarray) -> np.ndarray:
-        """The outputs, concatenated, for the inputs ``parts`` in the order given at construction. A NumPy
-        array of stages as rows ``(K, n)`` flattened row by row is CasADi's ``vec`` of its ``(n, K)`` matrix of
-        stages as columns, so the stacks go in as they are."""
-        np.concatenate([np.asarray(p, float).reshape(-1) for p in parts], out=self.arg)
-        self.eval()
-        return self.res.copy()
 
 
 class CompiledMerit:
@@ -92,14 +72,20 @@ class CompiledMerit:
             cols.append(step(cols[-1], U[:, j], D[:, j]))
         Xr = ca.horzcat(*cols)
         merit_r, _ = self._merit(ctrl, w, ca, Xr, U, D, xr, ur, up, yr, defect=False)
-        self._rollout = _Call(ca, "ltvmpc_rollout_merit", [x0, U, D, xr, ur, up, *params], [Xr, merit_r])
+        # (one input vector of the parts' columns, CasADi's vec: a NumPy stack of stages as rows (K, n), flattened
+        # row by row, is the vec of its (n, K) matrix of stages as columns, so the stacks go in as they are)
+        vec = lambda parts: [ca.vec(v) for v in parts]
+        n_X = (N + 1) * nx
+        self._rollout = BufferedFunction(ca, vec([x0, U, D, xr, ur, up, *params]), [ca.vec(Xr), merit_r],
+                                         [(n_X,), (1,)], "ltvmpc_rollout_merit")
         merit_x, worst = self._merit(ctrl, w, ca, X, U, D, xr, ur, up, yr, defect=True)
-        self._merit_fn = _Call(ca, "ltvmpc_merit", [X, U, D, xr, ur, up, *params], [merit_x, worst])
+        self._merit_fn = BufferedFunction(ca, vec([X, U, D, xr, ur, up, *params]), [merit_x, worst], [(1,), (1,)],
+                                          "ltvmpc_merit")
         self.no_disturbance = np.zeros((N, 1))
         xs, us, ds = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("d", nd)
-        self._check(ctrl, _Call(ca, "ltvmpc_step", [xs, us, ds], [step(xs, us, ds)]))
+        self._check(ctrl, BufferedFunction(ca, [xs, us, ds], [step(xs, us, ds)], [(nx,)], "ltvmpc_step"))
 
-    def _check(self, ctrl: LTVMPC, step: _Call) -> None:
+    def _check(self, ctrl: LTVMPC, step: BufferedFunction) -> None:
         """Compare with the model's numeric ``step`` and :func:`~ltvmpc.sqp.numpy_merit` at one random point
         inside the bounds; refuse a model whose numeric and symbolic steps (or rows) disagree with a
         :class:`~ltvmpc.exceptions.ModelError`: the line search would otherwise simulate another model than the
@@ -114,7 +100,7 @@ class CompiledMerit:
         U = sample_box(rng, m.u_lb, m.u_ub, np.zeros(m.nu), count=N)
         D = rng.uniform(0.0, 1.0, (N, m.nd))
         Dc = self._disturbance(D)
-        pairs = [(step(X[j], U[j], Dc[j]), np.asarray(m.step(X[j], U[j], D[j]), float)) for j in range(N)]
+        pairs = [(step.flat(X[j], U[j], Dc[j]), np.asarray(m.step(X[j], U[j], D[j]), float)) for j in range(N)]
         refs = References(X + 0.1 * rng.standard_normal(X.shape), np.zeros((N, m.nu)), np.zeros(m.nu))
         pairs.append((np.array(self.merit(X, U, D, refs)), np.array(numpy_merit(ctrl, X, U, D, refs))))
         for got, want in pairs:
@@ -199,13 +185,13 @@ class CompiledMerit:
                       refs: References) -> tuple[np.ndarray, float]:
         """``(X (N+1, nx), merit)``: the model simulated from ``x (nx,)`` along ``U (N, nu)`` with ``D (N, nd)``,
         and that trajectory's merit."""
-        out = self._rollout(x, U, self._disturbance(D), *self._refs(refs))
+        out = self._rollout.flat(x, U, self._disturbance(D), *self._refs(refs))
         n = (self.N + 1) * self.nx
         return out[:n].reshape(self.N + 1, self.nx), float(out[n])
 
     def merit(self, X: np.ndarray, U: np.ndarray, D: np.ndarray, refs: References) -> tuple[float, float]:
         """``(merit, violation)`` of ``X (N+1, nx)``, ``U (N, nu)``, as :func:`~ltvmpc.sqp.merit_of`."""
-        out = self._merit_fn(X, U, self._disturbance(D), *self._refs(refs))
+        out = self._merit_fn.flat(X, U, self._disturbance(D), *self._refs(refs))
         return float(out[0]), float(out[1])
 
 

@@ -151,19 +151,25 @@ def reference_steps(ctrl: Any, states: np.ndarray, forecasts: np.ndarray, warmup
 CONVERGED_ITERATIONS = 3
 
 
+def _side_by_side(ctrls: dict[str, Any], trace: Any, steps: int, warmup: int,
+                  block: int) -> dict[str, tuple[float, bool, int]]:
+    """The controllers ``ctrls`` replaying the first ``steps`` recorded states interleaved in blocks of
+    ``block``: per name ``(median step (us) after warmup, whether its steps are one native call, fallbacks)``."""
+    timed = replay_interleaved(ctrls, trace, steps, block=block)
+    return {name: (float(np.median(1e6 * timed[name][0][warmup:])), bool(c.native_step), int(timed[name][2]))
+            for name, c in ctrls.items()}
+
+
 def converged_steps(trace: Any, steps: int, warmup: int, block: int, evaluation: str) -> ConvergedSteps:
     """``riccati`` at ``iterations=CONVERGED_ITERATIONS`` (the SQP with its line search, converging the LTV
     iteration towards the NMPC's solution) and at one iteration, replaying the first ``steps`` recorded states
     interleaved in blocks of ``block``; medians over the states after ``warmup``."""
-    ctrls = {str(it): uam_controller(2, solver="riccati", evaluation=evaluation, iterations=it)
-             for it in (1, CONVERGED_ITERATIONS)}
-    timed = replay_interleaved(ctrls, trace, steps, block=block)
-    one = float(np.median(1e6 * timed["1"][0][warmup:]))
-    conv = float(np.median(1e6 * timed[str(CONVERGED_ITERATIONS)][0][warmup:]))
+    (one, one_native, _), (conv, conv_native, fails) = _side_by_side(
+        {str(it): uam_controller(2, solver="riccati", evaluation=evaluation, iterations=it)
+         for it in (1, CONVERGED_ITERATIONS)}, trace, steps, warmup, block).values()
     return {"iterations": CONVERGED_ITERATIONS, "evaluation": evaluation, "one_iteration_median_us": one,
-            "converged_median_us": conv, "ratio": conv / one, "one_iteration_native": bool(ctrls["1"].native_step),
-            "converged_native": bool(ctrls[str(CONVERGED_ITERATIONS)].native_step),
-            "failures": int(timed[str(CONVERGED_ITERATIONS)][2])}
+            "converged_median_us": conv, "ratio": conv / one, "one_iteration_native": one_native,
+            "converged_native": conv_native, "failures": fails}
 
 
 def ramped_weights(case: int = 2, horizon: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -180,14 +186,13 @@ def stage_weight_steps(trace: Any, steps: int, warmup: int, block: int, evaluati
     replaying the first ``steps`` recorded states interleaved in blocks of ``block``; medians after
     ``warmup``."""
     Q, R = ramped_weights(2, 7)
-    ctrls = {"constant": uam_controller(2, solver="riccati", evaluation=evaluation),
-             "per-stage": uam_controller(2, solver="riccati", evaluation=evaluation, Q=Q, R=R)}
-    timed = replay_interleaved(ctrls, trace, steps, block=block)
-    const = float(np.median(1e6 * timed["constant"][0][warmup:]))
-    per = float(np.median(1e6 * timed["per-stage"][0][warmup:]))
+    (const, const_native, _), (per, per_native, fails) = _side_by_side(
+        {"constant": uam_controller(2, solver="riccati", evaluation=evaluation),
+         "per-stage": uam_controller(2, solver="riccati", evaluation=evaluation, Q=Q, R=R)},
+        trace, steps, warmup, block).values()
     return {"evaluation": evaluation, "constant_median_us": const, "per_stage_median_us": per,
-            "ratio": per / const, "constant_native": bool(ctrls["constant"].native_step),
-            "per_stage_native": bool(ctrls["per-stage"].native_step), "failures": int(timed["per-stage"][2])}
+            "ratio": per / const, "constant_native": const_native, "per_stage_native": per_native,
+            "failures": fails}
 
 
 def peak_rss_mb(horizon: int = 400, solver: str = "piqp", duration: float = 10.0) -> float:

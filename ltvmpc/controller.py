@@ -175,9 +175,10 @@ class LTVMPC(FastPathMixin, RuntimeWeights, ControllerBase):
 
     def __new__(cls, *args: Any, **kwargs: Any) -> LTVMPC:
         """With ``x_scale`` or ``u_scale``: a :class:`~ltvmpc.scaled_controller.ScaledLTVMPC`, else an LTVMPC."""
-        from .scaled_controller import ScaledLTVMPC
-        scaled = cls is LTVMPC and (kwargs.get("x_scale") is not None or kwargs.get("u_scale") is not None)
-        return super().__new__(ScaledLTVMPC if scaled else cls)
+        if cls is LTVMPC and (kwargs.get("x_scale") is not None or kwargs.get("u_scale") is not None):
+            from .scaled_controller import ScaledLTVMPC  # (only then: a plain controller never loads it)
+            return super().__new__(ScaledLTVMPC)
+        return super().__new__(cls)
 
     def __init__(self, model: Model, horizon: int = 7, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  sigma: float = 1.0, beta: float | None = None, P: ArrayLike | None = None,
